@@ -2,7 +2,8 @@
 
 Usage: ``rcmdp COMMAND [options]``; ``rcmdp --help`` lists the commands and
 ``rcmdp COMMAND --help`` describes one. Also runnable as
-``python -m rcmdp_lp.cli``.
+``python -m rcmdp_lp`` (or ``python -m rcmdp_lp.cli``); docs/cli.md describes
+every command, its options and its ``--json`` output.
 
 Command registration
 --------------------
