@@ -1,0 +1,758 @@
+"""The epigraph form of the robust constrained MDP, solved by bisection and a preconditioned prox-linear method.
+
+Problem: ``OPT = min_pi vhat^pi(p0)`` subject to ``uhat^pi(p0) <= d0``
+(worst-case discounted cost and constraint, each under its own worst-case
+kernel). For a threshold ``b`` the epigraph subproblem is
+
+``Delta(b) = min_pi F_b(pi)``,  ``F_b(pi) = max{ vhat^pi(p0) - b, uhat^pi(p0) - d0 }``.
+
+``Delta`` is non-increasing and 1-Lipschitz in ``b`` and ``OPT = min {b :
+Delta(b) <= 0}`` (Kitamura et al., ICLR 2025, arXiv 2408.16286), so OPT is
+found by bisection on ``b`` between a certified lower bound (the best
+shared-adversary Lagrangian bound) and the value of a feasible policy.
+
+The inner problem is a minimum of the maximum of two robust values over
+the product of simplices. Each is solved here by a *preconditioned
+prox-linear* step (direct parametrisation, one step)::
+
+    pi' = argmin_{pi' in simplex^S}  max_i [ f_i + <g_i, pi' - pi> ]  +  1/(2 eta) sum_s m(s) ||pi'_s - pi_s||^2
+
+with ``f_1 = vhat - b``, ``f_2 = uhat - d0``, ``g_i(s, a) = d_i(s) A_i(s, a)``
+the Danskin gradient of term ``i`` under its own worst-case kernel ``K_i``
+(occupancy ``d_i`` of ``K_i``, advantage ``A_i = Q_i - V_i``) and the
+preconditioner ``m(s) = max(d_1(s), d_2(s))``. By duality the step is
+``pi'(w) = Proj(pi - eta (w g_1 + (1 - w) g_2) / m)`` (row-wise Euclidean
+projection onto the simplex) for the weight ``w in [0, 1]`` maximising a
+concave one-dimensional dual (golden section): a step that lowers both
+terms when both are active, the min-norm-like mixture of the two
+gradients; and, divided by the occupancy, a policy-iteration-like step at
+every state, so rarely visited states are not frozen when ``gamma`` is near
+1. ``eta`` is adapted by backtracking on the exact ``F_b``.
+
+A threshold ``b`` is decided as
+
+- ``"feasible"``: an iterate with ``F_b <= 0`` was found (``uhat <= d0``
+  and ``vhat <= b``): the upper end becomes its ``vhat`` (<= b);
+- ``"infeasible-proven"``: ``b`` is below the certified lower bound;
+- ``"infeasible-local"``: the inner solve stalled at a point where even the
+  first-order model over the whole simplex cannot reach ``F_b <= 0``
+  (``min_{pi'} max_i [f_i + <g_i, pi' - pi>] > 0``, a Fritz John point up to
+  tolerance): the lower end is raised, on local evidence only (the
+  problem is not convex);
+- ``"undecided"``: otherwise (iteration or time budget exhausted while
+  still improving). The solver restarts from other policies (the
+  incumbent, the constraint minimiser, a random policy); if still
+  undecided the lower end is NOT raised and the next threshold backs off
+  towards the upper end. Undecided steps are reported.
+
+See docs/epigraph.md.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from ._errors import ConvergenceError
+from ._mdp import box_pi, full_box, occupancy, robust_values
+from ._model import RCMDP
+from ._validation import as_float_array, as_rng
+
+__all__ = ["EpigraphSolution", "EpigraphStep", "epigraph_solve", "InnerResult", "inner_solve", "epigraph_gradient"]
+
+DECISIONS = ("feasible", "infeasible-proven", "infeasible-local", "undecided")
+
+
+# ---------------------------------------------------------------------------
+# small unvalidated kernels
+# ---------------------------------------------------------------------------
+def project_simplex(Y: np.ndarray) -> np.ndarray:
+    """Row-wise Euclidean projection onto the probability simplex (sort-based, exact up to rounding)."""
+    S, A = Y.shape
+    U = -np.sort(-Y, axis=1)
+    css = np.cumsum(U, axis=1) - 1.0
+    ind = np.arange(1, A + 1)
+    cond = U - css / ind > 0
+    rho = cond.sum(axis=1)  # >= 1 always
+    theta = css[np.arange(S), rho - 1] / rho
+    X = np.maximum(Y - theta[:, None], 0.0)
+    # renormalise the rounding of the sum
+    return X / X.sum(axis=1, keepdims=True)
+
+
+@dataclass
+class _Term:
+    """Value, kernel, occupancy and advantage of one robust term at one policy (internal)."""
+
+    value: float
+    V: np.ndarray
+    K: np.ndarray
+    d: np.ndarray
+    adv: np.ndarray
+
+    @property
+    def grad(self) -> np.ndarray:
+        return self.d[:, None] * self.adv
+
+
+class _Evaluator:
+    """Robust values of both terms with warm-started adversaries (internal)."""
+
+    def __init__(self, model: RCMDP, robust: bool):
+        self.model = model
+        self.robust = robust and bool(np.any(model.radius > 0))
+        self.K = {"cost": None, "constraint": None}
+        self.evaluations = 0
+
+    def values(self, pi: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+        """``(vhat, uhat, Kc, Kd)`` (exact adversary policy iteration, warm-started)."""
+        m = self.model
+        out = []
+        for which, c in (("cost", m.costs), ("constraint", m.constraint_costs)):
+            v, K = robust_values(m, c, pi, self.K[which], robust=self.robust)
+            self.K[which] = K
+            out.append((float(m.initial @ v), v, K))
+        self.evaluations += 1
+        return out[0][0], out[1][0], out[0][2], out[1][2]
+
+    def terms(self, pi: np.ndarray, Kc: np.ndarray, Kd: np.ndarray, vhat: float, uhat: float) -> tuple[_Term, _Term]:
+        m = self.model
+        g = m.gamma
+        res = []
+        for c, K, val in ((m.costs, Kc, vhat), (m.constraint_costs, Kd, uhat)):
+            M = np.eye(m.S) - g * np.matmul(pi[:, None, :], K)[:, 0, :]
+            V = np.linalg.solve(M, (pi * c).sum(axis=1))
+            d = np.linalg.solve(M.T, m.initial)
+            Q = c + g * (K @ V)
+            res.append(_Term(val, V, K, d, Q - V[:, None]))
+        return res[0], res[1]
+
+
+def epigraph_gradient(model: RCMDP, policy: np.ndarray, b: float, *, robust: bool = True) -> dict:
+    """Exact Danskin (sub)gradients of the two terms of ``F_b`` in the direct parametrisation (unvalidated).
+
+    Returns a dict with ``F``, ``f`` (the two terms ``vhat - b``, ``uhat - d0``),
+    ``grads`` (two ``(S, A)`` arrays ``d_i(s) A_i(s, a)``), ``active`` (index of
+    the larger term) and ``grad`` (the gradient of the active term).
+    ``d/dpi(s, a) v^pi_K(p0) = d_K(s) Q_K(s, a)``; ``Q - V`` is used, which
+    differs by a per-state constant, i.e. has the same projection onto the
+    tangent space of the simplex.
+    """
+    ev = _Evaluator(model, robust)
+    pi = np.asarray(policy, dtype=np.float64)
+    vh, uh, Kc, Kd = ev.values(pi)
+    t1, t2 = ev.terms(pi, Kc, Kd, vh, uh)
+    f = (vh - b, uh - model.budget)
+    act = 0 if f[0] >= f[1] else 1
+    grads = (t1.grad, t2.grad)
+    return {"F": max(f), "f": f, "grads": grads, "active": act, "grad": grads[act], "vhat": vh, "uhat": uh}
+
+
+def _dual(w: float, f1: float, f2: float, g1: np.ndarray, g2: np.ndarray, pi: np.ndarray, m: np.ndarray,
+          eta: float) -> tuple[float, np.ndarray]:
+    """The prox-linear dual ``phi(w)`` (concave) and its primal point ``pi'(w)``."""
+    G = w * g1 + (1.0 - w) * g2
+    P = project_simplex(pi - eta * G / m[:, None])
+    D = P - pi
+    phi = w * f1 + (1.0 - w) * f2 + float(np.sum(G * D)) + float(np.sum(m[:, None] * D * D)) / (2.0 * eta)
+    return phi, P
+
+
+def _lp_gap(f1: float, f2: float, g1: np.ndarray, g2: np.ndarray, pi: np.ndarray) -> tuple[float, float]:
+    """``(model_min, w)`` with ``model_min = min_{pi' in simplex^S} max_i [f_i + <g_i, pi' - pi>]``.
+
+    By the minimax theorem it equals ``max_w [w f1 + (1-w) f2 + sum_s min_a G_w(s, a) - <G_w, pi>]``
+    (``G_w = w g1 + (1 - w) g2``), concave piecewise linear in ``w``: golden section, then the best
+    of the probes.
+    """
+    def psi(w: float) -> float:
+        G = w * g1 + (1.0 - w) * g2
+        return w * f1 + (1.0 - w) * f2 + float(G.min(axis=1).sum()) - float(np.sum(G * pi))
+
+    best = max(((psi(0.0), 0.0), (psi(1.0), 1.0)))
+    a, bb = 0.0, 1.0
+    gr = (math.sqrt(5.0) - 1.0) / 2.0
+    x1, x2 = bb - gr * (bb - a), a + gr * (bb - a)
+    p1, p2 = psi(x1), psi(x2)
+    for _ in range(40):
+        if p1 >= p2:
+            bb, x2, p2 = x2, x1, p1
+            x1 = bb - gr * (bb - a)
+            p1 = psi(x1)
+        else:
+            a, x1, p1 = x1, x2, p2
+            x2 = a + gr * (bb - a)
+            p2 = psi(x2)
+    best = max(best, (p1, x1), (p2, x2))
+    return best
+
+
+@dataclass
+class InnerResult:
+    """Outcome of one inner solve of ``Delta(b)`` (internal, reported in the trace).
+
+    ``policy`` is the iterate with the smallest ``F_b``; ``best_feasible`` the
+    iterate with ``uhat <= d0`` (float) and the smallest ``vhat`` met on the
+    way (or None), with its ``(vhat, uhat)``.
+    """
+
+    policy: np.ndarray
+    F: float
+    vhat: float
+    uhat: float
+    model_min: float
+    iterations: int
+    stalled: bool
+    best_feasible: np.ndarray | None
+    best_feasible_values: tuple[float, float] | None
+    eta: float
+
+
+def inner_solve(
+    model: RCMDP, b: float, pi0: np.ndarray, *, iters: int = 300, robust: bool = True, eta0: float | None = None,
+    d0: float | None = None, deadline: float = math.inf, stop_at_zero: bool = True,
+    evaluator: _Evaluator | None = None,
+) -> InnerResult:
+    """Minimise ``F_b(pi) = max{vhat - b, uhat - d0}`` from ``pi0`` by preconditioned prox-linear steps (unvalidated).
+
+    Stops when ``F_b <= 0`` (``stop_at_zero``), after ``iters`` accepted or
+    rejected steps, at ``deadline`` (``time.perf_counter()``), or when the
+    step stalls: no step of any length decreases ``F_b`` by more than the
+    rounding level, or the decrease over the last 30 iterations is below
+    ``1e-4`` of ``F_b`` while the first-order model cannot reach 0
+    (``stalled = True``).
+    """
+    ev = evaluator if evaluator is not None else _Evaluator(model, robust)
+    d0 = model.budget if d0 is None else d0
+    pi = np.array(pi0, dtype=np.float64)
+    vh, uh, Kc, Kd = ev.values(pi)
+    F = max(vh - b, uh - d0)
+    scale = 1.0 + abs(b) + abs(d0) + abs(vh) + abs(uh)
+    floor = 1e-13 * scale
+    best_feas = pi.copy() if uh <= d0 else None
+    best_feas_vals = (vh, uh) if uh <= d0 else None
+    eta = eta0
+    hist = [F]
+    stalled = False
+    model_min = -math.inf
+    it = 0
+    while it < iters and time.perf_counter() < deadline:
+        if stop_at_zero and F <= 0.0:
+            break
+        t1, t2 = ev.terms(pi, Kc, Kd, vh, uh)
+        f1, f2 = vh - b, uh - d0
+        g1, g2 = t1.grad, t2.grad
+        m = np.maximum(t1.d, t2.d)
+        m = np.maximum(m, 1e-12 * float(m.max()))
+        if eta is None:
+            spread = float(np.ptp(t1.adv)) + float(np.ptp(t2.adv))
+            eta = 1.0 / max(spread, 1e-300)
+        model_min, _ = _lp_gap(f1, f2, g1, g2, pi)
+        if F - model_min <= floor:
+            stalled = True
+            break
+        accepted = False
+        for _ in range(40):
+            # maximise the concave dual over w by golden section
+            a, c = 0.0, 1.0
+            gr = (math.sqrt(5.0) - 1.0) / 2.0
+            x1, x2 = c - gr * (c - a), a + gr * (c - a)
+            (p1, P1), (p2, P2) = _dual(x1, f1, f2, g1, g2, pi, m, eta), _dual(x2, f1, f2, g1, g2, pi, m, eta)
+            for _ in range(30):
+                if p1 >= p2:
+                    c, x2, p2, P2 = x2, x1, p1, P1
+                    x1 = c - gr * (c - a)
+                    p1, P1 = _dual(x1, f1, f2, g1, g2, pi, m, eta)
+                else:
+                    a, x1, p1, P1 = x1, x2, p2, P2
+                    x2 = a + gr * (c - a)
+                    p2, P2 = _dual(x2, f1, f2, g1, g2, pi, m, eta)
+            cands = [(p1, P1), (p2, P2), _dual(0.0, f1, f2, g1, g2, pi, m, eta), _dual(1.0, f1, f2, g1, g2, pi, m, eta)]
+            P = max(cands, key=lambda t: t[0])[1]
+            D = P - pi
+            pred = max(f1 + float(np.sum(g1 * D)), f2 + float(np.sum(g2 * D)))
+            if F - pred <= floor:
+                eta *= 4.0  # the model sees no decrease at this step length: try longer
+                if eta > 1e12 / max(float(np.ptp(t1.adv)) + float(np.ptp(t2.adv)), 1e-300):
+                    break
+                continue
+            vn, un, Kcn, Kdn = ev.values(P)
+            Fn = max(vn - b, un - d0)
+            if Fn <= F - 1e-4 * (F - pred):
+                pi, vh, uh, Kc, Kd, F = P, vn, un, Kcn, Kdn, Fn
+                eta *= 2.0
+                accepted = True
+                break
+            eta *= 0.5
+        it += 1
+        if uh <= d0 and (best_feas_vals is None or vh < best_feas_vals[0]):
+            best_feas, best_feas_vals = pi.copy(), (vh, uh)
+        if not accepted:
+            stalled = True
+            break
+        hist.append(F)
+        if len(hist) > 30 and hist[-31] - F <= 1e-4 * max(F, 0.0) + floor and model_min > 0.0:
+            stalled = True
+            break
+    return InnerResult(policy=pi, F=F, vhat=vh, uhat=uh, model_min=model_min, iterations=it, stalled=stalled,
+                       best_feasible=best_feas, best_feasible_values=best_feas_vals, eta=eta if eta else 1.0)
+
+
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EpigraphStep:
+    """One bisection step: the threshold ``b``, what the inner solve found, and the decision.
+
+    Attributes
+    ----------
+    b : float
+        The threshold tried.
+    decision : {"feasible", "infeasible-proven", "infeasible-local", "undecided"}
+        See the module docstring.
+    F : float
+        Smallest ``F_b`` found (an upper bound on ``Delta(b)``, up to the float
+        evaluation).
+    model_min : float
+        The first-order model's minimum over the simplex at the final iterate
+        (``> 0`` is the local evidence of ``"infeasible-local"``).
+    vhat, uhat : float
+        Robust values of the inner solve's final iterate.
+    iterations : int
+        Inner iterations (all restarts).
+    restarts : int
+        Restarts from other policies after an undecided first solve.
+    b_lo, b_hi : float
+        The bracket after this step.
+    seconds : float
+        Time since the start of :func:`epigraph_solve`.
+    """
+
+    b: float
+    decision: str
+    F: float
+    model_min: float
+    vhat: float
+    uhat: float
+    iterations: int
+    restarts: int
+    b_lo: float
+    b_hi: float
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class EpigraphSolution:
+    """Result of :func:`epigraph_solve`.
+
+    Attributes
+    ----------
+    policy : ndarray, shape (S, A)
+        The returned policy: the best feasible policy found (certified when
+        ``certified`` is True), else the policy with the smallest constraint value.
+    vhat, uhat : float
+        Its robust cost and constraint values ``vhat^pi(p0)``, ``uhat^pi(p0)``
+        (``rcmdp_lp.robust_evaluate``; nominal values when ``robust`` is False).
+    feasible : bool
+        ``uhat <= d0`` proven by ``rcmdp_lp.certify`` (verdict ``"meets"``) when
+        ``certified``; the float comparison otherwise.
+    certified : bool
+        Whether :func:`rcmdp_lp.certify` was run on ``policy``.
+    certificate : Certificate or None
+        The constraint certificate of ``policy`` (robust variant only).
+    b_lo, b_hi : float
+        Final bisection bracket: ``b_hi = vhat`` of the returned policy
+        (when feasible); ``b_lo`` the largest threshold declared infeasible
+        (proven or local) or the starting lower bound.
+    lower_bound : float
+        The certified lower bound on OPT used (the best shared-adversary
+        Lagrangian bound, or the caller's ``b_lo``): ``lower_bound <= OPT`` is
+        proven (up to float rounding) when ``lower_source`` is "lagrangian";
+        ``b_lo >= lower_bound`` rests on local evidence where steps are
+        "infeasible-local".
+    lower_source : {"lagrangian", "given", "robust-mdp"}
+    gap : float
+        ``b_hi - b_lo`` (bisection gap); ``proven_gap = vhat - lower_bound``.
+    proven_gap : float
+    status : {"converged", "max-bisections", "time-limit", "undecided", "infeasible", "stopped"}
+        ``"converged"``: ``b_hi - b_lo <= rtol * max(1, |b_hi|)`` with no
+        undecided step; ``"undecided"``: the bracket closed only on the
+        undecided side or some step stayed undecided; ``"infeasible"``:
+        ``min_pi uhat > d0`` is proven (by the deflated robust optimum of the
+        constraint), no feasible policy exists.
+    trace : tuple of EpigraphStep
+    undecided : int
+        Number of undecided steps.
+    robust : bool
+        Robust values (True) or the nominal model (False).
+    iterations : int
+        Inner iterations in total.
+    evaluations : int
+        Robust evaluations (both terms) in total.
+    seconds : float
+    method : str
+        How it was obtained.
+    """
+
+    policy: np.ndarray
+    vhat: float
+    uhat: float
+    feasible: bool
+    certified: bool
+    certificate: Any
+    b_lo: float
+    b_hi: float
+    lower_bound: float
+    lower_source: str
+    gap: float
+    proven_gap: float
+    status: str
+    trace: tuple
+    undecided: int
+    robust: bool
+    iterations: int
+    evaluations: int
+    seconds: float
+    method: str = "epigraph-bisection+preconditioned-prox-linear"
+    budget: float = field(default=math.nan)
+
+    def check(self, model: RCMDP, *, rtol: float = 1e-9) -> bool:
+        """Re-derive the claims from ``model``: the values of ``policy``, its feasibility (certificate) and the bracket.
+
+        True when ``robust_evaluate`` reproduces ``vhat`` / ``uhat`` within
+        ``rtol`` of their scale, ``feasible`` agrees with a fresh
+        :func:`rcmdp_lp.certify` (robust) or the nominal value (nominal), and
+        ``lower_bound <= b_lo <= b_hi``.
+        """
+        from ._certify import certify
+        from ._evaluate import evaluate, robust_evaluate
+
+        pi = self.policy
+        if self.robust:
+            vh = robust_evaluate(model, pi, which="cost").value
+            uh = robust_evaluate(model, pi, which="constraint").value
+        else:
+            vh = evaluate(model, pi, which="cost").value
+            uh = evaluate(model, pi, which="constraint").value
+        ok = abs(vh - self.vhat) <= rtol * (1.0 + abs(vh)) and abs(uh - self.uhat) <= rtol * (1.0 + abs(uh))
+        if self.robust and self.certified:
+            ok = ok and ((certify(model, pi).verdict == "meets") == self.feasible)
+        elif not self.robust:
+            ok = ok and ((uh <= model.budget) == self.feasible)
+        if self.feasible:
+            ok = ok and self.lower_bound <= self.b_lo + 1e-12 * (1 + abs(self.b_lo)) and self.b_lo <= self.b_hi
+        return bool(ok)
+
+    def __repr__(self) -> str:
+        return (f"EpigraphSolution(status={self.status!r}, vhat={self.vhat:.8g}, uhat={self.uhat:.8g}, "
+                f"feasible={self.feasible}, bracket=[{self.b_lo:.8g}, {self.b_hi:.8g}], "
+                f"lower_bound={self.lower_bound:.8g}, undecided={self.undecided})")
+
+
+# ---------------------------------------------------------------------------
+def _nominal(model: RCMDP) -> RCMDP:
+    from ._sets import L1Ball
+
+    return model.replace(ambiguity=L1Ball(0.0))
+
+
+def _mix_to_budget(ev: _Evaluator, pi_feas: np.ndarray, pi_other: np.ndarray, d0: float, steps: int = 40):
+    """Largest ``t`` (bisection) with ``uhat((1-t) pi_feas + t pi_other) <= d0``; returns ``(pi, vhat, uhat)``."""
+    lo, hi = 0.0, 1.0
+    vh, uh, _, _ = ev.values(pi_feas)
+    best = (pi_feas, vh, uh)
+    v1, u1, _, _ = ev.values(pi_other)
+    if u1 <= d0:
+        return (pi_other, v1, u1) if v1 < vh else best
+    for _ in range(steps):
+        t = 0.5 * (lo + hi)
+        p = (1.0 - t) * pi_feas + t * pi_other
+        v, u, _, _ = ev.values(p)
+        if u <= d0:
+            lo = t
+            if v < best[1]:
+                best = (p, v, u)
+        else:
+            hi = t
+    return best
+
+
+def _certify_feasible(model: RCMDP, pi: np.ndarray, pi_safe: np.ndarray, robust: bool):
+    """Certify ``pi``; on failure mix towards ``pi_safe`` until certified. Returns ``(pi, certificate, meets)``."""
+    from ._certify import certify
+    from ._evaluate import evaluate
+
+    if not robust:
+        u = evaluate(model, pi, which="constraint").value
+        return pi, None, bool(u <= model.budget)
+    cert = certify(model, pi)
+    t = 1e-9
+    while cert.verdict != "meets" and t <= 1.0:
+        p = (1.0 - t) * pi + t * pi_safe
+        p = p / p.sum(axis=1, keepdims=True)
+        cert = certify(model, p)
+        if cert.verdict == "meets":
+            return p, cert, True
+        t *= 10.0
+    return pi, cert, cert.verdict == "meets"
+
+
+def epigraph_solve(
+    model: RCMDP,
+    *,
+    b_lo: float | None = None,
+    b_hi: float | None = None,
+    time_limit: float | None = None,
+    max_bisections: int = 40,
+    inner_iters: int = 300,
+    warm: Any = None,
+    rng: Any = None,
+    progress: Callable[[EpigraphStep], Any] | None = None,
+    robust: bool = True,
+    rtol: float = 1e-6,
+    restarts: int = 2,
+    certify: bool = True,
+) -> EpigraphSolution:
+    """Robust constrained optimum by the epigraph form: bisection on ``b`` with exact-gradient inner solves.
+
+    Solves ``min_pi vhat^pi(p0)`` s.t. ``uhat^pi(p0) <= d0`` through
+    ``Delta(b) = min_pi max{vhat^pi(p0) - b, uhat^pi(p0) - d0}``: ``OPT`` is the
+    smallest ``b`` with ``Delta(b) <= 0`` (Kitamura et al., ICLR 2025). Each
+    ``Delta(b)`` is minimised by preconditioned prox-linear steps on the
+    direct parametrisation with each term's own exact worst-case kernel
+    (module docstring; docs/epigraph.md), warm-started from the previous
+    solve. The returned policy is certified feasible by
+    :func:`rcmdp_lp.certify` (verdict "meets") and its objective is its
+    robust value.
+
+    Parameters
+    ----------
+    model : RCMDP
+    b_lo : float, optional
+        A lower bound on OPT, trusted (``lower_source = "given"``). Default:
+        :func:`rcmdp_lp.best_lagrangian_bound` (proven).
+    b_hi : float, optional
+        An upper end for the first threshold; the upper end of the bracket
+        itself is always the ``vhat`` of a feasible policy found.
+    time_limit : float, optional
+        Seconds (> 0) for the whole search (the final certification excepted).
+    max_bisections : int, default 40
+        Bisection steps (>= 1).
+    inner_iters : int, default 300
+        Inner iterations per threshold (>= 1); restarts get twice as many.
+    warm : array_like (S, A), EpigraphSolution or None
+        A starting policy (an incumbent when feasible).
+    rng : numpy Generator, int or None
+        Seeds the random restart policies (the only randomness): the same
+        seed gives the same result.
+    progress : callable, optional
+        ``progress(step)`` after every bisection step (an :class:`EpigraphStep`);
+        a truthy return stops the search (status "stopped").
+    robust : bool, default True
+        False: the nominal constrained MDP (values under the nominal kernel).
+    rtol : float, default 1e-6
+        Stop when ``b_hi - b_lo <= rtol * max(1, |b_hi|)``.
+    restarts : int, default 2
+        Restarts from other policies when a threshold is undecided (>= 0).
+    certify : bool, default True
+        Certify the returned policy (robust only) and back off towards the
+        constraint minimiser until certified.
+
+    Returns
+    -------
+    EpigraphSolution
+
+    References
+    ----------
+    Kitamura, Kozuno, Kumagai, Hoshino, Hosoe, Kasaura, Matsubara,
+    "Near-optimal policy identification in robust constrained Markov
+    decision processes via epigraph form", ICLR 2025 (arXiv 2408.16286);
+    docs/epigraph.md.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rcmdp_lp import RCMDP, L1Ball
+    >>> from rcmdp_lp._epigraph import epigraph_solve
+    >>> P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.1, 0.9]]])
+    >>> m = RCMDP(transitions=P, costs=[[1.0, 2.0], [3.0, 0.5]], constraint_costs=[[0.0, 1.0], [1.0, 0.0]],
+    ...           budget=4.0, gamma=0.9, initial=[1.0, 0.0], ambiguity=L1Ball(0.2))
+    >>> sol = epigraph_solve(m, rng=0)
+    >>> sol.feasible, sol.status in ("converged", "max-bisections"), sol.b_lo <= sol.vhat
+    (True, True, True)
+    """
+    from ._evaluate import check_policy, evaluate, robust_evaluate
+
+    if not isinstance(model, RCMDP):
+        raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
+    if not isinstance(robust, (bool, np.bool_)):
+        raise ValueError(f"`robust` must be a bool, got {robust!r}")
+    robust = bool(robust)
+    for name, val in (("max_bisections", max_bisections), ("inner_iters", inner_iters)):
+        if isinstance(val, (bool, np.bool_)) or not isinstance(val, (int, np.integer)) or val < 1:
+            raise ValueError(f"`{name}` must be a positive integer, got {val!r}")
+    if isinstance(restarts, (bool, np.bool_)) or not isinstance(restarts, (int, np.integer)) or restarts < 0:
+        raise ValueError(f"`restarts` must be a non-negative integer, got {restarts!r}")
+    if time_limit is not None:
+        time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
+    rtol = float(as_float_array(rtol, "rtol", shape=(), positive=True))
+    given_lo = None if b_lo is None else float(as_float_array(b_lo, "b_lo", shape=()))
+    given_hi = None if b_hi is None else float(as_float_array(b_hi, "b_hi", shape=()))
+    if given_lo is not None and given_hi is not None and given_hi < given_lo:
+        raise ValueError(f"`b_hi` must be >= `b_lo` = {given_lo!r}, got {given_hi!r}")
+    if progress is not None and not callable(progress):
+        raise ValueError(f"`progress` must be callable or None, got {type(progress).__name__}")
+    warm_pi = None
+    if warm is not None:
+        warm_pi = check_policy(warm.policy if isinstance(warm, EpigraphSolution) else warm, model, "warm")
+    gen = as_rng(rng)
+
+    t0 = time.perf_counter()
+    deadline = math.inf if time_limit is None else t0 + time_limit
+    work = model if robust else _nominal(model)
+    S, A = model.S, model.A
+    d0 = model.budget
+    ev = _Evaluator(work, True)
+    lo_box, hi_box = full_box(S, A)
+
+    # --- the constraint minimiser: feasibility and a safe policy --------------
+    sol_d = box_pi(work, work.constraint_costs, lo_box, hi_box)
+    pi_d = sol_d.policy
+    ftol = 1e-10 * (1.0 + abs(d0))
+    margin = 1e-9 * (1.0 + abs(d0))  # float feasibility margin for the incumbents, so that certify succeeds
+    d0_in = d0 - margin
+    vd, ud, _, _ = ev.values(pi_d)
+
+    def finish(pi, status, trace, lower, source, b_lo_, undecided, iters):
+        nonlocal_pi = pi
+        cert = None
+        if certify and ud <= d0:
+            nonlocal_pi, cert, meets = _certify_feasible(model, pi, pi_d, robust)
+        else:
+            meets = None
+        if robust:
+            vh = robust_evaluate(model, nonlocal_pi, which="cost").value
+            uh = robust_evaluate(model, nonlocal_pi, which="constraint").value
+        else:
+            vh = evaluate(model, nonlocal_pi, which="cost").value
+            uh = evaluate(model, nonlocal_pi, which="constraint").value
+        feas = bool(meets) if meets is not None else bool(uh <= d0)
+        bh = vh if feas else math.inf
+        return EpigraphSolution(
+            policy=nonlocal_pi, vhat=float(vh), uhat=float(uh), feasible=feas,
+            certified=bool(certify and robust and cert is not None), certificate=cert,
+            b_lo=float(min(b_lo_, bh)), b_hi=float(bh), lower_bound=float(lower), lower_source=source,
+            gap=float(bh - b_lo_), proven_gap=float(vh - lower) if feas else math.inf, status=status,
+            trace=tuple(trace), undecided=int(undecided), robust=robust, iterations=int(iters),
+            evaluations=int(ev.evaluations), seconds=time.perf_counter() - t0, budget=float(d0),
+        )
+
+    if sol_d.lower(work) > d0 + ftol:
+        return finish(pi_d, "infeasible", [], math.inf, "robust-mdp", math.inf, 0, 0)
+
+    # --- lower bound ----------------------------------------------------------
+    if given_lo is not None:
+        lower, source = given_lo, "given"
+    else:
+        from ._reference import best_lagrangian_bound
+
+        lb = best_lagrangian_bound(work)
+        lower, source = float(lb.value), "lagrangian"
+        lag_pi = lb.policy
+    if given_lo is not None:
+        sol0 = box_pi(work, work.costs, lo_box, hi_box)
+        lag_pi = sol0.policy
+
+    # --- incumbent ------------------------------------------------------------
+    inc_pi, inc_v, inc_u = _mix_to_budget(ev, pi_d, lag_pi, d0_in) if ud <= d0_in else (pi_d, vd, ud)
+    if warm_pi is not None:
+        vw, uw, _, _ = ev.values(warm_pi)
+        if uw <= d0_in and vw < inc_v:
+            inc_pi, inc_v, inc_u = warm_pi.copy(), vw, uw
+        elif uw > d0_in and ud <= d0_in:
+            p, v, u = _mix_to_budget(ev, pi_d, warm_pi, d0_in)
+            if v < inc_v:
+                inc_pi, inc_v, inc_u = p, v, u
+    if ud > d0_in:
+        # the budget equals min uhat up to the margin: only pi_d (or a policy as good) is feasible
+        return finish(pi_d, "converged", [], lower, source, lower, 0, 0)
+
+    blo = lower
+    bhi = inc_v
+    trace: list[EpigraphStep] = []
+    starts = [inc_pi] if warm_pi is None else [warm_pi, inc_pi]
+    cur = starts[0] if warm_pi is not None else inc_pi
+    n_undec = 0
+    undec_at = -math.inf  # the largest undecided threshold: later thresholds stay above it
+    total_it = 0
+    status = "max-bisections"
+    eta = None
+    first = True
+    for step in range(int(max_bisections)):
+        if bhi - blo <= rtol * max(1.0, abs(bhi)):
+            status = "converged" if n_undec == 0 else "undecided"
+            break
+        if time.perf_counter() >= deadline:
+            status = "time-limit"
+            break
+        lo_eff = max(blo, undec_at)
+        b = 0.5 * (lo_eff + bhi)
+        if first and given_hi is not None and lo_eff < given_hi < bhi:
+            b = given_hi
+        first = False
+        if bhi - lo_eff <= rtol * max(1.0, abs(bhi)):
+            status = "undecided"
+            break
+        if b < lower:
+            decision, res, nrest, its = "infeasible-proven", None, 0, 0
+        else:
+            tries = [cur, inc_pi, pi_d] + [gen.dirichlet(np.ones(A), size=S) for _ in range(restarts)]
+            res = None
+            nrest = 0
+            its = 0
+            decision = "undecided"
+            for j, start in enumerate(tries[: 1 + restarts]):
+                r = inner_solve(work, b, start, iters=inner_iters * (1 if j == 0 else 2), d0=d0_in,
+                                deadline=deadline, eta0=eta, evaluator=ev)
+                its += r.iterations
+                nrest = j
+                if res is None or r.F < res.F:
+                    res = r
+                if r.best_feasible is not None and r.best_feasible_values[0] < inc_v:
+                    inc_pi, (inc_v, inc_u) = r.best_feasible.copy(), r.best_feasible_values
+                if r.F <= 0.0:
+                    decision = "feasible"
+                    break
+                if r.stalled and r.model_min > 0.0:
+                    decision = "infeasible-local"
+                    break
+                if time.perf_counter() >= deadline:
+                    break
+            eta = res.eta
+            cur = res.policy
+        total_it += its
+        if decision == "feasible":
+            bhi = min(bhi, inc_v)
+        elif decision in ("infeasible-local", "infeasible-proven"):
+            blo = max(blo, b)
+        else:
+            n_undec += 1
+            undec_at = max(undec_at, b)
+        bhi = min(bhi, inc_v)
+        rec = EpigraphStep(
+            b=float(b), decision=decision, F=float(res.F) if res else math.nan,
+            model_min=float(res.model_min) if res else math.nan, vhat=float(res.vhat) if res else math.nan,
+            uhat=float(res.uhat) if res else math.nan, iterations=int(its), restarts=int(nrest),
+            b_lo=float(blo), b_hi=float(bhi), seconds=time.perf_counter() - t0,
+        )
+        trace.append(rec)
+        if progress is not None and progress(rec):
+            status = "stopped"
+            break
+    else:
+        if bhi - blo <= rtol * max(1.0, abs(bhi)):
+            status = "converged" if n_undec == 0 else "undecided"
+    return finish(inc_pi, status, trace, lower, source, blo, n_undec, total_it)
