@@ -5,8 +5,14 @@
 
 On a terminal (stderr is a tty) a one-line progress display is redrawn with
 a carriage return (iteration, L, uhat vs d0, lambda); otherwise plain log
-lines are written about 20 times per run. Ctrl-C stops training, saves the
+lines are written about 20 times per run and at least every
+:data:`rcmdp_lp._cli_progress.PROGRESS_EVERY` seconds (a "still working"
+line if one iteration takes longer). Ctrl-C stops training, saves the
 last completed iterate to ``--out`` (``status: interrupted``) and exits 130.
+
+Output: a one-line summary on stderr; with ``--json`` a JSON object on
+stdout (``"command": "train"``, the status, iterations, seconds, final
+multiplier and last values; keys listed in docs/cli.md).
 """
 
 from __future__ import annotations
@@ -29,9 +35,12 @@ def register(subparsers: Any) -> None:
         description="Robust-constrained policy gradient (the paper's Algorithm 1) on MODEL; "
         "writes a PGResult (.json or .npz) and optionally the policy file that 'rcmdp certify' takes.",
     )
-    p.add_argument("model", metavar="MODEL", help="model file (rcmdp_lp.load_model)")
-    p.add_argument("--variant", required=True, choices=VARIANTS)
-    p.add_argument("--gradient", default="exact", choices=GRADIENTS)
+    p.add_argument("model", metavar="MODEL", help="model file (.json, see 'rcmdp evaluate --help')")
+    p.add_argument("--variant", required=True, choices=VARIANTS,
+                   help="robust or nominal worst case x constrained (Lagrangian) or unconstrained")
+    p.add_argument("--gradient", default="exact", choices=GRADIENTS,
+                   help="exact policy gradient (deterministic) or the paper's Monte Carlo estimate "
+                   "(uses --seed) (default: exact)")
     p.add_argument("--adversary", default="separate", choices=ADVERSARIES,
                    help="worst case used by robust-constrained (default: separate)")
     p.add_argument("--iterations", type=int, default=None, help="number of iterations (default: 5000 exact, 1000 MC)")
@@ -41,15 +50,31 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", required=True, metavar="RESULT", help="result file (.json or .npz)")
     p.add_argument("--policy-out", default=None, metavar="POLICY", help="also write the policy (.json/.csv/.npy)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--json", action="store_true",
+                   help="print a JSON object (status, iterations, lambda, last values, files) on stdout")
     p.set_defaults(func=run)
 
 
 class _Progress:
-    def __init__(self, total: int, budget: float, stream: Any, quiet: bool) -> None:
+    """The training progress on ``stream``: a redrawn line on a terminal, plain lines otherwise.
+
+    Plain lines: the first and last iteration, every ``total // 20``
+    iterations, any iteration ``every`` seconds after the previous line, and
+    a heartbeat line (:class:`rcmdp_lp._cli_progress.Heartbeat`) when one
+    iteration is silent for longer.
+    """
+
+    def __init__(self, total: int, budget: float, stream: Any, quiet: bool, every: float | None = None) -> None:
+        from rcmdp_lp._cli_progress import PROGRESS_EVERY, Heartbeat, is_terminal
+
         self.total, self.budget, self.stream, self.quiet = total, budget, stream, quiet
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.tty = is_terminal(stream)
         self.every = max(1, total // 20)
         self.last = 0.0
+        self.beat = None
+        if not quiet and not self.tty:
+            self.beat = Heartbeat(stream, every=PROGRESS_EVERY if every is None else every, label="rcmdp train")
+            self.beat.set("iteration 1")
 
     def line(self, k: int, rec: dict) -> str:
         return (f"iter {k + 1}/{self.total}  L = {rec['lagrangian']:.6g}  uhat = {rec['uhat']:.6g} "
@@ -67,12 +92,15 @@ class _Progress:
                 bar = "#" * done + "-" * (width - done)
                 self.stream.write(f"\r[{bar}] {self.line(k, rec)}\x1b[K")
                 self.stream.flush()
-        elif (k + 1) % self.every == 0 or k == 0 or k + 1 == self.total:
-            self.stream.write(self.line(k, rec) + "\n")
-            self.stream.flush()
+        elif self.beat is not None:
+            self.beat.set(f"iteration {k + 2}/{self.total} (last: {self.line(k, rec)})")
+            if (k + 1) % self.every == 0 or k == 0 or k + 1 == self.total or self.beat.due():
+                self.beat.write(self.line(k, rec))
         return False
 
     def close(self) -> None:
+        if self.beat is not None:
+            self.beat.stop()
         if self.tty and not self.quiet:
             self.stream.write("\n")
             self.stream.flush()
@@ -113,8 +141,49 @@ def run(args: argparse.Namespace) -> int:
     if args.policy_out:
         result.save_policy(args.policy_out)
     h = result.history
+    code = 130 if result.status == "interrupted" else 0
     summary = f"{result.status}: {result.iterations} iterations in {result.seconds:.2f} s, lambda = {result.lam:.6g}"
     if result.iterations:
         summary += f", last vhat = {h['vhat'][-1]:.6g}, uhat = {h['uhat'][-1]:.6g} (d0 = {model.budget:.6g})"
     print(summary + f"; wrote {args.out}", file=sys.stderr)
-    return 130 if result.status == "interrupted" else 0
+    if args.json:
+        _print_json(_train_json(args, model, result, code))
+    return code
+
+
+def _last(history: dict, key: str) -> Any:
+    vals = history.get(key)
+    if vals is None or len(vals) == 0:
+        return None
+    x = float(vals[-1])
+    return x if x == x and abs(x) != float("inf") else str(x)
+
+
+def _train_json(args: argparse.Namespace, model: Any, result: Any, code: int) -> dict[str, Any]:
+    """The ``rcmdp train --json`` object (keys documented in docs/cli.md)."""
+    h = result.history
+    return {
+        "command": "train",
+        "model": str(args.model),
+        "model_digest": model.digest(),
+        "budget": model.budget,
+        "variant": args.variant,
+        "gradient": args.gradient,
+        "adversary": args.adversary,
+        "seed": getattr(result, "seed", args.seed),
+        "status": result.status,
+        "iterations": int(result.iterations),
+        "seconds": float(result.seconds),
+        "lam": float(result.lam),
+        "last": {k: _last(h, k) for k in ("vhat", "uhat", "lagrangian")},
+        "out": str(args.out),
+        "policy_out": None if not args.policy_out else str(args.policy_out),
+        "exit_code": code,
+    }
+
+
+def _print_json(obj: Any) -> None:
+    import json
+
+    json.dump(obj, sys.stdout, indent=2, allow_nan=False)
+    sys.stdout.write("\n")

@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["register", "run_demo", "run_study_cmd", "run_sweep_cmd", "parse_seeds"]
+__all__ = ["register", "run_demo", "run_study_cmd", "run_sweep_cmd", "parse_seeds", "read_config_file", "RESULTS_DIR"]
 
 
 def _cli_error(msg: str) -> Exception:
@@ -65,10 +65,36 @@ def parse_seeds(text: str) -> list[int]:
     return out
 
 
-def _add_common(p: argparse.ArgumentParser, default_out: str) -> None:
+#: Root of the default output folders (in the current directory); it holds a ``.gitignore`` of ``*``, so git
+#: ignores it in any checkout.
+RESULTS_DIR = "rcmdp_results"
+
+
+def _default_out(command: str) -> str:
+    return f"{RESULTS_DIR}/{command}"
+
+
+def _out_dir(args: argparse.Namespace, command: str) -> Path:
+    """``--out DIR`` as given, or ``rcmdp_results/<command>`` whose root git ignores (a ``.gitignore`` of ``*``)."""
+    if args.out is not None:
+        return Path(args.out)
+    root = Path(RESULTS_DIR)
+    root.mkdir(exist_ok=True)
+    ignore = root / ".gitignore"
+    if not ignore.exists():
+        from rcmdp_lp._io import atomic_write_text
+
+        atomic_write_text(ignore, "# written by rcmdp: the default output folder of demo/study/sweep, not for git\n*\n")
+    return root / command
+
+
+def _add_common(p: argparse.ArgumentParser, command: str) -> None:
+    default_out = _default_out(command)
     p.add_argument("--quick", action="store_true", help="small, fast settings (CI): smaller domain, fewer iterations, "
                    "5 s reference search")
-    p.add_argument("--out", default=default_out, metavar="DIR", help=f"output directory (default: {default_out})")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help=f"output directory (default: {default_out} in the current directory; git ignores "
+                   f"{RESULTS_DIR}/, which holds a .gitignore of '*')")
     p.add_argument("--seed", type=int, default=None, help="data seed (default 0)")
     p.add_argument("--iterations", type=int, default=None, help="policy-gradient iterations per variant")
     p.add_argument("--episodes", type=int, default=None, help="simulated episodes per policy (default 1000)")
@@ -76,34 +102,46 @@ def _add_common(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--reference-time", type=float, default=None, metavar="SECONDS",
                    help="time limit of the reference bracket search (0 skips it)")
     p.add_argument("--config", default=None, metavar="FILE.json",
-                   help="a JSON object of StudyConfig fields overriding the defaults")
+                   help="a JSON object of StudyConfig fields overriding the defaults (the command-line options "
+                   "above override the file)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar or progress lines")
-    p.add_argument("--json", action="store_true", help="print the study JSON instead of the table")
+    p.add_argument("--json", action="store_true",
+                   help="print the study's JSON document (format rcmdp-study-v1, as in <domain>_study.json) "
+                   "instead of the table")
+    p.add_argument("--verbose", action="store_true",
+                   help="print the full table and the evidence of each claim (always written to the output "
+                   "directory)")
     p.add_argument("--show-config", action="store_true", help="print the configuration (JSON) and exit")
+
+
+def _domain_help() -> str:
+    from .study import DOMAIN_NAMES
+
+    return (f"one of {', '.join(DOMAIN_NAMES)} (hyphens are accepted, e.g. river-swim; file names, tables "
+            "and JSON use the underscore spelling)")
 
 
 def register(subparsers: Any) -> None:
     """Add the ``demo``, ``study`` and ``sweep`` commands to an argparse subparsers object."""
-    from .study import DOMAIN_NAMES
-
     d = subparsers.add_parser(
         "demo", help="run the paper's inventory study (the main job; < 5 min, --quick < 60 s)",
         description="Run the paper's inventory-management study end to end on the embedded default configuration "
         "(S = 20, n = 100 samples per (s, a), delta = 0.9 in the paper's Hoeffding formula, gamma = 0.99): train the "
         "four policy-gradient variants, evaluate them exactly and by simulation, certify the budget, and write "
-        "figures, tables and policies.",
+        "figures, tables and policies. Prints a short table; the full table, the figures and every number go "
+        f"to the output directory (default {_default_out('demo')}, ignored by git; --out DIR to choose).",
     )
-    _add_common(d, "rcmdp_demo")
+    _add_common(d, "demo")
     d.set_defaults(func=run_demo)
 
     s = subparsers.add_parser(
         "study", help="the same study on another domain (--domain NAME)",
         description="Run the study (data, binding budget, four variants, exact/simulated/posterior/shift "
-        "evaluations, reference bracket) on one domain.",
+        "evaluations, reference bracket) on one domain. Prints a short table; the full table, the figures and "
+        f"every number go to the output directory (default {_default_out('study')}, ignored by git).",
     )
-    s.add_argument("--domain", default="inventory", metavar="NAME",
-                   help="one of: " + ", ".join(n.replace("_", "-") for n in DOMAIN_NAMES) + " (default inventory)")
-    _add_common(s, "rcmdp_study")
+    s.add_argument("--domain", default="inventory", metavar="NAME", help=_domain_help() + " (default inventory)")
+    _add_common(s, "study")
     s.set_defaults(func=run_study_cmd)
 
     w = subparsers.add_parser(
@@ -112,65 +150,131 @@ def register(subparsers: Any) -> None:
         "(--jobs) or on a Dask distributed cluster (--scheduler ADDRESS). One JSON per finished run is written "
         "atomically; a rerun skips finished runs.",
     )
-    w.add_argument("--domains", nargs="+", default=["inventory"], metavar="NAME")
-    w.add_argument("--seeds", default="0-4", help="e.g. '0-4' or '0,3,7' (default 0-4)")
-    w.add_argument("--variants", nargs="+", default=None, metavar="VARIANT", help="default: all four")
-    w.add_argument("--out", default="rcmdp_sweep", metavar="DIR")
+    w.add_argument("--domains", nargs="+", default=["inventory"], metavar="NAME",
+                   help=_domain_help() + " (default inventory)")
+    w.add_argument("--seeds", default="0-4", help="data seeds, e.g. '0-4' or '0,3,7' (default 0-4)")
+    w.add_argument("--variants", nargs="+", default=None, metavar="VARIANT",
+                   help="policy-gradient variants to train (default: all four)")
+    w.add_argument("--out", default=None, metavar="DIR",
+                   help=f"results directory, also the resume state (default: {_default_out('sweep')} in the "
+                   "current directory, ignored by git)")
     w.add_argument("--jobs", type=int, default=None, help="joblib worker processes (default: all cores; 1: serial)")
     w.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="Dask scheduler address (tcp://host:port); needs dask.distributed")
-    w.add_argument("--quick", action="store_true")
-    w.add_argument("--iterations", type=int, default=None)
-    w.add_argument("--no-progress", action="store_true")
+    w.add_argument("--quick", action="store_true", help="the quick study settings (smaller domains)")
+    w.add_argument("--iterations", type=int, default=None,
+                   help="policy-gradient iterations per run (default: the study's, 3000; 1500 with --quick)")
+    w.add_argument("--no-progress", action="store_true", help="no progress bar or progress lines")
+    w.add_argument("--json", action="store_true",
+                   help="print a JSON object (summary rows, claims, computed and reused runs, files) on stdout")
     w.set_defaults(func=run_sweep_cmd)
 
 
+def _json_kind(x: Any) -> str:
+    if x is None:
+        return "null"
+    if isinstance(x, bool):
+        return "a boolean"
+    if isinstance(x, (int, float)):
+        return "a number"
+    if isinstance(x, str):
+        return "a string"
+    if isinstance(x, list):
+        return "a list"
+    return type(x).__name__
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """The StudyConfig fields of a ``--config`` file; every problem is a CLIError ``<file>: <problem>``.
+
+    The file must be UTF-8 JSON holding one object whose keys are
+    :class:`rcmdp_pg.study.StudyConfig` fields (the values are checked by
+    the config itself).
+    """
+    from .study import StudyConfig
+
+    path = Path(path)
+    data = path.read_bytes()  # OSError (missing, a directory, no permission) names the file
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise _cli_error(f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        over = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise _cli_error(f"{path}: malformed JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    except RecursionError:
+        raise _cli_error(f"{path}: JSON nested too deeply") from None
+    if not isinstance(over, dict):
+        raise _cli_error(f"{path}: expected a JSON object of StudyConfig fields, got {_json_kind(over)}")
+    names = sorted(StudyConfig.__dataclass_fields__)
+    unknown = sorted(set(over) - set(names))
+    if unknown:
+        raise _cli_error(f"{path}: unknown StudyConfig field(s) {unknown}; expected a subset of {names}")
+    return over
+
+
 def _config_from_args(args: argparse.Namespace, domain: str):
-    from .study import StudyConfig, default_config
+    from rcmdp_lp import domains as _domains
+
+    from .study import default_config
 
     over: dict[str, Any] = {}
     if args.config:
-        try:
-            over.update(json.loads(Path(args.config).read_text()))
-        except json.JSONDecodeError as exc:
-            raise _cli_error(f"{args.config}: not valid JSON ({exc})") from None
-        if not isinstance(over, dict):
-            raise _cli_error(f"{args.config}: expected a JSON object of StudyConfig fields")
-        unknown = sorted(set(over) - set(StudyConfig.__dataclass_fields__))
-        if unknown:
-            raise _cli_error(f"{args.config}: unknown StudyConfig field(s) {unknown}")
+        over = read_config_file(args.config)
         domain = over.pop("domain", domain)
-    for name, key in (("seed", "seed"), ("iterations", "iterations"), ("episodes", "episodes"),
-                      ("models", "posterior_models"), ("reference_time", "reference_time_limit")):
+        try:
+            cfg = default_config(domain, quick=args.quick, **over)
+            _domains.make(cfg.domain, **cfg.domain_kwargs)  # the builder checks the values of domain_kwargs
+        except (TypeError, ValueError) as exc:
+            raise _cli_error(f"{args.config}: {exc}") from None
+    else:
+        try:
+            cfg = default_config(domain, quick=args.quick)
+        except (TypeError, ValueError) as exc:
+            raise _cli_error(str(exc)) from None
+    flags: dict[str, Any] = {}
+    given: list[str] = []
+    for name, key, flag in (("seed", "seed", "--seed"), ("iterations", "iterations", "--iterations"),
+                            ("episodes", "episodes", "--episodes"), ("models", "posterior_models", "--models"),
+                            ("reference_time", "reference_time_limit", "--reference-time")):
         val = getattr(args, name)
         if val is not None:
-            over[key] = val
-    try:
-        return default_config(domain, quick=args.quick, **over)
-    except (TypeError, ValueError) as exc:
-        raise _cli_error(str(exc)) from None
+            flags[key] = val
+            given.append(flag)
+    if flags:
+        try:
+            cfg = cfg.replace(**flags)
+        except (TypeError, ValueError) as exc:
+            raise _cli_error(f"{'/'.join(given)}: {exc}") from None
+    return cfg
 
 
-def _run(args: argparse.Namespace, domain: str) -> int:
+def _run(args: argparse.Namespace, domain: str, command: str) -> int:
     from .study import run_study
 
     cfg = _config_from_args(args, domain)
     if args.show_config:
         print(json.dumps(cfg.to_dict(), indent=1))
         return 0
-    out = Path(args.out)
+    out = _out_dir(args, command)
     progress = False if args.no_progress else None
     res = run_study(cfg, out_dir=out, progress=progress)
     if args.json:
         print(Path(res.files["json"]).read_text(), end="")
         return 0
     print()
-    print(res.table_markdown())
-    print("Claims of the paper, measured:")
-    print(res.claims_markdown())
+    if args.verbose:
+        print(res.table_markdown())
+        print("Claims of the paper, measured:")
+        print(res.claims_markdown())
+    else:
+        print(res.short_table_markdown())
+        print("Claims of the paper, measured (evidence: --verbose or the table file):")
+        print(res.claims_markdown(evidence=False))
     print(f"figure (return distributions): {res.files['figure_returns']}")
     print(f"figure (constraint values vs d0): {res.files['figure_constraints']}")
-    print(f"table: {res.files['table_md']} and {res.files['table_csv']}")
+    print(f"full table: {res.files['table_md']} and {res.files['table_csv']}")
     print(f"all numbers: {res.files['json']}; policies: {Path(res.files['policy:' + res.variants[0].variant]).parent}")
     print(f"total {res.seconds:.1f} s")
     return 0
@@ -178,18 +282,19 @@ def _run(args: argparse.Namespace, domain: str) -> int:
 
 def run_demo(args: argparse.Namespace) -> int:
     """``rcmdp demo``: the inventory study."""
-    return _run(args, "inventory")
+    return _run(args, "inventory", "demo")
 
 
 def run_study_cmd(args: argparse.Namespace) -> int:
     """``rcmdp study --domain NAME``."""
-    return _run(args, args.domain)
+    return _run(args, args.domain, "study")
 
 
 def run_sweep_cmd(args: argparse.Namespace) -> int:
     """``rcmdp sweep``: prints the per-domain/variant summary and what was computed or reused."""
     from ._config import VARIANTS
     from ._sweep import sweep
+    from .study import _jsonable
 
     seeds = parse_seeds(args.seeds)
     variants = args.variants or list(VARIANTS)
@@ -198,8 +303,9 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
         over["iterations"] = args.iterations
     if args.jobs is not None and args.jobs < 1:
         raise _cli_error(f"--jobs must be >= 1, got {args.jobs}")
+    out = _out_dir(args, "sweep")
     try:
-        res = sweep(args.domains, seeds, variants, out_dir=args.out, jobs=args.jobs, scheduler=args.scheduler,
+        res = sweep(args.domains, seeds, variants, out_dir=out, jobs=args.jobs, scheduler=args.scheduler,
                     quick=args.quick, progress=False if args.no_progress else None, **over)
     except ImportError as exc:
         raise _cli_error(str(exc)) from None
@@ -207,10 +313,20 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
         if args.scheduler is not None:
             raise _cli_error(f"could not reach the Dask scheduler {args.scheduler!r}: {exc}") from None
         raise
+    runs_dir, summary = Path(res.out_dir) / "runs", Path(res.out_dir) / "sweep_summary.md"
+    if args.json:
+        doc = {"command": "sweep", "format": "rcmdp-sweep-v1", "backend": res.backend, "out_dir": res.out_dir,
+               "computed": list(res.computed), "skipped": list(res.skipped), "seconds": res.seconds,
+               "summary": res.summary_rows(), "claims": res.claims_rows(),
+               "files": {"runs": str(runs_dir), "summary_md": str(summary),
+                         "summary_csv": str(Path(res.out_dir) / "sweep_summary.csv"),
+                         "json": str(Path(res.out_dir) / "sweep.json"), "log": str(Path(res.out_dir) / "sweep.log")},
+               "exit_code": 0}
+        print(json.dumps(_jsonable(doc), indent=1, allow_nan=False))
+        return 0
     print(res.summary_markdown())
     print(f"{len(res.computed)} run(s) computed, {len(res.skipped)} reused, backend {res.backend}, "
-          f"{res.seconds:.1f} s; results in {Path(res.out_dir) / 'runs'}, "
-          f"summary {Path(res.out_dir) / 'sweep_summary.md'}")
+          f"{res.seconds:.1f} s; results in {runs_dir}, summary {summary}")
     return 0
 
 

@@ -458,6 +458,7 @@ def sweep(
         n_jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
         backend = "serial" if n_jobs == 1 or len(todo) <= 1 else f"joblib(n_jobs={n_jobs})"
     prog = _Progress(len(todo), progress, "rcmdp sweep")
+    prog.begin(f"{len(todo)} run(s) on {backend}")
     computed: list[str] = []
     log = out / "sweep.log"
     try:

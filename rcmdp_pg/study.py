@@ -134,21 +134,62 @@ COLORS = {
 
 
 def _norm_domain(name: Any) -> str:
+    """The canonical (underscore) spelling of a domain name; hyphens are accepted on input."""
     if not isinstance(name, str):
         raise ValueError(f"`domain` must be one of {', '.join(DOMAIN_NAMES)}, got {name!r}")
-    return check_choice(name.replace("-", "_"), "domain", DOMAIN_NAMES)
+    key = name.strip().replace("-", "_")
+    if key not in DOMAIN_NAMES:
+        raise ValueError(f"`domain` must be one of {', '.join(DOMAIN_NAMES)} (hyphens accepted, e.g. "
+                         f"river-swim), got {name!r}")
+    return key
+
+
+def _check_domain_kwargs(domain: str, kwargs: dict) -> None:
+    """The builder of ``domain`` must accept ``kwargs`` (names only; the builder checks the values)."""
+    import inspect
+
+    bad = sorted(str(k) for k in kwargs if not isinstance(k, str))
+    if bad:
+        raise ValueError(f"`domain_kwargs` keys must be strings, got {bad}")
+    sig = inspect.signature(_domains.BUILDERS[domain])
+    names = [n for n, p in sig.parameters.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    unknown = sorted(set(kwargs) - set(names))
+    if unknown:
+        raise ValueError(f"`domain_kwargs` has unknown argument(s) {unknown} for domain {domain}; "
+                         f"expected a subset of {names}")
+    missing = [n for n, p in sig.parameters.items() if p.default is p.empty and n not in kwargs
+               and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    if missing:
+        raise ValueError(f"`domain_kwargs` must give {missing} for domain {domain}, got {sorted(kwargs)}")
+
+
+def _show(v: Any) -> str:
+    """``repr(v)``, or its size for integers too long to print."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**30:
+        return f"an integer of {len(str(abs(v))) if abs(v) < 10**4000 else 'more than 4000'} digits"
+    text = repr(v)
+    return text if len(text) <= 200 else text[:200] + "..."
+
+
+#: Upper end of the integer settings (numpy's int64 range).
+_MAX_INT = 2**63 - 1
 
 
 def _posint(v: Any, name: str) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise ValueError(f"`{name}` must be a positive integer, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= _MAX_INT:
+        raise ValueError(f"`{name}` must be a positive integer below 2**63, got {_show(v)}")
     return int(v)
 
 
 def _real(v: Any, name: str, lo: float | None = None, hi: float | None = None, *, open_lo: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise ValueError(f"`{name}` must be a finite number, got {v!r}")
-    x = float(v)
+    try:
+        x = float(v)
+    except OverflowError:  # an int literal beyond the float range
+        raise ValueError(f"`{name}` must be a finite number, got {_show(v)}") from None
+    if not math.isfinite(x):
+        raise ValueError(f"`{name}` must be a finite number, got {v!r}")
     if lo is not None and (x <= lo if open_lo else x < lo):
         raise ValueError(f"`{name}` must be {'>' if open_lo else '>='} {lo:g}, got {x!r}")
     if hi is not None and x > hi:
@@ -237,11 +278,14 @@ class StudyConfig:
             raise ValueError(f"`domain_kwargs` must be a dict or None, got {type(self.domain_kwargs).__name__}")
         else:
             set_("domain_kwargs", dict(self.domain_kwargs))
+        _check_domain_kwargs(self.domain, self.domain_kwargs)
         set_("n", _posint(self.n, "n"))
         set_("delta", _real(self.delta, "delta", 0.0, 1.0, open_lo=True))
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ValueError(f"`seed` must be a non-negative integer, got {self.seed!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed <= _MAX_INT:
+            raise ValueError(f"`seed` must be a non-negative integer below 2**63, got {_show(self.seed)}")
         set_("seed", int(self.seed))
+        if not isinstance(self.variants, (str, list, tuple)):
+            raise ValueError(f"`variants` must be a variant name or a list of them, got {self.variants!r}")
         vs = (self.variants,) if isinstance(self.variants, str) else tuple(self.variants)
         if not vs:
             raise ValueError("`variants` must name at least one variant, got an empty sequence")
@@ -253,7 +297,11 @@ class StudyConfig:
         if not isinstance(self.pg, dict):
             raise ValueError(f"`pg` must be a dict of PGConfig fields, got {type(self.pg).__name__}")
         set_("pg", dict(self.pg))
-        PGConfig(**self.pg)  # validates the fields
+        pg_names = [f.name for f in fields(PGConfig)]
+        unknown = sorted(str(k) for k in self.pg if k not in pg_names)
+        if unknown:
+            raise ValueError(f"`pg` has unknown PGConfig field(s) {unknown}; expected a subset of {pg_names}")
+        PGConfig(**self.pg)  # validates the values
         set_("budget_position", _real(self.budget_position, "budget_position", 0.0, 1.0, open_lo=True))
         set_("budget_margin", _real(self.budget_margin, "budget_margin", 0.0, 1.0))
         set_("episodes", _posint(self.episodes, "episodes"))
@@ -760,11 +808,37 @@ class StudyResult:
             cap += "."
         return "\n".join(lines) + "\n\n" + cap + "\n"
 
-    def claims_markdown(self) -> str:
-        """The paper's claims as a markdown list: holds / does not hold, with the evidence."""
+    def short_table_markdown(self) -> str:
+        """The terminal summary of ``rcmdp demo`` / ``rcmdp study``: six columns and a two-line caption.
+
+        Per variant: the exact return on the true model, the worst-case return,
+        the worst-case constraint value, the certified verdict against ``d0``
+        and the fraction of posterior models meeting ``d0``. The full table
+        (:meth:`table_markdown`, 16 columns) is written to the output directory.
+        """
+        cols = [("variant", lambda r: LABELS.get(r.variant, r.variant)),
+                ("return, true (exact)", lambda r: _fmt(-r.true_cost)),
+                ("return, worst case", lambda r: _fmt(-r.robust_cost)),
+                ("constraint, worst case", lambda r: _fmt(r.robust_constraint)),
+                ("certified vs d0", lambda r: r.verdict),
+                ("posterior meeting d0", lambda r: f"{100 * r.posterior_meets:.0f}%")]
+        lines = ["| " + " | ".join(h for h, _ in cols) + " |", "|" + "---|" * len(cols)]
+        for r in self.variants:
+            lines.append("| " + " | ".join(fn(r) for _, fn in cols) + " |")
+        b, ref = self.budget, self.reference
+        cap = (f"{self.config.domain} ({_params_short(self.domain_params)}), n = {self.config.n}, "
+               f"L1 radius {self.radius:.4f}, budget d0 = {b.d0:.4f}.")
+        if ref.get("status") != "skipped":
+            cap += (f" Reference bracket of the optimum (worst-case cost): [{ref['lower']:.4f}, {ref['upper']:.4f}] "
+                    f"({ref['status']}).")
+        return "\n".join(lines) + "\n\n" + cap + "\n"
+
+    def claims_markdown(self, evidence: bool = True) -> str:
+        """The paper's claims as a markdown list: holds / does not hold, with the evidence (``evidence=True``)."""
         out = []
         for c in self.claims:
-            out.append(f"- **{'holds' if c.holds else 'does NOT hold'}**: {c.statement} ({c.evidence})")
+            tail = f" ({c.evidence})" if evidence else ""
+            out.append(f"- **{'holds' if c.holds else 'does NOT hold'}**: {c.statement}{tail}")
         return "\n".join(out) + "\n"
 
     def to_dict(self) -> dict[str, Any]:
@@ -859,22 +933,34 @@ def _verify_fn():
 # progress reporting
 # ---------------------------------------------------------------------------
 class _Progress:
-    """tqdm bar on a terminal, plain lines otherwise; silent when disabled."""
+    """tqdm bar on a terminal, plain lines otherwise; silent when disabled.
 
-    def __init__(self, total: int, mode: Any, desc: str):
+    In the plain-lines mode (stderr not a terminal) every finished stage is a
+    line ``[k/total] <seconds>s <what was done>``, the notes of a running
+    stage (training iterations, the reference bracket) are lines
+    ``[k/total] <seconds>s ... <note>`` at most every
+    :data:`rcmdp_lp._cli_progress.PROGRESS_EVERY` seconds, and a
+    :class:`rcmdp_lp._cli_progress.Heartbeat` adds ``still working: <stage>``
+    whenever a stage is silent that long (e.g. drawing the figures).
+    """
+
+    def __init__(self, total: int, mode: Any, desc: str, every: float | None = None):
+        from rcmdp_lp._cli_progress import PROGRESS_EVERY, Heartbeat, is_terminal
+
         self.bar = None
+        self.beat = None
         self.done = 0
         self.total = total
         self.t0 = time.perf_counter()
         self.stream = sys.stderr
+        self.current = ""
         self.emit = mode if callable(mode) and not isinstance(mode, (bool, np.bool_)) else None
         if self.emit is not None:
             self.mode = "callback"
         elif mode is False:
             self.mode = "off"
         else:  # None / True: a bar on a terminal, plain lines otherwise
-            tty = bool(getattr(self.stream, "isatty", lambda: False)())
-            self.mode = "bar" if tty else "lines"
+            self.mode = "bar" if is_terminal(self.stream) else "lines"
         if self.mode == "bar":
             try:
                 import shutil
@@ -888,10 +974,26 @@ class _Progress:
                                 mininterval=0.2)
             except ImportError:  # pragma: no cover - tqdm is a dependency
                 self.mode = "lines"
+        if self.mode == "lines":
+            self.beat = Heartbeat(self.stream, every=PROGRESS_EVERY if every is None else every, label=desc,
+                                  prefix=self._prefix)
+
+    def _prefix(self) -> str:
+        return f"[{self.done}/{self.total}] {time.perf_counter() - self.t0:7.1f}s"
+
+    def begin(self, text: str) -> None:
+        """Name the stage now running (the heartbeat's ``still working: <text>``)."""
+        self.current = text
+        if self.beat is not None:
+            self.beat.set(f"{text} (step {self.done + 1}/{self.total})")
 
     def note(self, text: str) -> None:
         if self.bar is not None:
             self.bar.set_postfix_str(text, refresh=True)
+        elif self.beat is not None:
+            self.beat.set(text)
+            if self.beat.due():
+                self.beat.write(f"{self._prefix()} ... {text}")
 
     def step(self, text: str) -> None:
         self.done += 1
@@ -900,13 +1002,15 @@ class _Progress:
             self.bar.update(1)
         elif self.emit is not None:
             self.emit(f"[{self.done}/{self.total}] {text}")
-        elif self.mode == "lines":
-            print(f"[{self.done}/{self.total}] {time.perf_counter() - self.t0:7.1f}s {text}", file=self.stream,
-                  flush=True)
+        elif self.beat is not None:
+            self.beat.write(f"{self._prefix()} {text}")
+            self.beat.set(f"step {self.done + 1}/{self.total}" if self.done < self.total else "finishing")
 
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+        if self.beat is not None:
+            self.beat.stop()
 
 
 # ---------------------------------------------------------------------------
@@ -1013,6 +1117,7 @@ def study_data(cfg: StudyConfig) -> tuple[Any, np.ndarray, RCMDP, RCMDP, BudgetC
 
 def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shifts_on: bool) -> StudyResult:
     t = time.perf_counter()
+    prog.begin(f"drawing n={cfg.n} samples per (s, a) and choosing the budget")
     dom, counts, est, true_b, budget = study_data(cfg)
     true = dom.model
     t = _stage(timings, "data+budget", t)
@@ -1027,6 +1132,7 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
             if (k + 1) % every == 0:
                 prog.note(f"{v}: it {k + 1}/{cfg.iterations}")
 
+        prog.begin(f"training {v} ({cfg.iterations} iterations)")
         res = train(est, variant=v, gradient=cfg.gradient, config=pgc, rng=cfg.seed, callback=cb)
         trained[v] = res
         t = _stage(timings, "training", t)
@@ -1045,6 +1151,7 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
     certs: dict[str, Any] = {}
     for v in cfg.variants:
         pi = trained[v].policy
+        prog.begin(f"evaluating and certifying {v}, simulating {cfg.episodes} episodes")
         e = {
             "nominal_cost": evaluate(est, pi).value,
             "true_cost": evaluate(true_b, pi).value,
@@ -1077,6 +1184,7 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
 
     shift_rows: dict[str, list[dict]] = {v: [] for v in cfg.variants}
     if shifts_on:
+        prog.begin("evaluating the 9 demand shifts")
         for mean, std, m in _shift_models(cfg, budget.d0):
             for v in cfg.variants:
                 pi = trained[v].policy
@@ -1086,6 +1194,7 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
         t = _stage(timings, "shifts", t)
         prog.step("demand shifts: 9 true models")
 
+    prog.begin(f"evaluating {cfg.posterior_models} posterior models")
     Ppost = posterior_transitions(counts, prior=prior, models=cfg.posterior_models, rng=post_seed)
     post: dict[str, dict[str, Any]] = {}
     post_vals: dict[str, np.ndarray] = {}
@@ -1116,6 +1225,7 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
         def rp(p: Any) -> None:
             prog.note(f"reference: [{p.lower:.4g}, {p.upper:.4g}] boxes {p.boxes}")
 
+        prog.begin(f"reference bracket search (time limit {cfg.reference_time_limit:g} s)")
         ref = reference_optimum(est, time_limit=cfg.reference_time_limit, tol=cfg.reference_tol, progress=rp)
         reference = {"lower": float(ref.lower), "upper": float(ref.upper), "gap": float(ref.gap),
                      "status": ref.status, "method": ref.method, "boxes": int(ref.boxes),
@@ -1150,10 +1260,12 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
     )
     result = replace(result, simulation={**simulation, "posterior_prior": prior, "posterior_seed": post_seed})
     if out is not None:
+        prog.begin(f"writing tables, policies, models and certificates to {out}")
         files = _write_outputs(result, out, est, true_b, certs, sims, post_vals, trained)
         result = replace(result, files=files)
         t = _stage(timings, "outputs", t)
         prog.step("tables and policies written")
+        prog.begin("drawing the figures")
         _write_figures(result, sims, post_vals)
         t = _stage(timings, "figures", t)
         prog.step(f"figures written to {out}")
