@@ -12,7 +12,7 @@ from ._errors import ConvergenceError
 from ._lp import lp_robust_values, lp_worst_rows
 from ._model import RCMDP, WHICH
 from ._sets import WeightedL1Ball
-from ._validation import as_float_array, check_choice, check_stochastic
+from ._validation import as_float_array, check_choice, check_stochastic, normalize_rows
 from ._worst import worst_rows
 
 __all__ = ["Evaluation", "RobustEvaluation", "evaluate", "robust_evaluate", "check_policy"]
@@ -24,11 +24,17 @@ _PI_RTOL = 256 * np.finfo(float).eps
 
 
 def check_policy(policy: Any, model: RCMDP, name: str = "policy") -> np.ndarray:
-    """Validate an ``(S, A)`` policy for ``model``: finite, rows on the simplex within 1e-9."""
+    """Validate an ``(S, A)`` policy for ``model`` and normalise its rows.
+
+    Entries must be finite and >= 0, rows must sum to 1 within 1e-9; rows off
+    by more than rounding are divided by their sum (as the model does for its
+    transition rows), so every route evaluates the distribution the agent
+    executes, not rows that sum to ``1 - 1e-9``.
+    """
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
     pi = as_float_array(policy, name, shape=(model.S, model.A))
-    return check_stochastic(pi, name)
+    return normalize_rows(check_stochastic(pi, name))
 
 
 # ---------------------------------------------------------------------------

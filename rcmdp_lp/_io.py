@@ -99,19 +99,22 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import re
 import secrets
 import stat
+import zipfile
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ._limits import InputTooLarge, check_regular, read_regular
 from ._model import RCMDP
 from ._sets import ambiguity_from_dict
-from ._validation import as_float_array, check_stochastic
+from ._validation import as_float_array, check_stochastic, normalize_rows
 
 __all__ = [
     "MODEL_FORMAT",
@@ -167,11 +170,14 @@ def _fsync_dir(directory: Path) -> None:
 def atomic_write_bytes(path: PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically.
 
-    The bytes go to a new temporary file ``.<name>.<random>.tmp`` in the same
-    directory, which is flushed, ``fsync``-ed and then renamed onto ``path``
-    with :func:`os.replace`. If anything fails (or the process is
+    The bytes go to a new temporary file ``.<name>.<pid>.<random>.tmp`` in
+    the same directory, which is flushed, ``fsync``-ed and then renamed onto
+    ``path`` with :func:`os.replace`. If anything fails (or the process is
     interrupted) before the rename, ``path`` is untouched; on an exception
-    the temporary file is removed. An existing file's permission bits are
+    the temporary file is removed, and the temporary files that killed
+    writers left behind (their process id no longer runs) are removed by the
+    next write to the same file. Errors name ``path``, never the temporary
+    file; a directory as ``path`` is an :class:`IsADirectoryError`. An existing file's permission bits are
     kept; a new file gets the usual ``0o666 & ~umask``.
 
     Parameters
@@ -196,12 +202,15 @@ def atomic_write_bytes(path: PathLike, data: bytes) -> Path:
         raise ValueError(f"`data` must be bytes, got {type(data).__name__}")
     target = Path(path)
     directory = target.parent
+    if target.is_dir():
+        raise IsADirectoryError(21, "Is a directory (give a file name to write)", str(target))
     try:
         mode = stat.S_IMODE(os.stat(target).st_mode)
     except FileNotFoundError:
         mode = None
+    _remove_stale_temps(target)
     while True:
-        tmp = directory / f".{target.name}.{secrets.token_hex(6)}.tmp"
+        tmp = directory / f".{target.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp"
         try:
             fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
             break
@@ -217,14 +226,54 @@ def atomic_write_bytes(path: PathLike, data: bytes) -> Path:
         if mode is not None:
             os.chmod(tmp, mode)
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError) and exc.filename is not None and str(exc.filename) == str(tmp):
+            raise type(exc)(exc.errno, exc.strerror, str(target)) from None  # name the destination
         raise
     _fsync_dir(directory)
     return target
+
+
+_TEMP_RE = re.compile(r"\.(?P<name>.+)\.(?P<pid>\d+)\.[0-9a-f]{12}\.tmp")
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def _remove_stale_temps(target: Path) -> None:
+    """Remove temporary files of earlier writes to ``target`` whose writer process is gone (kill -9, power loss).
+
+    Temporary files are named ``.<name>.<pid>.<12 hex>.tmp``; a file whose
+    process no longer runs can never be renamed into place. Best effort.
+    """
+    try:
+        entries = os.listdir(target.parent or ".")
+    except OSError:
+        return
+    prefix = f".{target.name}."
+    for e in entries:
+        if not e.startswith(prefix):
+            continue
+        m = _TEMP_RE.fullmatch(e)
+        if m is None or m.group("name") != target.name or _pid_alive(int(m.group("pid"))):
+            continue
+        try:
+            os.unlink(target.parent / e)
+        except OSError:
+            pass
 
 
 def atomic_write_text(path: PathLike, text: str, *, encoding: str = "utf-8") -> Path:
@@ -245,18 +294,43 @@ def atomic_write_text(path: PathLike, text: str, *, encoding: str = "utf-8") -> 
 # ---------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------
-def _read_json(path: Path) -> Any:
-    raw = path.read_bytes()  # FileNotFoundError etc. propagate (OSError names the file)
+def read_text(path: Path, max_bytes: int | None = None) -> str:
+    """UTF-8 text of a regular file of at most ``max_bytes``; errors name the file."""
+    raw = read_regular(path, max_bytes)  # FileNotFoundError etc. propagate (OSError names the file)
     try:
-        text = raw.decode("utf-8-sig")
+        return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ValueError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+
+
+def parse_json(text: str, path: Path | str) -> Any:
+    """``json.loads`` whose every failure is a ``ValueError`` naming ``path``."""
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: malformed JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     except RecursionError:
         raise ValueError(f"{path}: malformed JSON: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer literal longer than Python's 4300-digit conversion limit
+        raise ValueError(f"{path}: malformed JSON: {str(exc).split(';')[0]}") from None
+
+
+def _read_json(path: Path, max_bytes: int | None = None) -> Any:
+    return parse_json(read_text(path, max_bytes), path)
+
+
+def _json_numbers(node: Any, field: str, path: Path) -> None:
+    """Refuse strings, booleans, nulls and objects inside a numeric JSON array (numpy would convert them)."""
+    stack = [(node, "")]
+    while stack:
+        n, where = stack.pop()
+        if isinstance(n, list):
+            stack.extend((x, f"{where}[{i}]") for i, x in enumerate(n))
+        elif isinstance(n, bool) or not isinstance(n, (int, float)):
+            raise ValueError(f"{path}: `{field}{where}` must be a number, got {json.dumps(n)[:40]}")
+        elif isinstance(n, int) and abs(n).bit_length() > 1000:
+            raise ValueError(f"{path}: `{field}{where}` is an integer too large for a float64 "
+                             f"({len(str(abs(n)))} digits)")
 
 
 def _fmt(v: Any, indent: int) -> str:
@@ -280,61 +354,132 @@ def _is_ref(x: Any) -> bool:
 
 
 class _NpzCache:
-    """Open each referenced archive once while loading one model."""
+    """Open each referenced archive once while loading one model.
 
-    def __init__(self, json_path: Path) -> None:
+    Safety (issue 9, sections 3 and 4): a reference must be a relative path
+    that resolves, after symlinks, inside the model file's folder; anything
+    else is refused with one message before the path is opened, so the
+    error does not tell whether some outside file exists. Only regular
+    files are opened. Each member's ``.npy`` header (shape, dtype) is read
+    and checked against the field's expected size before any data is
+    decompressed, so a small archive that inflates to gigabytes is refused
+    at its header.
+    """
+
+    def __init__(self, json_path: Path, max_entries: int) -> None:
         self.json_path = json_path
         self.base = json_path.parent
-        self.archives: dict[str, Any] = {}
+        self.max_entries = max_entries
+        self.archives: dict[str, zipfile.ZipFile] = {}
+
+    def _target(self, name: str, field: str) -> Path:
+        refused = ValueError(f"{self.json_path}: `{field}`: the npz reference {name[:80]!r} must be a relative path "
+                             f"to a file inside the model file's folder {self.base}")
+        parts = re.split(r"[\\/]", name)
+        if (not name or "\x00" in name or os.path.isabs(name) or name[:1] in "/\\" or re.match(r"^[A-Za-z]:", name)
+                or any(p in ("", ".", "..") for p in parts)):
+            raise refused
+        base_real = os.path.realpath(self.base)
+        target = os.path.realpath(os.path.join(base_real, name))
+        if os.path.commonpath([base_real, target]) != base_real or target == base_real:
+            raise refused
+        return Path(target)
+
+    def _archive(self, name: str, field: str) -> zipfile.ZipFile:
+        if name in self.archives:
+            return self.archives[name]
+        target = self._target(name, field)
+        try:
+            fd = os.open(target, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+        except FileNotFoundError:
+            raise FileNotFoundError(2, f"referenced by {self.json_path} (`{field}`): No such file",
+                                    str(self.base / name)) from None
+        fh = os.fdopen(fd, "rb")
+        try:
+            check_regular(self.base / name, fd)
+            arc = zipfile.ZipFile(fh)
+        except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+            fh.close()
+            why = "not a zip archive" if isinstance(exc, zipfile.BadZipFile) else str(exc)
+            raise ValueError(f"{self.base / name}: not a readable .npz archive ({why}); referenced by `{field}` "
+                             f"in {self.json_path}") from None
+        self.archives[name] = arc
+        return arc
 
     def resolve(self, ref: dict[str, Any], field: str) -> np.ndarray:
         where = f"{self.json_path}: `{field}`"
         if set(ref) != {"npz", "key"} or not isinstance(ref["npz"], str) or not isinstance(ref["key"], str):
-            raise ValueError(f'{where} must be an array or {{"npz": "<file>.npz", "key": "<name>"}}, got {ref!r}')
+            raise ValueError(f'{where} must be an array or {{"npz": "<file>.npz", "key": "<name>"}}, got {ref!r:.200}')
         name, key = ref["npz"], ref["key"]
-        if name not in self.archives:
-            npz_path = self.base / name
-            try:
-                self.archives[name] = np.load(npz_path, allow_pickle=False)
-            except FileNotFoundError:
-                raise FileNotFoundError(2, f"referenced by {self.json_path} (`{field}`): No such file", str(npz_path)) from None
-            except (ValueError, OSError, EOFError) as exc:
-                raise ValueError(f"{npz_path}: not a readable .npz archive ({exc})") from None
-        arc = self.archives[name]
-        if key not in arc.files:
-            raise ValueError(f"{self.base / name}: no array {key!r} (referenced by `{field}` in {self.json_path}); "
-                             f"it holds {sorted(arc.files)}")
+        arc = self._archive(name, field)
+        shown = self.base / name
+        members = {n[:-4]: n for n in arc.namelist() if n.endswith(".npy")}
+        if key not in members:
+            raise ValueError(f"{shown}: no array {key[:80]!r} (referenced by `{field}` in {self.json_path}); "
+                             f"it holds {sorted(members)[:20]}")
+        info = arc.getinfo(members[key])
         try:
-            arr = arc[key]
-        except ValueError as exc:
-            raise ValueError(f"{self.base / name}: array {key!r} is not a plain numeric array ({exc})") from None
-        if arr.dtype.kind not in "fiub":
-            raise ValueError(f"{self.base / name}: array {key!r} has dtype {arr.dtype}, expected numbers")
-        return arr
+            with arc.open(info) as fh:
+                version = np.lib.format.read_magic(fh)
+                if version == (1, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+                elif version == (2, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+                else:
+                    raise ValueError(f"unsupported .npy format version {version}")
+                if dtype.hasobject or dtype.kind not in "fiub":
+                    raise ValueError(f"dtype {dtype}, expected plain numbers (pickles are refused)")
+                count = math.prod(shape)
+                if count > self.max_entries:
+                    raise ValueError(f"its header declares shape {shape} ({count:,} entries), more than the "
+                                     f"{self.max_entries:,} this field can have")
+                nbytes = count * dtype.itemsize
+                if info.file_size > nbytes + 65536:
+                    raise ValueError(f"it inflates to {info.file_size:,} bytes, more than its shape {shape} needs")
+                data = fh.read(nbytes)
+                if len(data) != nbytes:
+                    raise ValueError("truncated data")
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+            raise ValueError(f"{shown}: array {key[:80]!r} is not a readable numeric array ({exc}); "
+                             f"referenced by `{field}` in {self.json_path}") from None
+        arr = np.frombuffer(data, dtype=dtype)
+        return arr.reshape(shape, order="F" if fortran else "C").copy()
 
     def close(self) -> None:
         for arc in self.archives.values():
+            fp = arc.fp
             arc.close()
+            if fp is not None:
+                fp.close()
+
+
+#: Most entries one ``.npz`` member may declare (8 GiB of float64), whatever S and A say.
+MAX_NPZ_ENTRIES = 2**30
+#: Largest S or A a model file may declare (dense arrays of that size could not be stored anyway).
+MAX_DIM = 10**7
 
 
 def _check_int(doc: dict[str, Any], key: str, path: Path) -> int:
     v = doc[key]
-    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-        raise ValueError(f"{path}: `{key}` must be a positive integer, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_DIM:
+        shown = f"an integer of {len(str(abs(v)))} digits" if isinstance(v, int) and abs(v) > MAX_DIM else f"{v!r:.60}"
+        raise ValueError(f"{path}: `{key}` must be an integer from 1 to {MAX_DIM:,}, got {shown}")
     return v
 
 
 def _check_number(doc: dict[str, Any], key: str, path: Path) -> float:
     v = doc[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ValueError(f"{path}: `{key}` must be a number, got {v!r}")
+        raise ValueError(f"{path}: `{key}` must be a number, got {v!r:.60}")
+    if isinstance(v, int) and abs(v).bit_length() > 1000:
+        raise ValueError(f"{path}: `{key}` is an integer too large for a float64 ({len(str(abs(v)))} digits)")
     return v
 
 
 def _expect_shape(arr: Any, field: str, shapes: tuple[tuple[int, ...], ...], path: Path) -> None:
     try:
         a = np.asarray(arr, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{path}: `{field}` must be a numeric array "
                          f"(nested lists of equal length), expected shape {_shape_str(shapes)}") from None
     if a.shape not in shapes:
@@ -348,13 +493,19 @@ def _shape_str(shapes: tuple[tuple[int, ...], ...]) -> str:
 # ---------------------------------------------------------------------------
 # models
 # ---------------------------------------------------------------------------
-def load_model(path: PathLike) -> RCMDP:
+def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
     """Read an RCMDP from a JSON model file (format in the module docstring).
 
     Parameters
     ----------
     path : str or os.PathLike
-        The JSON file; ``.npz`` references are resolved relative to its directory.
+        The JSON file; ``.npz`` references are relative paths inside its
+        directory (absolute paths, ``..`` and symlinks that lead outside it
+        are refused).
+    max_bytes : int, optional
+        Most bytes read from the JSON file (default
+        :data:`rcmdp_lp._limits.MAX_FILE_BYTES`, 256 MiB). Arrays in a
+        ``.npz`` are bounded by the shapes that ``S`` and ``A`` allow.
 
     Returns
     -------
@@ -387,7 +538,7 @@ def load_model(path: PathLike) -> RCMDP:
     True
     """
     path = Path(path)
-    doc = _read_json(path)
+    doc = _read_json(path, max_bytes)
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: expected a JSON object with \"format\": \"{MODEL_FORMAT}\", got a {type(doc).__name__}")
     if doc.get("format") != MODEL_FORMAT:
@@ -409,16 +560,25 @@ def load_model(path: PathLike) -> RCMDP:
     if not isinstance(amb_doc, dict):
         raise ValueError(f"{path}: `ambiguity` must be an object like "
                          f'{{"kind": "l1", "radius": 0.1, "support_only": false}}, got {amb_doc!r}')
-    cache = _NpzCache(path)
+    cache = _NpzCache(path, max_entries=min(S * A * S, MAX_NPZ_ENTRIES))
     try:
         arrays: dict[str, Any] = {}
         for key in _ARRAY_FIELDS:
             v = doc[key]
-            arrays[key] = cache.resolve(v, key) if _is_ref(v) else v
+            if _is_ref(v):
+                arrays[key] = cache.resolve(v, key)
+            else:
+                _json_numbers(v, key, path)
+                arrays[key] = v
         amb_doc = dict(amb_doc)
         for key in _AMB_ARRAY_FIELDS:
             if _is_ref(amb_doc.get(key)):
                 amb_doc[key] = cache.resolve(amb_doc[key], f"ambiguity.{key}")
+            elif key in amb_doc:
+                _json_numbers(amb_doc[key], f"ambiguity.{key}", path)
+        if "support_only" in amb_doc and not isinstance(amb_doc["support_only"], bool):
+            raise ValueError(f"{path}: `ambiguity.support_only` must be true or false, "
+                             f"got {json.dumps(amb_doc['support_only'])[:40]}")
     finally:
         cache.close()
     _expect_shape(arrays["transitions"], "transitions", ((S, A, S),), path)
@@ -552,7 +712,7 @@ def save_model(model: RCMDP, path: PathLike, *, npz: bool | None = None, descrip
 # ---------------------------------------------------------------------------
 # policies
 # ---------------------------------------------------------------------------
-def load_policy(path: PathLike, model: RCMDP | None = None) -> np.ndarray:
+def load_policy(path: PathLike, model: RCMDP | None = None, *, max_bytes: int | None = None) -> np.ndarray:
     """Read an ``(S, A)`` policy from ``.json``, ``.npy`` or ``.csv``.
 
     Parameters
@@ -561,11 +721,15 @@ def load_policy(path: PathLike, model: RCMDP | None = None) -> np.ndarray:
         The file; the format follows the extension (module docstring).
     model : RCMDP, optional
         If given, the shape must be ``(model.S, model.A)``.
+    max_bytes : int, optional
+        Most bytes read from a ``.json`` or ``.csv`` file (default 256 MiB).
 
     Returns
     -------
     ndarray, shape (S, A)
-        Float64, finite, every row non-negative and summing to 1 within 1e-9.
+        Float64, finite, every row non-negative and summing to 1 within 1e-9;
+        rows off 1 by more than rounding are divided by their sum (the
+        distribution the agent executes), as the model does for its rows.
 
     Raises
     ------
@@ -589,7 +753,7 @@ def load_policy(path: PathLike, model: RCMDP | None = None) -> np.ndarray:
     path = Path(path)
     ext = path.suffix.lower()
     if ext == ".json":
-        doc = _read_json(path)
+        doc = _read_json(path, max_bytes)
         if isinstance(doc, dict):
             if "policy" not in doc:
                 raise ValueError(f"{path}: expected a list of S lists of A numbers or an object with a "
@@ -599,9 +763,11 @@ def load_policy(path: PathLike, model: RCMDP | None = None) -> np.ndarray:
             if "version" in doc and doc["version"] != POLICY_VERSION:
                 raise ValueError(f"{path}: unsupported `version` {doc['version']!r}, this rcmdp reads version {POLICY_VERSION}")
             doc = doc["policy"]
+        _json_numbers(doc, "policy", path)
         raw: Any = doc
     elif ext == ".npy":
         with open(path, "rb") as fh:  # OSError names the file
+            check_regular(path, fh.fileno())
             try:
                 raw = np.load(fh, allow_pickle=False)
             except (ValueError, EOFError, OSError) as exc:
@@ -609,7 +775,7 @@ def load_policy(path: PathLike, model: RCMDP | None = None) -> np.ndarray:
         if not isinstance(raw, np.ndarray) or raw.dtype.kind not in "fiub":
             raise ValueError(f"{path}: expected a numeric array, got dtype {getattr(raw, 'dtype', type(raw).__name__)}")
     elif ext == ".csv":
-        text = path.read_text(encoding="utf-8-sig")
+        text = read_text(path, max_bytes)
         rows = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
         cells = [[c.strip() for c in ln.split(",")] for ln in rows]
         widths = {len(r) for r in cells}
@@ -618,7 +784,7 @@ def load_policy(path: PathLike, model: RCMDP | None = None) -> np.ndarray:
             raise ValueError(f"{path}: row {i} has {len(cells[i])} entries, row 0 has {len(cells[0])}; "
                              f"expected S rows of A comma-separated numbers")
         try:
-            raw = [[float(c) for c in r] for r in cells]
+            raw = [[_csv_float(c) for c in r] for r in cells]
         except ValueError as exc:
             raise ValueError(f"{path}: not a number: {str(exc).split(': ', 1)[-1]}") from None
         if not raw:
@@ -639,7 +805,14 @@ def load_policy(path: PathLike, model: RCMDP | None = None) -> np.ndarray:
         check_stochastic(arr, "policy")
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
-    return np.array(arr, dtype=np.float64)
+    return normalize_rows(np.array(arr, dtype=np.float64))
+
+
+def _csv_float(c: str) -> float:
+    """One CSV cell as a float: a decimal number (or nan/inf, refused later as not finite); no '1_0'."""
+    if len(c) > 400 or not re.fullmatch(r"[+-]?((\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|nan|inf|infinity)", c, re.I):
+        raise ValueError(f"could not convert string to float: {c[:40]!r}")
+    return float(c)
 
 
 def save_policy(policy: Any, path: PathLike) -> Path:

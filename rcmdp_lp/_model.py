@@ -17,6 +17,10 @@ __all__ = ["RCMDP"]
 WHICH = ("cost", "constraint")
 
 
+#: Largest admissible ``max|c| / (1 - gamma)``: discounted values and their sums stay finite in float64.
+_VALUE_LIMIT = 2.0**1000
+
+
 def _ro(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=np.float64, copy=True)
     a.setflags(write=False)
@@ -107,7 +111,16 @@ class RCMDP:
             raise ValueError(f"`ambiguity` must be an L1Ball, LInfBall or WeightedL1Ball, got {type(amb).__name__}")
         amb.radius_for((S, A))
         if isinstance(amb, WeightedL1Ball):
+            if amb.weights.shape not in ((S, A, S), (S,)):
+                raise ValueError(f"`weights` must have shape ({S}, {A}, {S}) (per row) or ({S},) (shared by "
+                                 f"all rows), got shape {amb.weights.shape}")
             amb.weights_for((S, A, S))
+        for name, val in (("costs", c), ("constraint_costs", d)):
+            # values are bounded by max|c| / (1 - gamma); beyond 2**1000 sums of them overflow float64
+            big = float(np.max(np.abs(val))) / (1.0 - g) if val.size else 0.0
+            if not big <= _VALUE_LIMIT:
+                raise ValueError(f"`{name}` are too large for float64 values: max|{name}| / (1 - gamma) = {big:.3g} "
+                                 f"exceeds 2**1000 ~ {_VALUE_LIMIT:.3g}; rescale the costs")
         for name, val in (("transitions", P), ("costs", c), ("constraint_costs", d), ("initial", p0)):
             object.__setattr__(self, name, _ro(val))
         object.__setattr__(self, "budget", float(b))

@@ -203,6 +203,11 @@ def ambiguity_from_dict(d: dict[str, Any]) -> AmbiguitySet:
         got = d.get("kind") if isinstance(d, dict) else type(d).__name__
         raise ValueError(f"`ambiguity.kind` must be one of {kinds}, got {got!r}")
     cls = _KINDS[d["kind"]]
+    allowed = {"kind", "radius", "support_only"} | ({"weights"} if cls is WeightedL1Ball else set())
+    unknown = sorted(set(d) - allowed)
+    if unknown:
+        raise ValueError(f"`ambiguity` has unknown field(s) {', '.join(repr(k) for k in unknown)} for kind "
+                         f"{d['kind']!r}; allowed: {', '.join(sorted(allowed))}")
     if "radius" not in d:
         raise ValueError("`ambiguity.radius` is missing, expected a number or an (S, A) array")
     if cls is WeightedL1Ball and "weights" not in d:

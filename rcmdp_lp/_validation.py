@@ -7,6 +7,7 @@ expected and what was given.
 
 from __future__ import annotations
 
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,8 @@ __all__ = [
     "check_stochastic",
     "check_stochastic_stats",
     "normalize_rows",
+    "exact_simplex_rows",
+    "as_fraction",
     "check_gamma",
     "check_choice",
     "as_rng",
@@ -46,10 +49,7 @@ def as_float_array(
     the finiteness pass for arrays that :func:`check_stochastic` checks next
     (its row sums catch NaN and infinity at no extra cost).
     """
-    try:
-        arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"`{name}` must be a numeric array, got {type(x).__name__}: {exc}") from None
+    arr = _numeric(x, name)
     if ndim is not None and arr.ndim != ndim:
         raise ValueError(f"`{name}` must have {ndim} dimension(s), got shape {arr.shape}")
     if shape is not None:
@@ -68,6 +68,36 @@ def as_float_array(
         where = f"[{_fmt_index(idx)}]" if arr.ndim else ""
         raise ValueError(f"`{name}{where}` is {float(arr[idx])!r}, expected > 0")
     return arr
+
+
+def _numeric(x: Any, name: str) -> np.ndarray:
+    """``x`` as float64, refusing what only converts by accident.
+
+    Complex numbers (numpy would drop the imaginary part with a warning),
+    strings (``"0.5"`` would parse), bytes, dates and objects that are not
+    real numbers are errors; integers too large for a float are errors, not
+    ``OverflowError`` tracebacks. Booleans are accepted (a mask is a 0/1 cost).
+    """
+    if isinstance(x, np.ndarray) and x.dtype == np.float64:
+        return x
+    try:
+        raw = x if isinstance(x, np.ndarray) else np.asarray(x)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"`{name}` must be a numeric array, got {type(x).__name__}: {exc}") from None
+    kind = raw.dtype.kind
+    if kind == "c":
+        raise ValueError(f"`{name}` must be real, got a complex array (dtype {raw.dtype})")
+    if kind == "O":
+        bad = next((v for v in raw.reshape(-1).tolist()
+                    if isinstance(v, (str, bytes, complex)) or not isinstance(v, (int, float, np.number))), None)
+        if bad is not None or raw.size == 0 and raw.ndim == 0:
+            raise ValueError(f"`{name}` must be a numeric array, got an entry {bad!r:.40} of type {type(bad).__name__}")
+    elif kind not in "biuf":
+        raise ValueError(f"`{name}` must be a numeric array, got dtype {raw.dtype}")
+    try:
+        return np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"`{name}` must hold numbers representable as float64, got {type(x).__name__}: {exc}") from None
 
 
 def _check_finite(arr: np.ndarray, name: str) -> None:
@@ -138,12 +168,107 @@ def normalize_rows(arr: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Entries of an exact-simplex row are multiples of this (2^-53).
+SIMPLEX_GRID = 2.0**-53
+
+
+def exact_simplex_rows(pi: np.ndarray) -> np.ndarray:
+    """The canonical form of policy rows: float rows that sum to exactly 1 as rationals.
+
+    A float row that sums to 1 within rounding is still not a distribution
+    in exact arithmetic (``0.3 + 0.7`` is ``1 - 2**-54`` exactly), and a
+    certificate must speak of a distribution. Each row (already on the
+    simplex within :data:`SUM_TOL`, see :func:`normalize_rows`) is divided
+    by its sum, every entry is rounded to the nearest multiple of ``2**-53``
+    and the largest entry takes the remainder, so the row sums to exactly 1
+    and every entry is a float. After the division, entries change by at
+    most ``A * 2**-53`` (entries below ``2**-54`` become 0), far below any
+    float evaluation's error. Idempotent: canonical rows are returned unchanged.
+
+    Parameters
+    ----------
+    pi : ndarray, shape (S, A)
+        Non-negative rows summing to 1 within :data:`SUM_TOL`.
+
+    Returns
+    -------
+    ndarray, shape (S, A)
+        A new float64 array; each row's exact rational sum is 1.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fractions import Fraction
+    >>> row = exact_simplex_rows(np.array([[0.3, 0.7]]))[0]
+    >>> sum(Fraction(x) for x in row) == 1, abs(row[0] - 0.3) <= 2**-53
+    (True, True)
+    """
+    pi = np.asarray(pi, dtype=np.float64)
+    S, A = pi.shape
+    sums = pi @ np.ones(A)
+    scaled = pi / sums[:, None]
+    m = np.rint(np.ldexp(scaled, 53)).astype(np.int64)
+    rows = np.arange(S)
+    j = np.argmax(scaled, axis=1)
+    others = m.sum(axis=1) - m[rows, j]
+    m[rows, j] = (1 << 53) - others
+    if (m[rows, j] < 0).any():  # cannot happen for rows on the simplex; fail loudly rather than wrap
+        raise ValueError("`policy` rows cannot be brought onto the exact simplex (rows far from summing to 1)")
+    return np.ldexp(m.astype(np.float64), -53)
+
+
+#: Longest decimal text accepted for one number by :func:`as_fraction`.
+MAX_NUMBER_DIGITS = 10_000
+
+
+def as_fraction(x: Any, name: str) -> Fraction:
+    """An exact rational from a Fraction, an int, a finite float or text.
+
+    Text is an exact decimal (``"0.1"`` is 1/10, ``"1e-3"``) or ``"p/q"``,
+    the forms the command line accepts; at most :data:`MAX_NUMBER_DIGITS`
+    characters. Floats are taken exactly (``Fraction(0.1)`` is the double
+    nearest 1/10). Booleans are refused.
+
+    Examples
+    --------
+    >>> as_fraction("1/3", "threshold"), as_fraction("0.25", "t"), as_fraction(0.5, "t")
+    (Fraction(1, 3), Fraction(1, 4), Fraction(1, 2))
+    """
+    if isinstance(x, Fraction):
+        return x
+    if isinstance(x, bool) or isinstance(x, np.bool_):
+        raise ValueError(f"`{name}` must be a number, a Fraction or 'p/q' text, got {x!r}")
+    if isinstance(x, (int, np.integer)):
+        return Fraction(int(x))
+    if isinstance(x, str):
+        t = x.strip()
+        if not t or len(t) > MAX_NUMBER_DIGITS:
+            raise ValueError(f"`{name}` must be a decimal or p/q of at most {MAX_NUMBER_DIGITS} characters, "
+                             f"got {len(t)} characters")
+        try:
+            q = Fraction(t)
+        except (ValueError, ZeroDivisionError):
+            raise ValueError(f"`{name}` must be a decimal number or p/q, got {x!r:.60}") from None
+        if "e" in t.lower() and abs(q.numerator).bit_length() + q.denominator.bit_length() > 4 * MAX_NUMBER_DIGITS:
+            raise ValueError(f"`{name}` has an exponent too large, got {x!r:.60}")
+        return q
+    try:
+        f = float(x)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"`{name}` must be a finite number, a Fraction or 'p/q' text, got {x!r:.60}") from None
+    if not np.isfinite(f):
+        raise ValueError(f"`{name}` must be finite, got {x!r:.60}")
+    return Fraction(f)
+
+
 def check_gamma(gamma: Any, name: str = "gamma") -> float:
     """Return ``gamma`` as a float in ``[0, 1)``."""
+    if isinstance(gamma, (bool, np.bool_, str, bytes, complex)):
+        raise ValueError(f"`{name}` must be a number in [0, 1), got {gamma!r:.60}")
     try:
         g = float(gamma)
-    except (TypeError, ValueError):
-        raise ValueError(f"`{name}` must be a number in [0, 1), got {gamma!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"`{name}` must be a number in [0, 1), got {gamma!r:.60}") from None
     if not np.isfinite(g) or not (0.0 <= g < 1.0):
         raise ValueError(f"`{name}` must be in [0, 1), got {g!r}")
     return g

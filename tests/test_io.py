@@ -27,9 +27,10 @@ from rcmdp_lp._io import NPZ_THRESHOLD, atomic_write_bytes, atomic_write_text, e
 # ---------------------------------------------------------------------------
 # strategies
 # ---------------------------------------------------------------------------
-finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+# costs are bounded by the model (max|c| / (1 - gamma) <= 2**1000, gamma < 1 - 2**-53): stay below 1e284
+finite = st.floats(min_value=-1e284, max_value=1e284, allow_nan=False, allow_infinity=False, width=64)
 # exercise the float corners: subnormals, -0.0, huge and tiny magnitudes
-odd_floats = st.sampled_from([0.0, -0.0, 5e-324, 2.2250738585072014e-308, 1e308, -1e-300, 0.1, 1 / 3, 2.0 ** -52])
+odd_floats = st.sampled_from([0.0, -0.0, 5e-324, 2.2250738585072014e-308, 1e284, -1e-300, 0.1, 1 / 3, 2.0 ** -52])
 
 
 def _rows(draw, shape, rng_seed, sparse):
@@ -120,7 +121,7 @@ def test_model_round_trip_is_bit_exact(tmp_path_factory, m, npz):
 
 def test_round_trip_of_float_corner_cases(tmp_path):
     m = small_model()
-    m = m.replace(costs=[[-0.0, 5e-324], [1e308, 1 / 3]], budget=0.1 + 0.2)
+    m = m.replace(costs=[[-0.0, 5e-324], [1e300, 1 / 3]], budget=0.1 + 0.2)
     m2 = load_model(save_model(m, tmp_path / "m.json"))
     assert _same_bits(m, m2) and m2.costs[0, 0] == 0.0 and np.signbit(m2.costs[0, 0])
     assert m2.budget == 0.30000000000000004
@@ -235,7 +236,7 @@ def test_model_error_not_an_object_and_tags(tmp_path):
     _bad(tmp_path, lambda d: d.pop("gamma"), r"missing field\(s\) 'gamma'")
     _bad(tmp_path, lambda d: d.update(gama=0.9), r"unknown field\(s\) 'gama'")
     _bad(tmp_path, lambda d: d.update(S=3), r"`transitions` has shape \(2, 2, 2\), expected \(3, 2, 3\)")
-    _bad(tmp_path, lambda d: d.update(A=0), r"`A` must be a positive integer, got 0")
+    _bad(tmp_path, lambda d: d.update(A=0), r"`A` must be an integer from 1 to 10,000,000, got 0")
     _bad(tmp_path, lambda d: d.update(gamma="0.9"), r"`gamma` must be a number, got '0.9'")
     _bad(tmp_path, lambda d: d.update(gamma=1.0), r"`gamma` must be in \[0, 1\), got 1.0")
 

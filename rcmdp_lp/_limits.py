@@ -1,0 +1,129 @@
+"""Bounded reading of untrusted files (issue 9, section 3).
+
+Every file the toolkit reads (model JSON and its ``.npz`` sibling, policy
+files, certificates) may come from someone else. Before any arithmetic:
+
+- only regular files are opened (a FIFO or a device would block or never
+  end), and the file is opened non-blocking, checked with ``fstat`` on the
+  open descriptor (no race between the check and the read);
+- at most ``max_bytes`` are read (:data:`MAX_FILE_BYTES` by default);
+- a rational number in a certificate has at most as many digits as the
+  model could produce (:func:`rational_digit_limit`), so a
+  5,000,000-digit threshold is refused from its length, without the
+  quadratic ``gcd`` that parsing it would cost.
+
+See ``docs/file_formats.md`` for the limits as the user sees them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import stat
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["MAX_FILE_BYTES", "read_regular", "check_regular", "rational_digit_limit", "model_bits", "InputTooLarge"]
+
+#: Default cap on the bytes read from one file (model JSON, policy, certificate): 256 MiB.
+MAX_FILE_BYTES = 256 * 2**20
+
+
+class InputTooLarge(ValueError):
+    """A file or a number in it exceeds its limit (a ``ValueError``: bad input, exit 2)."""
+
+
+def check_regular(path: Path, fd: int | None = None) -> None:
+    """Raise ``ValueError`` unless ``path`` (or the open ``fd``) is a regular file."""
+    st = os.fstat(fd) if fd is not None else os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode) else \
+            "a device or socket"
+        raise ValueError(f"{path}: not a regular file (it is {kind})")
+
+
+def read_regular(path: str | os.PathLike, max_bytes: int | None = None) -> bytes:
+    """The bytes of a regular file, at most ``max_bytes`` (default :data:`MAX_FILE_BYTES`).
+
+    Raises
+    ------
+    FileNotFoundError, PermissionError
+        As :func:`open` does (the message names the file).
+    ValueError
+        Not a regular file, or larger than ``max_bytes`` (:class:`InputTooLarge`).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "x.txt"
+    >>> _ = p.write_text("abc")
+    >>> read_regular(p)
+    b'abc'
+    """
+    path = Path(path)
+    limit = MAX_FILE_BYTES if max_bytes is None else check_max_bytes(max_bytes)
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+    try:
+        check_regular(path, fd)
+        size = os.fstat(fd).st_size
+        if size > limit:
+            raise InputTooLarge(f"{path}: the file has {size:,} bytes, more than the limit of {limit:,} "
+                                f"(raise it with max_bytes / --max-bytes if the file is trusted)")
+        chunks = []
+        got = 0
+        while True:
+            b = os.read(fd, min(1 << 24, limit + 1 - got))
+            if not b:
+                break
+            chunks.append(b)
+            got += len(b)
+            if got > limit:
+                raise InputTooLarge(f"{path}: the file has more than the limit of {limit:,} bytes")
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def check_max_bytes(max_bytes: Any) -> int:
+    """Validate a ``max_bytes`` option (a positive int)."""
+    if isinstance(max_bytes, bool) or not isinstance(max_bytes, (int, np.integer)) or max_bytes < 1:
+        raise ValueError(f"`max_bytes` must be a positive integer, got {max_bytes!r}")
+    return int(max_bytes)
+
+
+def _bits_of_floats(a: np.ndarray) -> int:
+    """Largest bit length of numerator or denominator of the floats in ``a`` as exact rationals."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1)
+    a = a[a != 0]
+    if a.size == 0:
+        return 1
+    m, e = np.frexp(np.abs(a))  # a = m 2^e, m in [0.5, 1): numerator <= 53 bits, denominator 2^(53 - e)
+    return int(max(53, 53 - int(e.min()), int(e.max())))
+
+
+def model_bits(model: Any, policy: np.ndarray | None = None) -> int:
+    """Bit size of the model's data as exact rationals (largest numerator/denominator of its floats)."""
+    parts = [model.transitions, model.costs, model.constraint_costs, model.initial,
+             np.asarray(model.radius), np.array([model.gamma, model.budget])]
+    w = getattr(model.ambiguity, "weights", None)
+    if w is not None:
+        parts.append(np.asarray(w))
+    if policy is not None:
+        parts.append(policy)
+    return max(_bits_of_floats(p) for p in parts)
+
+
+def rational_digit_limit(S: int, A: int, bits: int) -> int:
+    """Most decimal digits a numerator or denominator of a genuine certificate can need.
+
+    The exact robust values solve an ``S x S`` integer system whose entries
+    have ``O(bits + log2(S A))`` bits (products of the model's denominators
+    and of kernel-row denominators), so by Hadamard's bound they need about
+    ``S`` times that many bits. The limit is that bound with a wide margin,
+    ``(S + 8) * (16 bits + 16 log2(S A) + 1024)`` bits, in decimal digits;
+    certificates built by :func:`rcmdp_lp.certify` stay well inside it.
+    """
+    per_state = 16 * bits + 16 * math.log2(max(S * A, 2)) + 1024
+    return int((S + 8) * per_state * math.log10(2)) + 1
