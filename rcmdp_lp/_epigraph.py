@@ -56,8 +56,8 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
+from numba import njit
 
-from ._errors import ConvergenceError
 from ._mdp import box_pi, full_box, occupancy, robust_values
 from ._model import RCMDP
 from ._validation import as_float_array, as_rng
@@ -152,43 +152,126 @@ def epigraph_gradient(model: RCMDP, policy: np.ndarray, b: float, *, robust: boo
     return {"F": max(f), "f": f, "grads": grads, "active": act, "grad": grads[act], "vhat": vh, "uhat": uh}
 
 
-def _dual(w: float, f1: float, f2: float, g1: np.ndarray, g2: np.ndarray, pi: np.ndarray, m: np.ndarray,
-          eta: float) -> tuple[float, np.ndarray]:
-    """The prox-linear dual ``phi(w)`` (concave) and its primal point ``pi'(w)``."""
-    G = w * g1 + (1.0 - w) * g2
-    P = project_simplex(pi - eta * G / m[:, None])
-    D = P - pi
-    phi = w * f1 + (1.0 - w) * f2 + float(np.sum(G * D)) + float(np.sum(m[:, None] * D * D)) / (2.0 * eta)
-    return phi, P
+def _piece(model: RCMDP, pi: np.ndarray, K: np.ndarray, c: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """``(v^pi_K(p0), d_K, g_K)`` of one kernel: value, occupancy and direct-parametrisation gradient ``d_K(s) A_K(s, a)``."""
+    g = model.gamma
+    M = np.eye(model.S) - g * np.matmul(pi[:, None, :], K)[:, 0, :]
+    V = np.linalg.solve(M, (pi * c).sum(axis=1))
+    d = np.linalg.solve(M.T, model.initial)
+    Q = c + g * (K @ V)
+    return float(model.initial @ V), d, d[:, None] * (Q - V[:, None])
 
 
-def _lp_gap(f1: float, f2: float, g1: np.ndarray, g2: np.ndarray, pi: np.ndarray) -> tuple[float, float]:
-    """``(model_min, w)`` with ``model_min = min_{pi' in simplex^S} max_i [f_i + <g_i, pi' - pi>]``.
+@njit(cache=True, nogil=True)
+def _proj_row(y: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Euclidean projection of one vector onto the simplex (sort-based), written into ``out``."""
+    n = y.shape[0]
+    u = np.sort(y)[::-1]
+    css = 0.0
+    theta = 0.0
+    for k in range(n):
+        css += u[k]
+        t = (css - 1.0) / (k + 1)
+        if u[k] - t > 0.0:
+            theta = t
+    tot = 0.0
+    for k in range(n):
+        x = y[k] - theta
+        out[k] = x if x > 0.0 else 0.0
+        tot += out[k]
+    for k in range(n):
+        out[k] /= tot
 
-    By the minimax theorem it equals ``max_w [w f1 + (1-w) f2 + sum_s min_a G_w(s, a) - <G_w, pi>]``
-    (``G_w = w g1 + (1 - w) g2``), concave piecewise linear in ``w``: golden section, then the best
-    of the probes.
+
+@njit(cache=True, nogil=True)
+def _dual_at(lam, a, G, pi, m, eta, P, lin):  # pragma: no cover - compiled
+    """Primal point ``P(lam)``, the pieces ``lin`` at it; returns ``(dual, primal)``."""
+    n, S, A = G.shape
+    y = np.empty(A)
+    prox = 0.0
+    for j in range(n):
+        lin[j] = a[j]
+    for s in range(S):
+        for k in range(A):
+            g = 0.0
+            for j in range(n):
+                g += lam[j] * G[j, s, k]
+            y[k] = pi[s, k] - eta * g / m[s]
+        _proj_row(y, P[s])
+        for k in range(A):
+            dk = P[s, k] - pi[s, k]
+            prox += m[s] * dk * dk
+            for j in range(n):
+                lin[j] += G[j, s, k] * dk
+    prox /= 2.0 * eta
+    dual = prox
+    mx = -np.inf
+    for j in range(n):
+        dual += lam[j] * lin[j]
+        if lin[j] > mx:
+            mx = lin[j]
+    return dual, mx + prox
+
+
+@njit(cache=True, nogil=True)
+def _prox_dual_nb(a, G, pi, m, eta, lam0, F, floor, L, iters):  # pragma: no cover - compiled
+    n, S, A = G.shape
+    P = np.empty((S, A))
+    bestP = np.empty((S, A))
+    lin = np.empty(n)
+    lam = lam0.copy()
+    y = lam0.copy()
+    best_lam = lam0.copy()
+    tmp = np.empty(n)
+    new = np.empty(n)
+    tk = 1.0
+    best_prim = np.inf
+    best_dual = -np.inf
+    for _ in range(iters):
+        dual, prim = _dual_at(y, a, G, pi, m, eta, P, lin)
+        if prim < best_prim:
+            best_prim = prim
+            bestP[:, :] = P
+        if dual > best_dual:
+            best_dual = dual
+            best_lam[:] = y
+        gapd = F - best_dual
+        if gapd < 0.0:
+            gapd = 0.0
+        if best_dual >= F - floor or best_prim - best_dual <= 0.1 * gapd:
+            break
+        for j in range(n):
+            tmp[j] = y[j] + lin[j] / L
+        _proj_row(tmp, new)
+        tk1 = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * tk * tk))
+        for j in range(n):
+            tmp[j] = new[j] + ((tk - 1.0) / tk1) * (new[j] - lam[j])
+        _proj_row(tmp, y)
+        lam[:] = new
+        tk = tk1
+    return bestP, best_lam, best_prim, best_dual
+
+
+def _prox_dual(a: np.ndarray, G: np.ndarray, pi: np.ndarray, m: np.ndarray, eta: float, lam0: np.ndarray,
+               F: float, floor: float, iters: int = 2000) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The prox-linear step over a bundle of linear pieces, by its concave dual (accelerated projected ascent).
+
+    Pieces ``j``: ``a_j + <G_j, P - pi>``. Primal:
+    ``min_P max_j [a_j + <G_j, P - pi>] + sum_s m(s) ||P_s - pi_s||^2 / (2 eta)`` over the simplices;
+    dual: ``max_{lam in simplex} phi(lam)`` with ``P(lam) = Proj(pi - eta sum_j lam_j G_j / m)`` and
+    ``d phi / d lam_j = a_j + <G_j, P(lam) - pi>``. Every dual value is a lower bound on the primal
+    minimum and every primal point an upper bound; the iteration (compiled) stops when the
+    primal-dual gap is below a tenth of the predicted decrease ``F - dual`` (or when
+    ``dual >= F - floor``: no decrease is possible, a stationary point of the model). Returns
+    ``(P, lam, primal, dual)`` (best of each).
     """
-    def psi(w: float) -> float:
-        G = w * g1 + (1.0 - w) * g2
-        return w * f1 + (1.0 - w) * f2 + float(G.min(axis=1).sum()) - float(np.sum(G * pi))
-
-    best = max(((psi(0.0), 0.0), (psi(1.0), 1.0)))
-    a, bb = 0.0, 1.0
-    gr = (math.sqrt(5.0) - 1.0) / 2.0
-    x1, x2 = bb - gr * (bb - a), a + gr * (bb - a)
-    p1, p2 = psi(x1), psi(x2)
-    for _ in range(40):
-        if p1 >= p2:
-            bb, x2, p2 = x2, x1, p1
-            x1 = bb - gr * (bb - a)
-            p1 = psi(x1)
-        else:
-            a, x1, p1 = x1, x2, p2
-            x2 = a + gr * (bb - a)
-            p2 = psi(x2)
-    best = max(best, (p1, x1), (p2, x2))
-    return best
+    Gm = G / np.sqrt(m)[None, :, None]
+    H = np.einsum("isa,jsa->ij", Gm, Gm)
+    L = eta * float(np.linalg.eigvalsh(H)[-1]) + 1e-300
+    P, lam, prim, dual = _prox_dual_nb(np.ascontiguousarray(a), np.ascontiguousarray(G), np.ascontiguousarray(pi),
+                                       np.ascontiguousarray(m), float(eta), np.ascontiguousarray(lam0, dtype=np.float64),
+                                       float(F), float(floor), L, int(iters))
+    return P, lam, float(prim), float(dual)
 
 
 @dataclass
@@ -197,14 +280,15 @@ class InnerResult:
 
     ``policy`` is the iterate with the smallest ``F_b``; ``best_feasible`` the
     iterate with ``uhat <= d0`` (float) and the smallest ``vhat`` met on the
-    way (or None), with its ``(vhat, uhat)``.
+    way (or None), with its ``(vhat, uhat)``. ``gap`` is the decrease the
+    bundle model predicts for the last step tried (``<= floor``: stationary).
     """
 
     policy: np.ndarray
     F: float
     vhat: float
     uhat: float
-    model_min: float
+    gap: float
     iterations: int
     stalled: bool
     best_feasible: np.ndarray | None
@@ -212,93 +296,105 @@ class InnerResult:
     eta: float
 
 
+def _same(K: np.ndarray, Ks: list) -> bool:
+    return any(np.array_equal(K, J) for J in Ks)
+
+
 def inner_solve(
     model: RCMDP, b: float, pi0: np.ndarray, *, iters: int = 300, robust: bool = True, eta0: float | None = None,
-    d0: float | None = None, deadline: float = math.inf, stop_at_zero: bool = True,
-    evaluator: _Evaluator | None = None,
+    d0: float | None = None, kappa: float = 1.0, deadline: float = math.inf, stop_at_zero: bool = True,
+    evaluator: _Evaluator | None = None, bundle_size: int = 6,
 ) -> InnerResult:
-    """Minimise ``F_b(pi) = max{vhat - b, uhat - d0}`` from ``pi0`` by preconditioned prox-linear steps (unvalidated).
+    """Minimise ``F_b(pi) = max{vhat - b, kappa (uhat - d0)}`` from ``pi0`` by a preconditioned proximal bundle method.
 
-    Stops when ``F_b <= 0`` (``stop_at_zero``), after ``iters`` accepted or
-    rejected steps, at ``deadline`` (``time.perf_counter()``), or when the
-    step stalls: no step of any length decreases ``F_b`` by more than the
-    rounding level, or the decrease over the last 30 iterations is below
-    ``1e-4`` of ``F_b`` while the first-order model cannot reach 0
-    (``stalled = True``).
+    The model of each term is the maximum of the linearisations of
+    ``v^pi_K`` over a bundle of kernels ``K`` (the worst case at the current
+    policy plus those found at rejected trial points): a robust value is a
+    maximum over kernels, and where the worst case is not unique one
+    Danskin gradient underestimates the directional derivative, so a
+    rejected step adds the trial point's worst kernels (a null step). The
+    step is the prox-linear step of :func:`_prox_dual` with the occupancy
+    preconditioner ``m(s) = max_j d_j(s)``; ``eta`` doubles after a
+    serious step and halves after a null step that adds no kernel.
+
+    Stops at ``F_b <= 0`` (``stop_at_zero``), after ``iters`` iterations, at
+    ``deadline`` or when stalled: the model predicts a decrease below the
+    rounding level, or ``eta`` underflows (``stalled = True``: an
+    approximate Fritz John point of the bundle model).
     """
     ev = evaluator if evaluator is not None else _Evaluator(model, robust)
     d0 = model.budget if d0 is None else d0
+    m_ = model
     pi = np.array(pi0, dtype=np.float64)
     vh, uh, Kc, Kd = ev.values(pi)
-    F = max(vh - b, uh - d0)
-    scale = 1.0 + abs(b) + abs(d0) + abs(vh) + abs(uh)
-    floor = 1e-13 * scale
+    F = max(vh - b, kappa * (uh - d0))
+    scale = 1.0 + abs(b) + kappa * abs(d0) + abs(vh) + kappa * abs(uh)
+    floor = 1e-12 * scale
     best_feas = pi.copy() if uh <= d0 else None
     best_feas_vals = (vh, uh) if uh <= d0 else None
     eta = eta0
-    hist = [F]
     stalled = False
-    model_min = -math.inf
+    gap = math.inf
     it = 0
+    bc, bd = [Kc.copy()], [Kd.copy()]
+    lam = None
     while it < iters and time.perf_counter() < deadline:
         if stop_at_zero and F <= 0.0:
             break
-        t1, t2 = ev.terms(pi, Kc, Kd, vh, uh)
-        f1, f2 = vh - b, uh - d0
-        g1, g2 = t1.grad, t2.grad
-        m = np.maximum(t1.d, t2.d)
-        m = np.maximum(m, 1e-12 * float(m.max()))
-        if eta is None:
-            spread = float(np.ptp(t1.adv)) + float(np.ptp(t2.adv))
-            eta = 1.0 / max(spread, 1e-300)
-        model_min, _ = _lp_gap(f1, f2, g1, g2, pi)
-        if F - model_min <= floor:
-            stalled = True
-            break
+        it += 1
         accepted = False
-        for _ in range(40):
-            # maximise the concave dual over w by golden section
-            a, c = 0.0, 1.0
-            gr = (math.sqrt(5.0) - 1.0) / 2.0
-            x1, x2 = c - gr * (c - a), a + gr * (c - a)
-            (p1, P1), (p2, P2) = _dual(x1, f1, f2, g1, g2, pi, m, eta), _dual(x2, f1, f2, g1, g2, pi, m, eta)
-            for _ in range(30):
-                if p1 >= p2:
-                    c, x2, p2, P2 = x2, x1, p1, P1
-                    x1 = c - gr * (c - a)
-                    p1, P1 = _dual(x1, f1, f2, g1, g2, pi, m, eta)
-                else:
-                    a, x1, p1, P1 = x1, x2, p2, P2
-                    x2 = a + gr * (c - a)
-                    p2, P2 = _dual(x2, f1, f2, g1, g2, pi, m, eta)
-            cands = [(p1, P1), (p2, P2), _dual(0.0, f1, f2, g1, g2, pi, m, eta), _dual(1.0, f1, f2, g1, g2, pi, m, eta)]
-            P = max(cands, key=lambda t: t[0])[1]
+        for _ in range(60):
+            pcs = [_piece(m_, pi, K, m_.costs) for K in bc]
+            pds = [_piece(m_, pi, K, m_.constraint_costs) for K in bd]
+            a = np.array([p[0] - b for p in pcs] + [kappa * (p[0] - d0) for p in pds])
+            G = np.stack([p[2] for p in pcs] + [kappa * p[2] for p in pds])
+            occ = np.max(np.stack([p[1] for p in pcs + pds]), axis=0)
+            mpre = np.maximum(occ, 1e-12 * float(occ.max()))
+            if eta is None:
+                spread = float(np.max(np.ptp(G / mpre[None, :, None], axis=2)))
+                eta = 1.0 / max(spread, 1e-300)
+            if lam is None or lam.shape[0] != a.shape[0]:
+                lam = np.zeros(a.shape[0])
+                lam[int(np.argmax(a))] = 1.0
+            P, lam, prim, dual = _prox_dual(a, G, pi, mpre, eta, lam, F, floor)
             D = P - pi
-            pred = max(f1 + float(np.sum(g1 * D)), f2 + float(np.sum(g2 * D)))
-            if F - pred <= floor:
-                eta *= 4.0  # the model sees no decrease at this step length: try longer
-                if eta > 1e12 / max(float(np.ptp(t1.adv)) + float(np.ptp(t2.adv)), 1e-300):
-                    break
+            pred = float(np.max(a + np.tensordot(G, D, axes=([1, 2], [0, 1]))))
+            gap = F - pred
+            if dual >= F - floor:
+                stalled = True  # no step of this model decreases F: a stationary point of the model
+                break
+            if gap <= floor:
+                eta *= 0.5  # the dual did not resolve the step: shorter steps are easier
                 continue
             vn, un, Kcn, Kdn = ev.values(P)
-            Fn = max(vn - b, un - d0)
-            if Fn <= F - 1e-4 * (F - pred):
+            Fn = max(vn - b, kappa * (un - d0))
+            if Fn <= F - 1e-4 * gap:
                 pi, vh, uh, Kc, Kd, F = P, vn, un, Kcn, Kdn, Fn
-                eta *= 2.0
+                eta = min(2.0 * eta, 1e300)
                 accepted = True
+                # the new worst cases lead the bundle; keep a few old kernels (still near-worst nearby)
+                bc = [Kc.copy()] + [K for K in bc if not np.array_equal(K, Kc)][: bundle_size - 1]
+                bd = [Kd.copy()] + [K for K in bd if not np.array_equal(K, Kd)][: bundle_size - 1]
+                lam = None
                 break
-            eta *= 0.5
-        it += 1
+            added = False
+            if not _same(Kcn, bc):
+                bc = (bc + [Kcn.copy()])[-bundle_size:] if len(bc) >= bundle_size else bc + [Kcn.copy()]
+                added = True
+            if not _same(Kdn, bd):
+                bd = (bd + [Kdn.copy()])[-bundle_size:] if len(bd) >= bundle_size else bd + [Kdn.copy()]
+                added = True
+            if not added:
+                eta *= 0.5
+            lam = None
+            if eta < 1e-300:
+                break
         if uh <= d0 and (best_feas_vals is None or vh < best_feas_vals[0]):
             best_feas, best_feas_vals = pi.copy(), (vh, uh)
         if not accepted:
             stalled = True
             break
-        hist.append(F)
-        if len(hist) > 30 and hist[-31] - F <= 1e-4 * max(F, 0.0) + floor and model_min > 0.0:
-            stalled = True
-            break
-    return InnerResult(policy=pi, F=F, vhat=vh, uhat=uh, model_min=model_min, iterations=it, stalled=stalled,
+    return InnerResult(policy=pi, F=F, vhat=vh, uhat=uh, gap=gap, iterations=it, stalled=stalled,
                        best_feasible=best_feas, best_feasible_values=best_feas_vals, eta=eta if eta else 1.0)
 
 
@@ -316,9 +412,11 @@ class EpigraphStep:
     F : float
         Smallest ``F_b`` found (an upper bound on ``Delta(b)``, up to the float
         evaluation).
-    model_min : float
-        The first-order model's minimum over the simplex at the final iterate
-        (``> 0`` is the local evidence of ``"infeasible-local"``).
+    gap : float
+        The decrease of ``F_b`` that the bundle model predicted for the last
+        step tried at the final iterate (below the rounding level: a
+        stationary point of the model, the local evidence of
+        ``"infeasible-local"``).
     vhat, uhat : float
         Robust values of the inner solve's final iterate.
     iterations : int
@@ -334,7 +432,7 @@ class EpigraphStep:
     b: float
     decision: str
     F: float
-    model_min: float
+    gap: float
     vhat: float
     uhat: float
     iterations: int
@@ -726,7 +824,7 @@ def epigraph_solve(
                 if r.F <= 0.0:
                     decision = "feasible"
                     break
-                if r.stalled and r.model_min > 0.0:
+                if r.stalled and r.F > 0.0:
                     decision = "infeasible-local"
                     break
                 if time.perf_counter() >= deadline:
@@ -744,7 +842,7 @@ def epigraph_solve(
         bhi = min(bhi, inc_v)
         rec = EpigraphStep(
             b=float(b), decision=decision, F=float(res.F) if res else math.nan,
-            model_min=float(res.model_min) if res else math.nan, vhat=float(res.vhat) if res else math.nan,
+            gap=float(res.gap) if res else math.nan, vhat=float(res.vhat) if res else math.nan,
             uhat=float(res.uhat) if res else math.nan, iterations=int(its), restarts=int(nrest),
             b_lo=float(blo), b_hi=float(bhi), seconds=time.perf_counter() - t0,
         )
