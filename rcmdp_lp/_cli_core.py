@@ -7,7 +7,8 @@ depend on them.
 
 Exact numbers are printed as decimals rounded *outwards* (a lower bound
 rounded down, an upper bound rounded up, so the printed bracket is still a
-true bracket), followed by the exact ``p/q`` when it is short.
+true bracket). The exact ``p/q`` of the bounds and of the threshold is in
+``certify --json`` and ``certify --verbose`` (see docs/cli.md).
 
 References
 ----------
@@ -73,27 +74,48 @@ def _short_pq(x: Fraction) -> str | None:
     return s if len(s) <= SHORT_FRACTION else None
 
 
-def format_exact(x: Fraction) -> str:
-    """``x`` to :data:`DIGITS` digits, with ``= p/q`` when short and not exactly shown."""
+def format_exact(x: Fraction, *, pq: bool = True) -> str:
+    """``x`` to :data:`DIGITS` digits, with ``= p/q`` when short, not exactly shown and ``pq`` is true.
+
+    A rounded value ends in ``...`` (``pq=False``) or ``... (= p/q)``; a
+    value whose ``p/q`` is long is marked ``~``.
+
+    Examples
+    --------
+    >>> from fractions import Fraction
+    >>> format_exact(Fraction(1, 3)), format_exact(Fraction(1, 3), pq=False), format_exact(Fraction(1, 4))
+    ('0.333333333333333... (= 1/3)', '0.333333333333333...', '0.25')
+    """
     x = Fraction(x)
     dec = format_fraction(x)
     if Fraction(Decimal(dec)) == x:
         return dec
-    pq = _short_pq(x)
-    return f"{dec}... (= {pq})" if pq else f"~{dec}"
+    if not pq:
+        return f"{dec}..."
+    short = _short_pq(x)
+    return f"{dec}... (= {short})" if short else f"~{dec}"
 
 
-def format_bracket(lower: Fraction, upper: Fraction, name: str) -> str:
-    """``lower <= name <= upper`` with outward rounding, or ``name = value`` if they are equal."""
+def format_bracket(lower: Fraction, upper: Fraction, name: str, *, pq: bool = True) -> str:
+    """``lower <= name <= upper`` with outward rounding, or ``name = value`` if they are equal.
+
+    With ``pq`` (default) the exact bounds are appended when they are short.
+
+    Examples
+    --------
+    >>> from fractions import Fraction
+    >>> format_bracket(Fraction(1, 3), Fraction(1, 2), "u", pq=False)
+    '0.333333333333333 <= u <= 0.5'
+    """
     lower, upper = Fraction(lower), Fraction(upper)
     if lower == upper:
-        return f"{name} = {format_exact(lower)}"
+        return f"{name} = {format_exact(lower, pq=pq)}"
     # outward rounding keeps the printed bracket true (and lo < hi whenever lower < upper)
     lo = format_fraction(lower, rounding="down")
     hi = format_fraction(upper, rounding="up")
     text = f"{lo} <= {name} <= {hi}"
     pql, pqu = _short_pq(lower), _short_pq(upper)
-    if pql and pqu:
+    if pq and pql and pqu:
         text += f"   (exact bounds {pql} and {pqu})"
     return text
 
@@ -185,6 +207,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     within = bool(worst_u <= model.budget)
     if args.json:
         _print_json({
+            "command": "evaluate",
             "model": str(model_path), "policy": str(policy_path), "example": example,
             "digest": model.digest(), "S": model.S, "A": model.A, "gamma": model.gamma,
             "budget": model.budget, "ambiguity": model.ambiguity.kind,
@@ -192,7 +215,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             "worst_case": {w: rows[w][1].value for w in rows},
             "worst_case_residual": {w: rows[w][1].residual for w in rows},
             "within_budget": within,
-            "method": "pi", "exact": False,
+            "method": "pi", "exact": False, "exit_code": 0,
         })
         return 0
     print(_model_line(model_path, model, example))
@@ -246,7 +269,13 @@ def _certificate_summary(cert: Any) -> dict[str, Any]:
 
 
 def run_certify(args: argparse.Namespace) -> int:
-    """Prove that the policy meets the budget (exit 0) or that it violates it (exit 1)."""
+    """Prove that the policy meets the budget (exit 0) or that it violates it (exit 1).
+
+    The text output shows decimals rounded outwards; ``--verbose`` adds the
+    exact ``p/q`` of the bounds and the threshold and how the certificate
+    was obtained; ``--json`` gives both (``lower``/``upper``/``threshold`` as
+    ``"p/q"`` strings and ``*_float`` decimals).
+    """
     model_path, policy_path, example = _resolve_pair(args, "policy")
     model, policy = _load(model_path, policy_path)
     certify = _import_certify()
@@ -260,11 +289,13 @@ def run_certify(args: argparse.Namespace) -> int:
         raise ValueError(f"certify returned an unknown verdict {cert.verdict!r}")
     code = 0 if cert.verdict == "meets" else 1
     if args.json:
-        out = _certificate_summary(cert)
+        out = {"command": "certify"}
+        out.update(_certificate_summary(cert))
         out.update({"model": str(model_path), "policy": str(policy_path), "example": example,
                     "certificate": None if args.out is None else str(args.out), "exit_code": code})
         _print_json(out)
         return code
+    verbose = bool(getattr(args, "verbose", False))
     sym = "uhat(p0)" if cert.which == "constraint" else "vhat(p0)"
     what = ("worst-case discounted constraint cost" if cert.which == "constraint"
             else "worst-case discounted objective cost")
@@ -273,21 +304,20 @@ def run_certify(args: argparse.Namespace) -> int:
     print(_model_line(model_path, model, example))
     print(f"policy     {policy_path}")
     print(f"quantity   {sym}: the {what} from p0, maximised over the ambiguity set")
-    print(f"bracket    {format_bracket(cert.lower, cert.upper, sym)}")
+    print(f"bracket    {format_bracket(cert.lower, cert.upper, sym, pq=verbose)}")
     lo_q, up_q = Fraction(cert.lower), Fraction(cert.upper)
-    if lo_q != up_q and not (_short_pq(lo_q) and _short_pq(up_q)):
+    if verbose and lo_q != up_q and not (_short_pq(lo_q) and _short_pq(up_q)):
         pq = f"[{lo_q.numerator}/{lo_q.denominator}, {up_q.numerator}/{up_q.denominator}]"
-        if len(pq) <= 200:
-            print(f"as p/q     {pq}")
+        print(f"as p/q     {pq}" if len(pq) <= 2000 else f"as p/q     ({len(pq)} characters; see --json)")
     if cert.exact is not None and lo_q != up_q:
-        print(f"exact      {sym} = {format_exact(cert.exact)}")
+        print(f"exact      {sym} = {format_exact(cert.exact, pq=verbose)}")
     thr = Fraction(cert.threshold)
     if source == "upper":
         print("threshold  none given (use --threshold T): the bracket is the result")
         code = 0
     else:
         label = "budget" if source == "budget" else "threshold"
-        print(f"{label:<10} {thr_name} = {format_exact(thr)}")
+        print(f"{label:<10} {thr_name} = {format_exact(thr, pq=verbose)}")
         if code == 0:
             margin = thr - up_q
             detail = (f"margin {thr_name} - {sym} >= {format_fraction(margin, digits=6, rounding='down')}"
@@ -298,6 +328,9 @@ def run_certify(args: argparse.Namespace) -> int:
             print(f"verdict    VIOLATES: a model in the ambiguity set gives {sym} > {thr_name} "
                   f"(excess >= {format_fraction(excess, digits=6, rounding='down')}); "
                   f"the certificate holds that transition model")
+    if verbose:
+        print(f"method     {getattr(cert, 'method', '?')}, {getattr(cert, 'iterations', '?')} iteration(s), "
+              f"threshold source {source}; model digest {cert.model_digest}")
     if args.out is not None:
         again = f"--example {args.out}" if example else f"{model_path} {args.out}"
         print(f"certificate written to {args.out} (check it with: rcmdp verify {again})")
@@ -387,6 +420,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--threshold", metavar="T", type=_fraction_arg,
                    help="compare with T instead of the budget d0 (an exact decimal such as 0.1, or p/q); "
                    "with --which cost and no T only the bracket is reported")
+    p.add_argument("--verbose", action="store_true",
+                   help="also print the exact p/q of the bounds and the threshold, and how the certificate "
+                   "was obtained (the default text shows decimals rounded outwards)")
     _add_json(p)
     p.set_defaults(func=run_certify)
 

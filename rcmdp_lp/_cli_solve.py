@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     model = load_model(Path(args.model))
-    out: dict[str, Any] = {"model": str(args.model), "digest": model.digest(), "S": model.S, "A": model.A,
+    out: dict[str, Any] = {"command": "solve", "model": str(args.model), "digest": model.digest(), "S": model.S, "A": model.A,
                            "gamma": model.gamma, "budget": model.budget, "method": args.method}
     lines: list[str] = []
     policy: np.ndarray | None = None
