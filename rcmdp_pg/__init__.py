@@ -3,6 +3,7 @@
 from ._config import PGConfig
 from ._policy import softmax_policy
 from ._result import PGResult
+from ._optimality import OptimalityReport, check_optimality
 from ._saddle import SaddleReport, check_saddle, regression_check, relative_gap
 from ._train import train
 from ._sweep import SweepResult, sweep
@@ -12,6 +13,8 @@ __all__: list[str] = [
     "PGConfig",
     "PGResult",
     "SaddleReport",
+    "OptimalityReport",
+    "check_optimality",
     "check_saddle",
     "regression_check",
     "relative_gap",

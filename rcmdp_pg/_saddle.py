@@ -1,4 +1,4 @@
-"""Checking a policy-gradient run: saddle-point report and a regression check (NOTES sections 4, 5, 7)."""
+"""Checking a policy-gradient run: saddle-point report and a regression check (docs/policy_gradient.md, docs/optimality.md)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from rcmdp_lp import RCMDP
 from rcmdp_lp._evaluate import check_policy
 from rcmdp_lp._validation import as_float_array
 
+from ._optimality import OptimalityReport, check_optimality, reference_bounds
 from ._policy import _softmax
 from ._result import PGResult
 from ._train import _flags, _scales, lagrangian_gradient
@@ -45,25 +46,9 @@ def relative_gap(value: float, reference: float) -> float:
 
 
 def _ref_bounds(reference: Any) -> tuple[float, float]:
-    """(lower, upper) of a ``rcmdp_lp.reference_optimum`` result, or of a plain number (both equal)."""
-    if isinstance(reference, (int, float, np.integer, np.floating)) and not isinstance(reference, bool):
-        x = float(reference)
-    elif not isinstance(reference, (str, bytes)) and hasattr(reference, "lower"):
-        try:
-            lo = float(reference.lower)
-            up = float(getattr(reference, "upper", np.inf))
-        except (TypeError, ValueError):
-            raise ValueError(f"`reference.lower` must be a number, got {reference.lower!r}") from None
-        if not np.isfinite(lo):
-            raise ValueError(f"`reference.lower` must be finite (an infeasible reference has none), got {lo!r}")
-        return lo, up
-    else:
-        raise ValueError(
-            f"`reference` must be a reference_optimum result (with .lower/.upper) or a number, got {type(reference).__name__}"
-        )
-    if not np.isfinite(x):
-        raise ValueError(f"`reference` must be finite, got {x!r}")
-    return x, x
+    """(lower, upper) of a reference (see :func:`rcmdp_pg._optimality.reference_bounds`)."""
+    lo, up, _ = reference_bounds(reference)
+    return lo, up
 
 
 @dataclass(frozen=True)
@@ -105,6 +90,12 @@ class SaddleReport:
         Every check that failed, in words (empty when :attr:`ok`).
     certificate : Certificate
         The constraint certificate (``.to_json()`` to store it).
+    optimality : OptimalityReport
+        :func:`rcmdp_pg.check_optimality` of the policy: the first-order
+        (Fritz John) test on the policy simplex and the certified-improvement
+        search. Its failures are part of :attr:`failures`: a vanishing logit
+        gradient alone does not pass (a saturated softmax has one at every
+        deterministic policy).
     """
 
     feasible: bool
@@ -124,10 +115,12 @@ class SaddleReport:
     tolerances: dict
     failures: tuple
     certificate: Any
+    optimality: OptimalityReport | None = None
 
     @property
     def ok(self) -> bool:
-        """True when every check passed: feasible, stationary, slack, ``lam >= 0`` and (with a reference) the gap."""
+        """True when every check passed: feasible, both stationarity tests, slack, ``lam >= 0``, no certified
+        improvement and (with a reference) the gap."""
         return not self.failures
 
     def __str__(self) -> str:
@@ -137,12 +130,19 @@ class SaddleReport:
             f"  feasibility (certified): uhat = {self.uhat:.10g} in [{self.uhat_bracket[0]:.10g}, "
             f"{self.uhat_bracket[1]:.10g}] vs d0 = {self.budget:.10g}: {'meets' if self.feasible else 'VIOLATES'}",
             f"  objective: vhat = {self.vhat:.10g} in [{self.vhat_bracket[0]:.10g}, {self.vhat_bracket[1]:.10g}]",
-            f"  stationarity: ||grad_theta L|| = {self.grad_norm:.3g} "
+            f"  logit stationarity: ||grad_theta L|| = {self.grad_norm:.3g} "
             f"(tolerance {t['grad_tol']:.3g} x scale {self.grad_scale:.3g} = {t['grad_tol'] * self.grad_scale:.3g})",
             f"  complementary slackness: lam (uhat - d0) = {self.slackness:.3g} "
             f"(tolerance {t['slack_tol']:.3g} x scale = {t['slack_tol'] * self.grad_scale:.3g})",
             f"  multiplier: lam = {self.lam:.6g} ({'>= 0' if self.lam >= 0 else 'NEGATIVE'})",
         ]
+        if self.optimality is not None:
+            o = self.optimality
+            lines.append(
+                f"  policy-space stationarity (Fritz John on the simplex): predicted first-order decrease "
+                f"{o.decrease:.3g} of the value scale (tolerance {o.tolerances['stat_tol']:.3g}), multiplier mu = "
+                f"{o.multiplier:.6g}" + ("; a certified better feasible policy exists" if o.improvement is not None else "")
+            )
         if self.gap is not None:
             lines.append(
                 f"  optimality: reference bracket [{self.reference_lower:.10g}, {self.reference_upper:.10g}], "
@@ -172,29 +172,38 @@ def check_saddle(
     grad_tol: float = 1e-3,
     slack_tol: float = 1e-3,
     gap_tol: float = 0.01,
+    stat_tol: float = 1e-3,
 ) -> SaddleReport:
     """Check a run against the saddle-point conditions of the RCMDP Lagrangian, with certificates.
 
     The Lagrangian is ``L(theta, lam) = vhat(p0) + lam (uhat(p0) - d0)``
     (the paper's equation (2); for the variant and adversary of the run,
-    NOTES section 7). The checks, each with a tolerance that can be
+    docs/policy_gradient.md). The checks, each with a tolerance that can be
     overridden:
 
     - **feasible**: ``rcmdp_lp.certify(model, policy, which="constraint")``
-      proves ``uhat <= d0`` (exact rational arithmetic, NOTES section 4);
+      proves ``uhat <= d0`` (exact rational arithmetic, docs/certificates.md);
       always judged against the robust constraint, whatever the variant;
-    - **stationary**: ``||grad_theta L|| <= grad_tol * scale`` with
+    - **stationary in policy space**: :func:`rcmdp_pg.check_optimality`
+      (the Fritz John conditions of the RCMDP on the policy simplex with the
+      worst-case kernels, tolerance ``stat_tol`` relative to the value scale,
+      and its certified-improvement search; docs/optimality.md). This is the
+      test that matters: the logit gradient below vanishes at every
+      near-deterministic softmax policy, good or bad;
+    - **stationary in logits**: ``||grad_theta L|| <= grad_tol * scale`` with
       ``scale = (max|c| + lam max|d|) / (1 - gamma)`` (the range of the
       Lagrangian's values), the exact Danskin gradient at the result's
-      ``theta`` and ``lam``;
+      ``theta`` and ``lam`` (checks the pair ``(theta, lam)`` of the run);
     - **complementary slackness**: ``|lam (uhat - d0)| <= slack_tol * scale``;
     - **dual feasibility**: ``lam >= 0``;
     - **optimality** (with ``reference``): ``relative_gap(vhat, reference.lower) <= gap_tol``,
       ``relative_gap(v, r) = (v - r) / |r|`` (:func:`relative_gap`).
 
-    A stationary point of the Lagrangian that meets all of the first four
-    need not be the RCMDP optimum: strong duality can fail for RCMDPs
-    (NOTES section 5), which is why the reference bracket is reported.
+    The policy-space test is always about the RCMDP of ``model`` (robust
+    cost, robust constraint), whatever the run's variant. A point that
+    passes every check is a Fritz John point of the RCMDP within the
+    tolerances, not necessarily its optimum (the problem is not convex in
+    the policy), which is why the reference bracket is reported.
 
     Parameters
     ----------
@@ -207,6 +216,14 @@ def check_saddle(
         or a number (used as both ends).
     grad_tol, slack_tol, gap_tol : float
         Tolerances (defaults 1e-3, 1e-3, 1 percent).
+    stat_tol : float, default 1e-3
+        Tolerance of the policy-space stationarity test and of the certified
+        improvement (relative to the value scale; see
+        :func:`rcmdp_pg.check_optimality`). The default matches the other
+        tolerances of this check (a saddle point to 1e-3 of the scale, e.g.
+        a run that keeps a small ``budget_margin`` of slack); use
+        :func:`rcmdp_pg.check_optimality` or :func:`regression_check`
+        (default 1e-6) for a first-order optimum to float precision.
 
     Returns
     -------
@@ -215,7 +232,7 @@ def check_saddle(
 
     References
     ----------
-    The paper, Section 3; NOTES sections 4, 5 and 7.
+    The paper, Section 3; docs/policy_gradient.md, docs/optimality.md.
 
     Examples
     --------
@@ -231,7 +248,7 @@ def check_saddle(
     """
     model, result, theta = _check_result(model, result)
     tols = {}
-    for name, val in (("grad_tol", grad_tol), ("slack_tol", slack_tol), ("gap_tol", gap_tol)):
+    for name, val in (("grad_tol", grad_tol), ("slack_tol", slack_tol), ("gap_tol", gap_tol), ("stat_tol", stat_tol)):
         tols[name] = float(as_float_array(val, name, shape=(), nonnegative=True))
     lam = float(result.lam)
     if not np.isfinite(lam):
@@ -239,8 +256,11 @@ def check_saddle(
     policy = np.asarray(result.policy, dtype=np.float64)
     if np.max(np.abs(policy - _softmax(theta))) > 1e-9:
         raise ValueError("`result.policy` is not softmax(result.theta) (within 1e-9): the result was altered")
-    cert_u = _certify(model, policy, "constraint")
-    cert_v = _certify(model, policy, "cost")
+    if reference is not None:
+        _ref_bounds(reference)  # validate before the work
+    ref_pol = None if reference is None else reference_bounds(reference)[2]
+    opt = check_optimality(model, policy, stat_tol=tols["stat_tol"], towards=None if ref_pol is None else [ref_pol])
+    cert_u, cert_v = opt.certificate, opt.cost_certificate
     adversary = result.config.adversary
     out = lagrangian_gradient(model, theta, max(lam, 0.0), result.variant, adversary)
     robust, constrained = _flags(result.variant)
@@ -257,8 +277,10 @@ def check_saddle(
     if not feasible:
         lo = float(cert_u.lower)
         failures.append(f"worst-case constraint {lo:.6g} > d0 = {d0:.6g} (by {lo - d0:.3g}) under the witness kernel")
+    # the policy-space test (its infeasibility line is the one above, its gap is reported below)
+    failures.extend(f for f in opt.failures if not f.startswith(("infeasible", "gap to reference")))
     if gnorm > tols["grad_tol"] * scale:
-        failures.append(f"not stationary: ||grad_theta L|| = {gnorm:.3g} > {tols['grad_tol'] * scale:.3g}")
+        failures.append(f"not stationary in logits: ||grad_theta L|| = {gnorm:.3g} > {tols['grad_tol'] * scale:.3g}")
     if abs(slack) > tols["slack_tol"] * scale:
         failures.append(f"complementary slackness: lam (uhat - d0) = {slack:.3g}, |.| > {tols['slack_tol'] * scale:.3g}")
     if lam < 0:
@@ -291,6 +313,7 @@ def check_saddle(
         tolerances=tols,
         failures=tuple(failures),
         certificate=cert_u,
+        optimality=opt,
     )
 
 
@@ -300,10 +323,15 @@ def _robust_value(model: RCMDP, policy: np.ndarray, which: str) -> float:
     return robust_evaluate(model, policy, which=which, method="pi").value
 
 
-def regression_check(model: RCMDP, result: PGResult, reference: Any, *, gap: float = 0.01) -> None:
-    """Assert that a run is certified feasible and within ``gap`` of a reference (for users' pytest tests).
+def regression_check(
+    model: RCMDP, result: PGResult | Any, reference: Any, *, gap: float = 0.01, stat_tol: float = 1e-6
+) -> OptimalityReport:
+    """Assert that a solver's answer is certified feasible, first-order optimal and within ``gap`` of a reference.
 
-    Raises :class:`AssertionError` with a readable message when
+    For users' pytest tests of their own solvers. Runs
+    :func:`rcmdp_pg.check_optimality` with the reference bracket (whose
+    policy also serves as a direction for the certified-improvement search)
+    and raises :class:`AssertionError` with a readable message when
 
     - the certificate of ``uhat <= d0`` fails: "worst-case constraint 5.21 >
       d0 = 5.0 (by 0.21) under the witness kernel" (the number is the
@@ -312,20 +340,37 @@ def regression_check(model: RCMDP, result: PGResult, reference: Any, *, gap: flo
     - ``relative_gap(vhat, reference.lower) > gap``: "gap to reference 3.2% >
       1% ...", with ``relative_gap(v, r) = (v - r) / |r|`` (``|r|`` keeps the
       sign right for negative costs; ``r = 0`` uses the absolute gap).
-      ``vhat`` is the certified upper bound of the policy's robust cost.
+      ``vhat`` is the certified upper bound of the policy's robust cost;
+    - the policy is not stationary on the policy simplex (a direction lowers
+      the active terms at first order by more than ``stat_tol`` of the value
+      scale), or a certified better feasible policy was found: "not
+      optimal: ..." followed by the report's failures (docs/optimality.md).
+
+    A saturated softmax policy, a policy stopped early or a Lagrangian
+    saddle point that is not the RCMDP optimum fails here even when it is
+    within ``gap`` of the reference's lower end.
 
     Parameters
     ----------
     model : RCMDP
-    result : PGResult
-    reference : Reference or float
-        ``rcmdp_lp.reference_optimum(model)`` (its ``lower`` is used) or a number.
+    result : PGResult or array_like (S, A)
+        A run of :func:`rcmdp_pg.train`, or the policy of any solver.
+    reference : Reference, (lower, upper) or float
+        ``rcmdp_lp.reference_optimum(model)`` (its ``lower`` is used for the
+        gap, its policy for the improvement search), a pair or a number.
     gap : float, default 0.01
         Largest relative gap allowed.
+    stat_tol : float, default 1e-6
+        Tolerance of the stationarity test (:func:`rcmdp_pg.check_optimality`).
+
+    Returns
+    -------
+    OptimalityReport
+        The passing report (when nothing was raised).
 
     References
     ----------
-    NOTES sections 4 and 5.
+    docs/certificates.md, docs/reference.md, docs/optimality.md.
 
     Examples
     --------
@@ -341,19 +386,27 @@ def regression_check(model: RCMDP, result: PGResult, reference: Any, *, gap: flo
     ...
     AssertionError: gap to reference ...% > 1% (certified vhat <= 9.6..., reference lower bound 9)
     """
-    model, result, _ = _check_result(model, result)
+    if not isinstance(model, RCMDP):
+        raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
+    if isinstance(result, PGResult):
+        model, result, _ = _check_result(model, result)
+        policy = np.asarray(result.policy, dtype=np.float64)
+    else:
+        policy = check_policy(result, model, "result")
     g = float(as_float_array(gap, "gap", shape=(), nonnegative=True))
     ref_lo, _ = _ref_bounds(reference)
-    policy = np.asarray(result.policy, dtype=np.float64)
-    cert_u = _certify(model, policy, "constraint")
+    rep = check_optimality(model, policy, reference=reference, gap=g, stat_tol=stat_tol)
     d0 = model.budget
-    if cert_u.verdict != "meets":
-        lo = float(cert_u.lower)
+    if not rep.feasible:
+        lo = float(rep.certificate.lower)
         raise AssertionError(
             f"worst-case constraint {lo:.6g} > d0 = {d0:.6g} (by {lo - d0:.2g}) under the witness kernel"
         )
-    vhat = float(_certify(model, policy, "cost").upper)
+    vhat = rep.vhat_bracket[1]
     rel = relative_gap(vhat, ref_lo)
     if rel > g:
         what = f"{100 * rel:.2g}% > {100 * g:.2g}%" if ref_lo != 0 else f"{rel:.3g} > {g:.3g} (absolute: reference is 0)"
         raise AssertionError(f"gap to reference {what} (certified vhat <= {vhat:.6g}, reference lower bound {ref_lo:.6g})")
+    if not rep.ok:
+        raise AssertionError("not optimal: " + "; ".join(rep.failures) + f"\n{rep}")
+    return rep
