@@ -126,7 +126,8 @@ class RobustEvaluation:
         interior-point iterations are not counted (``"lp"``: 1).
     residual : float
         Sup-norm robust Bellman residual ``||T^pi v - v||_inf``, recomputed
-        with the exact greedy after the method finished.
+        with the exact greedy after the method finished: the achieved
+        residual, whatever the method's own stopping rule.
     error_bound : float
         ``residual / (1 - gamma)``: a bound on ``||values - vhat^pi||_inf``
         (up to the rounding of the residual itself), since ``T^pi`` is a
@@ -140,6 +141,16 @@ class RobustEvaluation:
         ``"cost"`` or ``"constraint"``.
     seconds : float
         Wall-clock time of the computation.
+    stop : str
+        Why the method stopped: ``"exact"`` (``"pi"``: no kernel row
+        improves by more than rounding), ``"tol"`` (``"vi"``: the sweep
+        residual met ``tol``), ``"float-floor"`` (``"vi"``: the residual
+        reached the rounding level of the values, or stopped decreasing,
+        before meeting ``tol``; ``residual`` and ``error_bound`` say what
+        was achieved), ``"solver"`` (``"lp"``: the solver's optimality).
+    solver : str
+        ``"lp"``: the solver that returned the values (``"Clarabel"`` or, on
+        its fallback, ``"HiGHS"``); empty otherwise.
     """
 
     values: np.ndarray
@@ -152,11 +163,18 @@ class RobustEvaluation:
     method: str
     which: str
     seconds: float
+    stop: str = ""
+    solver: str = ""
 
-    def ok(self, rtol: float = 1e-9, atol: float = 1e-12) -> bool:
-        """True when ``error_bound <= rtol * max|values| + atol`` and ``kernel_violation <= atol``."""
+    def ok(self, rtol: float = 1e-9, atol: float = 0.0, ktol: float = 1e-12) -> bool:
+        """True when ``error_bound <= rtol * max|values| + atol`` and ``kernel_violation <= ktol``.
+
+        The value tolerance is relative to the values' scale (``atol`` adds
+        an absolute allowance, e.g. when the values cancel to nearly 0); the
+        kernel tolerance is on probabilities, which have no unit.
+        """
         scale = float(np.max(np.abs(self.values))) if self.values.size else 0.0
-        return self.error_bound <= rtol * scale + atol and self.kernel_violation <= atol
+        return bool(self.error_bound <= rtol * scale + atol and self.kernel_violation <= ktol)
 
 
 def evaluate(model: RCMDP, policy: Any, *, which: str = "cost", transitions: Any = None) -> Evaluation:
@@ -212,6 +230,50 @@ def _kernel_violation(model: RCMDP, K: np.ndarray) -> float:
     return viol
 
 
+#: Value iteration stops at the float floor: a residual within this many ulps
+#: of the values' (and costs') magnitude is rounding.
+_VI_FLOOR_ULPS = 16
+
+
+def _robust_vi(model: RCMDP, pi: np.ndarray, c: np.ndarray, tol: float, limit: int) -> tuple[np.ndarray, np.ndarray, int, str]:
+    """Robust value iteration for :func:`robust_evaluate`: ``(values, kernel, sweeps, stop)``.
+
+    With ``delta_k = ||T v_k - v_k||_inf`` measured at sweep ``k``, the
+    contraction gives a bound on the exact residual that does not depend on
+    later measurements: ``B_k = min(delta_k, gamma B_{k-1})``; each measured
+    ``delta`` is exact up to rounding, so the exact residual is at most
+    ``B_k`` plus one rounding error. Stops when ``delta_k`` meets the
+    relative target ``tol max|v| (1 - gamma) / gamma`` (``"tol"``), or when
+    ``delta_k`` or ``B_k`` reaches ``max(target, 16 eps (max|v| +
+    max|c^pi|))`` first (``"float-floor"``: the measured residual is
+    rounding, the exact one has met the target or the float floor). The
+    sweeps are therefore at most about
+    ``log(delta_1 / floor) / log(1 / gamma)``, whatever ``tol``.
+    """
+    g = model.gamma
+    eps = np.finfo(float).eps
+    cscale = float(np.max(np.abs((pi * c).sum(axis=1))))
+    v = policy_values(model.transitions, c, pi, g)
+    rate = (1.0 - g) / g if g > 0 else np.inf
+    bound = np.inf
+    delta = vscale = np.inf
+    for it in range(1, limit + 1):
+        Tv, K = robust_bellman(model, pi, c, v)
+        delta = float(np.max(np.abs(Tv - v)))
+        v = Tv
+        vscale = float(np.max(np.abs(v)))
+        target = tol * vscale * rate
+        if delta <= target:
+            return v, K, it, "tol"
+        bound = min(delta, g * bound)
+        if bound <= max(target, _VI_FLOOR_ULPS * eps * (vscale + cscale)):
+            return v, K, it, "float-floor"
+    raise ConvergenceError(
+        f"robust value iteration did not reach tol={tol:g} (relative to max|v| = {vscale:.6g}) in {limit} sweeps; "
+        f"last residual {delta:.3g}"
+    )
+
+
 def robust_evaluate(
     model: RCMDP,
     policy: Any,
@@ -237,13 +299,22 @@ def robust_evaluate(
         current kernel, replace each row by a worst case against the values
         where it strictly improves, repeat; exact and finite.
         ``"vi"``: robust value iteration from the nominal values until
-        ``||T v - v|| <= tol (1 - gamma) / gamma``.
+        ``||T v - v|| <= tol max|v| (1 - gamma) / gamma``, or until the
+        residual reaches the float floor (see ``tol``).
         ``"lp"``: one cvxpy program with the inner maximisations dualised,
         solved by Clarabel (small models only: it has ``S*A*S`` variables).
     tol : float, default 1e-10
-        Tolerance of ``"vi"``: sup-norm distance of the returned values to
-        the fixed point. (``"pi"`` replaces a kernel row only when it gains
-        more than ``256 eps max|v|``, i.e. more than rounding; it is exact.)
+        Tolerance of ``"vi"``, relative to the values' scale: sup-norm
+        distance of the returned values to the fixed point at most
+        ``tol * max|v|``, so the answer does not depend on the units of the
+        costs. A tolerance below what float64 can resolve does not make the
+        iteration run on: it stops at the float floor (once the measured
+        residual, or its contraction bound ``min_j gamma^(k-j) delta_j``
+        over the earlier sweeps, is within ``16 eps (max|v| + max|c^pi|)``),
+        with ``stop="float-floor"``; ``residual`` and ``error_bound`` report
+        what was achieved. (``"pi"``
+        replaces a kernel row only when it gains more than
+        ``256 eps max|v|``, i.e. more than rounding; it is exact.)
     max_iter : int, optional
         Iteration limit (default 1000 for ``"pi"``, 1_000_000 for ``"vi"``);
         reaching it raises :class:`ConvergenceError`.
@@ -261,7 +332,7 @@ def robust_evaluate(
 
     References
     ----------
-    NOTES section 3; the paper, Section 2 (robust Bellman operator).
+    docs/evaluation.md; the paper, Section 2 (robust Bellman operator).
 
     Examples
     --------
@@ -284,6 +355,7 @@ def robust_evaluate(
         raise ValueError(f"`max_iter` must be a positive integer, got {max_iter!r}")
     c = model.stage_costs(which)
     g = model.gamma
+    solver = ""
     t0 = time.perf_counter()
     if method == "pi":
         limit = 1000 if max_iter is None else int(max_iter)
@@ -302,25 +374,15 @@ def robust_evaluate(
             K[improve] = Knew[improve]
             v = policy_values(K, c, pi, g)
             it += 1
-        iters = it
+        iters, stop = it, "exact"
     elif method == "vi":
         limit = 1_000_000 if max_iter is None else int(max_iter)
-        v = policy_values(model.transitions, c, pi, g)
-        stop = tol * (1.0 - g) / g if g > 0 else np.inf
-        for it in range(1, limit + 1):
-            Tv, K = robust_bellman(model, pi, c, v)
-            delta = float(np.max(np.abs(Tv - v)))
-            v = Tv
-            if delta <= stop:
-                break
-        else:
-            raise ConvergenceError(f"robust value iteration did not reach tol={tol:g} in {limit} sweeps")
-        iters = it
+        v, K, iters, stop = _robust_vi(model, pi, c, tol, limit)
     else:
         P, psi, W = model_rows(model)
-        v = lp_robust_values(model.transitions, (pi * c).sum(axis=1), pi, g, model.ambiguity, psi.reshape(model.S, model.A), W)
+        v, solver = lp_robust_values(model.transitions, (pi * c).sum(axis=1), pi, g, model.ambiguity, psi.reshape(model.S, model.A), W)
         K = lp_worst_rows(P, v, psi, model.ambiguity, W).reshape(model.S, model.A, model.S)
-        iters = 1
+        iters, stop = 1, "solver"
     seconds = time.perf_counter() - t0
     Tv, _ = robust_bellman(model, pi, c, v)
     residual = float(np.max(np.abs(Tv - v)))
@@ -335,4 +397,6 @@ def robust_evaluate(
         method=method,
         which=which,
         seconds=seconds,
+        stop=stop,
+        solver=solver,
     )

@@ -1,32 +1,75 @@
-"""cvxpy/Clarabel reference routes (NOTES sections 2 and 3).
+"""cvxpy/Clarabel reference routes (docs/sets.md and docs/evaluation.md).
 
 These formulations are deliberately independent of the greedy algorithms in
 ``_worst_fast``: they state the sets as convex constraints and let Clarabel
-solve them. They are the reference the fast routes are tested against.
+solve them (HiGHS when Clarabel does not reach "optimal"). They are the
+reference the fast routes are tested against.
 """
 
 from __future__ import annotations
+
+import functools
+import warnings
 
 import numpy as np
 
 from ._errors import SolverError
 from ._sets import AmbiguitySet, LInfBall, WeightedL1Ball
 
-__all__ = ["lp_worst_rows", "lp_robust_values", "CLARABEL_OPTS"]
+__all__ = ["lp_worst_rows", "lp_robust_values", "solve_lp", "CLARABEL_OPTS", "HIGHS_OPTS"]
 
 #: Tighter than Clarabel's defaults so that the cross-checks at 1e-7 are meaningful.
 CLARABEL_OPTS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500}
+#: HiGHS' dual simplex (a vertex) is the second solver every cvxpy route falls
+#: back to. It is reached through cvxpy's SciPy interface: SciPy bundles HiGHS
+#: and, unlike ``highspy``, prints no banner on standard output.
+HIGHS_OPTS = {
+    "scipy_options": {"method": "highs-ds", "primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+}
 
 
-def _solve(prob, what: str) -> None:
+@functools.lru_cache(maxsize=1)
+def _solvers() -> tuple[tuple[str, str, dict], ...]:
+    """``(name, cvxpy solver, options)`` in the order they are tried: Clarabel, then HiGHS (via SciPy)."""
     import cvxpy as cp
 
-    try:
-        prob.solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
-    except cp.error.SolverError as exc:
-        raise SolverError(f"Clarabel failed on {what}: {exc}") from exc
-    if prob.status != cp.OPTIMAL:
-        raise SolverError(f"Clarabel returned status {prob.status!r} on {what}, expected 'optimal'")
+    chain = [("Clarabel", cp.CLARABEL, CLARABEL_OPTS)]
+    if cp.SCIPY in cp.installed_solvers():
+        chain.append(("HiGHS", cp.SCIPY, HIGHS_OPTS))
+    return tuple(chain)
+
+
+def solve_lp(prob, what: str, accept: tuple[str, ...] = ("optimal",)) -> tuple[str, str]:
+    """Solve a cvxpy problem with Clarabel, retry with HiGHS, and only then raise.
+
+    Returns ``(status, solver name)`` of the first solver whose status is in
+    ``accept``. Clarabel (interior point) occasionally stops at
+    ``"optimal_inaccurate"`` on well-posed, well-scaled LPs (about one batch
+    of worst-case rows in a thousand); HiGHS (simplex) solves the same
+    problem from scratch and returns a vertex.
+
+    Raises
+    ------
+    SolverError
+        Every solver failed or returned a status outside ``accept``; the
+        message lists what each one returned.
+    """
+    import cvxpy as cp
+
+    tried = []
+    for name, solver, opts in _solvers():
+        try:
+            with warnings.catch_warnings():  # an inaccurate status is handled here, not warned about
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+                prob.solve(solver=solver, **opts)
+        except (cp.error.SolverError, ValueError, ArithmeticError) as exc:
+            tried.append(f"{name} failed on {what}: {exc}")
+            continue
+        if prob.status in accept:
+            return prob.status, name
+        tried.append(f"{name} returned status {prob.status!r} on {what}")
+    expected = " or ".join(repr(a) for a in accept)
+    raise SolverError("; then ".join(tried) + f"; expected {expected}")
 
 
 def lp_worst_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, amb: AmbiguitySet, W: np.ndarray | None) -> np.ndarray:
@@ -34,16 +77,36 @@ def lp_worst_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, amb: AmbiguityS
 
     Variables ``p >= 0`` and ``t >= 0`` of shape ``(R, S)`` with
     ``sum_j p_rj = 1``, ``-t <= p - pbar <= t`` and the set's norm of ``t``
-    at most ``psi`` per row (NOTES section 2, "LP form").
+    at most ``psi`` per row (docs/sets.md, "LP form").
+
+    No solver is needed for a row of radius 0 (the set is ``{pbar}``) nor
+    when ``v`` is constant (every point is a maximiser): those rows are
+    ``pbar``. The remaining rows are solved with values scaled to
+    ``[-1, 1]`` and radii capped at the diameter of the simplex in the
+    set's norm (neither changes the maximiser), by Clarabel and, if it does
+    not reach "optimal", by HiGHS (:func:`solve_lp`).
     """
     import cvxpy as cp  # imported here: it costs about a second and most callers never need it
 
-    R, S = P.shape
+    out = np.array(P, dtype=np.float64, copy=True)
     # The maximiser is invariant under v -> (v - mid) / half: solve the
     # well-scaled problem (values in [-1, 1]), whatever the magnitude of v.
     mid = 0.5 * (float(v.max()) + float(v.min()))
     half = 0.5 * (float(v.max()) - float(v.min()))
-    v = (v - mid) / half if half > 0 else np.zeros_like(v)
+    rows = np.nonzero(psi > 0)[0] if half > 0 else np.zeros(0, dtype=np.intp)
+    if rows.size == 0:
+        return out
+    v = (v - mid) / half
+    P = P[rows]
+    R, S = P.shape
+    if isinstance(amb, LInfBall):
+        cap = np.ones(R)
+    elif isinstance(amb, WeightedL1Ball):
+        W = W[rows]
+        cap = 2.0 * W.max(axis=1)
+    else:
+        cap = np.full(R, 2.0)
+    psi = np.minimum(psi[rows], cap)  # the ball already holds the whole simplex at the cap
     p = cp.Variable((R, S), nonneg=True)
     cons = [cp.sum(p, axis=1) == 1]
     if isinstance(amb, LInfBall):
@@ -60,19 +123,19 @@ def lp_worst_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, amb: AmbiguityS
         if off.any():
             cons.append(cp.multiply(off, p) == 0)
     prob = cp.Problem(cp.Maximize(cp.sum(p @ v)), cons)
-    _solve(prob, f"the worst case of {R} rows")
-    out = np.clip(p.value, 0.0, None)
+    solve_lp(prob, f"the worst case of {R} rows")
+    out[rows] = np.clip(p.value, 0.0, None)
     return out
 
 
 def lp_robust_values(
     P: np.ndarray, cpi: np.ndarray, pi: np.ndarray, gamma: float, amb: AmbiguitySet, psi: np.ndarray, W: np.ndarray | None
-) -> np.ndarray:
-    """The robust value of a policy as the least super-solution (NOTES section 3).
+) -> tuple[np.ndarray, str]:
+    """The robust value of a policy as the least super-solution (docs/evaluation.md).
 
     ``min sum(u)`` subject to ``u_s >= sum_a pi(a|s) (c_sa + gamma z_sa)`` and,
     for every row, ``z_sa`` at least the dual of the inner maximisation
-    (NOTES section 2) evaluated at ``(u, alpha_sa, lam_sa)``. Minimising the
+    (docs/sets.md) evaluated at ``(u, alpha_sa, lam_sa)``. Minimising the
     sum (every weight positive) gives the componentwise least super-solution,
     ``vhat^pi``, also at states that ``p0`` does not reach.
 
@@ -81,6 +144,8 @@ def lp_robust_values(
       ``alpha`` is free, ``lam >= 0``.
     * L-infinity: ``z >= alpha + lo.(u - alpha) + (hi - lo).max(u - alpha, 0)``
       with ``lo = max(pbar - psi, 0)``, ``hi = min(pbar + psi, 1)``.
+
+    Returns ``(vhat^pi, the name of the solver that returned it)``.
     """
     import cvxpy as cp
 
@@ -90,7 +155,7 @@ def lp_robust_values(
     # vhat is linear in the costs: solve with costs scaled to max |c^pi| = 1.
     scale = float(np.max(np.abs(cpi))) if cpi.size else 0.0
     if scale == 0.0:
-        return np.zeros(S)
+        return np.zeros(S), ""
     cpi = cpi / scale
     u = cp.Variable(S)
     z = cp.Variable(R)
@@ -122,5 +187,5 @@ def lp_robust_values(
     rhs = cpi + gamma * cp.sum(cp.multiply(pi, cp.reshape(z, (S, A), order="C")), axis=1)
     cons.append(u >= rhs)
     prob = cp.Problem(cp.Minimize(cp.sum(u)), cons)
-    _solve(prob, f"the robust evaluation LP (S={S}, A={A})")
-    return scale * np.asarray(u.value, dtype=np.float64)
+    _, solver = solve_lp(prob, f"the robust evaluation LP (S={S}, A={A})")
+    return scale * np.asarray(u.value, dtype=np.float64), solver

@@ -1,4 +1,4 @@
-"""Front door for worst-case rows: :func:`worst_case` (NOTES section 2)."""
+"""Front door for worst-case rows: :func:`worst_case` (docs/sets.md)."""
 
 from __future__ import annotations
 
@@ -65,16 +65,20 @@ def worst_case(
         a :class:`WeightedL1Ball` against ``nominal.shape``.
     method : {"fast", "numpy", "lp"}, default "fast"
         ``"fast"``: exact algorithms, compiled, rows in parallel: the greedy
-        of NOTES section 2 for L1 and L-infinity (one fused pass per row
+        of docs/sets.md for L1 and L-infinity (one fused pass per row
         over one shared sort of ``values``); for the weighted L1 ball, the
         1-D dual in ``lam`` with ``alpha`` eliminated, its kink bracketed
         between adjacent floats and the primal recovered by mixing the two
         Lagrangian maximisers (see ``rcmdp_lp._kernels.weighted_l1_rows``).
         ``"numpy"``: a second implementation, used for cross-checks: the
         same greedy written in numpy, and for the weighted ball one batched
-        HiGHS dual-simplex LP. ``"lp"``: the same problem in cvxpy, all
-        rows in one problem, solved by Clarabel (the reference; interior
-        point, accurate to about 1e-9).
+        HiGHS dual-simplex LP (values shifted and scaled to ``[-1, 1]``
+        first; the interior point with crossover if the simplex fails).
+        ``"lp"``: the same problem in cvxpy, all rows in one problem, solved
+        by Clarabel (the reference; interior point, accurate to about 1e-9)
+        and, if Clarabel does not reach "optimal", by HiGHS. Neither
+        reference route calls a solver for rows of radius 0 (the answer is
+        the nominal row) or for a constant ``values``.
 
     Returns
     -------
@@ -84,13 +88,19 @@ def worst_case(
     value : ndarray, shape (...)
         ``p @ values``.
 
+    Raises
+    ------
+    SolverError
+        ``"lp"`` or weighted ``"numpy"`` only: every solver of the chain
+        failed (not observed on valid input in 2,000 random batches each).
+
     References
     ----------
-    NOTES section 2; the paper, Section 2 (the L1 set).
+    docs/sets.md; the paper, Section 2 (the L1 set).
 
     Examples
     --------
-    The published minimisation example of NOTES section 2, negated:
+    The published minimisation example of docs/sets.md, negated:
 
     >>> import numpy as np
     >>> from rcmdp_lp import worst_case, L1Ball

@@ -1,4 +1,4 @@
-"""Exact, vectorised numpy worst-case rows (NOTES section 2).
+"""Exact, vectorised numpy worst-case rows (docs/sets.md).
 
 These are the numpy implementations (``method="numpy"``): the compiled
 kernels in ``_kernels`` are the default; the tests compare the two.
@@ -81,7 +81,7 @@ def l1_worst(
     One ``argsort(v)`` serves all rows. Each row moves
     ``eps = min(psi/2, 1 - pbar[i*])`` to ``i* = argmax v`` (over the
     support with ``support_only``) and removes ``eps`` from the other
-    entries in increasing order of ``v``, each down to 0 (NOTES section 2).
+    entries in increasing order of ``v``, each down to 0 (docs/sets.md).
     The walk from the lowest values stops as soon as ``eps`` is used up, so
     beyond one copy of ``P`` into ``out`` the work is proportional to the
     entries actually changed.
@@ -134,7 +134,7 @@ def linf_worst(
 
     Start from ``lo = max(pbar - psi, 0)`` and give the remaining mass
     ``1 - sum(lo)`` to the states in decreasing order of ``v``, each up to
-    ``hi = min(pbar + psi, 1)`` (NOTES section 2). With ``support_only``,
+    ``hi = min(pbar + psi, 1)`` (docs/sets.md). With ``support_only``,
     ``lo = hi = 0`` off the support.
     """
     R, S = P.shape
@@ -166,6 +166,31 @@ def linf_worst(
     return p
 
 
+#: HiGHS methods tried in turn by :func:`weighted_l1_worst`: dual simplex, then
+#: the interior point with crossover (also a vertex), then HiGHS' own choice.
+_HIGHS_METHODS = ("highs-ds", "highs-ipm", "highs")
+
+
+def _radius_zero_lam(P: np.ndarray, v: np.ndarray, W: np.ndarray, support_only: bool) -> np.ndarray:
+    """A multiplier that makes ``pbar`` dual-optimal in a ball of radius 0.
+
+    With ``psi = 0`` the dual bound ``g(lam)`` of docs/sets.md equals
+    ``pbar . v`` as soon as ``v_j - lam w_j <= v_i + lam w_i`` for every
+    allowed receiver ``j`` and every ``i`` on the support, i.e. for
+    ``lam >= max (v_j - v_i) / (w_j + w_i)``. The bound
+    ``(max_j v_j - min_i v_i) / (min_j w_j + min_i w_i)`` (maxima and minima
+    over the same index sets) is at least that, plus a few ulps of margin.
+    """
+    sup = P > 0
+    allowed = sup if support_only else np.ones_like(sup)
+    vmax = np.where(allowed, v[None, :], -np.inf).max(axis=1)
+    vmin = np.where(sup, v[None, :], np.inf).min(axis=1)
+    wa = np.where(allowed, W, np.inf).min(axis=1)
+    ws = np.where(sup, W, np.inf).min(axis=1)
+    lam = np.maximum(vmax - vmin, 0.0) / (wa + ws)
+    return lam * (1.0 + 16 * np.finfo(float).eps)
+
+
 def weighted_l1_worst(
     P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray, support_only: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -174,10 +199,43 @@ def weighted_l1_worst(
     ``max p.v`` s.t. ``p >= 0, sum p = 1, -t <= p - pbar <= t, w.t <= psi``
     for every row, solved as one block-diagonal sparse LP by HiGHS' dual
     simplex, which returns a vertex. Returns ``(p, lam)`` where ``lam >= 0``
-    is the multiplier of each row's budget constraint (used as evidence in
-    certificates, NOTES section 4). The homotopy of Ho, Petrik and
-    Wiesemann (2018) would be O(S log S) per row; it is not implemented.
+    is the multiplier of each row's budget constraint, in the units of ``v``
+    (used as evidence in certificates, docs/certificates.md). The homotopy
+    of Ho, Petrik and Wiesemann (2018) would be O(S log S) per row; it is
+    not implemented.
+
+    Rows of radius 0 need no LP: ``p = pbar`` with a multiplier that makes
+    it dual-optimal (:func:`_radius_zero_lam`); so does a constant ``v``
+    (``lam = 0``). The LP is solved with ``v`` shifted and scaled to
+    ``[-1, 1]`` (the maximiser does not change, ``lam`` scales back) and
+    the radii capped at ``2 max_i w_i`` (the whole simplex); if the dual
+    simplex does not return an optimal vertex, the interior point with
+    crossover and then HiGHS' default are tried before :class:`SolverError`.
     """
+    P = np.asarray(P, dtype=np.float64)
+    p_out = np.array(P, copy=True)
+    lam_out = np.zeros(P.shape[0])
+    mid = 0.5 * (float(v.max()) + float(v.min()))
+    half = 0.5 * (float(v.max()) - float(v.min()))
+    if half <= 0:
+        return p_out, lam_out
+    zero = psi <= 0
+    if zero.any():
+        lam_out[zero] = _radius_zero_lam(P[zero], v, W[zero], support_only)
+    rows = np.nonzero(~zero)[0]
+    if rows.size == 0:
+        return p_out, lam_out
+    p, lam = _weighted_l1_highs(
+        P[rows], (v - mid) / half, np.minimum(psi[rows], 2.0 * W[rows].max(axis=1)), W[rows], support_only
+    )
+    p_out[rows] = p
+    lam_out[rows] = lam * half
+    return p_out, lam_out
+
+
+def _weighted_l1_highs(
+    P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray, support_only: bool
+) -> tuple[np.ndarray, np.ndarray]:
     R, S = P.shape
     n = R * S
     # variables x = [p (n), t (n)]
@@ -195,12 +253,15 @@ def weighted_l1_worst(
     if support_only:
         ub_p = np.where(P.reshape(-1) > 0, 1.0, 0.0)
     bounds = np.column_stack([np.zeros(2 * n), np.concatenate([ub_p, np.full(n, np.inf)])])
-    res = optimize.linprog(
-        c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=np.ones(R), bounds=bounds, method="highs-ds",
-        options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10},
-    )
-    if res.status != 0:
-        raise SolverError(f"HiGHS failed on the weighted L1 worst case: {res.message}")
-    p = np.clip(res.x[:n].reshape(R, S), 0.0, None)
-    lam = np.clip(-res.ineqlin.marginals[2 * n:], 0.0, None)
-    return p, lam
+    tried = []
+    for method in _HIGHS_METHODS:
+        res = optimize.linprog(
+            c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=np.ones(R), bounds=bounds, method=method,
+            options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10},
+        )
+        if res.status == 0:
+            p = np.clip(res.x[:n].reshape(R, S), 0.0, None)
+            lam = np.clip(-res.ineqlin.marginals[2 * n:], 0.0, None)
+            return p, lam
+        tried.append(f"{method}: {res.message}")
+    raise SolverError(f"HiGHS failed on the weighted L1 worst case of {R} rows ({'; '.join(tried)})")
