@@ -56,8 +56,8 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
-from numba import njit
 
+from ._epigraph_kernels import _prox_dual_nb
 from ._mdp import box_pi, full_box, occupancy, robust_values
 from ._model import RCMDP
 from ._validation import as_float_array, as_rng
@@ -162,98 +162,8 @@ def _piece(model: RCMDP, pi: np.ndarray, K: np.ndarray, c: np.ndarray) -> tuple[
     return float(model.initial @ V), d, d[:, None] * (Q - V[:, None])
 
 
-@njit(cache=True, nogil=True)
-def _proj_row(y: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """Euclidean projection of one vector onto the simplex (sort-based), written into ``out``."""
-    n = y.shape[0]
-    u = np.sort(y)[::-1]
-    css = 0.0
-    theta = 0.0
-    for k in range(n):
-        css += u[k]
-        t = (css - 1.0) / (k + 1)
-        if u[k] - t > 0.0:
-            theta = t
-    tot = 0.0
-    for k in range(n):
-        x = y[k] - theta
-        out[k] = x if x > 0.0 else 0.0
-        tot += out[k]
-    for k in range(n):
-        out[k] /= tot
-
-
-@njit(cache=True, nogil=True)
-def _dual_at(lam, a, G, pi, m, eta, P, lin):  # pragma: no cover - compiled
-    """Primal point ``P(lam)``, the pieces ``lin`` at it; returns ``(dual, primal)``."""
-    n, S, A = G.shape
-    y = np.empty(A)
-    prox = 0.0
-    for j in range(n):
-        lin[j] = a[j]
-    for s in range(S):
-        for k in range(A):
-            g = 0.0
-            for j in range(n):
-                g += lam[j] * G[j, s, k]
-            y[k] = pi[s, k] - eta * g / m[s]
-        _proj_row(y, P[s])
-        for k in range(A):
-            dk = P[s, k] - pi[s, k]
-            prox += m[s] * dk * dk
-            for j in range(n):
-                lin[j] += G[j, s, k] * dk
-    prox /= 2.0 * eta
-    dual = prox
-    mx = -np.inf
-    for j in range(n):
-        dual += lam[j] * lin[j]
-        if lin[j] > mx:
-            mx = lin[j]
-    return dual, mx + prox
-
-
-@njit(cache=True, nogil=True)
-def _prox_dual_nb(a, G, pi, m, eta, lam0, F, floor, L, iters):  # pragma: no cover - compiled
-    n, S, A = G.shape
-    P = np.empty((S, A))
-    bestP = np.empty((S, A))
-    lin = np.empty(n)
-    lam = lam0.copy()
-    y = lam0.copy()
-    best_lam = lam0.copy()
-    tmp = np.empty(n)
-    new = np.empty(n)
-    tk = 1.0
-    best_prim = np.inf
-    best_dual = -np.inf
-    for _ in range(iters):
-        dual, prim = _dual_at(y, a, G, pi, m, eta, P, lin)
-        if prim < best_prim:
-            best_prim = prim
-            bestP[:, :] = P
-        if dual > best_dual:
-            best_dual = dual
-            best_lam[:] = y
-        gapd = F - best_dual
-        if gapd < 0.0:
-            gapd = 0.0
-        if best_dual >= F - floor or best_prim - best_dual <= 0.1 * gapd:
-            break
-        for j in range(n):
-            tmp[j] = y[j] + lin[j] / L
-        _proj_row(tmp, new)
-        tk1 = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * tk * tk))
-        for j in range(n):
-            tmp[j] = new[j] + ((tk - 1.0) / tk1) * (new[j] - lam[j])
-        _proj_row(tmp, y)
-        lam[:] = new
-        tk = tk1
-    return bestP, best_lam, best_prim, best_dual
-
-
 def _prox_dual(a: np.ndarray, G: np.ndarray, pi: np.ndarray, m: np.ndarray, eta: float, lam0: np.ndarray,
-               F: float, floor: float, iters: int = 2000) -> tuple[np.ndarray, np.ndarray, float, float]:
+               F: float, floor: float, iters: int = 500) -> tuple[np.ndarray, np.ndarray, float, float]:
     """The prox-linear step over a bundle of linear pieces, by its concave dual (accelerated projected ascent).
 
     Pieces ``j``: ``a_j + <G_j, P - pi>``. Primal:
@@ -261,7 +171,7 @@ def _prox_dual(a: np.ndarray, G: np.ndarray, pi: np.ndarray, m: np.ndarray, eta:
     dual: ``max_{lam in simplex} phi(lam)`` with ``P(lam) = Proj(pi - eta sum_j lam_j G_j / m)`` and
     ``d phi / d lam_j = a_j + <G_j, P(lam) - pi>``. Every dual value is a lower bound on the primal
     minimum and every primal point an upper bound; the iteration (compiled) stops when the
-    primal-dual gap is below a tenth of the predicted decrease ``F - dual`` (or when
+    primal-dual gap is below half the predicted decrease ``F - dual`` (or when
     ``dual >= F - floor``: no decrease is possible, a stationary point of the model). Returns
     ``(P, lam, primal, dual)`` (best of each).
     """
@@ -294,6 +204,7 @@ class InnerResult:
     best_feasible: np.ndarray | None
     best_feasible_values: tuple[float, float] | None
     eta: float
+    interrupted: bool = False
 
 
 def _same(K: np.ndarray, Ks: list) -> bool:
@@ -303,7 +214,8 @@ def _same(K: np.ndarray, Ks: list) -> bool:
 def inner_solve(
     model: RCMDP, b: float, pi0: np.ndarray, *, iters: int = 300, robust: bool = True, eta0: float | None = None,
     d0: float | None = None, kappa: float = 1.0, deadline: float = math.inf, stop_at_zero: bool = True,
-    evaluator: _Evaluator | None = None, bundle_size: int = 6,
+    evaluator: _Evaluator | None = None, bundle_size: int = 6, stat_rtol: float = 1e-3,
+    on_iteration: Callable[[dict], Any] | None = None,
 ) -> InnerResult:
     """Minimise ``F_b(pi) = max{vhat - b, kappa (uhat - d0)}`` from ``pi0`` by a preconditioned proximal bundle method.
 
@@ -319,7 +231,8 @@ def inner_solve(
 
     Stops at ``F_b <= 0`` (``stop_at_zero``), after ``iters`` iterations, at
     ``deadline`` or when stalled: the model predicts a decrease below the
-    rounding level, or ``eta`` underflows (``stalled = True``: an
+    fraction ``stat_rtol`` of ``|F_b|`` (at the current step length and at
+    a 1000 times longer one) or ``eta`` underflows (``stalled = True``: an
     approximate Fritz John point of the bundle model).
     """
     ev = evaluator if evaluator is not None else _Evaluator(model, robust)
@@ -338,6 +251,7 @@ def inner_solve(
     it = 0
     bc, bd = [Kc.copy()], [Kd.copy()]
     lam = None
+    interrupted = False
     while it < iters and time.perf_counter() < deadline:
         if stop_at_zero and F <= 0.0:
             break
@@ -360,9 +274,13 @@ def inner_solve(
             D = P - pi
             pred = float(np.max(a + np.tensordot(G, D, axes=([1, 2], [0, 1]))))
             gap = F - pred
-            if dual >= F - floor:
-                stalled = True  # no step of this model decreases F: a stationary point of the model
-                break
+            tol_stat = max(floor, stat_rtol * abs(F))
+            if dual >= F - tol_stat:
+                # confirm with a 1000 times longer step: the model's decrease, not the step length, is small
+                _, _, _, dual_long = _prox_dual(a, G, pi, mpre, 1e3 * eta, lam, F, floor)
+                if dual_long >= F - tol_stat:
+                    stalled = True  # (almost) no step of this model decreases F: a stationary point of the model
+                    break
             if gap <= floor:
                 eta *= 0.5  # the dual did not resolve the step: shorter steps are easier
                 continue
@@ -391,11 +309,16 @@ def inner_solve(
                 break
         if uh <= d0 and (best_feas_vals is None or vh < best_feas_vals[0]):
             best_feas, best_feas_vals = pi.copy(), (vh, uh)
+        if on_iteration is not None and on_iteration(
+                {"b": b, "F": F, "vhat": vh, "uhat": uh, "gap": gap, "accepted": accepted, "policy": pi}):
+            interrupted = True
+            break
         if not accepted:
             stalled = True
             break
     return InnerResult(policy=pi, F=F, vhat=vh, uhat=uh, gap=gap, iterations=it, stalled=stalled,
-                       best_feasible=best_feas, best_feasible_values=best_feas_vals, eta=eta if eta else 1.0)
+                       best_feasible=best_feas, best_feasible_values=best_feas_vals, eta=eta if eta else 1.0,
+                       interrupted=interrupted)
 
 
 # ---------------------------------------------------------------------------
@@ -475,7 +398,7 @@ class EpigraphSolution:
     gap : float
         ``b_hi - b_lo`` (bisection gap); ``proven_gap = vhat - lower_bound``.
     proven_gap : float
-    status : {"converged", "max-bisections", "time-limit", "undecided", "infeasible", "stopped"}
+    status : {"converged", "max-bisections", "max-iterations", "time-limit", "undecided", "infeasible", "stopped"}
         ``"converged"``: ``b_hi - b_lo <= rtol * max(1, |b_hi|)`` with no
         undecided step; ``"undecided"``: the bracket closed only on the
         undecided side or some step stayed undecided; ``"infeasible"``:
@@ -611,8 +534,11 @@ def epigraph_solve(
     progress: Callable[[EpigraphStep], Any] | None = None,
     robust: bool = True,
     rtol: float = 1e-6,
-    restarts: int = 2,
+    restarts: int = 3,
     certify: bool = True,
+    max_iterations: int | None = None,
+    kappa: float = 1.0,
+    on_iteration: Callable[[dict], Any] | None = None,
 ) -> EpigraphSolution:
     """Robust constrained optimum by the epigraph form: bisection on ``b`` with exact-gradient inner solves.
 
@@ -653,11 +579,23 @@ def epigraph_solve(
         False: the nominal constrained MDP (values under the nominal kernel).
     rtol : float, default 1e-6
         Stop when ``b_hi - b_lo <= rtol * max(1, |b_hi|)``.
-    restarts : int, default 2
-        Restarts from other policies when a threshold is undecided (>= 0).
+    restarts : int, default 3
+        Restarts when a threshold is undecided (>= 0): from the incumbent, the
+        constraint minimiser, then random policies (Dirichlet(1) rows, from ``rng``).
     certify : bool, default True
         Certify the returned policy (robust only) and back off towards the
         constraint minimiser until certified.
+    max_iterations : int, optional
+        Budget of inner iterations over the whole search (status
+        "max-iterations" when it runs out).
+    kappa : float, default 1.0
+        Scale of the constraint term, ``F_b = max{vhat - b, kappa (uhat - d0)}``
+        (> 0): any positive scale has the same sign of ``Delta(b)``, hence the
+        same bisection; it only conditions the inner problem.
+    on_iteration : callable, optional
+        ``on_iteration(record)`` after every inner iteration, with ``record`` a
+        dict (``b``, ``F``, ``vhat``, ``uhat``, ``gap``, ``accepted``,
+        ``policy``); a truthy return stops the search (status "stopped").
 
     Returns
     -------
@@ -701,8 +639,13 @@ def epigraph_solve(
     given_hi = None if b_hi is None else float(as_float_array(b_hi, "b_hi", shape=()))
     if given_lo is not None and given_hi is not None and given_hi < given_lo:
         raise ValueError(f"`b_hi` must be >= `b_lo` = {given_lo!r}, got {given_hi!r}")
-    if progress is not None and not callable(progress):
-        raise ValueError(f"`progress` must be callable or None, got {type(progress).__name__}")
+    for name, fn in (("progress", progress), ("on_iteration", on_iteration)):
+        if fn is not None and not callable(fn):
+            raise ValueError(f"`{name}` must be callable or None, got {type(fn).__name__}")
+    if max_iterations is not None and (isinstance(max_iterations, (bool, np.bool_))
+                                       or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1):
+        raise ValueError(f"`max_iterations` must be a positive integer or None, got {max_iterations!r}")
+    kappa = float(as_float_array(kappa, "kappa", shape=(), positive=True))
     warm_pi = None
     if warm is not None:
         warm_pi = check_policy(warm.policy if isinstance(warm, EpigraphSolution) else warm, model, "warm")
@@ -789,12 +732,16 @@ def epigraph_solve(
     status = "max-bisections"
     eta = None
     first = True
+    stopped = False
     for step in range(int(max_bisections)):
         if bhi - blo <= rtol * max(1.0, abs(bhi)):
             status = "converged" if n_undec == 0 else "undecided"
             break
         if time.perf_counter() >= deadline:
             status = "time-limit"
+            break
+        if max_iterations is not None and total_it >= max_iterations:
+            status = "max-iterations"
             break
         lo_eff = max(blo, undec_at)
         b = 0.5 * (lo_eff + bhi)
@@ -807,15 +754,22 @@ def epigraph_solve(
         if b < lower:
             decision, res, nrest, its = "infeasible-proven", None, 0, 0
         else:
-            tries = [cur, inc_pi, pi_d] + [gen.dirichlet(np.ones(A), size=S) for _ in range(restarts)]
+            tries = [cur, inc_pi, pi_d] + [gen.dirichlet(np.ones(A), size=S) for _ in range(max(restarts - 2, 0))]
             res = None
             nrest = 0
             its = 0
             decision = "undecided"
             for j, start in enumerate(tries[: 1 + restarts]):
-                r = inner_solve(work, b, start, iters=inner_iters * (1 if j == 0 else 2), d0=d0_in,
-                                deadline=deadline, eta0=eta, evaluator=ev)
+                n_it = inner_iters * (1 if j == 0 else 2)
+                if max_iterations is not None:
+                    n_it = min(n_it, max_iterations - total_it - its)
+                if n_it < 1:
+                    break
+                r = inner_solve(work, b, start, iters=n_it, d0=d0_in, kappa=kappa,
+                                deadline=deadline, eta0=eta, evaluator=ev, on_iteration=on_iteration)
                 its += r.iterations
+                if r.interrupted:
+                    stopped = True
                 nrest = j
                 if res is None or r.F < res.F:
                     res = r
@@ -824,13 +778,16 @@ def epigraph_solve(
                 if r.F <= 0.0:
                     decision = "feasible"
                     break
+                if stopped:
+                    break
                 if r.stalled and r.F > 0.0:
                     decision = "infeasible-local"
                     break
                 if time.perf_counter() >= deadline:
                     break
-            eta = res.eta
-            cur = res.policy
+            if res is not None:
+                eta = res.eta
+                cur = res.policy
         total_it += its
         if decision == "feasible":
             bhi = min(bhi, inc_v)
@@ -847,7 +804,7 @@ def epigraph_solve(
             b_lo=float(blo), b_hi=float(bhi), seconds=time.perf_counter() - t0,
         )
         trace.append(rec)
-        if progress is not None and progress(rec):
+        if stopped or (progress is not None and progress(rec)):
             status = "stopped"
             break
     else:

@@ -1,0 +1,101 @@
+"""Compiled kernels of the epigraph solver's prox-linear step (:mod:`rcmdp_lp._epigraph`).
+
+Kept in their own module so that editing the solver does not invalidate numba's on-disk cache.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["_prox_dual_nb"]
+
+
+@njit(cache=True, nogil=True)
+def _proj_row(y: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Euclidean projection of one vector onto the simplex (sort-based), written into ``out``."""
+    n = y.shape[0]
+    u = np.sort(y)[::-1]
+    css = 0.0
+    theta = 0.0
+    for k in range(n):
+        css += u[k]
+        t = (css - 1.0) / (k + 1)
+        if u[k] - t > 0.0:
+            theta = t
+    tot = 0.0
+    for k in range(n):
+        x = y[k] - theta
+        out[k] = x if x > 0.0 else 0.0
+        tot += out[k]
+    for k in range(n):
+        out[k] /= tot
+
+
+@njit(cache=True, nogil=True)
+def _dual_at(lam, a, G, pi, m, eta, P, lin):  # pragma: no cover - compiled
+    """Primal point ``P(lam)``, the pieces ``lin`` at it; returns ``(dual, primal)``."""
+    n, S, A = G.shape
+    y = np.empty(A)
+    prox = 0.0
+    for j in range(n):
+        lin[j] = a[j]
+    for s in range(S):
+        for k in range(A):
+            g = 0.0
+            for j in range(n):
+                g += lam[j] * G[j, s, k]
+            y[k] = pi[s, k] - eta * g / m[s]
+        _proj_row(y, P[s])
+        for k in range(A):
+            dk = P[s, k] - pi[s, k]
+            prox += m[s] * dk * dk
+            for j in range(n):
+                lin[j] += G[j, s, k] * dk
+    prox /= 2.0 * eta
+    dual = prox
+    mx = -np.inf
+    for j in range(n):
+        dual += lam[j] * lin[j]
+        if lin[j] > mx:
+            mx = lin[j]
+    return dual, mx + prox
+
+
+@njit(cache=True, nogil=True)
+def _prox_dual_nb(a, G, pi, m, eta, lam0, F, floor, L, iters):  # pragma: no cover - compiled
+    n, S, A = G.shape
+    P = np.empty((S, A))
+    bestP = np.empty((S, A))
+    lin = np.empty(n)
+    lam = lam0.copy()
+    y = lam0.copy()
+    best_lam = lam0.copy()
+    tmp = np.empty(n)
+    new = np.empty(n)
+    tk = 1.0
+    best_prim = np.inf
+    best_dual = -np.inf
+    for _ in range(iters):
+        dual, prim = _dual_at(y, a, G, pi, m, eta, P, lin)
+        if prim < best_prim:
+            best_prim = prim
+            bestP[:, :] = P
+        if dual > best_dual:
+            best_dual = dual
+            best_lam[:] = y
+        gapd = F - best_dual
+        if gapd < 0.0:
+            gapd = 0.0
+        if best_dual >= F - floor or best_prim - best_dual <= 0.5 * gapd:
+            break
+        for j in range(n):
+            tmp[j] = y[j] + lin[j] / L
+        _proj_row(tmp, new)
+        tk1 = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * tk * tk))
+        for j in range(n):
+            tmp[j] = new[j] + ((tk - 1.0) / tk1) * (new[j] - lam[j])
+        _proj_row(tmp, y)
+        lam[:] = new
+        tk = tk1
+    return bestP, best_lam, best_prim, best_dual
