@@ -12,7 +12,7 @@ from ._model import RCMDP
 from ._sets import AmbiguitySet, L1Ball, LInfBall, WeightedL1Ball
 from ._worst import worst_case
 from ._certify import Certificate, certify
-from ._verify import VerifyReport, verify, verify_report
+from ._verify import VerifyReport, policy_sha256, verify, verify_report
 from ._reference import (
     CMDPSolution, LagrangianBound, MDPSolution, RobustMDPSolution, best_lagrangian_bound,
     lagrangian_bound, solve_cmdp, solve_mdp, solve_robust_mdp,
@@ -61,4 +61,5 @@ __all__ = [
     "verify",
     "verify_report",
     "VerifyReport",
+    "policy_sha256",
 ]

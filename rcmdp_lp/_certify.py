@@ -13,8 +13,13 @@ Exactness conventions (both sides apply them; NOTES section 4):
   so the exact nominal row is the float row divided by its exact sum (the
   identity when it sums to 1 exactly); without this a radius-0 ball around
   a row summing to ``1 - 2**-53`` would contain no distribution at all;
-- the policy, costs, ``gamma`` and ``p0`` are taken literally (a policy row
-  may sum to ``1 +- 1e-9``: the bounds use the exact row sums).
+- the policy is the one the agent executes: its rows are normalised and
+  brought onto the exact simplex (:func:`rcmdp_lp._validation.exact_simplex_rows`:
+  float entries, multiples of ``2**-53``, each row summing to exactly 1), and
+  that canonical policy is what the certificate stores and speaks of; a row
+  that sums to ``1 - 1e-9`` is never read literally (it would understate the
+  value by up to ``1e-9 / (1 - gamma)`` relative);
+- costs, ``gamma`` and ``p0`` are taken literally.
 
 Verdicts: "meets" means ``value <= threshold`` (proven by ``upper <=
 threshold``), "violates" means ``value > threshold`` (proven by ``lower >
@@ -43,7 +48,7 @@ from ._exact import (
 )
 from ._model import RCMDP, WHICH
 from ._sets import L1Ball, LInfBall, WeightedL1Ball
-from ._validation import check_choice
+from ._validation import as_fraction, check_choice, exact_simplex_rows
 from ._kernels import weighted_l1_rows
 from ._worst_fast import weighted_l1_worst
 
@@ -182,7 +187,9 @@ class Certificate:
     which : {"cost", "constraint"}
         ``"constraint"`` brackets ``uhat^pi(p0)``, ``"cost"`` brackets ``vhat^pi(p0)``.
     policy : ndarray, shape (S, A)
-        The policy, as the exact float64 weights the claim is about.
+        The canonical policy the claim is about: float64 rows that sum to
+        exactly 1 as rationals (the caller's rows, normalised; see
+        :func:`certify`).
     threshold : Fraction
         The number the value is compared with (``d0`` by default).
     threshold_source : {"budget", "given", "upper"}
@@ -544,13 +551,19 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     ----------
     model : RCMDP
     policy : array_like, shape (S, A)
-        Rows on the simplex (within 1e-9); the certificate speaks of these
-        exact float weights.
+        Rows on the simplex (within 1e-9). The certificate speaks of the
+        policy the agent executes: each row divided by its sum, rounded to
+        multiples of ``2**-53`` with the largest entry taking the remainder,
+        so that it sums to exactly 1 (entries move by at most ``A * 2**-53``);
+        ``Certificate.policy`` holds it, and :func:`rcmdp_lp.verify` refuses
+        stored rows that do not sum to exactly 1.
     which : {"constraint", "cost"}, default "constraint"
-    threshold : float or Fraction, optional
-        Compare against this number. Default: the budget ``d0`` for
-        ``"constraint"``; for ``"cost"`` the certified upper bound itself
-        (verdict "meets", the bracket is the content).
+    threshold : float, int, Fraction or str, optional
+        Compare against this number: a float is taken exactly, a string is
+        an exact decimal (``"0.1"`` is 1/10) or ``"p/q"``, as on the command
+        line. Default: the budget ``d0`` for ``"constraint"``; for
+        ``"cost"`` the certified upper bound itself (verdict "meets", the
+        bracket is the content).
 
     Returns
     -------
@@ -582,23 +595,14 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     ('meets', True)
     """
     t0 = time.perf_counter()
-    pi = check_policy(policy, model)
+    pi = exact_simplex_rows(check_policy(policy, model))
     check_choice(which, "which", WHICH)
     if threshold is None:
         source = "budget" if which == "constraint" else "upper"
         thr = Fraction(model.budget) if which == "constraint" else None
     else:
         source = "given"
-        if isinstance(threshold, Fraction):
-            thr = threshold
-        else:
-            try:
-                tf = float(threshold)
-            except (TypeError, ValueError):
-                raise ValueError(f"`threshold` must be a finite number or a Fraction, got {threshold!r}") from None
-            if not np.isfinite(tf):
-                raise ValueError(f"`threshold` must be finite, got {threshold!r}")
-            thr = Fraction(tf)
+        thr = as_fraction(threshold, "threshold")
     X = _Exact(model, pi, which)
     amb = model.ambiguity
     weighted = isinstance(amb, WeightedL1Ball)

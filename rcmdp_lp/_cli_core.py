@@ -120,6 +120,17 @@ def format_bracket(lower: Fraction, upper: Fraction, name: str, *, pq: bool = Tr
     return text
 
 
+def _positive_int(text: str) -> int:
+    """argparse type: a positive integer."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r:.40}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
 def _fraction_arg(text: str) -> Fraction:
     """argparse type: an exact decimal (``0.1`` is 1/10) or ``p/q``."""
     try:
@@ -341,51 +352,69 @@ def run_certify(args: argparse.Namespace) -> int:
 # rcmdp verify
 # ---------------------------------------------------------------------------
 def run_verify(args: argparse.Namespace) -> int:
-    """Re-check a certificate against a model in exact arithmetic: exit 0 valid, 1 invalid."""
+    """The deploy gate: exit 0 only if CERT is valid AND proves uhat(p0) <= d0 for the model's own budget.
+
+    Exit 1 when the certificate is invalid (the failures are listed) or valid
+    but proving something else (a violation, another threshold, a cost
+    bracket: one line says what it proves); exit 2 on bad input (unreadable
+    or oversized files). The exit code survives a closed pipe on stdout.
+    """
     model_path, cert_path, example = _resolve_pair(args, "cert")
     model, _ = _load(model_path, None)
     try:
-        from ._certify import Certificate
         from ._verify import verify_report
     except ModuleNotFoundError as exc:
-        if exc.name not in ("rcmdp_lp._certify", "rcmdp_lp._verify"):
+        if exc.name != "rcmdp_lp._verify":
             raise
         raise _cli_error(f"certificates are not available: module {exc.name} is not installed") from None
-    text = cert_path.read_text(encoding="utf-8")
+    from ._io import read_text
+
+    text = read_text(cert_path, args.max_bytes)  # regular file, size limit, UTF-8: errors name the file (exit 2)
     try:
-        cert = Certificate.from_json(text)
-    except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        if isinstance(exc, json.JSONDecodeError):
-            raise _cli_error(f"{cert_path}: malformed JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
-        kind = "" if isinstance(exc, ValueError) else f"{type(exc).__name__}: "
-        raise _cli_error(f"{cert_path}: not a valid certificate file ({kind}{exc})") from None
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise _cli_error(f"{cert_path}: not a valid certificate file (malformed JSON: {exc.msg} at line "
+                         f"{exc.lineno} column {exc.colno})") from None
+    except (ValueError, RecursionError) as exc:
+        raise _cli_error(f"{cert_path}: not a valid certificate file (malformed JSON: "
+                         f"{str(exc).split(';')[0] or 'nested too deeply'})") from None
+    if not isinstance(doc, dict) or doc.get("schema") != "rcmdp-certificate":
+        raise _cli_error(f"{cert_path}: not a valid certificate file (expected a JSON object with "
+                         f"\"schema\": \"rcmdp-certificate\")")
     policy = None
     if getattr(args, "policy", None):
         from ._io import load_policy
 
         policy = load_policy(args.policy, model)
-    report = verify_report(model, cert, policy=policy)
-    ok = bool(report.ok)
-    failures = [str(f) for f in report.failures]
+    report = verify_report(model, text, policy=policy, max_bytes=args.max_bytes)
+    code = 0 if report.proves_budget else 1
+    lines: list[str] = []
     if args.json:
-        _print_json({"valid": ok, "failures": failures, "model": str(model_path),
-                     "certificate": str(cert_path), "example": example,
-                     "verdict": getattr(cert, "verdict", None), "which": getattr(cert, "which", None)})
-        return 0 if ok else 1
-    if ok:
-        sym = "uhat(p0)" if cert.which == "constraint" else "vhat(p0)"
-        source = getattr(cert, "threshold_source", "budget")
-        thr = "d0" if source == "budget" else "t"
-        rel = "<=" if cert.verdict == "meets" else ">"
-        print(f"certificate VALID: {cert_path} against {model_path} (digest {model.digest()[:16]})")
-        print(f"  proves   {format_bracket(cert.lower, cert.upper, sym)}")
-        if source != "upper":
-            print(f"  verdict  {cert.verdict}: {sym} {rel} {thr} = {format_exact(Fraction(cert.threshold))}")
-        return 0
-    print(f"certificate INVALID: {cert_path} against {model_path} ({len(failures)} failure(s))")
-    for f in failures:
-        print(f"  - {f}")
-    return 1
+        out = report.to_dict()
+        out.update(model=str(model_path), certificate=str(cert_path), example=example,
+                   policy_checked=policy is not None, exit_code=code)
+        lines.append(json.dumps(out, indent=2, sort_keys=True))
+    elif report.proves_budget:
+        lines.append(f"PASS: certificate VALID and the budget is met: {cert_path} against {model_path} "
+                     f"(model digest {model.digest()[:16]})")
+        lines.append(f"  {report.statement}")
+        if policy is None:
+            lines.append("  note: no --policy given, so the certificate may be about another policy "
+                         f"(certified policy sha256 {str(report.policy_sha256)[:16]}...)")
+    elif report.ok:
+        lines.append(f"FAIL: certificate VALID but it does not prove the budget d0 is met: {report.statement}")
+    else:
+        lines.append(f"FAIL: certificate INVALID: {cert_path} against {model_path} "
+                     f"({len(report.failures)} failure(s))")
+        lines.extend(f"  - {f}" for f in report.failures)
+    _emit(lines)
+    return code
+
+
+def _emit(lines: list[str]) -> None:
+    """Print ``lines`` (a closed pipe is absorbed by ``rcmdp_lp.cli.main``, keeping the exit code)."""
+    for ln in lines:
+        print(ln)
 
 
 # ---------------------------------------------------------------------------
@@ -427,14 +456,19 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run_certify)
 
     p = subparsers.add_parser(
-        "verify", help="re-check a certificate against a model in exact arithmetic (exit 0 valid, 1 invalid)",
+        "verify", help="deploy gate: exit 0 only if the certificate is valid and proves uhat(p0) <= d0",
         description="Re-derive every claim of the certificate CERT from MODEL in exact rational arithmetic "
         "(kernel rows inside their sets, Bellman inequalities, the budget comparison, the model digest). "
-        "Exit 0 if valid, 1 if not (the failures are printed), 2 on bad input.",
+        "Exit 0 only if the certificate is valid AND proves that the worst-case constraint value uhat(p0) "
+        "is at most the model's own budget d0; exit 1 if it is invalid (the failures are listed) or proves "
+        "anything else (a violation, another threshold, a cost bracket: one line says what); exit 2 on bad "
+        "input. Give --policy to also require that the certificate is about the policy you deploy.",
     )
     p.add_argument("model", nargs="?", metavar="MODEL", help="model file (.json)")
     p.add_argument("cert", nargs="?", metavar="CERT", help="certificate file written by 'rcmdp certify --out'")
     p.add_argument("--example", action="store_true", help="use the bundled example model (then give only CERT)")
     p.add_argument("--policy", metavar="POLICY", help="also require the certificate to be about this policy file")
+    p.add_argument("--max-bytes", metavar="N", type=_positive_int, default=None,
+                   help="refuse a certificate file larger than N bytes (default 268435456 = 256 MiB)")
     _add_json(p)
     p.set_defaults(func=run_verify)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -26,8 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from ._limits import MAX_FILE_BYTES, check_max_bytes, model_bits, rational_digit_limit
 from ._model import RCMDP
 from ._sets import L1Ball, LInfBall, WeightedL1Ball
+from ._validation import as_float_array, check_stochastic, exact_simplex_rows, normalize_rows
 
 try:  # optional: GMP-backed big integers for the exact route's huge rationals
     import flint as _fl
@@ -36,7 +39,7 @@ except Exception:  # pragma: no cover - python-flint is installed in the project
 
 _BIG = 4096  # bits: above this, big-int work goes to python-flint when it is available
 
-__all__ = ["VerifyReport", "verify", "verify_report"]
+__all__ = ["VerifyReport", "verify", "verify_report", "policy_sha256"]
 
 _SCHEMA = "rcmdp-certificate"
 _VERSION = 1
@@ -46,38 +49,118 @@ _MAX_LISTED = 3
 
 @dataclass(frozen=True)
 class VerifyReport:
-    """Outcome of :func:`verify_report`.
+    """Outcome of :func:`verify_report`: is the certificate valid, and does it prove the budget is met?
+
+    Two separate questions (docs/certificates.md):
+
+    - ``valid`` (``ok``): every claim of the certificate holds exactly for
+      this model; the certificate may prove anything (a violation, a bound
+      for another threshold, a cost bracket);
+    - ``proves_budget``: ``valid`` AND the certificate proves ``uhat(p0) <= d0``
+      for this model's own budget (``which == "constraint"``, verdict
+      "meets", threshold exactly the model's ``d0``). This is the deploy gate:
+      ``rcmdp verify`` exits 0 only when it holds.
 
     Attributes
     ----------
     ok : bool
-        True when every claim of the certificate holds exactly.
+        True when every claim of the certificate holds exactly (alias ``valid``).
     failures : list of str
         One line per failed check (empty when ``ok``).
     seconds : float
         Wall-clock time of the verification.
     method : str
         ``"exact-rational"``.
+    proves_budget : bool
+        ``ok`` and the certificate proves ``uhat(p0) <= d0`` for the model's budget.
+    statement : str
+        One line saying what the certificate proves (or that it proves nothing).
+    verdict, which, threshold_source : str or None
+        As stored in the certificate (None when it could not be read).
+    threshold, lower, upper : str or None
+        Exact ``"p/q"`` text as stored in the certificate.
+    d0 : str
+        The model's budget as exact ``"p/q"``.
+    model_digest : str
+        :meth:`RCMDP.digest` of the model verified against.
+    policy_sha256 : str or None
+        :func:`policy_sha256` of the certified policy (the canonical rows the
+        certificate stores).
     """
 
     ok: bool
     failures: list[str] = field(default_factory=list)
     seconds: float = 0.0
     method: str = "exact-rational"
+    proves_budget: bool = False
+    statement: str = ""
+    verdict: str | None = None
+    which: str | None = None
+    threshold: str | None = None
+    threshold_source: str | None = None
+    lower: str | None = None
+    upper: str | None = None
+    d0: str = ""
+    model_digest: str = ""
+    policy_sha256: str | None = None
+
+    @property
+    def valid(self) -> bool:
+        """Every claim holds exactly (the same as ``ok``)."""
+        return self.ok
 
     def __bool__(self) -> bool:
         return self.ok
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (what ``rcmdp verify --json`` prints)."""
+        return {"valid": self.ok, "proves_budget": self.proves_budget, "statement": self.statement,
+                "verdict": self.verdict, "which": self.which, "threshold": self.threshold,
+                "threshold_source": self.threshold_source, "lower": self.lower, "upper": self.upper,
+                "d0": self.d0, "model_digest": self.model_digest, "policy_sha256": self.policy_sha256,
+                "failures": list(self.failures), "seconds": self.seconds, "method": self.method}
+
+
+def policy_sha256(policy: Any) -> str:
+    """SHA-256 (hex) of a policy's float64 bytes, little-endian, C order.
+
+    For the digest of the policy a certificate speaks of, pass its
+    ``Certificate.policy`` (the canonical rows); a raw policy is hashed as
+    given.
+
+    Examples
+    --------
+    >>> len(policy_sha256([[0.5, 0.5]]))
+    64
+    """
+    a = np.ascontiguousarray(np.asarray(policy, dtype=np.float64), dtype="<f8")
+    return hashlib.sha256(a.tobytes()).hexdigest()
 
 
 class _Malformed(Exception):
     pass
 
 
+class _TooLarge(_Malformed):
+    """A number, or the common denominator of an array, exceeds what the model can produce."""
+
+
 # ---------------------------------------------------------------------------
 # exact conversion helpers (independent of the builder's)
 # ---------------------------------------------------------------------------
-def _from_pairs(pairs: list[tuple[int, int]], shape: tuple[int, ...]) -> tuple[np.ndarray, int]:
+def _lcm_guard(dens: Any, what: str) -> None:
+    """Refuse before computing it an lcm whose size (at most the sum of the distinct sizes) exceeds the limit."""
+    bits = sum(q.bit_length() for q in set(dens))
+    limit = int(_DIGITS[0] * 3.33) + 64
+    if bits > limit:
+        raise _TooLarge(f"{what} has denominators whose common multiple may need {bits:,} bits; a certificate for "
+                        f"this model needs at most {limit:,} (refused before any arithmetic)")
+
+
+def _from_pairs(pairs: list[tuple[int, int]], shape: tuple[int, ...], what: str | None = None) -> tuple[np.ndarray, int]:
     dens = [q for _, q in pairs]
+    if what is not None:  # certificate data (untrusted); model floats have power-of-two denominators
+        _lcm_guard(dens, what)
     N = np.empty(len(pairs), dtype=object)
     if _fl is not None and dens and max(q.bit_length() for q in dens) > _BIG:
         Df = _fl.fmpz(1)
@@ -119,7 +202,7 @@ def _rationals(node: Any, shape: tuple[int, ...], name: str) -> tuple[np.ndarray
                 walk(m, depth + 1)
 
     walk(node, 0)
-    return _from_pairs([_pq(s, name) for s in flat], shape)
+    return _from_pairs([_pq(s, name) for s in flat], shape, f"`{name}`")
 
 
 def _rational_rows(node: Any, shape: tuple[int, int, int], name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -137,6 +220,7 @@ def _rational_rows(node: Any, shape: tuple[int, int, int], name: str) -> tuple[n
             if not isinstance(row, list) or len(row) != S2:
                 raise _Malformed(f"`{name}` must be nested lists of shape {shape}")
             pairs = [_pq(x, name) for x in row]
+            _lcm_guard([q for _, q in pairs], f"a row of `{name}`")
             L = math.lcm(*[q for _, q in pairs])
             N[r] = [p * (L // q) for p, q in pairs]
             D[r] = L
@@ -167,10 +251,33 @@ def _big(text: str) -> int:
     return -value if neg else value
 
 
+class _DigitLimit:
+    """Per-number digit limit of the verification in progress (set from the model; per thread)."""
+
+    def __init__(self) -> None:
+        self._local = threading.local()
+
+    def __getitem__(self, _: int) -> int:
+        return getattr(self._local, "value", 10**9)
+
+    def __setitem__(self, _: int, value: int) -> None:
+        self._local.value = value
+
+
+_DIGITS = _DigitLimit()
+
+
 def _pq(s: Any, name: str) -> tuple[int, int]:
     if not isinstance(s, str):
         raise _Malformed(f"`{name}` entries must be 'p/q' strings, got {type(s).__name__}")
+    if len(s) > 2 * _DIGITS[0] + 2:
+        a, _, b = s.partition("/")
+        raise _TooLarge(f"`{name}` has a number with {max(len(a), len(b)):,} digits; a certificate for this model "
+                        f"needs at most {_DIGITS[0]:,} (refused before any arithmetic)")
     a, sep, b = s.partition("/")
+    if len(a) > _DIGITS[0] + 1 or len(b) > _DIGITS[0]:
+        raise _TooLarge(f"`{name}` has a number with {max(len(a), len(b)):,} digits; a certificate for this model "
+                        f"needs at most {_DIGITS[0]:,} (refused before any arithmetic)")
     try:
         p, q = _big(a), (_big(b) if sep else 1)
     except ValueError:
@@ -180,9 +287,68 @@ def _pq(s: Any, name: str) -> tuple[int, int]:
     return p, q
 
 
-def _frac(s: Any, name: str) -> Fraction:
-    p, q = _pq(s, name)
-    return Fraction(p, q)
+class _Q:
+    """An exact rational ``p/q`` (q > 0) compared by cross-multiplication: no gcd of big numbers is ever taken."""
+
+    __slots__ = ("p", "q")
+
+    def __init__(self, p: int, q: int) -> None:
+        self.p, self.q = int(p), int(q)
+
+    @classmethod
+    def of_float(cls, x: float) -> "_Q":
+        return cls(*float(x).as_integer_ratio())
+
+    def _cmp(self, o: "_Q") -> int:
+        a, b = self.p * o.q, o.p * self.q
+        return (a > b) - (a < b)
+
+    def __eq__(self, o: object) -> bool:
+        return isinstance(o, _Q) and self._cmp(o) == 0
+
+    def __le__(self, o: "_Q") -> bool:
+        return self._cmp(o) <= 0
+
+    def __lt__(self, o: "_Q") -> bool:
+        return self._cmp(o) < 0
+
+    def __gt__(self, o: "_Q") -> bool:
+        return self._cmp(o) > 0
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __float__(self) -> float:
+        return _approx(self.p, self.q)
+
+    def text(self) -> str:
+        g = math.gcd(self.p, self.q) if max(self.p.bit_length(), self.q.bit_length()) <= _BIG else 1
+        return f"{_dec(self.p // g)}/{_dec(self.q // g)}"
+
+
+def _approx(p: int, q: int) -> float:
+    """``p / q`` rounded to a float (linear in the sizes; +-inf beyond the float range)."""
+    if p == 0:
+        return 0.0
+    e = p.bit_length() - q.bit_length()
+    shift = 64 - e  # keep about 64 significant bits in the quotient
+    num = abs(p) << shift if shift >= 0 else abs(p) >> -shift if -shift < abs(p).bit_length() else 0
+    try:
+        v = math.ldexp(float(num // q), -shift)
+    except OverflowError:
+        v = math.inf
+    return -v if p < 0 else v
+
+
+def _dec(n: int) -> str:
+    if abs(n).bit_length() <= 13000:
+        return str(n)
+    if _fl is not None:
+        return str(_fl.fmpz(n))
+    return hex(n)  # pragma: no cover - python-flint is a dependency
+
+
+def _frac(s: Any, name: str) -> _Q:
+    return _Q(*_pq(s, name))
 
 
 def _states(mask: np.ndarray) -> str:
@@ -294,10 +460,12 @@ def _lower_bad(num, drow, dglob, Nw, Npi, Dpi, Nc, Dc, gn, gd, S, A) -> list[boo
 
 
 # ---------------------------------------------------------------------------
-def verify(model: RCMDP, certificate: Any, *, policy: Any = None) -> bool:
+def verify(model: RCMDP, certificate: Any, *, policy: Any = None, max_bytes: int | None = None) -> bool:
     """True when every claim of ``certificate`` holds exactly for ``model`` (and ``policy``).
 
-    See :func:`verify_report` for the checks and the failure messages.
+    This answers "is it valid"; whether a valid certificate proves the
+    budget ``d0`` is met is ``verify_report(...).proves_budget`` (the deploy
+    gate of ``rcmdp verify``). See :func:`verify_report` for the checks.
 
     Examples
     --------
@@ -309,10 +477,10 @@ def verify(model: RCMDP, certificate: Any, *, policy: Any = None) -> bool:
     >>> verify(m, certify(m, [[1.0], [1.0]])), verify(m.replace(budget=2.0), certify(m, [[1.0], [1.0]]))
     (True, False)
     """
-    return verify_report(model, certificate, policy=policy).ok
+    return verify_report(model, certificate, policy=policy, max_bytes=max_bytes).ok
 
 
-def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None) -> VerifyReport:
+def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_bytes: int | None = None) -> VerifyReport:
     """Re-derive every claim of a certificate from the model, exactly.
 
     Checks (NOTES section 4), each one a line in ``failures`` when it fails:
@@ -320,8 +488,9 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None) -> Veri
     - format: schema, version, field types and shapes; the model's digest
       (a certificate for another model fails here) and the seal (the
       SHA-256 of the canonical content, so an edited certificate fails);
-    - the policy: finite, non-negative, rows summing to 1 within 1e-9, and
-      ``gamma * max_s sum_a pi(a|s) < 1`` exactly;
+    - the policy: finite, non-negative, every row summing to exactly 1 as a
+      rational (what :func:`rcmdp_lp.certify` stores; a row summing to
+      ``1 - 1e-9`` is not a distribution and fails);
     - the threshold: equal to ``d0`` when its source is ``"budget"``, to the
       upper bound when it is ``"upper"``;
     - upper side: ``T^pi u <= u`` in every state, where the inner maximum is
@@ -341,17 +510,27 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None) -> Veri
     certificate : Certificate or str
         A certificate object (anything with ``to_json()``) or its JSON text.
     policy : array_like, shape (S, A), optional
-        The policy the caller means. A certificate speaks of the policy it
-        holds; given ``policy``, the check also fails unless that policy is
-        this one, bit for bit ("policy mismatch").
+        The policy the caller means (rows on the simplex within 1e-9). A
+        certificate speaks of the policy it holds; given ``policy``, the
+        check also fails unless that policy, brought to the canonical form
+        that :func:`rcmdp_lp.certify` stores, is this one bit for bit
+        ("policy mismatch").
+    max_bytes : int, optional
+        Largest certificate text accepted (default 256 MiB). Independently,
+        each number may have at most as many digits as a genuine certificate
+        for this model can need (:func:`rcmdp_lp._limits.rational_digit_limit`),
+        and oversized input is refused before any arithmetic.
 
     Returns
     -------
     VerifyReport
+        ``ok`` / ``valid`` (every claim holds) and ``proves_budget`` (it also
+        proves ``uhat(p0) <= d0`` for this model's budget), with a one-line
+        ``statement`` of what is proven.
 
     References
     ----------
-    NOTES sections 2 and 4.
+    docs/certificates.md.
 
     Examples
     --------
@@ -365,6 +544,7 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None) -> Veri
     """
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
+    limit = MAX_FILE_BYTES if max_bytes is None else check_max_bytes(max_bytes)
     if isinstance(certificate, (str, bytes)):
         text = certificate
     elif callable(getattr(certificate, "to_json", None)):
@@ -373,24 +553,56 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None) -> Veri
         raise ValueError(f"`certificate` must be a Certificate or its JSON text, got {type(certificate).__name__}")
     expected = None
     if policy is not None:
-        try:
-            expected = np.asarray(policy, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"`policy` must be a numeric (S, A) array, got {type(policy).__name__}") from None
+        expected = as_float_array(policy, "policy")
         if expected.shape != (model.S, model.A):
             raise ValueError(f"`policy` must have shape ({model.S}, {model.A}), got shape {expected.shape}")
+        expected = exact_simplex_rows(normalize_rows(check_stochastic(expected, "policy")))
     t0 = time.perf_counter()
     fails: list[str] = []
-    try:
-        _check(model, text, fails, expected)
-    except _Malformed as exc:
-        fails.append(f"malformed certificate: {exc}")
-    except Exception as exc:  # noqa: BLE001 - a verifier fails closed on anything it cannot read
-        fails.append(f"malformed certificate: {type(exc).__name__}: {exc}")
-    return VerifyReport(ok=not fails, failures=fails, seconds=time.perf_counter() - t0)
+    info: dict[str, Any] = {}
+    d0 = _Q.of_float(model.budget)
+    if len(text) > limit:
+        fails.append(f"malformed certificate: {len(text):,} bytes, more than the limit of {limit:,}")
+    else:
+        _DIGITS[0] = rational_digit_limit(model.S, model.A, model_bits(model))
+        try:
+            _check(model, text, fails, expected, info)
+        except _Malformed as exc:
+            fails.append(f"malformed certificate: {exc}")
+        except Exception as exc:  # noqa: BLE001 - a verifier fails closed on anything it cannot read
+            fails.append(f"malformed certificate: {type(exc).__name__}: {exc}")
+    ok = not fails
+    thr, which, verdict = info.get("thr"), info.get("which"), info.get("verdict")
+    proves = bool(ok and which == "constraint" and verdict == "meets" and thr is not None and thr == d0)
+    statement = _statement(ok, proves, info, d0, len(fails))
+    return VerifyReport(
+        ok=ok, failures=fails, seconds=time.perf_counter() - t0, proves_budget=proves, statement=statement,
+        verdict=verdict, which=which, threshold=None if thr is None else thr.text(),
+        threshold_source=info.get("source"), lower=None if "lower" not in info else info["lower"].text(),
+        upper=None if "upper" not in info else info["upper"].text(), d0=d0.text(), model_digest=model.digest(),
+        policy_sha256=info.get("policy_sha256"),
+    )
 
 
-def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarray | None = None) -> None:
+def _statement(ok: bool, proves: bool, info: dict[str, Any], d0: _Q, nfail: int) -> str:
+    """One line: what a certificate proves."""
+    if not ok:
+        return f"proves nothing: the certificate is invalid ({nfail} failure(s))"
+    sym = "uhat(p0)" if info["which"] == "constraint" else "vhat(p0)"
+    lo, hi, thr = float(info["lower"]), float(info["upper"]), info["thr"]
+    bracket = f"{lo:.12g} <= {sym} <= {hi:.12g}"
+    if proves:
+        return f"proves {sym} <= d0 = {float(d0):.12g}, the model's budget ({bracket})"
+    if info["which"] == "cost":
+        return f"proves the cost bracket {bracket}; it says nothing about the budget d0"
+    if info["verdict"] == "violates":
+        what = "d0, the model's budget: the budget is VIOLATED" if thr == d0 else "t, which is not the model's budget"
+        return f"proves {sym} > {float(thr):.12g} = {what} ({bracket})"
+    return (f"proves {sym} <= t = {float(thr):.12g}, which is not the model's budget d0 = {float(d0):.12g} "
+            f"({bracket})")
+
+
+def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarray | None, info: dict[str, Any]) -> None:
     try:
         d = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -428,6 +640,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         raise _Malformed("`policy` entries must be float.hex strings") from None
     if not np.isfinite(pif).all():
         raise _Malformed("`policy` entries must be finite")
+    info["policy_sha256"] = policy_sha256(pif)
     if expected is not None and not np.array_equal(pif, expected):
         s_, a_ = (int(x) for x in np.argwhere(pif != expected)[0])
         fails.append(f"policy mismatch: the certificate is for another policy (first difference at [{s_}, {a_}]: "
@@ -436,6 +649,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     lower = _frac(d.get("lower"), "lower")
     upper = _frac(d.get("upper"), "upper")
     exact = None if d.get("exact") is None else _frac(d.get("exact"), "exact")
+    info.update(which=which, verdict=verdict, thr=thr, lower=lower, upper=upper, source=d.get("threshold_source"))
     Nu, Du = _rationals(ev.get("u"), (S,), "evidence.u")
     Nw, Dw = _rationals(ev.get("w"), (S,), "evidence.w")
     NK, DK = _rational_rows(ev.get("kernel"), (S, A, S), "evidence.kernel")
@@ -449,31 +663,31 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     NP, _ = _floats(model.transitions.reshape(S * A, S))
     mass = NP.sum(axis=1)
     Npsi, Dpsi = _floats(np.ascontiguousarray(model.radius).reshape(-1))
-    pi = [[Fraction(x) for x in row] for row in pif.tolist()]
     gam = Fraction(model.gamma)
     N0, D0 = _floats(model.initial)
     src = d.get("threshold_source")
 
-    # ---- policy -----------------------------------------------------------
-    if not np.isfinite(pif).all() or (pif < 0).any() or (np.abs(pif.sum(axis=1) - 1.0) > 1e-9).any():
-        fails.append("policy: entries must be finite, >= 0, rows summing to 1 within 1e-9")
-    sigma = max(sum(row, Fraction(0)) for row in pi)
-    if gam * sigma >= 1:
-        fails.append(f"policy: gamma * max row sum = {float(gam * sigma)!r} >= 1, T^pi is not a contraction")
+    # ---- policy: a distribution in every state, exactly --------------------
+    Npi, Dpi = _floats(pif)
+    if (pif < 0).any():
+        fails.append("policy: entries must be >= 0")
+    off_rows = np.asarray(Npi.sum(axis=1) != Dpi, dtype=bool)
+    if off_rows.any():
+        fails.append(f"policy: {int(off_rows.sum())} row(s) do not sum to exactly 1 (first state "
+                     f"{int(np.argmax(off_rows))}); certify stores rows normalised onto the exact simplex")
 
     # ---- threshold ----------------------------------------------------------
     if src == "budget":
         if which != "constraint":
             fails.append("threshold: source 'budget' is only valid for which='constraint'")
-        if thr != Fraction(model.budget):
-            fails.append(f"threshold {thr} is not the model's budget d0 = {Fraction(model.budget)}")
+        if thr != _Q.of_float(model.budget):
+            fails.append(f"threshold {float(thr)!r} is not the model's budget d0 = {model.budget!r}")
     elif src == "upper":
         if thr != upper:
             fails.append("threshold: source 'upper' but threshold != upper")
     elif src != "given":
         raise _Malformed(f"`threshold_source` must be 'budget', 'given' or 'upper', got {src!r}")
 
-    Npi, Dpi = _floats(pif)
     Nc, Dc = _floats(model.stage_costs(which))
     gn, gd = gam.numerator, gam.denominator
 
@@ -515,7 +729,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     bad = bellman(num, drow, dglob, Nu, Du)
     if any(bad):
         fails.append(f"upper side: T^pi u <= u fails in {sum(bad)} state(s): {listed(bad)}")
-    pu = Fraction(int(N0.dot(Nu)), D0 * Du)
+    pu = _Q(int(N0.dot(Nu)), D0 * Du)
     if pu != upper:
         fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r}")
 
@@ -546,7 +760,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     bad = _lower_bad(_matvec(NK, Nw), DK, Dw, Nw, Npi, Dpi, Nc, Dc, gn, gd, S, A)
     if any(bad):
         fails.append(f"lower side: w <= T^pi_K w fails in {sum(bad)} state(s): {listed(bad)}")
-    pw = Fraction(int(N0.dot(Nw)), D0 * Dw)
+    pw = _Q(int(N0.dot(Nw)), D0 * Dw)
     if pw != lower:
         fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r}")
 
@@ -557,5 +771,5 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         fails.append(f"verdict 'meets' needs upper <= threshold, but {float(upper)!r} > {float(thr)!r}")
     if verdict == "violates" and not lower > thr:
         fails.append(f"verdict 'violates' needs lower > threshold, but {float(lower)!r} <= {float(thr)!r}")
-    if exact is not None and not (lower == exact == upper):
+    if exact is not None and not (lower == exact and exact == upper):
         fails.append("exact value: lower == exact == upper does not hold")

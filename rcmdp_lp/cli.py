@@ -151,6 +151,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rcmdp: error: {_one_line(msg)}", file=sys.stderr)
         return code
 
+    saved = sys.stdout
+    sys.stdout = _PipeSafe(saved)  # a reader that closes the pipe (`| head -1`) must not change the exit code
     try:
         parser = build_parser()
         args = parser.parse_args(None if argv is None else list(argv))
@@ -166,8 +168,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except CLIError as exc:
         return fail(str(exc), EXIT_BAD_INPUT)
-    except BrokenPipeError:  # output piped into e.g. `head`
-        return 1
     except OSError as exc:
         return fail(_format_os_error(exc), EXIT_BAD_INPUT)
     except (ValueError, json.JSONDecodeError) as exc:
@@ -176,6 +176,46 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(f"{type(exc).__name__}: {exc}", EXIT_BACKEND)
     except RecursionError:
         return fail("input nested too deeply", EXIT_BAD_INPUT)
+    finally:
+        sys.stdout = saved
+
+
+class _PipeSafe:
+    """stdout that drops output once the reader has gone (BrokenPipeError), so exit codes mean one thing."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+        self._broken = False
+
+    def _gone(self) -> None:
+        self._broken = True
+        try:  # later writes, and the interpreter's flush at exit, go nowhere instead of failing
+            import os
+
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+        except (OSError, ValueError, AttributeError):
+            pass
+
+    def write(self, text: str) -> int:
+        if self._broken:
+            return len(text)
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._gone()
+            return len(text)
+
+    def flush(self) -> None:
+        if self._broken:
+            return
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._gone()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
 
 
 if __name__ == "__main__":

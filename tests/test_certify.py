@@ -12,6 +12,7 @@ import json
 from fractions import Fraction
 
 import numpy as np
+from rcmdp_lp._validation import exact_simplex_rows
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -381,7 +382,9 @@ def test_json_format_fields():
     assert d["schema"] == "rcmdp-certificate" and d["version"] == 1
     assert d["model_digest"] == m.digest()
     assert all("/" in x for x in d["evidence"]["u"])
-    assert float.fromhex(d["policy"][0][0]) == pi[0, 0]
+    # the certificate stores the canonical (exact-simplex) rows of the policy, within A * 2**-53 of the input
+    canon = exact_simplex_rows(np.asarray(pi, dtype=float))
+    assert float.fromhex(d["policy"][0][0]) == canon[0, 0] and abs(canon[0, 0] - pi[0, 0]) <= pi.shape[1] * 2.0**-53
 
 
 def test_big_rationals_round_trip():
@@ -656,17 +659,27 @@ def test_verify_fails_closed_on_unreadable_resealed_input():
         assert not rep.ok and rep.failures, path
 
 
-def test_weighted_exact_decision_from_the_dual_kink():
+def test_weighted_exact_decision_from_the_dual_kink(monkeypatch):
     # review finding: the pattern-based exact route failed here ("pattern is infeasible"); the exact kink of the
-    # 1-D dual decides it, and the budget set to the float value is decided exactly either way.
+    # 1-D dual decides it, and the budget set to the float value is decided exactly either way. (The review's
+    # instance reached the exact route through policy rows summing to 1 - 2**-53; rows are now normalised, so the
+    # float values are perturbed by 1e-9 instead: the float bracket straddles the budget and the exact route runs.)
+    import dataclasses
+    import rcmdp_lp._certify as cm
     from rcmdp_lp import RCMDP, WeightedL1Ball, robust_evaluate
 
     P = np.array([[[2 / 11, 2 / 11, 4 / 11, 3 / 11]]] * 4)
     W = np.broadcast_to([2.0, 3.0, 1.0, 1.0], (4, 1, 4))
-    pi = np.full((4, 1), 1 - 2**-53)
+    pi = np.full((4, 1), 1.0)
     m = RCMDP(transitions=P, costs=np.zeros((4, 1)), constraint_costs=[-1.3, 0.04, 0.6, 0.9], budget=0.0,
               gamma=0.0, initial=[0.25] * 4, ambiguity=WeightedL1Ball(2.0, W))
     m = m.replace(budget=robust_evaluate(m, pi, which="constraint").value)
+
+    def perturbed(*a, **k):
+        r = robust_evaluate(*a, **k)
+        return dataclasses.replace(r, values=r.values + 1e-9)
+
+    monkeypatch.setattr(cm, "robust_evaluate", perturbed)
     c = certify(m, pi)
     assert c.method.startswith("exact") and c.exact is not None
     assert verify(m, c)
