@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from ._errors import RcmdpError
+from ._limits import MAX_FILE_BYTES, check_max_bytes, rational_digit_limit
 from ._evaluate import check_policy, model_rows, robust_evaluate
 from ._exact import _flint
 from ._exact import (
@@ -160,6 +161,23 @@ def _parse_qarray(x: Any, shape: tuple[int, ...], field: str) -> np.ndarray:
     out = np.empty(shape, dtype=object)
     out[...] = np.array(flat, dtype=object).reshape(shape)
     return out
+
+
+def _check_digits(d: dict[str, Any], digits: int) -> None:
+    """Refuse any 'p/q' string in the rational fields with more than ``digits`` digits (before parsing)."""
+    stack: list[tuple[Any, str]] = [(d.get(k), k) for k in ("threshold", "lower", "upper", "exact")]
+    ev = d.get("evidence")
+    if isinstance(ev, dict):
+        stack += [(ev.get(k), f"evidence.{k}") for k in ("u", "lam", "kernel", "w")]
+    while stack:
+        node, name = stack.pop()
+        if isinstance(node, list):
+            stack.extend((x, name) for x in node)
+        elif isinstance(node, str) and len(node) > digits + 2:
+            p, _, q = node.partition("/")
+            if max(len(p), len(q)) > digits + 1:
+                raise ValueError(f"`{name}` has a number with {max(len(p), len(q)):,} digits, more than the "
+                                 f"limit of {digits:,} (refused before any arithmetic)")
 
 
 def _fast_q(s: str) -> Fraction:
@@ -322,10 +340,22 @@ class Certificate:
         return json.dumps(d, separators=(",", ":"))
 
     @classmethod
-    def from_json(cls, text: str) -> "Certificate":
-        """Parse and validate :meth:`to_json` output; ``ValueError`` names the bad field."""
+    def from_json(cls, text: str, *, max_bytes: int | None = None, max_digits: int | None = None) -> "Certificate":
+        """Parse and validate :meth:`to_json` output; ``ValueError`` names the bad field.
+
+        Hostile input is bounded before any arithmetic: at most ``max_bytes``
+        of text (default 256 MiB) and at most ``max_digits`` decimal digits in
+        any numerator or denominator (default: the most a certificate with
+        this ``S`` and ``A`` can need for any model,
+        :func:`rcmdp_lp._limits.rational_digit_limit` with 1100-bit data).
+        :func:`rcmdp_lp.verify_report` applies the tighter limit of the model
+        it verifies against.
+        """
         if not isinstance(text, (str, bytes)):
             raise ValueError(f"`text` must be a JSON string, got {type(text).__name__}")
+        limit = MAX_FILE_BYTES if max_bytes is None else check_max_bytes(max_bytes)
+        if len(text) > limit:
+            raise ValueError(f"`text` has {len(text):,} bytes, more than the limit of {limit:,}")
         try:
             d = json.loads(text)
         except json.JSONDecodeError as exc:
@@ -356,6 +386,8 @@ class Certificate:
         if not isinstance(d["method"], str):
             raise ValueError(f"`method` must be a string, got {type(d['method']).__name__}")
         S, A = d["S"], d["A"]
+        digits = rational_digit_limit(S, A, 1100) if max_digits is None else int(max_digits)
+        _check_digits(d, digits)
         pol = d["policy"]
         if not isinstance(pol, list) or len(pol) != S or any(not isinstance(r, list) or len(r) != A for r in pol):
             raise ValueError(f"`policy` must be an {S} x {A} list of float.hex strings")

@@ -211,6 +211,20 @@ def test_huge_threshold_refused_fast(machine, certs, tmp_path, capsys):
     _one_line_error(rc, err, str(p), "limit of 1,000,000")
 
 
+def test_from_json_bounds_numbers_before_parsing(certs):
+    from rcmdp_lp import Certificate
+
+    d = json.loads(certs["meets"][1].read_text())
+    d["evidence"]["w"][0] = "7" * 2_000_000 + "/3"
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=r"`evidence.w` has a number with 2,000,000 digits"):
+        Certificate.from_json(json.dumps(d))
+    with pytest.raises(ValueError, match="more than the limit of 100"):
+        Certificate.from_json(certs["meets"][1].read_text(), max_bytes=100)
+    assert time.perf_counter() - t0 < 5
+    assert Certificate.from_json(certs["meets"][1].read_text()).verdict == "meets"
+
+
 def test_distinct_large_denominators_refused_fast(machine, certs):
     m, _, _ = machine
     d = json.loads(certs["meets"][1].read_text())
