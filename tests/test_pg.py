@@ -190,7 +190,14 @@ def test_check_saddle_on_a_converged_binding_run(model0):
     assert r.lam > 0.1 and abs(rep.uhat - model0.budget) < 2e-3, str(rep)
     text = str(rep)
     assert "saddle-point check: OK" in text and "gap to lower bound" in text, text
-    regression_check(model0, r, ref, gap=0.01)  # must not raise
+    # at check_saddle's resolution (1e-3 of the value scale) the run passes regression_check too
+    regression_check(model0, r, ref, gap=0.01, stat_tol=1e-3)  # must not raise
+    # at the default resolution (1e-6) it does not: the run keeps slack (budget_margin) while the
+    # multiplier is positive, so a certified better feasible policy exists (re-verified exactly)
+    opt = rep.optimality
+    assert opt.multiplier > 0 and opt.complementarity > 1e-6 and opt.lagrangian_gap <= 1e-3, str(opt)
+    with pytest.raises(AssertionError, match=r"^not optimal: not stationary: .*complementary slackness"):
+        regression_check(model0, r, ref, gap=0.01)
 
 
 def test_saddle_point_that_is_not_the_rcmdp_optimum_is_reported_with_its_gap(model0):
@@ -232,7 +239,11 @@ def test_regression_check_messages(model0):
     v = robust_evaluate(model0, r.policy).value
     with pytest.raises(AssertionError, match=r"gap to reference [0-9.]+% > 1% \(certified vhat <= "):
         regression_check(model0, r, v / 1.05)
-    regression_check(model0, r, v * (1 - 1e-3))
+    # within the gap: the gap line does not fire; the 500-iteration run fails the first-order test instead
+    with pytest.raises(AssertionError, match=r"^not optimal: not stationary"):
+        regression_check(model0, r, v * (1 - 1e-3))
+    rep = regression_check(model0, r, v * (1 - 1e-3), stat_tol=1.0 / (1.0 - model0.gamma))  # every decrease allowed
+    assert rep.gap == pytest.approx(relative_gap(rep.vhat_bracket[1], v * (1 - 1e-3)))
     tight = model0.replace(budget=model0.budget - 0.5)
     with pytest.raises(AssertionError, match=r"worst-case constraint [0-9.]+ > d0 = [0-9.]+ \(by [0-9.e-]+\) under the witness kernel"):
         regression_check(tight, r, v)

@@ -1,0 +1,329 @@
+"""Tests of rcmdp_pg.check_optimality, check_saddle's policy-space test and regression_check (issue 10, items 2, 4, 5).
+
+Independent routes: exact certificates (rcmdp_lp.certify / verify) for every
+claimed proof, robust_evaluate for values and finite differences of the
+directional derivatives, rcmdp_lp.reference_optimum for the optima.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+import pytest
+from hypothesis import event, given, settings
+from hypothesis import strategies as st
+
+from rcmdp_lp import RCMDP, L1Ball, certify, reference_optimum, robust_evaluate, verify
+from rcmdp_pg import PGConfig, PGResult, check_optimality, check_saddle, regression_check, train
+from rcmdp_pg._optimality import reference_bounds
+from rcmdp_pg._policy import _softmax
+
+
+def binding_instance(seed: int, S: int = 3, A: int = 2, gamma: float = 0.9, radius: float = 0.2,
+                     frac: float = 0.4) -> RCMDP:
+    """Random L1 RCMDP, costs in [1, 2], constraint costs in [0, 1], the budget a fraction ``frac`` of the
+    way from the smallest to the largest robust constraint value of the deterministic policies."""
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.ones(S), (S, A))
+    m = RCMDP(transitions=P, costs=rng.uniform(1, 2, (S, A)), constraint_costs=rng.uniform(0, 1, (S, A)),
+              budget=0.0, gamma=gamma, initial=np.ones(S) / S, ambiguity=L1Ball(radius))
+    us = [robust_evaluate(m, np.eye(A)[list(acts)], which="constraint").value
+          for acts in itertools.product(range(A), repeat=S)]
+    return m.replace(budget=float(min(us) + frac * (max(us) - min(us))))
+
+
+def two_state() -> RCMDP:
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.1, 0.9]]])
+    return RCMDP(transitions=P, costs=[[1.0, 2.0], [3.0, 0.5]], constraint_costs=[[0.0, 1.0], [1.0, 0.0]],
+                 budget=3.0, gamma=0.9, initial=[1.0, 0.0], ambiguity=L1Ball(0.2))
+
+
+#: (seed, S) of binding_instance(seed, S, radius=[0.05, 0.2, 0.4][seed % 3], frac=0.2 + 0.05 seed) whose
+#: certified optimum is randomised and on the budget, with a bracket that closes in seconds
+OPTIMUM_CASES = [(0, 2), (2, 3), (5, 3), (8, 3)]
+
+
+def case(seed: int, S: int) -> RCMDP:
+    return binding_instance(seed, S=S, radius=[0.05, 0.2, 0.4][seed % 3], frac=0.2 + 0.05 * seed)
+
+
+def saturated(model: RCMDP, policy: np.ndarray, lam: float = 0.0, scale: float = 60.0) -> PGResult:
+    """A PGResult whose softmax logits are saturated at a deterministic policy (``theta = scale * policy``)."""
+    theta = scale * np.asarray(policy, dtype=np.float64)
+    return PGResult(theta=theta, lam=lam, policy=_softmax(theta), history={}, config=PGConfig(), seed=None,
+                    variant="robust-constrained", gradient="exact", status="completed", iterations=0,
+                    model_digest=model.digest(), seconds=0.0)
+
+
+def deterministic(model: RCMDP):
+    for acts in itertools.product(range(model.A), repeat=model.S):
+        yield np.eye(model.A)[list(acts)]
+
+
+def assert_proof(model: RCMDP, rep) -> None:
+    """The report's certified improvement is a proof: re-verified exactly, and the values agree in floats."""
+    imp = rep.improvement
+    assert imp is not None, str(rep)
+    assert rep.verify(model), str(rep)
+    assert verify(model, imp.certificate, policy=imp.policy) and imp.certificate.verdict == "meets"
+    # independent float route: the better policy is feasible and cheaper
+    assert robust_evaluate(model, imp.policy, which="constraint").value <= model.budget + 1e-9 * abs(model.budget)
+    assert robust_evaluate(model, imp.policy).value < robust_evaluate(model, rep.policy).value - imp.decrease / 2
+
+
+# ---------------------------------------------------------------------------
+# the flags
+# ---------------------------------------------------------------------------
+def test_saturated_bad_policy_passes_the_logit_test_but_not_the_policy_space_test():
+    """The defect of issue 10 on a small instance: the worst feasible deterministic policy with saturated
+    logits and lam = 0 has a vanishing logit gradient (the old check passed it); the new one fails it with
+    a certified better policy."""
+    m = case(2, 3)
+    feas = [p for p in deterministic(m) if certify(m, p).verdict == "meets"]
+    worst = max(feas, key=lambda p: robust_evaluate(m, p).value)
+    res = saturated(m, worst)
+    rep = check_saddle(m, res)
+    assert rep.grad_norm <= 1e-3 * rep.grad_scale and rep.slackness == 0.0, str(rep)  # the old criteria pass
+    assert rep.feasible and not rep.ok, str(rep)
+    assert any(f.startswith("not stationary:") for f in rep.failures), rep.failures
+    opt = check_optimality(m, res.policy)
+    assert not opt.ok and not opt.stationary and opt.decrease > 1e-3, str(opt)
+    assert_proof(m, opt)
+    assert "certified improvement (proof of non-optimality)" in str(opt)
+
+
+def test_flags_the_saturated_inventory_policies():
+    """Study data (inventory S = 20): the minimum-stock-out policy and "always order the maximum", saturated
+    logits and lam = 0, both fail; each check takes a few seconds (measured and printed)."""
+    from rcmdp_lp._reference import solve_robust_mdp
+    from rcmdp_pg.study import StudyConfig, study_data
+
+    m = study_data(StudyConfig())[2]
+    pmin = solve_robust_mdp(m, which="constraint", certified=False).policy
+    pmax = np.zeros((m.S, m.A))
+    pmax[:, -1] = 1.0
+    for name, p, v_expected in (("min stock-out", pmin, 603.95), ("order the maximum", pmax, 686.33)):
+        res = saturated(m, p)
+        t = time.perf_counter()
+        rep = check_optimality(m, res.policy)
+        secs = time.perf_counter() - t
+        print(f"{name}: check_optimality {secs:.2f} s, decrease {rep.decrease:.3g}")
+        assert rep.vhat == pytest.approx(v_expected, abs=0.01) and rep.feasible, str(rep)
+        assert not rep.ok and not rep.stationary, str(rep)
+        assert_proof(m, rep)
+        sad = check_saddle(m, res)
+        assert sad.grad_norm <= 1e-3 * sad.grad_scale and not sad.ok, str(sad)
+
+
+def test_flags_five_iteration_runs():
+    m = case(2, 3)
+    for gradient, seed in (("exact", 0), ("monte-carlo", 1), ("monte-carlo", 2)):
+        r = train(m, variant="robust-constrained", gradient=gradient, iterations=5, rng=seed)
+        rep = check_optimality(m, r.policy)
+        assert not rep.ok, f"{gradient}:\n{rep}"
+        # a 5-iteration run is near the uniform start: it is either infeasible or not stationary
+        assert (not rep.feasible) or rep.decrease > 1e-6, str(rep)
+        assert not check_saddle(m, r).ok
+
+
+def test_flags_a_five_iteration_inventory_run():
+    from rcmdp_pg.study import StudyConfig, study_data
+
+    cfg = StudyConfig()
+    _, _, m, _, budget = study_data(cfg)
+    r = train(m, variant="robust-constrained", config=cfg.pg_config(budget.u_hi - budget.u_lo), iterations=5, rng=0)
+    t = time.perf_counter()
+    rep = check_optimality(m, r.policy)
+    secs = time.perf_counter() - t
+    assert not rep.ok and rep.decrease > 1e-2, str(rep)
+    if rep.feasible:
+        assert_proof(m, rep)
+    print(f"5-iteration inventory run: check_optimality {secs:.2f} s")
+
+
+def test_flags_an_infeasible_policy():
+    m = case(2, 3)
+    infeas = [p for p in deterministic(m) if certify(m, p).verdict == "violates"]
+    assert infeas
+    for p in infeas:
+        rep = check_optimality(m, p)
+        assert not rep.ok and not rep.feasible and rep.improvement is None, str(rep)
+        assert robust_evaluate(m, p, which="constraint").value > m.budget  # independent route
+        assert rep.failures[0].startswith("infeasible (certified): worst-case constraint"), rep.failures
+        assert rep.verify(m)
+
+
+# ---------------------------------------------------------------------------
+# passes at certified optima (randomised, on the budget)
+# ---------------------------------------------------------------------------
+@pytest.mark.parametrize("seed,S", OPTIMUM_CASES)
+def test_passes_at_the_certified_optimum(seed, S):
+    m = case(seed, S)
+    ref = reference_optimum(m, time_limit=10, tol=1e-7)
+    assert ref.upper - ref.lower <= 1e-6 * abs(ref.lower), ref
+    mixed = (ref.policy > 1e-9) & (ref.policy < 1 - 1e-9)
+    assert mixed.any(), ref.policy  # randomised optimum
+    rep = check_optimality(m, ref.policy, reference=ref)
+    assert rep.ok, str(rep)
+    assert rep.feasible and rep.active and rep.multiplier > 0, str(rep)  # on the budget, with a KKT multiplier
+    assert rep.decrease <= 1e-6 and rep.gap <= 1e-6, str(rep)
+    assert rep.improvement is None
+    # the same at the check_saddle level and for regression_check
+    out = regression_check(m, ref.policy, ref)
+    assert out.ok
+
+
+def test_passes_at_the_documented_two_state_optimum_with_its_multiplier():
+    """Budget 3 on the docstring instance: the optimum randomises in state 0 and mu = 1/8, which the
+    Lagrangian c + mu d confirms independently: both actions mixed at state 0 have equal robust Q."""
+    m = two_state()
+    ref = reference_optimum(m, time_limit=10, tol=1e-8)
+    rep = check_optimality(m, ref.policy, reference=ref)
+    assert rep.ok and rep.multiplier == pytest.approx(0.125, rel=1e-6), str(rep)
+    # independent: KKT for a policy randomised at s0: Q_c(s0, a) + mu Q_d(s0, a) equal for both actions
+    ec, ed = robust_evaluate(m, ref.policy), robust_evaluate(m, ref.policy, which="constraint")
+    qc = m.costs + m.gamma * ec.kernel @ ec.values
+    qd = m.constraint_costs + m.gamma * ed.kernel @ ed.values
+    lag = qc[0] + rep.multiplier * qd[0]
+    assert abs(lag[0] - lag[1]) <= 1e-8 * np.max(np.abs(lag)), lag
+
+
+def test_directional_derivatives_agree_with_finite_differences():
+    """The first-order test's derivative formula against central differences of robust_evaluate."""
+    m = case(5, 3)
+    rng = np.random.default_rng(3)
+    pi = rng.dirichlet(np.ones(m.A), m.S)
+    rep = check_optimality(m, pi, improve=False)
+    D = rep.direction
+    h = 1e-6
+    for which, key in (("cost", "cost"), ("constraint", "constraint")):
+        f = lambda x: robust_evaluate(m, pi + x * D, which=which).value  # noqa: E731
+        fd = (f(h) - f(-h)) / (2 * h) if np.all(pi - h * np.abs(D) >= 0) else (f(h) - f(0.0)) / h
+        assert fd == pytest.approx(rep.predicted[key], rel=1e-5, abs=1e-7), (which, fd, rep.predicted)
+
+
+# ---------------------------------------------------------------------------
+# property: never passes a policy that a certified-feasible mixture improves
+# ---------------------------------------------------------------------------
+@st.composite
+def instances_and_policies(draw):
+    S = draw(st.sampled_from([2, 3]))
+    A = draw(st.sampled_from([2, 3]))
+    seed = draw(st.integers(0, 2**31 - 1))
+    m = binding_instance(seed, S=S, A=A, gamma=draw(st.sampled_from([0.8, 0.9])),
+                         radius=draw(st.sampled_from([0.05, 0.2, 0.4])), frac=draw(st.floats(0.1, 0.9)))
+    kind = draw(st.sampled_from(["interior", "deterministic", "optimum", "near-optimum"]))
+    rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
+    return m, kind, rng
+
+
+@settings(max_examples=12)
+@given(instances_and_policies())
+def test_never_passes_a_policy_with_a_certified_improving_mixture(data):
+    m, kind, rng = data
+    ref = reference_optimum(m, time_limit=3, tol=1e-7)
+    if not np.isfinite(ref.upper):
+        return  # an infeasible budget: nothing to improve on
+    if kind == "interior":
+        pi = rng.dirichlet(np.ones(m.A), m.S)
+    elif kind == "deterministic":
+        pi = np.eye(m.A)[rng.integers(0, m.A, m.S)]
+    elif kind == "optimum":
+        pi = ref.policy
+    else:
+        pi = 0.97 * ref.policy + 0.03 * rng.dirichlet(np.ones(m.A), m.S)
+    rep = check_optimality(m, pi, reference=ref)
+    bare = check_optimality(m, pi)  # without the reference: a local test only
+    margin = 2 * rep.tolerances["stat_tol"] * rep.scales["V_c"]
+    lower_pi = float(certify(m, pi, which="cost").lower)
+    partners = [ref.policy] + [rng.dirichlet(np.ones(m.A), m.S) for _ in range(2)] + [np.eye(m.A)[rng.integers(0, m.A, m.S)]]
+    for q in partners:
+        for a in (0.05, 0.25, 0.5, 0.75, 1.0):
+            mix = (1 - a) * pi + a * q
+            if certify(m, mix).verdict != "meets":
+                continue
+            if float(certify(m, mix, which="cost").upper) < lower_pi - margin:
+                event("a certified-feasible mixture improves")
+                assert not rep.ok, f"a certified mixture (a={a}) improves:\n{rep}"
+                if kind == "interior":  # generic interior policies are not first-order stationary
+                    assert not bare.ok, str(bare)
+                break
+    closed = ref.upper - ref.lower <= 1e-6 * max(abs(ref.lower), 1.0)
+    event(f"{kind}, feasible={rep.feasible}, ok={rep.ok}, bracket closed={closed}")
+    if kind == "optimum" and closed:
+        assert rep.ok, str(rep)
+
+
+# ---------------------------------------------------------------------------
+# regression_check and check_saddle
+# ---------------------------------------------------------------------------
+def test_regression_check_fails_short_and_margin_runs_and_passes_the_optimum():
+    m = two_state()
+    ref = reference_optimum(m, time_limit=10, tol=1e-8)
+    r5 = train(m, variant="robust-constrained", iterations=5)
+    with pytest.raises(AssertionError, match=r"worst-case constraint|gap to reference|not optimal"):
+        regression_check(m, r5, ref)
+    # a run within the 1% gap that is not first-order optimal still fails, with the reason
+    r = train(m, variant="robust-constrained", iterations=400, config=PGConfig(budget_margin=1e-3))
+    rep = check_optimality(m, r.policy, reference=ref)
+    if rep.feasible and rep.gap <= 0.01:
+        assert not rep.ok
+        with pytest.raises(AssertionError, match=r"^not optimal: (not stationary|not optimal \(proof\))"):
+            regression_check(m, r, ref)
+    else:
+        with pytest.raises(AssertionError, match=r"worst-case constraint|gap to reference"):
+            regression_check(m, r, ref)
+    out = regression_check(m, ref.policy, (ref.lower, ref.upper))  # a bare policy and a pair
+    assert out.ok and out.reference_lower == ref.lower
+
+
+def test_regression_check_fails_a_lagrangian_saddle_point_that_is_not_the_optimum():
+    """The shared-adversary Lagrangian minimiser at the best multiplier (a deterministic policy, saturated
+    logits): a saddle point of the Lagrangian, not the RCMDP optimum; regression_check must fail it."""
+    from rcmdp_lp._reference import best_lagrangian_bound
+
+    m = case(2, 3)
+    ref = reference_optimum(m, time_limit=10, tol=1e-7)
+    lb = best_lagrangian_bound(m)
+    res = saturated(m, lb.policy, lam=lb.lam)
+    with pytest.raises(AssertionError, match=r"worst-case constraint|gap to reference|not optimal"):
+        regression_check(m, res, ref)
+    assert not check_saddle(m, res, reference=ref).ok
+
+
+def test_check_saddle_reports_the_policy_space_test():
+    m = two_state()
+    ref = reference_optimum(m, time_limit=10, tol=1e-8)
+    res = saturated(m, np.array([[1.0, 0.0], [0.0, 1.0]]))
+    rep = check_saddle(m, res, reference=ref)
+    assert rep.optimality is not None and not rep.optimality.stationary and not rep.ok, str(rep)
+    assert "policy-space stationarity (Fritz John on the simplex)" in str(rep)
+
+
+def test_reference_forms_and_errors():
+    m = two_state()
+    pi = np.full((2, 2), 0.5)
+    assert reference_bounds(3.0) == (3.0, 3.0, None)
+    assert reference_bounds((1.0, 2.0))[:2] == (1.0, 2.0)
+    rep = check_optimality(m, pi, reference=(9.0, 9.7))
+    assert rep.reference_lower == 9.0 and rep.gap == pytest.approx((rep.vhat_bracket[1] - 9.0) / 9.0)
+    with pytest.raises(ValueError, match=r"`reference` must have lower <= upper, got \(2.0, 1.0\)"):
+        check_optimality(m, pi, reference=(2.0, 1.0))
+    with pytest.raises(ValueError, match=r"`reference` must be a reference_optimum result .* got str"):
+        check_optimality(m, pi, reference="x")
+    with pytest.raises(ValueError, match=r"`reference` must be finite, got nan"):
+        check_optimality(m, pi, reference=float("nan"))
+    with pytest.raises(ValueError, match=r"`stat_tol` is -1.0, expected >= 0"):
+        check_optimality(m, pi, stat_tol=-1)
+    with pytest.raises(ValueError, match=r"`policy` must have shape \(2, 2\), got shape \(3, 2\)"):
+        check_optimality(m, np.full((3, 2), 0.5))
+    with pytest.raises(ValueError, match=r"`model` must be an RCMDP, got int"):
+        check_optimality(3, pi)
+    with pytest.raises(ValueError, match=r"`improve` must be a bool, got 1"):
+        check_optimality(m, pi, improve=1)
+    with pytest.raises(ValueError, match=r"`towards` must be a sequence of \(S, A\) policies"):
+        check_optimality(m, pi, towards=pi)
+    with pytest.raises(ValueError, match=r"`result` must have shape \(2, 2\)"):
+        regression_check(m, np.ones(3), 9.0)
