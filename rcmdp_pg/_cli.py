@@ -22,7 +22,7 @@ import sys
 import time
 from typing import Any
 
-from ._config import ADVERSARIES, GRADIENTS, VARIANTS, PGConfig
+from ._config import ADVERSARIES, ALGORITHMS, GRADIENTS, VARIANTS, PGConfig
 
 __all__ = ["register", "run"]
 
@@ -43,6 +43,8 @@ def register(subparsers: Any) -> None:
                    "(uses --seed) (default: exact)")
     p.add_argument("--adversary", default="separate", choices=ADVERSARIES,
                    help="worst case used by robust-constrained (default: separate)")
+    p.add_argument("--algorithm", default="auto", choices=ALGORITHMS,
+                   help="auto (default: epigraph for constrained variants), epigraph or lagrangian")
     p.add_argument("--iterations", type=int, default=None, help="number of iterations (default: 5000 exact, 1000 MC)")
     p.add_argument("--seed", type=int, default=None, help="integer seed (Monte Carlo; default: fresh, recorded)")
     p.add_argument("--batch-size", type=int, default=None, help="Monte Carlo episodes per iteration")
@@ -77,6 +79,9 @@ class _Progress:
             self.beat.set("iteration 1")
 
     def line(self, k: int, rec: dict) -> str:
+        if "F" in rec:  # the epigraph solver's record
+            return (f"iter {k + 1}/{self.total}  F = {rec['F']:.6g}  b = {rec['b']:.6g}  uhat = {rec['uhat']:.6g} "
+                    f"vs d0 = {self.budget:.6g}")
         return (f"iter {k + 1}/{self.total}  L = {rec['lagrangian']:.6g}  uhat = {rec['uhat']:.6g} "
                 f"vs d0 = {self.budget:.6g}  lambda = {rec['lam']:.4g}")
 
@@ -134,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     progress = _Progress(total, model.budget, sys.stderr, args.quiet)
     try:
         result = train(model, variant=args.variant, gradient=args.gradient, iterations=iterations,
-                       config=config, rng=args.seed, callback=progress)
+                       config=config, rng=args.seed, callback=progress, algorithm=args.algorithm)
     finally:
         progress.close()
     result.save(args.out)
@@ -170,6 +175,7 @@ def _train_json(args: argparse.Namespace, model: Any, result: Any, code: int) ->
         "variant": args.variant,
         "gradient": args.gradient,
         "adversary": args.adversary,
+        "algorithm": getattr(result, "algorithm", None),
         "seed": getattr(result, "seed", args.seed),
         "status": result.status,
         "iterations": int(result.iterations),
