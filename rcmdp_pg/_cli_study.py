@@ -8,13 +8,22 @@ Registered with :func:`register` (the ``register(subparsers)`` protocol of
   S = 20, n = 100 samples per (s, a), delta = 0.9, gamma = 0.99, four
   variants, 1000 simulated episodes, 200 posterior models, a 60 s reference
   search); ``--quick`` (S = 8, 5 s reference) is the CI run. Shows a progress
-  bar (plain lines when stderr is not a terminal) and prints the table, the
-  claims and the output paths.
-- ``rcmdp study --domain NAME``: the same study on inventory, river-swim,
-  machine-replacement or garnet.
+  bar on a terminal, plain lines at least every few seconds otherwise, and
+  prints a short table, the claims and the output paths (``--verbose``: the
+  full table and the claims' evidence; ``--json``: the study document).
+- ``rcmdp study --domain NAME``: the same study on inventory, river_swim,
+  machine_replacement or garnet (hyphens accepted on input; every output
+  uses the underscore spelling).
 - ``rcmdp sweep --domains ... --seeds ...``: seeds x variants x domains in
   parallel (joblib processes, ``--jobs``; a Dask cluster with
   ``--scheduler ADDRESS``), resumable.
+
+Output folders: ``--out DIR``, or by default ``rcmdp_results/<command>``
+(``demo``, ``study``, ``sweep``) in the current directory; ``rcmdp_results/``
+holds a ``.gitignore`` of ``*``, so it never shows up as untracked in a git
+checkout. ``--config FILE.json`` problems (not UTF-8, not JSON, not an
+object, unknown fields, bad values, unknown ``domain_kwargs``) are one line
+``rcmdp: error: FILE.json: <problem>``, exit 2. See docs/cli.md.
 """
 
 from __future__ import annotations
