@@ -327,3 +327,59 @@ def test_reference_forms_and_errors():
         check_optimality(m, pi, towards=pi)
     with pytest.raises(ValueError, match=r"`result` must have shape \(2, 2\)"):
         regression_check(m, np.ones(3), 9.0)
+
+
+# ---------------------------------------------------------------------------
+# the issue's table: regression_check fails every row (slow: each trains thousands of iterations)
+# ---------------------------------------------------------------------------
+def _lagrangian_config(**kw) -> PGConfig:
+    """The Lagrangian method of the issue's table ("defaults-PG"), whatever the package's default algorithm."""
+    if "algorithm" in PGConfig.__dataclass_fields__:
+        kw["algorithm"] = "lagrangian"
+    return PGConfig(**kw)
+
+
+@pytest.mark.parametrize("domain", ["inventory", "river_swim", "machine_replacement"])
+def test_flags_five_iteration_runs_on_the_study_domains(domain):
+    from rcmdp_pg.study import StudyConfig, study_data
+
+    cfg = StudyConfig(domain=domain)
+    _, _, m, _, budget = study_data(cfg)
+    r = train(m, variant="robust-constrained", config=cfg.pg_config(budget.u_hi - budget.u_lo), iterations=5, rng=0)
+    rep = check_optimality(m, r.policy)
+    assert not rep.ok and ((not rep.feasible) or rep.decrease > 1e-6), str(rep)
+
+
+@pytest.mark.slow
+def test_regression_check_fails_defaults_pg_on_a_binding_three_state_instance():
+    m = case(2, 3)
+    ref = reference_optimum(m, time_limit=10, tol=1e-7)
+    assert ((ref.policy > 1e-9) & (ref.policy < 1 - 1e-9)).any()  # randomised optimum
+    r = train(m, variant="robust-constrained", config=_lagrangian_config())
+    with pytest.raises(AssertionError, match=r"worst-case constraint|gap to reference|not optimal"):
+        regression_check(m, r, ref)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("domain,iterations", [("machine_replacement", 3000), ("river_swim", 3000),
+                                               ("inventory", 3000), ("inventory", 20000)])
+def test_regression_check_fails_the_issue_table(domain, iterations):
+    """The study's data, the Lagrangian PG of the issue's table, a 60 s reference: regression_check raises.
+    (Inventory at 20,000 iterations is within 1% of the bracket's lower end; the first-order test and a
+    certified improvement catch it.)"""
+    from rcmdp_pg.study import StudyConfig, study_data
+
+    cfg = StudyConfig(domain=domain)
+    _, _, m, _, budget = study_data(cfg)
+    r = train(m, variant="robust-constrained", config=_lagrangian_config(**vars_of(cfg.pg_config(budget.u_hi - budget.u_lo))),
+              iterations=iterations, rng=0)
+    ref = reference_optimum(m, time_limit=60, candidates=[r.policy])
+    with pytest.raises(AssertionError, match=r"worst-case constraint|gap to reference|not optimal") as exc:
+        regression_check(m, r, ref)
+    print(f"{domain} ({iterations} it.): {str(exc.value).splitlines()[0][:200]}")
+
+
+def vars_of(cfg: PGConfig) -> dict:
+    import dataclasses
+
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "algorithm"}
