@@ -80,13 +80,23 @@ def register(subparsers: Any) -> None:
 
 
 class _ProgressLine:
-    """The branch-and-bound progress on stderr: ``\\r``-overwritten on a tty, plain lines otherwise."""
+    """The branch-and-bound progress on stderr: ``\\r``-overwritten on a tty, plain lines otherwise.
 
-    def __init__(self, stream: Any):
+    Plain lines come every :data:`rcmdp_lp._cli_progress.PROGRESS_EVERY`
+    seconds; a :class:`rcmdp_lp._cli_progress.Heartbeat` fills the phases
+    that report nothing (the Lagrangian bound before the first box).
+    """
+
+    def __init__(self, stream: Any, every: float | None = None):
+        from ._cli_progress import PROGRESS_EVERY, Heartbeat, is_terminal
+
         self.stream = stream
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.tty = is_terminal(stream)
         self.width = 0
-        self.every = 0.5 if self.tty else 5.0
+        self.every = 0.5 if self.tty else (PROGRESS_EVERY if every is None else every)
+        self.beat = None if self.tty else Heartbeat(stream, every=self.every, label="rcmdp solve:")
+        if self.beat is not None:
+            self.beat.set("Lagrangian bound and first boxes")
 
     def __call__(self, p: Any) -> None:
         up = "inf" if not math.isfinite(p.upper) else f"{p.upper:.10g}"
@@ -96,11 +106,14 @@ class _ProgressLine:
         if self.tty:
             self.stream.write("\r" + line.ljust(self.width))
             self.width = max(self.width, len(line))
+            self.stream.flush()
         else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
+            self.beat.set(f"branch and bound (last: {line.removeprefix('rcmdp solve: ').strip()})")
+            self.beat.write(line)
 
     def close(self) -> None:
+        if self.beat is not None:
+            self.beat.stop()
         if self.tty and self.width:
             self.stream.write("\n")
             self.stream.flush()
