@@ -504,3 +504,15 @@ def test_train_progress_lines_are_time_based_on_a_pipe():
     text = s.getvalue()
     assert all(f"iter {k}/100" in text for k in (1, 2, 3, 4)), text
     assert "rcmdp train" in text and "still working: iteration 5/100" in text, text
+
+
+def test_solve_progress_fills_the_lagrangian_phase_on_a_pipe():
+    from rcmdp_lp._cli_solve import _ProgressLine
+
+    s = io.StringIO()
+    p = _ProgressLine(s, every=0.1)
+    time.sleep(0.45)  # no branch-and-bound report yet (the Lagrangian phase reports nothing)
+    p.close()
+    lines = s.getvalue().splitlines()
+    assert len(lines) >= 2 and all(ln.startswith("rcmdp solve:") and "still working: Lagrangian" in ln
+                                   for ln in lines), lines
