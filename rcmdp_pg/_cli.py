@@ -125,6 +125,13 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(str(exc).replace("`--out`", "--out")) from None
     if args.iterations is not None and args.iterations < 1:
         raise CLIError(f"--iterations must be a positive integer, got {args.iterations}")
+    if args.seed is not None and args.seed < 0:
+        raise CLIError(f"--seed must be a non-negative integer, got {args.seed}")
+    from pathlib import Path
+
+    for flag, dest in (("--out", args.out), ("--policy-out", args.policy_out)):
+        if dest and not Path(dest).resolve().parent.is_dir():  # fail before training, not after
+            raise CLIError(f"{dest}: {flag}: the folder {Path(dest).parent} does not exist")
     model = load_model(args.model)
     kw: dict[str, Any] = {"adversary": args.adversary}
     if args.batch_size is not None:

@@ -516,3 +516,14 @@ def test_solve_progress_fills_the_lagrangian_phase_on_a_pipe():
     lines = s.getvalue().splitlines()
     assert len(lines) >= 2 and all(ln.startswith("rcmdp solve:") and "still working: Lagrangian" in ln
                                    for ln in lines), lines
+
+
+def test_train_refuses_bad_seed_and_missing_folder_before_training(tmp_path, capsys):
+    out = tmp_path / "no_such_folder" / "r.json"
+    r = _inproc(capsys, ["train", str(EX_MODEL), "--variant", "robust-unconstrained", "--out", str(out)])
+    _one_error_line(r, out, "--out: the folder", "does not exist")
+    assert not out.parent.exists()
+    r = _inproc(capsys, ["train", str(EX_MODEL), "--variant", "robust-unconstrained", "--seed", "-1",
+                         "--out", str(tmp_path / "r.json")])
+    assert r.rc == 2 and r.err == "rcmdp: error: --seed must be a non-negative integer, got -1\n", r.err
+    assert not (tmp_path / "r.json").exists()
