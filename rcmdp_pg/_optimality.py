@@ -61,8 +61,8 @@ __all__ = ["OptimalityReport", "Improvement", "check_optimality", "reference_bou
 
 #: Steps tried along an improving direction: 1, 1/2, ..., 2**-(_STEPS - 1).
 _STEPS = 40
-#: At most this many candidate steps are certified (each costs two exact certificates).
-_MAX_CERTIFIED = 4
+#: At most this many candidate steps are certified per segment (each costs up to two exact certificates).
+_MAX_CERTIFIED = 3
 
 
 def _certify(model: RCMDP, policy: np.ndarray, which: str):
@@ -644,35 +644,42 @@ def _round_down(F: Any) -> float:
 def _improvement(
     model: RCMDP, pi: np.ndarray, dirs: list, tested_lower: float, margin: float, kernels: tuple
 ) -> Improvement | None:
-    """Screen steps towards each target in floats, certify the best few; return a certified improvement or None."""
+    """Screen steps towards each target in floats and certify the promising ones; a certified improvement or None.
+
+    Along each segment the steps ``1, 1/2, ...`` are screened (step 1 is the
+    target itself, unrounded); a step that is feasible and cheaper by more
+    than ``margin`` in floats is certified, and the first one whose
+    certificates prove both feasibility and ``vhat <= tested_lower - margin``
+    is returned. At most :data:`_MAX_CERTIFIED` steps are certified per segment.
+    """
     d0 = model.budget
     Kc0, Kd0 = kernels
-    cands = []
     for name, tgt in dirs:
-        D = np.asarray(tgt, dtype=np.float64) - pi
+        tgt = np.asarray(tgt, dtype=np.float64)
+        D = tgt - pi
         if not np.any(D):
             continue
-        best = None
+        tries = 0
         for k in range(_STEPS):
             s = 2.0**-k
-            q = np.clip(pi + s * D, 0.0, None)
-            q /= q.sum(axis=1, keepdims=True)
+            if k == 0:
+                q = tgt
+            else:
+                q = np.clip(pi + s * D, 0.0, None)
+                q /= q.sum(axis=1, keepdims=True)
             vc, _ = robust_values(model, model.costs, q, Kc0)
             vu, _ = robust_values(model, model.constraint_costs, q, Kd0)
             v, u = float(model.initial @ vc), float(model.initial @ vu)
-            if u <= d0 and v < tested_lower - margin:
-                best = (v, s, name, q)
-                break  # the largest screened step that improves and stays feasible
-        if best is not None:
-            cands.append(best)
-    cands.sort(key=lambda x: x[0])
-    for v, s, name, q in cands[:_MAX_CERTIFIED]:
-        cu = _certify(model, q, "constraint")
-        if cu.verdict != "meets":
-            continue
-        cc = _certify(model, q, "cost")
-        up = _round_up(cc.upper)
-        if up < tested_lower - margin:
-            return Improvement(policy=q, step=s, towards=name, vhat_upper=up, tested_lower=tested_lower,
-                               certificate=cu, cost_certificate=cc)
+            if not (u <= d0 and v < tested_lower - margin):
+                continue
+            tries += 1
+            cu = _certify(model, q, "constraint")
+            if cu.verdict == "meets":
+                cc = _certify(model, q, "cost")
+                up = _round_up(cc.upper)
+                if up < tested_lower - margin:
+                    return Improvement(policy=q, step=s, towards=name, vhat_upper=up, tested_lower=tested_lower,
+                                       certificate=cu, cost_certificate=cc)
+            if tries >= _MAX_CERTIFIED:
+                break
     return None

@@ -57,6 +57,20 @@ def saturated(model: RCMDP, policy: np.ndarray, lam: float = 0.0, scale: float =
                     model_digest=model.digest(), seconds=0.0)
 
 
+def _lagrangian_config(**kw) -> PGConfig:
+    """The Lagrangian method of the issue's table ("defaults-PG"), whatever the package's default algorithm."""
+    if "algorithm" in PGConfig.__dataclass_fields__:
+        kw["algorithm"] = "lagrangian"
+    return PGConfig(**kw)
+
+
+def vars_of(cfg: PGConfig) -> dict:
+    """The fields of a PGConfig (without ``algorithm``), to rebuild it with :func:`_lagrangian_config`."""
+    import dataclasses
+
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "algorithm"}
+
+
 def deterministic(model: RCMDP):
     for acts in itertools.product(range(model.A), repeat=model.S):
         yield np.eye(model.A)[list(acts)]
@@ -118,9 +132,10 @@ def test_flags_the_saturated_inventory_policies():
 
 
 def test_flags_five_iteration_runs():
+    """Five iterations of the Lagrangian PG (the paper's method) from the uniform policy."""
     m = case(2, 3)
     for gradient, seed in (("exact", 0), ("monte-carlo", 1), ("monte-carlo", 2)):
-        r = train(m, variant="robust-constrained", gradient=gradient, iterations=5, rng=seed)
+        r = train(m, variant="robust-constrained", gradient=gradient, iterations=5, rng=seed, config=_lagrangian_config())
         rep = check_optimality(m, r.policy)
         assert not rep.ok, f"{gradient}:\n{rep}"
         # a 5-iteration run is near the uniform start: it is either infeasible or not stationary
@@ -133,7 +148,8 @@ def test_flags_a_five_iteration_inventory_run():
 
     cfg = StudyConfig()
     _, _, m, _, budget = study_data(cfg)
-    r = train(m, variant="robust-constrained", config=cfg.pg_config(budget.u_hi - budget.u_lo), iterations=5, rng=0)
+    r = train(m, variant="robust-constrained", config=_lagrangian_config(**vars_of(cfg.pg_config(budget.u_hi - budget.u_lo))),
+              iterations=5, rng=0)
     t = time.perf_counter()
     rep = check_optimality(m, r.policy)
     secs = time.perf_counter() - t
@@ -214,15 +230,21 @@ def instances_and_policies(draw):
     seed = draw(st.integers(0, 2**31 - 1))
     m = binding_instance(seed, S=S, A=A, gamma=draw(st.sampled_from([0.8, 0.9])),
                          radius=draw(st.sampled_from([0.05, 0.2, 0.4])), frac=draw(st.floats(0.1, 0.9)))
-    kind = draw(st.sampled_from(["interior", "deterministic", "optimum", "near-optimum"]))
+    kind = draw(st.sampled_from(["interior", "deterministic", "optimum", "near-optimum", "near-optimum"]))
+    weight = draw(st.sampled_from([0.003, 0.03, 0.3]))  # of the random policy mixed into the optimum
     rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
-    return m, kind, rng
+    return m, kind, weight, rng
 
 
 @settings(max_examples=12)
 @given(instances_and_policies())
 def test_never_passes_a_policy_with_a_certified_improving_mixture(data):
-    m, kind, rng = data
+    """Mix the tested policy with the reference optimum, random and deterministic policies; a mixture that is
+    certified feasible and certified cheaper by more than twice the check's resolution must make the report
+    fail. With a bracket closed to the resolution this is implied by the check's certified search along the
+    reference's policy; without one it is asserted for generic interior policies only (the problem is not
+    convex: a local test cannot see a better policy far away from a deterministic local optimum)."""
+    m, kind, weight, rng = data
     ref = reference_optimum(m, time_limit=3, tol=1e-7)
     if not np.isfinite(ref.upper):
         return  # an infeasible budget: nothing to improve on
@@ -233,10 +255,14 @@ def test_never_passes_a_policy_with_a_certified_improving_mixture(data):
     elif kind == "optimum":
         pi = ref.policy
     else:
-        pi = 0.97 * ref.policy + 0.03 * rng.dirichlet(np.ones(m.A), m.S)
+        pi = (1 - weight) * ref.policy + weight * rng.dirichlet(np.ones(m.A), m.S)
     rep = check_optimality(m, pi, reference=ref)
     bare = check_optimality(m, pi)  # without the reference: a local test only
-    margin = 2 * rep.tolerances["stat_tol"] * rep.scales["V_c"]
+    resolution = rep.tolerances["stat_tol"] * rep.scales["V_c"]
+    margin = 2 * resolution
+    # closed to the check's resolution: a mixture better than pi by 2 resolutions makes the reference's own
+    # (certified) policy better than pi by more than one, which the check's search along it must prove
+    closed = ref.upper - ref.lower <= resolution
     lower_pi = float(certify(m, pi, which="cost").lower)
     partners = [ref.policy] + [rng.dirichlet(np.ones(m.A), m.S) for _ in range(2)] + [np.eye(m.A)[rng.integers(0, m.A, m.S)]]
     for q in partners:
@@ -246,11 +272,11 @@ def test_never_passes_a_policy_with_a_certified_improving_mixture(data):
                 continue
             if float(certify(m, mix, which="cost").upper) < lower_pi - margin:
                 event("a certified-feasible mixture improves")
-                assert not rep.ok, f"a certified mixture (a={a}) improves:\n{rep}"
+                if closed:
+                    assert not rep.ok, f"a certified mixture (a={a}) improves:\n{rep}"
                 if kind == "interior":  # generic interior policies are not first-order stationary
-                    assert not bare.ok, str(bare)
+                    assert not bare.ok and not rep.ok, str(bare)
                 break
-    closed = ref.upper - ref.lower <= 1e-6 * max(abs(ref.lower), 1.0)
     event(f"{kind}, feasible={rep.feasible}, ok={rep.ok}, bracket closed={closed}")
     if kind == "optimum" and closed:
         assert rep.ok, str(rep)
@@ -262,11 +288,11 @@ def test_never_passes_a_policy_with_a_certified_improving_mixture(data):
 def test_regression_check_fails_short_and_margin_runs_and_passes_the_optimum():
     m = two_state()
     ref = reference_optimum(m, time_limit=10, tol=1e-8)
-    r5 = train(m, variant="robust-constrained", iterations=5)
+    r5 = train(m, variant="robust-constrained", iterations=5, config=_lagrangian_config())
     with pytest.raises(AssertionError, match=r"worst-case constraint|gap to reference|not optimal"):
         regression_check(m, r5, ref)
     # a run within the 1% gap that is not first-order optimal still fails, with the reason
-    r = train(m, variant="robust-constrained", iterations=400, config=PGConfig(budget_margin=1e-3))
+    r = train(m, variant="robust-constrained", iterations=400, config=_lagrangian_config(budget_margin=1e-3))
     rep = check_optimality(m, r.policy, reference=ref)
     if rep.feasible and rep.gap <= 0.01:
         assert not rep.ok
@@ -332,20 +358,14 @@ def test_reference_forms_and_errors():
 # ---------------------------------------------------------------------------
 # the issue's table: regression_check fails every row (slow: each trains thousands of iterations)
 # ---------------------------------------------------------------------------
-def _lagrangian_config(**kw) -> PGConfig:
-    """The Lagrangian method of the issue's table ("defaults-PG"), whatever the package's default algorithm."""
-    if "algorithm" in PGConfig.__dataclass_fields__:
-        kw["algorithm"] = "lagrangian"
-    return PGConfig(**kw)
-
-
 @pytest.mark.parametrize("domain", ["inventory", "river_swim", "machine_replacement"])
 def test_flags_five_iteration_runs_on_the_study_domains(domain):
     from rcmdp_pg.study import StudyConfig, study_data
 
     cfg = StudyConfig(domain=domain)
     _, _, m, _, budget = study_data(cfg)
-    r = train(m, variant="robust-constrained", config=cfg.pg_config(budget.u_hi - budget.u_lo), iterations=5, rng=0)
+    r = train(m, variant="robust-constrained", config=_lagrangian_config(**vars_of(cfg.pg_config(budget.u_hi - budget.u_lo))),
+              iterations=5, rng=0)
     rep = check_optimality(m, r.policy)
     assert not rep.ok and ((not rep.feasible) or rep.decrease > 1e-6), str(rep)
 
@@ -378,8 +398,3 @@ def test_regression_check_fails_the_issue_table(domain, iterations):
         regression_check(m, r, ref)
     print(f"{domain} ({iterations} it.): {str(exc.value).splitlines()[0][:200]}")
 
-
-def vars_of(cfg: PGConfig) -> dict:
-    import dataclasses
-
-    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "algorithm"}
