@@ -196,6 +196,10 @@ def check_saddle(
       ``theta`` and ``lam`` (checks the pair ``(theta, lam)`` of the run);
     - **complementary slackness**: ``|lam (uhat - d0)| <= slack_tol * scale``;
     - **dual feasibility**: ``lam >= 0``;
+    - the logit-stationarity and slackness conditions concern the pair
+      ``(theta, lam)`` of the Lagrangian method; a result of
+      ``algorithm="epigraph"`` (no multiplier) is judged by the policy-space
+      test, feasibility and the gap only (its ``grad_norm`` is still reported);
     - **optimality** (with ``reference``): ``relative_gap(vhat, reference.lower) <= gap_tol``,
       ``relative_gap(v, r) = (v - r) / |r|`` (:func:`relative_gap`).
 
@@ -279,9 +283,12 @@ def check_saddle(
         failures.append(f"worst-case constraint {lo:.6g} > d0 = {d0:.6g} (by {lo - d0:.3g}) under the witness kernel")
     # the policy-space test (its infeasibility line is the one above, its gap is reported below)
     failures.extend(f for f in opt.failures if not f.startswith(("infeasible", "gap to reference")))
-    if gnorm > tols["grad_tol"] * scale:
+    # the pair (theta, lam) is a saddle-point candidate only for the Lagrangian method; an epigraph run
+    # (lam = 0, no multiplier) is judged by the policy-space test alone
+    lagrangian = getattr(result, "algorithm", "lagrangian") != "epigraph"
+    if lagrangian and gnorm > tols["grad_tol"] * scale:
         failures.append(f"not stationary in logits: ||grad_theta L|| = {gnorm:.3g} > {tols['grad_tol'] * scale:.3g}")
-    if abs(slack) > tols["slack_tol"] * scale:
+    if lagrangian and abs(slack) > tols["slack_tol"] * scale:
         failures.append(f"complementary slackness: lam (uhat - d0) = {slack:.3g}, |.| > {tols['slack_tol'] * scale:.3g}")
     if lam < 0:
         failures.append(f"lam = {lam:.6g} < 0")

@@ -398,3 +398,18 @@ def test_regression_check_fails_the_issue_table(domain, iterations):
         regression_check(m, r, ref)
     print(f"{domain} ({iterations} it.): {str(exc.value).splitlines()[0][:200]}")
 
+
+
+def test_check_saddle_judges_an_epigraph_run_by_the_policy_space_test():
+    """An epigraph result has no multiplier (lam = 0): the logit and slackness conditions of the Lagrangian
+    pair do not apply, the policy-space test, feasibility and the gap decide."""
+    if "algorithm" not in PGConfig.__dataclass_fields__:
+        pytest.skip("this version of rcmdp_pg has no epigraph method")
+    m = two_state()
+    ref = reference_optimum(m, time_limit=10, tol=1e-8)
+    r = train(m, variant="robust-constrained", config=PGConfig(algorithm="epigraph"))
+    rep = check_saddle(m, r, reference=ref)
+    assert not any("in logits" in f or f.startswith("complementary slackness: lam") for f in rep.failures), rep.failures
+    opt = check_optimality(m, r.policy, stat_tol=1e-3)
+    expect = opt.feasible and opt.stationary and opt.improvement is None and rep.gap <= 0.01
+    assert rep.ok == expect, (str(rep), str(opt))
