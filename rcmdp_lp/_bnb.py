@@ -61,9 +61,12 @@ from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_
 from ._evaluate import check_policy
 from ._model import RCMDP
 from ._reference import _check_model, _Lagrangian, default_lam_max, feasibility_tol
-from ._validation import as_float_array
+from ._validation import as_float_array, check_choice
 
 __all__ = ["Reference", "BnBProgress", "reference_optimum"]
+
+#: Branching rules of :func:`reference_optimum` (module docstring, step 4).
+BRANCHING = ("disagreement", "width")
 
 
 @dataclass(frozen=True)
@@ -163,6 +166,9 @@ class Reference:
     boxes: int
     open_boxes: int
     seconds: float
+    upper_source: str = "none"
+    epigraph: str = "off"
+    lower_check: str = "float"
 
     def contains(self, value: float, tol: float = 0.0) -> bool:
         """True when ``lower - tol <= value <= upper + tol``."""
@@ -182,6 +188,7 @@ class _Node:
     lam: float
     warm_lag: tuple  # (q, kernel) of the parent's Lagrangian minimiser
     warm_d: tuple    # (q, kernel) of the parent's uhat-minimiser
+    cert: tuple = ()  # (lo, hi, lam, values) of the box whose Lagrangian bound is ``lb`` (itself or an ancestor)
 
 
 class _Search:
@@ -189,12 +196,16 @@ class _Search:
 
     MAX_CANDIDATES = 8
 
-    def __init__(self, model: RCMDP, tol: float):
+    def __init__(self, model: RCMDP, tol: float, branching: str = "disagreement"):
         self.m = model
         self.tol = tol
         self.margin = 1e-9 * (1.0 + abs(model.budget))
-        self.cands: list[tuple[float, np.ndarray]] = []  # (float vhat, policy), sorted
+        self.cands: list[tuple[float, np.ndarray, str]] = []  # (float vhat, policy, source), sorted
+        self.source = "root"  # where add() calls come from: "root", "bnb", "polish", "epigraph", "candidate"
         self.statewise = True  # state_search at the root only
+        self.branching = branching
+        self.lam_ref = 0.0  # the root's best multiplier (set after the root)
+        self.box_feasible: np.ndarray | None = None  # feasible reference policy of the box just bounded
 
     @property
     def incumbent(self) -> float:
@@ -204,14 +215,14 @@ class _Search:
         u, K = robust_values(self.m, self.m.constraint_costs, pi, K)
         return float(self.m.initial @ u), K
 
-    def add(self, pi: np.ndarray, K: np.ndarray | None) -> None:
+    def add(self, pi: np.ndarray, K: np.ndarray | None, source: str | None = None) -> None:
         v, _ = robust_values(self.m, self.m.costs, pi, K)
         val = float(self.m.initial @ v)
         if len(self.cands) >= self.MAX_CANDIDATES and val >= self.cands[-1][0]:
             return
-        if any(v0 == val and np.array_equal(p0, pi) for v0, p0 in self.cands):
+        if any(v0 == val and np.array_equal(p0, pi) for v0, p0, _ in self.cands):
             return
-        self.cands.append((val, np.array(pi)))
+        self.cands.append((val, np.array(pi), source or self.source))
         self.cands.sort(key=lambda t: t[0])
         del self.cands[self.MAX_CANDIDATES:]
 
@@ -221,8 +232,10 @@ class _Search:
         best = L.best()
         piI, KI = best.sol.policy, best.sol.kernel
         uI, KdI = self.uhat(piI, KI)
+        self.box_feasible = None
         if uI <= d0 - margin:
             self.add(piI, KI)
+            self.box_feasible = piI
             return
         F = None
         for e in sorted((e for e in L.evals if e.lam > best.lam), key=lambda e: e.lam)[:3]:
@@ -232,13 +245,16 @@ class _Search:
                 break
         if F is None:
             uF = sol_d.value(m)
+            self.box_feasible = sol_d.policy
             if uF > d0 - margin:
                 return
             F, KF = sol_d.policy, sol_d.kernel
         self.add(F, KF)
+        self.box_feasible = F
         pi, K = self.falsi(F, uF, KF, piI, uI)
         if pi is not None:
             self.add(pi, K)
+            self.box_feasible = pi
         if self.statewise:
             self.state_search(F, uF, KF, piI)
 
@@ -311,6 +327,98 @@ class _Search:
                     ucur, _ = self.uhat(cur, K)
                     self.add(cur, K)
 
+    def disagreement_cut(self, pi: np.ndarray, occ: np.ndarray, Qc: np.ndarray, Qd: np.ndarray,
+                         lo: np.ndarray, hi: np.ndarray) -> tuple[int, int, float] | None:
+        """The split that separates the bound's minimiser ``pi`` from the box's feasible policy (step 4).
+
+        Score of a state ``s``: ``occ(s) (|dQc(s)| + lam_ref |dQd(s)|)`` with
+        ``dQ(s) = (F_s - pi_s) . Q(s)``, the first-order change of the two
+        values when ``pi`` adopts the feasible ``F`` at ``s`` (performance
+        difference lemma); ``lam_ref`` is the root's multiplier. At the best
+        state the pair ``(s, a)`` with the largest ``|F_sa - pi_sa|`` is cut
+        halfway between the two (clamped into the inner 96% of the interval),
+        so ``pi`` leaves the child that keeps ``F``. None when the two agree
+        (to first order), or there is no feasible reference.
+        """
+        F = self.box_feasible
+        if F is None:
+            return None
+        D = F - pi
+        width = hi - lo
+        D = np.where(width > 1e-12, D, 0.0)
+        dc = np.abs((D * Qc).sum(axis=1))
+        dd = np.abs((D * Qd).sum(axis=1))
+        score = occ * (dc + self.lam_ref * dd)
+        scale = 1e-12 * (1.0 + float(np.max(np.abs(Qc))) + self.lam_ref * float(np.max(np.abs(Qd)))) * occ.sum()
+        s = int(np.argmax(score))
+        if not score[s] > scale:
+            return None
+        a = int(np.argmax(np.abs(D[s])))
+        w = width[s, a]
+        mid = 0.5 * (pi[s, a] + F[s, a])
+        mid = min(max(mid, lo[s, a] + 0.02 * w), hi[s, a] - 0.02 * w)
+        return s, a, float(mid)
+
+    def polish(self, pi: np.ndarray, deadline: float, max_iter: int = 200) -> np.ndarray:
+        """Sequential linear programming from a float-feasible ``pi`` (the search's local primal heuristic).
+
+        Each step linearises both robust values at ``pi`` with each term's
+        own worst-case kernel (Danskin; performance-difference form
+        ``d vhat = sum_s occ_c(s) (pi' - pi)_s . Qc(s)``, likewise ``uhat``),
+        solves the LP ``min d vhat`` s.t. ``uhat + d uhat <= d0 - margin``,
+        rows on the simplex, ``||pi'_s - pi_s||_1 <= r`` (HiGHS), and accepts
+        the step if the exact robust re-evaluation is feasible and cheaper
+        (the trust radius ``r`` grows by 1.5), else halves ``r``. Every
+        accepted policy joins the candidates (certified at the end like all
+        others). Returns the last accepted policy.
+        """
+        from scipy import sparse
+        from scipy.optimize import linprog
+
+        m, g = self.m, self.m.gamma
+        S, A = m.S, m.A
+        n = S * A
+        target = m.budget - self.margin
+        vc, Kc = robust_values(m, m.costs, pi, None)
+        vd, Kd = robust_values(m, m.constraint_costs, pi, None)
+        V, U = float(m.initial @ vc), float(m.initial @ vd)
+        if U > target:
+            return pi
+        I = sparse.identity(n, format="csr")
+        rows = sparse.kron(sparse.identity(S), np.ones((1, A)), format="csr")
+        Aeq = sparse.hstack([rows, sparse.csr_matrix((S, n))], format="csr")
+        box = sparse.vstack([sparse.hstack([I, -I]), sparse.hstack([-I, -I]),
+                             sparse.hstack([sparse.csr_matrix((S, n)), rows])], format="csr")
+        rad = 0.5
+        for _ in range(max_iter):
+            if time.perf_counter() >= deadline or rad < 1e-7:
+                break
+            oc = np.maximum(occupancy(m, Kc, pi), 0.0)
+            od = np.maximum(occupancy(m, Kd, pi), 0.0)
+            gc = (oc[:, None] * (m.costs + g * (Kc @ vc))).ravel()
+            gd = (od[:, None] * (m.constraint_costs + g * (Kd @ vd))).ravel()
+            scale = float(np.max(np.abs(gc))) or 1.0
+            Aub = sparse.vstack([sparse.csr_matrix(np.concatenate([gd, np.zeros(n)])[None]), box], format="csr")
+            x0 = pi.ravel()
+            bub = np.concatenate([[target - U + gd @ x0], x0, -x0, np.full(S, rad)])
+            res = linprog(np.concatenate([gc / scale, np.zeros(n)]), A_ub=Aub, b_ub=bub, A_eq=Aeq,
+                          b_eq=np.ones(S), bounds=(0.0, 1.0), method="highs")
+            if res.status != 0:
+                rad *= 0.5
+                continue
+            new = np.clip(res.x[:n].reshape(S, A), 0.0, None)
+            new /= new.sum(axis=1, keepdims=True)
+            vc2, Kc2 = robust_values(m, m.costs, new, Kc)
+            vd2, Kd2 = robust_values(m, m.constraint_costs, new, Kd)
+            V2, U2 = float(m.initial @ vc2), float(m.initial @ vd2)
+            if U2 <= target and V2 < V - 1e-13 * (1.0 + abs(V)):
+                pi, V, U, vc, vd, Kc, Kd = new, V2, U2, vc2, vd2, Kc2, Kd2
+                self.add(pi, Kc, "polish")
+                rad = min(1.5 * rad, 2.0)
+            else:
+                rad *= 0.5
+        return pi
+
     def split(self, L: _Lagrangian, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """Step 4 of the module docstring: two child boxes (empty ones dropped)."""
         m = self.m
@@ -321,14 +429,27 @@ class _Search:
         vd = policy_values(K, m.constraint_costs, pi, g)
         Qc = m.costs + g * (K @ vc)
         Qd = m.constraint_costs + g * (K @ vd)
-        spread = np.ptp(Qc, axis=1) + e.lam * np.ptp(Qd, axis=1)
         width = hi - lo
-        score = (occ + 1e-9 * occ.sum())[:, None] * width * (spread + 1e-12 * (1.0 + spread.max()))[:, None]
-        score = np.where(width > 1e-12, score, -1.0)
-        s, a = np.unravel_index(int(np.argmax(score)), score.shape)
-        if score[s, a] < 0:
-            return []
-        mid = 0.5 * (lo[s, a] + hi[s, a])
+        cut = None
+        if self.branching == "disagreement":
+            e0 = next((x for x in L.evals if x.lam == 0.0), e)
+            K0, pi0 = e0.sol.kernel, e0.sol.policy
+            occ0 = np.maximum(occupancy(m, K0, pi0), 0.0)
+            vc0 = policy_values(K0, m.costs, pi0, g)
+            vd0, Kd0 = robust_values(m, m.constraint_costs, pi0, K0)
+            Qc0 = m.costs + g * (K0 @ vc0)
+            Qd0 = m.constraint_costs + g * (Kd0 @ vd0)
+            cut = self.disagreement_cut(pi0, occ0, Qc0, Qd0, lo, hi)
+        if cut is not None:
+            s, a, mid = cut
+        else:
+            spread = np.ptp(Qc, axis=1) + e.lam * np.ptp(Qd, axis=1)
+            score = (occ + 1e-9 * occ.sum())[:, None] * width * (spread + 1e-12 * (1.0 + spread.max()))[:, None]
+            score = np.where(width > 1e-12, score, -1.0)
+            s, a = np.unravel_index(int(np.argmax(score)), score.shape)
+            if score[s, a] < 0:
+                return []
+            mid = 0.5 * (lo[s, a] + hi[s, a])
         out = []
         for side in (0, 1):
             clo, chi = lo.copy(), hi.copy()
@@ -347,6 +468,63 @@ class _Search:
         return out
 
 
+def _epigraph_incumbent(search: _Search, m: RCMDP, lower: float, seconds: float) -> str:
+    """Run :func:`rcmdp_lp._epigraph.epigraph_solve` for ``seconds`` and add its policy as an incumbent.
+
+    Guarded: any failure of the solver leaves the search as it was (the
+    status string says what happened; it is reported in ``Reference.epigraph``).
+    """
+    try:
+        from ._epigraph import epigraph_solve
+    except ImportError:
+        return "unavailable"
+    try:
+        sol = epigraph_solve(m, b_lo=lower, time_limit=seconds, rng=0, certify=False)
+        pi = np.asarray(sol.policy, dtype=np.float64)
+        u, K = search.uhat(pi, None)
+    except Exception as exc:  # noqa: BLE001 - a heuristic: never let it break the bracket
+        return f"failed ({type(exc).__name__})"
+    if not u <= search.m.budget - search.margin:
+        return f"{sol.status}, not float-feasible"
+    search.add(pi, None, "epigraph")
+    return f"{sol.status}, vhat {sol.vhat:.10g}"
+
+
+def _exact_lower(m: RCMDP, lower: float, root_lb: float, root_cert: tuple, leaves: list[tuple[float, tuple]],
+                 pruned: list[tuple[np.ndarray, np.ndarray, np.ndarray]], seconds: float) -> tuple[float, float, str]:
+    """Re-derive the lower end in exact rational arithmetic (module ``rcmdp_lp._bnb_exact``).
+
+    ``"exact-bnb"``: every leaf's Lagrangian bound was recomputed exactly at
+    its float values and every pruned box re-proven infeasible; the lower end
+    is the smallest exact leaf bound (rounded down), at least the exact root
+    bound. ``"exact-root"``: the time ran out (or a pruned box could not be
+    re-proven), so the lower end is the exact bound of the root box alone.
+    """
+    from ._bnb_exact import ExactBoxChecker, round_down
+
+    t_end = time.perf_counter() + seconds
+    X = ExactBoxChecker(m)
+    lo_r, hi_r, lam_r, v_r = root_cert
+    root = X.lagrangian_bound(lo_r, hi_r, lam_r, v_r)
+    root_f = -math.inf if root is None else round_down(root)
+    if lower <= root_lb or not (leaves or pruned):
+        return root_f, root_f, "exact-root"
+    for lo_, hi_, vd in pruned:
+        if time.perf_counter() > t_end or not X.infeasible(lo_, hi_, vd):
+            return root_f, root_f, "exact-root"
+    seen: dict[int, float] = {}
+    best = math.inf
+    for lb, cert in sorted(leaves, key=lambda t: t[0]):
+        key = id(cert[3])
+        if key not in seen:
+            if time.perf_counter() > t_end:
+                return root_f, root_f, "exact-root"
+            b = X.lagrangian_bound(*cert)
+            seen[key] = math.inf if b is None else round_down(b)
+        best = min(best, seen[key])
+    return max(best, root_f), root_f, "exact-bnb"
+
+
 def reference_optimum(
     model: RCMDP,
     *,
@@ -356,6 +534,12 @@ def reference_optimum(
     progress: Callable[[BnBProgress], None] | None = None,
     progress_every: float = 0.5,
     candidates: Sequence[Any] | None = None,
+    branching: str = "disagreement",
+    epigraph: bool = True,
+    epigraph_time: float | None = None,
+    polish: bool = True,
+    exact_lower: bool = True,
+    exact_time: float | None = None,
 ) -> Reference:
     """A certified bracket ``[lower, upper]`` on the RCMDP optimum and a certified-feasible policy.
 
@@ -419,8 +603,14 @@ def reference_optimum(
     time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
     tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     progress_every = float(as_float_array(progress_every, "progress_every", shape=(), positive=True))
-    if not isinstance(branch, (bool, np.bool_)):
-        raise ValueError(f"`branch` must be a bool, got {branch!r}")
+    for name, flag in (("branch", branch), ("epigraph", epigraph), ("polish", polish), ("exact_lower", exact_lower)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise ValueError(f"`{name}` must be a bool, got {flag!r}")
+    if epigraph_time is not None:
+        epigraph_time = float(as_float_array(epigraph_time, "epigraph_time", shape=(), positive=True))
+    if exact_time is not None:
+        exact_time = float(as_float_array(exact_time, "exact_time", shape=(), positive=True))
+    check_choice(branching, "branching", BRANCHING)
     if progress is not None and not callable(progress):
         raise ValueError(f"`progress` must be callable or None, got {type(progress).__name__}")
     cand_policies = []
@@ -449,13 +639,17 @@ def reference_optimum(
         )
     if not math.isfinite(lam_max):
         lam_max = 1e8 * (1.0 + abs(sol_0.value(m)))
-    search = _Search(m, tol)
+    search = _Search(m, tol, branching)
     for pi_c in cand_policies:
         if search.uhat(pi_c, None)[0] <= d0 - search.margin:
-            search.add(pi_c, None)
+            search.add(pi_c, None, "candidate")
 
-    def process(lo_: np.ndarray, hi_: np.ndarray, node: _Node | None) -> tuple[float, _Lagrangian | None, BoxSolution | None]:
-        """Bound one box: returns (lb or inf if pruned, Lagrangian evals, uhat-minimiser)."""
+    pruned: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (lo, hi, uhat values) of pruned boxes
+    closed: list[tuple[float, tuple]] = []  # (lb, cert) of closed boxes
+
+    def process(lo_: np.ndarray, hi_: np.ndarray, node: _Node | None
+                ) -> tuple[float, tuple, _Lagrangian | None, BoxSolution | None]:
+        """Bound one box: returns (lb or inf if pruned, its certificate, Lagrangian evals, uhat-minimiser)."""
         if node is None:
             sd = sol_d
             L = _Lagrangian(m, lo_, hi_, warm=(sol_0.policy, sol_0.kernel))
@@ -464,41 +658,78 @@ def reference_optimum(
             qd, Kd = node.warm_d
             sd = box_pi(m, m.constraint_costs, lo_, hi_, policy=greedy_fill(qd, lo_, hi_), kernel=Kd)
             if sd.lower(m) > d0 + ftol:
-                return math.inf, None, None
+                pruned.append((lo_, hi_, sd.values))
+                return math.inf, (), None, None
             ql, Kl = node.warm_lag
             L = _Lagrangian(m, lo_, hi_, warm=(greedy_fill(ql, lo_, hi_), Kl))
             L.local_search(node.lam, lam_max, 4, 6)
-        lb = L.best().bound
-        if node is not None:
-            lb = max(lb, node.lb)
+        e = L.best()
+        lb, cert = e.bound, (lo_, hi_, e.lam, e.sol.values)
+        if node is not None and node.lb > lb:
+            lb, cert = node.lb, node.cert
         search.upper_search(L, sd)
-        return lb, L, sd
+        return lb, cert, L, sd
 
-    root_lb, L0, sd0 = process(lo, hi, None)
+    root_lb, root_cert, L0, sd0 = process(lo, hi, None)
     search.statewise = False
     root_best = L0.best()
+    search.lam_ref = root_best.lam
+    epi_status = "not run" if epigraph else "disabled"
+    heuristic_after = min(3.0, 0.05 * time_limit)
+    heuristics_done = False
+    polish_spent = 0.0
+    polish_budget = 0.15 * time_limit
+    polished_at = math.inf
+
+    def polish_best() -> None:
+        nonlocal polish_spent, polished_at
+        if not polish or not search.cands or search.incumbent >= polished_at:
+            return
+        if root_lb >= search.incumbent - 0.5 * tol or polish_spent >= polish_budget:
+            return
+        t_p = time.perf_counter()
+        polished_at = search.incumbent
+        search.polish(search.cands[0][1], t_p + min(polish_budget - polish_spent, 0.1 * time_limit))
+        polished_at = search.incumbent
+        polish_spent += time.perf_counter() - t_p
+
+    search.source = "bnb"
+
+    def heuristics() -> None:
+        """The epigraph solver, then SLP from the best incumbent (once the bracket has not closed quickly)."""
+        nonlocal heuristics_done, epi_status
+        heuristics_done = True
+        if epigraph:
+            epi_status = _epigraph_incumbent(search, m, root_lb, epigraph_time if epigraph_time is not None
+                                             else 0.2 * time_limit)
+        polish_best()
+        search.source = "bnb"
     heap: list[tuple[float, int, _Node]] = []
     counter = itertools.count()
     closed_min = math.inf
     boxes = 1
 
-    def push_children(L: _Lagrangian, sd: BoxSolution, lo_: np.ndarray, hi_: np.ndarray, lb: float) -> None:
+    def close(lb: float, cert: tuple) -> None:
         nonlocal closed_min
+        closed_min = min(closed_min, lb)
+        closed.append((lb, cert))
+
+    def push_children(L: _Lagrangian, sd: BoxSolution, lo_: np.ndarray, hi_: np.ndarray, lb: float, cert: tuple) -> None:
         kids = search.split(L, lo_, hi_)
         if not kids:  # a point box: its bound is exact
-            closed_min = min(closed_min, lb)
+            close(lb, cert)
         e = L.best()
         for clo, chi in kids:
-            node = _Node(clo, chi, lb, e.lam, (e.sol.q, e.sol.kernel), (sd.q, sd.kernel))
+            node = _Node(clo, chi, lb, e.lam, (e.sol.q, e.sol.kernel), (sd.q, sd.kernel), cert)
             heapq.heappush(heap, (lb, next(counter), node))
 
     def global_lower() -> float:
         return min(heap[0][0] if heap else math.inf, closed_min)
 
     if root_lb >= search.incumbent - 0.5 * tol or not branch:
-        closed_min = root_lb
+        close(root_lb, root_cert)
     else:
-        push_children(L0, sd0, lo, hi, root_lb)
+        push_children(L0, sd0, lo, hi, root_lb, root_cert)
     last_report = time.perf_counter()
     timed_out = False
     while heap:
@@ -509,15 +740,19 @@ def reference_optimum(
             break
         lb0, _, node = heapq.heappop(heap)
         if lb0 >= search.incumbent - 0.5 * tol:
-            closed_min = min(closed_min, lb0)
+            close(lb0, node.cert)
             continue
-        lb, L, sd = process(node.lo, node.hi, node)
+        lb, cert, L, sd = process(node.lo, node.hi, node)
         boxes += 1
+        if not heuristics_done and time.perf_counter() - t0 >= heuristic_after:
+            heuristics()
+        elif heuristics_done and search.incumbent < polished_at:
+            polish_best()
         if L is not None:
             if lb >= search.incumbent - 0.5 * tol:
-                closed_min = min(closed_min, lb)
+                close(lb, cert)
             else:
-                push_children(L, sd, node.lo, node.hi, lb)
+                push_children(L, sd, node.lo, node.hi, lb, cert)
         if progress is not None and time.perf_counter() - last_report >= progress_every:
             last_report = time.perf_counter()
             gl = global_lower()
@@ -525,21 +760,27 @@ def reference_optimum(
     lower = max(global_lower(), root_lb) if (heap or math.isfinite(closed_min)) else root_lb
     if not math.isfinite(lower):  # every box pruned as infeasible after the root
         lower = root_lb
+    lower_check = "float"
+    if certify is not None and exact_lower:
+        leaves = [(lb_, node.cert) for lb_, _, node in heap] + closed
+        lower, root_lb, lower_check = _exact_lower(m, lower, root_lb, root_cert, leaves, pruned,
+                                                   exact_time if exact_time is not None else max(2.0, 0.1 * time_limit))
 
     # certification of the best float candidates
     policy = None
     cert = ccert = None
     upper = upper_float = math.inf
     uncertified = certify is None
-    for val, pi in search.cands:
+    source = None
+    for val, pi, src in search.cands:
         if certify is None:
-            policy, upper, upper_float = pi, val, val
+            policy, upper, upper_float, source = pi, val, val, src
             break
         c1 = certify(m, pi, which="constraint")
         if c1.verdict != "meets":
             continue
         c2 = certify(m, pi, which="cost")
-        policy, cert, ccert, upper_float = pi, c1, c2, val
+        policy, cert, ccert, upper_float, source = pi, c1, c2, val, src
         upper = _round_up(Fraction(c2.upper))
         break
     gap = upper - lower
@@ -558,5 +799,6 @@ def reference_optimum(
         lower=lower, upper=upper, policy=policy, gap=gap, status=status,
         method="lagrangian" if boxes == 1 else "lagrangian+bnb", certificate=cert, cost_certificate=ccert,
         upper_float=upper_float, lam=root_best.lam, lagrangian_lower=root_lb, min_constraint=umin,
-        boxes=boxes, open_boxes=len(heap), seconds=seconds,
+        boxes=boxes, open_boxes=len(heap), seconds=seconds, upper_source=source or "none", epigraph=epi_status,
+        lower_check=lower_check,
     )

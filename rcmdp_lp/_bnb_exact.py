@@ -1,0 +1,141 @@
+"""Exact rational re-evaluation of the branch and bound's lower bounds (internal; docs/reference.md).
+
+Every lower bound of :func:`rcmdp_lp.reference_optimum` is a *deflated*
+value of a box-restricted robust MDP: for a box ``B``, a cost ``c' = c + lam d``
+and any vector ``v``, the operator
+
+``(T_B v)(s) = min_{pi_s in B_s} sum_a pi_s(a) [c'(s, a) + gamma max_{p in P_sa} p . v]``
+
+is monotone and a ``gamma``-contraction, so with ``r = max_s (v - T_B v)(s)``
+its fixed point ``v*_B = min_{pi in B} max_K v^pi_K(c')`` satisfies
+``v*_B >= v - max(r, 0) / (1 - gamma)`` (``v - k`` with ``k = r+/(1-gamma)`` is
+a sub-solution: ``T_B(v - k) = T_B v - gamma k >= v - r - gamma k >= v - k``).
+The claim "``LB_B(lam) = p0 . v*_B - lam d0 >= L``" therefore only needs
+``T_B v`` at *one* vector ``v`` (the float solution), and this module
+computes it in exact rational arithmetic:
+
+* ``v`` is taken literally (every float is a dyadic rational);
+* the worst rows ``argmax_{p in P_sa} p . v`` are the exact greedy rows of the
+  exact model (nominal rows divided by their exact sums, radii taken
+  literally: the same exact model that :func:`rcmdp_lp.certify` uses),
+  ordered by the exact order of ``v`` (ties do not change the maximum);
+* ``c' = c + lam d`` with ``lam`` the float multiplier, both exact;
+* the minimum over ``B_s = {lo_s <= pi_s <= hi_s, sum = 1}`` is the exact
+  greedy fill (an empty ``B_s`` makes the box empty: bound ``+inf``).
+
+A box pruned as infeasible is re-checked the same way with ``c' = d``:
+``p0 . (v - r+/(1-gamma)) > d0`` exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+
+from ._exact import QA
+from ._model import RCMDP
+
+__all__ = ["ExactBoxChecker"]
+
+try:  # python-flint's rationals are about five times faster than Fraction here
+    from flint import fmpq as _fmpq
+except ImportError:  # pragma: no cover - python-flint is a dependency
+    _fmpq = Fraction
+
+
+def _q(x: Fraction):
+    return _fmpq(x.numerator, x.denominator)
+
+
+class ExactBoxChecker:
+    """Exact deflated bounds of box-restricted robust MDPs for one model (internal)."""
+
+    def __init__(self, model: RCMDP) -> None:
+        from ._certify import _Exact
+
+        self.m = model
+        self.X = _Exact(model, np.full((model.S, model.A), 1.0 / model.A), "cost")
+        self.c = [[Fraction(x) for x in row] for row in np.asarray(model.costs, dtype=np.float64).tolist()]
+        self.d = [[Fraction(x) for x in row] for row in np.asarray(model.constraint_costs, dtype=np.float64).tolist()]
+        self.g = Fraction(model.gamma)
+        self.p0 = [Fraction(x) for x in np.asarray(model.initial, dtype=np.float64).tolist()]
+        self.d0 = Fraction(model.budget)
+        self.cq = [[_q(x) for x in row] for row in self.c]
+        self.dq = [[_q(x) for x in row] for row in self.d]
+        self.p0q = [_q(x) for x in self.p0]
+
+    def deflated(self, lo: np.ndarray, hi: np.ndarray, lam: float, v: np.ndarray, constraint: bool = False) -> Fraction | None:
+        """``p0 . (v - max(r, 0)/(1 - gamma))`` exactly, for the cost ``c + lam d`` (``d`` if ``constraint``).
+
+        A lower bound on ``p0 . min_{pi in B} max_K v^pi_K(cost)``; None when
+        the box is empty in exact arithmetic (it holds no policy). ``T_B v``
+        is bounded below state by state through the dual of the box-simplex
+        LP: ``pi_s . q_s = mu + sum_a pi_sa (q_sa - mu) >= mu + sum_a
+        min(lo_sa (q_sa - mu), hi_sa (q_sa - mu))`` for every ``mu`` and every
+        ``pi_s in B_s`` (equality at the greedy fill's last action, the
+        ``mu`` used), so the bound is valid whatever the float order of ``q``.
+        """
+        S, A = self.m.S, self.m.A
+        Q = _fmpq
+        vq = QA.from_float(np.asarray(v, dtype=np.float64))
+        vfr = [Fraction(int(n), vq.D) for n in vq.N.reshape(-1)]
+        rows, _ = self.X.exact_rows(vfr, vq)
+        num = rows.N.dot(vq.N)
+        den = rows.D * vq.D
+        g = Q(self.g.numerator, self.g.denominator)
+        lamq = _q(Fraction(lam))
+        cost = self.dq if constraint else [[c + lamq * d for c, d in zip(cr, dr)] for cr, dr in zip(self.cq, self.dq)]
+        vf = [Q(int(n), vq.D) for n in vq.N.reshape(-1)]
+        lo = np.asarray(lo, dtype=np.float64)
+        hi = np.asarray(hi, dtype=np.float64)
+        qf = np.empty((S, A))
+        qx = []
+        for s in range(S):
+            row = [cost[s][a] + g * Q(int(num[s * A + a]), int(den[s * A + a])) for a in range(A)]
+            qx.append(row)
+            qf[s] = [int(x.p) / int(x.q) for x in row]
+        r = None
+        for s in range(S):
+            los = [_fmpq(*x.as_integer_ratio()) for x in lo[s].tolist()]
+            his = [_fmpq(*x.as_integer_ratio()) for x in hi[s].tolist()]
+            tot_lo = sum(los, Q(0))
+            if tot_lo > 1 or sum(his, Q(0)) < 1:
+                return None
+            # mu: q of the action where the float greedy fill stops
+            rest = 1.0 - float(lo[s].sum())
+            mu_a = int(np.argmin(qf[s]))
+            for a in np.argsort(qf[s], kind="stable"):
+                w = hi[s, a] - lo[s, a]
+                if w > 0:
+                    mu_a = int(a)
+                    rest -= w
+                    if rest <= 0:
+                        break
+            mu = qx[s][mu_a]
+            t = mu
+            for a in range(A):
+                diff = qx[s][a] - mu
+                t += (los[a] if diff >= 0 else his[a]) * diff
+            gap = vf[s] - t
+            r = gap if r is None or gap > r else r
+        k = max(r, Q(0)) / (1 - g)
+        tot = sum((p * (x - k) for p, x in zip(self.p0q, vf)), Q(0))
+        return Fraction(int(tot.p), int(tot.q))
+
+    def lagrangian_bound(self, lo: np.ndarray, hi: np.ndarray, lam: float, v: np.ndarray) -> Fraction | None:
+        """The exact ``LB_B(lam)`` lower bound at ``v``: :meth:`deflated` minus ``lam d0`` (None: empty box)."""
+        w = self.deflated(lo, hi, lam, v)
+        return None if w is None else w - Fraction(lam) * self.d0
+
+    def infeasible(self, lo: np.ndarray, hi: np.ndarray, v_d: np.ndarray) -> bool:
+        """True when ``min_{pi in B} uhat^pi(p0) > d0`` is proven exactly (or the box is empty)."""
+        w = self.deflated(lo, hi, 0.0, v_d, constraint=True)
+        return w is None or w > self.d0
+
+
+def round_down(F: Fraction) -> float:
+    """The largest float ``<= F``."""
+    f = float(F)
+    return f if Fraction(f) <= F else math.nextafter(f, -math.inf)
