@@ -24,7 +24,7 @@ from scipy import sparse
 
 from ._errors import SolverError
 from ._mdp import policy_values
-from ._lp import CLARABEL_OPTS
+from ._lp import solve_lp
 from ._mdp import BoxSolution, box_pi, full_box, lagrange_costs, robust_values
 from ._model import RCMDP, WHICH
 from ._validation import as_float_array, check_choice
@@ -120,14 +120,15 @@ class CMDPSolution:
     occupancy : ndarray, shape (S, A)
         The discounted occupancy measure ``x`` (sums to ``1/(1-gamma)``).
     multiplier : float
-        Lagrange multiplier of the budget row (its dual value, ``>= 0``);
-        ``nan`` when infeasible.
+        Lagrange multiplier ``mu >= 0`` of the budget row (its dual value, in
+        the units of the data); ``nan`` when infeasible.
     status : str
         ``"optimal"`` or ``"infeasible"``.
     method : str
-        ``"occupancy-lp/clarabel"``.
+        ``"occupancy-lp/clarabel"``, or ``"occupancy-lp/highs"`` when
+        Clarabel did not reach "optimal" and HiGHS solved the LP.
     constraint_value : float
-        ``d . x``: the nominal discounted constraint cost of ``policy``.
+        ``d . x``: the nominal discounted constraint cost of the occupancy.
     min_constraint : float or None
         When infeasible, ``min d . x`` over the flow polytope (the smallest
         achievable constraint value, ``> d0``); else None.
@@ -135,6 +136,20 @@ class CMDPSolution:
         ``||M x - p0||_inf`` of the returned occupancy.
     seconds : float
         Wall-clock time.
+    policy_value : float
+        ``p0 . values``: the exact nominal cost value of ``policy``
+        (``inf`` when infeasible).
+    policy_constraint : float
+        The exact nominal constraint value of ``policy`` (linear solve).
+    lower : float
+        The Lagrangian lower bound at the multiplier,
+        ``min_pi' v^pi'(c + mu d)(p0) - mu d0 <= value`` (weak duality),
+        computed by Howard's policy iteration with a deflated (safe) value,
+        independently of the LP; ``policy_value - lower`` bounds the
+        suboptimality of ``policy``. ``nan`` when infeasible.
+    cost_scale, constraint_scale : float
+        ``max|c| / (1 - gamma)`` and ``max(max|d| / (1 - gamma), |d0|)``:
+        the scales :meth:`ok` measures its tolerances against.
     """
 
     value: float
@@ -148,10 +163,39 @@ class CMDPSolution:
     min_constraint: float | None
     flow_residual: float
     seconds: float
+    policy_value: float = math.nan
+    policy_constraint: float = math.nan
+    lower: float = math.nan
+    cost_scale: float = 0.0
+    constraint_scale: float = 0.0
+    budget: float = math.nan
+
+    def gap(self) -> float:
+        """``policy_value - lower``: a bound on how far ``policy`` is from optimal (``nan`` if infeasible)."""
+        return float(self.policy_value - self.lower)
 
     def ok(self, tol: float = 1e-7) -> bool:
-        """True when optimal with flow residual and budget violation at most ``tol``."""
-        return self.status == "optimal" and self.flow_residual <= tol
+        """True for a verified optimum: every check below holds, relative to the data's scale.
+
+        * the status is ``"optimal"`` and ``flow_residual <= tol`` (``p0`` is
+          a distribution: this one has no unit);
+        * ``policy`` attains the LP value: ``|policy_value - value| <=
+          tol * cost_scale``;
+        * ``policy`` is optimal: ``policy_value - lower <= tol * (cost_scale
+          + multiplier * constraint_scale)`` (the Lagrangian bound is computed
+          without the LP);
+        * ``policy`` meets the budget: ``policy_constraint - d0 <= tol *
+          constraint_scale``.
+        """
+        if self.status != "optimal":
+            return False
+        cs, ds = self.cost_scale, self.constraint_scale
+        return bool(
+            self.flow_residual <= tol
+            and abs(self.policy_value - self.value) <= tol * cs
+            and self.gap() <= tol * (cs + self.multiplier * ds)
+            and self.policy_constraint - self.budget <= tol * ds
+        )
 
 
 @dataclass(frozen=True)
@@ -332,18 +376,36 @@ def _policy_from_occupancy(x: np.ndarray) -> np.ndarray:
     return pi / pi.sum(axis=1, keepdims=True)
 
 
-def _clarabel(prob, what: str) -> str:
-    import cvxpy as cp
+def _clarabel(prob, what: str, accept: tuple[str, ...] = ("optimal",)) -> tuple[str, str]:
+    """Clarabel, then HiGHS (:func:`rcmdp_lp._lp.solve_lp`): ``(status, solver)``; raises SolverError."""
+    return solve_lp(prob, what, accept)
 
-    try:
-        prob.solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
-    except cp.error.SolverError as exc:
-        raise SolverError(f"Clarabel failed on {what}: {exc}") from exc
-    return prob.status
+
+def _mid_half(a: np.ndarray) -> tuple[float, float]:
+    lo, hi = (float(a.min()), float(a.max())) if a.size else (0.0, 0.0)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+
+#: Scaled units (data in [-1, 1]): how far below the budget the smallest
+#: achievable constraint value must be before a failed LP is retried at the
+#: boundary instead of being reported infeasible.
+_BOUNDARY_TOL = 1e-9
+
+
+def _lagrangian_lower(model: RCMDP, mu: float) -> float:
+    """``min_pi v^pi(c + mu d)(p0) - mu d0`` from below, by Howard PI on the shifted, scaled costs."""
+    L = model.costs + mu * model.constraint_costs
+    mid, half = _mid_half(L)
+    g = model.gamma
+    if half == 0.0:
+        return mid / (1.0 - g) - mu * model.budget
+    lo, hi = full_box(model.S, model.A)
+    sol = box_pi(model, (L - mid) / half, lo, hi, robust=False)
+    return half * sol.lower(model) + mid / (1.0 - g) - mu * model.budget
 
 
 def solve_cmdp(model: RCMDP) -> CMDPSolution:
-    """Nominal CMDP optimum by the occupancy-measure LP (cvxpy + Clarabel).
+    """Nominal CMDP optimum by the occupancy-measure LP (cvxpy + Clarabel, HiGHS as fallback).
 
     .. math::
 
@@ -351,11 +413,27 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
         \\sum_a x(s',a) - \\gamma \\sum_{s,a} P(s'|s,a) x(s,a) = p_0(s') \\;\\forall s',
         \\qquad d \\cdot x \\le d_0.
 
+    The LP is solved in units where the answer does not depend on the
+    data's: in ``y = (1 - gamma) x`` (a distribution over state-action
+    pairs), with ``c`` and ``d`` shifted by their midpoints and scaled to
+    ``[-1, 1]`` (a constant added to ``c`` or ``d`` adds the same constant
+    to ``c.y``, since ``y`` sums to 1; the budget moves with ``d``). Value,
+    constraint value and multiplier are mapped back to the data's units. If
+    Clarabel does not reach "optimal", HiGHS solves the same LP.
+
     The optimal policy is ``pi(a|s) = x(s,a) / sum_b x(s,b)`` (randomised in
     at most one state generically); zero-occupancy states get the uniform
-    distribution (see :class:`CMDPSolution`). An infeasible budget is not an
-    error: the status is ``"infeasible"`` and ``min_constraint`` holds
-    ``min d.x`` over the flow polytope (a second LP).
+    distribution (see :class:`CMDPSolution`). The result carries its own
+    check, computed without the LP: the exact values of the policy and the
+    Lagrangian lower bound at the multiplier (Howard's policy iteration),
+    so :meth:`CMDPSolution.ok` verifies optimality, not only feasibility.
+
+    An infeasible budget is not an error: when the LP is not solved to
+    optimality, a second LP gives ``min d.x`` over the flow polytope; if it
+    exceeds ``d0`` the status is ``"infeasible"`` and ``min_constraint``
+    holds it; if it is within ``1e-9`` (relative to the range of ``d``) of
+    the budget, the first LP is solved again with the budget at that
+    minimum (a budget on the boundary of what is achievable).
 
     Parameters
     ----------
@@ -370,12 +448,12 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
     Raises
     ------
     SolverError
-        Clarabel failed or returned a status other than optimal/infeasible.
+        Neither Clarabel nor HiGHS solved an LP that has a solution.
 
     References
     ----------
-    Altman (1999), Constrained Markov Decision Processes, Ch. 3; NOTES section 5
-    (at radius 0 the Lagrangian bound is tight: LP duality).
+    Altman (1999), Constrained Markov Decision Processes, Ch. 3;
+    docs/reference.md (at radius 0 the Lagrangian bound is tight: LP duality).
 
     Examples
     --------
@@ -385,8 +463,8 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
     >>> m = RCMDP(transitions=P, costs=[[1.0, 2.0], [0.0, 0.5]], constraint_costs=[0.0, 1.0],
     ...           budget=5.0, gamma=0.9, initial=[1.0, 0.0])
     >>> r = solve_cmdp(m)
-    >>> r.status, round(r.value, 6), round(r.constraint_value, 6), round(r.multiplier, 6)
-    ('optimal', 7.579365, 5.0, 0.198413)
+    >>> r.status, round(r.value, 6), round(r.constraint_value, 6), round(r.multiplier, 6), r.ok()
+    ('optimal', 7.579365, 5.0, 0.198413, True)
     >>> r.policy.round(4).tolist()
     [[0.9841, 0.0159], [0.0, 1.0]]
     """
@@ -394,41 +472,95 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
 
     model = _check_model(model)
     t0 = time.perf_counter()
-    S, A = model.S, model.A
+    S, A, g = model.S, model.A, model.gamma
     M = _flow_matrix(model)
     cf = model.costs.reshape(-1)
     df = model.constraint_costs.reshape(-1)
-    x = cp.Variable(S * A, nonneg=True)
-    flow = M @ x == model.initial
-    budget = df @ x <= model.budget
-    prob = cp.Problem(cp.Minimize(cf @ x), [flow, budget])
-    status = _clarabel(prob, f"the occupancy LP (S={S}, A={A})")
-    if status == cp.OPTIMAL:
-        xv = np.clip(np.asarray(x.value, dtype=np.float64), 0.0, None).reshape(S, A)
-        pi = _policy_from_occupancy(xv)
-        v = policy_values(model.transitions, model.costs, pi, model.gamma)
-        mult = float(max(float(budget.dual_value), 0.0))
-        return CMDPSolution(
-            value=float(prob.value), values=v, policy=pi, occupancy=xv, multiplier=mult, status="optimal",
-            method="occupancy-lp/clarabel", constraint_value=float(df @ xv.reshape(-1)), min_constraint=None,
-            flow_residual=float(np.max(np.abs(M @ xv.reshape(-1) - model.initial))),
-            seconds=time.perf_counter() - t0,
-        )
-    if status not in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-        raise SolverError(f"Clarabel returned status {status!r} on the occupancy LP, expected 'optimal' or 'infeasible'")
-    # infeasible budget: the smallest achievable constraint value
-    y = cp.Variable(S * A, nonneg=True)
-    prob2 = cp.Problem(cp.Minimize(df @ y), [M @ y == model.initial])
-    st2 = _clarabel(prob2, "the constraint-minimising occupancy LP")
-    if st2 != cp.OPTIMAL:
-        raise SolverError(f"Clarabel returned status {st2!r} on the constraint-minimising LP, expected 'optimal'")
-    yv = np.clip(np.asarray(y.value, dtype=np.float64), 0.0, None).reshape(S, A)
+    d0 = float(model.budget)
+    c_mid, c_half = _mid_half(cf)
+    d_mid, d_half = _mid_half(df)
+    cost_scale = float(np.max(np.abs(cf))) / (1.0 - g)
+    constraint_scale = max(float(np.max(np.abs(df))) / (1.0 - g), abs(d0))
+    cs = (cf - c_mid) / c_half if c_half > 0 else np.zeros_like(cf)
+    rhs = (1.0 - g) * model.initial
+    what = f"the occupancy LP (S={S}, A={A})"
+
+    def flow_lp(obj: np.ndarray, budget_row: float | None, label: str):
+        y = cp.Variable(S * A, nonneg=True)
+        cons = [M @ y == rhs]
+        if budget_row is not None:
+            cons.append(((df - d_mid) / d_half) @ y <= budget_row)
+        prob = cp.Problem(cp.Minimize(obj @ y), cons)
+        status, solver = _clarabel(prob, label, accept=("optimal", "infeasible", "infeasible_inaccurate"))
+        return prob, y, cons, status, solver
+
+    # the budget in scaled units; the ball [-1, 1] of d'.y is covered at |b| >= 1
+    if d_half > 0:
+        b = float(np.clip(((1.0 - g) * d0 - d_mid) / d_half, -2.0, 2.0))
+        feasible_const = None
+    else:  # constant d: d.x = d_mid / (1 - gamma) for every occupancy
+        b = None
+        feasible_const = d_mid <= (1.0 - g) * d0 + 1e-12 * max(abs(d_mid), (1.0 - g) * abs(d0))
+    if feasible_const is not False:
+        prob, y, cons, status, solver = flow_lp(cs, b, what)
+        if status != cp.OPTIMAL and b is not None:
+            # infeasible, or inaccurate at the boundary: decide with the always-feasible LP min d'.y
+            prob2, y2, _, st2, solver2 = flow_lp((df - d_mid) / d_half, None, "the constraint-minimising occupancy LP")
+            if st2 != cp.OPTIMAL:
+                raise SolverError(f"{solver2} returned status {st2!r} on the constraint-minimising occupancy LP, expected 'optimal'")
+            dmin = float(prob2.value)
+            if dmin <= b + _BOUNDARY_TOL:
+                b = max(b, dmin)
+                prob, y, cons, status, solver = flow_lp(cs, b, what + " at the achievable boundary")
+                if status != cp.OPTIMAL:
+                    raise SolverError(
+                        f"{solver} returned status {status!r} on {what} although min d.x <= d0 (scaled "
+                        f"{dmin:.3g} <= {b:.3g}), expected 'optimal'"
+                    )
+            else:
+                status = "infeasible"
+                prob, y, solver = prob2, y2, solver2
+        if status == cp.OPTIMAL:
+            yv = np.clip(np.asarray(y.value, dtype=np.float64), 0.0, None)
+            xv = (yv / (1.0 - g)).reshape(S, A)
+            pi = _policy_from_occupancy(xv)
+            v = policy_values(model.transitions, model.costs, pi, g)
+            vd = policy_values(model.transitions, model.constraint_costs, pi, g)
+            mu = 0.0
+            if b is not None and c_half > 0:
+                mu = float(max(float(cons[1].dual_value), 0.0)) * c_half / d_half
+            value = (c_mid + c_half * float(cs @ yv)) / (1.0 - g) if c_half > 0 else c_mid / (1.0 - g)
+            cval = (d_mid + d_half * float(((df - d_mid) / d_half) @ yv)) / (1.0 - g) if d_half > 0 else d_mid / (1.0 - g)
+            return CMDPSolution(
+                value=float(value), values=v, policy=pi, occupancy=xv, multiplier=mu, status="optimal",
+                method=f"occupancy-lp/{solver.lower()}", constraint_value=float(cval), min_constraint=None,
+                flow_residual=float(np.max(np.abs(M @ xv.reshape(-1) - model.initial))),
+                seconds=time.perf_counter() - t0, policy_value=float(model.initial @ v),
+                policy_constraint=float(model.initial @ vd), lower=float(_lagrangian_lower(model, mu)),
+                cost_scale=cost_scale, constraint_scale=constraint_scale, budget=d0,
+            )
+        if status != "infeasible":  # only reachable with a constant d, which has no budget row
+            raise SolverError(f"{solver} returned status {status!r} on {what}, expected 'optimal'")
+        yv = np.clip(np.asarray(y.value, dtype=np.float64), 0.0, None)
+    else:
+        prob2, y2, _, st2, solver = flow_lp(np.zeros(S * A), None, "the flow polytope")
+        if st2 != cp.OPTIMAL:
+            raise SolverError(f"{solver} returned status {st2!r} on the flow polytope, expected 'optimal'")
+        yv = np.clip(np.asarray(y2.value, dtype=np.float64), 0.0, None)
+    xv = (yv / (1.0 - g)).reshape(S, A)
+    pi = _policy_from_occupancy(xv)
+    vd = policy_values(model.transitions, model.constraint_costs, pi, g)
+    if d_half > 0:
+        dmin_value = (d_mid + d_half * float(((df - d_mid) / d_half) @ yv)) / (1.0 - g)
+    else:
+        dmin_value = d_mid / (1.0 - g)
     return CMDPSolution(
-        value=math.inf, values=np.full(S, math.inf), policy=_policy_from_occupancy(yv), occupancy=yv,
-        multiplier=math.nan, status="infeasible", method="occupancy-lp/clarabel",
-        constraint_value=float(df @ yv.reshape(-1)), min_constraint=float(prob2.value),
-        flow_residual=float(np.max(np.abs(M @ yv.reshape(-1) - model.initial))),
-        seconds=time.perf_counter() - t0,
+        value=math.inf, values=np.full(S, math.inf), policy=pi, occupancy=xv,
+        multiplier=math.nan, status="infeasible", method=f"occupancy-lp/{solver.lower()}",
+        constraint_value=float(dmin_value), min_constraint=float(dmin_value),
+        flow_residual=float(np.max(np.abs(M @ xv.reshape(-1) - model.initial))),
+        seconds=time.perf_counter() - t0, policy_value=math.inf, policy_constraint=float(model.initial @ vd),
+        lower=math.nan, cost_scale=cost_scale, constraint_scale=constraint_scale, budget=d0,
     )
 
 
