@@ -198,7 +198,15 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
 
     The file must be UTF-8 JSON holding one object whose keys are
     :class:`rcmdp_pg.study.StudyConfig` fields (the values are checked by
-    the config itself).
+    the config itself). See docs/cli.md ("Configuration files").
+
+    Examples
+    --------
+    >>> import json, os, tempfile
+    >>> path = os.path.join(tempfile.mkdtemp(), "cfg.json")
+    >>> _ = open(path, "w").write(json.dumps({"n": 50, "domain": "river-swim"}))
+    >>> read_config_file(path)
+    {'n': 50, 'domain': 'river-swim'}
     """
     from .study import StudyConfig
 
