@@ -50,6 +50,7 @@ See docs/epigraph.md.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -398,12 +399,14 @@ class EpigraphSolution:
     gap : float
         ``b_hi - b_lo`` (bisection gap); ``proven_gap = vhat - lower_bound``.
     proven_gap : float
-    status : {"converged", "max-bisections", "max-iterations", "time-limit", "undecided", "infeasible", "stopped"}
+    status : {"converged", "max-bisections", "max-iterations", "time-limit", "undecided", "infeasible", "no-certified-feasible", "stopped"}
         ``"converged"``: ``b_hi - b_lo <= rtol * max(1, |b_hi|)`` with no
         undecided step; ``"undecided"``: the bracket closed only on the
         undecided side or some step stayed undecided; ``"infeasible"``:
         ``min_pi uhat > d0`` is proven (by the deflated robust optimum of the
-        constraint), no feasible policy exists.
+        constraint), no feasible policy exists; ``"no-certified-feasible"``:
+        not proven infeasible, but no policy found could be certified (a
+        budget equal to ``min_pi uhat`` up to rounding).
     trace : tuple of EpigraphStep
     undecided : int
         Number of undecided steps.
@@ -508,6 +511,14 @@ def _certify_feasible(model: RCMDP, pi: np.ndarray, pi_safe: np.ndarray, robust:
 
     if not robust:
         u = evaluate(model, pi, which="constraint").value
+        t = 1e-9
+        while u > model.budget and t <= 1.0:
+            p = (1.0 - t) * pi + t * pi_safe
+            pi_try = p / p.sum(axis=1, keepdims=True)
+            u = evaluate(model, pi_try, which="constraint").value
+            if u <= model.budget:
+                pi = pi_try
+            t *= 10.0
         return pi, None, bool(u <= model.budget)
     cert = certify(model, pi)
     t = 1e-9
@@ -515,10 +526,9 @@ def _certify_feasible(model: RCMDP, pi: np.ndarray, pi_safe: np.ndarray, robust:
         p = (1.0 - t) * pi + t * pi_safe
         p = p / p.sum(axis=1, keepdims=True)
         cert = certify(model, p)
-        if cert.verdict == "meets":
-            return p, cert, True
         t *= 10.0
-    return pi, cert, cert.verdict == "meets"
+    # the certificate speaks of its own float weights (certify normalises rows off by rounding): return those
+    return np.array(cert.policy, dtype=np.float64), cert, cert.verdict == "meets"
 
 
 def epigraph_solve(
@@ -718,8 +728,9 @@ def epigraph_solve(
             if v < inc_v:
                 inc_pi, inc_v, inc_u = p, v, u
     if ud > d0_in:
-        # the budget equals min uhat up to the margin: only pi_d (or a policy as good) is feasible
-        return finish(pi_d, "converged", [], lower, source, lower, 0, 0)
+        # the budget equals min uhat up to the margin: only pi_d (or a policy as good) can be feasible
+        out = finish(pi_d, "converged", [], lower, source, lower, 0, 0)
+        return out if out.feasible else dataclasses.replace(out, status="no-certified-feasible")
 
     blo = lower
     bhi = inc_v
@@ -810,4 +821,5 @@ def epigraph_solve(
     else:
         if bhi - blo <= rtol * max(1.0, abs(bhi)):
             status = "converged" if n_undec == 0 else "undecided"
-    return finish(inc_pi, status, trace, lower, source, blo, n_undec, total_it)
+    out = finish(inc_pi, status, trace, lower, source, blo, n_undec, total_it)
+    return out if out.feasible else dataclasses.replace(out, status="no-certified-feasible")

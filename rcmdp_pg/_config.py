@@ -10,12 +10,16 @@ import numpy as np
 
 from rcmdp_lp._validation import check_choice
 
-__all__ = ["PGConfig", "VARIANTS", "GRADIENTS", "ADVERSARIES", "DIRECTIONS"]
+__all__ = ["PGConfig", "VARIANTS", "GRADIENTS", "ADVERSARIES", "DIRECTIONS", "ALGORITHMS"]
 
 VARIANTS = ("nonrobust-unconstrained", "robust-unconstrained", "robust-constrained", "nonrobust-constrained")
 GRADIENTS = ("exact", "monte-carlo")
 ADVERSARIES = ("separate", "cost", "constraint")
 DIRECTIONS = ("auto", "gradient", "natural")
+ALGORITHMS = ("auto", "epigraph", "lagrangian")
+
+#: Default inner iterations per threshold of the epigraph solver, by gradient kind.
+DEFAULT_EPIGRAPH_INNER = {"exact": 300, "monte-carlo": 100}
 
 #: Default number of iterations by gradient kind (used when neither
 #: ``train(iterations=...)`` nor ``PGConfig.iterations`` is given).
@@ -164,7 +168,35 @@ class PGConfig:
         ``rcmdp_lp._evaluate.worst_kernel(model, values)``.
     iterations : int or None, default None
         Number of iterations when :func:`train` gets ``iterations=None``
-        (None: 5000 for ``"exact"``, 1000 for ``"monte-carlo"``).
+        (None: 5000 for ``"exact"``, 1000 for ``"monte-carlo"``). For the
+        epigraph solver: the budget of inner iterations (it stops earlier
+        when the bisection bracket closes).
+    algorithm : {"auto", "epigraph", "lagrangian"}, default "auto"
+        ``"lagrangian"``: the paper's two-time-scale descent-ascent above.
+        ``"epigraph"``: the epigraph form (docs/epigraph.md): bisection on a
+        threshold ``b`` of ``max{vhat - b, uhat - d0}`` with a directly
+        parametrised policy. ``"auto"``: the epigraph for the constrained
+        variants, the Lagrangian (plain policy gradient, ``lam = 0``) for the
+        unconstrained ones. Why the epigraph is the default: on the study's
+        domains the Lagrangian stalls or oscillates (machine replacement has
+        no saddle point: a duality gap of at least 0.94), while the epigraph
+        reaches the certified reference (validation/bench_epigraph.py).
+    epigraph_bisections : int, default 40
+        Epigraph: bisection steps at most.
+    epigraph_inner : int or None, default None
+        Epigraph: inner iterations per threshold (None: 300 exact, 100 Monte
+        Carlo, where it is the block length between bisection steps).
+    epigraph_time_limit : float or None, default None
+        Epigraph, exact: seconds for the search (None: no limit).
+    epigraph_rtol : float, default 1e-6
+        Epigraph, exact: stop when ``b_hi - b_lo <= epigraph_rtol * max(1, |b_hi|)``.
+    epigraph_step : float, default 0.5
+        Epigraph, Monte Carlo: step ``eta_k = epigraph_step / (1 + k/step_offset)**a_power``
+        on the preconditioned direction scaled to unit per-state spread (so
+        ``eta_k`` is about the probability mass moved per step).
+    epigraph_explore : float, default 1e-3
+        Epigraph, Monte Carlo: every action keeps probability at least
+        ``epigraph_explore / A`` (the estimator divides by ``pi(a|s)``).
 
     Examples
     --------
@@ -192,6 +224,13 @@ class PGConfig:
     batch_size: int = 64
     kernel_every: int = 1
     iterations: int | None = None
+    algorithm: str = "auto"
+    epigraph_bisections: int = 40
+    epigraph_inner: int | None = None
+    epigraph_time_limit: float | None = None
+    epigraph_rtol: float = 1e-6
+    epigraph_step: float = 0.5
+    epigraph_explore: float = 1e-3
 
     def __post_init__(self) -> None:
         check_choice(self.adversary, "config.adversary", ADVERSARIES)
@@ -228,6 +267,18 @@ class PGConfig:
         object.__setattr__(self, "batch_size", _int(self.batch_size, "batch_size"))
         object.__setattr__(self, "kernel_every", _int(self.kernel_every, "kernel_every"))
         object.__setattr__(self, "iterations", _int(self.iterations, "iterations", allow_none=True))
+        check_choice(self.algorithm, "config.algorithm", ALGORITHMS)
+        object.__setattr__(self, "epigraph_bisections", _int(self.epigraph_bisections, "epigraph_bisections"))
+        object.__setattr__(self, "epigraph_inner", _int(self.epigraph_inner, "epigraph_inner", allow_none=True))
+        object.__setattr__(self, "epigraph_time_limit",
+                           _num(self.epigraph_time_limit, "epigraph_time_limit", lo=0.0, strict=True, allow_none=True))
+        rt = _num(self.epigraph_rtol, "epigraph_rtol", lo=0.0, strict=True)
+        object.__setattr__(self, "epigraph_rtol", rt)
+        object.__setattr__(self, "epigraph_step", _num(self.epigraph_step, "epigraph_step", lo=0.0, strict=True))
+        ex = _num(self.epigraph_explore, "epigraph_explore", lo=0.0)
+        if ex >= 1.0:
+            raise ValueError(f"`config.epigraph_explore` must be in [0, 1), got {ex!r}")
+        object.__setattr__(self, "epigraph_explore", ex)
         if self.theta0 is not None:
             th = np.array(self.theta0, dtype=np.float64)  # shape checked against the model in train()
             if th.ndim != 2 or not np.all(np.isfinite(th)):

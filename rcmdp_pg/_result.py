@@ -12,10 +12,17 @@ import numpy as np
 
 from ._config import PGConfig
 
-__all__ = ["PGResult", "HISTORY_FIELDS"]
+__all__ = ["PGResult", "HISTORY_FIELDS", "EPIGRAPH_HISTORY_FIELDS"]
 
 #: Per-iteration history entries (each an array of length ``iterations``).
 HISTORY_FIELDS = ("lagrangian", "vhat", "uhat", "lam", "grad_norm", "time")
+#: Per-iteration history of the epigraph solver (``algorithm="epigraph"``): the epigraph objective
+#: ``F = max{vhat - b, uhat - d0}``, the threshold ``b``, the values, the stationarity measure and the time.
+EPIGRAPH_HISTORY_FIELDS = ("F", "b", "vhat", "uhat", "grad_norm", "time")
+
+
+def _fields(algorithm: str) -> tuple[str, ...]:
+    return EPIGRAPH_HISTORY_FIELDS if algorithm == "epigraph" else HISTORY_FIELDS
 
 _FORMAT = "rcmdp-pg-result-v1"
 
@@ -71,6 +78,21 @@ class PGResult:
         :meth:`rcmdp_lp.RCMDP.digest` of the model trained on.
     seconds : float
         Wall-clock time of the run.
+    algorithm : {"lagrangian", "epigraph"}, default "lagrangian"
+        The solver used. For ``"epigraph"`` the history has the fields
+        :data:`EPIGRAPH_HISTORY_FIELDS` (``F``, ``b``, ``vhat``, ``uhat``,
+        ``grad_norm`` = the bundle model's predicted decrease (exact) or the
+        norm of the estimated direction (Monte Carlo), ``time``), one entry
+        per inner iteration; ``theta = log(policy)`` (floored at the
+        smallest positive float) and ``lam = 0`` (the epigraph form has no
+        multiplier iterate).
+    epigraph : dict or None
+        Epigraph only: the bisection's summary (``status``, bracket ``b_lo`` /
+        ``b_hi``, certified ``lower_bound`` and its source, ``undecided``
+        steps, ``feasible``, ``trace`` of the bisection steps).
+    certificate : rcmdp_lp.Certificate or None
+        Epigraph, robust variant: the constraint certificate of ``policy``
+        (``rcmdp_lp.certify``); saved with the result.
     """
 
     theta: np.ndarray
@@ -85,6 +107,9 @@ class PGResult:
     iterations: int
     model_digest: str
     seconds: float
+    algorithm: str = "lagrangian"
+    epigraph: dict | None = None
+    certificate: Any = None
 
     # ------------------------------------------------------------------
     def check(self, model: Any, *, reference: Any = None, **tolerances: Any):
@@ -105,6 +130,9 @@ class PGResult:
             "iterations": self.iterations,
             "model_digest": self.model_digest,
             "seconds": self.seconds,
+            "algorithm": self.algorithm,
+            "epigraph": self.epigraph,
+            "certificate": None if self.certificate is None else self.certificate.to_json(),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -152,11 +180,17 @@ class PGResult:
                     history = {k[len("history_"):]: np.array(z[k]) for k in z.files if k.startswith("history_")}
             if meta.get("format") != _FORMAT:
                 raise ValueError(f"expected format {_FORMAT!r}, got {meta.get('format')!r}")
+            algorithm = meta.get("algorithm", "lagrangian")  # files written before the epigraph solver
+            cert = meta.get("certificate")
+            if cert is not None:
+                from rcmdp_lp import Certificate
+
+                cert = Certificate.from_json(cert)
             return cls(
                 theta=theta,
                 lam=float(meta["lam"]),
                 policy=policy,
-                history={k: history[k] for k in HISTORY_FIELDS},
+                history={k: history[k] for k in _fields(algorithm)},
                 config=PGConfig.from_dict(meta["config"]),
                 seed=meta["seed"],
                 variant=meta["variant"],
@@ -165,6 +199,9 @@ class PGResult:
                 iterations=int(meta["iterations"]),
                 model_digest=meta["model_digest"],
                 seconds=float(meta["seconds"]),
+                algorithm=algorithm,
+                epigraph=meta.get("epigraph"),
+                certificate=cert,
             )
         except (KeyError, TypeError, json.JSONDecodeError, OSError, ValueError) as exc:
             if isinstance(exc, FileNotFoundError):
@@ -183,10 +220,12 @@ class PGResult:
             return False
         if not (np.array_equal(self.theta, other.theta) and np.array_equal(self.policy, other.policy)):
             return False
-        return all(np.array_equal(self.history[k], other.history[k]) for k in HISTORY_FIELDS if k != "time")
+        if set(self.history) != set(other.history):
+            return False
+        return all(np.array_equal(self.history[k], other.history[k]) for k in _fields(self.algorithm) if k != "time")
 
     def __repr__(self) -> str:
         return (
-            f"PGResult(variant={self.variant!r}, gradient={self.gradient!r}, status={self.status!r}, "
+            f"PGResult(algorithm={self.algorithm!r}, variant={self.variant!r}, gradient={self.gradient!r}, status={self.status!r}, "
             f"iterations={self.iterations}, lam={self.lam:.6g}, seed={self.seed})"
         )

@@ -12,7 +12,7 @@ from rcmdp_lp._errors import ConvergenceError
 from rcmdp_lp._evaluate import policy_values, worst_kernel
 from rcmdp_lp._validation import as_float_array, as_rng, check_choice
 
-from ._config import DEFAULT_A, DEFAULT_ITERATIONS, GRADIENTS, VARIANTS, PGConfig
+from ._config import ALGORITHMS, DEFAULT_A, DEFAULT_EPIGRAPH_INNER, DEFAULT_ITERATIONS, GRADIENTS, VARIANTS, PGConfig
 from ._policy import _softmax, kernel_gradient
 from ._result import HISTORY_FIELDS, PGResult
 
@@ -237,8 +237,22 @@ def train(
     config: PGConfig | None = None,
     rng: Any = None,
     callback: Callable[[int, dict], Any] | None = None,
+    algorithm: str | None = None,
 ) -> PGResult:
     """Robust-constrained policy gradient for ``min vhat(p0) s.t. uhat(p0) <= d0`` (the paper's Algorithm 1).
+
+    ``algorithm`` (default ``config.algorithm``, whose default ``"auto"`` is
+    the epigraph solver for the constrained variants) chooses between the
+    paper's Lagrangian descent-ascent, described below, and the epigraph
+    form (``algorithm="epigraph"``, docs/epigraph.md): bisection on a
+    threshold ``b`` of ``F_b = max{vhat - b, uhat - d0}`` with a directly
+    parametrised policy, exact (proximal bundle steps with each term's own
+    worst-case kernels, :func:`rcmdp_lp._epigraph.epigraph_solve`) or Monte
+    Carlo; its final policy is certified with ``rcmdp_lp.certify``. The
+    epigraph is the default because the Lagrangian has no saddle point on
+    some of the study's domains (machine replacement: a duality gap of at
+    least 0.94) and stalls on others, while the epigraph reaches the
+    certified reference on each (validation/bench_epigraph.py).
 
     Two-time-scale descent-ascent on the Lagrangian
     ``L(theta, lam) = vhat^pi(p0) + lam (uhat^pi(p0) - d0)`` (the paper's
@@ -277,6 +291,9 @@ def train(
         ``callback(k, record)`` after iteration ``k`` with ``record`` a dict
         of that iteration's history entries; a truthy return value stops the
         run (``status="stopped"``).
+    algorithm : {"auto", "epigraph", "lagrangian"}, optional
+        Overrides ``config.algorithm`` (see :class:`PGConfig`). The epigraph
+        needs a constrained variant.
 
     Returns
     -------
@@ -375,6 +392,13 @@ def train(
     iterations = int(iterations)
     if callback is not None and not callable(callback):
         raise ValueError(f"`callback` must be callable or None, got {type(callback).__name__}")
+    alg = config.algorithm if algorithm is None else check_choice(algorithm, "algorithm", ALGORITHMS)
+    if alg == "auto":
+        alg = "epigraph" if variant.endswith("-constrained") else "lagrangian"
+    if alg == "epigraph":
+        if not variant.endswith("-constrained"):
+            raise ValueError(f"`algorithm` 'epigraph' needs a constrained variant, got variant={variant!r}")
+        return _train_epigraph(model, variant, gradient, iterations, config, rng, callback)
     natural = config.direction == "natural" or (config.direction == "auto" and gradient == "exact")
     if gradient == "monte-carlo" and config.direction == "natural":
         raise ValueError("`config.direction` 'natural' needs gradient='exact', got gradient='monte-carlo'")
@@ -403,7 +427,7 @@ def train(
     T = config.resolved_horizon(gamma)
     a_used = config.a if config.a is not None else DEFAULT_A["natural" if natural else "gradient"]
     used = PGConfig.from_dict({**config.to_dict(), "horizon": T if gradient == "monte-carlo" else config.horizon,
-                               "iterations": iterations, "a": a_used})
+                               "iterations": iterations, "a": a_used, "algorithm": "lagrangian"})
     disc = gamma ** np.arange(T, dtype=np.float64)
     damp = config.lam_damping * ((1.0 - gamma) * c_scale / d_scale**2 if config.normalize else 1.0)
     B = config.batch_size
@@ -479,3 +503,30 @@ def train(
         model_digest=model.digest(),
         seconds=seconds,
     )
+
+
+def _seed_of(rng: Any) -> tuple[int | None, np.random.Generator]:
+    """``(seed, generator)`` by the conventions of :func:`train` (an int or None is recorded as the seed)."""
+    if isinstance(rng, np.random.Generator):
+        return None, rng
+    if rng is None:
+        seed = int(np.random.SeedSequence().entropy % (2**63))
+    else:
+        as_rng(rng)  # validates the type
+        seed = int(rng)
+    return seed, as_rng(seed)
+
+
+def _train_epigraph(model, variant, gradient, iterations, config, rng, callback) -> PGResult:
+    from ._epigraph import train_epigraph
+
+    S, A = model.S, model.A
+    if config.theta0 is not None:
+        as_float_array(config.theta0, "config.theta0", shape=(S, A))
+    seed, gen = _seed_of(rng)
+    inner = config.epigraph_inner if config.epigraph_inner is not None else DEFAULT_EPIGRAPH_INNER[gradient]
+    T = config.resolved_horizon(model.gamma)
+    used = PGConfig.from_dict({**config.to_dict(), "horizon": T if gradient == "monte-carlo" else config.horizon,
+                               "iterations": iterations, "algorithm": "epigraph", "epigraph_inner": inner})
+    return train_epigraph(model, variant=variant, gradient=gradient, iterations=iterations, config=used, used=used,
+                          gen=gen, seed=seed, callback=callback)

@@ -1,0 +1,288 @@
+"""The epigraph solver (issue 10): rcmdp_lp._epigraph.epigraph_solve and train(algorithm="epigraph").
+
+Independent routes: the reference bracket of ``rcmdp_lp.reference_optimum``
+(branch and bound, run WITHOUT the epigraph incumbents), exact robust
+evaluation / certificates, and exact gradients against Monte Carlo.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rcmdp_lp import RCMDP, L1Ball, certify, reference_optimum, robust_evaluate
+from rcmdp_lp._epigraph import EpigraphSolution, _Evaluator, _piece, epigraph_gradient, epigraph_solve, project_simplex
+from rcmdp_pg import PGConfig, PGResult, train
+from rcmdp_pg._epigraph import mc_direct_gradient
+
+
+def _instance(seed: int, S: int = 3, A: int = 2, radius: float = 0.25, gamma: float = 0.9) -> RCMDP:
+    """Random instance with the binding budget halfway between ``min uhat`` and the cost optimum's ``uhat``."""
+    from rcmdp_pg.study import choose_budget
+
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.ones(S), (S, A))
+    m = RCMDP(transitions=P, costs=rng.uniform(0, 1, (S, A)), constraint_costs=rng.uniform(0, 1, (S, A)),
+              budget=0.0, gamma=gamma, initial=np.ones(S) / S, ambiguity=L1Ball(radius))
+    return m.replace(budget=choose_budget(m, 0.5).d0)
+
+
+def _reference(m: RCMDP, time_limit: float = 20.0):
+    """The reference bracket by branch and bound alone (no epigraph incumbent: an independent route)."""
+    return reference_optimum(m, time_limit=time_limit, epigraph=False)
+
+
+@pytest.fixture(scope="module")
+def stall_model():
+    # seed 0: the Lagrangian PG (1500 iterations, defaults) stops 3.3% above the optimum
+    return _instance(0)
+
+
+@pytest.fixture(scope="module")
+def stall_ref(stall_model):
+    ref = _reference(stall_model)
+    assert ref.status == "optimal"
+    return ref
+
+
+# ---------------------------------------------------------------------------
+def test_epigraph_reaches_reference_where_lagrangian_stalls(stall_model, stall_ref):
+    m, ref = stall_model, stall_ref
+    lag = train(m, variant="robust-constrained", iterations=1500, algorithm="lagrangian")
+    v_lag = robust_evaluate(m, lag.policy).value
+    # the Lagrangian's last iterate is more than 1% above the certified optimum ...
+    assert v_lag > ref.lower + 0.01 * abs(ref.lower), (v_lag, ref.lower)
+    sol = epigraph_solve(m, rng=0)
+    # ... while the epigraph policy is certified feasible and within 1% (measured: 1e-5)
+    assert sol.feasible and sol.certified and certify(m, sol.policy).verdict == "meets"
+    assert sol.vhat <= ref.lower + 0.01 * abs(ref.lower), (sol.vhat, ref.lower)
+    assert sol.vhat >= ref.lower - 1e-9 * (1 + abs(ref.lower))  # a feasible policy cannot beat a proven lower bound
+    assert abs(sol.vhat - robust_evaluate(m, sol.policy).value) <= 1e-9 * (1 + abs(sol.vhat))
+    assert sol.check(m)
+
+
+def test_train_epigraph_result_is_certified(stall_model, stall_ref):
+    r = train(stall_model, variant="robust-constrained", rng=0)  # the default algorithm for constrained variants
+    assert r.algorithm == "epigraph" and r.config.algorithm == "epigraph"
+    assert r.certificate is not None and r.certificate.verdict == "meets"
+    assert r.certificate.model_digest == stall_model.digest()
+    assert np.array_equal(r.certificate.policy, r.policy)
+    v = robust_evaluate(stall_model, r.policy).value
+    assert v <= stall_ref.lower + 0.01 * abs(stall_ref.lower)
+    np.testing.assert_allclose(np.exp(r.theta) / np.exp(r.theta).sum(axis=1, keepdims=True), r.policy, atol=1e-12)
+
+
+def test_bisection_invariants_against_reference(stall_model, stall_ref):
+    """b_lo <= OPT <= b_hi, and every decision is consistent with the independent bracket."""
+    m, ref = stall_model, stall_ref
+    tol = 1e-7 * (1 + abs(ref.upper))
+    steps = []
+    sol = epigraph_solve(m, rng=0, progress=steps.append)
+    assert sol.lower_source == "lagrangian" and sol.lower_bound <= ref.upper + tol
+    assert sol.lower_bound <= sol.b_lo <= ref.upper + tol  # OPT >= b_lo (here b_lo rests on local evidence)
+    assert sol.b_hi >= ref.lower - tol and sol.b_hi == sol.vhat  # OPT <= b_hi: the certified feasible value
+    assert steps == list(sol.trace) and steps
+    for s in sol.trace:
+        if s.decision == "feasible":
+            assert s.b >= ref.lower - tol and s.b_hi <= s.b + tol  # F_b <= 0 means OPT <= b
+        elif s.decision.startswith("infeasible"):
+            assert s.b <= ref.upper + tol, s
+        assert s.b_lo <= s.b_hi + tol
+    his = [s.b_hi for s in sol.trace]
+    los = [s.b_lo for s in sol.trace]
+    assert all(x >= y for x, y in zip(his, his[1:])) and all(x <= y for x, y in zip(los, los[1:]))
+
+
+@pytest.mark.slow
+@settings(max_examples=6)
+@given(seed=st.integers(1, 10_000), S=st.sampled_from([2, 3]), radius=st.sampled_from([0.1, 0.3]))
+def test_bracket_contains_reference_optimum(seed, S, radius):
+    """On random tiny instances: certified feasible, b_hi >= OPT's proven lower end, lower_bound <= OPT."""
+    m = _instance(seed, S=S, radius=radius)
+    ref = _reference(m, time_limit=10.0)
+    sol = epigraph_solve(m, rng=seed, time_limit=30.0)
+    if not math.isfinite(ref.upper):
+        # budget equal to min uhat up to rounding (the cost and constraint optima coincide): nothing certifiable
+        assert not sol.feasible and sol.status in ("infeasible", "no-certified-feasible")
+        return
+    tol = 1e-7 * (1 + abs(ref.upper))
+    assert sol.feasible and certify(m, sol.policy).verdict == "meets"
+    assert sol.vhat >= ref.lower - tol
+    assert sol.lower_bound <= ref.upper + tol
+    if ref.status == "optimal":
+        # within 1% of the closed bracket (stated tolerance of the issue's goal, here 2x stricter than needed)
+        assert sol.vhat <= ref.upper + 0.01 * max(abs(ref.upper), 1e-12), (sol.vhat, ref.lower, ref.upper)
+
+
+def test_undecided_steps_do_not_raise_the_lower_end(stall_model):
+    """An inner solve cut short (1 iteration, no restarts) must not declare a threshold infeasible."""
+    steps = []
+    sol = epigraph_solve(stall_model, rng=0, inner_iters=1, restarts=0, max_bisections=8, progress=steps.append)
+    before = sol.lower_bound
+    for s in steps:
+        if s.decision == "undecided":
+            assert s.b_lo == before, s
+        before = s.b_lo
+    assert any(s.decision == "undecided" for s in steps)
+    assert sol.undecided == sum(s.decision == "undecided" for s in steps)
+    assert sol.status in ("undecided", "max-bisections")
+    assert sol.feasible  # the returned policy is still certified feasible
+
+
+@pytest.mark.slow
+def test_machine_replacement_duality_gap():
+    """Study data of machine replacement: no saddle point (gap >= 0.94); the epigraph reaches 34.728."""
+    from rcmdp_lp import best_lagrangian_bound
+    from rcmdp_pg.study import default_config, study_data
+
+    _, _, m, _, _ = study_data(default_config("machine_replacement"))
+    ref = _reference(m, time_limit=60.0)
+    lb = best_lagrangian_bound(m)
+    assert ref.lower - lb.value >= 0.9  # the Lagrangian bound is far below the optimum
+    sol = epigraph_solve(m, rng=0, time_limit=110.0)
+    assert sol.feasible and certify(m, sol.policy).verdict == "meets"
+    assert sol.vhat <= ref.lower + 0.005 * abs(ref.lower), (sol.vhat, ref.lower, ref.upper)
+
+
+# ---------------------------------------------------------------------------
+def test_exact_and_monte_carlo_gradients_agree(stall_model):
+    """The direct-parametrisation gradient d_K(s) Q_K(s, a) of both epigraph terms, under each worst kernel.
+
+    Tolerance: 5 standard errors of the Monte Carlo mean (per entry, from the
+    per-episode samples) plus the truncation bias bound gamma^T max|c| / (1-gamma)^2.
+    """
+    m = stall_model
+    rng = np.random.default_rng(7)
+    pi = rng.dirichlet(np.ones(m.A) * 2.0, size=m.S)
+    ev = _Evaluator(m, True)
+    vh, uh, Kc, Kd = ev.values(pi)
+    T, B = 150, 5_000
+    bias = m.gamma**T / (1 - m.gamma) ** 2
+    for K, c, val in ((Kc, m.costs, vh), (Kd, m.constraint_costs, uh)):
+        v, d, g = _piece(m, pi, K, c)
+        assert abs(v - val) <= 1e-10 * (1 + abs(val))
+        Q = g / d[:, None] + (np.linalg.solve(np.eye(m.S) - m.gamma * np.einsum("sa,sat->st", pi, K),
+                                              (pi * c).sum(axis=1)))[:, None]
+        exact = d[:, None] * Q  # d_K(s) Q_K(s, a)
+        est = mc_direct_gradient(m, pi, K, c, B, T, np.random.default_rng(11))
+        err = np.abs(est["grad"] - exact)
+        assert np.all(err <= 5 * est["grad_se"] + bias * float(np.max(np.abs(c))) + 1e-12), (err, est["grad_se"])
+        assert abs(est["value"] - val) <= 0.05 * (1 + abs(val))
+        occ_se = 1.0 / ((1 - m.gamma) * math.sqrt(B))  # occupancy per episode lies in [0, 1/(1-gamma)]
+        assert np.all(np.abs(est["occ"] - d) <= 5 * occ_se)
+    # the active term's gradient is the one epigraph_gradient returns
+    out = epigraph_gradient(m, pi, b=vh - 1.0)
+    assert out["active"] == (0 if vh - (vh - 1.0) >= uh - m.budget else 1)
+    np.testing.assert_allclose(out["grad"], out["grads"][out["active"]])
+
+
+def test_monte_carlo_epigraph_is_seeded_and_certified(stall_model):
+    kw = dict(variant="robust-constrained", gradient="monte-carlo", iterations=60,
+              config=PGConfig(batch_size=16, epigraph_inner=20), algorithm="epigraph")
+    a, b = train(stall_model, rng=5, **kw), train(stall_model, rng=5, **kw)
+    c = train(stall_model, rng=6, **kw)
+    assert a.same_as(b) and not a.same_as(c)
+    assert a.iterations == 60 and set(a.history) == {"F", "b", "vhat", "uhat", "grad_norm", "time"}
+    assert a.certificate is not None and a.certificate.verdict == "meets"
+    assert certify(stall_model, a.policy).verdict == "meets"
+    assert len(a.epigraph["trace"]) == 3
+
+
+def test_exact_epigraph_is_deterministic_and_round_trips(stall_model, tmp_path):
+    a = train(stall_model, variant="robust-constrained", rng=1, algorithm="epigraph")
+    b = train(stall_model, variant="robust-constrained", rng=1, algorithm="epigraph")
+    assert a.same_as(b)
+    for name in ("r.json", "r.npz"):
+        a.save(tmp_path / name)
+        back = PGResult.load(tmp_path / name)
+        assert back.same_as(a) and back.algorithm == "epigraph"
+        assert back.certificate.verdict == "meets" and back.epigraph["status"] == a.epigraph["status"]
+
+
+def test_old_result_files_still_load(stall_model, tmp_path):
+    r = train(stall_model, variant="robust-constrained", iterations=5, algorithm="lagrangian")
+    r.save(tmp_path / "r.json")
+    d = json.loads((tmp_path / "r.json").read_text())
+    for k in ("algorithm", "epigraph", "certificate"):
+        d.pop(k)
+    d["config"] = {k: v for k, v in d["config"].items() if not (k == "algorithm" or k.startswith("epigraph_"))}
+    (tmp_path / "old.json").write_text(json.dumps(d))
+    back = PGResult.load(tmp_path / "old.json")
+    assert back.algorithm == "lagrangian" and back.certificate is None
+    assert np.array_equal(back.policy, r.policy) and np.array_equal(back.history["lam"], r.history["lam"])
+
+
+def test_nominal_constrained_epigraph_matches_the_cmdp_lp():
+    from rcmdp_lp import evaluate, solve_cmdp
+
+    m = _instance(4)
+    lp = solve_cmdp(m)
+    r = train(m, variant="nonrobust-constrained", rng=0, algorithm="epigraph")
+    v = evaluate(m, r.policy).value
+    u = evaluate(m, r.policy, which="constraint").value
+    assert u <= m.budget
+    assert lp.value - 1e-7 <= v <= lp.value + 1e-3 * abs(lp.value), (v, lp.value)
+
+
+def test_lagrangian_is_unchanged_when_asked_for(stall_model):
+    a = train(stall_model, variant="robust-constrained", iterations=50, algorithm="lagrangian", rng=0)
+    b = train(stall_model, variant="robust-constrained", iterations=50, config=PGConfig(algorithm="lagrangian"), rng=0)
+    assert a.algorithm == "lagrangian" and a.same_as(b) and "lam" in a.history
+
+
+def test_infeasible_budget_is_reported():
+    m = _instance(3)
+    from rcmdp_lp._mdp import box_pi, full_box
+
+    lo, hi = full_box(m.S, m.A)
+    umin = box_pi(m, m.constraint_costs, lo, hi).value(m)
+    sol = epigraph_solve(m.replace(budget=umin - 0.1 * (1 + abs(umin))), rng=0)
+    assert sol.status == "infeasible" and not sol.feasible and math.isinf(sol.b_hi)
+
+
+def test_project_simplex_against_brute_force():
+    rng = np.random.default_rng(0)
+    Y = rng.normal(size=(50, 4)) * 3
+    P = project_simplex(Y)
+    assert np.allclose(P.sum(axis=1), 1) and np.all(P >= 0)
+    # optimality: a random simplex point is never closer to Y
+    for _ in range(200):
+        Z = rng.dirichlet(np.ones(4), size=50)
+        assert np.all(((Z - Y) ** 2).sum(axis=1) >= ((P - Y) ** 2).sum(axis=1) - 1e-12)
+
+
+# ---------------------------------------------------------------------------
+def test_validation_errors(stall_model):
+    m = stall_model
+    with pytest.raises(ValueError, match="algorithm"):
+        PGConfig(algorithm="bisect")
+    with pytest.raises(ValueError, match="epigraph_bisections"):
+        PGConfig(epigraph_bisections=0)
+    with pytest.raises(ValueError, match="epigraph_explore"):
+        PGConfig(epigraph_explore=1.0)
+    with pytest.raises(ValueError, match="epigraph_time_limit"):
+        PGConfig(epigraph_time_limit=-1.0)
+    with pytest.raises(ValueError, match="epigraph_rtol"):
+        PGConfig(epigraph_rtol=0.0)
+    with pytest.raises(ValueError, match="needs a constrained variant"):
+        train(m, variant="robust-unconstrained", algorithm="epigraph")
+    with pytest.raises(ValueError, match="`algorithm` must be one of"):
+        train(m, variant="robust-constrained", algorithm="x")
+    with pytest.raises(ValueError, match="`model` must be an RCMDP"):
+        epigraph_solve("m")
+    with pytest.raises(ValueError, match="`max_bisections` must be a positive integer"):
+        epigraph_solve(m, max_bisections=0)
+    with pytest.raises(ValueError, match="`b_hi` must be >= `b_lo`"):
+        epigraph_solve(m, b_lo=2.0, b_hi=1.0)
+    with pytest.raises(ValueError, match="`time_limit`"):
+        epigraph_solve(m, time_limit=0.0)
+    with pytest.raises(ValueError, match="warm"):
+        epigraph_solve(m, warm=np.ones((m.S, m.A)))
+    with pytest.raises(ValueError, match="`progress` must be callable"):
+        epigraph_solve(m, progress=3)
+    assert isinstance(epigraph_solve(m, max_bisections=1, rng=0), EpigraphSolution)
