@@ -11,9 +11,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rcmdp_lp import RCMDP, L1Ball, evaluate, robust_evaluate
-from rcmdp_pg import PGConfig, PGResult, check_saddle, regression_check, relative_gap, softmax_policy, train
+from rcmdp_pg import PGConfig, PGResult, check_saddle, regression_check, relative_gap, softmax_policy
+from rcmdp_pg import train as _train
 from rcmdp_pg._policy import _softmax
 from rcmdp_pg._train import _mc_estimate, _mc_kernels, lagrangian_gradient
+
+
+def train(*args, **kw):
+    """These tests are about the Lagrangian solver (the default for constrained variants is the epigraph)."""
+    kw.setdefault("algorithm", "lagrangian")
+    return _train(*args, **kw)
 
 
 def random_model(seed: int, S: int = 3, A: int = 2, gamma: float = 0.9, radius: float = 0.2, frac: float = 0.4) -> RCMDP:

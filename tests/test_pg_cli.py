@@ -64,7 +64,8 @@ def test_ctrl_c_saves_last_iterate(tmp_path, model_file, monkeypatch, capsys):
 
     monkeypatch.setattr(_cli._Progress, "__call__", interrupting)
     out = tmp_path / "res.json"
-    code = main(["train", str(path), "--variant", "robust-constrained", "--iterations", "100", "--out", str(out)])
+    code = main(["train", str(path), "--variant", "robust-constrained", "--algorithm", "lagrangian",
+                 "--iterations", "100", "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 130, err
     r = PGResult.load(out)
