@@ -286,3 +286,24 @@ def test_validation_errors(stall_model):
     with pytest.raises(ValueError, match="`progress` must be callable"):
         epigraph_solve(m, progress=3)
     assert isinstance(epigraph_solve(m, max_bisections=1, rng=0), EpigraphSolution)
+
+
+def test_cli_train_algorithm_option(stall_model, tmp_path, capsys):
+    from rcmdp_lp import save_model
+    from rcmdp_lp.cli import main
+
+    path = tmp_path / "m.json"
+    save_model(stall_model, path)
+    for alg in ("epigraph", "lagrangian"):
+        out = tmp_path / f"{alg}.json"
+        code = main(["train", str(path), "--variant", "robust-constrained", "--algorithm", alg, "--iterations", "200",
+                     "--quiet", "--out", str(out)])
+        assert code == 0
+        r = PGResult.load(out)
+        assert r.algorithm == alg and r.iterations <= 200
+        if alg == "epigraph":
+            assert r.certificate.verdict == "meets" and certify(stall_model, r.policy).verdict == "meets"
+    capsys.readouterr()
+    code = main(["train", str(path), "--variant", "robust-constrained", "--algorithm", "bisect", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("rcmdp: error:") and "--algorithm" in err

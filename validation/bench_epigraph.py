@@ -11,7 +11,8 @@ a binding budget halfway between ``min uhat`` and the cost optimum's
 - epigraph: ``rcmdp_lp._epigraph.epigraph_solve`` (the exact core of
   ``train(algorithm="epigraph")``), time limit 110 s;
 - reference: ``rcmdp_lp.reference_optimum`` (certified bracket), time limit
-  ``--ref-time`` seconds, and the known values of the issue.
+  ``--ref-time`` seconds, and the known certified values of the issue / the
+  study (:data:`KNOWN`); the gap is taken to the larger of the two lower ends.
 
 For each solver: the certified worst-case cost ``vhat`` (``robust_evaluate``),
 the verdict of ``rcmdp_lp.certify`` on the constraint, the wall time, and
@@ -42,12 +43,16 @@ from rcmdp_pg.study import choose_budget, default_config, study_data
 
 OUT = Path(__file__).resolve().parent / "results" / "epigraph"
 
-#: Certified values quoted in issue 10 (the reference brackets measured then).
+#: Certified values quoted in issue 10 and validation/results/SUMMARY.md (reference brackets measured earlier on
+#: the same study data, rounded down at the 4th decimal): the lower end used is the larger of this and the
+#: lower end this run's reference_optimum reaches within its time limit (both are proven lower bounds).
 KNOWN = {
-    "machine_replacement": "34.728 (closed)",
-    "river_swim": "-82.5485 (closed)",
+    "machine_replacement": "[34.7280, 34.7281] (closed)",
+    "river_swim": "[-82.5485, -82.5485] (closed)",
     "inventory": "[-257.39, -254.44] (open at 60 s)",
+    "garnet": "[5.4439, 6.0043] (open at 60 s)",
 }
+KNOWN_LOWER = {"machine_replacement": 34.7280, "river_swim": -82.5485, "inventory": -257.39, "garnet": 5.4439}
 
 
 def tiny(seed: int, S: int = 3, A: int = 2, radius: float = 0.25, gamma: float = 0.9) -> RCMDP:
@@ -76,15 +81,15 @@ def run_case(name: str, m: RCMDP, ref_time: float, lag_iters: int) -> dict:
     t = time.perf_counter()
     ref = reference_optimum(m, time_limit=ref_time)
     t_ref = time.perf_counter() - t
-    lo = float(ref.lower)
+    lo = max(float(ref.lower), KNOWN_LOWER.get(name, -np.inf))
 
     def gap(v: float) -> float:
         return (v - lo) / abs(lo) if lo != 0 else v - lo
 
     rec = {
         "name": name, "S": m.S, "A": m.A, "gamma": m.gamma, "d0": m.budget,
-        "reference": {"lower": lo, "upper": float(ref.upper), "status": ref.status, "seconds": t_ref,
-                      "time_limit": ref_time, "known": KNOWN.get(name)},
+        "reference": {"lower": lo, "run_lower": float(ref.lower), "upper": float(ref.upper), "status": ref.status,
+                      "seconds": t_ref, "time_limit": ref_time, "known": KNOWN.get(name)},
         "lagrangian": {"vhat": v_lag, "verdict": verdict_lag, "seconds": t_lag, "gap": gap(v_lag),
                        "iterations": lag.iterations},
         "epigraph": {"vhat": v_epi, "verdict": verdict_epi, "seconds": t_epi, "gap": gap(v_epi),
@@ -101,14 +106,16 @@ def run_case(name: str, m: RCMDP, ref_time: float, lag_iters: int) -> dict:
 
 def table(recs: list[dict]) -> str:
     lines = [
-        "| case | reference [lower, upper] (status, s) | Lagrangian vhat / verdict / s / gap | "
+        "| case | lower end used (this run's reference [lower, upper], status, s; known) | "
+        "Lagrangian vhat / verdict / s / gap | "
         "epigraph vhat / verdict / s / gap | epigraph goal (meets, gap <= 0.5%, < 120 s) |",
         "|---|---|---|---|---|",
     ]
     for r in recs:
         ref, la, ep = r["reference"], r["lagrangian"], r["epigraph"]
         lines.append(
-            f"| {r['name']} | [{ref['lower']:.6g}, {ref['upper']:.6g}] ({ref['status']}, {ref['seconds']:.0f}) | "
+            f"| {r['name']} | {ref['lower']:.6g} ([{ref['run_lower']:.6g}, {ref['upper']:.6g}], {ref['status']}, "
+            f"{ref['seconds']:.0f}; {ref['known'] or '-'}) | "
             f"{la['vhat']:.6g} / {la['verdict']} / {la['seconds']:.1f} / {100 * la['gap']:.3f}% | "
             f"{ep['vhat']:.6g} / {ep['verdict']} / {ep['seconds']:.1f} / {100 * ep['gap']:.3f}% | "
             f"{'yes' if ep['goal_met'] else 'NO'} |")
