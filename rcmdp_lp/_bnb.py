@@ -1,15 +1,16 @@
-"""A certified optimal bracket for the RCMDP: Lagrangian bounds and branch and bound (NOTES sections 5, 6).
+"""A certified optimal bracket for the RCMDP: Lagrangian bounds and branch and bound (docs/reference.md).
 
 The RCMDP ``min_pi vhat^pi(p0)`` s.t. ``uhat^pi(p0) <= d0`` has no
 finite-dimensional convex reformulation in general (strong duality can fail,
-NOTES section 5). :func:`reference_optimum` returns a bracket
+docs/reference.md). :func:`reference_optimum` returns a bracket
 ``lower <= OPT <= upper``:
 
 * ``upper`` is the **certified** worst-case cost of a policy that is
   **certified** to meet the budget (``rcmdp_lp.certify`` on the constraint
-  and on the cost: exact rational arithmetic, NOTES section 4);
-* ``lower`` is the best shared-adversary Lagrangian bound (NOTES section 5),
-  raised by branch and bound over boxes of policies (NOTES section 6).
+  and on the cost: exact rational arithmetic);
+* ``lower`` is the best shared-adversary Lagrangian bound, raised by branch
+  and bound over boxes of policies, and re-derived in exact rational
+  arithmetic at the end (:mod:`rcmdp_lp._bnb_exact`).
 
 Branch and bound
 ----------------
@@ -17,31 +18,63 @@ A box ``B = prod_s {pi_s in simplex : lo_s <= pi_s <= hi_s}``. For each
 box (best first, by its lower bound):
 
 1. **Prune** if ``min_{pi in B} uhat^pi(p0) > d0 + 1e-10 (1 + |d0|)`` (box
-   policy iteration on the constraint cost, deflated to a lower bound; the
-   slack absorbs float rounding and can only weaken ``lower``).
+   policy iteration on the constraint cost, deflated to a lower bound).
 2. **Lower bound** ``max_lam [min_{pi in B} max_K v^pi_K(c + lam d) - lam d0]``:
    a local search in ``lam`` started at the parent's multiplier (the root
-   does a grid and golden section). A child's bound is at least its
-   parent's (a smaller box), and every ``lam`` gives a valid bound.
+   does a grid and golden section); ``lam = 0`` is always evaluated. A
+   child's bound is at least its parent's (a smaller box), and every
+   ``lam`` gives a valid bound.
 3. **Upper bound** from policies in the box: the Lagrangian minimiser if it
    is feasible; otherwise regula falsi (Illinois) along the mixtures
-   ``(1 - t) pi_F + t pi_lam`` between a feasible policy ``pi_F`` (a
-   minimiser at a larger ``lam``, or the box's ``uhat``-minimiser) and the
+   ``(1 - t) pi_F + t pi_lam`` between a feasible policy ``pi_F`` and the
    Lagrangian minimiser ``pi_lam``, for the largest ``t`` whose ``uhat`` is
-   at most ``d0 - 1e-9 (1 + |d0|)`` (the margin leaves room for the exact
-   certificate). At the root also a state-by-state search from ``pi_F``
-   towards ``pi_lam`` (a fractional knapsack ordered by estimated constraint
-   increase per cost decrease, :meth:`_Search.state_search`).
+   at most ``d0 - 1e-9 (1 + |d0|)``. At the root also a state-by-state
+   search (:meth:`_Search.state_search`). The feasible policy found is the
+   box's *feasible reference* ``F``.
 4. **Close** the box if its lower bound is within ``tol / 2`` of the
-   incumbent; otherwise **split** the state-action pair with the largest
-   ``occupancy(s) * width(s, a) * (range_a Qc(s) + lam range_a Qd(s))``
-   (occupancy and Q-functions of the Lagrangian minimiser under its
-   worst-case kernel) at the midpoint of its interval, and tighten both
-   children (``hi_sa <= 1 - sum_{b != a} lo_sb`` and vice versa).
+   incumbent; otherwise **split** one state-action interval.
+
+Branching (``branching="disagreement"``, the default). In a small box the
+best multiplier is usually ``lam = 0``: the bound is ``min_{pi in B} vhat``,
+attained by an infeasible policy ``pi_0`` (else the box would close). The
+bound rises only when ``pi_0`` is cut off from the feasible policies, so the
+split separates ``pi_0`` from ``F``: at the state with the largest
+occupancy-weighted disagreement ``occ_0(s) (|(F - pi_0)_s . Qc(s)| +
+lam_root |(F - pi_0)_s . Qd(s)|)`` (first-order changes of the two values by
+the performance-difference lemma; ``lam_root`` is the root's multiplier, the
+exchange rate between the two), at the action with the largest
+``|F_sa - pi0_sa|``, halfway between the two (clamped to the inner 96% of
+the interval). Duplicate actions (same rows and costs) get no score, since
+the disagreement is weighted by Q-values, not by width. When ``F`` and
+``pi_0`` agree the rule falls back to ``branching="width"``: the pair with
+the largest ``occupancy(s) * width(s, a) * (range_a Qc(s) + lam range_a
+Qd(s))``, split at its midpoint. Both children are tightened (``hi_sa <= 1
+- sum_{b != a} lo_sb`` and vice versa, relaxed by a few ulps so that the
+children cover the parent exactly). On the small test instances this needs
+about a third of the boxes of the width rule (19 against 59 and 53).
+
+Incumbents. The search's own policies (step 3) are joined, once the bracket
+has not closed within ``min(3 s, 5% of time_limit)``, by the epigraph
+solver :func:`rcmdp_lp._epigraph.epigraph_solve` (guarded: a failure is
+recorded in ``Reference.epigraph`` and ignored) and by sequential linear
+programming from the best incumbent (:meth:`_Search.polish`), repeated
+whenever the incumbent improves (at most 15% of the time). Every candidate
+is certified at the end.
+
+The limit. The shared-adversary bound is loose when the objective's and
+the constraint's worst cases differ: on the study's inventory (S = 20) the
+Lagrangian minimiser's shared-kernel value is about 3 below what its two
+separate worst cases give, and a box must be narrow (about 0.01 in the few
+states where the optimum randomises) before the ``lam = 0`` bound takes
+over; boxes of width 0.1 around the optimum still have the root's bound.
+Branching therefore raises the inventory's lower end only slowly; the
+bracket there closes mostly from above.
 
 The global lower bound is the smallest bound among open and closed boxes
-(infeasible boxes contribute nothing); the float candidates are certified
-at the end, best first.
+(infeasible boxes contribute nothing). At the end every leaf bound (and
+every prune) is recomputed exactly (``lower_check = "exact-bnb"``); when
+that does not fit in ``exact_time`` only the root box's bound is
+(``"exact-root"``, a weaker but proven lower end).
 """
 
 from __future__ import annotations
@@ -103,10 +136,12 @@ class Reference:
     Attributes
     ----------
     lower : float
-        Lower bound: best Lagrangian bound (NOTES section 5), raised by the
-        branch and bound (NOTES section 6). A float bound: each robust MDP
-        solve is deflated by its optimality residual, so only float rounding
-        of the Bellman operator is unaccounted for. ``inf`` when infeasible.
+        Lower bound: the best Lagrangian bound, raised by the branch and
+        bound (docs/reference.md). How it was checked is ``lower_check``:
+        ``"exact-bnb"`` and ``"exact-root"`` are proven (exact rational
+        re-evaluation, rounded down to a float); ``"float"`` is a float bound
+        (each robust MDP solve deflated by its residual, minus a rounding
+        allowance). ``inf`` when infeasible.
     upper : float
         ``cost_certificate.upper`` rounded up to a float: a proven upper
         bound on ``vhat^policy(p0)``, hence on ``OPT``, because
@@ -140,7 +175,8 @@ class Reference:
     lam : float
         The root's best multiplier.
     lagrangian_lower : float
-        The root's best Lagrangian bound (before branching).
+        The root's best Lagrangian bound (before branching); exact like
+        ``lower`` when ``lower_check`` is exact.
     min_constraint : float
         ``min_pi uhat^pi(p0)`` (robust policy iteration, float).
     boxes : int
@@ -149,6 +185,20 @@ class Reference:
         Boxes left open when the search stopped.
     seconds : float
         Wall-clock time.
+    upper_source : str
+        Where the certified policy came from: ``"root"`` (the root's mixture
+        search), ``"bnb"`` (a box), ``"epigraph"``, ``"polish"`` (sequential
+        linear programming from an incumbent), ``"candidate"`` (the
+        caller's), ``"none"``.
+    epigraph : str
+        The epigraph solver's outcome: ``"disabled"``, ``"not run"`` (the
+        bracket closed first), its status and objective, or
+        ``"failed (<exception>)"``.
+    lower_check : str
+        ``"exact-bnb"``: every leaf bound and every prune re-derived exactly;
+        ``"exact-root"``: only the root box's bound (the time for the exact
+        pass ran out, or ``branch=False``); ``"float"``: not re-derived
+        (``exact_lower=False`` or no certificate module).
     """
 
     lower: float
@@ -461,8 +511,11 @@ class _Search:
             ls, hs = clo[s].sum(), chi[s].sum()
             if ls > 1.0 + 1e-12 or hs < 1.0 - 1e-12:
                 continue
-            chi[s] = np.minimum(chi[s], 1.0 - (ls - clo[s]))
-            clo[s] = np.maximum(clo[s], 1.0 - (hs - chi[s]))
+            # relaxed by a few ulps: rounding must never cut a policy out of both children (the exact
+            # re-evaluation of the lower end relies on the leaves covering the policy space exactly)
+            sl = 4.0 * (m.A + 2) * np.finfo(float).eps
+            chi[s] = np.minimum(chi[s], np.minimum(1.0 - (ls - clo[s]) + sl, 1.0))
+            clo[s] = np.maximum(clo[s], np.maximum(1.0 - (hs - chi[s]) - sl, 0.0))
             clo[s] = np.minimum(clo[s], chi[s])
             out.append((clo, chi))
         return out
@@ -509,19 +562,31 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root_cert: tuple, leave
     root_f = -math.inf if root is None else round_down(root)
     if lower <= root_lb or not (leaves or pruned):
         return root_f, root_f, "exact-root"
+    certs: dict[int, tuple] = {}
+    for _, cert in leaves:
+        certs.setdefault(id(cert[3]), cert)
+    total = len(pruned) + len(certs)
+    t_start = time.perf_counter()
+    done = 0
+
+    def hopeless() -> bool:  # out of time, or projected to run out (checked after a few leaves)
+        now = time.perf_counter()
+        if now > t_end:
+            return True
+        return done >= 8 and (now - t_start) / done * (total - done) > t_end - now
+
     for lo_, hi_, vd in pruned:
-        if time.perf_counter() > t_end or not X.infeasible(lo_, hi_, vd):
+        if hopeless() or not X.infeasible(lo_, hi_, vd):
             return root_f, root_f, "exact-root"
-    seen: dict[int, float] = {}
-    best = math.inf
-    for lb, cert in sorted(leaves, key=lambda t: t[0]):
-        key = id(cert[3])
-        if key not in seen:
-            if time.perf_counter() > t_end:
-                return root_f, root_f, "exact-root"
-            b = X.lagrangian_bound(*cert)
-            seen[key] = math.inf if b is None else round_down(b)
-        best = min(best, seen[key])
+        done += 1
+    exact: dict[int, float] = {}
+    for key, cert in certs.items():
+        if hopeless():
+            return root_f, root_f, "exact-root"
+        b = X.lagrangian_bound(*cert)
+        exact[key] = math.inf if b is None else round_down(b)
+        done += 1
+    best = min((exact[id(cert[3])] for _, cert in leaves), default=math.inf)
     return max(best, root_f), root_f, "exact-bnb"
 
 
@@ -549,17 +614,20 @@ def reference_optimum(
     constraint cost, deflated); the best Lagrangian bound (grid + golden
     section over ``lam``); feasible policies near the budget boundary by
     regula falsi along policy mixtures; then branch and bound over boxes
-    of policies until ``upper - lower <= tol`` or the time limit. The best
-    float candidates are then certified exactly (constraint and cost) by
-    ``rcmdp_lp.certify``.
+    of policies until ``upper - lower <= tol`` or the time limit, joined by
+    the epigraph solver and sequential linear programming when the bracket
+    does not close quickly. The best float candidates are then certified
+    exactly (constraint and cost) by ``rcmdp_lp.certify``, and the lower end
+    is re-derived in exact rational arithmetic.
 
     Parameters
     ----------
     model : RCMDP
     time_limit : float, default 60
         Wall-clock seconds for the search. The root (infeasibility check,
-        Lagrangian grid search, mixture search) always completes, and the
-        final certification and one box in progress may overrun the limit.
+        Lagrangian grid search, mixture search) always completes; the
+        heuristics in progress, the exact pass over the lower end
+        (``exact_time``) and the final certification may overrun the limit.
     tol : float, default 1e-4
         Absolute gap at which the bracket counts as closed.
     branch : bool, default True
@@ -574,6 +642,26 @@ def reference_optimum(
         incumbents from the start (it prunes boxes) and is certified like
         the policies the search finds, so ``upper`` is never worse than the
         best certified-feasible candidate.
+    branching : {"disagreement", "width"}, default "disagreement"
+        The split rule (module docstring of ``rcmdp_lp._bnb``):
+        separate the bound's ``lam = 0`` minimiser from the box's feasible
+        policy, or the older width-times-spread rule.
+    epigraph : bool, default True
+        Once the bracket has not closed within ``min(3, 0.05 time_limit)``
+        seconds, run :func:`rcmdp_lp._epigraph.epigraph_solve` (guarded) and
+        add its policy to the incumbents.
+    epigraph_time : float, optional
+        Seconds for the epigraph solver (default ``0.2 * time_limit``).
+    polish : bool, default True
+        Sequential linear programming from the best incumbent, again
+        whenever it improves (at most ``0.15 * time_limit`` in total).
+    exact_lower : bool, default True
+        Re-derive the lower end in exact rational arithmetic at the end
+        (``Reference.lower_check``).
+    exact_time : float, optional
+        Seconds for that pass (default ``max(30, 0.25 * time_limit)``); it
+        stops early, falling back to the exact root bound, when its own
+        timing projects it past this budget.
 
     Returns
     -------
@@ -581,7 +669,8 @@ def reference_optimum(
 
     References
     ----------
-    NOTES sections 4, 5 and 6; the paper, Section 3 (the RCMDP problem).
+    docs/reference.md and docs/certificates.md; the paper, Section 3 (the
+    RCMDP problem); Kitamura et al., ICLR 2025 (the epigraph form).
 
     Examples
     --------
@@ -764,7 +853,7 @@ def reference_optimum(
     if certify is not None and exact_lower:
         leaves = [(lb_, node.cert) for lb_, _, node in heap] + closed
         lower, root_lb, lower_check = _exact_lower(m, lower, root_lb, root_cert, leaves, pruned,
-                                                   exact_time if exact_time is not None else max(2.0, 0.1 * time_limit))
+                                                   exact_time if exact_time is not None else max(30.0, 0.25 * time_limit))
 
     # certification of the best float candidates
     policy = None

@@ -10,8 +10,17 @@
    (the midpoint between ``min_pi uhat`` and ``uhat`` of the robust
    cost-optimal policy of the estimated model): the gap reached in 60 s.
 
-Run: ``python validation/bench_reference.py [--quick]`` (``--quick``: 10 s
-time limit, one repetition).
+3. The closure of the study's brackets (issue 10, item 3): the estimated
+   models and budgets of :func:`rcmdp_pg.study.study_data` (the study's own
+   data, seed 0) for inventory S = 20, river swim, machine replacement and
+   Garnet. Inventory runs at 60 s, 120 s and 300 s (separate runs, each
+   certified at the end); the others at 60 s. Each line gives the bracket,
+   the relative gap ``(upper - lower) / |upper|`` (goal for inventory:
+   <= 0.25% within 300 s), where the upper end came from, how the lower end
+   was checked, and the machine load.
+
+Run: ``python validation/bench_reference.py [--quick] [--study-only]``
+(``--quick``: 10 s time limit, one repetition, inventory closure at 10/20/30 s).
 """
 
 from __future__ import annotations
@@ -74,15 +83,48 @@ def bench_inventory(time_limit: float, seed: int) -> None:
           f"constraint certificate: {r.certificate.verdict if r.certificate is not None else None}")
 
 
+def study_model(domain: str):
+    from rcmdp_pg.study import StudyConfig, study_data
+
+    _, _, est, _, _ = study_data(StudyConfig(domain=domain))
+    return est
+
+
+def bench_study(time_limits: dict) -> None:
+    import os
+
+    for domain, tls in time_limits.items():
+        m = study_model(domain)
+        for tl in tls:
+            load = os.getloadavg()[0]
+            t0 = time.perf_counter()
+            r = reference_optimum(m, time_limit=tl, tol=1e-4)
+            secs = time.perf_counter() - t0
+            rel = r.gap / max(abs(r.upper), 1e-12)
+            print(f"study {domain} (S={m.S}, A={m.A}, d0={m.budget:.6g}) time_limit {tl:g} s: status {r.status}, "
+                  f"[{r.lower:.6f}, {r.upper:.6f}], gap {r.gap:.4g} ({100 * rel:.3f}%), {secs:.1f} s wall, "
+                  f"{r.boxes} boxes ({r.open_boxes} open), upper from {r.upper_source}, epigraph: {r.epigraph}, "
+                  f"lower check {r.lower_check}, load avg {load:.1f} at start / {os.getloadavg()[0]:.1f} at end",
+                  flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--study-only", action="store_true")
     args = ap.parse_args()
-    reps = 1 if args.quick else 3
-    bench_cmdp(reps)
-    tl = 10.0 if args.quick else 60.0
-    for seed in (0, 1):
-        bench_inventory(tl, seed)
+    if not args.study_only:
+        reps = 1 if args.quick else 3
+        bench_cmdp(reps)
+        tl = 10.0 if args.quick else 60.0
+        for seed in (0, 1):
+            bench_inventory(tl, seed)
+    if args.quick:
+        bench_study({"inventory": (10.0, 20.0, 30.0), "river_swim": (10.0,), "machine_replacement": (10.0,),
+                     "garnet": (10.0,)})
+    else:
+        bench_study({"inventory": (60.0, 120.0, 300.0), "river_swim": (60.0,), "machine_replacement": (60.0,),
+                     "garnet": (60.0,)})
 
 
 if __name__ == "__main__":
