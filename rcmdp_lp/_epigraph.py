@@ -164,7 +164,7 @@ def _piece(model: RCMDP, pi: np.ndarray, K: np.ndarray, c: np.ndarray) -> tuple[
 
 
 def _prox_dual(a: np.ndarray, G: np.ndarray, pi: np.ndarray, m: np.ndarray, eta: float, lam0: np.ndarray,
-               F: float, floor: float, iters: int = 500) -> tuple[np.ndarray, np.ndarray, float, float]:
+               F: float, floor: float, iters: int = 200) -> tuple[np.ndarray, np.ndarray, float, float]:
     """The prox-linear step over a bundle of linear pieces, by its concave dual (accelerated projected ascent).
 
     Pieces ``j``: ``a_j + <G_j, P - pi>``. Primal:
@@ -271,14 +271,14 @@ def inner_solve(
             if lam is None or lam.shape[0] != a.shape[0]:
                 lam = np.zeros(a.shape[0])
                 lam[int(np.argmax(a))] = 1.0
-            P, lam, prim, dual = _prox_dual(a, G, pi, mpre, eta, lam, F, floor)
+            tol_stat = max(floor, stat_rtol * abs(F))
+            P, lam, prim, dual = _prox_dual(a, G, pi, mpre, eta, lam, F, tol_stat)
             D = P - pi
             pred = float(np.max(a + np.tensordot(G, D, axes=([1, 2], [0, 1]))))
             gap = F - pred
-            tol_stat = max(floor, stat_rtol * abs(F))
             if dual >= F - tol_stat:
                 # confirm with a 1000 times longer step: the model's decrease, not the step length, is small
-                _, _, _, dual_long = _prox_dual(a, G, pi, mpre, 1e3 * eta, lam, F, floor)
+                _, _, _, dual_long = _prox_dual(a, G, pi, mpre, 1e3 * eta, lam, F, tol_stat)
                 if dual_long >= F - tol_stat:
                     stalled = True  # (almost) no step of this model decreases F: a stationary point of the model
                     break

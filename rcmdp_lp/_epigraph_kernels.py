@@ -64,10 +64,19 @@ def _dual_at(lam, a, G, pi, m, eta, P, lin):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _prox_dual_nb(a, G, pi, m, eta, lam0, F, floor, L, iters):  # pragma: no cover - compiled
+    """Accelerated projected ascent on the concave dual, with a backtracking curvature estimate.
+
+    ``L`` is an upper bound on the curvature (``eta`` times the largest eigenvalue of the pieces'
+    Gram matrix); the projection usually clips many coordinates, so the actual curvature is far
+    smaller: each step starts from half the last accepted estimate and doubles it until the
+    quadratic lower model holds (Beck and Teboulle's backtracking, for a maximisation).
+    """
     n, S, A = G.shape
     P = np.empty((S, A))
+    Pn = np.empty((S, A))
     bestP = np.empty((S, A))
     lin = np.empty(n)
+    linn = np.empty(n)
     lam = lam0.copy()
     y = lam0.copy()
     best_lam = lam0.copy()
@@ -76,6 +85,7 @@ def _prox_dual_nb(a, G, pi, m, eta, lam0, F, floor, L, iters):  # pragma: no cov
     tk = 1.0
     best_prim = np.inf
     best_dual = -np.inf
+    Lk = L * 1e-3
     for _ in range(iters):
         dual, prim = _dual_at(y, a, G, pi, m, eta, P, lin)
         if prim < best_prim:
@@ -89,9 +99,26 @@ def _prox_dual_nb(a, G, pi, m, eta, lam0, F, floor, L, iters):  # pragma: no cov
             gapd = 0.0
         if best_dual >= F - floor or best_prim - best_dual <= 0.5 * gapd:
             break
-        for j in range(n):
-            tmp[j] = y[j] + lin[j] / L
-        _proj_row(tmp, new)
+        Lk = 0.5 * Lk
+        while True:
+            for j in range(n):
+                tmp[j] = y[j] + lin[j] / Lk
+            _proj_row(tmp, new)
+            dn, pn = _dual_at(new, a, G, pi, m, eta, Pn, linn)
+            lhs = dual
+            sq = 0.0
+            for j in range(n):
+                lhs += lin[j] * (new[j] - y[j])
+                sq += (new[j] - y[j]) ** 2
+            if dn >= lhs - 0.5 * Lk * sq - 1e-15 * abs(dual) or Lk >= L:
+                break
+            Lk = 2.0 * Lk
+        if pn < best_prim:
+            best_prim = pn
+            bestP[:, :] = Pn
+        if dn > best_dual:
+            best_dual = dn
+            best_lam[:] = new
         tk1 = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * tk * tk))
         for j in range(n):
             tmp[j] = new[j] + ((tk - 1.0) / tk1) * (new[j] - lam[j])
