@@ -9,7 +9,7 @@ from ._errors import ConvergenceError, RcmdpError, SolverError
 from ._evaluate import Evaluation, RobustEvaluation, evaluate, robust_evaluate
 from ._io import load_model, load_policy, save_model, save_policy
 from ._model import RCMDP
-from ._sets import AmbiguitySet, L1Ball, LInfBall, WeightedL1Ball
+from .sets import AmbiguitySet, L1Ball, LInfBall, WeightedL1Ball
 from ._worst import worst_case
 from ._certify import Certificate, certify
 from ._verify import VerifyReport, policy_sha256, verify, verify_report

@@ -43,30 +43,10 @@ from ._errors import RcmdpError
 from ._limits import MAX_FILE_BYTES, check_max_bytes, rational_digit_limit
 from ._evaluate import check_policy, model_rows, robust_evaluate
 from ._exact import _flint
-from ._exact import (
-    QA, RowQ, ceil_dyadic, matvec, l1_rows, linf_rows, solve, weighted_dual, weighted_exact_rows, weighted_kink_rows,
-    weighted_project,
-)
+from ._exact import QA, RowQ, ceil_dyadic, matvec, solve
 from ._model import RCMDP, WHICH
-from ._sets import L1Ball, LInfBall, WeightedL1Ball
 from ._validation import as_fraction, check_choice, exact_simplex_rows
-from ._kernels import weighted_l1_rows
-from ._worst_fast import weighted_l1_worst
 
-
-def _weighted_float_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray, support_only: bool, *, highs: bool = False):
-    """Float weighted-L1 maximisers and multipliers: the compiled exact-kink kernel, or HiGHS.
-
-    The values are scaled to ``max |v| = 1`` first: the maximiser does not
-    change under a positive scaling of ``v``, the multiplier scales with it.
-    """
-    s = float(np.max(np.abs(v))) if v.size else 0.0
-    s = s if s > 0 else 1.0
-    if highs:
-        p_rows, lam = weighted_l1_worst(P, v / s, psi, W, support_only)
-    else:
-        p_rows, _, lam = weighted_l1_rows(P, v / s, psi, W, support_only)
-    return p_rows, lam * s
 
 __all__ = ["Certificate", "certify"]
 
@@ -473,34 +453,12 @@ class _Exact:
         self.p0 = _fr(model.initial)
         self.sigma = max(self.pi.sum(axis=1))  # max_s sum_a pi(a|s), exactly (1 up to rounding)
 
-    def rows(self, order: np.ndarray) -> RowQ:
-        """Exact greedy rows against values sorted by ``order`` (L1, L-infinity)."""
-        so = self.amb.support_only
-        if isinstance(self.amb, LInfBall):
-            return linf_rows(self.NP, self.psi, order, so)
-        return l1_rows(self.NP, self.psi, order, so)
-
     def exact_rows(self, v: list[Fraction], vq: QA) -> tuple[RowQ, Any]:
-        """Exactly optimal rows against exact values ``v`` (and exact multipliers for weighted L1)."""
-        if isinstance(self.amb, WeightedL1Ball):
-            vf = np.array([float(x) for x in v])
-            err: Exception | None = None
-            try:  # the exact kink of the 1-D dual: complete for exact inputs
-                _, lam_k = _weighted_float_rows(self.Pf, vf, self.psif, self.Wf, self.amb.support_only)
-                return weighted_kink_rows(self.NP, self.psi, self.W, v, lam_k, self.amb.support_only)
-            except ArithmeticError as exc:
-                err = exc
-            for highs in (False, True):  # the kernel's vertex, then HiGHS' vertex
-                try:
-                    p_rows, lam = _weighted_float_rows(self.Pf, vf, self.psif, self.Wf, self.amb.support_only, highs=highs)
-                    return weighted_exact_rows(self.NP, self.psi, self.W, v, p_rows, lam, self.amb.support_only)
-                except (ArithmeticError, RuntimeError) as exc:
-                    err = exc
-            raise RcmdpError(
-                f"exact decision for the WeightedL1Ball failed ({err}); the float bracket does not separate "
-                "the value from the threshold"
-            ) from None
-        return self.rows(np.argsort(vq.N, kind="stable")), None  # exact order: common denominator
+        """Exactly optimal rows against exact values ``v`` (and exact multipliers for weighted L1).
+
+        The set's builder side does it (``AmbiguitySet.exact_rows``).
+        """
+        return self.amb.exact_rows(self, v, vq)
 
     def apply(self, q_rows: np.ndarray) -> np.ndarray:
         """``sum_a pi(a|s) (c(s,a) + gamma q(s,a))`` for Fraction row values ``q`` (S*A,)."""
@@ -509,10 +467,6 @@ class _Exact:
 
     def dot0(self, v: np.ndarray) -> Fraction:
         return sum((a * b for a, b in zip(self.p0, v)), Fraction(0))
-
-
-def _order_float(v: np.ndarray) -> np.ndarray:
-    return np.argsort(v, kind="stable")
 
 
 def _exact_pi(X: _Exact, K: RowQ, backend: str = "auto", max_iter: int = 1000) -> tuple[list[Fraction], RowQ, int, str, Any]:
@@ -637,9 +591,8 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
         thr = as_fraction(threshold, "threshold")
     X = _Exact(model, pi, which)
     amb = model.ambiguity
-    weighted = isinstance(amb, WeightedL1Ball)
-    if not isinstance(amb, (L1Ball, LInfBall, WeightedL1Ball)):  # pragma: no cover - the model validates it
-        raise ValueError(f"`model.ambiguity` is not supported: {type(amb).__name__}")
+    amb.require("sa", "certify")
+    weighted = amb.needs_multipliers
     if X.gamma * X.sigma >= 1:
         raise ValueError("`policy` rows sum to more than 1/gamma: no contraction, nothing to certify")
 
@@ -648,15 +601,11 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     vq = QA.from_float(v)
     vf = _fr(v)
     lam_out = None
+    # the set's builder side: exact bounds B >= max_p p.v per row, a kernel K
+    # exactly inside the set, and (weighted L1) the multipliers behind B
+    B, K, lam = amb.exact_bound_and_kernel(X, v, vq)
     if weighted:
-        p_rows, lam = _weighted_float_rows(X.Pf, v, X.psif, X.Wf, amb.support_only)
-        lam_q = QA.from_float(lam)
-        B = weighted_dual(X.NP, X.psi, X.W, vq, lam_q, amb.support_only)
-        K = weighted_project(X.NP, X.psi, X.W, p_rows, amb.support_only)
         lam_out = _fr(lam).reshape(X.S, X.A)
-    else:
-        K = X.rows(_order_float(v))
-        B = K.dot(vq)
     one_minus = 1 - X.gamma * X.sigma
     # upper side: u = v + k, k >= max(T u - u, 0) / (1 - gamma sigma)
     r = max(X.apply(B) - vf)

@@ -177,11 +177,7 @@ def _load(model_path: Path, policy_path: Path | None):
 
 
 def _describe_ambiguity(model: Any) -> str:
-    amb = model.ambiguity
-    r = amb.radius
-    rad = f"radius {float(r)!r}" if r.ndim == 0 else f"radius in [{float(r.min())!r}, {float(r.max())!r}]"
-    extra = ", support only" if amb.support_only else ""
-    return f"{amb.kind} ball, {rad}{extra}"
+    return model.ambiguity.describe()
 
 
 def _model_line(path: Path, model: Any, example: bool) -> str:

@@ -11,7 +11,6 @@ import numpy as np
 from ._errors import ConvergenceError
 from ._lp import lp_robust_values, lp_worst_rows
 from ._model import RCMDP, WHICH
-from ._sets import WeightedL1Ball
 from ._validation import as_float_array, check_choice, check_stochastic, normalize_rows
 from ._worst import worst_rows
 
@@ -53,13 +52,11 @@ def policy_values(K: np.ndarray, c: np.ndarray, pi: np.ndarray, gamma: float) ->
 
 
 def model_rows(model: RCMDP) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Nominal rows ``(S*A, S)``, radii ``(S*A,)`` and weights ``(S*A, S)`` or None."""
+    """Nominal rows ``(S*A, S)``, radii ``(S*A,)`` and the set's row data (``row_weights``: ``(S*A, S)`` or None)."""
     S, A = model.S, model.A
     P = model.transitions.reshape(S * A, S)
     psi = np.ascontiguousarray(model.radius, dtype=np.float64).reshape(-1)
-    W = None
-    if isinstance(model.ambiguity, WeightedL1Ball):
-        W = np.ascontiguousarray(model.ambiguity.weights_for((S, A, S))).reshape(S * A, S)
+    W = model.ambiguity.row_weights((S, A, S))
     return P, psi, W
 
 
@@ -348,6 +345,7 @@ def robust_evaluate(
     pi = check_policy(policy, model)
     check_choice(which, "which", WHICH)
     check_choice(method, "method", ("pi", "vi", "lp"))
+    model.ambiguity.require("sa", "robust_evaluate")
     tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     if max_iter is not None and (
         isinstance(max_iter, (bool, np.bool_)) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1

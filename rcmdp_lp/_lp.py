@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 
 from ._errors import SolverError
-from ._sets import AmbiguitySet, LInfBall, WeightedL1Ball
+from .sets import AmbiguitySet
 
 __all__ = ["lp_worst_rows", "lp_robust_values", "solve_lp", "CLARABEL_OPTS", "HIGHS_OPTS"]
 
@@ -79,6 +79,9 @@ def lp_worst_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, amb: AmbiguityS
     ``sum_j p_rj = 1``, ``-t <= p - pbar <= t`` and the set's norm of ``t``
     at most ``psi`` per row (docs/sets.md, "LP form").
 
+    The set contributes its norm constraints (``amb.lp_constraints``) and
+    the radius at which it holds the whole simplex (``amb.lp_cap``).
+
     No solver is needed for a row of radius 0 (the set is ``{pbar}``) nor
     when ``v`` is constant (every point is a maximiser): those rows are
     ``pbar``. The remaining rows are solved with values scaled to
@@ -99,25 +102,12 @@ def lp_worst_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, amb: AmbiguityS
     v = (v - mid) / half
     P = P[rows]
     R, S = P.shape
-    if isinstance(amb, LInfBall):
-        cap = np.ones(R)
-    elif isinstance(amb, WeightedL1Ball):
+    if W is not None:
         W = W[rows]
-        cap = 2.0 * W.max(axis=1)
-    else:
-        cap = np.full(R, 2.0)
-    psi = np.minimum(psi[rows], cap)  # the ball already holds the whole simplex at the cap
+    psi = np.minimum(psi[rows], amb.lp_cap(W, R))  # the ball already holds the whole simplex at the cap
     p = cp.Variable((R, S), nonneg=True)
     cons = [cp.sum(p, axis=1) == 1]
-    if isinstance(amb, LInfBall):
-        cons.append(cp.abs(p - P) <= psi[:, None] * np.ones((1, S)))
-    else:
-        t = cp.Variable((R, S), nonneg=True)
-        cons += [p - P <= t, P - p <= t]
-        if isinstance(amb, WeightedL1Ball):
-            cons.append(cp.sum(cp.multiply(W, t), axis=1) <= psi)
-        else:
-            cons.append(cp.sum(t, axis=1) <= psi)
+    cons += amb.lp_constraints(cp, p, P, psi, W)
     if amb.support_only:
         off = (P <= 0).astype(float)
         if off.any():
@@ -145,6 +135,8 @@ def lp_robust_values(
     * L-infinity: ``z >= alpha + lo.(u - alpha) + (hi - lo).max(u - alpha, 0)``
       with ``lo = max(pbar - psi, 0)``, ``hi = min(pbar + psi, 1)``.
 
+    The set contributes the dual constraints (``amb.lp_dual_constraints``).
+
     Returns ``(vhat^pi, the name of the solver that returned it)``.
     """
     import cvxpy as cp
@@ -162,28 +154,9 @@ def lp_robust_values(
     alpha = cp.Variable(R)
     U = np.ones((R, 1)) @ cp.reshape(u, (1, S), order="C")  # (R, S): row r holds u
     diff = U - cp.reshape(alpha, (R, 1), order="C") @ np.ones((1, S))
-    cons = []
     psir = psi.reshape(R)
-    if isinstance(amb, LInfBall):
-        lo = np.maximum(Pr - psir[:, None], 0.0)
-        hi = np.minimum(Pr + psir[:, None], 1.0)
-        if amb.support_only:
-            hi = np.where(Pr > 0, hi, 0.0)
-        y = cp.Variable((R, S), nonneg=True)
-        cons += [y >= diff]
-        cons += [z >= alpha + cp.sum(cp.multiply(lo, diff), axis=1) + cp.sum(cp.multiply(hi - lo, y), axis=1)]
-    else:
-        lam = cp.Variable(R, nonneg=True)
-        Wr = np.ones((R, S)) if W is None else W.reshape(R, S)
-        lamW = cp.multiply(cp.reshape(lam, (R, 1), order="C") @ np.ones((1, S)), Wr)
-        y = cp.Variable((R, S))
-        cons += [y >= diff, y >= -lamW]
-        if amb.support_only:
-            on = (Pr > 0).astype(float)
-            cons += [cp.multiply(on, diff - lamW) <= 0]
-        else:
-            cons += [diff <= lamW]
-        cons += [z >= alpha + cp.multiply(psir, lam) + cp.sum(cp.multiply(Pr, y), axis=1)]
+    Wr = None if W is None else W.reshape(R, S)
+    cons = amb.lp_dual_constraints(cp, z, alpha, diff, Pr, psir, Wr)
     rhs = cpi + gamma * cp.sum(cp.multiply(pi, cp.reshape(z, (S, A), order="C")), axis=1)
     cons.append(u >= rhs)
     prob = cp.Problem(cp.Minimize(cp.sum(u)), cons)

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from ._sets import AmbiguitySet, L1Ball, WeightedL1Ball
+from .sets import AmbiguitySet, L1Ball
+from .sets.base import check_ambiguity
 from ._validation import as_float_array, check_choice, check_gamma, check_stochastic, normalize_rows
 
 __all__ = ["RCMDP"]
@@ -107,14 +107,7 @@ class RCMDP:
         check_stochastic(p0, "initial")
         p0 = normalize_rows(p0)
         amb = self.ambiguity
-        if not isinstance(amb, AmbiguitySet) or type(amb) is AmbiguitySet:
-            raise ValueError(f"`ambiguity` must be an L1Ball, LInfBall or WeightedL1Ball, got {type(amb).__name__}")
-        amb.radius_for((S, A))
-        if isinstance(amb, WeightedL1Ball):
-            if amb.weights.shape not in ((S, A, S), (S,)):
-                raise ValueError(f"`weights` must have shape ({S}, {A}, {S}) (per row) or ({S},) (shared by "
-                                 f"all rows), got shape {amb.weights.shape}")
-            amb.weights_for((S, A, S))
+        check_ambiguity(amb).validate(S, A)
         for name, val in (("costs", c), ("constraint_costs", d)):
             # values are bounded by max|c| / (1 - gamma); beyond 2**1000 sums of them overflow float64
             big = float(np.max(np.abs(val))) / (1.0 - g) if val.size else 0.0
@@ -177,15 +170,7 @@ class RCMDP:
             h.update(repr(a.shape).encode())
             h.update(a.tobytes())
         h.update(np.array([self.budget, self.gamma], dtype="<f8").tobytes())
-        amb = self.ambiguity
-        h.update(json.dumps({"kind": amb.kind, "support_only": amb.support_only}, sort_keys=True).encode())
-        r = np.ascontiguousarray(amb.radius, dtype="<f8")
-        h.update(repr(r.shape).encode())
-        h.update(r.tobytes())
-        if isinstance(amb, WeightedL1Ball):
-            w = np.ascontiguousarray(amb.weights, dtype="<f8")
-            h.update(repr(w.shape).encode())
-            h.update(w.tobytes())
+        h.update(self.ambiguity.digest_bytes())
         return h.hexdigest()
 
     def __eq__(self, other: object) -> bool:

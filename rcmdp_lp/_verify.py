@@ -1,8 +1,8 @@
 """Independent exact verifier of worst-case certificates (NOTES section 4).
 
 Written separately from the builder (:mod:`rcmdp_lp._certify`,
-:mod:`rcmdp_lp._exact`): it imports only the model and the set definitions
-and re-derives every claim of a certificate from the model in exact
+:mod:`rcmdp_lp._exact`): it imports only the model and the set definitions (and
+calls only the sets' verifier-side methods, ``verify_*``) and re-derives every claim of a certificate from the model in exact
 rational arithmetic. It reads the certificate's JSON text (a
 :class:`~rcmdp_lp.Certificate` is serialised first), so nothing the builder
 computed in memory is trusted.
@@ -29,7 +29,6 @@ import numpy as np
 
 from ._limits import MAX_FILE_BYTES, check_max_bytes, model_bits, rational_digit_limit
 from ._model import RCMDP
-from ._sets import L1Ball, LInfBall, WeightedL1Ball
 from ._validation import as_float_array, check_stochastic, exact_simplex_rows, normalize_rows
 
 try:  # optional: GMP-backed big integers for the exact route's huge rationals
@@ -363,90 +362,17 @@ def _seal(d: dict[str, Any]) -> str:
     return hashlib.sha256(_TAG + blob).hexdigest()
 
 
-# ---------------------------------------------------------------------------
-# the inner maximisation, re-derived (NOTES section 2)
+# The inner maximisation is re-derived by each set's VERIFIER side
+# (``AmbiguitySet.verify_row_values`` and ``verify_sizes``, in the set's
+# module under rcmdp_lp/sets/, written independently of its builder side).
 #
 # Exactness convention (shared with the builder through the definition of
 # the sets, not through code): a float nominal row sums to 1 only within
 # 1e-9, so the exact nominal row is the float row divided by its exact sum.
 # Integer numerators NP of the rows at any common scale give it as
-# NP[r] / sum(NP[r]). Every function returns per-row numerators and
-# denominators of the row values.
+# NP[r] / sum(NP[r]). The sets return per-row numerators and denominators
+# of the row values.
 # ---------------------------------------------------------------------------
-def _l1_value(NP, Npsi, Dpsi, Nu, Du, support_only):
-    """Exact ``max_p p.u`` over L1 rows, by the greedy of NOTES section 2."""
-    R, S = NP.shape
-    mass = NP.sum(axis=1)
-    m = NP * (2 * Dpsi)  # unit: 1 / (mass * 2 * Dpsi)
-    one = mass * (2 * Dpsi)
-    half = mass * Npsi  # psi / 2 in that unit
-    idx = np.argsort(Nu, kind="stable")
-    if support_only:
-        pos = np.empty(S, dtype=np.intp)
-        pos[idx] = np.arange(S)
-        on = np.asarray(m > 0, dtype=bool)
-        best = np.where(on, pos[None, :], -1).max(axis=1)
-    else:
-        best = np.full(R, S - 1, dtype=np.intp)
-    star = idx[best]
-    rows = np.arange(R)
-    eps = np.minimum(half, one - m[rows, star])
-    srt = m[:, idx]
-    srt[rows, best] = 0
-    cut = np.minimum(np.cumsum(srt, axis=1), eps[:, None])
-    taken = np.diff(np.concatenate([np.zeros((R, 1), dtype=object), cut], axis=1), axis=1)
-    kept = m.copy()
-    kept[:, idx] = m[:, idx] - taken  # the maximising row without the added mass, in original order
-    value = _matvec(kept, Nu) + eps * Nu[star]
-    return value, one, Du
-
-
-def _linf_value(NP, Npsi, Dpsi, Nu, Du, support_only):
-    """Exact ``max_p p.u`` over L-infinity rows: lower bounds, then fill by decreasing ``u``."""
-    mass = NP.sum(axis=1)
-    m = NP * Dpsi  # unit: 1 / (mass * Dpsi)
-    one = mass * Dpsi
-    r = (mass * Npsi)[:, None]
-    lo = np.maximum(m - r, 0)
-    hi = np.minimum(m + r, one[:, None])
-    if support_only:
-        on = np.asarray(m > 0, dtype=bool)
-        lo = np.where(on, lo, 0)
-        hi = np.where(on, hi, 0)
-    free = one - lo.sum(axis=1)
-    idx = np.argsort(Nu, kind="stable")[::-1]
-    cum = np.minimum(np.cumsum((hi - lo)[:, idx], axis=1), free[:, None])
-    R = m.shape[0]
-    given = np.diff(np.concatenate([np.zeros((R, 1), dtype=object), cum], axis=1), axis=1)
-    row = lo.copy()
-    row[:, idx] = lo[:, idx] + given
-    return _matvec(row, Nu), one, Du
-
-
-def _weighted_bound(NP, Npsi, Dpsi, NW, DW, Nu, Du, Nl, Dl, support_only):
-    """Dual bound ``g(lam) >= max_p p.u`` over weighted-L1 rows, exact.
-
-    ``g = pbar.u + psi lam + sum_i pbar_i max(0, alpha - u_i - lam w_i)``,
-    ``alpha = max_i (u_i - lam w_i)`` (over the support with support_only).
-    """
-    mass = NP.sum(axis=1)
-    base = Nu[None, :] * (Dl * DW)  # unit of z: 1 / (Du Dl DW)
-    lw = Nl[:, None] * NW * Du
-    zm = base - lw
-    zp = base + lw
-    if support_only:
-        on = np.asarray(NP > 0, dtype=bool)
-        low = min(zm.min(), 0) - 1
-        alpha = np.where(on, zm, low).max(axis=1)
-    else:
-        alpha = zm.max(axis=1)
-    slack = np.maximum(alpha[:, None] - zp, 0)
-    Dz = Du * Dl * DW
-    a = _matvec(NP, Nu) * (Dl * DW) + (NP * slack).sum(axis=1)  # over mass * Dz
-    b = Npsi * Nl  # over Dpsi * Dl
-    return a * (Dpsi * Dl) + b * (mass * Dz), mass, Dz * Dpsi * Dl
-
-
 def _lower_bad(num, drow, dglob, Nw, Npi, Dpi, Nc, Dc, gn, gd, S, A) -> list[bool]:
     """States where ``w_s > sum_a pi (c + gamma (K w)(s, a))`` (rows ``K w = num / (drow dglob)``)."""
     dr = drow.reshape(S, A)
@@ -654,10 +580,13 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     Nw, Dw = _rationals(ev.get("w"), (S,), "evidence.w")
     NK, DK = _rational_rows(ev.get("kernel"), (S, A, S), "evidence.kernel")
     amb = model.ambiguity
-    weighted = isinstance(amb, WeightedL1Ball)
+    if amb.rectangularity != "sa":
+        raise _Malformed(f"certificates of this format are for s,a-rectangular sets, the model's "
+                         f"{type(amb).__name__} is {amb.rectangularity!r}")
+    weighted = amb.needs_multipliers
     lam_raw = ev.get("lam")
     if weighted and lam_raw is None:
-        raise _Malformed("`evidence.lam` is required for a WeightedL1Ball model")
+        raise _Malformed(f"`evidence.lam` is required for a {type(amb).__name__} model")
 
     # ---- model data, exactly ----------------------------------------------
     NP, _ = _floats(model.transitions.reshape(S * A, S))
@@ -713,19 +642,15 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         return _states(np.array(bad, dtype=bool))
 
     # ---- upper side: T^pi u <= u ------------------------------------------
+    lam = None
     if weighted:
         Nl, Dl = _rationals(lam_raw, (S, A), "evidence.lam")
         Nl = Nl.reshape(-1)
         if (Nl < 0).any():
             fails.append(f"lam: multipliers must be >= 0 (negative in {int((Nl < 0).sum())} rows)")
-        NW, DW = _floats(np.ascontiguousarray(amb.weights_for((S, A, S))).reshape(S * A, S))
-        num, drow, dglob = _weighted_bound(NP, Npsi, Dpsi, NW, DW, Nu, Du, Nl, Dl, amb.support_only)
-    elif isinstance(amb, LInfBall):
-        num, drow, dglob = _linf_value(NP, Npsi, Dpsi, Nu, Du, amb.support_only)
-    elif isinstance(amb, L1Ball):
-        num, drow, dglob = _l1_value(NP, Npsi, Dpsi, Nu, Du, amb.support_only)
-    else:  # pragma: no cover - the model validates its set
-        raise _Malformed(f"unsupported ambiguity set {type(amb).__name__}")
+        lam = (Nl, Dl)
+    # the set's verifier side: exact upper bounds on max_p p.u per row
+    num, drow, dglob = amb.verify_row_values(NP, Npsi, Dpsi, Nu, Du, lam, S, A)
     bad = bellman(num, drow, dglob, Nu, Du)
     if any(bad):
         fails.append(f"upper side: T^pi u <= u fails in {sum(bad)} state(s): {listed(bad)}")
@@ -741,14 +666,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         fails.append(f"kernel: {int(off.sum())} row(s) do not sum to exactly 1 (first row {int(np.argmax(off))})")
     dev = NK * mass[:, None] - NP * DK[:, None]  # K - pbar, unit 1 / (DK * mass) per row
     dev = np.where(np.asarray(dev < 0, dtype=bool), -dev, dev)
-    scale = DK * mass
-    if weighted:
-        size = (NW * dev).sum(axis=1)
-        scale = scale * DW
-    elif isinstance(amb, LInfBall):
-        size = dev.max(axis=1)
-    else:
-        size = dev.sum(axis=1)
+    size, scale = amb.verify_sizes(dev, DK * mass, S, A)  # the set's exact norm of K - pbar (verifier side)
     out = np.asarray(size * Dpsi > Npsi * scale, dtype=bool)
     if out.any():
         fails.append(f"kernel: {int(out.sum())} row(s) lie outside their {amb.kind} ball (first row {int(np.argmax(out))})")

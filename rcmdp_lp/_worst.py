@@ -6,9 +6,9 @@ from typing import Any
 
 import numpy as np
 
-from . import _kernels, _worst_fast
 from ._lp import lp_worst_rows
-from ._sets import AmbiguitySet, L1Ball, LInfBall, WeightedL1Ball
+from .sets import AmbiguitySet
+from .sets.base import check_ambiguity
 from ._validation import as_float_array, check_choice, check_stochastic, check_stochastic_stats, normalize_rows
 
 __all__ = ["worst_case", "worst_rows", "METHODS"]
@@ -21,7 +21,12 @@ METHODS = ("fast", "numpy", "lp")
 def worst_rows(
     P: np.ndarray, v: np.ndarray, amb: AmbiguitySet, psi: np.ndarray, W: np.ndarray | None, method: str = "fast"
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Unvalidated core: ``(p, p @ v)`` for rows ``P`` ``(R, S)``, radii ``psi`` ``(R,)``, weights ``W`` ``(R, S)``."""
+    """Unvalidated core: ``(p, p @ v)`` for rows ``P`` ``(R, S)``, radii ``psi`` ``(R,)``, row data ``W``.
+
+    ``W`` is what ``amb.row_weights`` returns (``(R, S)`` weights or None).
+    ``"fast"`` and ``"numpy"`` are the set's own two implementations
+    (:meth:`AmbiguitySet.worst_rows`), ``"lp"`` the cvxpy reference.
+    """
     R, S = P.shape
     if R == 0:
         return P.copy(), np.zeros(0)
@@ -29,21 +34,8 @@ def worst_rows(
         return np.ones_like(P), np.full(R, float(v[0]))
     if method == "lp":
         p = lp_worst_rows(P, v, psi, amb, W)
-    elif isinstance(amb, WeightedL1Ball):
-        if method == "fast":
-            return _kernels.weighted_l1_rows(P, v, psi, W, amb.support_only)[:2]
-        p = _worst_fast.weighted_l1_worst(P, v, psi, W, amb.support_only)[0]
-    elif isinstance(amb, L1Ball):
-        if method == "fast":
-            return _kernels.l1_rows(P, v, psi, amb.support_only)
-        p = _worst_fast.l1_worst(P, v, psi, amb.support_only)
-    elif isinstance(amb, LInfBall):
-        if method == "fast":
-            return _kernels.linf_rows(P, v, psi, amb.support_only)
-        p = _worst_fast.linf_worst(P, v, psi, amb.support_only)
-    else:
-        raise ValueError(f"`ambiguity` must be an L1Ball, LInfBall or WeightedL1Ball, got {type(amb).__name__}")
-    return p, p @ v
+        return p, p @ v
+    return amb.worst_rows(P, v, psi, W, method)
 
 
 def worst_case(
@@ -60,9 +52,11 @@ def worst_case(
         more than rounding is divided by its sum first).
     values : array_like, shape (S,)
         The value vector ``v`` shared by all rows.
-    ambiguity : L1Ball, LInfBall or WeightedL1Ball
-        Its radius broadcasts against ``nominal.shape[:-1]``; the weights of
-        a :class:`WeightedL1Ball` against ``nominal.shape``.
+    ambiguity : AmbiguitySet
+        An s,a-rectangular set (``rectangularity == "sa"``: L1Ball, LInfBall,
+        WeightedL1Ball or any registered set of docs/sets.md). Its radius
+        broadcasts against ``nominal.shape[:-1]``; the weights of a
+        :class:`WeightedL1Ball` against ``nominal.shape``.
     method : {"fast", "numpy", "lp"}, default "fast"
         ``"fast"``: exact algorithms, compiled, rows in parallel: the greedy
         of docs/sets.md for L1 and L-infinity (one fused pass per row
@@ -116,18 +110,16 @@ def worst_case(
         raise ValueError("`nominal` has an empty last axis, expected at least one entry")
     S = P.shape[-1]
     v = as_float_array(values, "values", shape=(S,))
-    if not isinstance(ambiguity, AmbiguitySet) or type(ambiguity) is AmbiguitySet:
-        raise ValueError(f"`ambiguity` must be an L1Ball, LInfBall or WeightedL1Ball, got {type(ambiguity).__name__}")
+    check_ambiguity(ambiguity).require("sa", "worst_case")
     batch = P.shape[:-1]
     psi = np.ascontiguousarray(ambiguity.radius_for(batch), dtype=np.float64).reshape(-1)
-    W = None
-    if isinstance(ambiguity, WeightedL1Ball):
-        W = np.ascontiguousarray(ambiguity.weights_for(P.shape)).reshape(-1, S)
+    W = ambiguity.row_weights(P.shape)
     Pr = np.ascontiguousarray(P.reshape(-1, S))
-    if method == "fast" and isinstance(ambiguity, L1Ball) and S > 1:
-        # The paper's set: the input check (row sums and minima) runs in the
-        # same pass over the data as the greedy and the value.
-        p, val, sums, mins = _kernels.l1_rows_checked(Pr, v, psi, ambiguity.support_only)
+    fused = ambiguity.worst_rows_checked(Pr, v, psi, W) if method == "fast" and S > 1 else None
+    if fused is not None:
+        # a set with a fused kernel (the L1 ball): the input check (row sums
+        # and minima) ran in the same pass over the data as the greedy
+        p, val, sums, mins = fused
         check_stochastic_stats(P, "nominal", sums, mins)
         if np.any(np.abs(sums - 1.0) > 8.0 * np.finfo(float).eps * S):
             p, val = worst_rows(normalize_rows(Pr), v, ambiguity, psi, W, method)

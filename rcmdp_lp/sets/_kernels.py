@@ -1,6 +1,6 @@
-"""Compiled (numba) kernels for the exact greedy worst cases of NOTES section 2.
+"""Compiled (numba) kernels for the exact greedy worst cases of docs/sets.md.
 
-The numpy versions in ``_worst_fast`` walk blocks of sorted columns with
+The numpy versions (``rcmdp_lp.sets.l1``, ``linf``, ``weighted_l1``) walk blocks of sorted columns with
 fancy indexing; each gathered entry is a cache miss and each block costs
 several numpy calls, which left them 20-75x slower than one ``nominal @ v``
 on 10,000 rows of 1,000 states (``validation/bench_core.py``). These kernels
@@ -340,7 +340,7 @@ def weighted_l1_rows(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Compiled exact weighted-L1 worst case: ``(p, p @ v, lam)`` for the rows of ``P``.
 
-    Solves ``min_{lam >= 0} g(lam)``, the 1-D dual of NOTES section 2 with
+    Solves ``min_{lam >= 0} g(lam)``, the 1-D dual of docs/sets.md with
     ``alpha`` eliminated, ``g(lam) = pbar.v + psi lam + sum_i pbar_i
     max(0, alpha(lam) - v_i - lam w_i)``, ``alpha(lam) = max_j (v_j - lam
     w_j)``. ``g`` is convex and piecewise linear with slope ``psi - B(lam)``,

@@ -1,0 +1,353 @@
+"""The ambiguity-set protocol: what a set provides so that every algorithm works with it (docs/sets.md).
+
+An ambiguity set is an immutable description (a radius, a ``support_only``
+flag, and whatever parameters the set has) together with the algorithms
+that optimise over it. Every algorithm of the package talks to a set only
+through the methods below; none of them asks which class it holds. Adding a
+set means writing one module with one subclass and one
+:func:`register` line in :mod:`rcmdp_lp.sets`.
+
+What a set declares
+-------------------
+``rectangularity`` says which algorithms apply:
+
+* ``"sa"``: s,a-rectangular (the adversary picks every row ``p_{s,a}``
+  independently). Row-wise worst cases (:meth:`AmbiguitySet.worst_rows`),
+  robust evaluation by adversary policy iteration or value iteration, the
+  LP routes, certificates and ``verify``, robust policy iteration and the
+  policy-gradient solvers all apply. Every set shipped today is ``"sa"``.
+* ``"s"``: s-rectangular (the adversary's budget is shared by the actions
+  of a state): the worst case depends on the policy's weights ``pi(.|s)``,
+  so a set of this kind must implement :meth:`AmbiguitySet.worst_state`
+  (the joint per-state choice); the row-wise entry points refuse it.
+* ``"none"``: not rectangular (e.g. a finite set of whole kernels): the
+  robust value is not a per-state fixed point; such a set implements
+  :meth:`AmbiguitySet.worst_policy_value`, and only entry points that
+  evaluate a whole policy accept it.
+
+:meth:`AmbiguitySet.require` is the one check an entry point calls.
+
+Builder and verifier
+--------------------
+The exact side has two independent implementations per set, both in the
+set's module: the certificate *builder*'s (``exact_*`` methods, on the
+:class:`rcmdp_lp._exact.QA` / ``RowQ`` representation) and the
+*verifier*'s (``verify_*`` methods, on the integer ``(N, D)`` pairs of
+:mod:`rcmdp_lp._verify`). The verifier calls only ``verify_*`` methods, and
+those use only the verifier's helpers.
+"""
+
+from __future__ import annotations
+
+import abc
+import json
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .._validation import as_float_array
+
+__all__ = ["AmbiguitySet", "RECTANGULARITIES", "WORST_METHODS", "register", "unregister", "registered",
+           "ambiguity_from_dict", "check_ambiguity", "expected_sets"]
+
+#: The values of :attr:`AmbiguitySet.rectangularity`.
+RECTANGULARITIES = ("sa", "s", "none")
+#: The float row methods every ``"sa"`` set implements in :meth:`AmbiguitySet.worst_rows`.
+WORST_METHODS = ("fast", "numpy")
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+def _array_bytes(a: np.ndarray) -> bytes:
+    """Shape and little-endian float64 bytes of ``a``: a digest's view of an array."""
+    a = np.ascontiguousarray(a, dtype="<f8")
+    return repr(a.shape).encode() + a.tobytes()
+
+
+@dataclass(frozen=True, eq=False)
+class AmbiguitySet(abc.ABC):
+    """Base class and protocol of the ambiguity sets (docs/sets.md, "The set protocol").
+
+    Attributes
+    ----------
+    radius : ndarray
+        Read-only float64 array of radii ``psi >= 0``: 0-d, or any shape that
+        broadcasts against the batch of nominal rows (``(S, A)`` in a model).
+    support_only : bool
+        If True, ``p`` must vanish wherever the nominal row does. Off by
+        default: the paper's set is the whole simplex around ``pbar``.
+
+    Class attributes
+    ----------------
+    kind : str
+        The JSON tag (``"l1"``, ...), unique among registered sets.
+    rectangularity : {"sa", "s", "none"}
+        Which algorithms apply (module docstring).
+    extra_fields : tuple of str
+        JSON keys beyond ``kind``, ``radius`` and ``support_only``; all required.
+    needs_multipliers : bool
+        Certificates carry one exact dual multiplier per row (``evidence.lam``).
+    """
+
+    radius: Any
+    support_only: bool = field(default=False, kw_only=True)
+    kind: ClassVar[str] = "base"
+    rectangularity: ClassVar[str] = "sa"
+    extra_fields: ClassVar[tuple[str, ...]] = ()
+    needs_multipliers: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        r = as_float_array(self.radius, "radius", nonnegative=True)
+        object.__setattr__(self, "radius", _readonly(r))
+        if not isinstance(self.support_only, (bool, np.bool_)):
+            raise ValueError(f"`support_only` must be a bool, got {self.support_only!r}")
+        object.__setattr__(self, "support_only", bool(self.support_only))
+
+    # -- declaration --------------------------------------------------------
+    def require(self, rectangularity: str, what: str) -> None:
+        """Raise ``ValueError`` unless this set is of the given rectangularity (entry points call it)."""
+        if self.rectangularity != rectangularity:
+            raise ValueError(f"{what} needs an {rectangularity}-rectangular ambiguity set, got "
+                             f"{type(self).__name__} (rectangularity {self.rectangularity!r})")
+
+    # -- shape handling ---------------------------------------------------
+    def radius_for(self, batch_shape: tuple[int, ...]) -> np.ndarray:
+        """Broadcast the radius to ``batch_shape`` (the nominal's ``shape[:-1]``)."""
+        try:
+            return np.broadcast_to(self.radius, batch_shape)
+        except ValueError:
+            raise ValueError(
+                f"`radius` has shape {self.radius.shape}, expected a scalar or a shape "
+                f"that broadcasts to {tuple(batch_shape)}"
+            ) from None
+
+    def weights_for(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Weights of the norm, broadcast to the nominal's ``shape`` (ones unless the set has weights)."""
+        return np.ones(shape)
+
+    def row_weights(self, shape: tuple[int, ...]) -> np.ndarray | None:
+        """Per-row data ``W`` ``(R, S)`` the row algorithms take, for nominal rows of ``shape`` ``(..., S)``.
+
+        ``None`` for sets without per-entry parameters (L1, L-infinity).
+        """
+        return None
+
+    def validate(self, S: int, A: int) -> None:
+        """Check the set's parameters against a model with ``S`` states and ``A`` actions (``ValueError``)."""
+        self.radius_for((S, A))
+
+    # -- float geometry -----------------------------------------------------
+    @abc.abstractmethod
+    def norm(self, diff: np.ndarray) -> np.ndarray:
+        """The set's norm of ``p - pbar`` along the last axis (float)."""
+
+    def contains(self, p: Any, nominal: Any, *, tol: float = 1e-9) -> np.ndarray:
+        """Float membership test, row by row, with absolute tolerance ``tol``.
+
+        Returns a boolean array of shape ``nominal.shape[:-1]``: rows of ``p``
+        that are on the simplex, within the radius and (with
+        ``support_only``) on the nominal's support.
+        """
+        p = np.asarray(p, dtype=np.float64)
+        nominal = np.asarray(nominal, dtype=np.float64)
+        ok = (p >= -tol).all(axis=-1) & (np.abs(p.sum(axis=-1) - 1.0) <= tol)
+        ok &= self.norm(p - nominal) <= self.radius_for(nominal.shape[:-1]) + tol
+        if self.support_only:
+            ok &= (np.where(nominal > 0, 0.0, np.abs(p)) <= tol).all(axis=-1)
+        return ok
+
+    # -- float worst cases (rectangularity "sa") ----------------------------
+    @abc.abstractmethod
+    def worst_rows(self, P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray | None,
+                   method: str = "fast") -> tuple[np.ndarray, np.ndarray]:
+        """``(p, p @ v)``: maximising rows for nominal rows ``P`` ``(R, S)``, ``R, S >= 1``.
+
+        ``psi`` ``(R,)`` are the rows' radii, ``W`` what :meth:`row_weights`
+        returned. ``method="fast"`` is the compiled default, ``"numpy"`` a
+        second, independent implementation kept for cross-checks. Inputs
+        are validated by the caller (rows on the simplex, C-contiguous).
+        """
+
+    def worst_rows_checked(self, P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray | None):
+        """Optional fused ``(p, p @ v, row_sums, row_flags)`` (input check in the same pass), or ``None``."""
+        return None
+
+    # -- LP reference (cvxpy) ---------------------------------------------
+    def lp_cap(self, W: np.ndarray | None, R: int) -> np.ndarray:
+        """Per-row radius at which the ball holds the whole simplex (the LP caps radii there)."""
+        return np.full(R, 2.0)
+
+    @abc.abstractmethod
+    def lp_constraints(self, cp: Any, p: Any, P: np.ndarray, psi: np.ndarray, W: np.ndarray | None) -> list:
+        """cvxpy constraints ``p - P`` within the ball, row by row (``p`` an ``(R, S)`` nonnegative variable).
+
+        The simplex and ``support_only`` constraints are added by the caller.
+        """
+
+    @abc.abstractmethod
+    def lp_dual_constraints(self, cp: Any, z: Any, alpha: Any, diff: Any, P: np.ndarray, psi: np.ndarray,
+                            W: np.ndarray | None) -> list:
+        """cvxpy constraints making ``z_r >= max_{p in set_r} p . u`` via the LP dual (docs/evaluation.md).
+
+        ``diff`` is the ``(R, S)`` expression ``u - alpha_r`` with ``alpha`` the
+        free ``(R,)`` multiplier of the simplex constraint.
+        """
+
+    # -- exact side, certificate builder ------------------------------------
+    def exact_greedy_rows(self, NP: np.ndarray, psi: Any, order: np.ndarray):
+        """Builder: exact maximising rows (``RowQ``) against values sorted by ``order`` (greedy sets)."""
+        raise NotImplementedError(f"{type(self).__name__} has no exact greedy rows: override exact_rows "
+                                  "and exact_bound_and_kernel")
+
+    def exact_rows(self, X: Any, v: list, vq: Any) -> tuple[Any, Any]:
+        """Builder: exactly optimal rows against exact values ``v`` and per-row evidence (or None).
+
+        ``X`` is the builder's exact view of the model (``rcmdp_lp._certify._Exact``:
+        ``NP``, ``psi``, ``W`` exact, ``Pf``, ``psif``, ``Wf`` float), ``vq`` the
+        values as a ``QA``.
+        """
+        return self.exact_greedy_rows(X.NP, X.psi, np.argsort(vq.N, kind="stable")), None
+
+    def exact_bound_and_kernel(self, X: Any, v: np.ndarray, vq: Any) -> tuple[np.ndarray, Any, np.ndarray | None]:
+        """Builder: ``(B, K, lam)`` for float values ``v``: exact upper bounds ``B_r >= max_p p.v``,
+        a kernel ``K`` exactly inside the set, and per-row multipliers (``needs_multipliers`` sets)."""
+        K = self.exact_greedy_rows(X.NP, X.psi, np.argsort(v, kind="stable"))
+        return K.dot(vq), K, None
+
+    # -- exact side, verifier (independent of the builder) ------------------
+    @abc.abstractmethod
+    def verify_row_values(self, NP: np.ndarray, Npsi: np.ndarray, Dpsi: int, Nu: np.ndarray, Du: int,
+                          lam: tuple[np.ndarray, int] | None, S: int, A: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """Verifier: exact upper bounds on ``max_p p . u`` per row, as ``(num, drow, dglob)``.
+
+        Row ``r``'s bound is ``num[r] / (drow[r] * dglob)``. ``NP`` are integer
+        numerators of the nominal rows (the exact row is ``NP[r] / sum(NP[r])``),
+        ``Npsi / Dpsi`` the radii, ``Nu / Du`` the values, ``lam`` the
+        certificate's multipliers ``(Nl (R,), Dl)`` for ``needs_multipliers`` sets.
+        """
+
+    @abc.abstractmethod
+    def verify_sizes(self, dev: np.ndarray, unit: np.ndarray, S: int, A: int) -> tuple[np.ndarray, np.ndarray]:
+        """Verifier: the exact norm of ``K - pbar`` per row as ``(size, unit)``, i.e. ``size / unit``.
+
+        ``dev`` holds the integers ``|K - pbar|`` over the per-row ``unit``; the
+        row is in the set iff ``size / unit <= psi``.
+        """
+
+    # -- serialisation, identity, description ---------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready description (floats are exact: repr round-trips)."""
+        d: dict[str, Any] = {"kind": self.kind, "radius": self.radius.tolist(), "support_only": self.support_only}
+        for name in self.extra_fields:
+            d[name] = np.asarray(getattr(self, name)).tolist()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "AmbiguitySet":
+        """Inverse of :meth:`to_dict`, strict about keys (unknown or missing ones raise ``ValueError``)."""
+        allowed = {"kind", "radius", "support_only", *cls.extra_fields}
+        unknown = sorted(set(d) - allowed)
+        if unknown:
+            raise ValueError(f"`ambiguity` has unknown field(s) {', '.join(repr(k) for k in unknown)} for kind "
+                             f"{cls.kind!r}; allowed: {', '.join(sorted(allowed))}")
+        if "radius" not in d:
+            raise ValueError("`ambiguity.radius` is missing, expected a number or an (S, A) array")
+        for name in cls.extra_fields:
+            if name not in d:
+                raise ValueError(f"`ambiguity.{name}` is missing, expected {cls._field_doc(name)}")
+        kw = {name: d[name] for name in cls.extra_fields}
+        return cls(d["radius"], support_only=d.get("support_only", False), **kw)
+
+    @classmethod
+    def _field_doc(cls, name: str) -> str:
+        return f"the {name} of a {cls.__name__}"
+
+    def digest_bytes(self) -> bytes:
+        """The bytes :meth:`rcmdp_lp.RCMDP.digest` hashes for the set: kind, flag, then every array."""
+        out = json.dumps({"kind": self.kind, "support_only": self.support_only}, sort_keys=True).encode()
+        out += _array_bytes(self.radius)
+        for name in self.extra_fields:
+            out += _array_bytes(getattr(self, name))
+        return out
+
+    def describe(self) -> str:
+        """One line for the command line, e.g. ``"l1 ball, radius 0.1, support only"``."""
+        r = self.radius
+        rad = f"radius {float(r)!r}" if r.ndim == 0 else f"radius in [{float(r.min())!r}, {float(r.max())!r}]"
+        extra = ", support only" if self.support_only else ""
+        return f"{self.kind} ball, {rad}{extra}"
+
+    def _key(self) -> tuple:
+        return (type(self), self.digest_bytes())
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, AmbiguitySet) and self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __repr__(self) -> str:
+        r = self.radius.item() if self.radius.ndim == 0 else f"<array {self.radius.shape}>"
+        return f"{type(self).__name__}(radius={r}, support_only={self.support_only})"
+
+
+# ---------------------------------------------------------------------------
+# the registry
+# ---------------------------------------------------------------------------
+_REGISTRY: dict[str, type[AmbiguitySet]] = {}
+
+
+def register(cls: type[AmbiguitySet]) -> type[AmbiguitySet]:
+    """Make ``cls`` known to :func:`ambiguity_from_dict` (model files, the CLI) under ``cls.kind``.
+
+    Raises ``ValueError`` if ``cls`` is not a concrete :class:`AmbiguitySet`
+    subclass, declares an unknown ``rectangularity``, or its ``kind`` is taken
+    by another class. Returns ``cls`` (usable as a decorator).
+    """
+    if not (isinstance(cls, type) and issubclass(cls, AmbiguitySet)) or getattr(cls, "__abstractmethods__", None):
+        raise ValueError(f"`cls` must be a concrete AmbiguitySet subclass, got {cls!r}")
+    if cls.rectangularity not in RECTANGULARITIES:
+        raise ValueError(f"`{cls.__name__}.rectangularity` must be one of {RECTANGULARITIES}, "
+                         f"got {cls.rectangularity!r}")
+    old = _REGISTRY.get(cls.kind)
+    if old is not None and old is not cls:
+        raise ValueError(f"kind {cls.kind!r} is already registered by {old.__name__}")
+    _REGISTRY[cls.kind] = cls
+    return cls
+
+
+def unregister(kind: str) -> None:
+    """Forget the set registered under ``kind`` (tests register toy sets and remove them)."""
+    _REGISTRY.pop(kind, None)
+
+
+def registered() -> dict[str, type[AmbiguitySet]]:
+    """A copy of the registry: ``{kind: class}``."""
+    return dict(_REGISTRY)
+
+
+def expected_sets() -> str:
+    """The registered classes for error messages: ``"L1Ball, LInfBall or WeightedL1Ball"``."""
+    names = [cls.__name__ for cls in _REGISTRY.values()]
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1]
+
+
+def check_ambiguity(amb: Any, name: str = "ambiguity") -> AmbiguitySet:
+    """``ValueError`` unless ``amb`` is an :class:`AmbiguitySet` instance (entry points call it once)."""
+    if not isinstance(amb, AmbiguitySet):
+        raise ValueError(f"`{name}` must be an {expected_sets()}, got {type(amb).__name__}")
+    return amb
+
+
+def ambiguity_from_dict(d: dict[str, Any]) -> AmbiguitySet:
+    """Inverse of :meth:`AmbiguitySet.to_dict`: the registered class of ``d["kind"]``, strict keys."""
+    if not isinstance(d, dict) or d.get("kind") not in _REGISTRY:
+        kinds = ", ".join(repr(k) for k in _REGISTRY)
+        got = d.get("kind") if isinstance(d, dict) else type(d).__name__
+        raise ValueError(f"`ambiguity.kind` must be one of {kinds}, got {got!r}")
+    return _REGISTRY[d["kind"]].from_dict(d)
