@@ -127,12 +127,18 @@ def train_epigraph(
     try:
         if gradient == "exact":
             warm = None if config.theta0 is None else _softmax_rows(np.asarray(config.theta0))
+            # budget_margin: solve against d0 - margin (as the Lagrangian trains), certify against d0 itself
+            target = model if config.budget_margin <= 0.0 else model.replace(budget=model.budget - config.budget_margin)
             sol = epigraph_solve(
-                model, max_bisections=config.epigraph_bisections, inner_iters=config.epigraph_inner,
+                target, max_bisections=config.epigraph_bisections, inner_iters=config.epigraph_inner,
                 max_iterations=iterations, time_limit=config.epigraph_time_limit, warm=warm, rng=gen,
                 robust=robust, rtol=config.epigraph_rtol, on_iteration=record,
             )
             pi, cert = sol.policy, sol.certificate
+            if target is not model and robust:
+                from rcmdp_lp import certify
+
+                cert = certify(model, pi)
             if sol.status == "stopped":
                 status = "stopped"
             extra = {}

@@ -307,3 +307,12 @@ def test_cli_train_algorithm_option(stall_model, tmp_path, capsys):
     code = main(["train", str(path), "--variant", "robust-constrained", "--algorithm", "bisect", "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("rcmdp: error:") and "--algorithm" in err
+
+
+def test_budget_margin_is_honoured_and_certified_against_d0(stall_model, stall_ref):
+    margin = 0.01 * abs(stall_model.budget)
+    r = train(stall_model, variant="robust-constrained", rng=0, config=PGConfig(budget_margin=margin))
+    u = robust_evaluate(stall_model, r.policy, which="constraint").value
+    assert u <= stall_model.budget - margin + 1e-9 * (1 + abs(stall_model.budget))  # trained against d0 - margin
+    assert r.certificate.verdict == "meets" and r.certificate.model_digest == stall_model.digest()
+    assert robust_evaluate(stall_model, r.policy).value >= stall_ref.lower - 1e-9  # a tighter budget costs more
