@@ -165,6 +165,12 @@ def row_batches(draw):
     P = draw(prob_rows((R, S)))
     seed = draw(st.integers(0, 2**32 - 1))
     rng = np.random.default_rng(seed)
+    if draw(st.booleans()):
+        # a support entry of 1e-11..1e-8 per row: what made Clarabel stop at "optimal_inaccurate" (8% of such
+        # batches before the fallback)
+        P = P.copy()
+        P[np.arange(R), rng.integers(0, S, size=R)] = 10.0 ** rng.uniform(-11, -8, size=R)
+        P /= P.sum(axis=1, keepdims=True)
     v = rng.normal(size=S)
     if draw(st.booleans()):
         v = np.round(v)  # ties
@@ -188,6 +194,23 @@ def test_reference_routes_agree_with_fast_and_never_raise(problem):
     if float(np.max(v) - np.min(v)) <= 1e-9 * float(np.max(np.abs(v))):
         return  # values equal to float precision: nothing to compare beyond rounding
     _agree(P, v, amb)
+
+
+def test_lp_route_on_batches_with_tiny_support_entries():
+    # 60 fixed batches with one entry of 1e-11..1e-8 per row: the old route raised SolverError on about 8% of
+    # such batches (25 of 300), on every set kind; now none raises and all agree with the fast route
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        S, R = int(rng.integers(2, 7)), int(rng.integers(1, 5))
+        P = rng.dirichlet(np.ones(S), size=R)
+        P[np.arange(R), rng.integers(0, S, size=R)] = 10.0 ** rng.uniform(-11, -8, size=R)
+        P /= P.sum(axis=1, keepdims=True)
+        v = rng.normal(size=S)
+        kind, so = int(rng.integers(0, 3)), bool(rng.random() < 0.5)
+        rad = rng.choice([0.0, 0.05, 0.5], size=R)
+        amb = [r.L1Ball(rad, support_only=so), r.LInfBall(rad / 4, support_only=so),
+               r.WeightedL1Ball(rad, 10.0 ** rng.uniform(-1, 2, (R, S)), support_only=so)][kind]
+        _agree(P, v, amb, methods=("lp",))
 
 
 def test_fallback_solver_is_used_when_clarabel_is_inaccurate(monkeypatch):
@@ -286,19 +309,32 @@ def test_one_state_cmdp_with_costs_near_1e6_below_one(c, d, d0):
     assert sol.policy_constraint <= d0 * (1 + 1e-9)
 
 
-def test_ok_detects_an_inaccurate_optimum(monkeypatch):
-    # the same LP solved to a 1e-3 gap: feasible flows, so the old ok() said True; the new one checks optimality
+def test_ok_checks_optimality_not_only_feasibility(monkeypatch):
+    import dataclasses
+
+    from rcmdp_lp import _reference
+
     rng = np.random.default_rng(5)
     S, A = 6, 3
     m = r.RCMDP(transitions=rng.dirichlet(np.ones(S), (S, A)), costs=rng.normal(size=(S, A)),
                 constraint_costs=rng.random((S, A)), budget=0.0, gamma=0.9, initial=np.ones(S) / S)
     m = m.replace(budget=1.3 * r.solve_mdp(m, which="constraint").value)
-    assert r.solve_cmdp(m).ok()
-    for key in ("tol_gap_abs", "tol_gap_rel", "tol_feas"):
-        monkeypatch.setitem(_lp.CLARABEL_OPTS, key, 1e-3)
-    loose = r.solve_cmdp(m)
-    assert loose.status == "optimal" and loose.flow_residual <= 1e-2
-    assert not loose.ok(), (loose.gap(), loose.policy_value - loose.value)
+    good = r.solve_cmdp(m)
+    assert good.ok() and good.gap() <= 1e-9 * good.cost_scale, good.gap()
+    # the old route's answer on the first 1-state instance below (feasible, 2.5e-4 relative above the optimum)
+    m1 = r.RCMDP(transitions=np.ones((1, 3, 1)), costs=[[1e-6, -3e-7, 2e-7]], constraint_costs=[[2e-7, 9e-7, 5e-7]],
+                 budget=1.2e-6, gamma=0.5, initial=[1.0])
+    sol = r.solve_cmdp(m1)
+    assert sol.ok()
+    old = 1.5003729653054737e-07
+    assert not dataclasses.replace(sol, value=old, policy_value=old).ok()
+    # a recovered policy 1e-3 away from the occupancy's: the flows are as feasible as before (the old ok() only
+    # looked at them), but the policy no longer attains the LP value
+    real = _reference._policy_from_occupancy
+    monkeypatch.setattr(_reference, "_policy_from_occupancy", lambda x: 0.999 * real(x) + 0.001 / x.shape[1])
+    off = r.solve_cmdp(m)
+    assert off.flow_residual <= 1e-9 and not off.ok()
+    assert abs(off.policy_value - off.value) > 1e-7 * off.cost_scale or off.gap() > 1e-7 * off.cost_scale
 
 
 @st.composite
