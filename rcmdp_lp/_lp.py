@@ -137,18 +137,23 @@ def lp_robust_values(
 
     The set contributes the dual constraints (``amb.lp_dual_constraints``).
 
-    Returns ``(vhat^pi, the name of the solver that returned it)``.
+    Solved with ``c^pi`` shifted and scaled to ``[-1, 1]`` (``vhat`` moves
+    with the shift, divided by ``1 - gamma``, and scales with the scale);
+    constant costs need no solver. Returns ``(vhat^pi, the name of the
+    solver that returned it)`` (``""`` when none was needed).
     """
     import cvxpy as cp
 
     S, A, _ = P.shape
     R = S * A
     Pr = P.reshape(R, S)
-    # vhat is linear in the costs: solve with costs scaled to max |c^pi| = 1.
-    scale = float(np.max(np.abs(cpi))) if cpi.size else 0.0
-    if scale == 0.0:
-        return np.zeros(S), ""
-    cpi = cpi / scale
+    # vhat(k + s c) = k / (1 - gamma) + s vhat(c) for s > 0 (every row sums to 1): solve with the
+    # costs shifted and scaled to [-1, 1]. Constant costs need no solver.
+    mid = 0.5 * (float(np.max(cpi)) + float(np.min(cpi)))
+    half = 0.5 * (float(np.max(cpi)) - float(np.min(cpi)))
+    if half == 0.0:
+        return np.full(S, mid / (1.0 - gamma)), ""
+    cpi = (cpi - mid) / half
     u = cp.Variable(S)
     z = cp.Variable(R)
     alpha = cp.Variable(R)
@@ -161,4 +166,4 @@ def lp_robust_values(
     cons.append(u >= rhs)
     prob = cp.Problem(cp.Minimize(cp.sum(u)), cons)
     _, solver = solve_lp(prob, f"the robust evaluation LP (S={S}, A={A})")
-    return scale * np.asarray(u.value, dtype=np.float64), solver
+    return half * np.asarray(u.value, dtype=np.float64) + mid / (1.0 - gamma), solver

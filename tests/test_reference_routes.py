@@ -473,3 +473,29 @@ def test_vi_iteration_limit_still_raises():
                 budget=0.0, gamma=0.999, initial=[1.0, 0.0, 0.0], ambiguity=r.L1Ball(0.05))
     with pytest.raises(r.ConvergenceError, match=r"did not reach tol=1e-10 \(relative to max\|v\| = .*\) in 50 sweeps; last residual"):
         r.robust_evaluate(m, np.ones((3, 1)), method="vi", max_iter=50)
+
+
+# ---------------------------------------------------------------------------
+# robust evaluation LP
+# ---------------------------------------------------------------------------
+def test_lp_evaluation_is_invariant_to_a_cost_offset(monkeypatch):
+    # vhat(c + k) = vhat(c) + k / (1 - gamma): the LP is solved on the shifted costs, so an offset of 1e6 no longer
+    # swamps a variation of 0.5 (the old route was off by 2e-4 here, 1e-3 of the variation's scale)
+    P = np.array([[[0.5, 0.5]], [[0.25, 0.75]]])
+    m = r.RCMDP(transitions=P, costs=[[1e6 + 0.3], [1e6 - 0.2]], constraint_costs=[0.0, 0.0], budget=0.0, gamma=0.9,
+                initial=[1.0, 0.0], ambiguity=r.L1Ball(0.3))
+    pi = np.ones((2, 1))
+    lp = r.robust_evaluate(m, pi, method="lp")
+    ref = r.robust_evaluate(m, pi)
+    variation = 0.25 / (1 - 0.9)  # max |c - mid| / (1 - gamma)
+    assert np.max(np.abs(lp.values - ref.values)) <= 1e-7 * variation, lp.values - ref.values
+    assert lp.solver in ("Clarabel", "HiGHS") and lp.stop == "solver"
+    # constant costs: vhat = c / (1 - gamma) everywhere, whatever the adversary does; no solver is called
+    import cvxpy as cp
+
+    def no_solver(self, *args, **kwargs):
+        raise AssertionError("a solver was called")
+
+    monkeypatch.setattr(cp.Problem, "solve", no_solver)
+    flat = r.robust_evaluate(m.replace(costs=[[2.0], [2.0]]), pi, method="lp")
+    assert np.allclose(flat.values, 2.0 / (1 - 0.9), rtol=1e-15, atol=0) and flat.solver == ""
