@@ -259,7 +259,7 @@ def _robust_vi(model: RCMDP, pi: np.ndarray, c: np.ndarray, tol: float, limit: i
         delta = float(np.max(np.abs(Tv - v)))
         v = Tv
         vscale = float(np.max(np.abs(v)))
-        target = tol * vscale * rate
+        target = tol * vscale * rate if g > 0 else np.inf  # gamma = 0: one sweep is exact
         if delta <= target:
             return v, K, it, "tol"
         bound = min(delta, g * bound)

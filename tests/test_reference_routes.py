@@ -499,3 +499,13 @@ def test_lp_evaluation_is_invariant_to_a_cost_offset(monkeypatch):
     monkeypatch.setattr(cp.Problem, "solve", no_solver)
     flat = r.robust_evaluate(m.replace(costs=[[2.0], [2.0]]), pi, method="lp")
     assert np.allclose(flat.values, 2.0 / (1 - 0.9), rtol=1e-15, atol=0) and flat.solver == ""
+
+
+def test_vi_with_zero_costs_or_gamma_zero_stops_after_one_sweep():
+    P = np.array([[[0.5, 0.5]], [[0.25, 0.75]]])
+    for costs, gamma in (([[0.0], [0.0]], 0.0), ([[0.0], [0.0]], 0.9), ([[1e6], [-3.0]], 0.0)):
+        m = r.RCMDP(transitions=P, costs=costs, constraint_costs=[0.0, 0.0], budget=0.0, gamma=gamma,
+                    initial=[1.0, 0.0], ambiguity=r.L1Ball(0.3))
+        ev = r.robust_evaluate(m, np.ones((2, 1)), method="vi", max_iter=5)
+        assert ev.iterations == 1 and ev.stop == "tol" and ev.residual == 0.0, (costs, gamma, ev)
+        assert np.array_equal(ev.values, np.asarray(costs, dtype=float)[:, 0]) if gamma == 0 else not ev.values.any()
