@@ -274,8 +274,9 @@ def test_demo_in_a_checkout_leaves_git_clean(runs):
     for v in doc["variants"]:  # each short-table row holds the study's worst-case constraint value and verdict
         row = next(ln for ln in r.out.splitlines() if ln.startswith(f"| {LABELS[v['variant']]} |"))
         assert f"| {_fmt(v['robust_constraint'])} | {v['verdict']} |" in row, (row, v["robust_constraint"])
-    # stderr is a pipe: plain progress lines, no bar
-    assert r.err and "\r" not in r.err and all(ln.startswith("[") for ln in r.err.splitlines()), r.err
+    # stderr is a pipe: plain progress lines ending with the last stage, no bar
+    steps = [ln for ln in r.err.splitlines() if re.match(r"\[\d+/\d+\] ", ln)]
+    assert "\r" not in r.err and steps and steps[-1].startswith("[13/13]") and "figures" in steps[-1], r.err
 
 
 def test_study_verbose_prints_the_full_table(tmp_path, monkeypatch, capsys):
