@@ -659,7 +659,7 @@ def reference_optimum(
         Re-derive the lower end in exact rational arithmetic at the end
         (``Reference.lower_check``).
     exact_time : float, optional
-        Seconds for that pass (default ``max(30, 0.25 * time_limit)``); it
+        Seconds for that pass (default ``max(10, 0.25 * time_limit)``); it
         stops early, falling back to the exact root bound, when its own
         timing projects it past this budget.
 
@@ -853,7 +853,7 @@ def reference_optimum(
     if certify is not None and exact_lower:
         leaves = [(lb_, node.cert) for lb_, _, node in heap] + closed
         lower, root_lb, lower_check = _exact_lower(m, lower, root_lb, root_cert, leaves, pruned,
-                                                   exact_time if exact_time is not None else max(30.0, 0.25 * time_limit))
+                                                   exact_time if exact_time is not None else max(10.0, 0.25 * time_limit))
 
     # certification of the best float candidates
     policy = None
