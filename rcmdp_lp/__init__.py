@@ -1,7 +1,7 @@
 """rcmdp_lp: exact worst cases, robust evaluation and certificates for robust constrained MDPs.
 
 Implements the model of Russel, Benosman and Van Baar, "Robust
-Constrained-MDPs" (2020); the mathematics is in NOTES.md of the project.
+Constrained-MDPs" (2020); the mathematics is in docs/ of the project.
 """
 
 from ._data import UnvisitedPairWarning, estimate, hoeffding_radius

@@ -1,4 +1,4 @@
-"""Exact worst-case certificates: build them (NOTES section 4).
+"""Exact worst-case certificates: build them (docs/certificates.md).
 
 :func:`certify` proves or refutes ``uhat^pi(p0) <= d0`` (or brackets
 ``vhat^pi(p0)``) and returns a :class:`Certificate` whose every claim can
@@ -6,7 +6,7 @@ be re-checked in exact rational arithmetic by :func:`rcmdp_lp.verify`,
 which is written separately (:mod:`rcmdp_lp._verify`) and shares nothing
 with this module but the model and the set definitions.
 
-Exactness conventions (both sides apply them; NOTES section 4):
+Exactness conventions (both sides apply them; docs/certificates.md):
 
 - every float is the rational it denotes, ``Fraction(x)``, never rounded;
 - a nominal row ``transitions[s, a]`` sums to 1 only within 1e-9 in floats,
@@ -176,7 +176,7 @@ def _ro(a: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class Certificate:
-    """A checkable claim about the worst-case value of one policy (NOTES section 4).
+    """A checkable claim about the worst-case value of one policy (docs/certificates.md).
 
     Attributes
     ----------
@@ -470,7 +470,7 @@ class _Exact:
 
 
 def _exact_pi(X: _Exact, K: RowQ, backend: str = "auto", max_iter: int = 1000) -> tuple[list[Fraction], RowQ, int, str, Any]:
-    """Exact rational adversary policy iteration from kernel rows ``K`` (NOTES sections 3, 4).
+    """Exact rational adversary policy iteration from kernel rows ``K`` (docs/evaluation.md and docs/certificates.md).
 
     Each step solves ``(I - gamma P^pi_K) v = c^pi`` exactly (each equation
     multiplied by its own common denominator, so the system is integral),
@@ -512,11 +512,11 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     """Prove or refute ``value <= threshold`` for the worst-case value of a policy.
 
     The value is ``uhat^pi(p0)`` (``which="constraint"``, threshold ``d0``)
-    or ``vhat^pi(p0)`` (``which="cost"``). Steps (NOTES section 4):
+    or ``vhat^pi(p0)`` (``which="cost"``). Steps (docs/certificates.md):
 
     1. float adversary policy iteration gives values ``v`` and a kernel;
     2. upper bound: ``r = max_s (T^pi v - v)(s)`` exactly (the greedy of
-       NOTES section 2 on rationals; for a weighted L1 ball the dual bound
+       docs/sets.md on rationals; for a weighted L1 ball the dual bound
        ``g(lam)`` with HiGHS' per-row multipliers), ``u = v + k`` with ``k``
        the dyadic round-up of ``max(r, 0) / (1 - gamma sigma)`` (``sigma``
        the largest exact policy row sum), so ``T^pi u <= u``;
@@ -567,7 +567,7 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
 
     References
     ----------
-    NOTES sections 2-4; the paper, Section 2.
+    docs/sets.md, docs/evaluation.md and docs/certificates.md; the paper, Section 2.
 
     Examples
     --------

@@ -12,7 +12,7 @@ true bracket). The exact ``p/q`` of the bounds and of the threshold is in
 
 References
 ----------
-NOTES sections 3 (robust evaluation) and 4 (certificates).
+docs/evaluation.md (robust evaluation) and docs/certificates.md (certificates).
 """
 
 from __future__ import annotations

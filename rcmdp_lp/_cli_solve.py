@@ -16,7 +16,7 @@ or no certified-feasible policy was found; 2 bad input; 3 solver failure.
 
 References
 ----------
-NOTES sections 5 and 6.
+docs/reference.md.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Ambiguity sets from data: the Hoeffding radius and the empirical model (NOTES section 1)."""
+"""Ambiguity sets from data: the Hoeffding radius and the empirical model (docs/sets.md)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def hoeffding_radius(n: Any, S: int, A: int, delta: float) -> np.ndarray:
     delta : float
         The paper's confidence parameter in ``(0, 1]`` (its experiments use
         0.9; the usual Hoeffding reading would take the failure probability,
-        0.1 for 90 percent: the caller chooses, NOTES section 1).
+        0.1 for 90 percent: the caller chooses, docs/sets.md).
 
     Returns
     -------
@@ -45,7 +45,7 @@ def hoeffding_radius(n: Any, S: int, A: int, delta: float) -> np.ndarray:
 
     References
     ----------
-    The paper, Section 2; NOTES section 1.
+    The paper, Section 2; docs/sets.md.
 
     Examples
     --------
@@ -160,7 +160,7 @@ def estimate(
 
     References
     ----------
-    The paper, Section 2; NOTES section 1.
+    The paper, Section 2; docs/sets.md.
 
     Examples
     --------

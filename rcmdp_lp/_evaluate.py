@@ -1,4 +1,4 @@
-"""Nominal and robust policy evaluation (NOTES section 3)."""
+"""Nominal and robust policy evaluation (docs/evaluation.md)."""
 
 from __future__ import annotations
 
@@ -194,7 +194,7 @@ def evaluate(model: RCMDP, policy: Any, *, which: str = "cost", transitions: Any
 
     References
     ----------
-    NOTES section 3.
+    docs/evaluation.md.
 
     Examples
     --------

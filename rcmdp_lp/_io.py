@@ -92,7 +92,7 @@ old file or the complete new one, never a half-written file.
 
 References
 ----------
-Issue 3 (items 4 and 6); NOTES section 0 (conventions).
+Issue 3 (items 4 and 6); docs/conventions.md (conventions).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Unvalidated dynamic-programming kernels for the reference optima (NOTES sections 3, 5 and 6).
+"""Unvalidated dynamic-programming kernels for the reference optima (docs/evaluation.md and docs/reference.md).
 
 Everything here works on a validated :class:`~rcmdp_lp.RCMDP` and plain
 arrays, without input checks, so that the branch and bound of
@@ -8,7 +8,7 @@ entry points are in :mod:`rcmdp_lp._reference`.
 The one building block is *policy iteration over a box of policies*:
 ``B = prod_s B_s`` with ``B_s = {pi_s in simplex : lo_s <= pi_s <= hi_s}``.
 The full policy space is the box ``lo = 0, hi = 1``. For a value vector
-``v`` the box-restricted robust Bellman operator (NOTES section 6) is
+``v`` the box-restricted robust Bellman operator (docs/reference.md) is
 
 ``(T_B v)(s) = min_{pi_s in B_s} sum_a pi_s(a) q(s, a)``,
 ``q(s, a) = c(s, a) + gamma max_{p in P_sa} p . v``,
@@ -19,7 +19,7 @@ order of ``q``, each up to ``hi_s``). ``T_B`` is monotone and a
 ``gamma``-contraction, and its fixed point is ``min_{pi in B} vhat^pi``
 (s,a-rectangularity: the adversary's choice at one row does not constrain
 another). Policy iteration alternates an exact robust evaluation (adversary
-policy iteration, NOTES section 3) with a greedy-fill improvement; each
+policy iteration, docs/evaluation.md) with a greedy-fill improvement; each
 policy it visits is a vertex of the box, the values decrease monotonically,
 so it terminates.
 """
@@ -75,7 +75,7 @@ def greedy_fill(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
     Assumes ``sum lo_s <= 1 <= sum hi_s``. Start at ``lo_s`` and pour the
     remaining mass ``1 - sum lo_s`` into the actions by increasing ``q``, each
-    up to ``hi_s`` (NOTES section 6). With ``lo = 0, hi = 1`` this is the
+    up to ``hi_s`` (docs/reference.md). With ``lo = 0, hi = 1`` this is the
     one-hot argmin (first index on ties).
     """
     order = np.argsort(q, axis=1, kind="stable")
@@ -93,7 +93,7 @@ def robust_values(
     model: RCMDP, c: np.ndarray, pi: np.ndarray, K: np.ndarray | None = None, *, robust: bool = True,
     max_iter: int = 1000,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Robust values of ``pi`` for stage cost ``c`` by adversary policy iteration (NOTES section 3).
+    """Robust values of ``pi`` for stage cost ``c`` by adversary policy iteration (docs/evaluation.md).
 
     ``K`` (a kernel inside the set) warm-starts the adversary; the nominal
     kernel by default. Returns ``(v, K)`` with ``v = v^pi_K`` and ``K`` worst
@@ -123,7 +123,7 @@ def occupancy(model: RCMDP, K: np.ndarray, pi: np.ndarray) -> np.ndarray:
 
 
 def lagrange_costs(model: RCMDP, lam: float) -> np.ndarray:
-    """``c + lam d`` (NOTES section 5)."""
+    """``c + lam d`` (docs/reference.md)."""
     return model.costs + lam * model.constraint_costs
 
 
@@ -138,7 +138,7 @@ class BoxSolution:
     kernel : (S, A, S) worst-case kernel against ``values`` (every row).
     q : (S, A)        ``c + gamma kernel @ values``.
     lower_values : (S,)  ``values - max(values - T_B values, 0) / (1 - gamma)``:
-        a lower bound on ``min_{pi in B} vhat^pi`` (NOTES section 4, the
+        a lower bound on ``min_{pi in B} vhat^pi`` (docs/certificates.md, the
         deflation argument applied to the monotone contraction ``T_B``).
     residual : float  ``||T_B values - values||_inf`` (Bellman optimality residual).
     iterations : int  policy improvements.
@@ -170,7 +170,7 @@ def box_pi(
     kernel: np.ndarray | None = None,
     max_iter: int = 1000,
 ) -> BoxSolution:
-    """``min_{pi in B} vhat^pi`` for stage cost ``c`` by policy iteration over the box (NOTES section 6).
+    """``min_{pi in B} vhat^pi`` for stage cost ``c`` by policy iteration over the box (docs/reference.md).
 
     ``policy`` (inside the box) and ``kernel`` warm-start the iteration; the
     default start is the myopic greedy fill of ``c``. With ``robust=False``

@@ -1,4 +1,4 @@
-"""The RCMDP model (NOTES section 0)."""
+"""The RCMDP model (docs/conventions.md)."""
 
 from __future__ import annotations
 
@@ -66,7 +66,7 @@ class RCMDP:
 
     References
     ----------
-    NOTES section 0 (conventions) and section 1 (sets); the paper, Section 2.
+    docs/conventions.md (conventions) and section 1 (sets); the paper, Section 2.
 
     Examples
     --------

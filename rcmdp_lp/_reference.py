@@ -6,7 +6,7 @@
 * :func:`solve_robust_mdp`: ``min_pi vhat^pi`` by robust policy iteration
   (s,a-rectangular sets: a deterministic optimal policy exists).
 * :func:`lagrangian_bound` and :func:`best_lagrangian_bound`: the
-  shared-adversary lower bound of NOTES section 5 on the RCMDP optimum.
+  shared-adversary lower bound of docs/reference.md on the RCMDP optimum.
 
 The certified bracket of the RCMDP itself is :func:`rcmdp_lp.reference_optimum`
 (module ``_bnb``).
@@ -221,7 +221,7 @@ class RobustMDPSolution:
         ``||min_a [c + gamma max_p p.v] - v||_inf`` (optimality evidence).
     lower : float
         ``p0 . (v - max(v - T v, 0)/(1-gamma))``: a lower bound on the
-        optimum (deflation, NOTES section 4), valid up to float rounding of
+        optimum (deflation, docs/certificates.md), valid up to float rounding of
         ``T v``. ``value - lower`` bounds the suboptimality of ``policy``.
     kernel : ndarray, shape (S, A, S)
         A worst-case kernel against ``values``.
@@ -254,7 +254,7 @@ class RobustMDPSolution:
 
 @dataclass(frozen=True)
 class LagrangianBound:
-    """The shared-adversary Lagrangian lower bound ``LB(lam)`` of NOTES section 5.
+    """The shared-adversary Lagrangian lower bound ``LB(lam)`` of docs/reference.md.
 
     ``LB(lam) = min_pi max_K v^pi_K(c + lam d)(p0) - lam d0 <= vhat^pi(p0)``
     for every policy ``pi`` with ``uhat^pi(p0) <= d0``.
@@ -332,7 +332,7 @@ def solve_mdp(model: RCMDP, *, which: str = "cost") -> MDPSolution:
 
     References
     ----------
-    Howard (1960); Puterman (1994), Section 6.4; NOTES section 0.
+    Howard (1960); Puterman (1994), Section 6.4; docs/conventions.md.
 
     Examples
     --------
@@ -571,7 +571,7 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
     """Robust optimum ``min_pi max_{K in P} v^pi_K(p0)`` by robust policy iteration.
 
     Evaluate the current deterministic policy robustly and exactly (adversary
-    policy iteration, NOTES section 3), switch each state to
+    policy iteration, docs/evaluation.md), switch each state to
     ``argmin_a c(s,a) + gamma max_{p in P_sa} p . v`` where that improves by
     more than a relative ``1e-11``, repeat. With an s,a-rectangular set the
     robust Bellman optimality operator
@@ -599,7 +599,7 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
     References
     ----------
     Iyengar (2005), "Robust dynamic programming"; Nilim and El Ghaoui (2005);
-    NOTES sections 3 and 4; the paper, Section 2.
+    docs/evaluation.md and docs/certificates.md; the paper, Section 2.
 
     Examples
     --------
@@ -643,7 +643,7 @@ class _LagEval:
 
 
 class _Lagrangian:
-    """Cached evaluations of ``LB_B(lam)`` on one box ``B`` (internal; NOTES sections 5 and 6).
+    """Cached evaluations of ``LB_B(lam)`` on one box ``B`` (internal; docs/reference.md).
 
     Warm-starts each solve from the evaluated ``lam`` nearest to the new one.
     """
@@ -751,7 +751,7 @@ def _as_bound(model: RCMDP, e: _LagEval, *, method: str, evaluations: int, lam_m
 
 
 def lagrangian_bound(model: RCMDP, lam: float) -> LagrangianBound:
-    """The shared-adversary Lagrangian lower bound ``LB(lam)`` on the RCMDP optimum (NOTES section 5).
+    """The shared-adversary Lagrangian lower bound ``LB(lam)`` on the RCMDP optimum (docs/reference.md).
 
     For every ``lam >= 0`` and every policy ``pi`` with ``uhat^pi(p0) <= d0``:
     ``vhat^pi(p0) >= max_K [v^pi_K(c) + lam (v^pi_K(d) - d0)] >= LB(lam)``, with
@@ -775,7 +775,7 @@ def lagrangian_bound(model: RCMDP, lam: float) -> LagrangianBound:
 
     References
     ----------
-    NOTES section 5; the paper, Section 3 (its Lagrangian).
+    docs/reference.md; the paper, Section 3 (its Lagrangian).
 
     Examples
     --------
@@ -852,7 +852,7 @@ def best_lagrangian_bound(
     refine: int = 40,
     xtol: float = 1e-10,
 ) -> LagrangianBound:
-    """The best shared-adversary Lagrangian bound ``max_{lam >= 0} LB(lam)`` (NOTES section 5).
+    """The best shared-adversary Lagrangian bound ``max_{lam >= 0} LB(lam)`` (docs/reference.md).
 
     ``LB`` need not be concave in ``lam`` (a minimum over policies of convex
     functions of ``lam``), so the search is global-then-local: ``LB`` on a
@@ -888,7 +888,7 @@ def best_lagrangian_bound(
 
     References
     ----------
-    NOTES section 5; Kitamura et al. (ICLR 2025) on the duality gap.
+    docs/reference.md; Kitamura et al. (ICLR 2025) on the duality gap.
 
     Examples
     --------

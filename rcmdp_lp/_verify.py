@@ -1,4 +1,4 @@
-"""Independent exact verifier of worst-case certificates (NOTES section 4).
+"""Independent exact verifier of worst-case certificates (docs/certificates.md).
 
 Written separately from the builder (:mod:`rcmdp_lp._certify`,
 :mod:`rcmdp_lp._exact`): it imports only the model and the set definitions (and
@@ -409,7 +409,7 @@ def verify(model: RCMDP, certificate: Any, *, policy: Any = None, max_bytes: int
 def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_bytes: int | None = None) -> VerifyReport:
     """Re-derive every claim of a certificate from the model, exactly.
 
-    Checks (NOTES section 4), each one a line in ``failures`` when it fails:
+    Checks (docs/certificates.md), each one a line in ``failures`` when it fails:
 
     - format: schema, version, field types and shapes; the model's digest
       (a certificate for another model fails here) and the seal (the

@@ -4,7 +4,7 @@ Each builder returns a :class:`Domain`: the *true* model (an :class:`RCMDP`
 with ``ambiguity = L1Ball(0)``), the parameters it was built from (a
 JSON-ready dict) and :meth:`Domain.sample`, which draws ``n`` next states per
 ``(s, a)`` from the true model and returns the estimated RCMDP (empirical
-nominal + Hoeffding L1 ball, NOTES section 1), the paper's data setting.
+nominal + Hoeffding L1 ball, docs/sets.md), the paper's data setting.
 
 Budgets
 -------
@@ -22,7 +22,7 @@ problem chooses its own (issue 6).
 
 References
 ----------
-NOTES section 8 (inventory), section 1 (the Hoeffding ball), section 0
+docs/domains.md (inventory), section 1 (the Hoeffding ball), section 0
 (conventions: costs are minimised, a reward is entered as a negative cost).
 """
 
@@ -185,7 +185,7 @@ class Domain:
             Random source; the same seed gives an identical model.
         delta : float, default 0.9
             The paper's confidence parameter of :func:`rcmdp_lp.hoeffding_radius`
-            (NOTES section 1 on its two readings).
+            (docs/sets.md on its two readings).
         support_only : bool, default False
             Passed to the :class:`L1Ball`.
 
@@ -200,7 +200,7 @@ class Domain:
 
         References
         ----------
-        The paper, Sections 2 and 5; NOTES sections 1 and 8.
+        The paper, Sections 2 and 5; docs/sets.md and docs/domains.md.
 
         Examples
         --------
@@ -321,7 +321,7 @@ def _finish(
 
 
 # ---------------------------------------------------------------------------
-# inventory (NOTES section 8)
+# inventory (docs/domains.md)
 # ---------------------------------------------------------------------------
 def _demand(S: int, mean: float, std: float) -> tuple[np.ndarray, np.ndarray]:
     """Discretised demand: ``pmf[k] = P(D = k)`` for k = 0..S-1 and ``surv[k] = P(D > k)``.
@@ -353,7 +353,7 @@ def inventory(
     holding_cost: float = 0.03,
     sale_price: float = 3.99,
 ) -> Domain:
-    r"""The paper's inventory-management domain, exactly as NOTES section 8.
+    r"""The paper's inventory-management domain, exactly as docs/domains.md.
 
     Parameters
     ----------
@@ -362,7 +362,7 @@ def inventory(
         ``a in {0..S-1}`` (``S >= 2``).
     demand_mean, demand_std : float, optional
         Mean and standard deviation of the normal demand before rounding;
-        default ``S/4`` and ``S/6`` (the demand-shift test of NOTES section 8
+        default ``S/4`` and ``S/6`` (the demand-shift test of docs/domains.md
         uses means ``{S/6, S/4, S/3}`` x deviations ``{S/8, S/6, S/4}``).
         ``demand_std > 0``.
     gamma : float, default 0.99
@@ -371,7 +371,7 @@ def inventory(
         Budget on the discounted number of stock-outs; default: the midpoint
         rule of :func:`midpoint_budget` on the true model.
     purchase_cost, holding_cost, sale_price : float
-        The unit prices 2.49, 0.03 and 3.99 of NOTES section 8.
+        The unit prices 2.49, 0.03 and 3.99 of docs/domains.md.
 
     Returns
     -------
@@ -400,7 +400,7 @@ def inventory(
 
     References
     ----------
-    NOTES section 8 (parameters after Behzadian, Russel and Petrik 2019);
+    docs/domains.md (parameters after Behzadian, Russel and Petrik 2019);
     the paper, Section 5.
 
     Examples
@@ -489,8 +489,7 @@ def river_swim(
         Reward of drifting at the left bank (``r(0, drift) = 5``) and of a
         successful swim at the upstream end (on the transition
         ``(S-1, swim, S-1)``, expected ``p_right * large_reward``). Entered as
-        the negative expected costs ``c(s, a) = -E[r | s, a]`` (NOTES
-        section 0).
+        the negative expected costs ``c(s, a) = -E[r | s, a]`` (docs/conventions.md).
     risky : int, default 2
         Constraint cost ``d(s) = 1[s >= S - risky]``: the discounted time
         spent in the ``risky`` upstream states where the current is strong (a

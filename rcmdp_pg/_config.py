@@ -1,4 +1,4 @@
-"""Hyper-parameters of the robust-constrained policy gradient: one dataclass (NOTES section 7)."""
+"""Hyper-parameters of the robust-constrained policy gradient: one dataclass (docs/policy_gradient.md)."""
 
 from __future__ import annotations
 
@@ -63,7 +63,7 @@ def resolve_horizon(horizon: int | None, horizon_tol: float, gamma: float) -> in
 class PGConfig:
     """All hyper-parameters of :func:`rcmdp_pg.train`, each with a working default.
 
-    Step sizes (two time-scales, NOTES section 7; the paper, Section 3.2)::
+    Step sizes (two time-scales, docs/policy_gradient.md; the paper, Section 3.2)::
 
         zeta2(k) = a / (1 + k / step_offset) ** a_power     # theta, fast
         zeta1(k) = b / (1 + k / step_offset) ** b_power     # lambda, slow
@@ -93,7 +93,7 @@ class PGConfig:
         Only for ``variant="robust-constrained"``. ``"cost"`` / ``"constraint"``:
         the paper's common worst-case measure, chosen by priority (worst case
         of the cost value or of the constraint value), used for both terms of
-        the theta gradient and for the lambda step (NOTES section 7).
+        the theta gradient and for the lambda step (docs/policy_gradient.md).
         ``"separate"``: each term under its own worst case; this is the
         gradient of the robust Lagrangian ``vhat + lam (uhat - d0)`` of the
         paper's equation (2), and the lambda step uses ``uhat - d0`` exactly.

@@ -1,4 +1,4 @@
-"""Softmax tabular policy and exact (Danskin) policy gradients (NOTES section 7).
+"""Softmax tabular policy and exact (Danskin) policy gradients (docs/policy_gradient.md).
 
 Unvalidated kernels used by :mod:`rcmdp_pg._train` and
 :mod:`rcmdp_pg._saddle`; the public entry points validate their inputs once.
@@ -35,7 +35,7 @@ def softmax_policy(theta: Any) -> np.ndarray:
 
     References
     ----------
-    NOTES section 7; the paper, Section 3 (``pi(.|s; theta)``).
+    docs/policy_gradient.md; the paper, Section 3 (``pi(.|s; theta)``).
 
     Examples
     --------
@@ -73,7 +73,7 @@ class KernelGradient:
 
 
 def kernel_gradient(K: np.ndarray, c: np.ndarray, pi: np.ndarray, gamma: float, p0: np.ndarray) -> KernelGradient:
-    """Exact value and policy gradient under a fixed kernel (NOTES section 7).
+    """Exact value and policy gradient under a fixed kernel (docs/policy_gradient.md).
 
     ``V = (I - gamma P^pi_K)^{-1} c^pi``, ``Q = c + gamma K V``,
     ``dK = p0^T (I - gamma P^pi_K)^{-1}`` and

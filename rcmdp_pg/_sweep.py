@@ -17,7 +17,7 @@ holds the same spec, so an interrupted sweep only computes what is missing.
 
 References
 ----------
-NOTES sections 1, 7 and 8; the paper, Section 4.
+docs/sets.md, docs/policy_gradient.md and docs/domains.md; the paper, Section 4.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Robust-constrained policy gradient: the paper's Algorithm 1, Monte Carlo and exact (NOTES section 7)."""
+"""Robust-constrained policy gradient: the paper's Algorithm 1, Monte Carlo and exact (docs/policy_gradient.md)."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def _flags(variant: str) -> tuple[bool, bool]:
 
 
 def _robust_pi(model: RCMDP, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None, tol: float = 1e-10):
-    """Adversary policy iteration (NOTES section 3) warm-started from ``K0``; returns ``(values, K)``.
+    """Adversary policy iteration (docs/evaluation.md) warm-started from ``K0``; returns ``(values, K)``.
 
     The same iteration as ``rcmdp_lp.robust_evaluate(method="pi")`` (linear
     solve, then ``rcmdp_lp._evaluate.worst_kernel`` replaces the rows that
@@ -108,7 +108,7 @@ def lagrangian_gradient(
 
     ``L = J_c + lam (J_d - d0)`` with ``J_c = v^pi_{Kc}(p0)`` (cost) and
     ``J_d = v^pi_{Kd}(p0)`` (constraint) under the kernels of the variant
-    (nominal; worst cases by ``adversary``, NOTES section 7), and the Danskin
+    (nominal; worst cases by ``adversary``, docs/policy_gradient.md), and the Danskin
     gradient ``grad_c + lam grad_d`` (:func:`kernel_gradient`). Unvalidated.
 
     Returns a dict with ``L``, ``Jc``, ``Jd``, ``vhat``, ``uhat`` (robust
@@ -313,7 +313,7 @@ def train(
     from the previous iteration's kernels); the theta gradient
     is Danskin's: for a kernel K,
     ``d v^pi_K(p0) / d theta_sa = dK(s) pi(a|s) (Q(s,a) - V(s))`` with
-    ``dK = p0^T (I - gamma P^pi_K)^{-1}`` (NOTES section 7). The cost term
+    ``dK = p0^T (I - gamma P^pi_K)^{-1}`` (docs/policy_gradient.md). The cost term
     uses ``Kc`` and the constraint term ``Kd``:
     ``"separate"``: ``Kc`` worst for the cost, ``Kd`` worst for the
     constraint (the exact gradient of ``vhat + lam (uhat - d0)``, lambda step
@@ -338,7 +338,7 @@ def train(
     ``"separate"`` rolls out one batch under each kernel (cost returns from
     the first, constraint returns from the second). The backward pass
     computes ``g`` and ``h`` as printed. Deviations from the printed
-    pseudo-code (NOTES section 7, each a slip of the printed version):
+    pseudo-code (docs/policy_gradient.md, each a slip of the printed version):
 
     1. theta *descends* (``theta -= ...``): the problem minimises costs;
     2. lambda is projected onto ``[0, lam_max]`` after each step;
@@ -363,7 +363,7 @@ def train(
 
     References
     ----------
-    The paper, Section 3 and Algorithm 1; NOTES sections 3, 5 and 7.
+    The paper, Section 3 and Algorithm 1; docs/evaluation.md, docs/reference.md and docs/policy_gradient.md.
 
     Examples
     --------
@@ -447,7 +447,7 @@ def train(
                 gc, gd = out["parts"]
                 Jd = gd.value
                 if constrained and config.lam_damping > 0.0:
-                    # damped multiplier (proportional term, NOTES section 7 / PGConfig.lam_damping)
+                    # damped multiplier (proportional term, docs/policy_gradient.md / PGConfig.lam_damping)
                     lam_eff = min(max(lam + damp * (Jd - d0_train), 0.0), lam_max)
                 grad = gc.grad + lam_eff * gd.grad
                 direction = _natural(gc, gd, lam_eff) if natural else grad

@@ -4,12 +4,12 @@ The paper (Section 4, "Empirical Study") trains three variants of its policy
 gradient on inventory management from ``n = 100`` samples per state-action
 pair, with ``delta = 0.9`` and ``gamma = 0.99``, and shows the distribution
 of returns. It gives neither the figure's data nor the domain's parameters;
-NOTES section 8 fixes the domain. :func:`run_study` reproduces the study and
+docs/domains.md fixes the domain. :func:`run_study` reproduces the study and
 strengthens it with the exact tools of :mod:`rcmdp_lp`:
 
 1. **Data.** ``n`` next states per ``(s, a)`` are drawn from the TRUE model
    (``Domain.sample_counts``); the nominal model is the empirical frequencies
-   and the ambiguity set the Hoeffding L1 ball of NOTES section 1,
+   and the ambiguity set the Hoeffding L1 ball of docs/sets.md,
    ``psi = sqrt(2/n * log(S A 2^S / delta))`` with ``delta = 0.9`` put in the
    formula exactly as printed in the paper. Under the usual reading of a
    Hoeffding bound ``delta`` is the failure probability, so ``delta = 0.9``
@@ -24,7 +24,7 @@ strengthens it with the exact tools of :mod:`rcmdp_lp`:
 3. **Training.** The four variants of :func:`rcmdp_pg.train`
    (non-robust / robust x unconstrained / constrained) with the *exact*
    gradient (deterministic and much faster than Monte Carlo at
-   ``gamma = 0.99``; NOTES section 7) and the default hyper-parameters of
+   ``gamma = 0.99``; docs/policy_gradient.md) and the default hyper-parameters of
    :class:`rcmdp_pg.PGConfig` (``StudyConfig.pg = {}``), whose direction
    ``"auto"`` is the softmax natural gradient (policy mirror descent) for
    the exact gradient: a documented deviation from the paper's plain
@@ -41,7 +41,7 @@ strengthens it with the exact tools of :mod:`rcmdp_lp`:
    across the policies; (b) exact nominal, true and worst-case values of the
    cost and of the constraint, and the certified verdict
    ``uhat^pi(p0) <= d0`` (:func:`rcmdp_lp.certify`); (c) inventory only: the
-   nine demand shifts of NOTES section 8 (exact values under the shifted
+   nine demand shifts of docs/domains.md (exact values under the shifted
    true models); (d) the fraction of ``posterior_models`` plausible models,
    drawn from the posterior ``Dirichlet(counts + prior)`` of every row, under
    which the policy meets ``d0`` (exact values per model); (e) the certified
@@ -54,7 +54,7 @@ strengthens it with the exact tools of :mod:`rcmdp_lp`:
 References
 ----------
 The paper, Section 4 (and Sections 2-3 for the model and Algorithm 1);
-NOTES sections 1, 4, 5, 7 and 8.
+docs/sets.md, docs/certificates.md, docs/reference.md, docs/policy_gradient.md and docs/domains.md.
 """
 
 from __future__ import annotations
@@ -210,7 +210,7 @@ class StudyConfig:
         One of :data:`DOMAIN_NAMES` (hyphens accepted).
     domain_kwargs : dict or None
         Builder arguments (``rcmdp_lp.domains.make(domain, **domain_kwargs)``);
-        None: :data:`DOMAIN_DEFAULTS` (inventory ``S = 20``, NOTES section 8).
+        None: :data:`DOMAIN_DEFAULTS` (inventory ``S = 20``, docs/domains.md).
     n : int, default 100
         Samples per ``(s, a)`` (the paper's ``n_{s,a} = 100``).
     delta : float, default 0.9
@@ -355,7 +355,7 @@ class StudyConfig:
         return PGConfig(**kw)
 
 
-#: The embedded configuration of ``rcmdp demo``: inventory, NOTES section 8.
+#: The embedded configuration of ``rcmdp demo``: inventory, docs/domains.md.
 DEFAULT_CONFIG = StudyConfig()
 #: ``rcmdp demo --quick``: S = 8, fewer iterations, a short reference search.
 QUICK_CONFIG = StudyConfig(domain_kwargs=dict(DOMAIN_QUICK["inventory"]), iterations=1500,
@@ -1055,7 +1055,7 @@ def run_study(
 
     References
     ----------
-    The paper, Section 4; NOTES sections 1, 4-8.
+    The paper, Section 4; docs/sets.md, docs/certificates.md, docs/reference.md, docs/policy_gradient.md and docs/domains.md.
 
     Examples
     --------

@@ -1,6 +1,6 @@
 """Exact certificates: certify (builder) against verify (independent checker) and float evaluation.
 
-NOTES section 4. Tolerances: float comparisons of the exact bracket with
+docs/certificates.md. Tolerances: float comparisons of the exact bracket with
 ``robust_evaluate`` use 1e-9 absolute; everything else is exact.
 """
 

@@ -208,3 +208,16 @@ def test_checker_resolves_names():
     assert not resolves("rcmdp_lp.RobustEvaluation.no_such_field")
     assert code_names("use `rcmdp_lp.certify(model, pi)` and `x = rcmdp_pg.train`; not rcmdp_lp.bare\n"
                       "```\nrcmdp_lp.fenced\n```\n") == ["rcmdp_lp.certify", "rcmdp_pg.train"]
+
+
+def test_package_sources_cite_docs_not_the_design_notes():
+    """Docstrings point at docs/ (shipped), never at the team's NOTES.md (not in a user's clone)."""
+    import re
+
+    bad = []
+    for py in sorted(list((ROOT / "rcmdp_lp").rglob("*.py")) + list((ROOT / "rcmdp_pg").rglob("*.py"))
+                     + list((ROOT / "validation").glob("*.py"))):
+        for i, line in enumerate(py.read_text(encoding="utf-8").splitlines(), 1):
+            if re.search(r"NOTES(\.md|\s+sections?\b)|\.\./shared", line):
+                bad.append(f"{py.relative_to(ROOT)}:{i}")
+    assert bad == [], f"cite docs/ instead: {bad[:10]}"

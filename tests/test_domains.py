@@ -54,7 +54,7 @@ def all_deterministic_values(model: RCMDP, c: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------
-# inventory (NOTES section 8)
+# inventory (docs/domains.md)
 # ---------------------------------------------------------------------------
 @pytest.mark.parametrize("mean,std", [(None, None), (8 / 3, 2.0), (8 / 6, 1.0)])
 def test_inventory_matches_brute_force_S8(mean, std):

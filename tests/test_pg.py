@@ -208,7 +208,7 @@ def test_check_saddle_on_a_converged_binding_run(model0):
 
 
 def test_saddle_point_that_is_not_the_rcmdp_optimum_is_reported_with_its_gap(model0):
-    """The shared-adversary Lagrangian (NOTES section 5) of this instance has a duality gap.
+    """The shared-adversary Lagrangian (docs/reference.md) of this instance has a duality gap.
 
     At the best multiplier lam*, the deterministic minimiser pi* of
     ``max_K v_K(c + lam* d)`` is a saddle point of that Lagrangian, and its bound

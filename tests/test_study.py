@@ -1,6 +1,6 @@
 """The quick study (issue 6): its reported properties, recomputed by independent routes.
 
-One quick study (inventory S = 8, NOTES section 8) is run once per module in
+One quick study (inventory S = 8, docs/domains.md) is run once per module in
 a temporary directory; each test checks one reported property against a
 route the study itself does not use (own linear solves, robust value
 iteration instead of adversary policy iteration, the certificate verifier,

@@ -71,7 +71,7 @@ def test_radius_zero_is_nominal(problem):
 
 
 def test_notes_published_example():
-    # NOTES section 2: min p.z is 2.3, 1.1, 1.0 for budgets 0, 1, 2 (here negated to a max)
+    # docs/sets.md: min p.z is 2.3, 1.1, 1.0 for budgets 0, 1, 2 (here negated to a max)
     pbar = np.array([0.4, 0.3, 0.1, 0.2])
     z = np.array([1.0, 2.0, 5.0, 4.0])
     for rad, want in ((0.0, 2.3), (1.0, 1.1), (2.0, 1.0)):

@@ -1,4 +1,4 @@
-"""Benchmark: exact certificates (issue 3 item 8; NOTES section 4).
+"""Benchmark: exact certificates (issue 3 item 8; docs/certificates.md).
 
 Times ``certify`` and ``verify`` side by side on random dense Dirichlet
 instances with a Hoeffding-like L1 radius and a random policy, at

@@ -5,7 +5,7 @@
     per-step loop of ``validation/pg_baseline.py`` (same estimator, same
     instance, same policy and kernels). Goal: >= 20x. Also the end-to-end
     ``train()`` rate, which includes the worst-case kernel updates.
-(b) Exact gradient on inventory at S = 10 (NOTES section 8: the true model
+(b) Exact gradient on inventory at S = 10 (docs/domains.md: the true model
     sampled with n = 100 per (s, a), Hoeffding L1 ball with delta = 0.9,
     gamma = 0.99). The domain's default budget is not feasible for the
     robust model, so the budget is the midpoint between the smallest

@@ -4,8 +4,7 @@
    :func:`rcmdp_lp.solve_cmdp` (cvxpy + Clarabel, interior point) against the
    same LP given to HiGHS through ``scipy.optimize.linprog`` (dual simplex,
    sparse matrices), side by side in one run, with their values compared.
-2. :func:`rcmdp_lp.reference_optimum` on the inventory domain of NOTES
-   section 8 at S = 10: the model estimated from n = 100 samples per (s, a)
+2. :func:`rcmdp_lp.reference_optimum` on the inventory domain of docs/domains.md at S = 10: the model estimated from n = 100 samples per (s, a)
    (Hoeffding L1 ball, delta = 0.9, gamma = 0.99), with a binding budget
    (the midpoint between ``min_pi uhat`` and ``uhat`` of the robust
    cost-optimal policy of the estimated model): the gap reached in 60 s.

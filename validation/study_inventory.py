@@ -1,7 +1,7 @@
 """The paper's inventory study (issue 6), full run: writes ``validation/results/``.
 
 A thin script over :func:`rcmdp_pg.study.run_study` with the embedded default
-configuration (the one ``rcmdp demo`` runs): inventory S = 20 (NOTES section 8),
+configuration (the one ``rcmdp demo`` runs): inventory S = 20 (docs/domains.md),
 n = 100 samples per (s, a), delta = 0.9 in the paper's Hoeffding formula,
 gamma = 0.99, the four variants trained with the exact gradient, 1000
 simulated episodes per policy, 200 posterior models, 9 demand shifts, and a
@@ -90,7 +90,7 @@ def summary_markdown(results: dict, seconds: dict, sw, out: Path) -> str:
             "rcmdp study --domain river-swim              # also machine-replacement, garnet",
             "rcmdp sweep --domains inventory garnet --seeds 0-4 --jobs 2   # or --scheduler tcp://HOST:8786",
             "```", "",
-            f"Setting (NOTES section 8): inventory with S = {c.domain_kwargs['S']} levels, n = {c.n} samples per "
+            f"Setting (docs/domains.md): inventory with S = {c.domain_kwargs['S']} levels, n = {c.n} samples per "
             f"(s, a) from the true model, the Hoeffding L1 ball with delta = {c.delta} put into the paper's formula "
             f"as printed (`psi = sqrt(2/n log(S A 2^S / delta))`, radius {inv.radius:.4f}; under the usual reading "
             f"of Hoeffding's bound delta is a failure probability, so this is a *smaller* ball than a 90% "
