@@ -22,7 +22,7 @@ problem chooses its own (issue 6).
 
 References
 ----------
-docs/domains.md (inventory), section 1 (the Hoeffding ball), section 0
+docs/domains.md (inventory), docs/sets.md (the Hoeffding ball), docs/conventions.md
 (conventions: costs are minimised, a reward is entered as a negative cost).
 """
 
