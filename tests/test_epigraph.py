@@ -107,8 +107,12 @@ def test_bracket_contains_reference_optimum(seed, S, radius):
     ref = _reference(m, time_limit=10.0)
     sol = epigraph_solve(m, rng=seed, time_limit=30.0)
     if not math.isfinite(ref.upper):
-        # budget equal to min uhat up to rounding (the cost and constraint optima coincide): nothing certifiable
-        assert not sol.feasible and sol.status in ("infeasible", "no-certified-feasible")
+        # budget equal to min uhat up to rounding (the cost and constraint optima coincide): the search found no
+        # certifiable policy; the epigraph may still certify the constraint minimiser (exact route), or report none
+        if sol.feasible:
+            assert certify(m, sol.policy).verdict == "meets" and sol.vhat >= ref.lower - 1e-7 * (1 + abs(ref.lower))
+        else:
+            assert sol.status in ("infeasible", "no-certified-feasible")
         return
     tol = 1e-7 * (1 + abs(ref.upper))
     assert sol.feasible and certify(m, sol.policy).verdict == "meets"
