@@ -627,7 +627,9 @@ def reference_optimum(
         Wall-clock seconds for the search. The root (infeasibility check,
         Lagrangian grid search, mixture search) always completes; the
         heuristics in progress, the exact pass over the lower end
-        (``exact_time``) and the final certification may overrun the limit.
+        (``exact_time``) and the final certification may overrun the limit,
+        and so does compiling the numba kernels on their first use after
+        installing (about 20 s, once: later runs load them from numba's cache).
     tol : float, default 1e-4
         Absolute gap at which the bracket counts as closed.
     branch : bool, default True

@@ -101,3 +101,18 @@ def policies(draw, S, A, *, deterministic=None):
 def model_and_policy(draw, **kw):
     m = draw(rcmdps(**kw))
     return m, draw(policies(m.S, m.A))
+
+
+def binding_instance(seed: int, S: int = 3, A: int = 2, gamma: float = 0.9, radius: float = 0.2,
+                     frac: float = 0.4) -> r.RCMDP:
+    """Random L1 RCMDP, costs in [1, 2], constraint costs in [0, 1], the budget a fraction ``frac`` of the
+    way from the smallest to the largest robust constraint value of the deterministic policies (binding)."""
+    import itertools
+
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.ones(S), (S, A))
+    m = r.RCMDP(transitions=P, costs=rng.uniform(1, 2, (S, A)), constraint_costs=rng.uniform(0, 1, (S, A)),
+                budget=0.0, gamma=gamma, initial=np.ones(S) / S, ambiguity=r.L1Ball(radius))
+    us = [r.robust_evaluate(m, np.eye(A)[list(acts)], which="constraint").value
+          for acts in itertools.product(range(A), repeat=S)]
+    return m.replace(budget=float(min(us) + frac * (max(us) - min(us))))

@@ -194,6 +194,9 @@ def test_certificates_verify_and_progress_is_monotone():
 
 def test_time_limit_is_respected():
     m = instance(7, S=6, A=3, radius=0.3)
+    # the first call after installing compiles the numba kernels (~20 s in a fresh venv, documented):
+    # warm up on another instance, then time the search itself
+    reference_optimum(instance(8, S=6, A=3, radius=0.3), time_limit=0.5, tol=1e-9)
     r = reference_optimum(m, time_limit=0.5, tol=1e-9)
     assert r.status == "time_limit" and r.lower <= r.upper and r.open_boxes > 0, r
     assert r.seconds <= 0.5 + 10, r.seconds  # one box and the final certification may overrun

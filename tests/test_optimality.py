@@ -19,19 +19,9 @@ from rcmdp_lp import RCMDP, L1Ball, certify, reference_optimum, robust_evaluate,
 from rcmdp_pg import PGConfig, PGResult, check_optimality, check_saddle, regression_check, train
 from rcmdp_pg._optimality import reference_bounds
 from rcmdp_pg._policy import _softmax
+from strategies import binding_instance
 
 
-def binding_instance(seed: int, S: int = 3, A: int = 2, gamma: float = 0.9, radius: float = 0.2,
-                     frac: float = 0.4) -> RCMDP:
-    """Random L1 RCMDP, costs in [1, 2], constraint costs in [0, 1], the budget a fraction ``frac`` of the
-    way from the smallest to the largest robust constraint value of the deterministic policies."""
-    rng = np.random.default_rng(seed)
-    P = rng.dirichlet(np.ones(S), (S, A))
-    m = RCMDP(transitions=P, costs=rng.uniform(1, 2, (S, A)), constraint_costs=rng.uniform(0, 1, (S, A)),
-              budget=0.0, gamma=gamma, initial=np.ones(S) / S, ambiguity=L1Ball(radius))
-    us = [robust_evaluate(m, np.eye(A)[list(acts)], which="constraint").value
-          for acts in itertools.product(range(A), repeat=S)]
-    return m.replace(budget=float(min(us) + frac * (max(us) - min(us))))
 
 
 def two_state() -> RCMDP:

@@ -14,6 +14,7 @@ from rcmdp_lp import RCMDP, L1Ball, evaluate, robust_evaluate
 from rcmdp_pg import PGConfig, PGResult, check_saddle, regression_check, relative_gap, softmax_policy
 from rcmdp_pg import train as _train
 from rcmdp_pg._policy import _softmax
+from strategies import binding_instance as random_model
 from rcmdp_pg._train import _mc_estimate, _mc_kernels, lagrangian_gradient
 
 
@@ -23,16 +24,6 @@ def train(*args, **kw):
     return _train(*args, **kw)
 
 
-def random_model(seed: int, S: int = 3, A: int = 2, gamma: float = 0.9, radius: float = 0.2, frac: float = 0.4) -> RCMDP:
-    """Random RCMDP with costs in [1, 2], constraint costs in [0, 1], budget between the
-    smallest and the largest robust constraint value of the deterministic policies."""
-    rng = np.random.default_rng(seed)
-    P = rng.dirichlet(np.ones(S), (S, A))
-    m = RCMDP(transitions=P, costs=rng.uniform(1, 2, (S, A)), constraint_costs=rng.uniform(0, 1, (S, A)),
-              budget=0.0, gamma=gamma, initial=np.ones(S) / S, ambiguity=L1Ball(radius))
-    us = [robust_evaluate(m, np.eye(A)[list(acts)], which="constraint").value
-          for acts in itertools.product(range(A), repeat=S)]
-    return m.replace(budget=float(min(us) + frac * (max(us) - min(us))))
 
 
 @pytest.fixture(scope="module")
