@@ -393,8 +393,6 @@ def test_regression_check_fails_the_issue_table(domain, iterations):
 def test_check_saddle_judges_an_epigraph_run_by_the_policy_space_test():
     """An epigraph result has no multiplier (lam = 0): the logit and slackness conditions of the Lagrangian
     pair do not apply, the policy-space test, feasibility and the gap decide."""
-    if "algorithm" not in PGConfig.__dataclass_fields__:
-        pytest.skip("this version of rcmdp_pg has no epigraph method")
     m = two_state()
     ref = reference_optimum(m, time_limit=10, tol=1e-8)
     r = train(m, variant="robust-constrained", config=PGConfig(algorithm="epigraph"))
