@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from ._adversary import best_response
 from ._errors import ConvergenceError
 from ._lp import lp_robust_values, lp_worst_rows
 from ._model import RCMDP, WHICH
@@ -60,21 +61,25 @@ def model_rows(model: RCMDP) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]
     return P, psi, W
 
 
-def worst_kernel_values(model: RCMDP, v: np.ndarray, method: str = "fast") -> tuple[np.ndarray, np.ndarray]:
-    """The worst-case kernel ``(S, A, S)`` against ``v`` and its values ``K @ v`` ``(S, A)``."""
-    P, psi, W = model_rows(model)
-    K, val = worst_rows(P, v, model.ambiguity, psi, W, method)
-    return K.reshape(model.S, model.A, model.S), val.reshape(model.S, model.A)
+def worst_kernel_values(model: RCMDP, v: np.ndarray, method: str = "fast",
+                        pi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The worst-case kernel ``(S, A, S)`` against ``v`` and its values ``K @ v`` ``(S, A)``.
+
+    ``pi`` is the policy, needed by sets whose worst case depends on it
+    (s-rectangular sets: :meth:`AmbiguitySet.policy_worst_kernel`); row-wise
+    (``"sa"``) sets ignore it.
+    """
+    return model.ambiguity.policy_worst_kernel(model, pi, v, method)
 
 
-def worst_kernel(model: RCMDP, v: np.ndarray, method: str = "fast") -> np.ndarray:
-    """The worst-case kernel ``(S, A, S)`` against the value vector ``v``."""
-    return worst_kernel_values(model, v, method)[0]
+def worst_kernel(model: RCMDP, v: np.ndarray, method: str = "fast", pi: np.ndarray | None = None) -> np.ndarray:
+    """The worst-case kernel ``(S, A, S)`` against the value vector ``v`` (``pi``: see :func:`worst_kernel_values`)."""
+    return worst_kernel_values(model, v, method, pi)[0]
 
 
 def robust_bellman(model: RCMDP, pi: np.ndarray, c: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(T^pi v, K)``: the robust Bellman operator of a fixed policy and its maximising kernel."""
-    K, Kv = worst_kernel_values(model, v)
+    K, Kv = worst_kernel_values(model, v, pi=pi)
     q = c + model.gamma * Kv
     return (pi * q).sum(axis=1), K
 
@@ -357,21 +362,8 @@ def robust_evaluate(
     t0 = time.perf_counter()
     if method == "pi":
         limit = 1000 if max_iter is None else int(max_iter)
-        K = np.array(model.transitions)
-        v = policy_values(K, c, pi, g)
-        it = 0
-        while True:
-            Knew, Kv_new = worst_kernel_values(model, v)
-            gain = Kv_new - K @ v
-            # an improvement must beat the rounding of K @ v, which scales with max |v|
-            improve = gain > _PI_RTOL * max(float(np.max(np.abs(v))), np.finfo(float).tiny)
-            if not improve.any():
-                break
-            if it >= limit:
-                raise ConvergenceError(f"adversary policy iteration did not converge in {limit} iterations")
-            K[improve] = Knew[improve]
-            v = policy_values(K, c, pi, g)
-            it += 1
+        # a row is replaced only when it gains more than the rounding of K @ v, which scales with max |v|
+        v, K, it = best_response(model, pi, c, None, max_iter=limit, rtol=_PI_RTOL, floor=np.finfo(float).tiny)
         iters, stop = it, "exact"
     elif method == "vi":
         limit = 1_000_000 if max_iter is None else int(max_iter)

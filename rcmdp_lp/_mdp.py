@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._errors import ConvergenceError
+from ._adversary import best_response, policy_matrix, policy_values
 from ._evaluate import worst_kernel
 from ._model import RCMDP
 
@@ -38,17 +39,6 @@ __all__ = ["greedy_fill", "robust_values", "box_pi", "BoxSolution", "occupancy",
 
 #: Relative threshold below which a policy or adversary change is not an improvement.
 IMPROVE_TOL = 1e-11
-
-
-def policy_matrix(K: np.ndarray, pi: np.ndarray) -> np.ndarray:
-    """``P^pi_K[s, s'] = sum_a pi(a|s) K[s, a, s']`` (a batched matmul: no einsum path search per call)."""
-    return np.matmul(pi[:, None, :], K)[:, 0, :]
-
-
-def policy_values(K: np.ndarray, c: np.ndarray, pi: np.ndarray, gamma: float) -> np.ndarray:
-    """Solve ``(I - gamma P^pi_K) v = c^pi`` (LU, float64)."""
-    M = np.eye(K.shape[0]) - gamma * policy_matrix(K, pi)
-    return np.linalg.solve(M, (pi * c).sum(axis=1))
 
 
 def worst(model: RCMDP, v: np.ndarray) -> np.ndarray:
@@ -100,20 +90,11 @@ def robust_values(
     against ``v`` up to the relative threshold :data:`IMPROVE_TOL`. With
     ``robust=False`` the nominal values and the nominal kernel.
     """
-    g = model.gamma
-    K = np.array(model.transitions if K is None or not robust else K)
-    v = policy_values(K, c, pi, g)
     if not robust:
-        return v, K
-    for _ in range(max_iter):
-        Knew = worst(model, v)
-        gain = Knew @ v - K @ v
-        improve = gain > IMPROVE_TOL * (1.0 + np.max(np.abs(v)))
-        if not improve.any():
-            return v, K
-        K[improve] = Knew[improve]
-        v = policy_values(K, c, pi, g)
-    raise ConvergenceError(f"adversary policy iteration did not converge in {max_iter} iterations")
+        K = np.array(model.transitions)
+        return policy_values(K, c, pi, model.gamma), K
+    v, K, _ = best_response(model, pi, c, K, max_iter=max_iter, rtol=IMPROVE_TOL, floor=1.0)
+    return v, K
 
 
 def occupancy(model: RCMDP, K: np.ndarray, pi: np.ndarray) -> np.ndarray:

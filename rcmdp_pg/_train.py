@@ -8,7 +8,7 @@ from typing import Any, Callable
 import numpy as np
 
 from rcmdp_lp import RCMDP
-from rcmdp_lp._errors import ConvergenceError
+from rcmdp_lp._adversary import best_response
 from rcmdp_lp._evaluate import policy_values, worst_kernel
 from rcmdp_lp._validation import as_float_array, as_rng, check_choice
 
@@ -30,22 +30,14 @@ def _flags(variant: str) -> tuple[bool, bool]:
 def _robust_pi(model: RCMDP, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None, tol: float = 1e-10):
     """Adversary policy iteration (docs/evaluation.md) warm-started from ``K0``; returns ``(values, K)``.
 
-    The same iteration as ``rcmdp_lp.robust_evaluate(method="pi")`` (linear
-    solve, then ``rcmdp_lp._evaluate.worst_kernel`` replaces the rows that
-    strictly improve), started from the previous iteration's worst case, so
-    that a slowly moving policy needs one solve per term. Unvalidated.
+    The same iteration as ``rcmdp_lp.robust_evaluate(method="pi")``
+    (:func:`rcmdp_lp._adversary.best_response`: linear solve, then the set's
+    worst case replaces the rows that strictly improve), started from the
+    previous iteration's worst case, so that a slowly moving policy needs one
+    solve per term. Unvalidated.
     """
-    K = np.array(model.transitions if K0 is None else K0)
-    g = model.gamma
-    v = policy_values(K, c, pi, g)
-    for _ in range(1000):
-        Knew = worst_kernel(model, v)
-        improve = (Knew @ v - K @ v) > tol * (1.0 + np.max(np.abs(v)))
-        if not improve.any():
-            return v, K
-        K[improve] = Knew[improve]
-        v = policy_values(K, c, pi, g)
-    raise ConvergenceError("adversary policy iteration did not converge in 1000 iterations")
+    v, K, _ = best_response(model, pi, c, K0, max_iter=1000, rtol=tol, floor=1.0)
+    return v, K
 
 
 def _kernels(model: RCMDP, pi: np.ndarray, variant: str, adversary: str, warm: dict | None = None):
@@ -222,7 +214,7 @@ def _mc_kernels(model: RCMDP, pi: np.ndarray, variant: str, adversary: str, warm
     out = []
     for w in whiches:
         v, _ = _robust_pi(model, pi, model.stage_costs(w), warm.get(w))
-        out.append(worst_kernel(model, v))
+        out.append(worst_kernel(model, v, pi=pi))
         warm[w] = out[-1]
     return out
 

@@ -177,6 +177,47 @@ class AmbiguitySet(abc.ABC):
         """Optional fused ``(p, p @ v, row_sums, row_flags)`` (input check in the same pass), or ``None``."""
         return None
 
+    # -- the adversary's response to a fixed policy (every rectangularity) ----
+    def policy_worst_kernel(self, model: Any, pi: np.ndarray, v: np.ndarray,
+                            method: str = "fast") -> tuple[np.ndarray, np.ndarray]:
+        """``(K, K @ v)``: a kernel ``(S, A, S)`` of the set maximising ``sum_a pi(a|s) K[s, a] . v`` at every state.
+
+        The policy-aware worst case behind adversary policy iteration
+        (:func:`rcmdp_lp._adversary.best_response`) and the robust Bellman
+        operator. For ``"sa"`` sets (this default) every row is maximised on
+        its own, so ``pi`` is not used; ``"s"`` sets override it with the
+        joint per-state choice, which depends on ``pi(.|s)``. ``model`` is an
+        :class:`rcmdp_lp.RCMDP` with this set; ``v`` has shape ``(S,)``.
+        """
+        from .._worst import worst_rows  # the cycle-free wrapper (S = 1, empty batches, method "lp")
+
+        S, A = model.S, model.A
+        P = model.transitions.reshape(S * A, S)
+        psi = np.ascontiguousarray(self.radius_for((S, A)), dtype=np.float64).reshape(-1)
+        K, Kv = worst_rows(P, v, self, psi, self.row_weights((S, A, S)), method)
+        return K.reshape(S, A, S), Kv.reshape(S, A)
+
+    def improving(self, pi: np.ndarray, gain: np.ndarray, threshold: float) -> np.ndarray:
+        """Boolean ``(S, A)`` mask of kernel rows adversary policy iteration replaces.
+
+        ``gain = Knew @ v - K @ v`` ``(S, A)`` (non-negative up to rounding).
+        ``"sa"`` sets (this default) replace each row that gains more than
+        ``threshold``; ``"s"`` sets replace all rows of a state whose
+        policy-weighted gain ``sum_a pi(a|s) gain[s, a]`` does.
+        """
+        return gain > threshold
+
+    def best_response(self, model: Any, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None, *,
+                      max_iter: int, rtol: float, floor: float) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """Override for sets whose adversary is not found by policy iteration; ``None`` (this default) otherwise.
+
+        Returns ``(v, K, iterations)`` like :func:`rcmdp_lp._adversary.best_response`:
+        ``K`` a kernel of the set attaining the robust value of ``pi`` for
+        stage costs ``c`` ``(S, A)`` and ``v = v^pi_K`` ``(S,)``. ``"none"``
+        sets (e.g. a finite set of whole kernels) implement it.
+        """
+        return None
+
     # -- LP reference (cvxpy) ---------------------------------------------
     def lp_cap(self, W: np.ndarray | None, R: int) -> np.ndarray:
         """Per-row radius at which the ball holds the whole simplex (the LP caps radii there)."""
