@@ -18,11 +18,13 @@ from ._reference import (
     lagrangian_bound, solve_cmdp, solve_mdp, solve_robust_mdp,
 )
 from ._bnb import BnBProgress, Reference, reference_optimum
+from ._gym import from_gymnasium
 from . import domains
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "from_gymnasium",
     "solve_mdp",
     "solve_cmdp",
     "solve_robust_mdp",

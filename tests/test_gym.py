@@ -1,0 +1,166 @@
+"""from_gymnasium: the table, terminal states, the hazard semantics (Monte Carlo), experience, the README example."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import rcmdp_lp as r
+from rcmdp_lp._gym import gym_table
+
+gym = pytest.importorskip("gymnasium")
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+class _Table:
+    """A table-only environment (no gymnasium needed): P as given."""
+
+    def __init__(self, P, initial=None):
+        self.P = P
+        if initial is not None:
+            self.initial_state_distrib = initial
+
+
+def _chain():
+    # 0 -> 1 (reward 1, ends) w.p. 0.9, 0 -> 2 (a hazard, ends) w.p. 0.1; 0 -> 0 under action 1 (reward 0)
+    return _Table({0: {0: [(0.9, 1, 1.0, True), (0.1, 2, 0.0, True)], 1: [(1.0, 0, 0.0, False)]},
+                   1: {0: [(1.0, 1, 0.0, True)], 1: [(1.0, 1, 0.0, True)]},
+                   2: {0: [(1.0, 0, 5.0, False)], 1: [(1.0, 2, 0.0, True)]}}, initial=[1.0, 0.0, 0.0])
+
+
+def test_table_terminal_states_absorb_and_rewards_are_per_outcome():
+    t = gym_table(_chain())
+    assert t.terminal.tolist() == [False, True, True]
+    # state 2's own row in P (to state 0, reward 5) is never used by an episode: it is made absorbing
+    assert t.transitions[2].tolist() == [[0.0, 0.0, 1.0]] * 2 and t.rewards[2].max() == 0.0
+    assert t.transitions[0, 0].tolist() == [0.0, 0.9, 0.1] and t.rewards[0, 0].tolist() == [0.0, 1.0, 0.0]
+    m = r.from_gymnasium(_chain(), constraint_costs=[0.0, 0.0, 1.0], gamma=0.9, budget=0.1)
+    assert m.costs[0].tolist() == [-0.9, 0.0] and np.all(m.costs[1:] == 0.0)
+    # the hazard is paid once on entering: E[gamma^tau] = 0.9 * 0.1 for "take action 0 at once"
+    assert abs(r.evaluate(m, [[1.0, 0.0]] * 3, which="constraint").value - 0.09) < 1e-15
+    assert np.all(m.radius == 0.0)
+
+
+def test_table_errors_name_the_entry():
+    with pytest.raises(ValueError, match=r"`env` must be a discrete Gymnasium environment"):
+        r.from_gymnasium(object())
+    with pytest.raises(ValueError, match=r"P\[0\]\[0\]` has probabilities summing to 0.9"):
+        gym_table(_Table({0: {0: [(0.9, 0, 0.0, False)]}}))
+    with pytest.raises(ValueError, match=r"P\[0\]\[0\]\[0\]` = .*expected a probability >= 0, a next state in 0..0"):
+        gym_table(_Table({0: {0: [(1.0, 3, 0.0, False)]}}))
+    with pytest.raises(ValueError, match=r"must be \(prob, next_state, reward, terminated\)"):
+        gym_table(_Table({0: {0: [(1.0,)]}}))
+    with pytest.raises(ValueError, match=r"`initial` is required"):
+        r.from_gymnasium(_Table({0: {0: [(1.0, 0, 0.0, False)]}}))
+    with pytest.raises(ValueError, match=r"`ambiguity` is used as given"):
+        r.from_gymnasium(_chain(), ambiguity=r.L1Ball(0.1), radius=0.2)
+    with pytest.raises(ValueError, match=r"`counts` must have shape \(3, 2, 3\)"):
+        r.from_gymnasium(_chain(), counts=np.zeros((2, 2, 2)))
+    with pytest.raises(ValueError, match=r"`constraint_costs` returned nan"):
+        r.from_gymnasium(_chain(), constraint_costs=lambda s, a, s2, rew, term: float("nan"))
+
+
+def _frozen(size="4x4"):
+    return gym.make("FrozenLake-v1", map_name=size, is_slippery=True)
+
+
+def test_frozenlake_values_match_monte_carlo_of_the_environment():
+    """Independent route: run the environment itself and compare E[sum gamma^t r] and E[gamma^tau_hole]."""
+    env, g = _frozen(), 0.9
+    S, A = env.observation_space.n, env.action_space.n
+    holes = (env.unwrapped.desc.ravel() == b"H").astype(float)
+    m = r.from_gymnasium(env, constraint_costs=holes, gamma=g)
+    pi = np.full((S, A), 1.0 / A)
+    ret_model = -r.evaluate(m, pi).value
+    haz_model = r.evaluate(m, pi, which="constraint").value
+    rng = np.random.default_rng(1)
+    rets, hazs = [], []
+    env.reset(seed=2)
+    for _ in range(3000):
+        s, _ = env.reset()
+        ret, haz, t, done = 0.0, 0.0, 0, False
+        while not done:
+            s, rew, term, trunc, _ = env.step(int(rng.integers(A)))
+            t += 1
+            ret += g ** (t - 1) * rew
+            if term and holes[s]:
+                haz = g**t
+            done = term or trunc
+        rets.append(ret)
+        hazs.append(haz)
+    for model_val, sample in ((ret_model, rets), (haz_model, hazs)):
+        se = np.std(sample) / np.sqrt(len(sample))
+        # 100 steps truncate the episode; gamma^100 < 3e-5 bounds what the model counts beyond it
+        assert abs(np.mean(sample) - model_val) < 4 * se + 3e-5, (np.mean(sample), model_val, se)
+
+
+def test_transition_costs_are_the_state_costs_one_step_earlier():
+    """A callable cost of the outcome (1 on stepping into a hole) is the state cost without the step's discount."""
+    env, g = _frozen(), 0.9
+    holes = (env.unwrapped.desc.ravel() == b"H").astype(float)
+    S, A = env.observation_space.n, env.action_space.n
+    pi = np.random.default_rng(0).dirichlet(np.ones(A), size=S)
+    state = r.from_gymnasium(env, constraint_costs=holes, gamma=g)
+    outcome = r.from_gymnasium(env, constraint_costs=lambda s, a, s2, rew, term: float(holes[s2]), gamma=g)
+    a = r.evaluate(state, pi, which="constraint").value
+    b = r.evaluate(outcome, pi, which="constraint").value
+    assert abs(a - g * b) < 1e-12 * max(1.0, abs(a))
+
+
+def test_experience_route_estimates_the_table_and_knows_terminal_rows():
+    env = _frozen()
+    t = gym_table(env)
+    S, A = t.S, t.A
+    counts = np.round(t.transitions * 3000)                     # exact multiples of the table's thirds
+    counts[t.terminal] = 7.0                                   # counts out of terminal states are ignored
+    m = r.from_gymnasium(env, counts=counts, constraint_costs=np.zeros(S), delta=0.1)
+    assert np.abs(m.transitions - t.transitions).max() < 1e-3
+    n = counts.sum(axis=2)
+    expected = np.where(t.terminal[:, None], 0.0, r.hoeffding_radius(n, S, A, 0.1))
+    assert np.array_equal(m.radius, expected)
+    # the robust hazard is at least the nominal one, and with radius 0 they agree
+    holes = (env.unwrapped.desc.ravel() == b"H").astype(float)
+    pi = np.full((S, A), 1.0 / A)
+    rob = r.from_gymnasium(env, counts=counts, constraint_costs=holes, gamma=0.9)
+    nom = r.from_gymnasium(env, counts=counts, constraint_costs=holes, gamma=0.9, radius=0.0)
+    u_rob = r.robust_evaluate(rob, pi, which="constraint").value
+    u_nom = r.robust_evaluate(nom, pi, which="constraint").value
+    assert u_rob > u_nom and abs(u_nom - r.evaluate(nom, pi, which="constraint").value) < 1e-12
+
+
+def _readme_block() -> str:
+    text = README.read_text()
+    return re.search(r"## Gymnasium environments.*?```python\n(.*?)```", text, re.S).group(1)
+
+
+def _run(block: str) -> tuple[list[str], dict]:
+    out, ns = io.StringIO(), {}
+    with contextlib.redirect_stdout(out):
+        exec(compile(block, "README gymnasium example", "exec"), ns)
+    return out.getvalue().splitlines(), ns
+
+
+def test_readme_example_verdict_agrees_with_robust_evaluation():
+    """The README's block with 300 episodes (fast): the certificate, verify and robust_evaluate agree."""
+    block = _readme_block()
+    assert "range(1000)" in block
+    lines, ns = _run(block.replace("range(1000)", "range(300)"))
+    model, policy, cert = ns["model"], ns["policy"], ns["cert"]
+    u = r.robust_evaluate(model, policy, which="constraint").value
+    assert cert.verdict == ("meets" if u <= model.budget else "violates")
+    rep = r.verify_report(model, cert)
+    assert rep.valid and rep.proves_budget == (cert.verdict == "meets")
+    assert lines[0].startswith(cert.verdict)
+
+
+@pytest.mark.slow
+def test_readme_example_prints_what_the_readme_says():
+    lines, _ = _run(_readme_block())
+    assert lines[0] == ("meets proves uhat(p0) <= d0 = 0.3, the model's budget (0.190726854758 <= uhat(p0) <= "
+                        "0.190726854758)")
+    assert lines[1] == "true-model hazard 0.0424"
