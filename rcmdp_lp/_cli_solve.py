@@ -119,6 +119,13 @@ class _ProgressLine:
             self.stream.flush()
 
 
+def _solver_name(method: str) -> str:
+    """``"occupancy-lp/highs"`` -> ``"occupancy LP, HiGHS"``: the solver that produced the answer."""
+    kind, _, solver = method.partition("/")
+    names = {"clarabel": "Clarabel", "highs": "HiGHS"}
+    return f"{kind.replace('-lp', ' LP')}, {names.get(solver, solver)}" if solver else kind
+
+
 def _f(x: float) -> Any:
     """JSON-safe float (inf/nan as strings)."""
     x = float(x)
@@ -176,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
             policy = r.policy
             lines.append(f"nominal CMDP optimum: v(p0) = {r.value:.12g} with nominal constraint "
                          f"{r.constraint_value:.12g} <= d0 = {model.budget!r}, multiplier {r.multiplier:.6g} "
-                         f"(occupancy LP, Clarabel)")
+                         f"({_solver_name(r.method)})")
     elif args.method == "robust":
         from ._reference import solve_robust_mdp
 

@@ -528,3 +528,19 @@ def test_train_refuses_bad_seed_and_missing_folder_before_training(tmp_path, cap
                          "--out", str(tmp_path / "r.json")])
     assert r.rc == 2 and r.err == "rcmdp: error: --seed must be a non-negative integer, got -1\n", r.err
     assert not (tmp_path / "r.json").exists()
+
+
+def test_solve_cmdp_names_the_solver_that_answered(capsys, monkeypatch):
+    """Regression: `rcmdp solve --method cmdp` printed "Clarabel" even when the HiGHS fallback answered."""
+    import dataclasses
+
+    from rcmdp_lp import _reference
+    from rcmdp_lp._cli_solve import _solver_name
+
+    assert _solver_name("occupancy-lp/highs") == "occupancy LP, HiGHS"
+    assert _solver_name("occupancy-lp/clarabel") == "occupancy LP, Clarabel"
+    real = _reference.solve_cmdp
+    monkeypatch.setattr(_reference, "solve_cmdp",
+                        lambda *a, **k: dataclasses.replace(real(*a, **k), method="occupancy-lp/highs"))
+    r = _inproc(capsys, ["solve", str(EX_MODEL), "--method", "cmdp"])
+    assert "(occupancy LP, HiGHS)" in r.out and "Clarabel" not in r.out, r.out
