@@ -21,6 +21,8 @@ __all__ = ["Evaluation", "RobustEvaluation", "evaluate", "robust_evaluate", "che
 #: Adversary policy iteration replaces a row only when it gains more than this
 #: multiple of ``max |v|``: a few hundred ulps, i.e. more than rounding.
 _PI_RTOL = 256 * np.finfo(float).eps
+#: Default kernel tolerances of :meth:`RobustEvaluation.ok`: exact greedy rows, and rows from an LP solver.
+_EXACT_KTOL, _LP_KTOL = 1e-12, 1e-9
 
 
 def check_policy(policy: Any, model: RCMDP, name: str = "policy") -> np.ndarray:
@@ -168,13 +170,19 @@ class RobustEvaluation:
     stop: str = ""
     solver: str = ""
 
-    def ok(self, rtol: float = 1e-9, atol: float = 0.0, ktol: float = 1e-12) -> bool:
+    def ok(self, rtol: float = 1e-9, atol: float = 0.0, ktol: float | None = None) -> bool:
         """True when ``error_bound <= rtol * max|values| + atol`` and ``kernel_violation <= ktol``.
 
         The value tolerance is relative to the values' scale (``atol`` adds
         an absolute allowance, e.g. when the values cancel to nearly 0); the
-        kernel tolerance is on probabilities, which have no unit.
+        kernel tolerance is on probabilities, which have no unit. Its default
+        is the accuracy of the route that built the kernel: ``1e-12`` for
+        ``"pi"`` and ``"vi"`` (the exact greedy: rounding only), ``1e-9`` for
+        ``"lp"`` (the solvers' feasibility tolerance is ``1e-10`` per
+        constraint, and a row's norm adds ``S`` entries).
         """
+        if ktol is None:
+            ktol = _LP_KTOL if self.method == "lp" else _EXACT_KTOL
         scale = float(np.max(np.abs(self.values))) if self.values.size else 0.0
         return bool(self.error_bound <= rtol * scale + atol and self.kernel_violation <= ktol)
 

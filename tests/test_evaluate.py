@@ -169,3 +169,19 @@ def test_lp_routes_rescale_extreme_magnitudes():
                 budget=1.0, gamma=0.9, initial=[1.0, 0.0], ambiguity=r.L1Ball(0.3))
     assert r.robust_evaluate(m, [[1.0], [1.0]], method="lp").value == pytest.approx(
         r.robust_evaluate(m, [[1.0], [1.0]]).value, rel=1e-8)
+
+
+def test_ok_of_the_lp_route_uses_the_solvers_tolerance():
+    """Regression: ok() was False for every LP-route result (kernel rows feasible to 1e-11, default ktol 1e-12)."""
+    rng = np.random.default_rng(0)
+    S, A = 6, 3
+    m = r.RCMDP(transitions=rng.dirichlet(np.ones(S), size=(S, A)), costs=rng.random((S, A)),
+              constraint_costs=rng.random((S, A)), budget=3.0, gamma=0.9, initial=np.full(S, 1 / S),
+              ambiguity=r.L1Ball(0.3))
+    pi = rng.dirichlet(np.ones(A), size=S)
+    lp, exact = r.robust_evaluate(m, pi, method="lp"), r.robust_evaluate(m, pi)
+    assert 0.0 < lp.kernel_violation <= 1e-9 and lp.ok(), lp.kernel_violation
+    assert abs(lp.value - exact.value) <= 1e-8 * abs(exact.value)
+    # the tolerance is the route's: an explicit ktol still applies, and exact routes keep 1e-12
+    assert not lp.ok(ktol=1e-13)
+    assert exact.ok() and exact.kernel_violation <= 1e-12
