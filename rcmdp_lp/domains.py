@@ -1,4 +1,4 @@
-"""Seeded test domains: the paper's inventory problem, river swim, machine replacement and Garnet.
+"""Seeded test domains: the paper's inventory problem, river swim, machine replacement, Garnet and a gridworld.
 
 Each builder returns a :class:`Domain`: the *true* model (an :class:`RCMDP`
 with ``ambiguity = L1Ball(0)``), the parameters it was built from (a
@@ -48,6 +48,9 @@ __all__ = [
     "river_swim",
     "machine_replacement",
     "garnet",
+    "gridworld",
+    "gridworld_rows",
+    "GRIDWORLD_MAX_DENSE_SIDE",
     "midpoint_budget",
     "BUILDERS",
     "make",
@@ -803,11 +806,152 @@ def garnet(
 # registry
 # ---------------------------------------------------------------------------
 #: The builders by name (for command lines such as ``rcmdp study --domain NAME``).
+# ---------------------------------------------------------------------------
+# gridworld with hazards and slip
+# ---------------------------------------------------------------------------
+#: Largest side of a gridworld while models store dense (S, A, S) transitions (S = 1600: 82 MB).
+GRIDWORLD_MAX_DENSE_SIDE = 40
+#: Moves of the four actions (row, column): up, right, down, left.
+_MOVES = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]])
+
+
+def gridworld_rows(side: int, slip: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The gridworld's transitions as COO triples ``(rows, cols, probs)`` of the ``(S*A, S)`` matrix.
+
+    Row ``s*A + a``: the intended move w.p. ``1 - slip``, each perpendicular
+    move w.p. ``slip / 2``; a move off the grid stays; the goal (the last
+    state) is absorbing. Duplicates (two moves that both stay) are to be
+    summed. At most 3 distinct next states per row (4 entries before
+    merging), so ``nnz <= 3 S A``: the form a sparse model stores.
+    """
+    S, A = side * side, 4
+    s = np.arange(S)
+    rc = np.stack([s // side, s % side], axis=1)
+    rows, cols, probs = [], [], []
+    for a in range(A):
+        for d, pr in ((a, 1.0 - slip), ((a + 1) % 4, slip / 2), ((a + 3) % 4, slip / 2)):
+            if pr == 0.0:
+                continue
+            nxt = rc + _MOVES[d]
+            inside = (nxt >= 0).all(axis=1) & (nxt < side).all(axis=1)
+            t = np.where(inside, nxt[:, 0] * side + nxt[:, 1], s)
+            rows.append(s * A + a)
+            cols.append(t)
+            probs.append(np.full(S, pr))
+    rows, cols, probs = np.concatenate(rows), np.concatenate(cols), np.concatenate(probs)
+    goal = S - 1
+    keep = rows // A != goal
+    g_rows = goal * A + np.arange(A)
+    rows = np.concatenate([rows[keep], g_rows])
+    cols = np.concatenate([cols[keep], np.full(A, goal)])
+    probs = np.concatenate([probs[keep], np.ones(A)])
+    return rows, cols, probs
+
+
+def gridworld(
+    side: int = 10,
+    *,
+    slip: float = 0.2,
+    hazard_density: float = 0.1,
+    rng: Any = 0,
+    gamma: float = 0.95,
+    budget: float | None = None,
+) -> Domain:
+    r"""A ``side x side`` gridworld with hazards and slip (the large benchmark domain).
+
+    The agent starts in the top-left corner (state 0) and pays 1 per step
+    until it reaches the goal, the bottom-right corner (state ``S - 1``,
+    absorbing, cost 0). Actions 0-3 move up, right, down, left; with
+    probability ``slip`` the move goes sideways instead (``slip / 2`` each
+    way); a move off the grid stays. Hazard cells (drawn at random, never
+    the start or the goal) cost 1 of the constraint at every step spent on
+    them, so the constraint value is the discounted number of steps on
+    hazards: the short way crosses them, the safe way is longer.
+
+    Parameters
+    ----------
+    side : int, default 10
+        Grid side, ``2 <= side <=`` :data:`GRIDWORLD_MAX_DENSE_SIDE` while
+        models store dense transitions; ``S = side**2``, ``A = 4``.
+    slip : float, default 0.2
+        Probability of a sideways move, in ``[0, 1]``.
+    hazard_density : float, default 0.1
+        Probability that a cell is a hazard, in ``[0, 1)``.
+    rng : numpy.random.Generator, int or None, default 0
+        Random source of the hazard layout (recorded in ``params["seed"]``
+        for an int; a fresh recorded seed for None).
+    gamma : float, default 0.95
+    budget : float, optional
+        Default: the midpoint rule of :func:`midpoint_budget`.
+
+    Returns
+    -------
+    Domain
+        ``name = "gridworld"``; ``params["hazards"]`` lists the hazard states.
+
+    Notes
+    -----
+    Every row has at most 3 distinct next states (:func:`gridworld_rows`
+    builds them as COO triples, the sparse form). The transitions are
+    stored densely for now, which bounds ``side``.
+
+    Examples
+    --------
+    >>> from rcmdp_lp import domains
+    >>> d = domains.gridworld(4, slip=0.2, hazard_density=0.25, rng=1)
+    >>> d.model.S, d.model.A, d.model.transitions[0, 1, [0, 1, 4]].round(12).tolist()
+    (16, 4, [0.1, 0.8, 0.1])
+    >>> bool(d.model.transitions[15, :, 15].min() == 1.0), 0 in d.params["hazards"]
+    (True, False)
+    """
+    side = _check_int(side, "side", 2, GRIDWORLD_MAX_DENSE_SIDE)
+    slip = _check_prob(slip, "slip")
+    hazard_density = _check_prob(hazard_density, "hazard_density", open_high=True)
+    gamma = check_gamma(gamma)
+    budget = _check_budget(budget)
+    seed = None
+    if rng is None:
+        seed = int(np.random.default_rng().integers(2**63 - 1))
+        gen = np.random.default_rng(seed)
+    elif isinstance(rng, (int, np.integer)) and not isinstance(rng, (bool, np.bool_)):
+        seed = int(rng)
+        gen = as_rng(seed)
+    else:
+        gen = as_rng(rng)
+    S, A = side * side, 4
+    hazard = gen.random(S) < hazard_density
+    hazard[0] = hazard[S - 1] = False
+    rows, cols, probs = gridworld_rows(side, slip)
+    P = np.zeros((S * A, S))
+    np.add.at(P, (rows, cols), probs)
+    P = P.reshape(S, A, S)
+    costs = np.ones((S, A))
+    costs[S - 1] = 0.0
+    d = hazard.astype(np.float64)
+    p0 = np.zeros(S)
+    p0[0] = 1.0
+    params = {
+        "side": side,
+        "S": S,
+        "slip": slip,
+        "hazard_density": hazard_density,
+        "seed": seed,
+        "gamma": gamma,
+        "hazards": np.flatnonzero(hazard).tolist(),
+        "actions": ["up", "right", "down", "left"],
+        "constraint": "d(s) = 1 on hazard cells (discounted steps on hazards)",
+        "initial": "e_0 (top-left corner); goal: state S - 1 (bottom-right, absorbing)",
+    }
+    return _finish("gridworld", params, budget, transitions=P, costs=costs, constraint_costs=d,
+                   gamma=gamma, initial=p0)
+
+
 BUILDERS: dict[str, Callable[..., Domain]] = {
     "inventory": inventory,
     "river_swim": river_swim,
     "machine_replacement": machine_replacement,
     "garnet": garnet,
+    "gridworld": gridworld,
 }
 
 

@@ -319,7 +319,7 @@ def test_domain_params_copied_and_registry():
     assert d.params == {"a": [1, 2]}
     assert domains.make("river-swim").model == domains.river_swim().model
     assert domains.make("inventory", 5).model == domains.inventory(5).model
-    assert set(domains.BUILDERS) == {"inventory", "river_swim", "machine_replacement", "garnet"}
+    assert set(domains.BUILDERS) == {"inventory", "river_swim", "machine_replacement", "garnet", "gridworld"}
 
 
 @pytest.mark.parametrize(
@@ -362,3 +362,51 @@ def test_domain_params_copied_and_registry():
 def test_errors(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+# ---------------------------------------------------------------------------
+# gridworld
+# ---------------------------------------------------------------------------
+def test_gridworld_rows_are_the_model_and_sparse():
+    from rcmdp_lp.domains import gridworld, gridworld_rows
+
+    d = gridworld(5, slip=0.3, hazard_density=0.3, rng=3)
+    m = d.model
+    rows, cols, probs = gridworld_rows(5, 0.3)
+    dense = np.zeros((m.S * m.A, m.S))
+    np.add.at(dense, (rows, cols), probs)
+    assert np.array_equal(dense.reshape(m.S, m.A, m.S), m.transitions)
+    assert (np.count_nonzero(m.transitions, axis=2) <= 3).all()
+    # a middle cell (row 2, column 2 = state 12), action "up": 0.7 up (7), 0.15 right (13), 0.15 left (11)
+    assert m.transitions[12, 0, [7, 13, 11]].round(12).tolist() == [0.7, 0.15, 0.15]
+    # the top-left corner, "up": off the grid stays (0.7), right 0.15, left off the grid stays (0.15)
+    assert m.transitions[0, 0, [0, 1]].round(12).tolist() == [0.85, 0.15]
+    hz = d.params["hazards"]
+    assert 0 not in hz and m.S - 1 not in hz and np.array_equal(np.flatnonzero(m.constraint_costs[:, 0]), hz)
+    assert gridworld(5, slip=0.3, hazard_density=0.3, rng=3).model.digest() == m.digest()
+    assert gridworld(5, slip=0.3, hazard_density=0.3, rng=4).params["hazards"] != hz
+
+
+def test_gridworld_without_slip_is_a_shortest_path():
+    """Independent route: with slip 0 the cost-optimal value from the corner is sum_{t < 2(n-1)} gamma^t."""
+    from rcmdp_lp.domains import gridworld
+
+    for side in (2, 3, 6):
+        m = gridworld(side, slip=0.0, hazard_density=0.0, gamma=0.9, budget=10.0).model
+        L = 2 * (side - 1)
+        from rcmdp_lp import solve_mdp
+
+        assert abs(solve_mdp(m).value - sum(0.9**t for t in range(L))) < 1e-12
+
+
+def test_gridworld_budget_binds_and_errors():
+    from rcmdp_lp.domains import GRIDWORLD_MAX_DENSE_SIDE, gridworld
+
+    p = gridworld(6, rng=0).params
+    assert p["u_min"] < p["budget"] < p["u_cost_optimal"], p
+    with pytest.raises(ValueError, match=r"`side` must be"):
+        gridworld(GRIDWORLD_MAX_DENSE_SIDE + 1)
+    with pytest.raises(ValueError, match=r"`slip`"):
+        gridworld(4, slip=1.5)
+    with pytest.raises(ValueError, match=r"`hazard_density`"):
+        gridworld(4, hazard_density=1.0)
