@@ -497,7 +497,7 @@ def _exact_pi(X: _Exact, K: RowQ, backend: str = "auto", max_iter: int = 1000) -
         Knew, extra = X.exact_rows(v, vq)
         # sign of Knew.v - K.v per row, by cross-multiplication (positive denominators)
         gain = matvec(Knew.N * K.D[:, None] - K.N * Knew.D[:, None], vq.N)
-        improve = np.asarray(gain > 0, dtype=bool)
+        improve = X.amb.exact_improving(X, K, Knew, vq, gain)  # "s" sets: whole states
         if not improve.any():
             return v, K, it, used, extra
         N = K.N.copy()
@@ -591,7 +591,8 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
         thr = as_fraction(threshold, "threshold")
     X = _Exact(model, pi, which)
     amb = model.ambiguity
-    amb.require("sa", "certify")
+    if amb.rectangularity != "s":  # s-rectangular sets: joint per-state rows and multipliers
+        amb.require("sa", "certify")
     weighted = amb.needs_multipliers
     if X.gamma * X.sigma >= 1:
         raise ValueError("`policy` rows sum to more than 1/gamma: no contraction, nothing to certify")

@@ -226,7 +226,7 @@ def _kernel_violation(model: RCMDP, K: np.ndarray) -> float:
     amb = model.ambiguity
     P = model.transitions
     viol = max(float(np.max(-K)), float(np.max(np.abs(K.sum(axis=2) - 1.0))), 0.0)
-    viol = max(viol, float(np.max(amb.norm(K - P) - model.radius)))
+    viol = max(viol, amb.radius_violation(K, P, model.radius))
     if amb.support_only:
         viol = max(viol, float(np.max(np.where(P > 0, 0.0, np.abs(K)))))
     return viol
@@ -350,7 +350,8 @@ def robust_evaluate(
     pi = check_policy(policy, model)
     check_choice(which, "which", WHICH)
     check_choice(method, "method", ("pi", "vi", "lp"))
-    model.ambiguity.require("sa", "robust_evaluate")
+    if model.ambiguity.rectangularity != "s":  # s-rectangular sets: the joint per-state hooks of the protocol
+        model.ambiguity.require("sa", "robust_evaluate")
     tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     if max_iter is not None and (
         isinstance(max_iter, (bool, np.bool_)) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1
@@ -368,6 +369,9 @@ def robust_evaluate(
     elif method == "vi":
         limit = 1_000_000 if max_iter is None else int(max_iter)
         v, K, iters, stop = _robust_vi(model, pi, c, tol, limit)
+    elif (own := model.ambiguity.lp_robust_values(model, pi, c)) is not None:
+        v, K, solver = own  # a set with its own LP (s-rectangular: the joint per-state dual)
+        iters, stop = 1, "solver"
     else:
         P, psi, W = model_rows(model)
         v, solver = lp_robust_values(model.transitions, (pi * c).sum(axis=1), pi, g, model.ambiguity, psi.reshape(model.S, model.A), W)

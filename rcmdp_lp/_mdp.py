@@ -160,6 +160,9 @@ def box_pi(
     improves it by more than :data:`IMPROVE_TOL` (relative), so float noise
     cannot make it cycle.
     """
+    if robust and (own := model.ambiguity.box_pi(model, c, lo, hi, policy=policy, kernel=kernel,
+                                                 max_iter=max_iter)) is not None:
+        return own  # s-rectangular sets: per-state min-max LPs (randomised policies)
     g = model.gamma
     pi = greedy_fill(c, lo, hi) if policy is None else np.array(policy, dtype=np.float64)
     K = kernel

@@ -580,7 +580,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     Nw, Dw = _rationals(ev.get("w"), (S,), "evidence.w")
     NK, DK = _rational_rows(ev.get("kernel"), (S, A, S), "evidence.kernel")
     amb = model.ambiguity
-    if amb.rectangularity != "sa":
+    if amb.rectangularity not in ("sa", "s"):
         raise _Malformed(f"certificates of this format are for s,a-rectangular sets, the model's "
                          f"{type(amb).__name__} is {amb.rectangularity!r}")
     weighted = amb.needs_multipliers
@@ -650,7 +650,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
             fails.append(f"lam: multipliers must be >= 0 (negative in {int((Nl < 0).sum())} rows)")
         lam = (Nl, Dl)
     # the set's verifier side: exact upper bounds on max_p p.u per row
-    num, drow, dglob = amb.verify_row_values(NP, Npsi, Dpsi, Nu, Du, lam, S, A)
+    num, drow, dglob = amb.verify_policy_row_values(NP, Npsi, Dpsi, Nu, Du, lam, Npi, Dpi, S, A)
     bad = bellman(num, drow, dglob, Nu, Du)
     if any(bad):
         fails.append(f"upper side: T^pi u <= u fails in {sum(bad)} state(s): {listed(bad)}")

@@ -218,6 +218,30 @@ class AmbiguitySet(abc.ABC):
         """
         return None
 
+    # -- s-rectangular sets (SRectL1Ball, rcmdp_lp/sets/srect_l1.py): hooks with row-wise defaults --
+    def radius_violation(self, K: np.ndarray, P: np.ndarray, radius: np.ndarray) -> float:
+        """Largest float excess of the norm of ``K - P`` over the radius (``"sa"``: per row; ``"s"``: per state)."""
+        return float(np.max(self.norm(K - P) - radius))
+
+    def lp_robust_values(self, model: Any, pi: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, str] | None:
+        """``(v, K, solver)`` of ``robust_evaluate(method="lp")`` for sets with their own LP; ``None``: the row-wise dual LP."""
+        return None
+
+    def box_pi(self, model: Any, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, policy: np.ndarray | None = None,
+               kernel: np.ndarray | None = None, max_iter: int = 1000) -> Any:
+        """A set's own ``min_{lo <= pi <= hi} vhat^pi`` (:func:`rcmdp_lp._mdp.box_pi`); ``None``: the greedy-fill iteration."""
+        return None
+
+    def exact_improving(self, X: Any, K: Any, Knew: Any, vq: Any, gain: np.ndarray) -> np.ndarray:
+        """Builder: rows exact adversary policy iteration replaces (``gain`` holds the signs of ``Knew.v - K.v``)."""
+        return np.asarray(gain > 0, dtype=bool)
+
+    def verify_policy_row_values(self, NP: np.ndarray, Npsi: np.ndarray, Dpsi: int, Nu: np.ndarray, Du: int,
+                                 lam: tuple[np.ndarray, int] | None, Npi: np.ndarray, Dpi: int, S: int,
+                                 A: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """Verifier: :meth:`verify_row_values` for sets whose bound needs the policy ``Npi / Dpi`` (``"s"`` sets)."""
+        return self.verify_row_values(NP, Npsi, Dpsi, Nu, Du, lam, S, A)
+
     # -- LP reference (cvxpy) ---------------------------------------------
     def lp_cap(self, W: np.ndarray | None, R: int) -> np.ndarray:
         """Per-row radius at which the ball holds the whole simplex (the LP caps radii there)."""

@@ -1,0 +1,135 @@
+"""Compiled (numba) kernel of the s-rectangular L1 worst case for a fixed policy (docs/sets.md).
+
+At state ``s`` the adversary solves
+
+``max sum_a pi_a p_a . v``  s.t.  ``p_a`` in the simplex, ``sum_a ||p_a - pbar_a||_1 <= r_s``.
+
+Per action, ``g_a(eps) = max {p . v : ||p - pbar_a||_1 <= eps}`` is concave
+and piecewise linear: spending ``eps`` of L1 budget moves ``eps / 2`` of mass
+from the lowest-valued entries to the best entry ``i*`` (docs/sets.md, the
+L1 greedy), so the segment of entry ``j`` has length ``2 pbar_aj`` and slope
+``(v* - v_j) / 2``. The joint problem is a fractional knapsack over the
+segments of all actions, weighted by ``pi_a``: take them in decreasing order
+of ``pi_a (v*_a - v_j) / 2`` until the budget ``r_s`` is used. Within one
+action the segments come in the order of the shared sort of ``v`` (lowest
+first), so the kernel merges ``A`` sorted lists with one pointer per action
+and stops when the budget is spent: the work beyond copying the rows is
+proportional to the segments actually taken (times ``A`` for the scan of
+the heads). States run in parallel (``prange``).
+
+The second, independent implementation (a sort of all ``A * S`` segments per
+state, in numpy) is :func:`rcmdp_lp.sets.srect_l1.srect_worst_numpy`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = ["srect_worst"]
+
+
+@njit(cache=True, nogil=True)
+def _advance(Ps, a, order, ptr, istar, vstar, v, support_only):  # pragma: no cover - compiled
+    """Next position ``>= ptr`` in ``order`` holding a segment of action ``a`` (or ``S``: none)."""
+    S = order.shape[0]
+    k = ptr
+    while k < S:
+        j = order[k]
+        if v[j] >= vstar:
+            return S  # the rest has value v*: no gain
+        if j != istar and Ps[a, j] > 0.0:
+            return k
+        k += 1
+    return S
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover - compiled
+    S, A, _ = P.shape
+    for s in prange(S):
+        Ps = P[s]
+        istar = np.empty(A, dtype=np.int64)
+        vstar = np.empty(A)
+        ptr = np.empty(A, dtype=np.int64)
+        for a in range(A):
+            dot = 0.0
+            for j in range(S):
+                x = Ps[a, j]
+                K[s, a, j] = x
+                dot += x * v[j]
+            Kv[s, a] = dot
+            if support_only:
+                k = S - 1
+                while k > 0 and Ps[a, order[k]] <= 0.0:
+                    k -= 1
+                istar[a] = order[k]
+            else:
+                istar[a] = order[S - 1]
+            vstar[a] = v[istar[a]]
+            if pi[s, a] > 0.0:
+                ptr[a] = _advance(Ps, a, order, 0, istar[a], vstar[a], v, support_only)
+            else:
+                ptr[a] = S
+        budget = rad[s]
+        last = -1.0  # the multiplier once set (>= 0); -1: the budget ran out at a segment boundary
+        while budget > 0.0:
+            best = -1
+            bslope = 0.0
+            for a in range(A):
+                if ptr[a] < S:
+                    sl = pi[s, a] * (vstar[a] - v[order[ptr[a]]])
+                    if sl > bslope:
+                        bslope = sl
+                        best = a
+            if best < 0:
+                last = 0.0  # every segment with a gain is taken: the budget does not bind
+                break
+            a = best
+            j = order[ptr[a]]
+            seg = 2.0 * Ps[a, j]
+            if budget >= seg:
+                mass = Ps[a, j]
+                K[s, a, j] = 0.0
+                budget -= seg
+                ptr[a] = _advance(Ps, a, order, ptr[a] + 1, istar[a], vstar[a], v, support_only)
+            else:
+                mass = 0.5 * budget
+                K[s, a, j] = Ps[a, j] - mass
+                budget = 0.0
+                last = 0.5 * bslope  # the partly used segment's gain
+            K[s, a, istar[a]] += mass
+            Kv[s, a] += mass * (vstar[a] - v[j])
+        if last < 0.0:
+            # the budget ran out exactly at a segment boundary (or is 0): the largest gain left
+            last = 0.0
+            for a in range(A):
+                if ptr[a] < S:
+                    sl = 0.5 * pi[s, a] * (vstar[a] - v[order[ptr[a]]])
+                    if sl > last:
+                        last = sl
+        lam[s] = last
+
+
+def srect_worst(P: np.ndarray, v: np.ndarray, pi: np.ndarray, rad: np.ndarray,
+                support_only: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(K, K @ v, lam)``: the joint worst case of every state for policy ``pi`` (compiled).
+
+    ``P`` ``(S, A, S)`` nominal rows, ``v`` ``(S,)``, ``pi`` ``(S, A)``,
+    ``rad`` ``(S,)`` per-state budgets. ``K`` ``(S, A, S)`` maximises
+    ``sum_a pi(a|s) K[s, a] . v`` over the s-rectangular L1 set at every
+    state, ``K @ v`` ``(S, A)``, and ``lam`` ``(S,)`` is the budget's
+    multiplier (per unit of L1 budget, the gain of the first segment not
+    taken in full; 0 where the budget does not bind). Unvalidated.
+    """
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    pi = np.ascontiguousarray(pi, dtype=np.float64)
+    rad = np.ascontiguousarray(rad, dtype=np.float64)
+    S, A, _ = P.shape
+    order = np.argsort(v, kind="stable").astype(np.int64)
+    K = np.empty_like(P)
+    Kv = np.empty((S, A))
+    lam = np.empty(S)
+    _srect(P, v, order, pi, rad, bool(support_only), K, Kv, lam)
+    return K, Kv, lam
