@@ -691,6 +691,8 @@ def reference_optimum(
     """
     t0 = time.perf_counter()
     m = _check_model(model)
+    if m.ambiguity.rectangularity == "s":  # its exact lower end re-derives row-wise worst cases (docs/sets.md)
+        m.ambiguity.require("sa", "reference_optimum")
     time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
     tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     progress_every = float(as_float_array(progress_every, "progress_every", shape=(), positive=True))
