@@ -15,7 +15,8 @@ action the segments come in the order of the shared sort of ``v`` (lowest
 first), so the kernel merges ``A`` sorted lists with one pointer per action
 and stops when the budget is spent: the work beyond copying the rows is
 proportional to the segments actually taken (times ``A`` for the scan of
-the heads). States run in parallel (``prange``).
+the heads). States run in parallel (``prange``) in batches of at least
+``rcmdp_lp.sets._kernels.PARALLEL_MIN_ENTRIES`` entries, serially below.
 
 The second, independent implementation (a sort of all ``A * S`` segments per
 state, in numpy) is :func:`rcmdp_lp.sets.srect_l1.srect_worst_numpy`.
@@ -25,6 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+
+from ._kernels import _compile, _pick
 
 __all__ = ["srect_worst"]
 
@@ -44,7 +47,6 @@ def _advance(Ps, a, order, ptr, istar, vstar, v, support_only):  # pragma: no co
     return S
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover - compiled
     S, A, _ = P.shape
     for s in prange(S):
@@ -111,6 +113,10 @@ def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover 
         lam[s] = last
 
 
+# a serial and a parallel variant, and the lock of the parallel regions, shared with the other set kernels
+_SRECT = _compile(_srect)
+
+
 def srect_worst(P: np.ndarray, v: np.ndarray, pi: np.ndarray, rad: np.ndarray,
                 support_only: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(K, K @ v, lam)``: the joint worst case of every state for policy ``pi`` (compiled).
@@ -131,5 +137,5 @@ def srect_worst(P: np.ndarray, v: np.ndarray, pi: np.ndarray, rad: np.ndarray,
     K = np.empty_like(P)
     Kv = np.empty((S, A))
     lam = np.empty(S)
-    _srect(P, v, order, pi, rad, bool(support_only), K, Kv, lam)
+    _pick(_SRECT, P)(P, v, order, pi, rad, bool(support_only), K, Kv, lam)
     return K, Kv, lam
