@@ -116,3 +116,25 @@ def binding_instance(seed: int, S: int = 3, A: int = 2, gamma: float = 0.9, radi
     us = [r.robust_evaluate(m, np.eye(A)[list(acts)], which="constraint").value
           for acts in itertools.product(range(A), repeat=S)]
     return m.replace(budget=float(min(us) + frac * (max(us) - min(us))))
+
+
+@st.composite
+def srect_instances(draw, *, max_S=5, max_A=3, gamma=None):
+    """``(model, policy)``: an RCMDP with an :class:`rcmdp_lp.SRectL1Ball` (scalar or per-state budgets,
+    support_only or not, budgets from 0 to beyond ``2 A``) and a randomised or deterministic policy."""
+    S = draw(st.integers(1, max_S))
+    A = draw(st.integers(1, max_A))
+    P = draw(prob_rows((S, A, S)))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    style = draw(st.sampled_from(["zero", "small", "mid", "large", "huge", "array"]))
+    radius = {"zero": 0.0, "small": 0.05, "mid": 0.6, "large": 2.0, "huge": 2.5 * A,
+              "array": rng.choice([0.0, 0.1, 0.7, 3.0], size=S)}[style]
+    amb = r.SRectL1Ball(radius, support_only=draw(st.booleans()))
+    g = gamma if gamma is not None else draw(st.sampled_from([0.0, 0.5, 0.9]))
+    c = rng.normal(size=(S, A)) * draw(st.sampled_from([1.0, 10.0]))
+    if draw(st.booleans()):
+        c = np.round(c)  # ties in the values
+    m = r.RCMDP(transitions=P, costs=c, constraint_costs=rng.random((S, A)), budget=float(rng.random() * 5),
+                gamma=g, initial=draw(prob_rows((S,))), ambiguity=amb)
+    return m, draw(policies(S, A))
