@@ -29,7 +29,7 @@ from numba import njit, prange
 
 from ._kernels import _compile, _pick
 
-__all__ = ["srect_worst"]
+__all__ = ["srect_worst", "state_deviation"]
 
 
 @njit(cache=True, nogil=True)
@@ -54,13 +54,9 @@ def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover 
         istar = np.empty(A, dtype=np.int64)
         vstar = np.empty(A)
         ptr = np.empty(A, dtype=np.int64)
+        head = np.zeros(A)  # gain of each action's next segment (0: none left)
+        movable = 0.0  # L1 budget that moves every unit of mass with a gain
         for a in range(A):
-            dot = 0.0
-            for j in range(S):
-                x = Ps[a, j]
-                K[s, a, j] = x
-                dot += x * v[j]
-            Kv[s, a] = dot
             if support_only:
                 k = S - 1
                 while k > 0 and Ps[a, order[k]] <= 0.0:
@@ -68,22 +64,50 @@ def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover 
                 istar[a] = order[k]
             else:
                 istar[a] = order[S - 1]
-            vstar[a] = v[istar[a]]
+            vs = v[istar[a]]
+            vstar[a] = vs
+            dot = 0.0
+            low = 0.0
+            for j in range(S):
+                x = Ps[a, j]
+                K[s, a, j] = x
+                dot += x * v[j]
+                if v[j] < vs:
+                    low += x
+            Kv[s, a] = dot
             if pi[s, a] > 0.0:
-                ptr[a] = _advance(Ps, a, order, 0, istar[a], vstar[a], v, support_only)
+                movable += 2.0 * low
+                ptr[a] = _advance(Ps, a, order, 0, istar[a], vs, v, support_only)
+                if ptr[a] < S:
+                    head[a] = pi[s, a] * (vs - v[order[ptr[a]]])
             else:
                 ptr[a] = S
         budget = rad[s]
+        if budget >= movable:
+            # the budget does not bind: every row with pi_a > 0 moves all mass of lower value to i*
+            for a in range(A):
+                if pi[s, a] > 0.0:
+                    vs = vstar[a]
+                    moved = 0.0
+                    gain = 0.0
+                    for j in range(S):
+                        x = Ps[a, j]
+                        if v[j] < vs and x > 0.0:
+                            moved += x
+                            gain += x * (vs - v[j])
+                            K[s, a, j] = 0.0
+                    K[s, a, istar[a]] += moved
+                    Kv[s, a] += gain
+            lam[s] = 0.0
+            continue
         last = -1.0  # the multiplier once set (>= 0); -1: the budget ran out at a segment boundary
         while budget > 0.0:
             best = -1
             bslope = 0.0
             for a in range(A):
-                if ptr[a] < S:
-                    sl = pi[s, a] * (vstar[a] - v[order[ptr[a]]])
-                    if sl > bslope:
-                        bslope = sl
-                        best = a
+                if head[a] > bslope:
+                    bslope = head[a]
+                    best = a
             if best < 0:
                 last = 0.0  # every segment with a gain is taken: the budget does not bind
                 break
@@ -95,6 +119,7 @@ def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover 
                 K[s, a, j] = 0.0
                 budget -= seg
                 ptr[a] = _advance(Ps, a, order, ptr[a] + 1, istar[a], vstar[a], v, support_only)
+                head[a] = pi[s, a] * (vstar[a] - v[order[ptr[a]]]) if ptr[a] < S else 0.0
             else:
                 mass = 0.5 * budget
                 K[s, a, j] = Ps[a, j] - mass
@@ -106,15 +131,34 @@ def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover 
             # the budget ran out exactly at a segment boundary (or is 0): the largest gain left
             last = 0.0
             for a in range(A):
-                if ptr[a] < S:
-                    sl = 0.5 * pi[s, a] * (vstar[a] - v[order[ptr[a]]])
-                    if sl > last:
-                        last = sl
+                if 0.5 * head[a] > last:
+                    last = 0.5 * head[a]
         lam[s] = last
+
+
+def _state_dev(K, P, out):  # pragma: no cover - compiled
+    """``out[s] = sum_a sum_j |K[s, a, j] - P[s, a, j]|`` (one pass, no temporaries)."""
+    S, A, S2 = P.shape
+    for s in prange(S):
+        acc = 0.0
+        for a in range(A):
+            for j in range(S2):
+                acc += abs(K[s, a, j] - P[s, a, j])
+        out[s] = acc
 
 
 # a serial and a parallel variant, and the lock of the parallel regions, shared with the other set kernels
 _SRECT = _compile(_srect)
+_DEV = _compile(_state_dev)
+
+
+def state_deviation(K: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Each state's total L1 deviation ``sum_a ||K[s, a] - P[s, a]||_1`` ``(S,)`` (compiled)."""
+    K = np.ascontiguousarray(K, dtype=np.float64)
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    out = np.empty(P.shape[0])
+    _pick(_DEV, P)(K, P, out)
+    return out
 
 
 def srect_worst(P: np.ndarray, v: np.ndarray, pi: np.ndarray, rad: np.ndarray,

@@ -111,7 +111,7 @@ class SRectL1Ball(AmbiguitySet):
 
     def radius_violation(self, K: np.ndarray, P: np.ndarray, radius: np.ndarray) -> float:
         """Largest excess of a state's total L1 deviation over its budget."""
-        return float(np.max(np.abs(K - P).sum(axis=(1, 2)) - self.state_radius(P.shape[0])))
+        return float(np.max(_srect_kernels.state_deviation(K, P) - self.state_radius(P.shape[0])))
 
     # -- row-wise routes do not apply -----------------------------------------
     def _rowwise(self, what: str):
@@ -264,7 +264,8 @@ def srect_worst_numpy(P: np.ndarray, v: np.ndarray, pi: np.ndarray, rad: np.ndar
 def srect_worst_lp(P: np.ndarray, v: np.ndarray, pi: np.ndarray, rad: np.ndarray, support_only: bool) -> np.ndarray:
     """The joint per-state worst case as one cvxpy LP (Clarabel, HiGHS fallback): ``K`` ``(S, A, S)``.
 
-    ``max sum_{s,a} pi(a|s) p_{s,a} . v`` over ``p >= 0`` with rows summing
+    ``P`` ``(n, A, S)``: the rows of ``n`` states (``pi`` ``(n, A)``, ``rad``
+    ``(n,)``). ``max sum_{s,a} pi(a|s) p_{s,a} . v`` over ``p >= 0`` with rows summing
     to 1, ``|p - pbar| <= t`` and ``sum_a sum_j t_{s,a,j} <= r_s``; values
     scaled to ``[-1, 1]`` and budgets capped at ``2 A`` (neither changes the
     maximiser).
@@ -273,18 +274,18 @@ def srect_worst_lp(P: np.ndarray, v: np.ndarray, pi: np.ndarray, rad: np.ndarray
 
     from .._lp import solve_lp
 
-    S, A, _ = P.shape
+    n, A, S = P.shape  # n states' rows (n = S in a model; any n for a subsample)
     out = np.array(P, dtype=np.float64, copy=True)
     mid = 0.5 * (float(v.max()) + float(v.min()))
     half = 0.5 * (float(v.max()) - float(v.min()))
     if half == 0 or not np.any(rad > 0):
         return out
     vs = (v - mid) / half
-    R = S * A
+    R = n * A
     Pr = P.reshape(R, S)
     p = cp.Variable((R, S), nonneg=True)
     t = cp.Variable((R, S), nonneg=True)
-    G = np.kron(np.eye(S), np.ones((1, A)))  # (S, R): sums the rows of a state
+    G = np.kron(np.eye(n), np.ones((1, A)))  # (n, R): sums the rows of a state
     cons = [cp.sum(p, axis=1) == 1, p - Pr <= t, Pr - p <= t,
             G @ cp.sum(t, axis=1) <= np.minimum(rad, 2.0 * A)]
     if support_only:
@@ -293,8 +294,8 @@ def srect_worst_lp(P: np.ndarray, v: np.ndarray, pi: np.ndarray, rad: np.ndarray
             cons.append(cp.multiply(off, p) == 0)
     w = pi.reshape(R)
     prob = cp.Problem(cp.Maximize(cp.sum(cp.multiply(w, p @ vs))), cons)
-    solve_lp(prob, f"the s-rectangular worst case of {S} states")
-    out[...] = np.clip(p.value, 0.0, None).reshape(S, A, S)
+    solve_lp(prob, f"the s-rectangular worst case of {n} states")
+    out[...] = np.clip(p.value, 0.0, None).reshape(n, A, S)
     return out
 
 
