@@ -208,7 +208,8 @@ class Certificate:
         Super-solution: ``T^pi u <= u`` componentwise.
     lam : ndarray of Fraction, shape (S, A), or None
         Weighted L1 only: per-row multipliers ``lam >= 0``; the dual bound
-        ``g(lam)`` replaces the (non-exact) greedy in ``T^pi u``.
+        ``g(lam)`` replaces the (non-exact) greedy in ``T^pi u``. s-rectangular
+        L1: one multiplier per state, repeated over the columns (docs/certificates.md).
     kernel : ndarray of Fraction, shape (S, A, S)
         Witness transition model ``K`` with every row inside its set.
     w : ndarray of Fraction, shape (S,)

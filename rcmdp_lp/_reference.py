@@ -579,7 +579,10 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
     contraction whose fixed point is attained by a deterministic policy; the
     iteration visits deterministic policies with decreasing robust values,
     so it terminates (Iyengar 2005). Optimality evidence: the residual
-    ``||T v - v||_inf`` and the lower bound ``lower`` (deflation).
+    ``||T v - v||_inf`` and the lower bound ``lower`` (deflation). With an
+    s-rectangular set (:class:`rcmdp_lp.SRectL1Ball`) the improvement step
+    solves the per-state min-max exactly by an LP and the optimal policy may
+    be randomised (docs/sets.md, "s-rectangular L1").
 
     Parameters
     ----------

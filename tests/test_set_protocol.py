@@ -205,8 +205,9 @@ def test_registry_holds_the_shipped_sets_and_declares_support():
     for cls in (r.L1Ball, r.LInfBall, r.WeightedL1Ball, BoxSet):
         assert reg[cls.kind] is cls
         assert cls.rectangularity in sets.RECTANGULARITIES
-    assert {k: c.rectangularity for k, c in reg.items() if k != BoxSet.kind} == {
-        "l1": "sa", "linf": "sa", "weighted_l1": "sa"}
+    got = {k: c.rectangularity for k, c in reg.items() if k != BoxSet.kind}
+    assert {k: got.get(k) for k in ("l1", "linf", "weighted_l1", "srect_l1")} == {
+        "l1": "sa", "linf": "sa", "weighted_l1": "sa", "srect_l1": "s"}
     with pytest.raises(ValueError, match=r"kind 'l1' is already registered by L1Ball"):
         sets.register(type("Other", (r.L1Ball,), {}))
     with pytest.raises(ValueError, match=r"`cls` must be a concrete AmbiguitySet subclass"):
