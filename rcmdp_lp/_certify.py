@@ -592,7 +592,7 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
         thr = as_fraction(threshold, "threshold")
     X = _Exact(model, pi, which)
     amb = model.ambiguity
-    if amb.rectangularity != "s":  # s-rectangular sets: joint per-state rows and multipliers
+    if not amb.has_joint_worst_case():  # s-rectangular sets: joint per-state rows and multipliers
         amb.require("sa", "certify")
     weighted = amb.needs_multipliers
     if X.gamma * X.sigma >= 1:

@@ -350,7 +350,7 @@ def robust_evaluate(
     pi = check_policy(policy, model)
     check_choice(which, "which", WHICH)
     check_choice(method, "method", ("pi", "vi", "lp"))
-    if model.ambiguity.rectangularity != "s":  # s-rectangular sets: the joint per-state hooks of the protocol
+    if not model.ambiguity.has_joint_worst_case():  # s-rectangular sets: the joint per-state hooks of the protocol
         model.ambiguity.require("sa", "robust_evaluate")
     tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     if max_iter is not None and (

@@ -580,7 +580,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     Nw, Dw = _rationals(ev.get("w"), (S,), "evidence.w")
     NK, DK = _rational_rows(ev.get("kernel"), (S, A, S), "evidence.kernel")
     amb = model.ambiguity
-    if amb.rectangularity not in ("sa", "s"):
+    if amb.rectangularity != "sa" and not amb.has_joint_worst_case():
         raise _Malformed(f"certificates of this format are for s,a-rectangular sets, the model's "
                          f"{type(amb).__name__} is {amb.rectangularity!r}")
     weighted = amb.needs_multipliers

@@ -219,6 +219,13 @@ class AmbiguitySet(abc.ABC):
         return None
 
     # -- s-rectangular sets (SRectL1Ball, rcmdp_lp/sets/srect_l1.py): hooks with row-wise defaults --
+    def has_joint_worst_case(self) -> bool:
+        """True for an ``"s"`` set that implements the joint per-state choice (overrides :meth:`policy_worst_kernel`).
+
+        Entry points that evaluate or certify a policy accept such sets and refuse other ``"s"`` sets.
+        """
+        return self.rectangularity == "s" and type(self).policy_worst_kernel is not AmbiguitySet.policy_worst_kernel
+
     def radius_violation(self, K: np.ndarray, P: np.ndarray, radius: np.ndarray) -> float:
         """Largest float excess of the norm of ``K - P`` over the radius (``"sa"``: per row; ``"s"``: per state)."""
         return float(np.max(self.norm(K - P) - radius))
