@@ -426,3 +426,41 @@ def test_cli_evaluate_certify_verify(tmp_path, capsys):
     assert cli.main(["certify", str(tmp_path / "m2.json"), pp, "--out", cp]) == 1
     assert cli.main(["verify", str(tmp_path / "m2.json"), cp]) == 1
     capsys.readouterr()
+
+
+def test_lagrangian_bound_is_below_every_policy():
+    """LB(lam) = min_pi max_K v^pi_K(c + lam d)(p0) - lam d0 <= the same for any policy (brute force)."""
+    rng = np.random.default_rng(8)
+    S, A = 3, 2
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    m = r.RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random((S, A)), budget=2.0,
+                gamma=0.9, initial=np.ones(S) / S, ambiguity=r.SRectL1Ball([0.3, 0.8, 0.1]))
+    for lam in (0.0, 1.5):
+        lb = r.lagrangian_bound(m, lam).value
+        ml = m.replace(costs=m.costs + lam * m.constraint_costs)
+        vals = [r.robust_evaluate(ml, q).value - lam * m.budget
+                for q in [rng.dirichlet(np.ones(A), size=S) for _ in range(40)]
+                + [np.eye(A)[list(d)] for d in itertools.product(range(A), repeat=S)]]
+        assert lb <= min(vals) + 1e-9, (lam, lb, min(vals))
+        assert lb >= min(vals) - 0.5  # and not vacuous on this instance
+
+
+@pytest.mark.slow
+def test_epigraph_solver_on_srect_is_certified_and_near_the_best_policy():
+    import rcmdp_pg as pg
+
+    rng = np.random.default_rng(9)
+    S, A = 3, 2
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    m = r.RCMDP(transitions=P, costs=rng.uniform(1, 2, (S, A)), constraint_costs=rng.random((S, A)), budget=0.0,
+                gamma=0.9, initial=np.ones(S) / S, ambiguity=r.SRectL1Ball(0.4))
+    grid = [np.array([[a, 1 - a], [b, 1 - b], [c, 1 - c]]) for a in np.linspace(0, 1, 6)
+            for b in np.linspace(0, 1, 6) for c in np.linspace(0, 1, 6)]
+    us = [r.robust_evaluate(m, q, which="constraint").value for q in grid]
+    m = m.replace(budget=float(np.quantile(us, 0.4)))
+    feas = [r.robust_evaluate(m, q).value for q, u in zip(grid, us) if u <= m.budget]
+    res = pg.train(m, variant="robust-constrained", algorithm="epigraph", iterations=300, rng=0)
+    assert res.certificate is not None and r.verify(m, res.certificate)
+    assert res.certificate.verdict == "meets"
+    vhat = r.robust_evaluate(m, res.policy).value
+    assert vhat <= min(feas) + 1e-3 * abs(min(feas)), (vhat, min(feas))

@@ -53,14 +53,22 @@ class SRectL1Ball(AmbiguitySet):
 
     Examples
     --------
+    State 1 is absorbing with cost 1 (value 2). State 0's budget 0.5 is
+    shared by its two actions: 1/4 of one row's mass moves to state 1,
+    so ``vhat(p0) = 2/9``; an L1 ball of radius 0.5 around each row
+    moves 1/4 in both rows and gives 2/5.
+
     >>> import numpy as np
-    >>> from rcmdp_lp import RCMDP, SRectL1Ball, robust_evaluate
+    >>> from rcmdp_lp import RCMDP, L1Ball, SRectL1Ball, robust_evaluate
     >>> P = np.array([[[1.0, 0.0], [1.0, 0.0]], [[0.0, 1.0], [0.0, 1.0]]])
     >>> m = RCMDP(transitions=P, costs=[[0.0, 0.0], [1.0, 1.0]], constraint_costs=[0.0, 0.0],
     ...           budget=0.0, gamma=0.5, initial=[1.0, 0.0], ambiguity=SRectL1Ball([0.5, 0.0]))
-    >>> r = robust_evaluate(m, [[0.5, 0.5], [0.5, 0.5]])
+    >>> pi = [[0.5, 0.5], [0.5, 0.5]]
+    >>> r = robust_evaluate(m, pi)
     >>> round(r.value, 12), float(np.abs(r.kernel[0] - P[0]).sum())
-    (0.4, 0.5)
+    (0.222222222222, 0.5)
+    >>> round(robust_evaluate(m.replace(ambiguity=L1Ball(0.5)), pi).value, 12)
+    0.4
     """
 
     kind: ClassVar[str] = "srect_l1"
