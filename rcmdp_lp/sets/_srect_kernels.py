@@ -47,7 +47,7 @@ def _advance(Ps, a, order, ptr, istar, vstar, v, support_only):  # pragma: no co
     return S
 
 
-def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover - compiled
+def _srect(P, v, order, rank, pi, rad, support_only, K, Kv, lam):  # pragma: no cover - compiled
     S, A, _ = P.shape
     for s in prange(S):
         Ps = P[s]
@@ -100,6 +100,9 @@ def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover 
                     Kv[s, a] += gain
             lam[s] = 0.0
             continue
+        if budget > BISECT_SHARE * movable:
+            lam[s] = _bisect_state(Ps, v, order, rank, pi[s], vstar, istar, budget, K[s], Kv[s])
+            continue
         last = -1.0  # the multiplier once set (>= 0); -1: the budget ran out at a segment boundary
         while budget > 0.0:
             best = -1
@@ -136,6 +139,119 @@ def _srect(P, v, order, pi, rad, support_only, K, Kv, lam):  # pragma: no cover 
         lam[s] = last
 
 
+@njit(cache=True, nogil=True)
+def _bisect_state(Ps, v, order, rank, pis, vstar, istar, budget, Ks, Kvs):  # pragma: no cover - compiled
+    """The same knapsack for a large budget: bisection on the marginal gain instead of the merge.
+
+    Per action, the positions ``k`` of the shared sort with ``v < v*_a``
+    (decreasing gain ``pi_a (v*_a - v_order[k])``) and the cumulative
+    lengths of their segments (zero for entries off the row's support); the
+    budget used by "every segment whose gain exceeds t" is a sum of prefix
+    lengths found by binary search, and bisection on ``t`` down to adjacent
+    floats leaves only segments of gain exactly ``hi`` as the marginal ones.
+    Work: one gather pass over the rows, about 60 ``A log S`` steps, and
+    the segments taken (no scan of the ``A`` heads per segment). Returns the
+    multiplier ``hi / 2``. ``Ks``/``Kvs`` hold the copied rows and their
+    values on entry.
+    """
+    A, S = Ps.shape
+    cum = np.empty((A, S + 1))
+    n = np.zeros(A, dtype=np.int64)
+    tmax = 0.0
+    for a in range(A):
+        cum[a, 0] = 0.0
+        if pis[a] <= 0.0:
+            continue
+        vs = vstar[a]
+        row = Ps[a]
+        acc = 0.0
+        k = 0
+        while k < S:
+            j = order[k]
+            if v[j] >= vs:
+                break
+            acc += 2.0 * row[j]
+            k += 1
+            cum[a, k] = acc
+        n[a] = k
+        if k > 0:
+            g0 = pis[a] * (vs - v[order[0]])
+            if g0 > tmax:
+                tmax = g0
+    lo = 0.0
+    hi = tmax
+    while True:
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        used = 0.0
+        for a in range(A):
+            if n[a] > 0:
+                used += cum[a, _count_above(v, order, pis[a], vstar[a], n[a], mid)]
+        if used > budget:
+            lo = mid
+        else:
+            hi = mid
+    rest = budget
+    for a in range(A):
+        if n[a] == 0:
+            continue
+        k_hi = _count_above(v, order, pis[a], vstar[a], n[a], hi)
+        moved = 0.0
+        gsum = 0.0
+        vs = vstar[a]
+        row = Ps[a]
+        out = Ks[a]
+        for j in range(S):  # in storage order (the sorted positions below k_hi move): sequential access
+            if rank[j] < k_hi:
+                x = row[j]
+                moved += x
+                gsum += x * (vs - v[j])
+                out[j] = 0.0
+        rest -= cum[a, k_hi]
+        Ks[a, istar[a]] += moved
+        Kvs[a] += gsum
+    # the marginal segments (gain exactly hi), in order, until the budget is used
+    for a in range(A):
+        if rest <= 0.0:
+            break
+        if n[a] == 0:
+            continue
+        k = _count_above(v, order, pis[a], vstar[a], n[a], hi)
+        vs = vstar[a]
+        while k < n[a] and pis[a] * (vs - v[order[k]]) >= hi and rest > 0.0:
+            j = order[k]
+            x = Ps[a, j]
+            seg = 2.0 * x
+            if x > 0.0:
+                if rest >= seg:
+                    mass = x
+                    Ks[a, j] = 0.0
+                    rest -= seg
+                else:
+                    mass = 0.5 * rest
+                    Ks[a, j] = x - mass
+                    rest = 0.0
+                Ks[a, istar[a]] += mass
+                Kvs[a] += mass * (vs - v[j])
+            k += 1
+    return 0.5 * hi
+
+
+@njit(cache=True, nogil=True)
+def _count_above(v, order, p, vs, m, t):  # pragma: no cover - compiled
+    """Number of leading positions ``k < m`` of the sort with gain ``p (vs - v[order[k]]) > t`` (binary search)."""
+    lo = 0
+    hi = m
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if p * (vs - v[order[mid]]) > t:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 def _state_dev(K, P, out):  # pragma: no cover - compiled
     """``out[s] = sum_a sum_j |K[s, a, j] - P[s, a, j]|`` (one pass, no temporaries)."""
     S, A, S2 = P.shape
@@ -146,6 +262,10 @@ def _state_dev(K, P, out):  # pragma: no cover - compiled
                 acc += abs(K[s, a, j] - P[s, a, j])
         out[s] = acc
 
+
+#: States whose budget exceeds this share of what would move everything use the bisection
+#: (:func:`_bisect_state`); smaller budgets take few segments and use the merge.
+BISECT_SHARE = 0.05
 
 # a serial and a parallel variant, and the lock of the parallel regions, shared with the other set kernels
 _SRECT = _compile(_srect)
@@ -178,8 +298,10 @@ def srect_worst(P: np.ndarray, v: np.ndarray, pi: np.ndarray, rad: np.ndarray,
     rad = np.ascontiguousarray(rad, dtype=np.float64)
     S, A, _ = P.shape
     order = np.argsort(v, kind="stable").astype(np.int64)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
     K = np.empty_like(P)
     Kv = np.empty((S, A))
     lam = np.empty(S)
-    _pick(_SRECT, P)(P, v, order, pi, rad, bool(support_only), K, Kv, lam)
+    _pick(_SRECT, P)(P, v, order, rank, pi, rad, bool(support_only), K, Kv, lam)
     return K, Kv, lam
