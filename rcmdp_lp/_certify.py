@@ -208,7 +208,8 @@ class Certificate:
         Super-solution: ``T^pi u <= u`` componentwise.
     lam : ndarray of Fraction, shape (S, A), or None
         Weighted L1 only: per-row multipliers ``lam >= 0``; the dual bound
-        ``g(lam)`` replaces the (non-exact) greedy in ``T^pi u``.
+        ``g(lam)`` replaces the (non-exact) greedy in ``T^pi u``. s-rectangular
+        L1: one multiplier per state, repeated over the columns (docs/certificates.md).
     kernel : ndarray of Fraction, shape (S, A, S)
         Witness transition model ``K`` with every row inside its set.
     w : ndarray of Fraction, shape (S,)
@@ -497,7 +498,7 @@ def _exact_pi(X: _Exact, K: RowQ, backend: str = "auto", max_iter: int = 1000) -
         Knew, extra = X.exact_rows(v, vq)
         # sign of Knew.v - K.v per row, by cross-multiplication (positive denominators)
         gain = matvec(Knew.N * K.D[:, None] - K.N * Knew.D[:, None], vq.N)
-        improve = np.asarray(gain > 0, dtype=bool)
+        improve = X.amb.exact_improving(X, K, Knew, vq, gain)  # "s" sets: whole states
         if not improve.any():
             return v, K, it, used, extra
         N = K.N.copy()
@@ -591,7 +592,8 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
         thr = as_fraction(threshold, "threshold")
     X = _Exact(model, pi, which)
     amb = model.ambiguity
-    amb.require("sa", "certify")
+    if not amb.has_joint_worst_case():  # s-rectangular sets: joint per-state rows and multipliers
+        amb.require("sa", "certify")
     weighted = amb.needs_multipliers
     if X.gamma * X.sigma >= 1:
         raise ValueError("`policy` rows sum to more than 1/gamma: no contraction, nothing to certify")
