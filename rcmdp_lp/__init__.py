@@ -10,6 +10,7 @@ from ._evaluate import Evaluation, RobustEvaluation, evaluate, robust_evaluate
 from ._io import load_model, load_policy, save_model, save_policy
 from ._model import RCMDP
 from .sets import AmbiguitySet, L1Ball, LInfBall, WeightedL1Ball
+from .sets import ScenarioSet
 from ._worst import worst_case
 from ._certify import Certificate, certify
 from ._verify import VerifyReport, policy_sha256, verify, verify_report
@@ -40,6 +41,7 @@ __all__ = [
     "L1Ball",
     "LInfBall",
     "WeightedL1Ball",
+    "ScenarioSet",
     "hoeffding_radius",
     "estimate",
     "UnvisitedPairWarning",

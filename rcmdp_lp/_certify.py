@@ -148,7 +148,7 @@ def _check_digits(d: dict[str, Any], digits: int) -> None:
     stack: list[tuple[Any, str]] = [(d.get(k), k) for k in ("threshold", "lower", "upper", "exact")]
     ev = d.get("evidence")
     if isinstance(ev, dict):
-        stack += [(ev.get(k), f"evidence.{k}") for k in ("u", "lam", "kernel", "w")]
+        stack += [(ev.get(k), f"evidence.{k}") for k in ("u", "lam", "kernel", "w", "per_kernel_u")]
     while stack:
         node, name = stack.pop()
         if isinstance(node, list):
@@ -225,6 +225,14 @@ class Certificate:
         built fails verification even where the changed claim stays true.
     seconds : float
         Wall-clock time of :func:`certify` (not serialised, not sealed).
+    per_kernel_u : ndarray of Fraction, shape (K, S), or None
+        :class:`ScenarioSet` only: a super-solution ``u_k`` of every kernel's
+        linear Bellman operator (``T_k u_k <= u_k``); ``upper = max_k p0 .
+        u_k`` and ``u`` is the maximising ``u_k`` (docs/certificates.md,
+        "Scenario sets").
+    witness : int or None
+        :class:`ScenarioSet` only: the index of the scenario ``kernel`` is
+        (the lower bound's kernel).
 
     Examples
     --------
@@ -260,6 +268,8 @@ class Certificate:
     iterations: int
     seal: str
     seconds: float = 0.0
+    per_kernel_u: np.ndarray | None = None
+    witness: int | None = None
 
     def __repr__(self) -> str:
         ex = "None" if self.exact is None else str(self.exact) if len(str(self.exact.denominator)) < 30 else "<big>"
@@ -301,6 +311,8 @@ class Certificate:
                 "lam": None if self.lam is None else _qlist(self.lam),
                 "kernel": _qlist(self.kernel),
                 "w": _qlist(self.w),
+                **({} if self.per_kernel_u is None else {"per_kernel_u": _qlist(self.per_kernel_u),
+                                                         "witness": int(self.witness)}),
             },
             "method": self.method,
             "iterations": int(self.iterations),
@@ -384,6 +396,12 @@ class Certificate:
             if k not in ev:
                 raise ValueError(f"certificate field `evidence.{k}` is missing")
         lam = None if ev["lam"] is None else _ro(_parse_qarray(ev["lam"], (S, A), "evidence.lam"))
+        per, wit = ev.get("per_kernel_u"), ev.get("witness")  # ScenarioSet certificates only
+        if per is not None:
+            if not isinstance(per, list) or not per or isinstance(wit, bool) or not isinstance(wit, int):
+                raise ValueError("`evidence.per_kernel_u` must be a non-empty list of value vectors and "
+                                 "`evidence.witness` an integer kernel index")
+            per = _ro(_parse_qarray(per, (len(per), S), "evidence.per_kernel_u"))
         return cls(
             model_digest=d["model_digest"],
             which=d["which"],
@@ -401,6 +419,8 @@ class Certificate:
             method=d["method"],
             iterations=d["iterations"],
             seal=d["seal"],
+            per_kernel_u=per,
+            witness=None if per is None else wit,
         )
 
     def check(self, model: RCMDP) -> bool:
@@ -589,6 +609,9 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     else:
         source = "given"
         thr = as_fraction(threshold, "threshold")
+    own = model.ambiguity.certificate(model, pi, which=which, threshold=thr, source=source, t0=t0)
+    if own is not None:  # non-rectangular sets build their own evidence (ScenarioSet: per kernel)
+        return own
     X = _Exact(model, pi, which)
     amb = model.ambiguity
     amb.require("sa", "certify")

@@ -153,6 +153,13 @@ class RobustEvaluation:
     solver : str
         ``"lp"``: the solver that returned the values (``"Clarabel"`` or, on
         its fallback, ``"HiGHS"``); empty otherwise.
+    per_kernel : ndarray, shape (K, S), or None
+        :class:`ScenarioSet` only: ``v^pi_{P_k}`` for every kernel; then
+        ``values`` is the row of the kernel maximising ``p0 . v_k``,
+        ``kernel`` that kernel, and ``residual`` the largest linear-solve
+        residual (docs/evaluation.md, "Scenario sets"). None otherwise.
+    worst_index : int or None
+        :class:`ScenarioSet` only: the index of that kernel (first on ties).
     """
 
     values: np.ndarray
@@ -167,6 +174,8 @@ class RobustEvaluation:
     seconds: float
     stop: str = ""
     solver: str = ""
+    per_kernel: np.ndarray | None = None
+    worst_index: int | None = None
 
     def ok(self, rtol: float = 1e-9, atol: float = 0.0, ktol: float = 1e-12) -> bool:
         """True when ``error_bound <= rtol * max|values| + atol`` and ``kernel_violation <= ktol``.
@@ -350,6 +359,9 @@ def robust_evaluate(
     pi = check_policy(policy, model)
     check_choice(which, "which", WHICH)
     check_choice(method, "method", ("pi", "vi", "lp"))
+    own = model.ambiguity.robust_evaluation(model, pi, which=which, method=method)  # non-rectangular sets
+    if own is not None:
+        return own
     model.ambiguity.require("sa", "robust_evaluate")
     tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     if max_iter is not None and (

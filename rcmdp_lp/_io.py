@@ -47,7 +47,8 @@ Fields (all required unless marked optional):
     The output of :meth:`AmbiguitySet.to_dict`: ``kind`` (``"l1"``,
     ``"linf"`` or ``"weighted_l1"``), ``radius`` (a number or an ``(S, A)``
     array), ``support_only`` (bool) and, for ``"weighted_l1"``, ``weights``
-    (positive, broadcasting to ``(S, A, S)``).
+    (positive, broadcasting to ``(S, A, S)``); for ``"scenario"`` only
+    ``kernels``, shape ``(K, S, A, S)`` (docs/file_formats.md).
 ``description`` (optional)
     Free text, ignored when loading.
 ``digest`` (optional)
@@ -56,7 +57,9 @@ Fields (all required unless marked optional):
     JSON file paired with the wrong ``.npz``, is refused. Delete the field to
     accept deliberate edits.
 
-Any array field (including ``ambiguity.radius`` and ``ambiguity.weights``)
+Any array field (including the set's arrays: ``ambiguity.radius``,
+``ambiguity.weights``, ``ambiguity.kernels``; each set class names its own in
+``json_array_fields``)
 may instead be a reference into a NumPy ``.npz`` archive,
 ``{"npz": "model.0123456789ab.npz", "key": "transitions"}``, whose path is
 relative to the JSON file's directory. :func:`save_model` stores arrays with
@@ -114,6 +117,7 @@ import numpy as np
 from ._limits import InputTooLarge, check_regular, read_regular
 from ._model import RCMDP
 from ._sets import ambiguity_from_dict
+from .sets import registered
 from ._validation import as_float_array, check_stochastic, normalize_rows
 
 __all__ = [
@@ -145,7 +149,18 @@ _MODEL_KEYS = {
 _REQUIRED_KEYS = ("format", "version", "S", "A", "gamma", "budget", "initial",
                   "transitions", "costs", "constraint_costs", "ambiguity")
 _ARRAY_FIELDS = ("transitions", "costs", "constraint_costs", "initial")
-_AMB_ARRAY_FIELDS = ("radius", "weights")
+
+
+def _amb_array_fields(kind: Any = None) -> tuple[str, ...]:
+    """The ambiguity keys that may hold arrays (or npz references), derived from the registered set classes.
+
+    ``kind`` a registered kind: that class's :meth:`AmbiguitySet.json_array_fields`;
+    otherwise the union over all registered sets (the kind is checked later).
+    """
+    reg = registered()
+    if isinstance(kind, str) and kind in reg:
+        return reg[kind].json_array_fields()
+    return tuple(dict.fromkeys(f for cls in reg.values() for f in cls.json_array_fields()))
 
 PathLike = str | os.PathLike
 
@@ -406,7 +421,7 @@ class _NpzCache:
         self.archives[name] = arc
         return arc
 
-    def resolve(self, ref: dict[str, Any], field: str) -> np.ndarray:
+    def resolve(self, ref: dict[str, Any], field: str, max_entries: int | None = None) -> np.ndarray:
         where = f"{self.json_path}: `{field}`"
         if set(ref) != {"npz", "key"} or not isinstance(ref["npz"], str) or not isinstance(ref["key"], str):
             raise ValueError(f'{where} must be an array or {{"npz": "<file>.npz", "key": "<name>"}}, got {ref!r:.200}')
@@ -430,9 +445,10 @@ class _NpzCache:
                 if dtype.hasobject or dtype.kind not in "fiub":
                     raise ValueError(f"dtype {dtype}, expected plain numbers (pickles are refused)")
                 count = math.prod(shape)
-                if count > self.max_entries:
+                most = self.max_entries if max_entries is None else max_entries
+                if count > most:
                     raise ValueError(f"its header declares shape {shape} ({count:,} entries), more than the "
-                                     f"{self.max_entries:,} this field can have")
+                                     f"{most:,} this field can have")
                 nbytes = count * dtype.itemsize
                 if info.file_size > nbytes + 65536:
                     raise ValueError(f"it inflates to {info.file_size:,} bytes, more than its shape {shape} needs")
@@ -571,9 +587,10 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
                 _json_numbers(v, key, path)
                 arrays[key] = v
         amb_doc = dict(amb_doc)
-        for key in _AMB_ARRAY_FIELDS:
+        for key in _amb_array_fields(amb_doc.get("kind")):
             if _is_ref(amb_doc.get(key)):
-                amb_doc[key] = cache.resolve(amb_doc[key], f"ambiguity.{key}")
+                # an ambiguity array may be larger than one (S, A, S) array (ScenarioSet: K kernels)
+                amb_doc[key] = cache.resolve(amb_doc[key], f"ambiguity.{key}", MAX_NPZ_ENTRIES)
             elif key in amb_doc:
                 _json_numbers(amb_doc[key], f"ambiguity.{key}", path)
         if "support_only" in amb_doc and not isinstance(amb_doc["support_only"], bool):
@@ -590,7 +607,7 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
         model = RCMDP(ambiguity=amb, budget=budget, gamma=gamma, **arrays)
     except ValueError as exc:
         msg = str(exc)
-        if msg.startswith("`radius") or msg.startswith("`weights") or msg.startswith("`support_only"):
+        if msg.startswith(tuple(f"`{k}" for k in (*_amb_array_fields(), "support_only"))):
             msg = "`ambiguity." + msg[1:]
         raise ValueError(f"{path}: {msg}") from None
     stored = doc.get("digest")
@@ -607,7 +624,8 @@ def _model_document(model: RCMDP, npz: bool | None, npz_name: str, description: 
                     ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     amb = model.ambiguity.to_dict()
     fields: list[tuple[str, np.ndarray]] = [(k, getattr(model, k)) for k in _ARRAY_FIELDS]
-    fields += [(f"ambiguity.{k}", getattr(model.ambiguity, k)) for k in _AMB_ARRAY_FIELDS if k in amb]
+    amb_fields = type(model.ambiguity).json_array_fields()
+    fields += [(f"ambiguity.{k}", getattr(model.ambiguity, k)) for k in amb_fields if k in amb]
     stored: dict[str, np.ndarray] = {}
     refs: dict[str, Any] = {}
     for key, arr in fields:
@@ -618,7 +636,7 @@ def _model_document(model: RCMDP, npz: bool | None, npz_name: str, description: 
             refs[key] = {"npz": npz_name, "key": key}
         else:
             refs[key] = arr.tolist()
-    for k in _AMB_ARRAY_FIELDS:
+    for k in amb_fields:
         if k in amb:
             amb[k] = refs[f"ambiguity.{k}"]
     doc: dict[str, Any] = {"format": MODEL_FORMAT, "version": MODEL_VERSION}
@@ -642,7 +660,7 @@ def _previous_npz(path: Path) -> set[str]:
         return set()
     vals = [doc.get(k) for k in _ARRAY_FIELDS]
     if isinstance(doc.get("ambiguity"), dict):
-        vals += [doc["ambiguity"].get(k) for k in _AMB_ARRAY_FIELDS]
+        vals += [doc["ambiguity"].get(k) for k in _amb_array_fields()]
     return {v["npz"] for v in vals if _is_ref(v) and isinstance(v.get("npz"), str)}
 
 

@@ -107,9 +107,7 @@ def model_bits(model: Any, policy: np.ndarray | None = None) -> int:
     """Bit size of the model's data as exact rationals (largest numerator/denominator of its floats)."""
     parts = [model.transitions, model.costs, model.constraint_costs, model.initial,
              np.asarray(model.radius), np.array([model.gamma, model.budget])]
-    w = getattr(model.ambiguity, "weights", None)
-    if w is not None:
-        parts.append(np.asarray(w))
+    parts += model.ambiguity.exact_arrays()  # the set's data (radius, weights, scenario kernels)
     if policy is not None:
         parts.append(policy)
     return max(_bits_of_floats(p) for p in parts)

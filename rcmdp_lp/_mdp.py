@@ -50,7 +50,7 @@ def worst(model: RCMDP, v: np.ndarray) -> np.ndarray:
     only large ones in parallel threads.
     """
     amb = model.ambiguity
-    if not np.any(amb.radius > 0):
+    if amb.rectangularity != "none" and not np.any(amb.radius > 0):  # a scenario set's radius is not a ball's
         return np.asarray(model.transitions)
     return worst_kernel(model, v, "fast")
 

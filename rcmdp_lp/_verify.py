@@ -23,6 +23,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -580,7 +581,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     Nw, Dw = _rationals(ev.get("w"), (S,), "evidence.w")
     NK, DK = _rational_rows(ev.get("kernel"), (S, A, S), "evidence.kernel")
     amb = model.ambiguity
-    if amb.rectangularity != "sa":
+    if amb.rectangularity not in ("sa", "none"):  # "none" sets check their own evidence (verify_evidence)
         raise _Malformed(f"certificates of this format are for s,a-rectangular sets, the model's "
                          f"{type(amb).__name__} is {amb.rectangularity!r}")
     weighted = amb.needs_multipliers
@@ -619,6 +620,12 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
 
     Nc, Dc = _floats(model.stage_costs(which))
     gn, gd = gam.numerator, gam.denominator
+    if amb.rectangularity == "none":  # the set's verifier side checks its evidence (ScenarioSet: per kernel)
+        amb.verify_evidence(model, ev, SimpleNamespace(
+            Npi=Npi, Dpi=Dpi, Nc=Nc, Dc=Dc, gn=gn, gd=gd, N0=N0, D0=D0, Nu=Nu, Du=Du, Nw=Nw, Dw=Dw, NK=NK, DK=DK,
+            upper=upper, lower=lower), fails)
+        _claims(verdict, thr, lower, upper, exact, fails)
+        return
 
     def bellman(num: np.ndarray, drow: np.ndarray, dglob: int, Nt: np.ndarray, Dt: int) -> list[bool]:
         """States where ``sum_a pi (c + gamma B) > t`` for rows ``B = num / (drow * dglob)``, ``t = Nt / Dt``.
@@ -682,7 +689,11 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     if pw != lower:
         fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r}")
 
-    # ---- the claims ---------------------------------------------------------
+    _claims(verdict, thr, lower, upper, exact, fails)
+
+
+def _claims(verdict: str, thr: _Q, lower: _Q, upper: _Q, exact: _Q | None, fails: list[str]) -> None:
+    """The claims: ``lower <= upper``, the verdict against the threshold, an exact value inside the bracket."""
     if lower > upper:
         fails.append("bracket: lower > upper")
     if verdict == "meets" and not upper <= thr:

@@ -11,10 +11,12 @@ from .base import (
 from .l1 import L1Ball
 from .linf import LInfBall
 from .weighted_l1 import WeightedL1Ball
+from .scenario import ScenarioSet
 
 register(L1Ball)
 register(LInfBall)
 register(WeightedL1Ball)
+register(ScenarioSet)
 
-__all__ = ["AmbiguitySet", "L1Ball", "LInfBall", "WeightedL1Ball", "ambiguity_from_dict", "register", "unregister",
+__all__ = ["AmbiguitySet", "L1Ball", "LInfBall", "WeightedL1Ball", "ScenarioSet", "ambiguity_from_dict", "register", "unregister",
            "registered", "RECTANGULARITIES", "WORST_METHODS"]

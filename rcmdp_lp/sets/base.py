@@ -280,6 +280,40 @@ class AmbiguitySet(abc.ABC):
         row is in the set iff ``size / unit <= psi``.
         """
 
+    # -- ScenarioSet (rcmdp_lp/sets/scenario.py): what non-rectangular sets answer themselves --
+    @classmethod
+    def json_array_fields(cls) -> tuple[str, ...]:
+        """The :meth:`to_dict` keys that hold arrays (model files may store them in the ``.npz`` sibling)."""
+        return ("radius", *cls.extra_fields)
+
+    def exact_arrays(self) -> list[np.ndarray]:
+        """The set's float data whose exact size bounds a certificate's numbers (:func:`rcmdp_lp._limits.model_bits`)."""
+        return [np.asarray(getattr(self, name)) for name in self.json_array_fields()]
+
+    def robust_evaluation(self, model: Any, pi: np.ndarray, *, which: str, method: str) -> Any:
+        """A set's own :class:`rcmdp_lp.RobustEvaluation` of the validated policy ``pi``, or ``None`` (default).
+
+        Non-rectangular sets answer here: their robust value is not the
+        fixed point of a robust Bellman operator, so the residual and
+        kernel checks of :func:`rcmdp_lp.robust_evaluate` do not apply.
+        """
+        return None
+
+    def certificate(self, model: Any, pi: np.ndarray, *, which: str, threshold: Any, source: str,
+                    t0: float) -> Any:
+        """A set's own :class:`rcmdp_lp.Certificate` builder (``pi`` canonical), or ``None`` (default)."""
+        return None
+
+    def verify_evidence(self, model: Any, ev: dict[str, Any], data: Any, fails: list[str]) -> None:
+        """Verifier side for sets whose certificates :meth:`certificate` builds (``"none"`` sets).
+
+        Appends one line per failed check to ``fails``; ``data`` holds the
+        verifier's exact view of the policy, costs, ``p0`` and the stored
+        evidence (:func:`rcmdp_lp._verify._check`).
+        """
+        raise ValueError(f"{type(self).__name__} has no verifier for certificates of rectangularity "
+                         f"{self.rectangularity!r}")
+
     # -- serialisation, identity, description ---------------------------
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready description (floats are exact: repr round-trips)."""
