@@ -691,6 +691,10 @@ def reference_optimum(
     """
     t0 = time.perf_counter()
     m = _check_model(model)
+    if m.ambiguity.rectangularity == "none":
+        raise ValueError("reference_optimum needs a rectangular ambiguity set, got a "
+                         f"{type(m.ambiguity).__name__}: its exact lower bounds use the robust Bellman operator "
+                         "(docs/sets.md, 'Scenario sets')")
     time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
     tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     progress_every = float(as_float_array(progress_every, "progress_every", shape=(), positive=True))

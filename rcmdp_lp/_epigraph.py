@@ -105,7 +105,8 @@ class _Evaluator:
 
     def __init__(self, model: RCMDP, robust: bool):
         self.model = model
-        self.robust = robust and bool(np.any(model.radius > 0))
+        # radius 0 is the nominal model, except for a scenario set (rectangularity "none"), which has none
+        self.robust = robust and (model.ambiguity.rectangularity == "none" or bool(np.any(model.radius > 0)))
         self.K = {"cost": None, "constraint": None}
         self.evaluations = 0
 

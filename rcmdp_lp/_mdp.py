@@ -160,6 +160,8 @@ def box_pi(
     improves it by more than :data:`IMPROVE_TOL` (relative), so float noise
     cannot make it cycle.
     """
+    if robust and model.ambiguity.rectangularity == "none":  # no robust Bellman operator: the set's own answer
+        return model.ambiguity.box_solution(model, c, lo, hi, policy=policy, max_iter=max_iter)
     g = model.gamma
     pi = greedy_fill(c, lo, hi) if policy is None else np.array(policy, dtype=np.float64)
     K = kernel

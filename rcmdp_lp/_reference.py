@@ -614,6 +614,10 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
     """
     model = _check_model(model)
     check_choice(which, "which", WHICH)
+    if model.ambiguity.rectangularity == "none":
+        raise ValueError("solve_robust_mdp needs a rectangular ambiguity set (robust policy iteration), got a "
+                         f"{type(model.ambiguity).__name__}: over a scenario set the robust optimum is not a "
+                         "fixed point; use rcmdp_pg.train (docs/sets.md, 'Scenario sets')")
     if not isinstance(certified, (bool, np.bool_)):
         raise ValueError(f"`certified` must be a bool, got {certified!r}")
     t0 = time.perf_counter()

@@ -213,8 +213,9 @@ def _mc_kernels(model: RCMDP, pi: np.ndarray, variant: str, adversary: str, warm
         whiches = ["cost", "constraint"]
     out = []
     for w in whiches:
-        v, _ = _robust_pi(model, pi, model.stage_costs(w), warm.get(w))
-        out.append(worst_kernel(model, v, pi=pi))
+        v, K = _robust_pi(model, pi, model.stage_costs(w), warm.get(w))
+        # a non-rectangular set's worst case is the whole kernel best_response chose, not one against v
+        out.append(K if model.ambiguity.rectangularity == "none" else worst_kernel(model, v, pi=pi))
         warm[w] = out[-1]
     return out
 

@@ -314,6 +314,12 @@ class AmbiguitySet(abc.ABC):
         raise ValueError(f"{type(self).__name__} has no verifier for certificates of rectangularity "
                          f"{self.rectangularity!r}")
 
+    def box_solution(self, model: Any, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
+                     policy: np.ndarray | None, max_iter: int) -> Any:
+        """``"none"`` sets: :func:`rcmdp_lp._mdp.box_pi`'s answer (a policy of the box, its robust values and a
+        valid lower bound on ``min_{pi in box} vhat^pi(p0)``); rectangular sets never get here."""
+        raise ValueError(f"{type(self).__name__} (rectangularity {self.rectangularity!r}) has no box solver")
+
     # -- serialisation, identity, description ---------------------------
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready description (floats are exact: repr round-trips)."""

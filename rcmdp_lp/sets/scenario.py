@@ -248,6 +248,39 @@ class ScenarioSet(AmbiguitySet):
             which=which, seconds=seconds, stop="exact", per_kernel=V, worst_index=k,
         )
 
+    def box_solution(self, model, c, lo, hi, *, policy, max_iter):
+        """:func:`rcmdp_lp._mdp.box_pi` for a scenario set: a good policy of the box and a valid lower bound.
+
+        ``min_{pi in B} max_k v^pi_k(p0) >= max_k min_{pi in B} v^pi_k(p0)``:
+        each kernel's box problem is a nominal MDP (policy iteration over the
+        box), and the largest of their deflated lower bounds is the bound
+        (``lower_values`` are that kernel's, so ``p0 . lower_values`` is it).
+        The policy is the best, by ``max_k v^pi_k(p0)``, of the kernels' box
+        optima (and of ``policy`` when given); ``values`` and ``kernel`` are
+        its worst scenario's. Not the exact box optimum (a non-convex
+        problem): the policy gives an upper bound, the bound a lower one.
+        """
+        from .._mdp import BoxSolution, box_pi
+        from .l1 import L1Ball
+
+        p0, g = model.initial, model.gamma
+        sols = []
+        for k in range(self.K):
+            mk = model.replace(transitions=self.kernels[k], ambiguity=L1Ball(0.0))
+            sols.append(box_pi(mk, c, lo, hi, robust=False, max_iter=max_iter))
+        klb = max(range(self.K), key=lambda k: (float(p0 @ sols[k].lower_values), -k))
+        cands = [s.policy for s in sols] + ([] if policy is None else [np.asarray(policy, dtype=np.float64)])
+        best = None
+        for pi in cands:
+            V, res = self.per_kernel_values(model, pi, c)
+            k = int(np.argmax(V @ p0))
+            if best is None or float(p0 @ V[k]) < best[0]:
+                best = (float(p0 @ V[k]), pi, V[k], k, float(res[k]))
+        _, pi, v, k, res = best
+        K = np.array(self.kernels[k])
+        return BoxSolution(policy=pi, values=v, kernel=K, q=c + g * (K @ v), lower_values=sols[klb].lower_values,
+                           residual=res, iterations=sum(s.iterations for s in sols))
+
     # -- exact, certificate BUILDER side (rcmdp_lp._certify) ---------------------
     def certificate(self, model, pi, *, which, threshold, source, t0):
         """Build a :class:`rcmdp_lp.Certificate` (docs/certificates.md, "Scenario sets").
