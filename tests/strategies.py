@@ -116,3 +116,20 @@ def binding_instance(seed: int, S: int = 3, A: int = 2, gamma: float = 0.9, radi
     us = [r.robust_evaluate(m, np.eye(A)[list(acts)], which="constraint").value
           for acts in itertools.product(range(A), repeat=S)]
     return m.replace(budget=float(min(us) + frac * (max(us) - min(us))))
+
+
+@st.composite
+def scenario_models(draw, *, max_S=4, max_A=3, max_K=4, gamma=None):
+    """``(model, policy)``: an RCMDP with a :class:`ScenarioSet` of ``K`` drawn kernels (the nominal is not one)."""
+    S = draw(st.integers(1, max_S))
+    A = draw(st.integers(1, max_A))
+    K = draw(st.integers(1, max_K))
+    kernels = np.stack([draw(prob_rows((S, A, S))) for _ in range(K)])
+    P = draw(prob_rows((S, A, S)))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    g = gamma if gamma is not None else draw(st.sampled_from([0.0, 0.5, 0.9, 0.95]))
+    m = r.RCMDP(transitions=P, costs=rng.normal(size=(S, A)), constraint_costs=rng.random((S, A)),
+                budget=float(rng.random() * 5), gamma=g, initial=draw(prob_rows((S,))),
+                ambiguity=r.ScenarioSet(kernels))
+    return m, draw(policies(S, A))

@@ -206,7 +206,7 @@ def test_registry_holds_the_shipped_sets_and_declares_support():
         assert reg[cls.kind] is cls
         assert cls.rectangularity in sets.RECTANGULARITIES
     assert {k: c.rectangularity for k, c in reg.items() if k != BoxSet.kind} == {
-        "l1": "sa", "linf": "sa", "weighted_l1": "sa"}
+        "l1": "sa", "linf": "sa", "weighted_l1": "sa", "scenario": "none"}
     with pytest.raises(ValueError, match=r"kind 'l1' is already registered by L1Ball"):
         sets.register(type("Other", (r.L1Ball,), {}))
     with pytest.raises(ValueError, match=r"`cls` must be a concrete AmbiguitySet subclass"):
