@@ -285,17 +285,21 @@ class ScenarioSet(AmbiguitySet):
     def certificate(self, model, pi, *, which, threshold, source, t0):
         """Build a :class:`rcmdp_lp.Certificate` (docs/certificates.md, "Scenario sets").
 
-        1. float values ``v_k`` of every kernel (batched LU);
-        2. per kernel, the exact residual ``r_k = T_k v_k - v_k`` of its
-           linear Bellman operator gives a super-solution ``u_k = v_k +
-           ceil(max r_k^+) / (1 - gamma)`` and a sub-solution ``w_k = v_k -
-           ceil(max r_k^-) / (1 - gamma)`` (dyadic round-ups);
+        1. float values ``v_k`` of every kernel (one batched LU solve);
+        2. per kernel, a proven bound on the residual ``r_k = T_k v_k - v_k``
+           of its linear Bellman operator (the float residual plus a rigorous
+           bound on its rounding error, :func:`_residual_bounds`) gives a
+           super-solution ``u_k = v_k + ceil(max r_k^+ / (1 - gamma))`` and a
+           sub-solution ``w_k = v_k - ceil(max r_k^- / (1 - gamma))`` (dyadic
+           round-ups, exact rationals);
         3. ``upper = max_k p0 . u_k``, ``lower = p0 . w_j`` for the witness
            ``j = argmax_k p0 . w_k``;
         4. when neither side decides against the threshold, every kernel whose
-           ``p0 . u_k`` reaches the best lower bound is solved exactly
-           (python-flint), and ``u_k = w_k = v_k`` exactly for those; the
-           certificate then records the exact value.
+           ``p0 . u_k`` reaches the best lower bound is solved exactly (rational
+           linear solve, python-flint), and ``u_k = w_k = v_k`` exactly for
+           those; the certificate then records the exact value.
+
+        :func:`rcmdp_lp.verify` re-checks every claim in exact arithmetic.
         """
         from .._certify import Certificate, _fr, _ro, seal_of
         from .._exact import QA, ceil_dyadic
@@ -303,32 +307,22 @@ class ScenarioSet(AmbiguitySet):
         S, A, Kn = model.S, model.A, self.K
         c = model.stage_costs(which)
         V, _ = self.per_kernel_values(model, pi, c)
-        piq = QA.from_float(pi)
-        cq = QA.from_float(c)
-        pif = _fr(pi)
-        cf = _fr(c)
         g = Fraction(model.gamma)
-        sigma = max(pif.sum(axis=1))
+        sigma = max(sum(Fraction(x) for x in row) for row in pi.tolist())
         one_minus = 1 - g * sigma
         if one_minus <= 0:
             raise ValueError("`policy` rows sum to more than 1/gamma: no contraction, nothing to certify")
         p0 = _fr(model.initial)
-        rows = [self._exact_rows(k) for k in range(Kn)]
+        hi, lo = _residual_bounds(self.kernels, V, pi, c, model.gamma)
 
         def dot0(x: np.ndarray) -> Fraction:
             return sum((a * b for a, b in zip(p0, x)), Fraction(0))
 
         us, ws, ups, los = [], [], [], []
         for k in range(Kn):
-            vq = QA.from_float(V[k])
             vf = _fr(V[k])
-            q = rows[k].dot(vq).reshape(S, A)
-            Tv = (pif * (cf + g * q)).sum(axis=1)
-            r = Tv - vf
-            up = ceil_dyadic(max(max(r), Fraction(0)) / one_minus)
-            dn = ceil_dyadic(max(max(-r), Fraction(0)) / one_minus)
-            us.append(vf + up)
-            ws.append(vf - dn)
+            us.append(vf + ceil_dyadic(max(hi[k], Fraction(0)) / one_minus))
+            ws.append(vf - ceil_dyadic(max(lo[k], Fraction(0)) / one_minus))
             ups.append(dot0(us[-1]))
             los.append(dot0(ws[-1]))
         upper = max(ups)
@@ -338,6 +332,7 @@ class ScenarioSet(AmbiguitySet):
         exact = None
         method = "scenario-float+inflate"
         solved = 0
+        rows: dict[int, Any] = {}
         if upper <= thr:
             verdict = "meets"
         elif lower > thr:
@@ -345,8 +340,10 @@ class ScenarioSet(AmbiguitySet):
         else:
             backend = ""
             best_lo = lower
+            piq, cq = QA.from_float(pi), QA.from_float(c)
             for k in range(Kn):
                 if ups[k] >= best_lo:
+                    rows[k] = self._exact_rows(k)
                     vex, backend = self._exact_values(k, rows[k], piq, cq, g)
                     us[k] = ws[k] = vex
                     ups[k] = los[k] = dot0(vex)
@@ -361,11 +358,12 @@ class ScenarioSet(AmbiguitySet):
         per = np.empty((Kn, S), dtype=object)
         for k in range(Kn):
             per[k, :] = list(us[k])
+        wrows = rows[j] if j in rows else self._exact_rows(j)
         cert = Certificate(
             model_digest=model.digest(), which=which, policy=_ro(np.array(pi, dtype=np.float64)), threshold=thr,
             threshold_source=source, verdict=verdict, lower=lower, upper=upper, exact=exact,
             u=_ro(np.array(us[iu], dtype=object)), lam=None,
-            kernel=_ro(rows[j].fracs().reshape(S, A, S)), w=_ro(np.array(ws[j], dtype=object)), method=method,
+            kernel=_ro(_row_fracs(wrows).reshape(S, A, S)), w=_ro(np.array(ws[j], dtype=object)), method=method,
             iterations=solved, seal="0" * 64, per_kernel_u=_ro(per), witness=j,
         )
         object.__setattr__(cert, "seal", seal_of(cert.content()))
@@ -505,3 +503,61 @@ def _linear_bellman(N: np.ndarray, Drow: np.ndarray, Nv: np.ndarray, Dv: int, d:
     X = (d.Npi * d.Nc * d.gd * L[:, None]).sum(axis=1) * Dv + (d.Npi * (d.gn * d.Dc) * share * num).sum(axis=1)
     Y = (d.Dpi * d.Dc * d.gd * Dv) * L
     return X, Y
+
+
+# ---------------------------------------------------------------------------
+# builder helpers
+# ---------------------------------------------------------------------------
+_U = 2.0**-53  # unit roundoff of float64
+
+
+def _gam(n: int) -> float:
+    """Higham's ``gamma_n = n u / (1 - n u)``: the relative error bound of an ``n``-term float sum of products."""
+    return n * _U / (1.0 - n * _U)
+
+
+def _residual_bounds(kernels: np.ndarray, V: np.ndarray, pi: np.ndarray, c: np.ndarray, gamma: float):
+    """Builder: proven bounds ``hi[k] >= max_s (T_k v_k - v_k)(s)`` and ``lo[k] >= max_s (v_k - T_k v_k)(s)``.
+
+    ``T_k v = sum_a pi(a|s) (c(s, a) + gamma Kt[s, a] . v)`` with the exact
+    kernel rows ``Kt = K / sum(K)`` (the float row over its exact sum). The
+    residual is computed in floats; its rounding error is bounded by the
+    standard model of float arithmetic (Higham 2002, Section 3.1): every
+    computed term carries at most ``S + A + 4`` roundings, so the error is at
+    most ``gamma_{S+A+4}`` times the sum of the magnitudes of the terms, plus
+    ``gamma B |1 - sum(K)| / sum(K)`` for the row normalisation (``B =
+    K . |v|``); the bound below doubles all of it and adds an allowance for
+    underflow. Returned as exact Fractions (the final additions exact).
+    """
+    Kn, S, A, _ = kernels.shape
+    q = kernels @ V[:, None, :, None]  # (K, S, A, 1): K[s, a] . v
+    q = q[..., 0]
+    B = kernels @ np.abs(V)[:, None, :, None]
+    B = B[..., 0]
+    sig = kernels.sum(axis=3)
+    gS = _gam(S + 2)
+    rho = (np.abs(1.0 - sig) + 2 * gS) / np.maximum(sig * (1.0 - 2 * gS), 0.5)
+    x = c[None] + gamma * q
+    sv = (pi[None] * x).sum(axis=2)
+    r = sv - V
+    mag = (pi[None] * (np.abs(c)[None] + gamma * (B + np.abs(q)) + np.abs(x))).sum(axis=2) + np.abs(V) + np.abs(sv)
+    E = 2.0 * (_gam(S + A + 4) * mag + gamma * (pi[None] * B * rho).sum(axis=2)) * (1.0 + 1e-6)
+    E = E + (S * A + A + 8) * 2.0**-1060
+    hi, lo = [], []
+    for k in range(Kn):
+        hi.append(max(Fraction(float(a)) + Fraction(float(e)) for a, e in zip(r[k], E[k])))
+        lo.append(max(-Fraction(float(a)) + Fraction(float(e)) for a, e in zip(r[k], E[k])))
+    return hi, lo
+
+
+def _row_fracs(rows: Any) -> np.ndarray:
+    """Builder: the exact entries of rational rows ``N[r] / D[r]`` as reduced Fractions (one C-level gcd pass)."""
+    from .._exact import _reduced
+
+    N, D = rows.N, rows.D
+    G = np.gcd(N, D[:, None].astype(object))
+    P, Q = N // G, D[:, None] // G
+    out = np.empty(N.shape, dtype=object)
+    flat = out.reshape(-1)
+    flat[:] = [_reduced(int(p), int(q)) for p, q in zip(P.reshape(-1).tolist(), Q.reshape(-1).tolist())]
+    return out
