@@ -1,0 +1,137 @@
+"""Benchmark: scenario sets (issue 12, goals for ScenarioSet; docs/sets.md, "Scenario sets").
+
+Goal: ``certify`` with K = 20 kernels at S = 200, A = 10 in under 10 s (and
+report ``verify``'s time); robust evaluation times at the same size.
+
+Instance: K kernels with rows drawn from Dirichlet(0.5) (dense rows), the
+nominal their mean (not a scenario), uniform costs in [0, 1), gamma = 0.95,
+p0 uniform, a random randomised policy. Timed side by side in one run, each
+``--repeat`` times (min and median reported):
+
+- ``evaluate``: one nominal exact evaluation (the unit: a scenario set costs
+  about K of them);
+- ``robust_evaluate``: the K per-kernel solves (cost and constraint);
+- ``certify``: budget far from the value (the float route decides; the usual
+  case), and ``verify`` of that certificate (from its JSON text);
+- ``certify (exact)``: the threshold inside the float bracket, which forces
+  the exact rational solve (python-flint) of the kernels that can attain the
+  maximum; at the small size always, at the full size with ``--exact``.
+
+The load (``uptime``) is recorded before and after: the machine is shared.
+Results: ``validation/results/scenario.json``.
+
+Run: ``python validation/bench_scenario.py [--quick] [--exact] [--repeat N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import time
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from rcmdp_lp import RCMDP, ScenarioSet, certify, evaluate, robust_evaluate, verify_report
+
+OUT = Path(__file__).resolve().parent / "results" / "scenario.json"
+
+
+def _uptime() -> str:
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
+    except OSError:  # pragma: no cover
+        return f"loadavg {os.getloadavg()}"
+
+
+def instance(S: int, A: int, K: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    Ks = rng.dirichlet(np.full(S, 0.5), size=(K, S, A))
+    m = RCMDP(transitions=Ks.mean(axis=0), costs=rng.random((S, A)), constraint_costs=rng.random((S, A)),
+              budget=1.0, gamma=0.95, initial=np.full(S, 1.0 / S), ambiguity=ScenarioSet(Ks))
+    return m, rng.dirichlet(np.ones(A), size=S)
+
+
+def _time(fn, repeat: int):
+    out, ts = None, []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
+    return out, {"min": min(ts), "median": statistics.median(ts), "runs": ts}
+
+
+def bench(S: int, A: int, K: int, repeat: int, exact: bool) -> dict:
+    m, pi = instance(S, A, K)
+    row: dict = {"S": S, "A": A, "K": K, "gamma": m.gamma}
+    _, row["evaluate"] = _time(lambda: evaluate(m, pi, which="constraint"), repeat)
+    rob, row["robust_evaluate"] = _time(lambda: robust_evaluate(m, pi, which="constraint"), repeat)
+    _, row["robust_evaluate_cost"] = _time(lambda: robust_evaluate(m, pi, which="cost"), repeat)
+    row["uhat"] = rob.value
+    row["worst_index"] = rob.worst_index
+    far = m.replace(budget=rob.value + 1.0)  # the float bracket decides: "meets"
+    cert, row["certify"] = _time(lambda: certify(far, pi), repeat)
+    text = cert.to_json()
+    row["certificate_bytes"] = len(text)
+    row["certify_method"] = cert.method
+    rep, row["verify"] = _time(lambda: verify_report(far, text), max(1, repeat - 1))
+    row["verify_ok"] = bool(rep.ok and rep.proves_budget)
+    row["bracket_width"] = float(cert.upper - cert.lower)
+    if exact:
+        mid = (cert.lower + cert.upper) / 2  # inside the float bracket: forces the exact route
+        ex, t = _time(lambda: certify(far, pi, threshold=mid), 1)
+        row["certify_exact"] = t
+        row["certify_exact_method"] = ex.method
+        row["certify_exact_solves"] = ex.iterations
+        rep2, t2 = _time(lambda: verify_report(far, ex), 1)
+        row["verify_exact"] = t2
+        row["verify_exact_ok"] = bool(rep2.ok)
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes only (S = 50, A = 5, K = 5)")
+    ap.add_argument("--exact", action="store_true", help="also time the exact route at the full size")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--no-save", action="store_true")
+    a = ap.parse_args(argv)
+    load_before = _uptime()
+    sizes = [(50, 5, 5, True)] + ([] if a.quick else [(200, 10, 20, a.exact)])
+    rows = []
+    for S, A, K, ex in sizes:
+        row = bench(S, A, K, a.repeat, ex)
+        rows.append(row)
+        print(f"S={S} A={A} K={K}: evaluate {row['evaluate']['min']:.4f} s, robust_evaluate "
+              f"{row['robust_evaluate']['min']:.3f} s ({row['robust_evaluate']['min'] / row['evaluate']['min']:.1f}x "
+              f"one nominal evaluation), certify {row['certify']['min']:.2f} s (median {row['certify']['median']:.2f}), "
+              f"verify {row['verify']['min']:.2f} s, certificate {row['certificate_bytes'] / 1e6:.1f} MB, "
+              f"verify ok {row['verify_ok']}", flush=True)
+        if ex:
+            print(f"    exact route: certify {row['certify_exact']['min']:.2f} s ({row['certify_exact_method']}, "
+                  f"{row['certify_exact_solves']} exact solve(s)), verify {row['verify_exact']['min']:.2f} s, "
+                  f"ok {row['verify_exact_ok']}", flush=True)
+    load_after = _uptime()
+    goal = next((r for r in rows if (r["S"], r["A"], r["K"]) == (200, 10, 20)), None)
+    summary = {
+        "goal": "certify with K = 20 kernels at S = 200, A = 10 in under 10 s",
+        "met": None if goal is None else bool(goal["certify"]["min"] < 10.0),
+        "load_before": load_before, "load_after": load_after, "cpu_count": os.cpu_count(), "rows": rows,
+    }
+    print(f"load before: {load_before}\nload after:  {load_after}")
+    if goal is not None:
+        print(f"goal certify < 10 s at S=200, A=10, K=20: {goal['certify']['min']:.2f} s (min of {a.repeat}) -> "
+              f"{'met' if summary['met'] else 'NOT met'}")
+    if not a.no_save:
+        OUT.parent.mkdir(parents=True, exist_ok=True)
+        OUT.write_text(json.dumps(summary, indent=1, default=lambda x: float(x) if isinstance(x, Fraction) else x))
+        print(f"wrote {OUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
