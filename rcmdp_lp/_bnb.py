@@ -691,10 +691,6 @@ def reference_optimum(
     """
     t0 = time.perf_counter()
     m = _check_model(model)
-    if m.ambiguity.rectangularity == "none":
-        raise ValueError("reference_optimum needs a rectangular ambiguity set, got a "
-                         f"{type(m.ambiguity).__name__}: its exact lower bounds use the robust Bellman operator "
-                         "(docs/sets.md, 'Scenario sets')")
     time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
     tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     progress_every = float(as_float_array(progress_every, "progress_every", shape=(), positive=True))
@@ -713,6 +709,11 @@ def reference_optimum(
         if isinstance(candidates, np.ndarray) and candidates.ndim == 2:
             raise ValueError("`candidates` must be a sequence of (S, A) policies, got one (S, A) array: wrap it in a list")
         cand_policies = [check_policy(c, m, f"candidates[{i}]") for i, c in enumerate(candidates)]
+    if m.ambiguity.rectangularity == "none":  # a scenario set: per-kernel bounds (rcmdp_lp._bnb_scenario)
+        from ._bnb_scenario import scenario_reference
+
+        return scenario_reference(m, time_limit=time_limit, tol=tol, branch=bool(branch), progress=progress,
+                                  candidates=cand_policies, epigraph=bool(epigraph), exact_lower=bool(exact_lower))
     try:
         from ._certify import certify
     except ImportError:

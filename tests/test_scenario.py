@@ -118,8 +118,6 @@ def test_row_wise_routes_refuse_clearly():
         r.worst_case(m.transitions, np.ones(m.S), m.ambiguity)
     with pytest.raises(ValueError, match=r"solve_robust_mdp needs a rectangular ambiguity set"):
         r.solve_robust_mdp(m)
-    with pytest.raises(ValueError, match=r"reference_optimum needs a rectangular ambiguity set"):
-        r.reference_optimum(m, time_limit=1)
     with pytest.raises(ValueError, match=r"robust Bellman operator .* is not defined for a ScenarioSet"):
         r._evaluate.robust_bellman(m, pi, m.costs, np.zeros(m.S))
 
@@ -378,14 +376,10 @@ def test_epigraph_term_gradient_matches_finite_differences_on_the_simplex():
             assert abs(float((term.grad * D).sum()) - fd) <= 1e-6 * max(1.0, abs(fd)), (which, gap, fd)
 
 
-def test_pg_solvers_run_on_a_scenario_set_and_their_answers_are_certified():
-    from rcmdp_lp._epigraph import epigraph_solve
-    from rcmdp_pg import train
-
-    m, _ = _random_model(0, S=3, A=2, K=3, budget=4.5)
-    # brute force over a grid of the policy cube [0, 1]^3 (batched exact solves): a feasible upper end of OPT
-    g = np.linspace(0.0, 1.0, 41)
-    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+def _grid_optimum(m, n: int = 41) -> float:
+    """Brute force over a grid of the policy cube [0, 1]^S (A = 2; batched exact solves): a feasible upper end of OPT."""
+    g = np.linspace(0.0, 1.0, n)
+    x = np.stack(np.meshgrid(*[g] * m.S, indexing="ij"), axis=-1).reshape(-1, m.S)
     pols = np.stack([x, 1 - x], axis=-1)  # (N, S, A)
     Ppi = np.einsum("nsa,ksat->nkst", pols, m.ambiguity.kernels)
     M = np.eye(m.S) - m.gamma * Ppi
@@ -394,7 +388,15 @@ def test_pg_solvers_run_on_a_scenario_set_and_their_answers_are_certified():
         cpi = np.einsum("nsa,sa->ns", pols, m.stage_costs(which))
         V = np.linalg.solve(M, np.broadcast_to(cpi[:, None, :, None], M.shape[:3] + (1,)))[..., 0]
         vals[which] = (V @ m.initial).max(axis=1)  # max over kernels
-    best = float(vals["cost"][vals["constraint"] <= m.budget].min())
+    return float(vals["cost"][vals["constraint"] <= m.budget].min())
+
+
+def test_pg_solvers_run_on_a_scenario_set_and_their_answers_are_certified():
+    from rcmdp_lp._epigraph import epigraph_solve
+    from rcmdp_pg import train
+
+    m, _ = _random_model(0, S=3, A=2, K=3, budget=4.5)
+    best = _grid_optimum(m)
     lb = r.best_lagrangian_bound(m)
     assert lb.value <= best + _tol(best), (lb.value, best)  # the per-kernel Lagrangian bound is a lower bound
     sol = epigraph_solve(m)
@@ -404,3 +406,27 @@ def test_pg_solvers_run_on_a_scenario_set_and_their_answers_are_certified():
     uniform = np.full((m.S, m.A), 1.0 / m.A)  # the default start, theta = 0
     v0 = robust_evaluate(m, uniform).value
     assert abs(res.history["vhat"][0] - v0) <= _tol(v0) and np.isfinite(res.history["vhat"]).all()
+
+
+def test_reference_optimum_brackets_the_brute_force_optimum():
+    m, _ = _random_model(0, S=3, A=2, K=3, budget=4.5)
+    best = _grid_optimum(m)
+    ref = r.reference_optimum(m, time_limit=1.5, tol=1e-2, epigraph=False)
+    msg = (ref.lower, ref.upper, ref.status, ref.boxes, best)
+    assert ref.lower_check == "exact-bnb" and ref.lower <= best + _tol(best), msg  # lower <= OPT <= grid optimum
+    assert ref.certificate.verdict == "meets" and verify(m, ref.certificate) and verify(m, ref.cost_certificate)
+    assert ref.lower <= ref.upper and abs(ref.upper - robust_evaluate(m, ref.policy).value) <= 1e-9 * best, msg
+    if ref.status == "optimal":  # upper <= lower + tol <= OPT + tol <= grid optimum + tol
+        assert ref.upper <= best + 1e-2 + _tol(best), msg
+    infeasible = r.reference_optimum(m.replace(budget=0.0), time_limit=2)
+    assert infeasible.status == "infeasible" and infeasible.certificate.verdict == "violates"
+
+
+@pytest.mark.slow
+def test_reference_optimum_closes_on_a_tiny_scenario_instance():
+    m, _ = _random_model(0, S=3, A=2, K=3, budget=4.5)
+    best = _grid_optimum(m, n=101)
+    ref = r.reference_optimum(m, time_limit=60, tol=1e-4)
+    msg = (ref.lower, ref.upper, ref.status, ref.boxes, best)
+    assert ref.status == "optimal" and ref.gap <= 1e-4 and ref.lower_check == "exact-bnb", msg
+    assert ref.lower <= best + _tol(best) and ref.upper <= best + 1e-4 + _tol(best), msg

@@ -409,7 +409,7 @@ class ScenarioSet(AmbiguitySet):
         ``witness`` (each float row divided by its exact sum), ``w <=
         T_witness w`` and ``lower == p0 . w``.
         """
-        from .._verify import _floats, _Q, _rationals
+        from .._verify import _Q, _rationals
 
         S, A, Kn = model.S, model.A, self.K
         per = ev.get("per_kernel_u")
@@ -429,7 +429,7 @@ class ScenarioSet(AmbiguitySet):
         ibest = -1
         for k in range(Kn):
             Nk, Dk = _rationals(per[k], (S,), f"evidence.per_kernel_u[{k}]")
-            NP, _ = _floats(self.kernels[k].reshape(S * A, S))
+            NP = _dyadic_numerators(self.kernels[k].reshape(S * A, S))
             X, Y = _linear_bellman(NP, NP.sum(axis=1), Nk, Dk, d, S, A)
             bad = np.asarray(X * Dk > Nk * Y, dtype=bool)
             if bad.any():
@@ -483,6 +483,21 @@ class ScenarioSet(AmbiguitySet):
     def __repr__(self) -> str:
         K, S, A, _ = self.kernels.shape
         return f"ScenarioSet(K={K}, S={S}, A={A})"
+
+
+def _dyadic_numerators(x: np.ndarray) -> np.ndarray:
+    """Verifier: integers ``N`` with ``x == N / 2**E`` exactly for one ``E`` (Python ints; float64 ``x >= 0``).
+
+    Each float is ``m 2**(e - 53)`` with an integer ``m < 2**53`` (``frexp``);
+    the exact row is ``N[r] / sum(N[r])`` whatever the common ``E``.
+    """
+    m, e = np.frexp(np.asarray(x, dtype=np.float64))
+    M = np.ldexp(m, 53).astype(np.int64)
+    k = e.astype(np.int64) - 53  # x = M * 2**k
+    nz = M != 0
+    base = int(k[nz].min()) if nz.any() else 0
+    shift = np.where(nz, k - base, 0)
+    return np.left_shift(M.astype(object), shift.astype(object))
 
 
 def _linear_bellman(N: np.ndarray, Drow: np.ndarray, Nv: np.ndarray, Dv: int, d: Any, S: int, A: int):
