@@ -20,7 +20,9 @@ p0 uniform, a random randomised policy. Timed side by side in one run, each
 The load (``uptime``) is recorded before and after: the machine is shared.
 Results: ``validation/results/scenario.json``.
 
-Run: ``python validation/bench_scenario.py [--quick] [--exact] [--repeat N]``.
+Run: ``python validation/bench_scenario.py [--quick] [--exact] [--repeat N] [--out FILE]``. On a loaded
+machine multi-threaded BLAS can thrash (a batched 20 x 200 x 200 solve measured 5 s with the default
+threads against 0.05 s with ``OPENBLAS_NUM_THREADS=1`` at load 8); the environment is recorded.
 """
 
 from __future__ import annotations
@@ -99,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--exact", action="store_true", help="also time the exact route at the full size")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-save", action="store_true")
+    ap.add_argument("--out", default=str(OUT), help="results file (default validation/results/scenario.json)")
     a = ap.parse_args(argv)
     load_before = _uptime()
     sizes = [(50, 5, 5, True)] + ([] if a.quick else [(200, 10, 20, a.exact)])
@@ -120,16 +123,19 @@ def main(argv: list[str] | None = None) -> int:
     summary = {
         "goal": "certify with K = 20 kernels at S = 200, A = 10 in under 10 s",
         "met": None if goal is None else bool(goal["certify"]["min"] < 10.0),
-        "load_before": load_before, "load_after": load_after, "cpu_count": os.cpu_count(), "rows": rows,
+        "load_before": load_before, "load_after": load_after, "cpu_count": os.cpu_count(),
+        "blas_threads": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")},
+        "rows": rows,
     }
     print(f"load before: {load_before}\nload after:  {load_after}")
     if goal is not None:
         print(f"goal certify < 10 s at S=200, A=10, K=20: {goal['certify']['min']:.2f} s (min of {a.repeat}) -> "
               f"{'met' if summary['met'] else 'NOT met'}")
     if not a.no_save:
-        OUT.parent.mkdir(parents=True, exist_ok=True)
-        OUT.write_text(json.dumps(summary, indent=1, default=lambda x: float(x) if isinstance(x, Fraction) else x))
-        print(f"wrote {OUT}")
+        out = Path(a.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(summary, indent=1, default=lambda x: float(x) if isinstance(x, Fraction) else x))
+        print(f"wrote {out}")
     return 0
 
 
