@@ -574,6 +574,8 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     Returns
     -------
     Certificate
+        For a :class:`ScenarioSet` model: evidence per kernel
+        (``per_kernel_u``, ``witness``; docs/certificates.md, "Scenario sets").
 
     Raises
     ------

@@ -430,6 +430,10 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_byt
     - the claims: ``lower <= upper``; "meets" needs ``upper <= threshold``,
       "violates" needs ``lower > threshold``; an exact value needs
       ``lower == exact == upper``.
+    - a :class:`ScenarioSet` model: instead of the two sides above, the
+      set's own exact checks (``verify_evidence``): ``T_k u_k <= u_k`` for
+      every kernel, ``upper == max_k p0 . u_k``, the kernel is exactly
+      scenario ``witness``, ``w <= T_witness w`` (docs/certificates.md).
 
     Parameters
     ----------

@@ -21,9 +21,11 @@ What a set declares
   so a set of this kind must implement :meth:`AmbiguitySet.worst_state`
   (the joint per-state choice); the row-wise entry points refuse it.
 * ``"none"``: not rectangular (e.g. a finite set of whole kernels): the
-  robust value is not a per-state fixed point; such a set implements
-  :meth:`AmbiguitySet.worst_policy_value`, and only entry points that
-  evaluate a whole policy accept it.
+  robust value is not a per-state fixed point; such a set answers the
+  whole-policy questions itself (:meth:`AmbiguitySet.best_response`,
+  :meth:`AmbiguitySet.robust_evaluation`, :meth:`AmbiguitySet.certificate`,
+  :meth:`AmbiguitySet.verify_evidence`, :meth:`AmbiguitySet.box_solution`;
+  :class:`rcmdp_lp.ScenarioSet`), and the row-wise entry points refuse it.
 
 :meth:`AmbiguitySet.require` is the one check an entry point calls.
 
