@@ -430,3 +430,41 @@ def test_reference_optimum_closes_on_a_tiny_scenario_instance():
     msg = (ref.lower, ref.upper, ref.status, ref.boxes, best)
     assert ref.status == "optimal" and ref.gap <= 1e-4 and ref.lower_check == "exact-bnb", msg
     assert ref.lower <= best + _tol(best) and ref.upper <= best + 1e-4 + _tol(best), msg
+
+
+def _exact_value(m, pi, which: str) -> Fraction:
+    """Independent exact route: per kernel, Gauss-Jordan on Fractions of ``(I - gamma P_k^pi) v = c^pi``; the max at p0."""
+    from rcmdp_lp._validation import exact_simplex_rows
+
+    pi = exact_simplex_rows(pi)
+    S, A = m.S, m.A
+    g = Fraction(m.gamma)
+    c = m.stage_costs(which)
+    best = None
+    for K in m.ambiguity.kernels:
+        rows = [[[Fraction(x) for x in K[s, a]] for a in range(A)] for s in range(S)]
+        rows = [[[x / sum(r) for x in r] for r in rs] for rs in rows]  # each float row over its exact sum
+        M = [[(Fraction(1) if s == t else Fraction(0)) - g * sum(Fraction(pi[s, a]) * rows[s][a][t] for a in range(A))
+              for t in range(S)] + [sum(Fraction(pi[s, a]) * Fraction(c[s, a]) for a in range(A))] for s in range(S)]
+        for col in range(S):
+            piv = next(i for i in range(col, S) if M[i][col] != 0)
+            M[col], M[piv] = M[piv], M[col]
+            M[col] = [x / M[col][col] for x in M[col]]
+            for i in range(S):
+                if i != col and M[i][col] != 0:
+                    M[i] = [x - M[i][col] * y for x, y in zip(M[i], M[col])]
+        val = sum(Fraction(p) * M[s][S] for s, p in enumerate(m.initial))
+        best = val if best is None or val > best else best
+    return best
+
+
+@given(scenario_models(max_S=3, max_A=2, max_K=3), st.sampled_from(["cost", "constraint"]))
+@settings(max_examples=15)
+def test_certificate_verdicts_at_the_exact_boundary_of_random_instances(inst, which):
+    m, pi = inst
+    exact = _exact_value(m, pi, which)
+    at = certify(m, pi, which=which, threshold=exact)
+    msg = f"S={m.S} A={m.A} K={m.ambiguity.K} gamma={m.gamma}: exact {float(exact)!r}, {at!r}"
+    assert at.verdict == "meets" and at.exact == exact and verify(m, at), msg
+    below = certify(m, pi, which=which, threshold=exact - Fraction(1, 10**40))
+    assert below.verdict == "violates" and verify(m, below), msg
