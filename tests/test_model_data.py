@@ -67,7 +67,7 @@ def test_digest_changes_with_every_field():
         (dict(initial=[1.0]), r"`initial` must have shape \(2,\), got shape \(1,\)"),
         (dict(budget=np.nan), r"`budget` is nan, expected a finite number"),
         (dict(budget=[1.0, 2.0]), r"`budget` must have shape \(\), got shape \(2,\)"),
-        (dict(ambiguity=0.3), r"`ambiguity` must be an L1Ball, LInfBall or WeightedL1Ball, got float"),
+        (dict(ambiguity=0.3), r"`ambiguity` must be an L1Ball, LInfBall, (\w+, )*WeightedL1Ball(, \w+)* or \w+, got float"),
         (dict(ambiguity=r.L1Ball(np.ones(3))), r"`radius` has shape \(3,\), expected a scalar or a shape that broadcasts to \(2, 2\)"),
         (dict(ambiguity=r.WeightedL1Ball(0.1, np.ones((2, 3)))), r"`weights` must have shape \(2, 2, 2\) \(per row\) or \(2,\) \(shared by all rows\), got shape \(2, 3\)"),
         (dict(ambiguity=r.WeightedL1Ball(0.1, [[1.0]])), r"`weights` must have shape \(2, 2, 2\).*got shape \(1, 1\)"),

@@ -168,7 +168,7 @@ def test_set_errors():
         r.L1Ball(0.1, support_only="yes")
     with pytest.raises(ValueError, match=r"`radius` has shape \(3,\), expected a scalar or a shape that broadcasts to \(2,\)"):
         r.worst_case(np.full((2, 2), 0.5), [0.0, 1.0], r.L1Ball([0.1, 0.2, 0.3]))
-    with pytest.raises(ValueError, match=r"`ambiguity` must be an L1Ball, LInfBall or WeightedL1Ball, got float"):
+    with pytest.raises(ValueError, match=r"`ambiguity` must be an L1Ball, LInfBall, (\w+, )*WeightedL1Ball(, \w+)* or \w+, got float"):
         r.worst_case([0.5, 0.5], [0.0, 1.0], 0.1)
 
 
