@@ -11,6 +11,7 @@ from ._io import load_model, load_policy, save_model, save_policy
 from ._model import RCMDP
 from .sets import AmbiguitySet, L1Ball, LInfBall, WeightedL1Ball
 from .sets import SRectL1Ball
+from .sets import ScenarioSet
 from ._worst import worst_case
 from ._certify import Certificate, certify
 from ._verify import VerifyReport, policy_sha256, verify, verify_report
@@ -44,6 +45,7 @@ __all__ = [
     "LInfBall",
     "WeightedL1Ball",
     "SRectL1Ball",
+    "ScenarioSet",
     "hoeffding_radius",
     "estimate",
     "UnvisitedPairWarning",

@@ -50,7 +50,7 @@ def worst(model: RCMDP, v: np.ndarray) -> np.ndarray:
     only large ones in parallel threads.
     """
     amb = model.ambiguity
-    if not np.any(amb.radius > 0):
+    if amb.rectangularity != "none" and not np.any(amb.radius > 0):  # a scenario set's radius is not a ball's
         return np.asarray(model.transitions)
     return worst_kernel(model, v, "fast")
 
@@ -163,6 +163,8 @@ def box_pi(
     if robust and (own := model.ambiguity.box_pi(model, c, lo, hi, policy=policy, kernel=kernel,
                                                  max_iter=max_iter)) is not None:
         return own  # s-rectangular sets: per-state min-max LPs (randomised policies)
+    if robust and model.ambiguity.rectangularity == "none":  # no robust Bellman operator: the set's own answer
+        return model.ambiguity.box_solution(model, c, lo, hi, policy=policy, max_iter=max_iter)
     g = model.gamma
     pi = greedy_fill(c, lo, hi) if policy is None else np.array(policy, dtype=np.float64)
     K = kernel

@@ -206,8 +206,8 @@ def test_registry_holds_the_shipped_sets_and_declares_support():
         assert reg[cls.kind] is cls
         assert cls.rectangularity in sets.RECTANGULARITIES
     got = {k: c.rectangularity for k, c in reg.items() if k != BoxSet.kind}
-    assert {k: got.get(k) for k in ("l1", "linf", "weighted_l1", "srect_l1")} == {
-        "l1": "sa", "linf": "sa", "weighted_l1": "sa", "srect_l1": "s"}
+    assert {k: got.get(k) for k in ("l1", "linf", "weighted_l1", "srect_l1", "scenario")} == {
+        "l1": "sa", "linf": "sa", "weighted_l1": "sa", "srect_l1": "s", "scenario": "none"}
     with pytest.raises(ValueError, match=r"kind 'l1' is already registered by L1Ball"):
         sets.register(type("Other", (r.L1Ball,), {}))
     with pytest.raises(ValueError, match=r"`cls` must be a concrete AmbiguitySet subclass"):
