@@ -58,7 +58,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ._epigraph_kernels import _prox_dual_nb
+from ._epigraph_kernels import _prox_dual_nb, warm_up
 from ._mdp import box_pi, full_box, occupancy, robust_values
 from ._model import RCMDP
 from ._validation import as_float_array, as_rng
@@ -572,7 +572,8 @@ def epigraph_solve(
         An upper end for the first threshold; the upper end of the bracket
         itself is always the ``vhat`` of a feasible policy found.
     time_limit : float, optional
-        Seconds (> 0) for the whole search (the final certification excepted).
+        Seconds (> 0) for the whole search (the final certification and the one-time
+        compilation of the compiled kernels, see ``_epigraph_kernels.warm_up``, excepted).
     max_bisections : int, default 40
         Bisection steps (>= 1).
     inner_iters : int, default 300
@@ -661,6 +662,7 @@ def epigraph_solve(
         warm_pi = check_policy(warm.policy if isinstance(warm, EpigraphSolution) else warm, model, "warm")
     gen = as_rng(rng)
 
+    warm_up()  # the one-time compilation is not charged to time_limit
     t0 = time.perf_counter()
     deadline = math.inf if time_limit is None else t0 + time_limit
     work = model if robust else _nominal(model)

@@ -126,3 +126,23 @@ def _prox_dual_nb(a, G, pi, m, eta, lam0, F, floor, L, iters):  # pragma: no cov
         lam[:] = new
         tk = tk1
     return bestP, best_lam, best_prim, best_dual
+
+
+_WARM = [False]
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels above on a one-state problem, once per process.
+
+    :func:`rcmdp_lp._epigraph.epigraph_solve` calls it before starting its
+    clock, so that a ``time_limit`` is not spent compiling: on a fresh
+    install the first compilation takes 20-40 s on this project's 2-core
+    machine, which used to exhaust a 12 s budget before the first threshold.
+    """
+    if _WARM[0]:
+        return
+    G = np.zeros((2, 1, 2))
+    G[0, 0, 0] = 1.0
+    G[1, 0, 1] = 1.0
+    _prox_dual_nb(np.zeros(2), G, np.full((1, 2), 0.5), np.ones(1), 1.0, np.full(2, 0.5), 1.0, 1e-12, 1.0, 3)
+    _WARM[0] = True

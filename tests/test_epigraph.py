@@ -320,3 +320,29 @@ def test_budget_margin_is_honoured_and_certified_against_d0(stall_model, stall_r
     assert u <= stall_model.budget - margin + 1e-9 * (1 + abs(stall_model.budget))  # trained against d0 - margin
     assert r.certificate.verdict == "meets" and r.certificate.model_digest == stall_model.digest()
     assert robust_evaluate(stall_model, r.policy).value >= stall_ref.lower - 1e-9  # a tighter budget costs more
+
+
+def test_time_limit_is_not_spent_on_the_kernels_compilation(stall_model, monkeypatch):
+    """A cold numba cache once made a 12 s budget end at the first threshold (inventory: vhat 91.6, not -256.34).
+
+    ``warm_up`` (compilation) runs before the clock starts: a warm-up that takes longer than the whole
+    ``time_limit`` must still leave the search its full budget, so it decides thresholds and returns a
+    certified feasible policy within 2% of the reference (the same tolerance as the unlimited run's).
+    """
+    import time as _time
+
+    import rcmdp_lp._epigraph as E
+
+    calls = []
+
+    def slow_warm_up():
+        calls.append(1)
+        _time.sleep(1.5)
+
+    monkeypatch.setattr(E, "warm_up", slow_warm_up)
+    sol = epigraph_solve(stall_model, time_limit=1.0, rng=0)
+    assert calls == [1]
+    assert len(sol.trace) >= 1, f"no bisection step in the 1 s budget: {sol.status}"
+    assert sol.feasible and sol.certified, sol.status
+    free = epigraph_solve(stall_model, rng=0)
+    assert sol.vhat <= free.vhat + 0.02 * abs(free.vhat), (sol.vhat, free.vhat, sol.status)
