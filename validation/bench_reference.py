@@ -13,7 +13,8 @@
    models and budgets of :func:`rcmdp_pg.study.study_data` (the study's own
    data, seed 0) for inventory S = 20, river swim, machine replacement and
    Garnet. Inventory runs at 60 s, 120 s and 300 s (separate runs, each
-   certified at the end); the others at 60 s. Each line gives the bracket,
+   certified at the end), Garnet at 120 s, the others at 60 s (after a
+   short warm-up run, so that no timed run compiles numba kernels). Each line gives the bracket,
    the relative gap ``(upper - lower) / |upper|`` (goal for inventory:
    <= 0.25% within 300 s), where the upper end came from, how the lower end
    was checked, and the machine load.
@@ -92,6 +93,11 @@ def study_model(domain: str):
 def bench_study(time_limits: dict) -> None:
     import os
 
+    # compile the numba kernels (or load them from numba's cache) before anything is timed
+    from rcmdp_lp._epigraph_kernels import warm_up
+
+    warm_up()
+    reference_optimum(study_model("river_swim"), time_limit=2.0, tol=1e-4)
     for domain, tls in time_limits.items():
         m = study_model(domain)
         for tl in tls:
@@ -123,7 +129,7 @@ def main() -> None:
                      "garnet": (10.0,)})
     else:
         bench_study({"inventory": (60.0, 120.0, 300.0), "river_swim": (60.0,), "machine_replacement": (60.0,),
-                     "garnet": (60.0,)})
+                     "garnet": (120.0,)})
 
 
 if __name__ == "__main__":
