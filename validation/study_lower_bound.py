@@ -107,7 +107,7 @@ def study(name, m, quick, rng):
           f"shared {float(m.initial @ e.sol.values) - lam * m.budget:.6f}, separate {Vl + lam * (Ul - m.budget):.6f}")
     # (b)
     starts = [pistar, e.sol.policy, s0.policy, sd.policy, rng.dirichlet(np.ones(m.A), size=m.S)]
-    factors = (0.5, 1.0, 2.0) if quick else (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 4.0)
+    factors = (0.5, 1.0, 6.0) if quick else (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 4.0, 6.0, 8.0, 16.0)
     best = -np.inf
     for f in factors:
         t = time.perf_counter()
