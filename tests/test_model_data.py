@@ -169,5 +169,5 @@ def test_ambiguity_from_dict_errors():
         ambiguity_from_dict({"kind": "l1"})
     with pytest.raises(ValueError, match=r"`ambiguity.weights` is missing"):
         ambiguity_from_dict({"kind": "weighted_l1", "radius": 0.1})
-    with pytest.raises(ValueError, match=r"`ambiguity.kind` must be one of 'l1', 'linf', 'weighted_l1', got 'box'"):
+    with pytest.raises(ValueError, match=r"`ambiguity.kind` must be one of 'l1', 'linf', 'weighted_l1'(, '\w+')*, got 'box'"):
         ambiguity_from_dict({"kind": "box", "radius": 0.1})
