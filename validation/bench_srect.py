@@ -38,7 +38,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    repeat = 3 if args.quick else 9
+    repeat = 3 if args.quick else 15
     rng = np.random.default_rng(0)
     S, A = 1000, 10
     P = rng.dirichlet(np.ones(S), size=(S, A))
@@ -50,16 +50,22 @@ def main() -> None:
     srect_worst(P, v, pi, np.full(S, 0.1), False)
     load_before = load()
     hoeff = float(r.hoeffding_radius(100, S, A, 0.9))  # the per-row L1 radius of n = 100 samples; 2 < it here
-    for label, rad in (("0.1", 0.1), ("0.5", 0.5), ("2.0", 2.0), ("5.0", 5.0),
+    for label, rad in (("0.1", 0.1), ("0.5", 0.5), ("2.0", 2.0), ("5.0", 5.0), ("10.0", 10.0), ("19.0", 19.0),
                        (f"A x hoeffding(n=100) = {A * hoeff:.3g}: covers every choice", A * hoeff)):
         radv = np.full(S, rad)
-        t_mv, t_wc = np.inf, np.inf
+        mv, wc = [], []
         for _ in range(repeat):
             t0 = time.perf_counter(); P2 @ v; t1 = time.perf_counter()
             srect_worst(P, v, pi, radv, False); t2 = time.perf_counter()
-            t_mv = min(t_mv, t1 - t0); t_wc = min(t_wc, t2 - t1)
-        rows.append({"bench": f"(a) s-rect worst case S=1000 A=10, budget {label} vs P @ v",
-                     "t": t_wc, "t_ref": t_mv, "ratio": t_wc / t_mv, "goal": "<= 20x", "met": t_wc / t_mv <= 20})
+            mv.append(t1 - t0); wc.append(t2 - t1)
+        t_mv, t_wc = min(mv), min(wc)
+        # on a shared machine the two minima can come from different moments: also the median of the
+        # ratios of the interleaved pairs (each pair timed back to back)
+        med = float(np.median(np.array(wc) / np.array(mv)))
+        rows.append({"bench": f"(a) s-rect worst case S=1000 A=10, budget {label} vs P @ v "
+                              f"(median of {repeat} paired ratios {med:.1f}x)",
+                     "t": t_wc, "t_ref": t_mv, "ratio": t_wc / t_mv, "median_paired_ratio": med, "goal": "<= 20x",
+                     "met": t_wc / t_mv <= 20})
     # (b) LP on a subsample of states, scaled to S
     n_sub = 10 if args.quick else 25
     rad = 0.5
@@ -84,15 +90,22 @@ def main() -> None:
     # (c) robust evaluation
     m = r.RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random((S, A)), budget=1.0,
                 gamma=0.95, initial=np.ones(S) / S, ambiguity=r.SRectL1Ball(0.5))
-    r.robust_evaluate(m.replace(transitions=P[:3, :, :3] / P[:3, :, :3].sum(-1, keepdims=True), costs=m.costs[:3],
-                                constraint_costs=m.constraint_costs[:3], initial=np.ones(3) / 3), pi[:3])  # warm-up
-    for label, policy in (("randomised", pi),):
+    t0 = time.perf_counter()
+    r.robust_evaluate(m, pi)  # the first call in a process pays one-time costs (page faults, BLAS threads)
+    t_first = time.perf_counter() - t0
+    t_ev, e = np.inf, None
+    for _ in range(2):
         t0 = time.perf_counter()
-        e = r.robust_evaluate(m, policy)
-        t_ev = time.perf_counter() - t0
-        rows.append({"bench": f"(c) robust_evaluate pi, S=1000 A=10, budget 0.5, gamma 0.95, {label} policy "
-                              f"({e.iterations} adversary steps, residual {e.residual:.1e})",
-                     "t": t_ev, "t_ref": 5.0, "ratio": t_ev / 5.0, "goal": "< 5 s", "met": t_ev < 5.0})
+        e = r.robust_evaluate(m, pi)
+        t_ev = min(t_ev, time.perf_counter() - t0)
+    rows.append({"bench": f"(c) robust_evaluate pi, S=1000 A=10, budget 0.5, gamma 0.95, randomised policy "
+                          f"({e.iterations} adversary steps, residual {e.residual:.1e}; best of 2 after a first "
+                          f"call of {t_first:.2f} s)",
+                 "t": t_ev, "t_ref": 5.0, "ratio": t_ev / 5.0, "goal": "< 5 s", "met": t_ev < 5.0})
+    m1 = m.replace(ambiguity=r.L1Ball(0.05))  # the same size with the row-wise L1 ball, for scale
+    t_l1 = min(_timed(lambda: r.robust_evaluate(m1, pi)) for _ in range(2))
+    rows.append({"bench": "(c') robust_evaluate pi, same model with L1Ball(0.05) (s,a-rectangular), for scale",
+                 "t": t_l1, "t_ref": t_ev, "ratio": t_l1 / t_ev, "goal": "(info)", "met": None})
     load_after = load()
     info = {"machine": platform.platform(), "cpus": os.cpu_count(), "load_before": load_before,
             "load_after": load_after, "repeat": repeat, "rows": rows}
