@@ -58,7 +58,7 @@ def register(subparsers: Any) -> None:
         "solve",
         help="reference optima: nominal MDP / CMDP, robust MDP, or a certified bracket of the RCMDP optimum",
         description="Solve MODEL. --method mdp: nominal MDP (policy iteration); cmdp: nominal constrained MDP "
-        "(occupancy-measure LP); robust: robust MDP (robust policy iteration, deterministic policy); "
+        "(occupancy-measure LP); robust: robust MDP (robust policy iteration; a deterministic policy, randomised for s-rectangular sets); "
         "rcmdp: a certified bracket lower <= OPT <= upper of the robust constrained optimum, with a policy "
         "certified to meet the budget whose certified worst-case cost is 'upper' (Lagrangian bound and "
         "branch and bound over policy boxes).",

@@ -124,7 +124,9 @@ class RobustEvaluation:
     value : float
         ``initial @ values``: the paper's ``vhat(p0)`` or ``uhat(p0)``.
     kernel : ndarray, shape (S, A, S)
-        Worst-case transitions: every row maximises ``p . values`` in its set.
+        Worst-case transitions, inside the set: for s,a-rectangular sets every row maximises
+        ``p . values`` in its ball; for s-rectangular sets every state's rows maximise
+        ``sum_a pi(a|s) p_{s,a} . values`` jointly; for a scenario set the kernel worst from ``p0``.
     iterations : int
         Adversary improvements (``"pi"``), Bellman sweeps (``"vi"``), or the
         interior-point iterations are not counted (``"lp"``: 1).
