@@ -1,0 +1,197 @@
+"""The study's configuration: :class:`StudyConfig`, the embedded defaults and :func:`default_config`."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from rcmdp_lp._validation import check_choice
+
+from .._config import GRADIENTS, VARIANTS, PGConfig, resolve_horizon
+from ._common import (DEFAULT_PG, DOMAIN_DEFAULTS, DOMAIN_PG, DOMAIN_QUICK, _MAX_INT, _check_domain_kwargs,
+                      _norm_domain, _posint, _real, _show)
+
+__all__ = ["StudyConfig", "DEFAULT_CONFIG", "QUICK_CONFIG", "default_config"]
+
+
+@dataclass(frozen=True, eq=False)
+class StudyConfig:
+    """Every setting of :func:`run_study`, with the defaults of the full inventory study.
+
+    Attributes
+    ----------
+    domain : str, default "inventory"
+        One of :data:`DOMAIN_NAMES` (hyphens accepted).
+    domain_kwargs : dict or None
+        Builder arguments (``rcmdp_lp.domains.make(domain, **domain_kwargs)``);
+        None: :data:`DOMAIN_DEFAULTS` (inventory ``S = 20``, docs/domains.md).
+    n : int, default 100
+        Samples per ``(s, a)`` (the paper's ``n_{s,a} = 100``).
+    delta : float, default 0.9
+        The paper's confidence parameter, used in the Hoeffding formula as
+        printed (module docstring, point 1).
+    seed : int, default 0
+        Seeds the data; the simulation and the posterior use seeds derived
+        from it (``SeedSequence([seed, 1])`` and ``[seed, 2]``).
+    variants : tuple of str
+        The :data:`rcmdp_pg._config.VARIANTS` to train (default all four).
+    gradient : {"exact", "monte-carlo"}, default "exact"
+    iterations : int, default 3000
+    pg : dict
+        :class:`rcmdp_pg.PGConfig` fields (default :data:`DEFAULT_PG`;
+        :func:`default_config` uses :data:`DOMAIN_PG` where a domain has its
+        own); ``budget_margin`` and ``iterations`` are set from this config.
+    budget_position : float in (0, 1], default 0.5
+        ``d0 = u_lo + budget_position * (u_hi - u_lo)``.
+    budget_margin : float, default 0.01
+        The constrained variants train against ``d0 - budget_margin * (u_hi - u_lo)``
+        so that the last iterate ends strictly feasible (the budget reported
+        and certified against is ``d0``).
+    episodes : int, default 1000
+        Simulated episodes per policy on the true model.
+    horizon : int or None
+        Episode length ``T``; None: the smallest ``T`` with ``gamma**T <= horizon_tol``.
+    horizon_tol : float, default 1e-4
+    posterior_models : int, default 200
+    prior : float or None
+        Dirichlet pseudo-count added to every count (None: ``1/S`` per entry,
+        total prior mass 1 per row, the Perks prior).
+    shifts : bool, default True
+        Run the demand-shift test (inventory only; ignored otherwise).
+    reference_time_limit : float, default 60
+        Seconds for :func:`rcmdp_lp.reference_optimum` (0 skips it).
+    reference_tol : float, default 1e-4
+    """
+
+    domain: str = "inventory"
+    domain_kwargs: dict | None = None
+    n: int = 100
+    delta: float = 0.9
+    seed: int = 0
+    variants: tuple = VARIANTS
+    gradient: str = "exact"
+    iterations: int = 3000
+    pg: dict = field(default_factory=lambda: dict(DEFAULT_PG))
+    budget_position: float = 0.5
+    budget_margin: float = 0.01
+    episodes: int = 1000
+    horizon: int | None = None
+    horizon_tol: float = 1e-4
+    posterior_models: int = 200
+    prior: float | None = None
+    shifts: bool = True
+    reference_time_limit: float = 60.0
+    reference_tol: float = 1e-4
+
+    def __post_init__(self) -> None:
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        set_("domain", _norm_domain(self.domain))
+        if self.domain_kwargs is None:
+            set_("domain_kwargs", dict(DOMAIN_DEFAULTS[self.domain]))
+        elif not isinstance(self.domain_kwargs, dict):
+            raise ValueError(f"`domain_kwargs` must be a dict or None, got {type(self.domain_kwargs).__name__}")
+        else:
+            set_("domain_kwargs", dict(self.domain_kwargs))
+        _check_domain_kwargs(self.domain, self.domain_kwargs)
+        set_("n", _posint(self.n, "n"))
+        set_("delta", _real(self.delta, "delta", 0.0, 1.0, open_lo=True))
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed <= _MAX_INT:
+            raise ValueError(f"`seed` must be a non-negative integer below 2**63, got {_show(self.seed)}")
+        set_("seed", int(self.seed))
+        if not isinstance(self.variants, (str, list, tuple)):
+            raise ValueError(f"`variants` must be a variant name or a list of them, got {self.variants!r}")
+        vs = (self.variants,) if isinstance(self.variants, str) else tuple(self.variants)
+        if not vs:
+            raise ValueError("`variants` must name at least one variant, got an empty sequence")
+        for v in vs:
+            check_choice(v, "variants", VARIANTS)
+        set_("variants", vs)
+        check_choice(self.gradient, "gradient", GRADIENTS)
+        set_("iterations", _posint(self.iterations, "iterations"))
+        if not isinstance(self.pg, dict):
+            raise ValueError(f"`pg` must be a dict of PGConfig fields, got {type(self.pg).__name__}")
+        set_("pg", dict(self.pg))
+        pg_names = [f.name for f in fields(PGConfig)]
+        unknown = sorted(str(k) for k in self.pg if k not in pg_names)
+        if unknown:
+            raise ValueError(f"`pg` has unknown PGConfig field(s) {unknown}; expected a subset of {pg_names}")
+        PGConfig(**self.pg)  # validates the values
+        set_("budget_position", _real(self.budget_position, "budget_position", 0.0, 1.0, open_lo=True))
+        set_("budget_margin", _real(self.budget_margin, "budget_margin", 0.0, 1.0))
+        set_("episodes", _posint(self.episodes, "episodes"))
+        if self.horizon is not None:
+            set_("horizon", _posint(self.horizon, "horizon"))
+        set_("horizon_tol", _real(self.horizon_tol, "horizon_tol", 0.0, 1.0, open_lo=True))
+        set_("posterior_models", _posint(self.posterior_models, "posterior_models"))
+        if self.prior is not None:
+            set_("prior", _real(self.prior, "prior", 0.0, open_lo=True))
+        if not isinstance(self.shifts, (bool, np.bool_)):
+            raise ValueError(f"`shifts` must be a bool, got {self.shifts!r}")
+        set_("shifts", bool(self.shifts))
+        set_("reference_time_limit", _real(self.reference_time_limit, "reference_time_limit", 0.0))
+        set_("reference_tol", _real(self.reference_tol, "reference_tol", 0.0, open_lo=True))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (``variants`` as a list)."""
+        d = asdict(self)
+        d["variants"] = list(self.variants)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "StudyConfig":
+        """Inverse of :meth:`to_dict`; unknown keys raise ValueError."""
+        if not isinstance(d, dict):
+            raise ValueError(f"`config` must be a dict, got {type(d).__name__}")
+        names = {f.name for f in fields(cls)}
+        extra = sorted(set(d) - names)
+        if extra:
+            raise ValueError(f"`config` has unknown field(s) {extra}; expected a subset of {sorted(names)}")
+        return cls(**d)
+
+    def replace(self, **kw: Any) -> "StudyConfig":
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **kw)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, StudyConfig) and self.to_dict() == other.to_dict()
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def resolved_horizon(self, gamma: float) -> int:
+        """``horizon`` or the smallest ``T`` with ``gamma**T <= horizon_tol``."""
+        return resolve_horizon(self.horizon, self.horizon_tol, gamma)
+
+    def pg_config(self, u_range: float) -> PGConfig:
+        """The :class:`PGConfig` used: ``pg`` with ``budget_margin = budget_margin * u_range`` and the iterations."""
+        kw = dict(self.pg)
+        kw["budget_margin"] = self.budget_margin * max(float(u_range), 0.0)
+        kw["iterations"] = self.iterations
+        return PGConfig(**kw)
+
+
+#: The embedded configuration of ``rcmdp demo``: inventory, docs/domains.md.
+DEFAULT_CONFIG = StudyConfig()
+#: ``rcmdp demo --quick``: S = 8, fewer iterations, a short reference search.
+QUICK_CONFIG = StudyConfig(domain_kwargs=dict(DOMAIN_QUICK["inventory"]), iterations=1500,
+                           reference_time_limit=5.0)
+
+
+def default_config(domain: str = "inventory", *, quick: bool = False, **overrides: Any) -> StudyConfig:
+    """The study configuration of a domain (full or quick), with overrides.
+
+    Examples
+    --------
+    >>> from rcmdp_pg.study import default_config
+    >>> c = default_config("river-swim", quick=True)
+    >>> c.domain, c.iterations
+    ('river_swim', 1500)
+    """
+    d = _norm_domain(domain)
+    base = QUICK_CONFIG if quick else DEFAULT_CONFIG
+    kw = {"domain": d, "domain_kwargs": dict((DOMAIN_QUICK if quick else DOMAIN_DEFAULTS)[d]),
+          "pg": dict(DOMAIN_PG.get(d, DEFAULT_PG))}
+    kw.update(overrides)
+    return base.replace(**kw)
+

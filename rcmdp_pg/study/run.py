@@ -1,0 +1,282 @@
+"""The study itself: :func:`study_data` and :func:`run_study` (package docstring)."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rcmdp_lp import RCMDP, estimate, evaluate, robust_evaluate
+from rcmdp_lp import domains as _domains
+
+from .._train import train
+from .budget import BudgetChoice, choose_budget
+from .config import DEFAULT_CONFIG, StudyConfig
+from .figures import _write_figures
+from .outputs import _write_json, _write_outputs
+from .posterior import posterior_transitions
+from .progress import _Progress
+from .reports import StudyResult, VariantReport, _certify_fn, _claims
+from .simulation import batch_policy_values, simulate_returns
+
+__all__ = ["run_study", "study_data"]
+
+
+_SHIFT_FRACTIONS = ((1 / 6, 1 / 8), (1 / 6, 1 / 6), (1 / 6, 1 / 4), (1 / 4, 1 / 8), (1 / 4, 1 / 6), (1 / 4, 1 / 4),
+                    (1 / 3, 1 / 8), (1 / 3, 1 / 6), (1 / 3, 1 / 4))
+
+
+def _shift_models(cfg: StudyConfig, d0: float) -> list[tuple[float, float, RCMDP]]:
+    S = int(cfg.domain_kwargs.get("S", 20))
+    rest = {k: v for k, v in cfg.domain_kwargs.items() if k not in ("S", "demand_mean", "demand_std", "budget")}
+    out = []
+    for fm, fs in _SHIFT_FRACTIONS:
+        dom = _domains.inventory(S, demand_mean=S * fm, demand_std=S * fs, budget=d0, **rest)
+        out.append((S * fm, S * fs, dom.model))
+    return out
+
+
+def run_study(
+    config: StudyConfig | None = None,
+    *,
+    out_dir: Any = None,
+    progress: Any = None,
+) -> StudyResult:
+    """Run the study (module docstring): data, budget, four trained variants, evaluations, outputs.
+
+    Parameters
+    ----------
+    config : StudyConfig, optional
+        Default :data:`DEFAULT_CONFIG` (inventory, S = 20, n = 100,
+        delta = 0.9, gamma = 0.99, 1000 episodes, 200 posterior models).
+    out_dir : path, optional
+        Directory for the outputs (created); None writes nothing.
+    progress : None, bool or callable
+        None / True: a tqdm bar when stderr is a terminal, plain lines
+        otherwise; False: silent; a callable receives one line per stage.
+
+    Returns
+    -------
+    StudyResult
+
+    References
+    ----------
+    The paper, Section 4; docs/sets.md, docs/certificates.md, docs/reference.md, docs/policy_gradient.md and docs/domains.md.
+
+    Examples
+    --------
+    >>> from rcmdp_pg.study import run_study, QUICK_CONFIG
+    >>> r = run_study(QUICK_CONFIG.replace(iterations=200, episodes=200, posterior_models=20,
+    ...               reference_time_limit=0, shifts=False), progress=False)
+    >>> [v.variant for v in r.variants][:2]
+    ['nonrobust-unconstrained', 'robust-unconstrained']
+    """
+    if config is None:
+        config = DEFAULT_CONFIG
+    if not isinstance(config, StudyConfig):
+        raise ValueError(f"`config` must be a StudyConfig or None, got {type(config).__name__}")
+    if progress is not None and not isinstance(progress, (bool, np.bool_)) and not callable(progress):
+        raise ValueError(f"`progress` must be None, a bool or a callable, got {type(progress).__name__}")
+    out = None
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+    cfg = config
+    shifts_on = cfg.shifts and cfg.domain == "inventory"
+    nvar = len(cfg.variants)
+    total = 1 + 2 * nvar + int(shifts_on) + 1 + int(cfg.reference_time_limit > 0) + (2 if out else 0)
+    prog = _Progress(total, progress, f"rcmdp study {cfg.domain}")
+    timings: dict[str, float] = {}
+    t_start = time.perf_counter()
+    try:
+        result = _run(cfg, out, prog, timings, shifts_on)
+    finally:
+        prog.close()
+    result = replace(result, seconds=time.perf_counter() - t_start)
+    if out is not None:
+        _write_json(result)
+    return result
+
+
+def _stage(timings: dict, name: str, t0: float) -> float:
+    t = time.perf_counter()
+    timings[name] = timings.get(name, 0.0) + (t - t0)
+    return t
+
+
+def study_data(cfg: StudyConfig) -> tuple[Any, np.ndarray, RCMDP, RCMDP, BudgetChoice]:
+    """The data of a study run: ``(domain, counts, estimated model, true model, budget)``.
+
+    Draws ``cfg.n`` samples per (s, a) with seed ``cfg.seed``, estimates the
+    nominal model and its Hoeffding L1 ball, and sets the binding budget of
+    :func:`choose_budget` on both the estimated and the true model. Shared
+    by :func:`run_study` and the sweep, so their numbers agree.
+    """
+    dom = _domains.make(cfg.domain, **cfg.domain_kwargs)
+    true = dom.model
+    counts = dom.sample_counts(cfg.n, rng=cfg.seed)
+    est0 = estimate(counts, costs=true.costs, constraint_costs=true.constraint_costs, budget=true.budget,
+                    gamma=true.gamma, initial=true.initial, delta=cfg.delta)
+    budget = choose_budget(est0, cfg.budget_position)
+    return dom, counts, est0.replace(budget=budget.d0), true.replace(budget=budget.d0), budget
+
+
+def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shifts_on: bool) -> StudyResult:
+    t = time.perf_counter()
+    prog.begin(f"drawing n={cfg.n} samples per (s, a) and choosing the budget")
+    dom, counts, est, true_b, budget = study_data(cfg)
+    true = dom.model
+    t = _stage(timings, "data+budget", t)
+    prog.step(f"data: n={cfg.n} per (s,a), radius {float(est.radius.max()):.4f}; d0 = {budget.d0:.4f}")
+
+    pgc = cfg.pg_config(budget.u_hi - budget.u_lo)
+    trained = {}
+    for v in cfg.variants:
+        every = max(1, cfg.iterations // 20)
+
+        def cb(k: int, rec: dict, v=v) -> None:
+            if (k + 1) % every == 0:
+                prog.note(f"{v}: it {k + 1}/{cfg.iterations}")
+
+        prog.begin(f"training {v} ({cfg.iterations} iterations)")
+        res = train(est, variant=v, gradient=cfg.gradient, config=pgc, rng=cfg.seed, callback=cb)
+        trained[v] = res
+        t = _stage(timings, "training", t)
+        prog.step(f"trained {v} ({res.seconds:.1f}s, lam = {res.lam:.4g})")
+
+    horizon = cfg.resolved_horizon(true.gamma)
+    cmax = float(np.max(np.abs(true.costs)))
+    trunc = true.gamma**horizon / (1.0 - true.gamma) * cmax
+    sim_seed = int(np.random.SeedSequence([cfg.seed, 1]).generate_state(1)[0])
+    post_seed = int(np.random.SeedSequence([cfg.seed, 2]).generate_state(1)[0])
+    prior = cfg.prior if cfg.prior is not None else 1.0 / true.S
+    certify = _certify_fn()
+
+    sims: dict[str, np.ndarray] = {}
+    evals: dict[str, dict[str, Any]] = {}
+    certs: dict[str, Any] = {}
+    for v in cfg.variants:
+        pi = trained[v].policy
+        prog.begin(f"evaluating and certifying {v}, simulating {cfg.episodes} episodes")
+        e = {
+            "nominal_cost": evaluate(est, pi).value,
+            "true_cost": evaluate(true_b, pi).value,
+            "robust_cost": robust_evaluate(est, pi, method="pi").value,
+            "nominal_constraint": evaluate(est, pi, which="constraint").value,
+            "true_constraint": evaluate(true_b, pi, which="constraint").value,
+            "robust_constraint": robust_evaluate(est, pi, which="constraint", method="pi").value,
+        }
+        if certify is not None:
+            cc = certify(est, pi, which="constraint")
+            ck = certify(est, pi, which="cost")
+            certs[v] = cc
+            e["constraint_bracket"] = (float(cc.lower), float(cc.upper))
+            e["cost_bracket"] = (float(ck.lower), float(ck.upper))
+            e["verdict"] = cc.verdict
+        else:
+            e["constraint_bracket"] = (math.nan, math.nan)
+            e["cost_bracket"] = (math.nan, math.nan)
+            e["verdict"] = "unavailable"
+        t = _stage(timings, "exact+certificates", t)
+        G, H = simulate_returns(true_b, pi, episodes=cfg.episodes, horizon=horizon, rng=sim_seed)
+        sims[v] = -G
+        e["sim_mean"] = float(-G.mean())
+        e["sim_std"] = float(G.std(ddof=1)) if G.size > 1 else 0.0
+        e["sim_se"] = e["sim_std"] / math.sqrt(G.size)
+        e["sim_constraint_mean"] = float(H.mean())
+        evals[v] = e
+        t = _stage(timings, "simulation", t)
+        prog.step(f"evaluated {v}: verdict {e['verdict']}, return {e['sim_mean']:.2f} +- {e['sim_se']:.2f}")
+
+    shift_rows: dict[str, list[dict]] = {v: [] for v in cfg.variants}
+    if shifts_on:
+        prog.begin("evaluating the 9 demand shifts")
+        for mean, std, m in _shift_models(cfg, budget.d0):
+            for v in cfg.variants:
+                pi = trained[v].policy
+                tc, td = evaluate(m, pi).value, evaluate(m, pi, which="constraint").value
+                shift_rows[v].append({"mean": mean, "std": std, "true_cost": tc, "true_constraint": td,
+                                      "meets": bool(td <= budget.d0)})
+        t = _stage(timings, "shifts", t)
+        prog.step("demand shifts: 9 true models")
+
+    prog.begin(f"evaluating {cfg.posterior_models} posterior models")
+    Ppost = posterior_transitions(counts, prior=prior, models=cfg.posterior_models, rng=post_seed)
+    post: dict[str, dict[str, Any]] = {}
+    post_vals: dict[str, np.ndarray] = {}
+    for v in cfg.variants:
+        pi = trained[v].policy
+        ud = batch_policy_values(Ppost, np.asarray(true.constraint_costs), pi, true.gamma, np.asarray(true.initial))
+        uc = batch_policy_values(Ppost, np.asarray(true.costs), pi, true.gamma, np.asarray(true.initial))
+        post_vals[v] = ud
+        post[v] = {"posterior_meets": float(np.mean(ud <= budget.d0)), "posterior_constraint_mean": float(ud.mean()),
+                   "posterior_constraint_q05": float(np.quantile(ud, 0.05)),
+                   "posterior_constraint_q95": float(np.quantile(ud, 0.95)), "posterior_cost_mean": float(uc.mean())}
+    t = _stage(timings, "posterior", t)
+    prog.step(f"posterior: {cfg.posterior_models} models, prior {prior:.4g} per entry")
+
+    reports = tuple(
+        VariantReport(variant=v, policy=np.asarray(trained[v].policy), lam=float(trained[v].lam),
+                      train_seconds=float(trained[v].seconds), train_status=trained[v].status,
+                      shifts=tuple(shift_rows[v]), **evals[v],
+                      meets_float=bool(evals[v]["robust_constraint"] <= budget.d0),
+                      **post[v])
+        for v in cfg.variants
+    )
+
+    reference: dict[str, Any] = {"status": "skipped"}
+    if cfg.reference_time_limit > 0:
+        from rcmdp_lp import reference_optimum
+
+        def rp(p: Any) -> None:
+            prog.note(f"reference: [{p.lower:.4g}, {p.upper:.4g}] boxes {p.boxes}")
+
+        prog.begin(f"reference bracket search (time limit {cfg.reference_time_limit:g} s)")
+        ref = reference_optimum(est, time_limit=cfg.reference_time_limit, tol=cfg.reference_tol, progress=rp)
+        reference = {"lower": float(ref.lower), "upper": float(ref.upper), "gap": float(ref.gap),
+                     "status": ref.status, "method": ref.method, "boxes": int(ref.boxes),
+                     "seconds": float(ref.seconds), "lam": float(ref.lam),
+                     "lagrangian_lower": float(ref.lagrangian_lower)}
+        if "robust-constrained" in trained:
+            rc = next(r for r in reports if r.variant == "robust-constrained")
+            reference["pg_robust_cost"] = rc.robust_cost
+            reference["pg_gap_to_lower"] = rc.robust_cost - float(ref.lower)
+            reference["pg_gap_to_upper"] = rc.robust_cost - float(ref.upper)
+            reference["pg_within_bracket"] = bool(ref.lower - 1e-9 <= rc.robust_cost <= ref.upper + 1e-9)
+        if ref.policy is not None and math.isfinite(ref.upper):
+            rp_pi = np.asarray(ref.policy)
+            reference["policy"] = rp_pi.tolist()
+            reference["policy_true_return"] = -evaluate(true_b, rp_pi).value
+            reference["policy_nominal_return"] = -evaluate(est, rp_pi).value
+            reference["policy_true_constraint"] = evaluate(true_b, rp_pi, which="constraint").value
+            reference["policy_worst_case_constraint"] = robust_evaluate(est, rp_pi, which="constraint",
+                                                                        method="pi").value
+            cert = getattr(ref, "certificate", None)
+            reference["policy_verdict"] = getattr(cert, "verdict", "unavailable")
+        t = _stage(timings, "reference", t)
+        prog.step(f"reference bracket [{ref.lower:.4f}, {ref.upper:.4f}] ({ref.status})")
+
+    simulation = {"episodes": cfg.episodes, "horizon": horizon, "truncation_bound": trunc, "seed": sim_seed,
+                  "max_abs_cost": cmax, "common_random_numbers": True}
+    result = StudyResult(
+        config=cfg, domain_params=dom.params, budget=budget, radius=float(np.max(est.radius)), variants=reports,
+        reference=reference, simulation=simulation, claims=tuple(_claims(reports, budget)), files={},
+        timings=timings, seconds=0.0,
+        method=f"rcmdp_pg.train(gradient={cfg.gradient!r}) + exact evaluation (adversary PI) + rcmdp_lp.certify",
+    )
+    result = replace(result, simulation={**simulation, "posterior_prior": prior, "posterior_seed": post_seed})
+    if out is not None:
+        prog.begin(f"writing tables, policies, models and certificates to {out}")
+        files = _write_outputs(result, out, est, true_b, certs, sims, post_vals, trained)
+        result = replace(result, files=files)
+        t = _stage(timings, "outputs", t)
+        prog.step("tables and policies written")
+        prog.begin("drawing the figures")
+        _write_figures(result, sims, post_vals)
+        t = _stage(timings, "figures", t)
+        prog.step(f"figures written to {out}")
+    return result
