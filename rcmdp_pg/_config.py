@@ -16,7 +16,7 @@ VARIANTS = ("nonrobust-unconstrained", "robust-unconstrained", "robust-constrain
 GRADIENTS = ("exact", "monte-carlo")
 ADVERSARIES = ("separate", "cost", "constraint")
 DIRECTIONS = ("auto", "gradient", "natural")
-ALGORITHMS = ("auto", "epigraph", "lagrangian")
+ALGORITHMS = ("auto", "epigraph", "lagrangian", "paper")
 
 #: Default inner iterations per threshold of the epigraph solver, by gradient kind.
 DEFAULT_EPIGRAPH_INNER = {"exact": 300, "monte-carlo": 100}
@@ -107,7 +107,8 @@ class PGConfig:
         gradient vanishes (the policy then sticks to a deterministic,
         possibly suboptimal choice).
     b, b_power : float, default 2.0 and 1.0
-        Lambda step ``zeta1(k) = b / (1 + k/step_offset)**b_power``.
+        Lambda step ``zeta1(k) = b / (1 + k/step_offset)**b_power``. ``b = None``
+        only with ``algorithm="paper"`` (:func:`rcmdp_pg._paper.paper_steps`).
     step_offset : float, default 100.0
         ``k0 >= 1`` in both schedules: the steps stay near ``a`` and ``b`` for
         the first ~k0 iterations and then decay. With ``k0 = 1`` the lambda
@@ -171,8 +172,14 @@ class PGConfig:
         (None: 5000 for ``"exact"``, 1000 for ``"monte-carlo"``). For the
         epigraph solver: the budget of inner iterations (it stops earlier
         when the bisection bracket closes).
-    algorithm : {"auto", "epigraph", "lagrangian"}, default "auto"
-        ``"lagrangian"``: the paper's two-time-scale descent-ascent above.
+    algorithm : {"auto", "epigraph", "lagrangian", "paper"}, default "auto"
+        ``"lagrangian"``: this library's two-time-scale descent-ascent above
+        (the paper's Lagrangian with scaled steps, damping and, for exact
+        gradients, the natural direction).
+        ``"paper"``: the paper's Algorithm 1 as printed, with only its four
+        slips fixed (:meth:`paper_algorithm1`, :mod:`rcmdp_pg._paper`,
+        docs/policy_gradient.md): Monte Carlo only, one episode per
+        iteration, raw steps, parameters updated inside the backward loop.
         ``"epigraph"``: the epigraph form (docs/epigraph.md): bisection on a
         threshold ``b`` of ``max{vhat - b, uhat - d0}`` with a directly
         parametrised policy. ``"auto"``: the epigraph for the constrained
@@ -209,7 +216,7 @@ class PGConfig:
     adversary: str = "separate"
     a: float | None = None
     a_power: float = 0.6
-    b: float = 2.0
+    b: float | None = 2.0
     b_power: float = 1.0
     step_offset: float = 100.0
     normalize: bool = True
@@ -236,7 +243,10 @@ class PGConfig:
         check_choice(self.adversary, "config.adversary", ADVERSARIES)
         check_choice(self.direction, "config.direction", DIRECTIONS)
         object.__setattr__(self, "a", _num(self.a, "a", lo=0.0, strict=True, allow_none=True))
-        object.__setattr__(self, "b", _num(self.b, "b", lo=0.0, strict=True))
+        if self.b is None and self.algorithm != "paper":
+            raise ValueError("`config.b` must be a number (None only with algorithm='paper', where it means "
+                             "rcmdp_pg._paper.paper_steps), got None")
+        object.__setattr__(self, "b", _num(self.b, "b", lo=0.0, strict=True, allow_none=True))
         ap = _num(self.a_power, "a_power")
         bp = _num(self.b_power, "b_power")
         for name, v in (("a_power", ap), ("b_power", bp)):
@@ -286,6 +296,35 @@ class PGConfig:
             th.setflags(write=False)
             object.__setattr__(self, "theta0", th)
 
+    @classmethod
+    def paper_algorithm1(cls, *, adversary: str = "cost", a: float | None = None, b: float | None = None,
+                         **fields_: Any) -> "PGConfig":
+        """The paper's Algorithm 1 as printed, only its slips fixed (docs/policy_gradient.md).
+
+        ``algorithm="paper"`` with raw steps ``zeta2(k) = a / (k+1)^0.6``,
+        ``zeta1(k) = b / (k+1)`` (``step_offset = 1``, ``normalize=False``),
+        the plain score-function gradient, no multiplier damping, one episode
+        per iteration and the worst case recomputed every iteration. The
+        paper gives no step constants: ``a`` / ``b`` None are set from the
+        data's scale by :func:`rcmdp_pg._paper.paper_steps` when training.
+        ``adversary="cost"`` is the paper's shared worst case (line 9 of the
+        algorithm takes the worst case of the cost value); ``"separate"`` is
+        "Algorithm 1 with separate worst cases". Use with
+        ``train(..., gradient="monte-carlo")``.
+
+        Examples
+        --------
+        >>> from rcmdp_pg import PGConfig
+        >>> c = PGConfig.paper_algorithm1()
+        >>> c.algorithm, c.adversary, c.normalize, c.lam_damping, c.batch_size, c.step_offset
+        ('paper', 'cost', False, 0.0, 1, 1.0)
+        """
+        kw = {"algorithm": "paper", "adversary": adversary, "a": a, "b": b, "step_offset": 1.0,
+              "normalize": False, "direction": "gradient", "lam_damping": 0.0, "batch_size": 1,
+              "kernel_every": 1, "a_power": 0.6, "b_power": 1.0}
+        kw.update(fields_)
+        return cls(**kw)
+
     # ------------------------------------------------------------------
     def zeta2(self, k: int) -> float:
         """Theta (fast) step ``a / (1 + k/step_offset)**a_power`` (``a = None``: 30)."""
@@ -293,8 +332,8 @@ class PGConfig:
         return a / (1.0 + k / self.step_offset) ** self.a_power
 
     def zeta1(self, k: int) -> float:
-        """Lambda (slow) step ``b / (1 + k/step_offset)**b_power``."""
-        return self.b / (1.0 + k / self.step_offset) ** self.b_power
+        """Lambda (slow) step ``b / (1 + k/step_offset)**b_power`` (``b = None``: 2)."""
+        return (2.0 if self.b is None else self.b) / (1.0 + k / self.step_offset) ** self.b_power
 
     def resolved_horizon(self, gamma: float) -> int:
         """The episode length ``T``: ``horizon``, or the smallest ``T`` with ``gamma**T <= horizon_tol``."""

@@ -78,7 +78,7 @@ class PGResult:
         :meth:`rcmdp_lp.RCMDP.digest` of the model trained on.
     seconds : float
         Wall-clock time of the run.
-    algorithm : {"lagrangian", "epigraph"}, default "lagrangian"
+    algorithm : {"lagrangian", "epigraph", "paper"}, default "lagrangian"
         The solver used. For ``"epigraph"`` the history has the fields
         :data:`EPIGRAPH_HISTORY_FIELDS` (``F``, ``b``, ``vhat``, ``uhat``,
         ``grad_norm`` = the bundle model's predicted decrease (exact) or the

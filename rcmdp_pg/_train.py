@@ -291,9 +291,11 @@ def train(
         ``callback(k, record)`` after iteration ``k`` with ``record`` a dict
         of that iteration's history entries; a truthy return value stops the
         run (``status="stopped"``).
-    algorithm : {"auto", "epigraph", "lagrangian"}, optional
+    algorithm : {"auto", "epigraph", "lagrangian", "paper"}, optional
         Overrides ``config.algorithm`` (see :class:`PGConfig`). The epigraph
-        needs a constrained variant.
+        needs a constrained variant; ``"paper"`` (the paper's Algorithm 1 as
+        printed, :meth:`PGConfig.paper_algorithm1`) needs
+        ``gradient="monte-carlo"``.
 
     Returns
     -------
@@ -399,6 +401,22 @@ def train(
         if not variant.endswith("-constrained"):
             raise ValueError(f"`algorithm` 'epigraph' needs a constrained variant, got variant={variant!r}")
         return _train_epigraph(model, variant, gradient, iterations, config, rng, callback)
+    if alg == "paper":
+        if gradient != "monte-carlo":
+            raise ValueError(f"`algorithm` 'paper' (Algorithm 1 as printed) is Monte Carlo: it needs "
+                             f"gradient='monte-carlo', got gradient={gradient!r}")
+        from ._paper import train_paper
+
+        if config.theta0 is not None:
+            as_float_array(config.theta0, "config.theta0", shape=(model.S, model.A))
+        if config.algorithm != "paper":  # train(algorithm="paper") with another config: the printed method's steps
+            config = PGConfig.paper_algorithm1(
+                adversary=config.adversary, lam0=config.lam0, theta0=config.theta0, budget_margin=config.budget_margin,
+                horizon=config.horizon, horizon_tol=config.horizon_tol)
+        seed, gen = _seed_of(rng)
+        return train_paper(model, variant, iterations, config, gen, seed, callback)
+    if config.b is None:
+        raise ValueError("`config.b` None is only for algorithm='paper', got algorithm=" + repr(alg))
     natural = config.direction == "natural" or (config.direction == "auto" and gradient == "exact")
     if gradient == "monte-carlo" and config.direction == "natural":
         raise ValueError("`config.direction` 'natural' needs gradient='exact', got gradient='monte-carlo'")
