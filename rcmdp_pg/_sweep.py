@@ -40,7 +40,7 @@ from rcmdp_lp._validation import check_choice
 from ._config import VARIANTS
 from ._train import train
 
-__all__ = ["RunSpec", "SweepResult", "run_one", "sweep", "make_specs", "comparable", "RUN_FORMAT"]
+__all__ = ["RunSpec", "SweepResult", "run_one", "sweep", "execute", "make_specs", "comparable", "RUN_FORMAT"]
 
 RUN_FORMAT = "rcmdp-sweep-run-v1"
 #: Fields of a run record that depend on timing or the machine, excluded by :func:`comparable`.
@@ -63,6 +63,15 @@ class RunSpec:
     gradient : str
     pg : dict
         :class:`rcmdp_pg.PGConfig` fields.
+    algorithm : str, default "auto"
+        ``"auto"``: the study's default row of ``variant`` (the epigraph
+        solver for constrained variants; the non-robust constrained baseline
+        against the nominal-scale budget). Otherwise a robust-constrained
+        comparison row of :data:`rcmdp_pg.study.COMPARE_ALGORITHMS`, or
+        ``"reference"`` (with ``variant="robust-constrained"``): the
+        certified reference bracket :func:`rcmdp_lp.reference_optimum` with
+        a ``reference_time`` seconds limit.
+    reference_time : float, default 0
     """
 
     domain: str
@@ -76,11 +85,18 @@ class RunSpec:
     pg: dict
     budget_position: float
     budget_margin: float
+    algorithm: str = "auto"
+    reference_time: float = 0.0
 
     @property
     def key(self) -> str:
-        """File stem ``<domain>__seed<seed>__<variant>``."""
-        return f"{self.domain}__seed{self.seed}__{self.variant}"
+        """File stem ``<domain>__seed<seed>__<variant>[@<algorithm>][__pos<position>]``."""
+        k = f"{self.domain}__seed{self.seed}__{self.variant}"
+        if self.algorithm != "auto":
+            k += f"@{self.algorithm}"
+        if self.budget_position != 0.5:
+            k += f"__pos{self.budget_position:.6g}"
+        return k
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -148,12 +164,32 @@ def make_specs(
     return specs
 
 
+#: Per-process cache of the data of the last few (domain, seed, ...) of :func:`run_one` (the budget sweep
+#: runs many rows on the same data).
+_DATA_CACHE: dict[str, Any] = {}
+
+
+def _data(cfg: Any) -> Any:
+    from .study import study_data
+
+    key = json.dumps({k: v for k, v in cfg.to_dict().items()
+                      if k in ("domain", "domain_kwargs", "n", "delta", "seed", "budget_position")}, sort_keys=True)
+    if key not in _DATA_CACHE:
+        if len(_DATA_CACHE) >= 8:
+            _DATA_CACHE.pop(next(iter(_DATA_CACHE)))
+        _DATA_CACHE[key] = study_data(cfg)
+    return _DATA_CACHE[key]
+
+
 def run_one(spec: RunSpec | dict) -> dict[str, Any]:
     """Compute one run (module docstring); returns its JSON-ready record.
 
-    The record holds the spec, the budget choice, the training outcome
-    (``lam``, ``status``, the policy) and the exact values; ``seconds``,
-    ``train_seconds`` and ``pid`` are the only volatile fields.
+    The record holds the spec, the budget choice (robust and nominal scale),
+    the training outcome (``lam``, ``status``, the policy), the exact values
+    and the certified brackets of both values (``cost_upper`` is the
+    certified ``vhat``); for ``algorithm="reference"`` the bracket and its
+    certified policy's values instead. ``seconds``, ``train_seconds`` and
+    ``pid`` are the only volatile fields.
 
     Examples
     --------
@@ -162,30 +198,50 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
     >>> rec["robust_constraint"] <= rec["d0"] or rec["verdict"] == "violates"
     True
     """
-    from .study import StudyConfig, _certify_fn, study_data
+    from .study import StudyConfig, _certify_fn
+    from .study.config import train_specs
 
     t0 = time.perf_counter()
     if isinstance(spec, dict):
         spec = RunSpec.from_dict(spec)
     if not isinstance(spec, RunSpec):
         raise ValueError(f"`spec` must be a RunSpec or dict, got {type(spec).__name__}")
+    alg = spec.algorithm
+    compare = () if alg in ("auto", "reference") else (alg,)
     cfg = StudyConfig(domain=spec.domain, domain_kwargs=spec.domain_kwargs, n=spec.n, delta=spec.delta,
                       seed=spec.seed, variants=(spec.variant,), gradient=spec.gradient,
                       iterations=spec.iterations, pg=spec.pg, budget_position=spec.budget_position,
-                      budget_margin=spec.budget_margin)
-    _, _, est, true_b, b = study_data(cfg)
-    res = train(est, variant=spec.variant, gradient=cfg.gradient, config=cfg.pg_config(b.u_hi - b.u_lo),
-                rng=cfg.seed)
-    pi = res.policy
+                      budget_margin=spec.budget_margin, compare=compare)
+    _, _, est, true_b, b = _data(cfg)
     rec: dict[str, Any] = {
-        "format": RUN_FORMAT,
-        "key": spec.key,
-        "spec": spec.to_dict(),
-        "d0": b.d0,
-        "u_lo": b.u_lo,
-        "u_hi": b.u_hi,
-        "radius": float(np.max(est.radius)),
-        "model_digest": est.digest(),
+        "format": RUN_FORMAT, "key": spec.key, "spec": spec.to_dict(), "d0": b.d0, "u_lo": b.u_lo, "u_hi": b.u_hi,
+        "nominal_d0": b.nominal_d0, "nominal_lo": b.nominal_lo, "nominal_hi": b.nominal_hi,
+        "radius": float(np.max(est.radius)), "model_digest": est.digest(),
+    }
+    if alg == "reference":
+        from rcmdp_lp import reference_optimum
+
+        ref = reference_optimum(est, time_limit=spec.reference_time)
+        rec.update({"reference_lower": float(ref.lower), "reference_upper": float(ref.upper),
+                    "reference_status": ref.status, "policy": None})
+        if ref.policy is not None and math.isfinite(ref.upper):
+            pi = np.asarray(ref.policy)
+            rec.update({"true_cost": evaluate(true_b, pi).value,
+                        "true_constraint": evaluate(true_b, pi, which="constraint").value,
+                        "robust_constraint": robust_evaluate(est, pi, which="constraint", method="pi").value,
+                        "policy": pi.tolist()})
+        rec["train_seconds"] = 0.0
+        rec["pid"] = os.getpid()
+        rec["seconds"] = time.perf_counter() - t0
+        return rec
+    sp = next(x for x in train_specs(cfg, b) if (x.name == spec.variant if alg == "auto" else x.algorithm == alg))
+    m = est if sp.budget == b.d0 else est.replace(budget=sp.budget)
+    res = train(m, variant=sp.variant, gradient=sp.gradient, config=sp.config, rng=cfg.seed,
+                algorithm=sp.train_algorithm)
+    pi = res.policy
+    rec.update({
+        "algorithm": sp.algorithm,
+        "train_budget": sp.budget,
         "lam": float(res.lam),
         "status": res.status,
         "iterations": int(res.iterations),
@@ -195,17 +251,20 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
         "nominal_constraint": evaluate(est, pi, which="constraint").value,
         "true_constraint": evaluate(true_b, pi, which="constraint").value,
         "robust_constraint": robust_evaluate(est, pi, which="constraint", method="pi").value,
-    }
+    })
     rec["meets_float"] = bool(rec["robust_constraint"] <= b.d0)
     certify = _certify_fn()
     if certify is not None:
         c = certify(est, pi, which="constraint")
+        k = certify(est, pi, which="cost")
         rec["verdict"] = c.verdict
         rec["constraint_upper"] = float(c.upper)
         rec["constraint_lower"] = float(c.lower)
+        rec["cost_upper"] = float(k.upper)
+        rec["cost_lower"] = float(k.lower)
     else:
         rec["verdict"] = "unavailable"
-        rec["constraint_upper"] = rec["constraint_lower"] = math.nan
+        rec["constraint_upper"] = rec["constraint_lower"] = rec["cost_upper"] = rec["cost_lower"] = math.nan
     rec["policy"] = np.asarray(pi).tolist()
     rec["train_seconds"] = float(res.seconds)
     rec["pid"] = os.getpid()
@@ -380,6 +439,69 @@ def _iter_dask(specs: list[RunSpec], client: Any) -> Iterator[dict[str, Any]]:
         yield fut.result()
 
 
+def execute(specs: list[RunSpec], out: Path, *, jobs: int | None = None, scheduler: Any = None,
+            progress: Any = None, desc: str = "rcmdp sweep") -> tuple[dict[str, dict], list[str], tuple, str]:
+    """Run the specs that have no result file yet under ``out/runs`` (resumable); returns what was done.
+
+    Returns ``(records by key, keys computed now, keys reused, backend)``.
+    One JSON per finished run is written atomically as soon as it arrives,
+    and a line appended to ``out/sweep.log``.
+    """
+    from rcmdp_lp._io import atomic_write_text
+
+    from .study import _jsonable, _Progress
+
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1):
+        raise ValueError(f"`jobs` must be a positive integer or None, got {jobs!r}")
+    runs = out / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    done: dict[str, dict] = {}
+    todo: list[RunSpec] = []
+    for s in specs:
+        rec = _load_existing(runs / f"{s.key}.json", s)
+        if rec is None:
+            todo.append(s)
+        else:
+            done[s.key] = rec
+    skipped = tuple(sorted(done))
+    client, own = (None, False)
+    if scheduler is not None:
+        client, own = _dask_client(scheduler)
+        backend = f"dask({_address(client)})"
+    else:
+        n_jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
+        backend = "serial" if n_jobs == 1 or len(todo) <= 1 else f"joblib(n_jobs={n_jobs})"
+    prog = _Progress(len(todo), progress, desc)
+    prog.begin(f"{len(todo)} run(s) on {backend}")
+    computed: list[str] = []
+    log = out / "sweep.log"
+    try:
+        if not todo:
+            it: Iterator[dict] = iter(())
+        elif client is not None:
+            it = _iter_dask(todo, client)
+        elif backend == "serial":
+            it = _iter_serial(todo)
+        else:
+            it = _iter_joblib(todo, n_jobs)
+        for rec in it:
+            atomic_write_text(runs / f"{rec['key']}.json", json.dumps(_jsonable(rec), allow_nan=False) + "\n")
+            with open(log, "a", encoding="utf-8") as fh:
+                fh.write(f"computed {rec['key']} {rec['seconds']:.3f}s backend={backend}\n")
+            done[rec["key"]] = rec
+            computed.append(rec["key"])
+            prog.step(f"{rec['key']}: verdict {rec.get('verdict', rec.get('reference_status'))}, true return "
+                      f"{-rec.get('true_cost', math.nan):.3f}")
+    finally:
+        prog.close()
+        if own and client is not None:
+            client.close()
+    for k in skipped:
+        with open(log, "a", encoding="utf-8") as fh:
+            fh.write(f"skipped {k} (result file present)\n")
+    return done, computed, skipped, backend
+
+
 def sweep(
     domains: Iterable[str] = ("inventory",),
     seeds: Iterable[int] = (0,),
@@ -432,58 +554,12 @@ def sweep(
     """
     from rcmdp_lp._io import atomic_write_text
 
-    from .study import _jsonable, _Progress
+    from .study import _jsonable
 
     t0 = time.perf_counter()
     specs = make_specs(domains, seeds, variants, quick=quick, **overrides)
-    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1):
-        raise ValueError(f"`jobs` must be a positive integer or None, got {jobs!r}")
     out = Path(out_dir)
-    runs = out / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
-    done: dict[str, dict] = {}
-    todo: list[RunSpec] = []
-    for s in specs:
-        rec = _load_existing(runs / f"{s.key}.json", s)
-        if rec is None:
-            todo.append(s)
-        else:
-            done[s.key] = rec
-    skipped = tuple(sorted(done))
-    client, own = (None, False)
-    if scheduler is not None:
-        client, own = _dask_client(scheduler)
-        backend = f"dask({_address(client)})"
-    else:
-        n_jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
-        backend = "serial" if n_jobs == 1 or len(todo) <= 1 else f"joblib(n_jobs={n_jobs})"
-    prog = _Progress(len(todo), progress, "rcmdp sweep")
-    prog.begin(f"{len(todo)} run(s) on {backend}")
-    computed: list[str] = []
-    log = out / "sweep.log"
-    try:
-        if not todo:
-            it: Iterator[dict] = iter(())
-        elif client is not None:
-            it = _iter_dask(todo, client)
-        elif backend == "serial":
-            it = _iter_serial(todo)
-        else:
-            it = _iter_joblib(todo, n_jobs)
-        for rec in it:
-            atomic_write_text(runs / f"{rec['key']}.json", json.dumps(_jsonable(rec), allow_nan=False) + "\n")
-            with open(log, "a", encoding="utf-8") as fh:
-                fh.write(f"computed {rec['key']} {rec['seconds']:.3f}s backend={backend}\n")
-            done[rec["key"]] = rec
-            computed.append(rec["key"])
-            prog.step(f"{rec['key']}: verdict {rec['verdict']}, true return {-rec['true_cost']:.3f}")
-    finally:
-        prog.close()
-        if own and client is not None:
-            client.close()
-    for k in skipped:
-        with open(log, "a", encoding="utf-8") as fh:
-            fh.write(f"skipped {k} (result file present)\n")
+    done, computed, skipped, backend = execute(specs, out, jobs=jobs, scheduler=scheduler, progress=progress)
     result = SweepResult(records=tuple(done[k] for k in sorted(done)), computed=tuple(computed), skipped=skipped,
                          backend=backend, out_dir=str(out), seconds=time.perf_counter() - t0)
     atomic_write_text(out / "sweep_summary.csv", result.summary_csv())

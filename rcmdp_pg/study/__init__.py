@@ -60,14 +60,16 @@ docs/sets.md, docs/certificates.md, docs/reference.md, docs/policy_gradient.md a
 from __future__ import annotations
 
 from ._common import COLORS, DEFAULT_PG, DOMAIN_DEFAULTS, DOMAIN_NAMES, DOMAIN_PG, DOMAIN_QUICK, LABELS
-from .budget import BudgetChoice, choose_budget
-from .config import DEFAULT_CONFIG, QUICK_CONFIG, StudyConfig, default_config
+from .budget import BudgetChoice, budget_grid, choose_budget, nominal_range
+from .budget_sweep import BudgetSweepResult, budget_sweep, budget_sweep_specs
+from .config import ALGORITHM_LABELS, COMPARE_ALGORITHMS, DEFAULT_CONFIG, QUICK_CONFIG, StudyConfig, default_config
 from .outputs import _jsonable
-from .posterior import posterior_transitions
+from .posterior import edge_transitions, posterior_transitions
 from .progress import _Progress
 from .reports import Claim, StudyResult, VariantReport, _certify_fn, _fmt, _verify_fn
 from .run import run_study, study_data
 from .simulation import batch_policy_values, simulate_returns
+from .stats import mean_ci, wilson_ci
 
 __all__ = [
     "StudyConfig",
@@ -85,4 +87,13 @@ __all__ = [
     "posterior_transitions",
     "batch_policy_values",
     "default_config",
+    "COMPARE_ALGORITHMS",
+    "budget_grid",
+    "nominal_range",
+    "edge_transitions",
+    "mean_ci",
+    "wilson_ci",
+    "budget_sweep",
+    "budget_sweep_specs",
+    "BudgetSweepResult",
 ]

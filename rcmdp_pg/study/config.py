@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
@@ -13,7 +14,18 @@ from .._config import GRADIENTS, VARIANTS, PGConfig, resolve_horizon
 from ._common import (DEFAULT_PG, DOMAIN_DEFAULTS, DOMAIN_PG, DOMAIN_QUICK, _MAX_INT, _check_domain_kwargs,
                       _norm_domain, _posint, _real, _show)
 
-__all__ = ["StudyConfig", "DEFAULT_CONFIG", "QUICK_CONFIG", "default_config"]
+__all__ = ["StudyConfig", "DEFAULT_CONFIG", "QUICK_CONFIG", "default_config", "COMPARE_ALGORITHMS", "ALGORITHM_LABELS",
+           "TrainSpec", "train_specs"]
+
+#: Algorithms of the comparison rows of the robust-constrained variant (``StudyConfig.compare``).
+COMPARE_ALGORITHMS = ("epigraph", "lagrangian", "paper", "paper-separate")
+#: Row labels of the algorithms.
+ALGORITHM_LABELS = {
+    "epigraph": "epigraph (library default)",
+    "lagrangian": "Lagrangian (library defaults)",
+    "paper": "paper Algorithm 1 as printed",
+    "paper-separate": "Algorithm 1, separate worst cases",
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,9 +58,11 @@ class StudyConfig:
     budget_position : float in (0, 1], default 0.5
         ``d0 = u_lo + budget_position * (u_hi - u_lo)``.
     budget_margin : float, default 0.01
-        The constrained variants train against ``d0 - budget_margin * (u_hi - u_lo)``
-        so that the last iterate ends strictly feasible (the budget reported
-        and certified against is ``d0``).
+        The Lagrangian rows of the constrained variants train against
+        ``d0 - budget_margin * (u_hi - u_lo)`` so that the last iterate ends
+        strictly feasible (the budget reported and certified against is
+        ``d0``). The epigraph rows (which certify their final policy) and
+        the paper's rows (the printed method has no margin) use ``d0``.
     episodes : int, default 1000
         Simulated episodes per policy on the true model.
     horizon : int or None
@@ -63,6 +77,18 @@ class StudyConfig:
     reference_time_limit : float, default 60
         Seconds for :func:`rcmdp_lp.reference_optimum` (0 skips it).
     reference_tol : float, default 1e-4
+    compare : tuple of str, default ("lagrangian", "paper", "paper-separate")
+        Further rows of the robust-constrained variant, one per algorithm of
+        :data:`COMPARE_ALGORITHMS` (the default row uses ``pg``'s algorithm,
+        i.e. the epigraph solver): ``"lagrangian"`` (the library's Lagrangian
+        defaults, exact gradient), ``"paper"`` (Algorithm 1 as printed,
+        :meth:`rcmdp_pg.PGConfig.paper_algorithm1`, Monte Carlo, shared worst
+        case) and ``"paper-separate"`` (the same with separate worst cases);
+        ``"epigraph"`` adds an explicit epigraph row. Empty: none.
+    edge_models : int, default 50
+        Random extreme points of the ambiguity set for the edge-of-the-set
+        test (:func:`rcmdp_pg.study.edge_transitions`), besides the worst
+        cases of every trained policy.
     """
 
     domain: str = "inventory"
@@ -84,6 +110,8 @@ class StudyConfig:
     shifts: bool = True
     reference_time_limit: float = 60.0
     reference_tol: float = 1e-4
+    compare: tuple = ("lagrangian", "paper", "paper-separate")
+    edge_models: int = 50
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -132,11 +160,24 @@ class StudyConfig:
         set_("shifts", bool(self.shifts))
         set_("reference_time_limit", _real(self.reference_time_limit, "reference_time_limit", 0.0))
         set_("reference_tol", _real(self.reference_tol, "reference_tol", 0.0, open_lo=True))
+        if not isinstance(self.compare, (str, list, tuple)):
+            raise ValueError(f"`compare` must be an algorithm name or a list of them, got {self.compare!r}")
+        cmp_ = (self.compare,) if isinstance(self.compare, str) else tuple(self.compare)
+        for a in cmp_:
+            check_choice(a, "compare", COMPARE_ALGORITHMS)
+        if len(set(cmp_)) != len(cmp_):
+            raise ValueError(f"`compare` must not repeat an algorithm, got {list(cmp_)}")
+        set_("compare", cmp_)
+        if isinstance(self.edge_models, bool) or not isinstance(self.edge_models, (int, np.integer)) \
+                or not 0 <= self.edge_models <= 100000:
+            raise ValueError(f"`edge_models` must be an integer in [0, 100000], got {_show(self.edge_models)}")
+        set_("edge_models", int(self.edge_models))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (``variants`` as a list)."""
         d = asdict(self)
         d["variants"] = list(self.variants)
+        d["compare"] = list(self.compare)
         return d
 
     @classmethod
@@ -195,3 +236,62 @@ def default_config(domain: str = "inventory", *, quick: bool = False, **override
     kw.update(overrides)
     return base.replace(**kw)
 
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """One trained row of the study: its name, variant, algorithm, gradient, :class:`PGConfig` and budget.
+
+    ``name`` is the variant for the default rows and ``"<variant>@<algorithm>"``
+    for the comparison rows; ``budget`` is the ``d0`` the row trains against
+    (``nominal_d0`` for the non-robust constrained baseline, ``d0`` otherwise).
+    """
+
+    name: str
+    variant: str
+    algorithm: str
+    gradient: str
+    config: PGConfig
+    budget: float
+
+    @property
+    def train_algorithm(self) -> str:
+        """The ``algorithm`` argument of :func:`rcmdp_pg.train` (both paper rows are ``"paper"``)."""
+        return "paper" if self.algorithm.startswith("paper") else self.algorithm
+
+
+def train_specs(cfg: StudyConfig, budget: Any) -> list[TrainSpec]:
+    """The rows :func:`rcmdp_pg.study.run_study` (and the budget sweep) train, in order.
+
+    The default rows (one per ``cfg.variants``) use ``cfg.pg`` and
+    ``cfg.gradient``; the non-robust constrained baseline trains against the
+    budget rule on the nominal scale (``budget.nominal_d0``). Then one
+    robust-constrained row per ``cfg.compare`` algorithm: the paper's rows
+    are Monte Carlo with no budget margin (the printed method has none).
+    """
+    u_range = budget.u_hi - budget.u_lo
+    base = cfg.pg_config(u_range)
+    out = []
+    for v in cfg.variants:
+        d0 = budget.d0
+        pgc = base
+        if v == "nonrobust-constrained" and math.isfinite(budget.nominal_d0):
+            d0 = budget.nominal_d0
+            pgc = cfg.pg_config(budget.nominal_hi - budget.nominal_lo)
+        alg = pgc.algorithm if pgc.algorithm != "auto" else (
+            "epigraph" if v.endswith("-constrained") else "lagrangian")
+        if alg == "epigraph":  # the epigraph certifies its final policy: no margin needed
+            pgc = PGConfig(**{**pgc.to_dict(), "budget_margin": 0.0})
+        out.append(TrainSpec(v, v, alg, cfg.gradient, pgc, float(d0)))
+    if "robust-constrained" in cfg.variants or cfg.compare:
+        for a in cfg.compare:
+            if a in ("paper", "paper-separate"):
+                pgc = PGConfig.paper_algorithm1(adversary="cost" if a == "paper" else "separate",
+                                                iterations=cfg.iterations)
+                grad = "monte-carlo"
+            else:
+                pgc = PGConfig(**{**base.to_dict(), "algorithm": a,
+                                  "budget_margin": 0.0 if a == "epigraph" else base.budget_margin})
+                grad = cfg.gradient
+            out.append(TrainSpec(f"robust-constrained@{a}", "robust-constrained", a, grad, pgc, float(budget.d0)))
+    return out

@@ -34,15 +34,15 @@ def _write_outputs(result: StudyResult, out: Path, est: RCMDP, true: RCMDP, cert
     pol_dir = out / f"{name}_policies"
     pol_dir.mkdir(exist_ok=True)
     for rep in result.variants:
-        p = pol_dir / f"{rep.variant}.json"
+        p = pol_dir / f"{rep.row}.json"
         save_policy(rep.policy, p)
-        files[f"policy:{rep.variant}"] = str(p)
-        trained[rep.variant].save(pol_dir / f"{rep.variant}.pgresult.npz")
-        files[f"pgresult:{rep.variant}"] = str(pol_dir / f"{rep.variant}.pgresult.npz")
-        if rep.variant in certs:
-            c = pol_dir / f"{rep.variant}.certificate.json"
-            _atomic_text(c, certs[rep.variant].to_json())
-            files[f"certificate:{rep.variant}"] = str(c)
+        files[f"policy:{rep.row}"] = str(p)
+        trained[rep.row].save(pol_dir / f"{rep.row}.pgresult.npz")
+        files[f"pgresult:{rep.row}"] = str(pol_dir / f"{rep.row}.pgresult.npz")
+        if rep.row in certs:
+            c = pol_dir / f"{rep.row}.certificate.json"
+            _atomic_text(c, certs[rep.row].to_json())
+            files[f"certificate:{rep.row}"] = str(c)
     me, mt = out / f"{name}_model_estimated.json", out / f"{name}_model_true.json"
     save_model(est, me, description=f"{name}: estimated from n={result.config.n} samples per (s,a), "
                f"seed {result.config.seed}, Hoeffding L1 ball delta={result.config.delta}, "

@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
@@ -58,6 +58,28 @@ class VariantReport:
     shifts : tuple of dict
         Inventory only: per demand shift ``mean``, ``std``, ``true_cost``,
         ``true_constraint``, ``meets``.
+    name : str
+        The row's name: the variant for the default rows,
+        ``"<variant>@<algorithm>"`` for the comparison rows (empty: the variant).
+    algorithm : str
+        The training algorithm (``"epigraph"``, ``"lagrangian"``, ``"paper"``,
+        ``"paper-separate"``).
+    train_budget : float
+        The ``d0`` the row trained against (the nominal-scale budget for the
+        non-robust constrained baseline).
+    optimality : dict
+        Robust-constrained rows: :func:`rcmdp_pg.check_optimality` against the
+        reference bracket: ``ok``, ``feasible``, ``stationary``, ``vhat_upper``
+        (certified upper bound of ``vhat``), ``gap`` (relative gap of
+        ``vhat_upper`` to the bracket's lower end), ``failures``.
+    edge_meets, edge_others_meets, edge_random_meets : float
+        Fractions of the edge-of-the-set models (:func:`edge_transitions`:
+        all of them; the worst cases of every trained row; the random extreme
+        points) under which the policy's constraint value meets ``d0``.
+    edge_constraint_max : float
+        The largest constraint value over the edge models.
+    d0 : float
+        The study's (robust) budget.
     """
 
     variant: str
@@ -85,6 +107,32 @@ class VariantReport:
     posterior_constraint_q95: float
     posterior_cost_mean: float
     shifts: tuple = ()
+    name: str = ""
+    algorithm: str = ""
+    train_budget: float = math.nan
+    optimality: dict = field(default_factory=dict)
+    edge_meets: float = math.nan
+    edge_others_meets: float = math.nan
+    edge_random_meets: float = math.nan
+    edge_constraint_max: float = math.nan
+    d0: float = math.nan
+
+    @property
+    def row(self) -> str:
+        """The row's name (``name``, or the variant when empty)."""
+        return self.name or self.variant
+
+    @property
+    def label(self) -> str:
+        """Human-readable row label."""
+        from .config import ALGORITHM_LABELS
+
+        base = LABELS.get(self.variant, self.variant)
+        if "@" in self.row:
+            return f"{base}, {ALGORITHM_LABELS.get(self.algorithm, self.algorithm)}"
+        if self.variant.endswith("-constrained") and self.algorithm:
+            return f"{base} ({self.algorithm})"
+        return base
 
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -113,11 +161,13 @@ class Claim:
     statement: str
     holds: bool
     evidence: str
+    algorithm: str = ""
 
 
 #: Table columns: (CSV key, markdown header, function of (VariantReport, StudyResult)).
 _COLUMNS: list[tuple[str, str, Callable[[VariantReport], Any]]] = [
-    ("variant", "variant", lambda r: r.variant),
+    ("variant", "variant", lambda r: r.row),
+    ("algorithm", "algorithm", lambda r: r.algorithm),
     ("sim_return_mean", "return, true model (simulated mean)", lambda r: r.sim_mean),
     ("sim_return_se", "s.e.", lambda r: r.sim_se),
     ("true_return", "return, true model (exact)", lambda r: -r.true_cost),
@@ -128,12 +178,32 @@ _COLUMNS: list[tuple[str, str, Callable[[VariantReport], Any]]] = [
     ("worst_case_constraint", "constraint, worst case", lambda r: r.robust_constraint),
     ("certified_constraint_upper", "certified upper bound", lambda r: r.constraint_bracket[1]),
     ("verdict", "certified verdict vs d0", lambda r: r.verdict),
+    ("certified_worst_case_cost_upper", "certified worst-case cost (upper)", lambda r: r.cost_bracket[1]),
+    ("gap_to_reference", "gap to reference lower end", lambda r: _gap(r.optimality)),
+    ("optimality_ok", "optimality test", lambda r: _opt_word(r.optimality)),
     ("posterior_meets", "posterior models meeting d0", lambda r: r.posterior_meets),
+    ("edge_meets", "edge models meeting d0", lambda r: r.edge_meets),
+    ("edge_random_meets", "random extreme points meeting d0", lambda r: r.edge_random_meets),
+    ("true_meets", "true model meets d0", lambda r: bool(r.true_constraint <= r.d0)),
+    ("train_budget", "budget trained against", lambda r: r.train_budget),
+    ("nominal_meets_train_budget", "nominal value meets it", lambda r: bool(r.nominal_constraint <= r.train_budget
+                                                                         * (1 + 1e-9) + 1e-9)),
     ("posterior_constraint_mean", "posterior mean constraint", lambda r: r.posterior_constraint_mean),
     ("shifts_meeting", "demand shifts meeting d0", lambda r: r.shifts_meeting),
     ("shifts_mean_return", "mean return over shifts", lambda r: r.shifts_mean_return),
     ("lam", "lambda", lambda r: r.lam),
 ]
+
+
+def _gap(o: dict) -> float:
+    g = o.get("gap")
+    return math.nan if g is None else float(g)
+
+
+def _opt_word(o: dict) -> str:
+    if not o:
+        return "n/a"
+    return "passes" if o.get("ok") else "fails"
 
 
 def _fmt(x: Any) -> str:
@@ -196,9 +266,12 @@ class StudyResult:
     def report(self, variant: str) -> VariantReport:
         """The :class:`VariantReport` of ``variant``."""
         for r in self.variants:
+            if r.row == variant:
+                return r
+        for r in self.variants:
             if r.variant == variant:
                 return r
-        raise ValueError(f"`variant` must be one of {[r.variant for r in self.variants]}, got {variant!r}")
+        raise ValueError(f"`variant` must be one of {[r.row for r in self.variants]}, got {variant!r}")
 
     def table_rows(self) -> list[dict[str, Any]]:
         """One dict per variant with the table's columns (full precision)."""
@@ -218,14 +291,15 @@ class StudyResult:
         heads = [h for _, h, _ in _COLUMNS]
         lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
         for r in self.variants:
-            cells = [LABELS.get(r.variant, r.variant)] + [_fmt(fn(r)) for _, _, fn in _COLUMNS[1:]]
+            cells = [r.label] + [_fmt(fn(r)) for _, _, fn in _COLUMNS[1:]]
             lines.append("| " + " | ".join(cells) + " |")
         b, ref = self.budget, self.reference
         cap = (f"Domain {self.config.domain} ({_params_short(self.domain_params)}), n = {self.config.n} samples per "
                f"(s, a), delta = {self.config.delta} (paper's formula), L1 radius {self.radius:.4f}, "
                f"gamma = {self.domain_params.get('gamma')}. Budget d0 = {b.d0:.4f} (midpoint-rule position "
                f"{b.position} between min_pi uhat = {b.u_lo:.4f} and the robust-unconstrained optimum's "
-               f"uhat = {b.u_hi:.4f}). Returns are -(discounted cost); constraint values are discounted "
+               f"uhat = {b.u_hi:.4f}); the non-robust constrained baseline trains against the same rule on the nominal "
+               f"scale, {b.nominal_d0:.4f} (between {b.nominal_lo:.4f} and {b.nominal_hi:.4f}). Returns are -(discounted cost); constraint values are discounted "
                f"constraint costs. Simulation: {self.simulation['episodes']} episodes of "
                f"T = {self.simulation['horizon']} steps (truncation <= {self.simulation['truncation_bound']:.2g}).")
         if ref.get("status") != "skipped":
@@ -248,11 +322,13 @@ class StudyResult:
         and the fraction of posterior models meeting ``d0``. The full table
         (:meth:`table_markdown`, 16 columns) is written to the output directory.
         """
-        cols = [("variant", lambda r: LABELS.get(r.variant, r.variant)),
+        cols = [("row", lambda r: r.label),
                 ("return, true (exact)", lambda r: _fmt(-r.true_cost)),
                 ("return, worst case", lambda r: _fmt(-r.robust_cost)),
                 ("constraint, worst case", lambda r: _fmt(r.robust_constraint)),
                 ("certified vs d0", lambda r: r.verdict),
+                ("gap to reference", lambda r: _fmt(_gap(r.optimality))),
+                ("optimality test", lambda r: _opt_word(r.optimality)),
                 ("posterior meeting d0", lambda r: f"{100 * r.posterior_meets:.0f}%")]
         lines = ["| " + " | ".join(h for h, _ in cols) + " |", "|" + "---|" * len(cols)]
         for r in self.variants:
@@ -313,10 +389,10 @@ class StudyResult:
         from rcmdp_lp._certify import Certificate
 
         for rep in self.variants:
-            pi = load_policy(self.files[f"policy:{rep.variant}"], est)
-            row = rows.get(rep.variant)
+            pi = load_policy(self.files[f"policy:{rep.row}"], est)
+            row = rows.get(rep.row)
             if row is None:
-                fails.append(f"{rep.variant}: missing from the CSV")
+                fails.append(f"{rep.row}: missing from the CSV")
                 continue
             checks = {
                 "nominal_return": -evaluate(est, pi).value,
@@ -329,14 +405,14 @@ class StudyResult:
             for k, v in checks.items():
                 got = float(row[k])
                 if not abs(got - v) <= tol * max(1.0, abs(v)):
-                    fails.append(f"{rep.variant}: {k} table {got!r} vs recomputed {v!r}")
-            key = f"certificate:{rep.variant}"
+                    fails.append(f"{rep.row}: {k} table {got!r} vs recomputed {v!r}")
+            key = f"certificate:{rep.row}"
             if key in self.files and verify is not None:
                 cert = Certificate.from_json(Path(self.files[key]).read_text())
                 if not verify(est, cert):
-                    fails.append(f"{rep.variant}: saved constraint certificate does not verify")
+                    fails.append(f"{rep.row}: saved constraint certificate does not verify")
                 if cert.verdict != row["verdict"]:
-                    fails.append(f"{rep.variant}: verdict {row['verdict']!r} vs certificate {cert.verdict!r}")
+                    fails.append(f"{rep.row}: verdict {row['verdict']!r} vs certificate {cert.verdict!r}")
         return fails
 
 
@@ -362,38 +438,46 @@ def _verify_fn():
 
 
 def _claims(reports: tuple, budget: BudgetChoice) -> list[Claim]:
-    r = {x.variant: x for x in reports}
-    out = []
-    nu, ru, rc = r.get("nonrobust-unconstrained"), r.get("robust-unconstrained"), r.get("robust-constrained")
-    if nu and ru and rc:
-        a, b, c = -nu.true_cost, -ru.true_cost, -rc.true_cost
-        holds = a > b and a > c
-        gaps = [100 * (a - x) / abs(a) for x in (b, c)]
-        slight = "; both gaps are slight (<= 10%)" if max(gaps) <= 10 else (
-            "; the direction holds but a gap above 10% is not 'slight'" if holds else "")
+    """The paper's three claims, evaluated for every robust-constrained row (one per algorithm).
+
+    The default row's claims keep the plain names; a comparison row's claims
+    are named ``<claim>[<algorithm>]``.
+    """
+    r = {x.row: x for x in reports}
+    nu, ru = r.get("nonrobust-unconstrained"), r.get("robust-unconstrained")
+    out: list[Claim] = []
+    for rc in (x for x in reports if x.variant == "robust-constrained"):
+        tag = "" if rc.row == "robust-constrained" else f"[{rc.algorithm}]"
+        who = f"the robust-constrained policy ({rc.algorithm})"
+        if nu and ru:
+            a, b, c = -nu.true_cost, -ru.true_cost, -rc.true_cost
+            holds = a > b and a > c
+            gaps = [100 * (a - x) / abs(a) for x in (b, c)]
+            slight = "; both gaps are slight (<= 10%)" if max(gaps) <= 10 else (
+                "; the direction holds but a gap above 10% is not 'slight'" if holds else "")
+            out.append(Claim(
+                "nonrobust_higher_return" + tag,
+                f"the non-robust unconstrained policy has a (slightly) higher expected return on the true model than "
+                f"the robust-unconstrained policy and {who}",
+                bool(holds),
+                f"exact expected returns on the true model: non-robust unconstrained {a:.3f}, robust unconstrained "
+                f"{b:.3f} ({100 * (a - b) / abs(a):.1f}% lower), robust constrained {c:.3f} "
+                f"({100 * (a - c) / abs(a):.1f}% lower); simulated {nu.sim_mean:.2f}, {ru.sim_mean:.2f}, "
+                f"{rc.sim_mean:.2f} (s.e. {nu.sim_se:.2f}, {ru.sim_se:.2f}, {rc.sim_se:.2f}){slight}", rc.algorithm))
+        if ru:
+            b, c = -ru.true_cost, -rc.true_cost
+            out.append(Claim(
+                "robust_constrained_beats_robust_unconstrained" + tag,
+                f"{who} has a higher expected return than the robust-unconstrained one",
+                bool(c > b),
+                f"exact expected returns on the true model: robust constrained {c:.3f}, robust unconstrained "
+                f"{b:.3f}; worst-case returns {-rc.robust_cost:.3f} and {-ru.robust_cost:.3f}", rc.algorithm))
         out.append(Claim(
-            "nonrobust_higher_return",
-            "the non-robust unconstrained policy has a (slightly) higher expected return on the true model than "
-            "the robust policies",
-            bool(holds),
-            f"exact expected returns on the true model: non-robust unconstrained {a:.3f}, robust unconstrained "
-            f"{b:.3f} ({100 * (a - b) / abs(a):.1f}% lower), robust constrained {c:.3f} "
-            f"({100 * (a - c) / abs(a):.1f}% lower); simulated {nu.sim_mean:.2f}, {ru.sim_mean:.2f}, "
-            f"{rc.sim_mean:.2f} (s.e. {nu.sim_se:.2f}, {ru.sim_se:.2f}, {rc.sim_se:.2f}){slight}"))
-    if ru and rc:
-        b, c = -ru.true_cost, -rc.true_cost
-        out.append(Claim(
-            "robust_constrained_beats_robust_unconstrained",
-            "the robust-constrained policy has a higher expected return than the robust-unconstrained one",
-            bool(c > b),
-            f"exact expected returns on the true model: robust constrained {c:.3f}, robust unconstrained {b:.3f}; "
-            f"worst-case returns {-rc.robust_cost:.3f} and {-ru.robust_cost:.3f}"))
-    if rc:
-        out.append(Claim(
-            "robust_constrained_meets_budget",
-            "the robust-constrained policy meets the budget in the worst case",
+            "robust_constrained_meets_budget" + tag,
+            f"{who} meets the budget in the worst case",
             rc.verdict == "meets",
             f"certified worst-case constraint value in [{rc.constraint_bracket[0]:.6g}, "
             f"{rc.constraint_bracket[1]:.6g}] vs d0 = {budget.d0:.6g}: {rc.verdict}; true-model value "
-            f"{rc.true_constraint:.4g}; posterior models meeting d0: {100 * rc.posterior_meets:.1f}%"))
+            f"{rc.true_constraint:.4g}; posterior models meeting d0: {100 * rc.posterior_meets:.1f}%; edge-of-set "
+            f"models meeting d0: {100 * rc.edge_meets:.1f}%", rc.algorithm))
     return out

@@ -15,10 +15,10 @@ from rcmdp_lp import domains as _domains
 
 from .._train import train
 from .budget import BudgetChoice, choose_budget
-from .config import DEFAULT_CONFIG, StudyConfig
+from .config import DEFAULT_CONFIG, StudyConfig, train_specs
 from .figures import _write_figures
 from .outputs import _write_json, _write_outputs
-from .posterior import posterior_transitions
+from .posterior import edge_transitions, posterior_transitions
 from .progress import _Progress
 from .reports import StudyResult, VariantReport, _certify_fn, _claims
 from .simulation import batch_policy_values, simulate_returns
@@ -87,8 +87,8 @@ def run_study(
         out.mkdir(parents=True, exist_ok=True)
     cfg = config
     shifts_on = cfg.shifts and cfg.domain == "inventory"
-    nvar = len(cfg.variants)
-    total = 1 + 2 * nvar + int(shifts_on) + 1 + int(cfg.reference_time_limit > 0) + (2 if out else 0)
+    nvar = len(cfg.variants) + len(cfg.compare)
+    total = 1 + 2 * nvar + int(shifts_on) + 2 + int(cfg.reference_time_limit > 0) + (2 if out else 0)
     prog = _Progress(total, progress, f"rcmdp study {cfg.domain}")
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
@@ -133,33 +133,68 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
     t = _stage(timings, "data+budget", t)
     prog.step(f"data: n={cfg.n} per (s,a), radius {float(est.radius.max()):.4f}; d0 = {budget.d0:.4f}")
 
-    pgc = cfg.pg_config(budget.u_hi - budget.u_lo)
+    specs = train_specs(cfg, budget)
     trained = {}
-    for v in cfg.variants:
+    for sp in specs:
         every = max(1, cfg.iterations // 20)
 
-        def cb(k: int, rec: dict, v=v) -> None:
+        def cb(k: int, rec: dict, name=sp.name) -> None:
             if (k + 1) % every == 0:
-                prog.note(f"{v}: it {k + 1}/{cfg.iterations}")
+                prog.note(f"{name}: it {k + 1}/{cfg.iterations}")
 
-        prog.begin(f"training {v} ({cfg.iterations} iterations)")
-        res = train(est, variant=v, gradient=cfg.gradient, config=pgc, rng=cfg.seed, callback=cb)
-        trained[v] = res
+        prog.begin(f"training {sp.name} ({sp.algorithm}, {cfg.iterations} iterations)")
+        m = est if sp.budget == budget.d0 else est.replace(budget=sp.budget)
+        res = train(m, variant=sp.variant, gradient=sp.gradient, config=sp.config, rng=cfg.seed, callback=cb,
+                    algorithm=sp.train_algorithm)
+        trained[sp.name] = res
         t = _stage(timings, "training", t)
-        prog.step(f"trained {v} ({res.seconds:.1f}s, lam = {res.lam:.4g})")
+        prog.step(f"trained {sp.name} ({res.seconds:.1f}s, lam = {res.lam:.4g})")
+
+    reference: dict[str, Any] = {"status": "skipped"}
+    bracket = None
+    if cfg.reference_time_limit > 0:
+        from rcmdp_lp import reference_optimum
+
+        def rp(p: Any) -> None:
+            prog.note(f"reference: [{p.lower:.4g}, {p.upper:.4g}] boxes {p.boxes}")
+
+        prog.begin(f"reference bracket search (time limit {cfg.reference_time_limit:g} s)")
+        cands = [trained[sp.name].policy for sp in specs if sp.variant == "robust-constrained"]
+        ref = reference_optimum(est, time_limit=cfg.reference_time_limit, tol=cfg.reference_tol, progress=rp,
+                                candidates=cands)
+        bracket = (float(ref.lower), float(ref.upper))
+        reference = {"lower": float(ref.lower), "upper": float(ref.upper), "gap": float(ref.gap),
+                     "status": ref.status, "method": ref.method, "boxes": int(ref.boxes),
+                     "seconds": float(ref.seconds), "lam": float(ref.lam),
+                     "lagrangian_lower": float(ref.lagrangian_lower),
+                     "candidates": "the trained robust-constrained policies"}
+        if ref.policy is not None and math.isfinite(ref.upper):
+            rp_pi = np.asarray(ref.policy)
+            reference["policy"] = rp_pi.tolist()
+            reference["policy_true_return"] = -evaluate(true_b, rp_pi).value
+            reference["policy_nominal_return"] = -evaluate(est, rp_pi).value
+            reference["policy_true_constraint"] = evaluate(true_b, rp_pi, which="constraint").value
+            reference["policy_worst_case_constraint"] = robust_evaluate(est, rp_pi, which="constraint",
+                                                                        method="pi").value
+            cert = getattr(ref, "certificate", None)
+            reference["policy_verdict"] = getattr(cert, "verdict", "unavailable")
+        t = _stage(timings, "reference", t)
+        prog.step(f"reference bracket [{ref.lower:.4f}, {ref.upper:.4f}] ({ref.status})")
 
     horizon = cfg.resolved_horizon(true.gamma)
     cmax = float(np.max(np.abs(true.costs)))
     trunc = true.gamma**horizon / (1.0 - true.gamma) * cmax
     sim_seed = int(np.random.SeedSequence([cfg.seed, 1]).generate_state(1)[0])
     post_seed = int(np.random.SeedSequence([cfg.seed, 2]).generate_state(1)[0])
+    edge_seed = int(np.random.SeedSequence([cfg.seed, 3]).generate_state(1)[0])
     prior = cfg.prior if cfg.prior is not None else 1.0 / true.S
     certify = _certify_fn()
 
     sims: dict[str, np.ndarray] = {}
     evals: dict[str, dict[str, Any]] = {}
     certs: dict[str, Any] = {}
-    for v in cfg.variants:
+    for sp in specs:
+        v = sp.name
         pi = trained[v].policy
         prog.begin(f"evaluating and certifying {v}, simulating {cfg.episodes} episodes")
         e = {
@@ -181,6 +216,9 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
             e["constraint_bracket"] = (math.nan, math.nan)
             e["cost_bracket"] = (math.nan, math.nan)
             e["verdict"] = "unavailable"
+        e["optimality"] = {}
+        if sp.variant == "robust-constrained":
+            e["optimality"] = _optimality(est, pi, bracket)
         t = _stage(timings, "exact+certificates", t)
         G, H = simulate_returns(true_b, pi, episodes=cfg.episodes, horizon=horizon, rng=sim_seed)
         sims[v] = -G
@@ -192,15 +230,15 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
         t = _stage(timings, "simulation", t)
         prog.step(f"evaluated {v}: verdict {e['verdict']}, return {e['sim_mean']:.2f} +- {e['sim_se']:.2f}")
 
-    shift_rows: dict[str, list[dict]] = {v: [] for v in cfg.variants}
+    shift_rows: dict[str, list[dict]] = {sp.name: [] for sp in specs}
     if shifts_on:
         prog.begin("evaluating the 9 demand shifts")
         for mean, std, m in _shift_models(cfg, budget.d0):
-            for v in cfg.variants:
-                pi = trained[v].policy
+            for sp in specs:
+                pi = trained[sp.name].policy
                 tc, td = evaluate(m, pi).value, evaluate(m, pi, which="constraint").value
-                shift_rows[v].append({"mean": mean, "std": std, "true_cost": tc, "true_constraint": td,
-                                      "meets": bool(td <= budget.d0)})
+                shift_rows[sp.name].append({"mean": mean, "std": std, "true_cost": tc, "true_constraint": td,
+                                            "meets": bool(td <= budget.d0)})
         t = _stage(timings, "shifts", t)
         prog.step("demand shifts: 9 true models")
 
@@ -208,67 +246,65 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
     Ppost = posterior_transitions(counts, prior=prior, models=cfg.posterior_models, rng=post_seed)
     post: dict[str, dict[str, Any]] = {}
     post_vals: dict[str, np.ndarray] = {}
-    for v in cfg.variants:
-        pi = trained[v].policy
-        ud = batch_policy_values(Ppost, np.asarray(true.constraint_costs), pi, true.gamma, np.asarray(true.initial))
-        uc = batch_policy_values(Ppost, np.asarray(true.costs), pi, true.gamma, np.asarray(true.initial))
-        post_vals[v] = ud
-        post[v] = {"posterior_meets": float(np.mean(ud <= budget.d0)), "posterior_constraint_mean": float(ud.mean()),
-                   "posterior_constraint_q05": float(np.quantile(ud, 0.05)),
-                   "posterior_constraint_q95": float(np.quantile(ud, 0.95)), "posterior_cost_mean": float(uc.mean())}
+    c_arr, d_arr, p0 = np.asarray(true.costs), np.asarray(true.constraint_costs), np.asarray(true.initial)
+    for sp in specs:
+        pi = trained[sp.name].policy
+        ud = batch_policy_values(Ppost, d_arr, pi, true.gamma, p0)
+        uc = batch_policy_values(Ppost, c_arr, pi, true.gamma, p0)
+        post_vals[sp.name] = ud
+        post[sp.name] = {"posterior_meets": float(np.mean(ud <= budget.d0)),
+                         "posterior_constraint_mean": float(ud.mean()),
+                         "posterior_constraint_q05": float(np.quantile(ud, 0.05)),
+                         "posterior_constraint_q95": float(np.quantile(ud, 0.95)),
+                         "posterior_cost_mean": float(uc.mean())}
     t = _stage(timings, "posterior", t)
     prog.step(f"posterior: {cfg.posterior_models} models, prior {prior:.4g} per entry")
 
+    prog.begin(f"evaluating the edge of the set ({2 * len(specs)} worst cases, {cfg.edge_models} random points)")
+    edge = edge_transitions(est, [trained[sp.name].policy for sp in specs], random=cfg.edge_models, rng=edge_seed)
+    edge_vals: dict[str, dict[str, np.ndarray]] = {}
+    edge_rows: dict[str, dict[str, float]] = {}
+    for sp in specs:
+        pi = trained[sp.name].policy
+        vo = batch_policy_values(edge["others"], d_arr, pi, est.gamma, p0) if len(edge["others"]) else np.zeros(0)
+        vr = batch_policy_values(edge["random"], d_arr, pi, est.gamma, p0) if len(edge["random"]) else np.zeros(0)
+        edge_vals[sp.name] = {"others": vo, "random": vr}
+        allv = np.concatenate([vo, vr])
+        frac = lambda x: float(np.mean(x <= budget.d0)) if x.size else math.nan  # noqa: E731
+        edge_rows[sp.name] = {"edge_meets": frac(allv), "edge_others_meets": frac(vo),
+                              "edge_random_meets": frac(vr),
+                              "edge_constraint_max": float(allv.max()) if allv.size else math.nan}
+    t = _stage(timings, "edge", t)
+    prog.step(f"edge of the set: {len(edge['others'])} worst cases, {len(edge['random'])} random extreme points")
+
     reports = tuple(
-        VariantReport(variant=v, policy=np.asarray(trained[v].policy), lam=float(trained[v].lam),
-                      train_seconds=float(trained[v].seconds), train_status=trained[v].status,
-                      shifts=tuple(shift_rows[v]), **evals[v],
-                      meets_float=bool(evals[v]["robust_constraint"] <= budget.d0),
-                      **post[v])
-        for v in cfg.variants
+        VariantReport(variant=sp.variant, policy=np.asarray(trained[sp.name].policy), lam=float(trained[sp.name].lam),
+                      train_seconds=float(trained[sp.name].seconds), train_status=trained[sp.name].status,
+                      shifts=tuple(shift_rows[sp.name]), **{k: x for k, x in evals[sp.name].items()},
+                      meets_float=bool(evals[sp.name]["robust_constraint"] <= budget.d0),
+                      **post[sp.name], **edge_rows[sp.name], name=sp.name, algorithm=sp.algorithm,
+                      train_budget=sp.budget, d0=budget.d0)
+        for sp in specs
     )
-
-    reference: dict[str, Any] = {"status": "skipped"}
-    if cfg.reference_time_limit > 0:
-        from rcmdp_lp import reference_optimum
-
-        def rp(p: Any) -> None:
-            prog.note(f"reference: [{p.lower:.4g}, {p.upper:.4g}] boxes {p.boxes}")
-
-        prog.begin(f"reference bracket search (time limit {cfg.reference_time_limit:g} s)")
-        ref = reference_optimum(est, time_limit=cfg.reference_time_limit, tol=cfg.reference_tol, progress=rp)
-        reference = {"lower": float(ref.lower), "upper": float(ref.upper), "gap": float(ref.gap),
-                     "status": ref.status, "method": ref.method, "boxes": int(ref.boxes),
-                     "seconds": float(ref.seconds), "lam": float(ref.lam),
-                     "lagrangian_lower": float(ref.lagrangian_lower)}
-        if "robust-constrained" in trained:
-            rc = next(r for r in reports if r.variant == "robust-constrained")
-            reference["pg_robust_cost"] = rc.robust_cost
-            reference["pg_gap_to_lower"] = rc.robust_cost - float(ref.lower)
-            reference["pg_gap_to_upper"] = rc.robust_cost - float(ref.upper)
-            reference["pg_within_bracket"] = bool(ref.lower - 1e-9 <= rc.robust_cost <= ref.upper + 1e-9)
-        if ref.policy is not None and math.isfinite(ref.upper):
-            rp_pi = np.asarray(ref.policy)
-            reference["policy"] = rp_pi.tolist()
-            reference["policy_true_return"] = -evaluate(true_b, rp_pi).value
-            reference["policy_nominal_return"] = -evaluate(est, rp_pi).value
-            reference["policy_true_constraint"] = evaluate(true_b, rp_pi, which="constraint").value
-            reference["policy_worst_case_constraint"] = robust_evaluate(est, rp_pi, which="constraint",
-                                                                        method="pi").value
-            cert = getattr(ref, "certificate", None)
-            reference["policy_verdict"] = getattr(cert, "verdict", "unavailable")
-        t = _stage(timings, "reference", t)
-        prog.step(f"reference bracket [{ref.lower:.4f}, {ref.upper:.4f}] ({ref.status})")
+    if "robust-constrained" in trained and bracket is not None:
+        rc = next(r for r in reports if r.row == "robust-constrained")
+        reference["pg_robust_cost"] = rc.robust_cost
+        reference["pg_gap_to_lower"] = rc.robust_cost - bracket[0]
+        reference["pg_gap_to_upper"] = rc.robust_cost - bracket[1]
+        reference["pg_within_bracket"] = bool(bracket[0] - 1e-9 <= rc.robust_cost <= bracket[1] + 1e-9)
 
     simulation = {"episodes": cfg.episodes, "horizon": horizon, "truncation_bound": trunc, "seed": sim_seed,
-                  "max_abs_cost": cmax, "common_random_numbers": True}
+                  "max_abs_cost": cmax, "common_random_numbers": True, "posterior_prior": prior,
+                  "posterior_seed": post_seed, "edge_seed": edge_seed, "edge_others": int(len(edge["others"])),
+                  "edge_random": int(len(edge["random"]))}
     result = StudyResult(
         config=cfg, domain_params=dom.params, budget=budget, radius=float(np.max(est.radius)), variants=reports,
         reference=reference, simulation=simulation, claims=tuple(_claims(reports, budget)), files={},
         timings=timings, seconds=0.0,
-        method=f"rcmdp_pg.train(gradient={cfg.gradient!r}) + exact evaluation (adversary PI) + rcmdp_lp.certify",
+        method=(f"rcmdp_pg.train (default rows: gradient={cfg.gradient!r}, PGConfig {cfg.pg or 'defaults'}; "
+                f"comparison rows: {', '.join(cfg.compare) or 'none'}) + exact evaluation (adversary PI) + "
+                "rcmdp_lp.certify + rcmdp_pg.check_optimality against the reference bracket"),
     )
-    result = replace(result, simulation={**simulation, "posterior_prior": prior, "posterior_seed": post_seed})
     if out is not None:
         prog.begin(f"writing tables, policies, models and certificates to {out}")
         files = _write_outputs(result, out, est, true_b, certs, sims, post_vals, trained)
@@ -276,7 +312,19 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
         t = _stage(timings, "outputs", t)
         prog.step("tables and policies written")
         prog.begin("drawing the figures")
-        _write_figures(result, sims, post_vals)
+        _write_figures(result, sims, post_vals, edge_vals)
         t = _stage(timings, "figures", t)
         prog.step(f"figures written to {out}")
     return result
+
+
+def _optimality(est: RCMDP, pi: np.ndarray, bracket: tuple | None) -> dict[str, Any]:
+    """:func:`rcmdp_pg.check_optimality` against the reference bracket, as a JSON-ready dict."""
+    from .._optimality import check_optimality
+
+    rep = check_optimality(est, pi, reference=bracket)
+    return {"ok": bool(rep.ok), "feasible": bool(rep.feasible), "stationary": bool(rep.stationary),
+            "vhat_upper": float(rep.vhat_bracket[1]), "decrease": float(rep.decrease),
+            "gap": None if rep.gap is None else float(rep.gap),
+            "improvement_found": rep.improvement is not None, "failures": list(rep.failures),
+            "seconds": float(rep.seconds)}
