@@ -16,7 +16,9 @@ Registered with :func:`register` (the ``register(subparsers)`` protocol of
   uses the underscore spelling).
 - ``rcmdp sweep --domains ... --seeds ...``: seeds x variants x domains in
   parallel (joblib processes, ``--jobs``; a Dask cluster with
-  ``--scheduler ADDRESS``), resumable.
+  ``--scheduler ADDRESS``), resumable. ``--budget``: the budget sweep of
+  :func:`rcmdp_pg.study.budget_sweep` (every row at ``--positions`` budgets,
+  confidence intervals over the seeds), on the same machinery.
 
 Output folders: ``--out DIR``, or by default ``rcmdp_results/<command>``
 (``demo``, ``study``, ``sweep``) in the current directory; ``rcmdp_results/``
@@ -176,6 +178,15 @@ def register(subparsers: Any) -> None:
     w.add_argument("--no-progress", action="store_true", help="no progress bar or progress lines")
     w.add_argument("--json", action="store_true",
                    help="print a JSON object (summary rows, claims, computed and reused runs, files) on stdout")
+    w.add_argument("--budget", action="store_true",
+                   help="the budget sweep (docs/study.md): every study row at --positions budget positions from "
+                   "min uhat to the robust-unconstrained value, t and Wilson 95%% intervals over the seeds, one "
+                   "figure per domain; uses the quick domain sizes")
+    w.add_argument("--positions", type=int, default=9, help="budget positions of --budget (default 9)")
+    w.add_argument("--compare-seeds", default=None, metavar="SEEDS",
+                   help="seeds for the comparison algorithms of --budget (default: all of --seeds)")
+    w.add_argument("--reference-time", type=float, default=5.0, metavar="SECONDS",
+                   help="--budget: seconds per reference bracket, computed for the first seed (0 skips)")
     w.set_defaults(func=run_sweep_cmd)
 
 
@@ -321,6 +332,8 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise _cli_error(f"--jobs must be >= 1, got {args.jobs}")
     out = _out_dir(args, "sweep")
+    if getattr(args, "budget", False):
+        return _run_budget_sweep(args, seeds, out)
     try:
         res = sweep(args.domains, seeds, variants, out_dir=out, jobs=args.jobs, scheduler=args.scheduler,
                     quick=args.quick, progress=False if args.no_progress else None, **over)
@@ -344,6 +357,45 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
     print(res.summary_markdown())
     print(f"{len(res.computed)} run(s) computed, {len(res.skipped)} reused, backend {res.backend}, "
           f"{res.seconds:.1f} s; results in {runs_dir}, summary {summary}")
+    return 0
+
+
+def _run_budget_sweep(args: argparse.Namespace, seeds: list[int], out: Path) -> int:
+    """``rcmdp sweep --budget``: :func:`rcmdp_pg.study.budget_sweep`, prints the per-domain tables and claims."""
+    from .study import budget_sweep
+    from .study._common import _norm_domain
+    from .study.budget import budget_grid
+
+    if args.positions < 2:
+        raise _cli_error(f"--positions must be >= 2, got {args.positions}")
+    if args.reference_time < 0:
+        raise _cli_error(f"--reference-time must be >= 0, got {args.reference_time}")
+    try:
+        doms = [_norm_domain(d) for d in args.domains]
+    except ValueError as exc:
+        raise _cli_error(f"--domains: {exc}") from None
+    cmp_seeds = parse_seeds(args.compare_seeds) if args.compare_seeds else None
+    kw: dict[str, Any] = {}
+    if args.iterations is not None:
+        kw["iterations"] = args.iterations
+    try:
+        res = budget_sweep(doms, seeds, budget_grid(args.positions), out_dir=out, jobs=args.jobs,
+                           scheduler=args.scheduler, reference_seeds=seeds[:1], reference_time=args.reference_time,
+                           compare_seeds=cmp_seeds, progress=False if args.no_progress else None, **kw)
+    except ImportError as exc:
+        raise _cli_error(str(exc)) from None
+    if args.json:
+        from .study import _jsonable
+
+        print(json.dumps(_jsonable({**res.to_dict(), "out_dir": str(out), "exit_code": 0}), indent=1,
+                         allow_nan=False))
+        return 0
+    for d in doms:
+        print(f"## {d}\n")
+        print(res.table_markdown(d))
+        print(res.claims_markdown(d))
+    print(f"{len(res.records)} runs ({len(res.computed)} computed, {len(res.skipped)} reused), backend "
+          f"{res.backend}, {res.seconds:.1f} s; tables {out / 'budget_sweep.md'}, figures {out}/budget_sweep_*.png")
     return 0
 
 

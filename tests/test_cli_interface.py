@@ -263,20 +263,22 @@ def test_demo_in_a_checkout_leaves_git_clean(runs):
     out = r.cwd / "rcmdp_results" / "demo"
     assert (out / "inventory_table.md").is_file() and (out / "inventory_study.json").is_file()
     assert not (r.cwd / "rcmdp_demo").exists()
-    # stdout: a short table (6 columns); the results folder: the full one (16 columns)
+    # stdout: a short table (9 columns); the results folder: the full one (25 columns)
     head = next(ln for ln in r.out.splitlines() if ln.startswith("| variant"))
     full = next(ln for ln in (out / "inventory_table.md").read_text().splitlines() if ln.startswith("| variant"))
-    assert head.count("|") - 1 == 6 and full.count("|") - 1 == 16, (head, full)
+    assert head.count("|") - 1 == 9 and full.count("|") - 1 == 25, (head, full)
     assert "full table: rcmdp_results/demo/inventory_table.md" in r.out, r.out
     from rcmdp_pg.study import LABELS, _fmt
 
     doc = json.loads((out / "inventory_study.json").read_text())
     for v in doc["variants"]:  # each short-table row holds the study's worst-case constraint value and verdict
+        if "@" in v["name"]:  # the comparison rows of other algorithms (issue 11)
+            continue
         row = next(ln for ln in r.out.splitlines() if ln.startswith(f"| {LABELS[v['variant']]} |"))
         assert f"| {_fmt(v['robust_constraint'])} | {v['verdict']} |" in row, (row, v["robust_constraint"])
     # stderr is a pipe: plain progress lines ending with the last stage, no bar
     steps = [ln for ln in r.err.splitlines() if re.match(r"\[\d+/\d+\] ", ln)]
-    assert "\r" not in r.err and steps and steps[-1].startswith("[13/13]") and "figures" in steps[-1], r.err
+    assert "\r" not in r.err and steps and re.match(r"\[(\d+)/\1\]", steps[-1]) and "figures" in steps[-1], r.err
 
 
 def test_study_verbose_prints_the_full_table(tmp_path, monkeypatch, capsys):

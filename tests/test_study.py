@@ -68,8 +68,11 @@ def test_table_matches_recomputation_from_saved_policies(study):
     rows = _rows(res)
     est = load_model(res.files["model_estimated"])
     true = load_model(res.files["model_true"])
-    assert set(rows) == set(res.config.variants)
-    for v in res.config.variants:
+    names = [r.row for r in res.variants]
+    # the default rows, then one robust-constrained row per compared algorithm
+    assert names == list(res.config.variants) + [f"robust-constrained@{a}" for a in res.config.compare]
+    assert set(rows) == set(names)
+    for v in names:
         pi = load_policy(res.files[f"policy:{v}"], est)
         r = rows[v]
         own = {
@@ -141,7 +144,7 @@ def test_simulation_agrees_with_exact_values(study):
         assert abs(r.sim_mean - (-r.true_cost)) <= 5 * r.sim_se + trunc, (r.variant, r.sim_mean, -r.true_cost, r.sim_se)
     samples = np.load(res.files["samples"])
     for r in res.variants:
-        x = samples[f"returns_{r.variant}"]
+        x = samples[f"returns_{r.row}"]
         assert x.shape == (res.config.episodes,)
         assert x.mean() == pytest.approx(r.sim_mean, rel=1e-12)
 
@@ -151,9 +154,9 @@ def test_posterior_and_shift_numbers(study):
     samples = np.load(res.files["samples"])
     rows = _rows(res)
     for r in res.variants:
-        u = samples[f"posterior_constraint_{r.variant}"]
+        u = samples[f"posterior_constraint_{r.row}"]
         assert u.shape == (res.config.posterior_models,) and res.config.posterior_models >= 200
-        assert float(rows[r.variant]["posterior_meets"]) == pytest.approx(np.mean(u <= res.budget.d0), abs=0)
+        assert float(rows[r.row]["posterior_meets"]) == pytest.approx(np.mean(u <= res.budget.d0), abs=0)
         assert r.posterior_constraint_mean == pytest.approx(u.mean(), rel=1e-12)
         assert len(r.shifts) == 9
     # one demand shift recomputed from scratch
@@ -185,7 +188,7 @@ def test_json_and_markdown_outputs(study):
     d = json.loads(open(res.files["json"]).read())
     assert d["format"] == "rcmdp-study-v1"
     assert d["budget"]["d0"] == res.budget.d0
-    assert [r["variant"] for r in d["table"]] == list(res.config.variants)
+    assert [r["variant"] for r in d["table"]] == [r.row for r in res.variants]
     assert d["reference"]["status"] != "skipped"
     ref = d["reference"]
     assert ref["lower"] <= ref["upper"]
@@ -345,10 +348,10 @@ def test_commands_through_the_rcmdp_main(capsys):
 def test_progress_counts_every_stage(tmp_path):
     lines: list[str] = []
     cfg = QUICK_CONFIG.replace(iterations=50, episodes=50, posterior_models=5, reference_time_limit=0.0,
-                               variants=("robust-constrained",))
+                               variants=("robust-constrained",), compare=(), edge_models=3)
     run_study(cfg, out_dir=tmp_path, progress=lines.append)
-    # data, 1 training, 1 evaluation, shifts, posterior, outputs, figures = 7 stages
-    assert len(lines) == 7 and lines[-1].startswith("[7/7]"), lines
+    # data, 1 training, 1 evaluation, shifts, posterior, edge of the set, outputs, figures = 8 stages
+    assert len(lines) == 8 and lines[-1].startswith("[8/8]"), lines
 
 
 def test_check_detects_a_tampered_table(study, tmp_path):
@@ -363,3 +366,37 @@ def test_check_detects_a_tampered_table(study, tmp_path):
         csv.writer(fh, lineterminator="\n").writerows(rows)
     fails = replace(res, files={**res.files, "table_csv": str(bad)}).check()
     assert len(fails) == 1 and "worst_case_constraint" in fails[0] and rows[3][0] in fails[0], fails
+
+
+def test_algorithm_rows_baseline_and_edge_models(study):
+    """Rows per algorithm: certified vhat, gap and claims recomputed; the edge test agrees with the certificate."""
+    res, _ = study
+    ref = res.reference
+    rcs = [r for r in res.variants if r.variant == "robust-constrained"]
+    assert [r.algorithm for r in rcs] == ["epigraph", *res.config.compare]
+    claims = {c.name: c for c in res.claims}
+    for r in rcs:
+        opt = r.optimality
+        # check_optimality's certified vhat is the same certified bound as the table's (both rcmdp_lp.certify)
+        assert opt["vhat_upper"] == pytest.approx(r.cost_bracket[1], rel=1e-9)
+        assert opt["gap"] == pytest.approx((opt["vhat_upper"] - ref["lower"]) / abs(ref["lower"]), rel=1e-9)
+        assert opt["ok"] == (not opt["failures"])
+        # a certified "meets" bounds the worst case over the whole set: every edge model must meet d0
+        if r.verdict == "meets":
+            assert r.edge_meets == 1.0, (r.row, r.edge_meets, r.edge_constraint_max, res.budget.d0)
+        assert r.edge_constraint_max <= r.constraint_bracket[1] * (1 + 1e-9) + 1e-9  # the set's worst case bounds it
+        tag = "" if r.row == "robust-constrained" else f"[{r.algorithm}]"
+        assert claims["robust_constrained_meets_budget" + tag].holds == (r.verdict == "meets")
+        assert claims["robust_constrained_beats_robust_unconstrained" + tag].holds == (
+            r.true_cost < res.report("robust-unconstrained").true_cost)
+    paper = res.report("robust-constrained@paper")
+    assert paper.algorithm == "paper" and paper.train_budget == res.budget.d0
+    # the non-robust baseline trains against the nominal-scale budget of the same rule, and its nominal
+    # constraint value (recomputed by an own solve) meets that budget
+    nrc = res.report("nonrobust-constrained")
+    b = res.budget
+    assert nrc.train_budget == pytest.approx(b.nominal_lo + b.position * (b.nominal_hi - b.nominal_lo), rel=1e-12)
+    est = load_model(res.files["model_estimated"])
+    u = _own_value(est.transitions, est.constraint_costs, nrc.policy, est.gamma, est.initial)
+    assert u <= nrc.train_budget * (1 + 1e-6) + 1e-9, (u, nrc.train_budget)
+    assert nrc.train_budget < b.d0

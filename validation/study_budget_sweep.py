@@ -1,9 +1,11 @@
 """The budget sweep of the study (rcmdp_pg.study.budget_sweep): 4 domains x 20 seeds x 9 budget positions.
 
-Per-run sizes (chosen so that the sweep fits about 30 minutes on 2 cores): the quick study's domains
-(inventory S = 8, river swim, machine replacement, Garnet S = 8, A = 3), n = 100 samples per (s, a);
-the epigraph and unconstrained rows with at most 1500 iterations, the Lagrangian rows 300 exact
-iterations, the paper's Algorithm 1 rows 300 episodes; reference brackets for seed 0 at 5 s each.
+Per-run sizes (chosen so that the sweep fits about 30 minutes on 2 shared cores): the quick study's
+domains (inventory S = 8, river swim, machine replacement, Garnet S = 8, A = 3), n = 100 samples per
+(s, a); the epigraph rows with at most 600 inner iterations, the unconstrained and Lagrangian rows 300
+exact iterations, the paper's Algorithm 1 rows 300 episodes; the four variants (default algorithms)
+for 20 seeds, the comparison algorithms (Lagrangian, paper, paper with separate worst cases) for
+seeds 0-4 (what fitted the time on the shared machine); reference brackets for seed 0 at 5 s each.
 Resumable: rerun the same command and only the missing runs are computed (validation/results/sweep_budget/runs).
 
     python validation/study_budget_sweep.py [--seeds 0-19] [--jobs 2] [--out validation/results/sweep_budget]
@@ -25,10 +27,12 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--domains", nargs="+", default=list(DOMAIN_NAMES))
     ap.add_argument("--out", default="validation/results/sweep_budget")
+    ap.add_argument("--compare-seeds", default="0-4")
     a = ap.parse_args()
     up0 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     t0 = time.perf_counter()
-    r = budget_sweep(a.domains, parse_seeds(a.seeds), out_dir=a.out, jobs=a.jobs, progress=None)
+    r = budget_sweep(a.domains, parse_seeds(a.seeds), out_dir=a.out, jobs=a.jobs, progress=None,
+                     compare_seeds=parse_seeds(a.compare_seeds))
     wall = time.perf_counter() - t0
     up1 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     line = (f"budget sweep: {len(r.records)} runs ({len(r.computed)} computed, {len(r.skipped)} reused), "

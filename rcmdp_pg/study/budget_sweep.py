@@ -72,14 +72,16 @@ def budget_sweep_specs(
     reference_time: float = 5.0,
     quick: bool = True,
     iterations: int | None = 300,
-    epigraph_iterations: int | None = 1500,
+    epigraph_iterations: int | None = 600,
+    compare_seeds: Iterable[int] | None = None,
 ) -> list:
     """The :class:`rcmdp_pg._sweep.RunSpec` list of a budget sweep (module docstring).
 
-    ``iterations`` applies to the Lagrangian and the paper's rows (Monte
-    Carlo: 300 episodes), ``epigraph_iterations`` (an upper bound; the
-    epigraph stops when its bisection closes) to the epigraph rows and the
-    unconstrained ones (None: the study's).
+    ``iterations`` applies to the Lagrangian, the paper's (Monte Carlo: 300
+    episodes) and the unconstrained rows, ``epigraph_iterations`` (an upper
+    bound; the epigraph stops when its bisection closes) to the epigraph
+    rows (None: the study's). The comparison rows (``algorithms``) run for
+    the seeds in ``compare_seeds`` (None: all seeds).
 
     Examples
     --------
@@ -98,15 +100,18 @@ def budget_sweep_specs(
         if a not in COMPARE_ALGORITHMS:
             raise ValueError(f"`algorithms` must be a subset of {COMPARE_ALGORITHMS}, got {a!r}")
     ref_seeds = set(int(s) for s in reference_seeds)
+    cmp_seeds = set(seeds) if compare_seeds is None else set(int(s) for s in compare_seeds)
     if not doms or not seeds or not pos:
         raise ValueError(f"`domains`, `seeds` and `positions` must be non-empty, got {doms}, {seeds}, {pos}")
     specs = []
-    for d in doms:
-        for seed in seeds:
+    # seed-major order: an interrupted (or still running) sweep has every domain for its first seeds
+    for seed, d in ((seed, d) for seed in seeds for d in doms):
+        if True:
             base = default_config(d, quick=quick, seed=seed)
 
             def mk(variant: str, position: float, algorithm: str = "auto", rt: float = 0.0) -> Any:
-                its = iterations if algorithm in ("lagrangian", "paper", "paper-separate") else epigraph_iterations
+                its = epigraph_iterations if (variant.endswith("-constrained") and algorithm in ("auto", "epigraph")) \
+                    else iterations
                 return RunSpec(domain=base.domain, domain_kwargs=dict(base.domain_kwargs), seed=seed, variant=variant,
                                n=base.n, delta=base.delta, iterations=base.iterations if its is None else int(its),
                                gradient=base.gradient,
@@ -116,7 +121,8 @@ def budget_sweep_specs(
             specs += [mk("nonrobust-unconstrained", 0.5), mk("robust-unconstrained", 0.5)]
             for p in pos:
                 specs += [mk("robust-constrained", p), mk("nonrobust-constrained", p)]
-                specs += [mk("robust-constrained", p, a) for a in algs]
+                if seed in cmp_seeds:
+                    specs += [mk("robust-constrained", p, a) for a in algs]
                 if seed in ref_seeds and reference_time > 0:
                     specs.append(mk("robust-constrained", p, "reference", float(reference_time)))
     return specs
@@ -375,7 +381,8 @@ def budget_sweep(
     reference_time: float = 5.0,
     quick: bool = True,
     iterations: int | None = 300,
-    epigraph_iterations: int | None = 1500,
+    epigraph_iterations: int | None = 600,
+    compare_seeds: Iterable[int] | None = None,
     jobs: int | None = None,
     scheduler: Any = None,
     progress: Any = None,
@@ -400,8 +407,8 @@ def budget_sweep(
         Seconds per reference bracket.
     quick : bool, default True
         The quick study's domain sizes (inventory S = 8, Garnet S = 8).
-    iterations, epigraph_iterations : int or None, default 300 and 1500
-        As :func:`budget_sweep_specs`.
+    iterations, epigraph_iterations, compare_seeds
+        As :func:`budget_sweep_specs` (defaults 300, 600, all seeds).
     jobs, scheduler, progress
         As :func:`rcmdp_pg.sweep`.
 
@@ -426,7 +433,7 @@ def budget_sweep(
     pos = tuple(float(p) for p in (budget_grid(9) if positions is None else positions))
     specs = budget_sweep_specs(domains, seeds, pos, algorithms=algorithms, reference_seeds=reference_seeds,
                                reference_time=reference_time, quick=quick, iterations=iterations,
-                               epigraph_iterations=epigraph_iterations)
+                               epigraph_iterations=epigraph_iterations, compare_seeds=compare_seeds)
     out = Path(out_dir)
     done, computed, skipped, backend = execute(specs, out, jobs=jobs, scheduler=scheduler, progress=progress,
                                                desc="rcmdp budget sweep")

@@ -130,8 +130,6 @@ class VariantReport:
         base = LABELS.get(self.variant, self.variant)
         if "@" in self.row:
             return f"{base}, {ALGORITHM_LABELS.get(self.algorithm, self.algorithm)}"
-        if self.variant.endswith("-constrained") and self.algorithm:
-            return f"{base} ({self.algorithm})"
         return base
 
     def to_dict(self) -> dict[str, Any]:
@@ -322,7 +320,8 @@ class StudyResult:
         and the fraction of posterior models meeting ``d0``. The full table
         (:meth:`table_markdown`, 16 columns) is written to the output directory.
         """
-        cols = [("row", lambda r: r.label),
+        cols = [("variant", lambda r: r.label),
+                ("algorithm", lambda r: r.algorithm),
                 ("return, true (exact)", lambda r: _fmt(-r.true_cost)),
                 ("return, worst case", lambda r: _fmt(-r.robust_cost)),
                 ("constraint, worst case", lambda r: _fmt(r.robust_constraint)),

@@ -150,37 +150,6 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
         t = _stage(timings, "training", t)
         prog.step(f"trained {sp.name} ({res.seconds:.1f}s, lam = {res.lam:.4g})")
 
-    reference: dict[str, Any] = {"status": "skipped"}
-    bracket = None
-    if cfg.reference_time_limit > 0:
-        from rcmdp_lp import reference_optimum
-
-        def rp(p: Any) -> None:
-            prog.note(f"reference: [{p.lower:.4g}, {p.upper:.4g}] boxes {p.boxes}")
-
-        prog.begin(f"reference bracket search (time limit {cfg.reference_time_limit:g} s)")
-        cands = [trained[sp.name].policy for sp in specs if sp.variant == "robust-constrained"]
-        ref = reference_optimum(est, time_limit=cfg.reference_time_limit, tol=cfg.reference_tol, progress=rp,
-                                candidates=cands)
-        bracket = (float(ref.lower), float(ref.upper))
-        reference = {"lower": float(ref.lower), "upper": float(ref.upper), "gap": float(ref.gap),
-                     "status": ref.status, "method": ref.method, "boxes": int(ref.boxes),
-                     "seconds": float(ref.seconds), "lam": float(ref.lam),
-                     "lagrangian_lower": float(ref.lagrangian_lower),
-                     "candidates": "the trained robust-constrained policies"}
-        if ref.policy is not None and math.isfinite(ref.upper):
-            rp_pi = np.asarray(ref.policy)
-            reference["policy"] = rp_pi.tolist()
-            reference["policy_true_return"] = -evaluate(true_b, rp_pi).value
-            reference["policy_nominal_return"] = -evaluate(est, rp_pi).value
-            reference["policy_true_constraint"] = evaluate(true_b, rp_pi, which="constraint").value
-            reference["policy_worst_case_constraint"] = robust_evaluate(est, rp_pi, which="constraint",
-                                                                        method="pi").value
-            cert = getattr(ref, "certificate", None)
-            reference["policy_verdict"] = getattr(cert, "verdict", "unavailable")
-        t = _stage(timings, "reference", t)
-        prog.step(f"reference bracket [{ref.lower:.4f}, {ref.upper:.4f}] ({ref.status})")
-
     horizon = cfg.resolved_horizon(true.gamma)
     cmax = float(np.max(np.abs(true.costs)))
     trunc = true.gamma**horizon / (1.0 - true.gamma) * cmax
@@ -217,8 +186,6 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
             e["cost_bracket"] = (math.nan, math.nan)
             e["verdict"] = "unavailable"
         e["optimality"] = {}
-        if sp.variant == "robust-constrained":
-            e["optimality"] = _optimality(est, pi, bracket)
         t = _stage(timings, "exact+certificates", t)
         G, H = simulate_returns(true_b, pi, episodes=cfg.episodes, horizon=horizon, rng=sim_seed)
         sims[v] = -G
@@ -259,6 +226,42 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
                          "posterior_cost_mean": float(uc.mean())}
     t = _stage(timings, "posterior", t)
     prog.step(f"posterior: {cfg.posterior_models} models, prior {prior:.4g} per entry")
+
+    reference: dict[str, Any] = {"status": "skipped"}
+    bracket = None
+    if cfg.reference_time_limit > 0:
+        from rcmdp_lp import reference_optimum
+
+        def rp(p: Any) -> None:
+            prog.note(f"reference: [{p.lower:.4g}, {p.upper:.4g}] boxes {p.boxes}")
+
+        prog.begin(f"reference bracket search (time limit {cfg.reference_time_limit:g} s)")
+        cands = [trained[sp.name].policy for sp in specs if sp.variant == "robust-constrained"]
+        ref = reference_optimum(est, time_limit=cfg.reference_time_limit, tol=cfg.reference_tol, progress=rp,
+                                candidates=cands)
+        bracket = (float(ref.lower), float(ref.upper))
+        reference = {"lower": float(ref.lower), "upper": float(ref.upper), "gap": float(ref.gap),
+                     "status": ref.status, "method": ref.method, "boxes": int(ref.boxes),
+                     "seconds": float(ref.seconds), "lam": float(ref.lam),
+                     "lagrangian_lower": float(ref.lagrangian_lower),
+                     "candidates": "the trained robust-constrained policies"}
+        if ref.policy is not None and math.isfinite(ref.upper):
+            rp_pi = np.asarray(ref.policy)
+            reference["policy"] = rp_pi.tolist()
+            reference["policy_true_return"] = -evaluate(true_b, rp_pi).value
+            reference["policy_nominal_return"] = -evaluate(est, rp_pi).value
+            reference["policy_true_constraint"] = evaluate(true_b, rp_pi, which="constraint").value
+            reference["policy_worst_case_constraint"] = robust_evaluate(est, rp_pi, which="constraint",
+                                                                        method="pi").value
+            cert = getattr(ref, "certificate", None)
+            reference["policy_verdict"] = getattr(cert, "verdict", "unavailable")
+        t = _stage(timings, "reference", t)
+        prog.step(f"reference bracket [{ref.lower:.4f}, {ref.upper:.4f}] ({ref.status})")
+
+    for sp in specs:  # the first-order optimality test against the bracket, robust-constrained rows
+        if sp.variant == "robust-constrained":
+            evals[sp.name]["optimality"] = _optimality(est, trained[sp.name].policy, bracket)
+    t = _stage(timings, "optimality", t)
 
     prog.begin(f"evaluating the edge of the set ({2 * len(specs)} worst cases, {cfg.edge_models} random points)")
     edge = edge_transitions(est, [trained[sp.name].policy for sp in specs], random=cfg.edge_models, rng=edge_seed)
