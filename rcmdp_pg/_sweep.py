@@ -235,7 +235,7 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
         rec["seconds"] = time.perf_counter() - t0
         return rec
     sp = next(x for x in train_specs(cfg, b) if (x.name == spec.variant if alg == "auto" else x.algorithm == alg))
-    m = est if sp.budget == b.d0 else est.replace(budget=sp.budget)
+    m = est if not math.isfinite(sp.budget) or sp.budget == b.d0 else est.replace(budget=sp.budget)
     res = train(m, variant=sp.variant, gradient=sp.gradient, config=sp.config, rng=cfg.seed,
                 algorithm=sp.train_algorithm)
     pi = res.policy

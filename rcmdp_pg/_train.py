@@ -263,8 +263,10 @@ def train(
 
     with the unit-free scaling, the damped multiplier ``lam_eff`` and, for
     the exact gradient, the natural-gradient direction by default (all in
-    :class:`PGConfig`; ``PGConfig(direction="gradient", lam_damping=0)``
-    is the undamped plain-gradient method as printed).
+    :class:`PGConfig`). None of these is in the paper: its Algorithm 1 as
+    printed (one episode per iteration, raw steps, updates inside the
+    backward loop, only four slips fixed) is ``algorithm="paper"`` with
+    ``PGConfig.paper_algorithm1()`` (:mod:`rcmdp_pg._paper`).
 
     Parameters
     ----------

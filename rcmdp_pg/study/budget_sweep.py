@@ -189,8 +189,8 @@ class BudgetSweepResult:
                     "constraint_position": (r["constraint_upper"] - b["u_lo"]) / span if span > 0 else math.nan,
                     "certified_meets": bool(r["constraint_upper"] <= b["d0"]),
                     "true_meets": bool(r["true_constraint"] <= b["d0"]),
-                    "nominal_meets_own": bool(r["nominal_constraint"] <= r.get("train_budget", b["d0"]) * (1 + 1e-9)
-                                              + 1e-9),
+                    "nominal_meets_own": bool(r["nominal_constraint"] <= _num(r.get("train_budget"), b["d0"])
+                                              * (1 + 1e-9) + 1e-9),
                 })
         return out
 
@@ -355,6 +355,11 @@ class BudgetSweepResult:
             ax.tick_params(labelsize=8)
         fig.tight_layout()
         atomic_write_bytes(Path(path), _png_bytes(fig))
+
+
+def _num(x: Any, default: float) -> float:
+    """``x`` as a float, ``default`` for None / nan (JSON stores nan as null)."""
+    return default if x is None or not math.isfinite(float(x)) else float(x)
 
 
 def _ci(r: dict, k: str, digits: int = 4) -> str:

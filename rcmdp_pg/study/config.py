@@ -244,7 +244,8 @@ class TrainSpec:
 
     ``name`` is the variant for the default rows and ``"<variant>@<algorithm>"``
     for the comparison rows; ``budget`` is the ``d0`` the row trains against
-    (``nominal_d0`` for the non-robust constrained baseline, ``d0`` otherwise).
+    (``nominal_d0`` for the non-robust constrained baseline, ``d0`` for the other
+    constrained rows, nan for the unconstrained ones).
     """
 
     name: str
@@ -282,7 +283,7 @@ def train_specs(cfg: StudyConfig, budget: Any) -> list[TrainSpec]:
             "epigraph" if v.endswith("-constrained") else "lagrangian")
         if alg == "epigraph":  # the epigraph certifies its final policy: no margin needed
             pgc = PGConfig(**{**pgc.to_dict(), "budget_margin": 0.0})
-        out.append(TrainSpec(v, v, alg, cfg.gradient, pgc, float(d0)))
+        out.append(TrainSpec(v, v, alg, cfg.gradient, pgc, float(d0) if v.endswith("-constrained") else math.nan))
     if "robust-constrained" in cfg.variants or cfg.compare:
         for a in cfg.compare:
             if a in ("paper", "paper-separate"):

@@ -143,7 +143,7 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
                 prog.note(f"{name}: it {k + 1}/{cfg.iterations}")
 
         prog.begin(f"training {sp.name} ({sp.algorithm}, {cfg.iterations} iterations)")
-        m = est if sp.budget == budget.d0 else est.replace(budget=sp.budget)
+        m = est if not math.isfinite(sp.budget) or sp.budget == budget.d0 else est.replace(budget=sp.budget)
         res = train(m, variant=sp.variant, gradient=sp.gradient, config=sp.config, rng=cfg.seed, callback=cb,
                     algorithm=sp.train_algorithm)
         trained[sp.name] = res
