@@ -54,14 +54,21 @@ def _write_figures(result: StudyResult, sims: dict, post_vals: dict, edge_vals: 
         lo, hi = np.quantile(x, [0.001, 0.999])
         marks = [r.sim_mean, -r.true_cost]
         lo, hi = min(lo, *marks), max(hi, *marks)
-        pad = 0.03 * (hi - lo) + 1e-9 * max(1.0, abs(hi))
+        mid = 0.5 * (lo + hi)
+        if hi - lo < 1e-3 * max(1.0, abs(mid)):  # (nearly) deterministic returns: a readable window around them
+            lo, hi = mid - 0.01 * max(1.0, abs(mid)), mid + 0.01 * max(1.0, abs(mid))
+        pad = 0.03 * (hi - lo)
         bins = np.linspace(lo - pad, hi + pad, 40)
-        ax.hist(np.clip(x, bins[0], bins[-1]), bins=bins, color=COLORS.get(r.variant, "grey"), alpha=0.8)
+        counts, _, _ = ax.hist(np.clip(x, bins[0], bins[-1]), bins=bins, color=COLORS.get(r.variant, "grey"),
+                               alpha=0.8)
+        if counts.max() > 0.5 * x.size and np.count_nonzero(counts) > 1:  # one bar dominates: show the tail
+            ax.set_yscale("log")
+        ax.ticklabel_format(axis="x", useOffset=False)
         ax.axvline(r.sim_mean, color="k", lw=1.5, label=f"simulated mean {r.sim_mean:.1f}")
         ax.axvline(-r.true_cost, color="k", lw=1, ls="--", label=f"exact expected {-r.true_cost:.1f}")
         ax.set_title(f"{r.label} ({r.verdict} d0); worst-case return {-r.robust_cost:.1f}", fontsize=8.5)
         ax.legend(fontsize=7, loc="best")
-        ax.set_ylabel("episodes", fontsize=8)
+        ax.set_ylabel("episodes" + (" (log)" if ax.get_yscale() == "log" else ""), fontsize=8)
         ax.set_xlabel("discounted return on the true model (own axis per panel)", fontsize=8)
         ax.tick_params(labelsize=7)
     for j in range(n, nrow * ncol):
