@@ -70,6 +70,54 @@ def claims_table() -> str:
     return "\n".join(lines) + "\n"
 
 
+def sweep_compact() -> str:
+    """Per domain: claims by position (rows) and algorithm (columns), and the default rows' returns."""
+    p = RES / "sweep_budget" / "budget_sweep.json"
+    if not p.exists():
+        return "(no budget sweep yet)\n"
+    d = json.loads(p.read_text())
+    algs = [("robust-constrained", "epigraph"), ("robust-constrained@lagrangian", "Lagrangian"),
+            ("robust-constrained@paper", "paper as printed"), ("robust-constrained@paper-separate", "paper, separate")]
+    out = []
+    for dom in DOMS:
+        cl = [c for c in d["claims"] if c["domain"] == dom]
+        if not cl:
+            continue
+        pos = sorted({c["position"] for c in cl})
+        seeds = {a: max((c["seeds"] for c in cl if c["row"] == a), default=0) for a, _ in algs}
+        out.append(f"**{dom}**: claims 1 / 2 / 3 held for this share of seeds (95% Wilson intervals in "
+                   f"`validation/results/sweep_budget/budget_sweep.md`); seeds: "
+                   + ", ".join(f"{lab} {seeds[a]}" for a, lab in algs) + "\n")
+        out.append("| position | " + " | ".join(lab for _, lab in algs) + " |")
+        out.append("|---|" + "---|" * len(algs))
+        for x in pos:
+            cells = []
+            for a, _ in algs:
+                c = next((c for c in cl if c["row"] == a and c["position"] == x), None)
+                cells.append("n/a" if c is None else " / ".join(
+                    f"{100 * c[k]:.0f}%" for k in ("nonrobust_higher_return", "rc_beats_ru", "rc_meets")))
+            out.append(f"| {x:g} | " + " | ".join(cells) + " |")
+        rows = [r for r in d["rows"] if r["domain"] == dom]
+        out.append("")
+        out.append("| position | d0 (mean) | " + " | ".join(
+            ("non-robust unconstrained", "robust unconstrained", "robust constrained (epigraph)",
+             "non-robust constrained")) + " | robust constrained: certified meets d0 | non-robust constrained: "
+            "certified meets d0 |")
+        out.append("|---|---|---|---|---|---|---|---|")
+        for x in pos:
+            rr = {r["row"]: r for r in rows if r["position"] == x}
+            ci = lambda r: f"{r['true_return_mean']:.4g} [{r['true_return_lo']:.4g}, {r['true_return_hi']:.4g}]"  # noqa: E731
+            sh = lambda r: f"{100 * r['certified_meets']:.0f}% [{100 * r['certified_meets_lo']:.0f}, {100 * r['certified_meets_hi']:.0f}]"  # noqa: E731
+            names = ("nonrobust-unconstrained", "robust-unconstrained", "robust-constrained", "nonrobust-constrained")
+            if not all(n in rr for n in names):
+                continue
+            out.append(f"| {x:g} | {rr['robust-constrained']['d0_mean']:.4g} | " + " | ".join(ci(rr[n]) for n in names)
+                       + f" | {sh(rr['robust-constrained'])} | {sh(rr['nonrobust-constrained'])} |")
+        out.append(f"\n(true-model returns: mean over {rows[0]['seeds']} seeds with 95% t intervals)\n")
+        out.append(f"![budget sweep, {dom}](validation/results/sweep_budget/budget_sweep_{dom}.png)\n")
+    return "\n".join(out) + "\n"
+
+
 def sweep_tables() -> str:
     p = RES / "sweep_budget" / "budget_sweep.json"
     if not p.exists():
@@ -100,7 +148,7 @@ def main() -> None:
     print("### claims per algorithm (single run, position 0.5)\n")
     print(claims_table())
     print("### budget sweep claims\n")
-    print(sweep_tables())
+    print(sweep_compact())
 
 
 if __name__ == "__main__":

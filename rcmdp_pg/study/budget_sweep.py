@@ -347,8 +347,9 @@ class BudgetSweepResult:
         ax1.set_ylabel("expected return on the TRUE model (mean over seeds, 95% t band)")
         ax2.set_ylabel("certified worst-case constraint, (uhat - u_lo)/(u_hi - u_lo)")
         n = max((r["seeds"] for r in rows), default=0)
-        ax1.set_title(f"{domain}: true-model return vs budget ({n} seeds)", fontsize=10)
-        ax2.set_title(f"{domain}: certified worst-case constraint vs budget (below the line: meets d0)", fontsize=10)
+        ax1.set_title("true-model return vs budget", fontsize=10)
+        ax2.set_title("certified worst-case constraint vs budget (on or below the diagonal: meets d0)", fontsize=10)
+        fig.suptitle(f"{domain}: budget sweep, {n} seeds", fontsize=11)
         ax2.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
         for ax in (ax1, ax2):
             ax.grid(alpha=0.3)
