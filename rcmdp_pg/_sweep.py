@@ -241,7 +241,7 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
     pi = res.policy
     rec.update({
         "algorithm": sp.algorithm,
-        "train_budget": sp.budget,
+        "train_budget": sp.budget if math.isfinite(sp.budget) else None,  # None: unconstrained (JSON-exact)
         "lam": float(res.lam),
         "status": res.status,
         "iterations": int(res.iterations),
