@@ -111,6 +111,33 @@ class RunSpec:
     __hash__ = None  # type: ignore[assignment]
 
 
+
+def policy_evaluations(est: Any, true: Any, pi: np.ndarray) -> dict[str, float]:
+    """The six values every study and sweep row reports for a policy: nominal, true and robust, cost and constraint.
+
+    ``est`` is the estimated model (nominal and robust values), ``true`` the
+    true model (with the estimate's budget).
+    """
+    return {
+        "nominal_cost": evaluate(est, pi).value,
+        "true_cost": evaluate(true, pi).value,
+        "robust_cost": robust_evaluate(est, pi, method="pi").value,
+        "nominal_constraint": evaluate(est, pi, which="constraint").value,
+        "true_constraint": evaluate(true, pi, which="constraint").value,
+        "robust_constraint": robust_evaluate(est, pi, which="constraint", method="pi").value,
+    }
+
+
+def rows_csv(rows: list[dict[str, Any]]) -> str:
+    """CSV text of a list of flat dicts (header from the first; floats as their exact ``repr``)."""
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    return buf.getvalue()
+
 def make_specs(
     domains: Iterable[str] = ("inventory",),
     seeds: Iterable[int] = (0,),
@@ -245,12 +272,7 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
         "lam": float(res.lam),
         "status": res.status,
         "iterations": int(res.iterations),
-        "nominal_cost": evaluate(est, pi).value,
-        "true_cost": evaluate(true_b, pi).value,
-        "robust_cost": robust_evaluate(est, pi, method="pi").value,
-        "nominal_constraint": evaluate(est, pi, which="constraint").value,
-        "true_constraint": evaluate(true_b, pi, which="constraint").value,
-        "robust_constraint": robust_evaluate(est, pi, which="constraint", method="pi").value,
+        **policy_evaluations(est, true_b, pi),
     })
     rec["meets_float"] = bool(rec["robust_constraint"] <= b.d0)
     certify = _certify_fn()
@@ -361,14 +383,7 @@ class SweepResult:
         return "\n".join(lines) + "\n"
 
     def summary_csv(self) -> str:
-        rows = self.summary_rows()
-        buf = io.StringIO()
-        if rows:
-            w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
-            w.writeheader()
-            for r in rows:
-                w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
-        return buf.getvalue()
+        return rows_csv(self.summary_rows())
 
     def summary_markdown(self) -> str:
         rows = self.summary_rows()

@@ -197,3 +197,19 @@ def test_claims_counting_on_synthetic_records(serial):
     assert [(r["nonrobust_higher_return"], r["rc_beats_ru"], r["rc_meets"]) for r in rows] == [
         (True, True, True), (False, True, False)]
     assert "| inventory | 2 | 1/2 | 2/2 | 1/2 |" in sr.claims_markdown()
+
+
+def test_rows_csv_round_trips_floats_exactly():
+    """The one CSV writer of the sweeps: header from the first row, floats as repr (read back bit-exact)."""
+    import csv
+    import io
+
+    from rcmdp_pg._sweep import rows_csv
+
+    rows = [{"domain": "inventory", "seed": 3, "value": 0.1 + 0.2, "meets": True},
+            {"domain": "garnet", "seed": 4, "value": -1e-300, "meets": False}]
+    back = list(csv.DictReader(io.StringIO(rows_csv(rows))))
+    assert [r["domain"] for r in back] == ["inventory", "garnet"]
+    assert [float(r["value"]) for r in back] == [0.1 + 0.2, -1e-300]
+    assert [r["seed"] for r in back] == ["3", "4"] and back[0]["meets"] == "True"
+    assert rows_csv([]) == ""

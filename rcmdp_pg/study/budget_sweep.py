@@ -22,8 +22,6 @@ means with 95% Student-t intervals, shares with 95% Wilson intervals
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import time
@@ -291,14 +289,9 @@ class BudgetSweepResult:
                 "statistics": "means: 95% Student-t intervals over seeds; shares: 95% Wilson score intervals"}
 
     def rows_csv(self) -> str:
-        rows = self.rows()
-        buf = io.StringIO()
-        if rows:
-            w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
-            w.writeheader()
-            for r in rows:
-                w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
-        return buf.getvalue()
+        from .._sweep import rows_csv
+
+        return rows_csv(self.rows())
 
     def figure(self, domain: str, path: Any) -> None:
         """PNG: true-model return and certified worst-case constraint against the budget position, per row."""

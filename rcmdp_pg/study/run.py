@@ -13,6 +13,7 @@ import numpy as np
 from rcmdp_lp import RCMDP, estimate, evaluate, robust_evaluate
 from rcmdp_lp import domains as _domains
 
+from .._sweep import policy_evaluations
 from .._train import train
 from .budget import BudgetChoice, choose_budget
 from .config import DEFAULT_CONFIG, StudyConfig, train_specs
@@ -166,14 +167,7 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
         v = sp.name
         pi = trained[v].policy
         prog.begin(f"evaluating and certifying {v}, simulating {cfg.episodes} episodes")
-        e = {
-            "nominal_cost": evaluate(est, pi).value,
-            "true_cost": evaluate(true_b, pi).value,
-            "robust_cost": robust_evaluate(est, pi, method="pi").value,
-            "nominal_constraint": evaluate(est, pi, which="constraint").value,
-            "true_constraint": evaluate(true_b, pi, which="constraint").value,
-            "robust_constraint": robust_evaluate(est, pi, which="constraint", method="pi").value,
-        }
+        e = policy_evaluations(est, true_b, pi)
         if certify is not None:
             cc = certify(est, pi, which="constraint")
             ck = certify(est, pi, which="cost")
