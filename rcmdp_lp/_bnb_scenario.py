@@ -166,6 +166,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
     slack = P.d0 - umin
     lam_max = (v_d - root0) / slack * 1.5 + 1.0 if slack > 0 else 1e6 * P.scale
     root = P.box(lo, hi, lam_max)
+    epi_status = "disabled"
     if epigraph:
         try:
             from ._epigraph import epigraph_solve
@@ -173,8 +174,9 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
             e = epigraph_solve(m, time_limit=max(1.0, 0.2 * time_limit), certify=False)
             if e.feasible:
                 offer(e.policy, "epigraph")
-        except Exception:  # noqa: BLE001 - an incumbent heuristic; the bracket does not depend on it
-            pass
+            epi_status = f"{e.status}, vhat {e.vhat:.10g}" if e.feasible else f"{e.status}, not feasible"
+        except Exception as exc:  # noqa: BLE001 - an incumbent heuristic; the bracket does not depend on it
+            epi_status = f"failed ({type(exc).__name__})"  # reported, as reference_optimum does
 
     def improve(b: _Box) -> None:
         offer(b.pi, "bnb")
@@ -284,5 +286,5 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
         lower=lower_f, upper=upper, policy=pol, gap=gap, status=status, method="scenario-lagrangian+bnb",
         certificate=cert, cost_certificate=ccert, upper_float=inc[0], lam=root.lam, lagrangian_lower=root.bound,
         min_constraint=umin, boxes=boxes, open_boxes=len(open_boxes), seconds=time.perf_counter() - t0,
-        upper_source=inc[2], epigraph="on" if epigraph else "disabled", lower_check=lower_check,
+        upper_source=inc[2], epigraph=epi_status, lower_check=lower_check,
     )

@@ -468,3 +468,21 @@ def test_certificate_verdicts_at_the_exact_boundary_of_random_instances(inst, wh
     assert at.verdict == "meets" and at.exact == exact and verify(m, at), msg
     below = certify(m, pi, which=which, threshold=exact - Fraction(1, 10**40))
     assert below.verdict == "violates" and verify(m, below), msg
+
+
+def test_reference_optimum_reports_what_its_epigraph_incumbent_did(monkeypatch):
+    """Regression: a failing epigraph incumbent was swallowed and reported as epigraph="on"."""
+    from rcmdp_lp import _epigraph
+
+    m, _ = _random_model(0, S=3, A=2, K=3, budget=4.5)
+    assert r.reference_optimum(m, time_limit=1.0, tol=1e-2, epigraph=False).epigraph == "disabled"
+    ran = r.reference_optimum(m, time_limit=1.0, tol=1e-2).epigraph
+    assert ran.endswith("not feasible") or ", vhat " in ran, ran
+
+    def boom(*a, **k):
+        raise FloatingPointError("injected")
+
+    monkeypatch.setattr(_epigraph, "epigraph_solve", boom)
+    ref = r.reference_optimum(m, time_limit=1.0, tol=1e-2)
+    assert ref.epigraph == "failed (FloatingPointError)", ref.epigraph
+    assert ref.lower <= ref.upper and verify(m, ref.certificate)  # the bracket does not depend on the incumbent
