@@ -54,6 +54,7 @@ import numpy as np
 
 from rcmdp_lp import RCMDP
 from rcmdp_lp._evaluate import check_policy, robust_evaluate
+from rcmdp_lp._adversary import policy_values
 from rcmdp_lp._mdp import occupancy, robust_values
 from rcmdp_lp._validation import as_float_array
 
@@ -63,6 +64,10 @@ __all__ = ["OptimalityReport", "Improvement", "check_optimality", "reference_bou
 _STEPS = 40
 #: At most this many candidate steps are certified per segment (each costs up to two exact certificates).
 _MAX_CERTIFIED = 3
+#: Rounds of the stationarity LP, each adding the maximising kernels that break its prediction (ties, Danskin).
+_BUNDLE_ROUNDS = 12
+#: Steps ``eps`` along the LP direction at which the worst-case kernels are probed.
+_PROBE_STEPS = (1e-7, 1e-5, 1e-3)
 
 
 def _certify(model: RCMDP, policy: np.ndarray, which: str):
@@ -242,6 +247,9 @@ class OptimalityReport:
         The constraint and cost certificates of the tested policy.
     seconds : float
         Wall-clock time of the check.
+    kernels : dict
+        ``{"cost": n_c, "constraint": n_u}``: how many maximising kernels
+        the stationarity LP used per term (more than 1 where worst cases tie).
     """
 
     policy: np.ndarray
@@ -274,6 +282,7 @@ class OptimalityReport:
     certificate: Any
     cost_certificate: Any
     seconds: float = field(default=0.0)
+    kernels: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -344,38 +353,107 @@ class OptimalityReport:
         return "\n".join(lines)
 
 
-def _fj_lp(g_rows: list[np.ndarray], pi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Fritz John form: ``min_{pi', t} t`` s.t. ``g_j . (pi' - pi) <= t`` for every row, ``pi'`` in the simplex.
+def _stat_lp(cost_rows: list[np.ndarray], con_rows: list[np.ndarray], sigma: float | None, pi: np.ndarray
+             ) -> tuple[np.ndarray, float, float, float]:
+    """The stationarity LP over the simplex with one row per worst-case kernel found.
 
-    Returns ``(pi', weights)`` with the rows' dual weights (``>= 0``, sum 1).
-    """
-    S, A = pi.shape
-    n = S * A
-    cobj = np.zeros(n + 1)
-    cobj[-1] = 1.0
-    G = np.stack([g.reshape(-1) for g in g_rows])
-    A_ub = np.hstack([G, -np.ones((len(g_rows), 1))])
-    b_ub = np.array([float(np.sum(g * pi)) for g in g_rows])
-    res = _highs(cobj, A_ub, b_ub, S, A, extra_free=1)
-    w = np.clip(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0, None)
-    w = w / w.sum() if w.sum() > 0 else np.full(len(g_rows), 1.0 / len(g_rows))
-    return _clean(res.x[:n].reshape(S, A)), w
-
-
-def _kkt_lp(gc: np.ndarray, gu: np.ndarray, sigma: float, pi: np.ndarray) -> tuple[np.ndarray, float]:
-    """``min_{pi'} gc . (pi' - pi)`` s.t. ``gu . (pi' - pi) <= sigma``, ``pi'`` in the simplex; returns ``(pi', mu)``.
-
-    ``mu >= 0`` is the dual of the constraint row (the KKT multiplier in the
-    rows' units). ``pi' = pi`` is feasible, so the minimum is ``<= 0``.
+    ``sigma`` given (a feasible policy): ``min_{pi', t} t`` s.t.
+    ``g . (pi' - pi) <= t`` for every cost row and ``g . (pi' - pi) <= sigma``
+    for every constraint row. ``sigma=None`` (infeasible): the Fritz John form,
+    every row ``<= t``. Returns ``(pi', t, w_c, w_u)``: the policy, the LP
+    value (``<= 0``: ``pi' = pi`` is feasible) and the summed duals of the
+    cost and the constraint rows (``w_c = 1`` when feasible and normal).
     """
     S, A = pi.shape
     if A == 1:
-        return pi.copy(), 0.0
-    A_ub = gu.reshape(1, -1)
-    b_ub = np.array([sigma + float(np.sum(gu * pi))])
-    res = _highs(gc.reshape(-1), A_ub, b_ub, S, A, extra_free=0)
-    mu = max(-float(res.ineqlin.marginals[0]), 0.0)
-    return _clean(res.x.reshape(S, A)), mu
+        return pi.copy(), 0.0, 1.0, 0.0
+    n = S * A
+    nc, nu = len(cost_rows), len(con_rows)
+    cobj = np.zeros(n + 1)
+    cobj[-1] = 1.0
+    G = np.stack([g.reshape(-1) for g in cost_rows + con_rows])
+    tcol = -np.ones((nc + nu, 1))
+    b_ub = np.array([float(np.sum(g * pi)) for g in cost_rows + con_rows])
+    if sigma is not None:
+        tcol[nc:] = 0.0
+        b_ub[nc:] += sigma
+    res = _highs(cobj, np.hstack([G, tcol]), b_ub, S, A, extra_free=1)
+    duals = np.clip(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0, None)
+    w_c, w_u = float(duals[:nc].sum()), float(duals[nc:].sum())
+    if sigma is None:
+        tot = w_c + w_u
+        w_c, w_u = (w_c / tot, w_u / tot) if tot > 0 else (0.5, 0.5)
+    return _clean(res.x[:n].reshape(S, A)), min(float(res.x[-1]), 0.0), w_c, w_u
+
+
+class _Term:
+    """One robust term (cost or constraint) of the first-order test: the rows ``g_K / V`` of its maximising kernels.
+
+    ``g_K(s, a) = d_K(s) (c + gamma K v_K - v_K)(s, a)`` is the policy gradient
+    of ``v_K^pi(p0)`` for the fixed kernel ``K`` (the policy-gradient theorem);
+    Danskin's theorem makes the one-sided derivative of the robust value the
+    maximum of ``g_K . E`` over the kernels that attain it. A kernel counts as
+    attaining it when ``v_K^pi(p0) >= value - stat_tol * V`` (the test's own
+    resolution: a kernel below that can only stop a decrease smaller than
+    the tolerance).
+    """
+
+    def __init__(self, model: RCMDP, pi: np.ndarray, c: np.ndarray, scale: float, value: float, K: np.ndarray,
+                 v: np.ndarray, stat_tol: float):
+        self.model, self.pi, self.c, self.scale, self.value = model, pi, c, scale, value
+        self.tie = stat_tol * scale
+        self.rows: list[np.ndarray] = []
+        self.occ: list[np.ndarray] = []
+        self.add(K, v)
+
+    def add(self, K: np.ndarray, v: np.ndarray) -> None:
+        """Add the row of kernel ``K`` with ``v = v_K^pi``."""
+        occ = occupancy(self.model, K, self.pi)
+        A = self.c + self.model.gamma * (K @ v) - v[:, None]
+        self.rows.append(occ[:, None] * A / self.scale)
+        self.occ.append(occ)
+
+    def slope(self, D: np.ndarray) -> float:
+        """``max_K g_K . D`` in value units over the kernels found."""
+        return max(float(np.sum(r * D)) for r in self.rows) * self.scale
+
+    def offer(self, K: np.ndarray, D: np.ndarray, bar: float) -> bool:
+        """Add ``K`` if it attains the robust value at ``pi`` and its slope along ``D`` exceeds ``bar`` (relative)."""
+        v = policy_values(K, self.c, self.pi, self.model.gamma)
+        if not float(self.model.initial @ v) >= self.value - self.tie:
+            return False
+        occ = occupancy(self.model, K, self.pi)
+        A = self.c + self.model.gamma * (K @ v) - v[:, None]
+        row = occ[:, None] * A / self.scale
+        if not float(np.sum(row * D)) > bar:
+            return False
+        self.rows.append(row)
+        self.occ.append(occ)
+        return True
+
+
+def _probe(model: RCMDP, pi: np.ndarray, D: np.ndarray, terms: dict, t: float, sigma: float | None) -> bool:
+    """Look for maximising kernels that are worse along ``D`` than the rows so far; True if one was added.
+
+    The worst-case kernel of ``pi + eps D`` (``eps`` = 1e-7, 1e-5, 1e-3 of
+    the full step) is, for small ``eps``, a kernel attaining the robust value
+    at ``pi`` that is worst in the direction ``D``. It is added when it
+    attains the value at ``pi`` (within the tie tolerance) and breaks the LP's
+    prediction: a cost slope above ``t``, or a constraint slope above
+    ``sigma`` (feasible) or ``t`` (Fritz John), by more than 1e-3 of ``|t|``.
+    """
+    margin = 1e-3 * abs(t)
+    added = False
+    for eps in _PROBE_STEPS:
+        q = np.clip(pi + eps * D, 0.0, None)
+        q /= q.sum(axis=1, keepdims=True)
+        for name, term in terms.items():
+            bar = (t if (name == "cost" or sigma is None) else sigma) + margin
+            _, K = robust_values(model, term.c, q, None)
+            added |= term.offer(K, D, bar)
+        if added:
+            return True
+    return False
 
 
 def _highs(cobj, A_ub, b_ub, S, A, extra_free):
@@ -437,9 +515,15 @@ def check_optimality(
       (a Frank-Wolfe gap with the linearised constraint) is 0 at a KKT point;
       for an infeasible policy the Fritz John form
       ``-min_pi' max(g_c . E / V_c, g_u . E / V_u)``. Fails when
-      ``decrease > stat_tol``. Where the worst case is not unique this is a
-      test at one worst kernel (Danskin: the true one-sided derivative is the
-      maximum over them), so a failure of this test alone is evidence, not
+      ``decrease > stat_tol``. Where worst cases tie (a scenario set with
+      two kernels at the maximum, equal values in a ball), Danskin's theorem
+      makes the one-sided derivative the maximum of ``g_K . E`` over the
+      maximising kernels: the LP gets one row per maximising kernel found,
+      and the worst-case kernels of ``pi + eps D`` (``eps`` = 1e-7, 1e-5,
+      1e-3 along the LP's direction ``D``) are added while they attain the
+      robust value within ``stat_tol V`` and break the LP's prediction (a
+      bundle of at most 12 rounds; ``report.kernels`` counts the rows). It
+      is still a float test, so a failure of it alone is evidence, not
       proof; the certified improvement below turns it into one;
     - **complementary slackness**: by LP duality
       ``decrease = min_{mu >= 0} [mu sigma + FW(mu)]`` with ``FW(mu)`` the
@@ -542,34 +626,34 @@ def check_optimality(
     c_lo, c_hi = _round_down(cert_c.lower), _round_up(cert_c.upper)
 
     # --- first-order test on the simplex -------------------------------------------------------------
-    Kc, Kd = ev_c.kernel, ev_u.kernel
-    dc, dd = occupancy(model, Kc, pi), occupancy(model, Kd, pi)
-    Ac = c + g * (Kc @ ev_c.values) - ev_c.values[:, None]
-    Ad = d + g * (Kd @ ev_u.values) - ev_u.values[:, None]
-    # g . (pi' - pi) = sum_s d(s) sum_a pi'(s,a) A(s,a), since sum_a pi(s,a) A(s,a) = 0
-    gc, gu = dc[:, None] * Ac, dd[:, None] * Ad
     slack = (d0 - uhat) / Vu
+    sigma = max(slack, 0.0) if feasible else None
+    terms = {
+        "cost": _Term(model, pi, c, Vc, vhat, ev_c.kernel, ev_c.values, stat_tol),
+        "constraint": _Term(model, pi, d, Vu, uhat, ev_u.kernel, ev_u.values, stat_tol),
+    }
     reached = np.zeros(model.S, dtype=bool)
-    for o in (dc, dd):
+    for o in terms["cost"].occ + terms["constraint"].occ:
         reached |= o > 1e-12 * max(float(np.max(o)), np.finfo(float).tiny)
-    if feasible:
-        target, mu_rel = _kkt_lp(gc / Vc, gu / Vu, max(slack, 0.0), pi)
-    else:
-        target, w = _fj_lp([gc / Vc, gu / Vu], pi)
-        mu_rel = float(w[1] / w[0]) if w[0] > 0 else math.inf
-    target = np.where(reached[:, None], target, pi)
-    D = target - pi
-    pred = {"cost": float(np.sum(gc * D)), "constraint": float(np.sum(gu * D))}
-    if feasible:
-        decrease = max(-pred["cost"] / Vc, 0.0) + 0.0  # + 0.0: no negative zero
-        compl = mu_rel * max(slack, 0.0)
-    else:
-        decrease = max(-max(pred["cost"] / Vc, pred["constraint"] / Vu), 0.0) + 0.0
-        compl = 0.0
+    for _ in range(_BUNDLE_ROUNDS):
+        target, t, w_c, w_u = _stat_lp(terms["cost"].rows, terms["constraint"].rows, sigma, pi)
+        target = np.where(reached[:, None], target, pi)
+        D = target - pi
+        decrease = max(-t, 0.0) + 0.0  # + 0.0: no negative zero
+        if decrease <= stat_tol:
+            break
+        # Danskin: where worst cases tie, the one-sided derivative is the max over the maximising kernels;
+        # probe pi + eps D for the kernels that are worst in the direction D and add their rows (a bundle)
+        if not _probe(model, pi, D, terms, t, sigma):
+            break
+    pred = {"cost": terms["cost"].slope(D), "constraint": terms["constraint"].slope(D)}
+    mu_rel = w_u / w_c if w_c > 0 else math.inf
+    compl = mu_rel * sigma if (feasible and math.isfinite(mu_rel)) else 0.0
     stationary = decrease <= stat_tol
     active = bool(slack <= stat_tol)
     mu = mu_rel * Vc / Vu
     w_c, w_u = (1.0 / (1.0 + mu_rel), mu_rel / (1.0 + mu_rel)) if math.isfinite(mu_rel) else (0.0, 1.0)
+    Kc, Kd = ev_c.kernel, ev_u.kernel
 
     failures = []
     if not feasible:
@@ -624,6 +708,7 @@ def check_optimality(
         reference_lower=r_lo, reference_upper=r_up, scales={"V_c": Vc, "V_u": Vu},
         tolerances={"stat_tol": stat_tol, "gap": gap_tol if ref is not None else None},
         failures=tuple(failures), certificate=cert_u, cost_certificate=cert_c, seconds=time.perf_counter() - t0,
+        kernels={name: len(term.rows) for name, term in terms.items()},
     )
 
 

@@ -401,3 +401,43 @@ def test_check_saddle_judges_an_epigraph_run_by_the_policy_space_test():
     opt = check_optimality(m, r.policy, stat_tol=1e-3)
     expect = opt.feasible and opt.stationary and opt.improvement is None and rep.gap <= 0.01
     assert rep.ok == expect, (str(rep), str(opt))
+
+
+def _tied_scenario_instance():
+    """3 states, 2 actions, 3 scenario kernels; the min-max optimum ties two kernels (built for this test)."""
+    from rcmdp_lp import ScenarioSet
+
+    rng = np.random.default_rng(6)
+    Ks = rng.dirichlet(np.ones(3), size=(3, 3, 2))
+    c, d = rng.uniform(0, 1, (3, 2)), rng.uniform(0, 1, (3, 2))
+    return RCMDP(transitions=Ks.mean(0), costs=c, constraint_costs=d, budget=100.0, gamma=0.9,
+                 initial=np.ones(3) / 3, ambiguity=ScenarioSet(Ks))
+
+
+def test_tied_worst_cases_pass_at_the_certified_min_max_optimum():
+    # regression: with one worst kernel the stationarity LP predicted a decrease of 1.7e-3 at the certified
+    # optimum of a scenario set whose maximum is attained by two kernels (Danskin: the derivative is the max)
+    from rcmdp_lp._evaluate import robust_evaluate
+    from rcmdp_pg._optimality import _stat_lp, _value_scale
+
+    m = _tied_scenario_instance()
+    ref = reference_optimum(m, time_limit=30, tol=1e-7)
+    assert ref.status == "optimal", ref
+    ev = robust_evaluate(m, ref.policy, which="cost")
+    top = np.sort(np.asarray(ev.per_kernel) @ m.initial)[::-1] if ev.per_kernel is not None else None
+    assert top is not None and top[0] - top[1] < 1e-9 * abs(top[0]), top  # two kernels tie at the maximum
+    rep = check_optimality(m, ref.policy, reference=ref)
+    assert rep.ok, str(rep)
+    assert rep.kernels["cost"] >= 2, rep.kernels
+    # the single-kernel LP at the same point predicts a decrease the kinked value does not have
+    Vc = _value_scale(m.costs, m.gamma)
+    from rcmdp_lp._mdp import occupancy
+
+    K, v = ev.kernel, ev.values
+    row = occupancy(m, K, ref.policy)[:, None] * (m.costs + m.gamma * (K @ v) - v[:, None]) / Vc
+    _, t, _, _ = _stat_lp([row], [np.zeros_like(row)], 1.0, ref.policy)
+    assert -t > 1e-4, t
+    # and a policy a certified step away from the optimum still fails, with a certified improvement
+    q = 0.7 * ref.policy + 0.3 * np.full((3, 2), 0.5)
+    bad = check_optimality(m, q, reference=ref)
+    assert not bad.ok and not bad.stationary, str(bad)
