@@ -43,8 +43,8 @@ def check_policy(policy: Any, model: RCMDP, name: str = "policy") -> np.ndarray:
 # unvalidated kernels shared by the package
 # ---------------------------------------------------------------------------
 def policy_matrix(K: np.ndarray, pi: np.ndarray) -> np.ndarray:
-    """``P^pi_K[s, s'] = sum_a pi(a|s) K[s, a, s']``."""
-    return np.einsum("sa,sat->st", pi, K, optimize=True)
+    """``P^pi_K[s, s'] = sum_a pi(a|s) K[s, a, s']`` (a batched matmul: einsum's path search cost more than the product)."""
+    return np.matmul(pi[:, None, :], K)[:, 0, :]
 
 
 def policy_values(K: np.ndarray, c: np.ndarray, pi: np.ndarray, gamma: float) -> np.ndarray:

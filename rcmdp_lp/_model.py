@@ -132,8 +132,12 @@ class RCMDP:
 
     @property
     def radius(self) -> np.ndarray:
-        """The ambiguity radius broadcast to ``(S, A)``."""
-        return self.ambiguity.radius_for((self.S, self.A))
+        """The ambiguity radius broadcast to ``(S, A)`` (read-only; computed once per model)."""
+        r = self.__dict__.get("_radius_cache")
+        if r is None:
+            r = _ro(np.broadcast_to(self.ambiguity.radius_for((self.S, self.A)), (self.S, self.A)))
+            object.__setattr__(self, "_radius_cache", r)
+        return r
 
     def stage_costs(self, which: str = "cost") -> np.ndarray:
         """``costs`` for ``which="cost"``, ``constraint_costs`` for ``"constraint"``."""
