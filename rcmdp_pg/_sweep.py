@@ -44,7 +44,7 @@ __all__ = ["RunSpec", "SweepResult", "run_one", "sweep", "execute", "make_specs"
 
 RUN_FORMAT = "rcmdp-sweep-run-v1"
 #: Fields of a run record that depend on timing or the machine, excluded by :func:`comparable`.
-VOLATILE = ("seconds", "train_seconds", "pid")
+VOLATILE = ("seconds", "cpu_seconds", "train_seconds", "pid")
 
 
 @dataclass(frozen=True, eq=False)
@@ -215,8 +215,9 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
     the training outcome (``lam``, ``status``, the policy), the exact values
     and the certified brackets of both values (``cost_upper`` is the
     certified ``vhat``); for ``algorithm="reference"`` the bracket and its
-    certified policy's values instead. ``seconds``, ``train_seconds`` and
-    ``pid`` are the only volatile fields.
+    certified policy's values instead. ``seconds`` (wall), ``cpu_seconds``
+    (this process's CPU time), ``train_seconds`` and ``pid`` are the only
+    volatile fields.
 
     Examples
     --------
@@ -228,7 +229,7 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
     from .study import StudyConfig, _certify_fn
     from .study.config import train_specs
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     if isinstance(spec, dict):
         spec = RunSpec.from_dict(spec)
     if not isinstance(spec, RunSpec):
@@ -260,6 +261,7 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
         rec["train_seconds"] = 0.0
         rec["pid"] = os.getpid()
         rec["seconds"] = time.perf_counter() - t0
+        rec["cpu_seconds"] = time.process_time() - c0
         return rec
     sp = next(x for x in train_specs(cfg, b) if (x.name == spec.variant if alg == "auto" else x.algorithm == alg))
     m = est if not math.isfinite(sp.budget) or sp.budget == b.d0 else est.replace(budget=sp.budget)
@@ -291,6 +293,7 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
     rec["train_seconds"] = float(res.seconds)
     rec["pid"] = os.getpid()
     rec["seconds"] = time.perf_counter() - t0
+    rec["cpu_seconds"] = time.process_time() - c0
     return rec
 
 
