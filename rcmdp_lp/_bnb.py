@@ -92,7 +92,7 @@ import numpy as np
 from ._mdp import policy_values
 from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_values
 from ._evaluate import check_policy
-from ._model import RCMDP
+from ._model import RCMDP, require_dense
 from ._reference import _check_model, _Lagrangian, default_lam_max, feasibility_tol
 from ._validation import as_float_array, check_choice
 
@@ -689,6 +689,7 @@ def reference_optimum(
     7.579365). With ``ambiguity=L1Ball(0.2)`` the bracket closes to 1e-3 in
     a few hundred boxes (about 9.8222).
     """
+    require_dense(model, "reference_optimum")
     t0 = time.perf_counter()
     m = _check_model(model)
     if m.ambiguity.rectangularity == "s":  # its exact lower end re-derives row-wise worst cases (docs/sets.md)

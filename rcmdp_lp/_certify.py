@@ -44,7 +44,7 @@ from ._limits import MAX_FILE_BYTES, check_max_bytes, rational_digit_limit
 from ._evaluate import check_policy, model_rows, robust_evaluate
 from ._exact import _flint
 from ._exact import QA, RowQ, ceil_dyadic, matvec, solve
-from ._model import RCMDP, WHICH
+from ._model import RCMDP, WHICH, require_dense
 from ._validation import as_fraction, check_choice, exact_simplex_rows
 
 
@@ -603,6 +603,7 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     >>> c.verdict, float(c.lower) <= 0.625 <= float(c.upper)
     ('meets', True)
     """
+    require_dense(model, "certify")
     t0 = time.perf_counter()
     pi = exact_simplex_rows(check_policy(policy, model))
     check_choice(which, "which", WHICH)

@@ -60,7 +60,7 @@ import numpy as np
 
 from ._epigraph_kernels import _prox_dual_nb, warm_up
 from ._mdp import box_pi, full_box, occupancy, robust_values
-from ._model import RCMDP
+from ._model import RCMDP, require_dense
 from ._validation import as_float_array, as_rng
 
 __all__ = ["EpigraphSolution", "EpigraphStep", "epigraph_solve", "InnerResult", "inner_solve", "epigraph_gradient"]
@@ -632,6 +632,7 @@ def epigraph_solve(
     >>> sol.feasible, sol.status in ("converged", "max-bisections"), sol.b_lo <= sol.vhat
     (True, True, True)
     """
+    require_dense(model, "epigraph_solve")
     from ._evaluate import check_policy, evaluate, robust_evaluate
 
     if not isinstance(model, RCMDP):

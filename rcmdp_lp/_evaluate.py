@@ -11,7 +11,7 @@ import numpy as np
 from ._adversary import best_response
 from ._errors import ConvergenceError
 from ._lp import lp_robust_values, lp_worst_rows
-from ._model import RCMDP, WHICH
+from ._model import RCMDP, WHICH, require_dense
 from ._validation import as_float_array, check_choice, check_stochastic, normalize_rows
 from ._worst import worst_rows
 
@@ -230,6 +230,7 @@ def evaluate(model: RCMDP, policy: Any, *, which: str = "cost", transitions: Any
     2.0
     """
     pi = check_policy(policy, model)
+    require_dense(model, "evaluate")
     check_choice(which, "which", WHICH)
     K = model.transitions
     if transitions is not None:
@@ -367,6 +368,7 @@ def robust_evaluate(
     (0.4, [0.75, 0.25])
     """
     pi = check_policy(policy, model)
+    require_dense(model, "robust_evaluate")
     check_choice(which, "which", WHICH)
     check_choice(method, "method", ("pi", "vi", "lp"))
     own = model.ambiguity.robust_evaluation(model, pi, which=which, method=method)  # non-rectangular sets

@@ -115,7 +115,7 @@ from typing import Any
 import numpy as np
 
 from ._limits import InputTooLarge, check_regular, read_regular
-from ._model import RCMDP
+from ._model import RCMDP, require_dense
 from ._sets import ambiguity_from_dict
 from .sets import registered
 from ._validation import as_float_array, check_stochastic, normalize_rows
@@ -704,6 +704,7 @@ def save_model(model: RCMDP, path: PathLike, *, npz: bool | None = None, descrip
     """
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
+    require_dense(model, "save_model")
     if npz is not None and not isinstance(npz, bool):
         raise ValueError(f"`npz` must be True, False or None, got {npz!r}")
     if description is not None and not isinstance(description, str):

@@ -33,7 +33,7 @@ import numpy as np
 from ._errors import ConvergenceError
 from ._adversary import best_response, policy_matrix, policy_values
 from ._evaluate import worst_kernel
-from ._model import RCMDP
+from ._model import RCMDP, require_dense
 
 __all__ = ["greedy_fill", "robust_values", "box_pi", "BoxSolution", "occupancy", "full_box", "lagrange_costs", "worst"]
 
@@ -160,6 +160,7 @@ def box_pi(
     improves it by more than :data:`IMPROVE_TOL` (relative), so float noise
     cannot make it cycle.
     """
+    require_dense(model, "solve_mdp and solve_robust_mdp")
     if robust and (own := model.ambiguity.box_pi(model, c, lo, hi, policy=policy, kernel=kernel,
                                                  max_iter=max_iter)) is not None:
         return own  # s-rectangular sets: per-state min-max LPs (randomised policies)

@@ -26,7 +26,7 @@ from ._errors import SolverError
 from ._mdp import policy_values
 from ._lp import solve_lp
 from ._mdp import BoxSolution, box_pi, full_box, lagrange_costs, robust_values
-from ._model import RCMDP, WHICH
+from ._model import RCMDP, WHICH, require_dense
 from ._validation import as_float_array, check_choice
 
 __all__ = [
@@ -468,6 +468,7 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
     >>> r.policy.round(4).tolist()
     [[0.9841, 0.0159], [0.0, 1.0]]
     """
+    require_dense(model, "solve_cmdp")
     import cvxpy as cp  # imported here: it costs about a second and most callers never need it
 
     model = _check_model(model)
@@ -794,6 +795,7 @@ def lagrangian_bound(model: RCMDP, lam: float) -> LagrangianBound:
     >>> round(lagrangian_bound(m, 0.0).value, 6), round(lagrangian_bound(m, 1.0).value, 6)
     (8.47561, 5.0)
     """
+    require_dense(model, "lagrangian_bound")
     model = _check_model(model)
     lam = _check_lam(lam)
     lo, hi = full_box(model.S, model.A)
@@ -908,6 +910,7 @@ def best_lagrangian_bound(
     >>> round(b.lam, 4), round(b.value, 4)
     (0.1984, 9.0079)
     """
+    require_dense(model, "best_lagrangian_bound")
     model = _check_model(model)
     if not isinstance(grid, (int, np.integer)) or grid < 3:
         raise ValueError(f"`grid` must be an integer >= 3, got {grid!r}")

@@ -23,6 +23,8 @@ __all__ = [
     "check_gamma",
     "check_choice",
     "as_rng",
+    "is_sparse",
+    "sparse_transitions",
 ]
 
 #: Tolerance for "sums to one" checks on probability rows (issue 2).
@@ -289,3 +291,77 @@ def as_rng(rng: Any, name: str = "rng") -> np.random.Generator:
     if rng is None or isinstance(rng, (int, np.integer)):
         return np.random.default_rng(rng)
     raise ValueError(f"`{name}` must be a numpy Generator, an int seed or None, got {type(rng).__name__}")
+
+
+# ---------------------------------------------------------------------------
+# sparse transitions (docs/sparse.md)
+# ---------------------------------------------------------------------------
+def is_sparse(x: Any) -> bool:
+    """True for any ``scipy.sparse`` matrix or array (without importing scipy for dense input)."""
+    mod = type(x).__module__ or ""
+    if not mod.startswith("scipy.sparse"):
+        return False
+    from scipy import sparse
+
+    return bool(sparse.issparse(x))
+
+
+def sparse_transitions(x: Any, name: str = "transitions") -> Any:
+    """Validate a sparse ``(S*A, S)`` transition matrix and return its canonical CSR form.
+
+    Row ``s*A + a`` holds ``pbar[s, a, :]``. The result is a new
+    ``scipy.sparse.csr_array`` with float64 data, sorted indices, no
+    duplicates and no explicit zeros, every row finite, non-negative and
+    summing to 1 within :data:`SUM_TOL`; rows off by more than rounding
+    (``8 eps S``, as :func:`normalize_rows`) are divided by their sum. The
+    arrays ``data``, ``indices`` and ``indptr`` are read-only.
+    """
+    from scipy import sparse
+
+    shape = tuple(int(n) for n in x.shape)
+    if len(shape) != 2:
+        raise ValueError(f"`{name}` as a sparse matrix must have shape (S*A, S), got shape {shape}")
+    R, S = shape
+    if S == 0 or R == 0 or R % S:
+        raise ValueError(f"`{name}` as a sparse matrix must have shape (S*A, S) with S, A >= 1: its row count must "
+                         f"be a multiple of its S = {S} columns, got shape {shape}")
+    kind = np.dtype(x.dtype).kind
+    if kind == "c":
+        raise ValueError(f"`{name}` must be real, got a complex sparse matrix (dtype {x.dtype})")
+    if kind not in "biuf":
+        raise ValueError(f"`{name}` must be a numeric sparse matrix, got dtype {x.dtype}")
+    M = sparse.csr_array(x, dtype=np.float64, copy=True)
+    M.sum_duplicates()  # also sorts the indices
+    A = R // S
+    data = M.data
+
+    def where(k: int) -> str:
+        r = int(np.searchsorted(M.indptr, k, side="right")) - 1
+        return f"[{r // A}, {r % A}, {int(M.indices[k])}]"
+
+    bad = ~np.isfinite(data)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValueError(f"`{name}{where(k)}` is {data[k]}, expected a finite number")
+    if data.size and data.min() < 0:
+        k = int(np.argmin(data))
+        raise ValueError(f"`{name}{where(k)}` is {float(data[k])!r}, expected a probability >= 0")
+    M.eliminate_zeros()
+    sums = M @ np.ones(S)
+    off = np.abs(sums - 1.0) > tol_sum(S)
+    badrow = np.abs(sums - 1.0) > SUM_TOL
+    if badrow.any():
+        r = int(np.argmax(badrow))
+        raise ValueError(f"`{name}[{r // A}, {r % A}]` (sparse row {r}) sums to {float(sums[r]):.12g}, "
+                         f"expected 1 within {SUM_TOL:g}")
+    if off.any():
+        counts = np.diff(M.indptr)
+        M.data /= np.repeat(np.where(off, sums, 1.0), counts)
+    for arr in (M.data, M.indices, M.indptr):
+        arr.setflags(write=False)
+    return M
+
+
+def tol_sum(S: int) -> float:
+    """The rounding allowance ``8 eps S`` under which :func:`normalize_rows` leaves a row alone."""
+    return 8.0 * np.finfo(float).eps * S

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ._limits import MAX_FILE_BYTES, check_max_bytes, model_bits, rational_digit_limit
-from ._model import RCMDP
+from ._model import RCMDP, require_dense
 from ._validation import as_float_array, check_stochastic, exact_simplex_rows, normalize_rows
 
 try:  # optional: GMP-backed big integers for the exact route's huge rationals
@@ -473,6 +473,7 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_byt
     >>> verify_report(m.replace(gamma=0.25), certify(m, [[1.0], [1.0]])).failures[0][:30]
     'model digest mismatch: the cer'
     """
+    require_dense(model, "verify")
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
     limit = MAX_FILE_BYTES if max_bytes is None else check_max_bytes(max_bytes)

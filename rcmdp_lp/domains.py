@@ -38,7 +38,7 @@ from scipy.special import ndtr
 
 from ._data import estimate
 from ._errors import ConvergenceError
-from ._model import RCMDP
+from ._model import RCMDP, require_dense
 from ._sets import L1Ball
 from ._validation import as_float_array, as_rng, check_gamma
 
@@ -292,6 +292,7 @@ def midpoint_budget(model: RCMDP) -> tuple[float, float, float]:
     >>> lo <= b <= hi
     True
     """
+    require_dense(model, "midpoint_budget")
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
     return _midpoint(np.asarray(model.transitions), np.asarray(model.costs), np.asarray(model.constraint_costs),

@@ -53,6 +53,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from rcmdp_lp import RCMDP
+from rcmdp_lp._model import require_dense
 from rcmdp_lp._evaluate import check_policy, robust_evaluate
 from rcmdp_lp._mdp import occupancy, robust_values
 from rcmdp_lp._validation import as_float_array
@@ -515,6 +516,7 @@ def check_optimality(
     >>> bad.ok, bad.feasible, bad.stationary, bad.improvement is not None
     (False, True, False, True)
     """
+    require_dense(model, "rcmdp_pg.check_optimality")
     t0 = time.perf_counter()
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")

@@ -8,6 +8,7 @@ from typing import Any, Callable
 import numpy as np
 
 from rcmdp_lp import RCMDP
+from rcmdp_lp._model import require_dense
 from rcmdp_lp._adversary import best_response
 from rcmdp_lp._evaluate import policy_values, worst_kernel
 from rcmdp_lp._validation import as_float_array, as_rng, check_choice
@@ -374,6 +375,7 @@ def train(
     >>> r.status, r.policy.shape, bool(r.lam >= 0)
     ('completed', (2, 2), True)
     """
+    require_dense(model, "rcmdp_pg.train")
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
     check_choice(variant, "variant", VARIANTS)
