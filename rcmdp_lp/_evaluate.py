@@ -8,11 +8,13 @@ from typing import Any
 
 import numpy as np
 
-from ._adversary import best_response
+from scipy import sparse
+
+from ._adversary import best_response, policy_matrix_csr, sparse_policy_values
 from ._errors import ConvergenceError
 from ._lp import lp_robust_values, lp_worst_rows
 from ._model import RCMDP, WHICH, require_dense
-from ._validation import as_float_array, check_choice, check_stochastic, normalize_rows
+from ._validation import as_float_array, check_choice, check_stochastic, is_sparse, normalize_rows, sparse_transitions
 from ._worst import worst_rows
 
 __all__ = ["Evaluation", "RobustEvaluation", "evaluate", "robust_evaluate", "check_policy"]
@@ -42,13 +44,17 @@ def check_policy(policy: Any, model: RCMDP, name: str = "policy") -> np.ndarray:
 # ---------------------------------------------------------------------------
 # unvalidated kernels shared by the package
 # ---------------------------------------------------------------------------
-def policy_matrix(K: np.ndarray, pi: np.ndarray) -> np.ndarray:
-    """``P^pi_K[s, s'] = sum_a pi(a|s) K[s, a, s']``."""
+def policy_matrix(K: Any, pi: np.ndarray) -> Any:
+    """``P^pi_K[s, s'] = sum_a pi(a|s) K[s, a, s']`` (sparse ``K`` ``(S*A, S)``: a CSR ``(S, S)``)."""
+    if sparse.issparse(K):
+        return policy_matrix_csr(K, pi)
     return np.einsum("sa,sat->st", pi, K, optimize=True)
 
 
-def policy_values(K: np.ndarray, c: np.ndarray, pi: np.ndarray, gamma: float) -> np.ndarray:
-    """Solve ``(I - gamma P^pi_K) v = c^pi`` exactly (LU, float64)."""
+def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float) -> np.ndarray:
+    """Solve ``(I - gamma P^pi_K) v = c^pi`` exactly (LU, float64; sparse ``K``: sparse LU or GMRES)."""
+    if sparse.issparse(K):
+        return sparse_policy_values(K, c, pi, gamma).values
     S = K.shape[0]
     M = np.eye(S) - gamma * policy_matrix(K, pi)
     return np.linalg.solve(M, (pi * c).sum(axis=1))
@@ -79,7 +85,19 @@ def worst_kernel(model: RCMDP, v: np.ndarray, method: str = "fast", pi: np.ndarr
     return worst_kernel_values(model, v, method, pi)[0]
 
 
-def robust_bellman(model: RCMDP, pi: np.ndarray, c: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def robust_bellman_values(model: RCMDP, pi: np.ndarray, c: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``T^pi v`` without forming the kernel where the set allows (sparse rows: ``worst_values_csr``)."""
+    if model.is_sparse:
+        S, A = model.S, model.A
+        amb = model.ambiguity
+        P = model.transitions
+        psi = np.ascontiguousarray(amb.radius_for((S, A)), dtype=np.float64).reshape(-1)
+        Kv = amb.worst_values_csr(P, v, psi, amb.csr_weights(P, (S, A, S))).reshape(S, A)
+        return (pi * (c + model.gamma * Kv)).sum(axis=1)
+    return robust_bellman(model, pi, c, v)[0]
+
+
+def robust_bellman(model: RCMDP, pi: np.ndarray, c: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, Any]:
     """``(T^pi v, K)``: the robust Bellman operator of a fixed policy and its maximising kernel."""
     K, Kv = worst_kernel_values(model, v, pi=pi)
     q = c + model.gamma * Kv
@@ -102,7 +120,8 @@ class Evaluation:
     residual : float
         ``max |c^pi + gamma P^pi v - v|``, recomputed after the solve.
     method : str
-        ``"solve"`` (dense LU).
+        ``"solve"`` (dense LU); sparse models: ``"splu"`` (sparse LU) or
+        ``"gmres"`` (restarted GMRES to the float floor; docs/sparse.md).
     """
 
     values: np.ndarray
@@ -208,7 +227,7 @@ def evaluate(model: RCMDP, policy: Any, *, which: str = "cost", transitions: Any
         Rows on the simplex.
     which : {"cost", "constraint"}
         Which stage cost to discount.
-    transitions : array_like, shape (S, A, S), optional
+    transitions : array_like, shape (S, A, S), or scipy.sparse, shape (S*A, S), optional
         Evaluate under this kernel instead of the nominal one.
 
     Returns
@@ -230,25 +249,55 @@ def evaluate(model: RCMDP, policy: Any, *, which: str = "cost", transitions: Any
     2.0
     """
     pi = check_policy(policy, model)
-    require_dense(model, "evaluate")
     check_choice(which, "which", WHICH)
     K = model.transitions
-    if transitions is not None:
+    if transitions is not None and is_sparse(transitions):
+        K = sparse_transitions(transitions, "transitions")
+        if K.shape != (model.S * model.A, model.S):
+            raise ValueError(f"`transitions` must have shape ({model.S * model.A}, {model.S}) as a sparse matrix, "
+                             f"got shape {K.shape}")
+    elif transitions is not None:
         K = check_stochastic(as_float_array(transitions, "transitions", shape=(model.S, model.A, model.S)), "transitions")
+        if model.is_sparse:
+            K = sparse.csr_array(K.reshape(model.S * model.A, model.S))
     c = model.stage_costs(which)
+    if sparse.issparse(K):
+        sol = sparse_policy_values(K, c, pi, model.gamma)
+        return Evaluation(values=sol.values, value=float(model.initial @ sol.values), which=which,
+                          residual=sol.residual, method=sol.method)
     v = policy_values(K, c, pi, model.gamma)
     cpi = (pi * c).sum(axis=1)
     res = float(np.max(np.abs(cpi + model.gamma * policy_matrix(K, pi) @ v - v)))
     return Evaluation(values=v, value=float(model.initial @ v), which=which, residual=res)
 
 
-def _kernel_violation(model: RCMDP, K: np.ndarray) -> float:
+def _kernel_violation(model: RCMDP, K: Any) -> float:
     amb = model.ambiguity
+    if model.is_sparse:
+        return _kernel_violation_csr(model, K)
     P = model.transitions
     viol = max(float(np.max(-K)), float(np.max(np.abs(K.sum(axis=2) - 1.0))), 0.0)
     viol = max(viol, amb.radius_violation(K, P, model.radius))
     if amb.support_only:
         viol = max(viol, float(np.max(np.where(P > 0, 0.0, np.abs(K)))))
+    return viol
+
+
+def _kernel_violation_csr(model: RCMDP, K: Any) -> float:
+    """:func:`_kernel_violation` for CSR kernels ``(S*A, S)``: sign, sums, radius and support, ``O(nnz)``."""
+    amb = model.ambiguity
+    P = model.transitions
+    S, A = model.S, model.A
+    K = sparse.csr_array(K)
+    K.sum_duplicates()
+    viol = max(float(np.max(-K.data)) if K.nnz else 0.0, float(np.max(np.abs(K @ np.ones(S) - 1.0))), 0.0)
+    D = sparse.csr_array(K - P)
+    D.sum_duplicates()
+    viol = max(viol, float(np.max(amb.norm_csr(D, (S, A, S)) - model.radius.reshape(-1))))
+    if amb.support_only:
+        on = sparse.csr_array((np.ones(P.nnz), P.indices, P.indptr), shape=P.shape)
+        off = K - K.multiply(on)
+        viol = max(viol, float(abs(off).max()) if off.nnz else 0.0)
     return viol
 
 
@@ -279,17 +328,22 @@ def _robust_vi(model: RCMDP, pi: np.ndarray, c: np.ndarray, tol: float, limit: i
     rate = (1.0 - g) / g if g > 0 else np.inf
     bound = np.inf
     delta = vscale = np.inf
+    sp = model.is_sparse
+    K = None
     for it in range(1, limit + 1):
-        Tv, K = robust_bellman(model, pi, c, v)
+        if sp:  # values only; the kernel is formed once at the end
+            Tv = robust_bellman_values(model, pi, c, v)
+        else:
+            Tv, K = robust_bellman(model, pi, c, v)
         delta = float(np.max(np.abs(Tv - v)))
         v = Tv
         vscale = float(np.max(np.abs(v)))
         target = tol * vscale * rate if g > 0 else np.inf  # gamma = 0: one sweep is exact
         if delta <= target:
-            return v, K, it, "tol"
+            return v, (K if not sp else worst_kernel(model, v, pi=pi)), it, "tol"
         bound = min(delta, g * bound)
         if bound <= max(target, _VI_FLOOR_ULPS * eps * (vscale + cscale)):
-            return v, K, it, "float-floor"
+            return v, (K if not sp else worst_kernel(model, v, pi=pi)), it, "float-floor"
     raise ConvergenceError(
         f"robust value iteration did not reach tol={tol:g} (relative to max|v| = {vscale:.6g}) in {limit} sweeps; "
         f"last residual {delta:.3g}"
@@ -368,9 +422,13 @@ def robust_evaluate(
     (0.4, [0.75, 0.25])
     """
     pi = check_policy(policy, model)
-    require_dense(model, "robust_evaluate")
     check_choice(which, "which", WHICH)
     check_choice(method, "method", ("pi", "vi", "lp"))
+    if model.is_sparse:
+        model.ambiguity.check_sparse("robust_evaluate")
+        if method == "lp":
+            raise ValueError("robust_evaluate(method='lp') does not support sparse transitions yet; use "
+                             "method='pi' or 'vi', or model.to_dense() (docs/sparse.md)")
     own = model.ambiguity.robust_evaluation(model, pi, which=which, method=method)  # non-rectangular sets
     if own is not None:
         return own
@@ -402,7 +460,7 @@ def robust_evaluate(
         K = lp_worst_rows(P, v, psi, model.ambiguity, W).reshape(model.S, model.A, model.S)
         iters, stop = 1, "solver"
     seconds = time.perf_counter() - t0
-    Tv, _ = robust_bellman(model, pi, c, v)
+    Tv = robust_bellman_values(model, pi, c, v)
     residual = float(np.max(np.abs(Tv - v)))
     return RobustEvaluation(
         values=v,

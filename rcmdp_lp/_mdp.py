@@ -29,11 +29,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 
 from ._errors import ConvergenceError
 from ._adversary import best_response, policy_matrix, policy_values
 from ._evaluate import worst_kernel
-from ._model import RCMDP, require_dense
+from ._model import RCMDP
 
 __all__ = ["greedy_fill", "robust_values", "box_pi", "BoxSolution", "occupancy", "full_box", "lagrange_costs", "worst"]
 
@@ -51,7 +52,7 @@ def worst(model: RCMDP, v: np.ndarray) -> np.ndarray:
     """
     amb = model.ambiguity
     if amb.rectangularity != "none" and not np.any(amb.radius > 0):  # a scenario set's radius is not a ball's
-        return np.asarray(model.transitions)
+        return model.transitions if model.is_sparse else np.asarray(model.transitions)
     return worst_kernel(model, v, "fast")
 
 
@@ -91,14 +92,22 @@ def robust_values(
     ``robust=False`` the nominal values and the nominal kernel.
     """
     if not robust:
-        K = np.array(model.transitions)
+        K = model.transitions if model.is_sparse else np.array(model.transitions)
         return policy_values(K, c, pi, model.gamma), K
     v, K, _ = best_response(model, pi, c, K, max_iter=max_iter, rtol=IMPROVE_TOL, floor=1.0)
     return v, K
 
 
 def occupancy(model: RCMDP, K: np.ndarray, pi: np.ndarray) -> np.ndarray:
-    """Unnormalised discounted state occupancy ``p0^T (I - gamma P^pi_K)^{-1}``, shape ``(S,)``."""
+    """Unnormalised discounted state occupancy ``p0^T (I - gamma P^pi_K)^{-1}``, shape ``(S,)``.
+
+    A CSR ``K`` ``(S*A, S)``: one sparse LU of the transposed system.
+    """
+    if sparse.issparse(K):
+        from scipy.sparse import linalg as splinalg
+
+        Mt = (sparse.identity(model.S, format="csr") - model.gamma * policy_matrix(K, pi)).T.tocsc()
+        return splinalg.splu(Mt, permc_spec="COLAMD").solve(np.asarray(model.initial, dtype=np.float64))
     M = np.eye(model.S) - model.gamma * policy_matrix(K, pi)
     return np.linalg.solve(M.T, model.initial)
 
@@ -160,7 +169,8 @@ def box_pi(
     improves it by more than :data:`IMPROVE_TOL` (relative), so float noise
     cannot make it cycle.
     """
-    require_dense(model, "solve_mdp and solve_robust_mdp")
+    if model.is_sparse and robust:
+        model.ambiguity.check_sparse("solve_robust_mdp")
     if robust and (own := model.ambiguity.box_pi(model, c, lo, hi, policy=policy, kernel=kernel,
                                                  max_iter=max_iter)) is not None:
         return own  # s-rectangular sets: per-state min-max LPs (randomised policies)
@@ -171,8 +181,8 @@ def box_pi(
     K = kernel
     for it in range(max_iter + 1):
         v, K = robust_values(model, c, pi, K, robust=robust)
-        Kw = worst(model, v) if robust else np.asarray(model.transitions)
-        q = c + g * (Kw @ v)
+        Kw = worst(model, v) if robust else model.transitions
+        q = c + g * np.reshape(Kw @ v, c.shape)
         new = greedy_fill(q, lo, hi)
         cur = (pi * q).sum(axis=1)
         best = (new * q).sum(axis=1)

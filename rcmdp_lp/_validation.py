@@ -306,7 +306,7 @@ def is_sparse(x: Any) -> bool:
     return bool(sparse.issparse(x))
 
 
-def sparse_transitions(x: Any, name: str = "transitions") -> Any:
+def sparse_transitions(x: Any, name: str = "transitions", *, rows: bool = False) -> Any:
     """Validate a sparse ``(S*A, S)`` transition matrix and return its canonical CSR form.
 
     Row ``s*A + a`` holds ``pbar[s, a, :]``. The result is a new
@@ -314,7 +314,8 @@ def sparse_transitions(x: Any, name: str = "transitions") -> Any:
     duplicates and no explicit zeros, every row finite, non-negative and
     summing to 1 within :data:`SUM_TOL`; rows off by more than rounding
     (``8 eps S``, as :func:`normalize_rows`) are divided by their sum. The
-    arrays ``data``, ``indices`` and ``indptr`` are read-only.
+    arrays ``data``, ``indices`` and ``indptr`` are read-only. ``rows=True``:
+    plain rows ``(R, S)`` (any ``R >= 1``), entries named ``[r, j]``.
     """
     from scipy import sparse
 
@@ -322,7 +323,9 @@ def sparse_transitions(x: Any, name: str = "transitions") -> Any:
     if len(shape) != 2:
         raise ValueError(f"`{name}` as a sparse matrix must have shape (S*A, S), got shape {shape}")
     R, S = shape
-    if S == 0 or R == 0 or R % S:
+    if rows and (S == 0 or R == 0):
+        raise ValueError(f"`{name}` as a sparse matrix must have shape (R, S) with R, S >= 1, got shape {shape}")
+    if not rows and (S == 0 or R == 0 or R % S):
         raise ValueError(f"`{name}` as a sparse matrix must have shape (S*A, S) with S, A >= 1: its row count must "
                          f"be a multiple of its S = {S} columns, got shape {shape}")
     kind = np.dtype(x.dtype).kind
@@ -337,7 +340,7 @@ def sparse_transitions(x: Any, name: str = "transitions") -> Any:
 
     def where(k: int) -> str:
         r = int(np.searchsorted(M.indptr, k, side="right")) - 1
-        return f"[{r // A}, {r % A}, {int(M.indices[k])}]"
+        return f"[{r}, {int(M.indices[k])}]" if rows else f"[{r // A}, {r % A}, {int(M.indices[k])}]"
 
     bad = ~np.isfinite(data)
     if bad.any():
@@ -352,7 +355,8 @@ def sparse_transitions(x: Any, name: str = "transitions") -> Any:
     badrow = np.abs(sums - 1.0) > SUM_TOL
     if badrow.any():
         r = int(np.argmax(badrow))
-        raise ValueError(f"`{name}[{r // A}, {r % A}]` (sparse row {r}) sums to {float(sums[r]):.12g}, "
+        at = f"[{r}]" if rows else f"[{r // A}, {r % A}]` (sparse row {r}"
+        raise ValueError(f"`{name}{at}{'`' if rows else ')'} sums to {float(sums[r]):.12g}, "
                          f"expected 1 within {SUM_TOL:g}")
     if off.any():
         counts = np.diff(M.indptr)

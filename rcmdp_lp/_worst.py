@@ -9,7 +9,10 @@ import numpy as np
 from ._lp import lp_worst_rows
 from .sets import AmbiguitySet
 from .sets.base import check_ambiguity
-from ._validation import as_float_array, check_choice, check_stochastic, check_stochastic_stats, normalize_rows
+from ._validation import (
+    as_float_array, check_choice, check_stochastic, check_stochastic_stats, is_sparse, normalize_rows,
+    sparse_transitions,
+)
 
 __all__ = ["worst_case", "worst_rows", "METHODS"]
 
@@ -47,9 +50,13 @@ def worst_case(
 
     Parameters
     ----------
-    nominal : array_like, shape (..., S)
+    nominal : array_like, shape (..., S), or scipy.sparse matrix, shape (R, S)
         Nominal rows ``pbar``, each on the simplex (within 1e-9; a row off by
-        more than rounding is divided by its sum first).
+        more than rounding is divided by its sum first). Sparse rows
+        (docs/sparse.md) give a sparse ``p`` (a canonical
+        ``scipy.sparse.csr_array``); ``method`` must then be ``"fast"``, and
+        the set must support sparse rows (L1, L-infinity, weighted L1 with
+        ``support_only``).
     values : array_like, shape (S,)
         The value vector ``v`` shared by all rows.
     ambiguity : AmbiguitySet
@@ -103,6 +110,8 @@ def worst_case(
     [2.3, 1.1, 1.0]
     """
     check_choice(method, "method", METHODS)
+    if is_sparse(nominal):
+        return _worst_case_csr(nominal, values, ambiguity, method)
     P = as_float_array(nominal, "nominal", finite=False)
     if P.ndim < 1:
         raise ValueError("`nominal` must have shape (..., S), got a scalar")
@@ -128,3 +137,21 @@ def worst_case(
     Pr = normalize_rows(Pr)
     p, val = worst_rows(Pr, v, ambiguity, psi, W, method)
     return p.reshape(P.shape), val.reshape(batch)
+
+
+def _worst_case_csr(nominal: Any, values: Any, ambiguity: AmbiguitySet, method: str) -> tuple[Any, np.ndarray]:
+    """:func:`worst_case` on sparse rows ``(R, S)``: ``(p csr_array (R, S), values (R,))``."""
+    check_ambiguity(ambiguity).require("sa", "worst_case")
+    ambiguity.check_sparse("worst_case")
+    if method != "fast":
+        raise ValueError(f"`method` must be 'fast' for sparse `nominal` rows (docs/sparse.md), got {method!r}")
+    if len(nominal.shape) != 2 or nominal.shape[1] == 0:
+        raise ValueError(f"`nominal` as a sparse matrix must have shape (R, S) with S >= 1, got shape {nominal.shape}")
+    R, S = (int(n) for n in nominal.shape)
+    if R == 0:
+        raise ValueError("`nominal` has no rows, expected at least one")
+    # the model's validation: canonical CSR, finite, >= 0, rows sum to 1 (normalised past rounding)
+    P = sparse_transitions(nominal, "nominal", rows=True)
+    v = as_float_array(values, "values", shape=(S,))
+    psi = np.ascontiguousarray(ambiguity.radius_for((R,)), dtype=np.float64).reshape(-1)
+    return ambiguity.worst_rows_csr(P, v, psi, ambiguity.csr_weights(P, (R, S)))

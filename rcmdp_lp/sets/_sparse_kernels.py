@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["l1_rows_csr", "l1_values_csr"]
+__all__ = ["l1_rows_csr", "l1_values_csr", "linf_rows_csr", "weighted_l1_rows_csr", "replace_rows_csr"]
 
 #: Rows with at most this many entries walk by selection (no allocation); longer rows sort.
 _SELECT_MAX = 24
@@ -224,3 +224,208 @@ def l1_values_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: 
     return _l1_values_csr(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
                           np.ascontiguousarray(data, dtype=np.float64), v, istar,
                           np.ascontiguousarray(psi, dtype=np.float64), bool(support_only))
+
+
+# ---------------------------------------------------------------------------
+# L-infinity ball on CSR rows
+# ---------------------------------------------------------------------------
+@njit(cache=True, nogil=True, parallel=True)
+def _linf_csr(indptr, indices, data, order, rank, psi, support_only, cap_out):  # pragma: no cover - compiled
+    """Greedy of the dense kernel on CSR rows into a padded buffer of ``2 nnz_r + 1`` slots per row.
+
+    Start at ``lo = max(pbar - psi, 0)`` and pour ``1 - sum(lo)`` into the
+    states by decreasing ``v`` (the walk of the shared stable ascending sort
+    from its top, as the dense kernel), each up to ``hi = min(pbar + psi, 1)``
+    (0 off the support with ``support_only``). Off the support ``lo = 0`` and
+    ``hi = min(psi, 1)``, so each state visited there takes ``min(psi, 1)`` or
+    what is left: at most ``nnz_r + 1`` of them receive mass.
+    """
+    R = indptr.shape[0] - 1
+    S = order.shape[0]
+    base = np.empty(R + 1, dtype=np.int64)
+    base[0] = 0
+    for r in range(R):
+        base[r + 1] = base[r] + 2 * (indptr[r + 1] - indptr[r]) + 1
+    out_idx = np.empty(base[R], dtype=np.int64)
+    out_val = np.empty(base[R], dtype=np.float64)
+    counts = np.zeros(R, dtype=np.int64)
+    for r in prange(R):
+        a, b = indptr[r], indptr[r + 1]
+        n = b - a
+        rad = psi[r]
+        o = base[r]
+        # the row's entries by decreasing rank (the walk order)
+        rk = np.empty(n, dtype=np.int64)
+        for k in range(n):
+            rk[k] = rank[indices[a + k]]
+        srt = np.argsort(-rk)
+        lo = np.empty(n)
+        rest = 1.0
+        for k in range(n):
+            x = data[a + k] - rad
+            lo[k] = x if x > 0.0 else 0.0
+            rest -= lo[k]
+        add = np.zeros(n)
+        w = o + n  # slots for new states after the row's own n slots
+        q = 0  # next row entry in walk order
+        step = S - 1
+        if support_only or rad <= 0.0:
+            while rest > 0.0 and q < n:
+                k = srt[q]
+                hi = data[a + k] + rad
+                if hi > 1.0:
+                    hi = 1.0
+                cap = hi - lo[k]
+                if cap > 0.0:
+                    t = cap if cap < rest else rest
+                    add[k] += t
+                    rest -= t
+                q += 1
+        else:
+            offcap = rad if rad < 1.0 else 1.0
+            while rest > 0.0 and step >= 0:
+                j = order[step]
+                if q < n and rk[srt[q]] == step:
+                    k = srt[q]
+                    hi = data[a + k] + rad
+                    if hi > 1.0:
+                        hi = 1.0
+                    cap = hi - lo[k]
+                    if cap > 0.0:
+                        t = cap if cap < rest else rest
+                        add[k] += t
+                        rest -= t
+                    q += 1
+                else:
+                    t = offcap if offcap < rest else rest
+                    out_idx[w] = j
+                    out_val[w] = t
+                    rest -= t
+                    w += 1
+                step -= 1
+        for k in range(n):
+            out_idx[o + k] = indices[a + k]
+            out_val[o + k] = lo[k] + add[k]
+        counts[r] = w - o
+        cap_out[r] = rest
+    return base, counts, out_idx, out_val
+
+
+def _compress(base, counts, out_idx, out_val, S):
+    """A canonical CSR array from the padded per-row buffers (zeros dropped, indices sorted)."""
+    from scipy import sparse
+
+    R = counts.shape[0]
+    take = np.repeat(base[:-1], counts) + (np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts))
+    rows = np.repeat(np.arange(R), counts)
+    M = sparse.csr_array((out_val[take], (rows, out_idx[take])), shape=(R, S))
+    M.sum_duplicates()
+    M.eliminate_zeros()
+    return M
+
+
+def linf_rows_csr(P, v: np.ndarray, psi: np.ndarray, support_only: bool):
+    """Worst-case rows of L-infinity balls around the CSR rows ``P`` ``(R, S)``: ``(K csr, K @ v)``.
+
+    The dense kernel's greedy (``rcmdp_lp.sets._kernels.linf_rows``) on the
+    rows' nonzeros, walking the shared stable sort of ``v``: ``O(nnz_r log
+    nnz_r)`` per row plus the walk over at most ``nnz_r + 1`` new states.
+    """
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    S = v.shape[0]
+    order = np.argsort(v, kind="stable")
+    rank = np.empty(S, dtype=np.int64)
+    rank[order] = np.arange(S)
+    left = np.empty(P.shape[0])
+    base, counts, idx, val = _linf_csr(P.indptr.astype(np.int64, copy=False), P.indices.astype(np.int64, copy=False),
+                                       np.ascontiguousarray(P.data, dtype=np.float64), order, rank,
+                                       np.ascontiguousarray(psi, dtype=np.float64), bool(support_only), left)
+    K = _compress(base, counts, idx, val, S)
+    return K, K @ v
+
+
+# ---------------------------------------------------------------------------
+# weighted L1 ball on CSR rows (support_only: the problem lives on the row's support)
+# ---------------------------------------------------------------------------
+@njit(cache=True, nogil=True, parallel=True)
+def _wl1_csr_support(indptr, indices, data, v, wdata, psi, out, lam_out):  # pragma: no cover - compiled
+    """The dense compiled weighted-L1 kernel on each row's support (``support_only``): gathers the row's
+    entries, values and weights and runs the same exact-kink bisection."""
+    R = indptr.shape[0] - 1
+    for r in prange(R):
+        a, b = indptr[r], indptr[r + 1]
+        n = b - a
+        row = np.empty((1, n))
+        vr = np.empty(n)
+        wr = np.empty((1, n))
+        for k in range(n):
+            row[0, k] = data[a + k]
+            vr[k] = v[indices[a + k]]
+            wr[0, k] = wdata[a + k]
+        o = np.empty((1, n))
+        val = np.empty(1)
+        lam = np.empty(1)
+        rad = np.empty(1)
+        rad[0] = psi[r]
+        _WL1_SERIAL(row, vr, wr, rad, True, o, val, lam)
+        for k in range(n):
+            out[a + k] = o[0, k]
+        lam_out[r] = lam[0]
+
+
+from ._kernels import _WL1  # noqa: E402  (the serial compiled dense kernel, called row by row above)
+
+_WL1_SERIAL = _WL1[0]
+
+
+def weighted_l1_rows_csr(P, v: np.ndarray, psi: np.ndarray, wdata: np.ndarray):
+    """Worst-case rows of weighted L1 balls (``support_only``) around CSR rows: ``(K csr, K @ v, lam)``.
+
+    ``wdata`` holds the weights at the stored entries of ``P`` (aligned with
+    ``P.data``). Values are scaled to ``max |v| = 1`` as in the dense route.
+    The result has the support of ``P`` (zeros dropped).
+    """
+    from scipy import sparse
+
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    s = float(np.max(np.abs(v))) if v.size else 0.0
+    s = s if s > 0 else 1.0
+    out = np.empty(P.data.shape[0])
+    lam = np.empty(P.shape[0])
+    _wl1_csr_support(P.indptr.astype(np.int64, copy=False), P.indices.astype(np.int64, copy=False),
+                     np.ascontiguousarray(P.data, dtype=np.float64), v / s, np.ascontiguousarray(wdata, dtype=np.float64),
+                     np.ascontiguousarray(psi, dtype=np.float64), out, lam)
+    np.maximum(out, 0.0, out=out)
+    K = sparse.csr_array((out, P.indices.copy(), P.indptr.copy()), shape=P.shape)
+    K.eliminate_zeros()
+    return K, K @ v, lam * s
+
+
+# ---------------------------------------------------------------------------
+# CSR utilities for adversary policy iteration
+# ---------------------------------------------------------------------------
+def replace_rows_csr(K, Knew, mask: np.ndarray):
+    """A CSR array with the rows of ``Knew`` where ``mask`` (``(R,)`` bool) and those of ``K`` elsewhere.
+
+    ``O(nnz)`` index arithmetic, no sort: the rows keep their canonical order.
+    """
+    from scipy import sparse
+
+    R = K.shape[0]
+    ck = np.diff(K.indptr)
+    cn = np.diff(Knew.indptr)
+    cnt = np.where(mask, cn, ck)
+    ptr = np.zeros(R + 1, dtype=np.int64)
+    np.cumsum(cnt, out=ptr[1:])
+    idx = np.empty(int(ptr[-1]), dtype=np.result_type(K.indices.dtype, Knew.indices.dtype))
+    dat = np.empty(int(ptr[-1]))
+    for M, c, rows_on in ((K, ck, ~mask), (Knew, cn, mask)):
+        keep = np.repeat(rows_on, c)
+        off = np.arange(M.indices.shape[0]) - np.repeat(M.indptr[:-1], c)
+        pos = (np.repeat(ptr[:-1], c) + off)[keep]
+        idx[pos] = M.indices[keep]
+        dat[pos] = M.data[keep]
+    out = sparse.csr_array((dat, idx, ptr), shape=K.shape)
+    out.has_sorted_indices = True
+    out.has_canonical_format = True
+    return out

@@ -194,6 +194,12 @@ class AmbiguitySet(abc.ABC):
         from .._worst import worst_rows  # the cycle-free wrapper (S = 1, empty batches, method "lp")
 
         S, A = model.S, model.A
+        if model.is_sparse:  # CSR rows: K is a csr_array (S*A, S) (docs/sparse.md)
+            self.check_sparse("the worst case")
+            P = model.transitions
+            psi = np.ascontiguousarray(self.radius_for((S, A)), dtype=np.float64).reshape(-1)
+            K, Kv = self.worst_rows_csr(P, v, psi, self.csr_weights(P, (S, A, S)))
+            return K, Kv.reshape(S, A)
         P = model.transitions.reshape(S * A, S)
         psi = np.ascontiguousarray(self.radius_for((S, A)), dtype=np.float64).reshape(-1)
         K, Kv = worst_rows(P, v, self, psi, self.row_weights((S, A, S)), method)
@@ -312,6 +318,43 @@ class AmbiguitySet(abc.ABC):
         ``dev`` holds the integers ``|K - pbar|`` over the per-row ``unit``; the
         row is in the set iff ``size / unit <= psi``.
         """
+
+    # -- sparse rows -- (docs/sparse.md): worst cases on scipy.sparse CSR rows -----------------------------
+    def check_sparse(self, what: str) -> None:
+        """Raise ``ValueError`` unless this set has worst cases on sparse (CSR) rows; ``what`` names the caller.
+
+        This default refuses; sets that implement :meth:`worst_rows_csr`
+        (L1, L-infinity, weighted L1 with ``support_only``) override it.
+        """
+        raise ValueError(f"{what} with {type(self).__name__} does not support sparse transitions yet; use "
+                         "model.to_dense() (docs/sparse.md lists what supports sparse models)")
+
+    def csr_weights(self, P: Any, shape: tuple[int, ...]) -> np.ndarray | None:
+        """The set's per-entry data at the stored entries of the CSR rows ``P`` (aligned with ``P.data``).
+
+        ``shape`` is the nominal's dense shape (``(S, A, S)`` in a model,
+        ``(R, S)`` for rows). ``None`` for sets without per-entry parameters.
+        """
+        return None
+
+    def worst_rows_csr(self, P: Any, v: np.ndarray, psi: np.ndarray, W: np.ndarray | None) -> tuple[Any, np.ndarray]:
+        """``(K, K @ v)`` for canonical CSR nominal rows ``P`` ``(R, S)``: ``K`` a canonical ``csr_array``.
+
+        ``psi`` ``(R,)`` radii, ``W`` what :meth:`csr_weights` returned.
+        Unvalidated (the model validated its rows). Default: refuse
+        (:meth:`check_sparse`).
+        """
+        self.check_sparse("worst cases on sparse rows")
+        raise NotImplementedError  # pragma: no cover - check_sparse raised, or the subclass overrides both
+
+    def worst_values_csr(self, P: Any, v: np.ndarray, psi: np.ndarray, W: np.ndarray | None) -> np.ndarray:
+        """``max_{p in set_r} p . v`` per CSR row without forming the rows (default: :meth:`worst_rows_csr`)."""
+        return self.worst_rows_csr(P, v, psi, W)[1]
+
+    def norm_csr(self, D: Any, shape: tuple[int, ...]) -> np.ndarray:
+        """The set's norm of the sparse differences ``D = K - P`` (CSR ``(R, S)``) per row (float)."""
+        self.check_sparse("the norm of sparse rows")
+        raise NotImplementedError  # pragma: no cover
 
     # -- ScenarioSet (rcmdp_lp/sets/scenario.py): what non-rectangular sets answer themselves --
     @classmethod

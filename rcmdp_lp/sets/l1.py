@@ -51,6 +51,29 @@ class L1Ball(AmbiguitySet):
         # same pass over the data as the greedy and the value.
         return _kernels.l1_rows_checked(P, v, psi, self.support_only)
 
+    # -- sparse rows --
+    def check_sparse(self, what):
+        return None
+
+    def worst_rows_csr(self, P, v, psi, W):
+        from scipy import sparse
+
+        from ._sparse_kernels import l1_rows_csr
+
+        ptr, idx, dat, val = l1_rows_csr(P.indptr, P.indices, P.data, v, psi, self.support_only)
+        K = sparse.csr_array((dat, idx, ptr), shape=P.shape)
+        K.has_sorted_indices = True
+        K.eliminate_zeros()
+        return K, val
+
+    def worst_values_csr(self, P, v, psi, W):
+        from ._sparse_kernels import l1_values_csr
+
+        return l1_values_csr(P.indptr, P.indices, P.data, v, psi, self.support_only)
+
+    def norm_csr(self, D, shape):
+        return np.asarray(abs(D).sum(axis=1)).reshape(-1)
+
     def lp_constraints(self, cp, p, P, psi, W):
         t = cp.Variable(P.shape, nonneg=True)
         return [p - P <= t, P - p <= t, cp.sum(t, axis=1) <= psi]

@@ -42,6 +42,18 @@ class LInfBall(AmbiguitySet):
         p = linf_worst(P, v, psi, self.support_only)
         return p, p @ v
 
+    # -- sparse rows --
+    def check_sparse(self, what):
+        return None
+
+    def worst_rows_csr(self, P, v, psi, W):
+        from ._sparse_kernels import linf_rows_csr
+
+        return linf_rows_csr(P, v, psi, self.support_only)
+
+    def norm_csr(self, D, shape):
+        return np.asarray(abs(D).max(axis=1).toarray()).reshape(-1)
+
     def lp_cap(self, W, R):
         return np.ones(R)
 

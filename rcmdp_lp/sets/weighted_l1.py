@@ -97,6 +97,26 @@ class WeightedL1Ball(AmbiguitySet):
         p = weighted_l1_worst(P, v, psi, W, self.support_only)[0]
         return p, p @ v
 
+    # -- sparse rows --
+    def check_sparse(self, what):
+        if not self.support_only:
+            raise ValueError(f"{what} with WeightedL1Ball on sparse transitions needs support_only=True (without "
+                             "it the receiver of every row ranges over all S states: an O(S) scan per row); use "
+                             "model.to_dense() or WeightedL1Ball(..., support_only=True) (docs/sparse.md)")
+
+    def csr_weights(self, P, shape):
+        return _csr_gather(self.weights_for(tuple(shape)), P, shape)
+
+    def worst_rows_csr(self, P, v, psi, W):
+        from ._sparse_kernels import weighted_l1_rows_csr
+
+        self.check_sparse("the worst case")
+        return weighted_l1_rows_csr(P, v, psi, W)[:2]
+
+    def norm_csr(self, D, shape):
+        w = _csr_gather(self.weights_for(tuple(shape)), D, shape)
+        return np.asarray(sparse.csr_array((w * np.abs(D.data), D.indices, D.indptr), shape=D.shape).sum(axis=1)).reshape(-1)
+
     def lp_cap(self, W, R):
         return 2.0 * W.max(axis=1)
 
@@ -149,6 +169,13 @@ class WeightedL1Ball(AmbiguitySet):
     def verify_sizes(self, dev, unit, S, A):
         NW, DW = self._verify_weights(S, A)
         return (NW * dev).sum(axis=1), unit * DW
+
+
+def _csr_gather(Wb: np.ndarray, P: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``Wb[row index..., j]`` at every stored entry of the CSR rows ``P`` (``Wb`` of the nominal's ``shape``)."""
+    rows = np.repeat(np.arange(P.shape[0]), np.diff(P.indptr))
+    batch = tuple(shape[:-1])
+    return np.ascontiguousarray(Wb[(*np.unravel_index(rows, batch), P.indices)], dtype=np.float64)
 
 
 def _weighted_float_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray, support_only: bool, *, highs: bool = False):
