@@ -25,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ._kernels import PARALLEL_MIN_ENTRIES, _compile, _locked
+
 __all__ = ["l1_rows_csr", "l1_values_csr", "linf_rows_csr", "weighted_l1_rows_csr", "replace_rows_csr"]
 
 #: Rows with at most this many entries walk by selection (no allocation); longer rows sort.
@@ -55,7 +57,6 @@ def _star(indices, data, a, b, v, istar_all, support_only):  # pragma: no cover 
     return istar_all, -1
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def _l1_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: no cover - compiled
     R = indptr.shape[0] - 1
     counts = np.empty(R, dtype=np.int64)
@@ -151,6 +152,17 @@ def _l1_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: 
     return out_ptr, out_idx, out_val, val
 
 
+_L1_CSR = _compile(_l1_csr)
+
+
+def _pick_csr(pair, data, min_entries: int = PARALLEL_MIN_ENTRIES // 4):
+    """The serial variant for small batches (a parallel region costs more than it saves), else the parallel one.
+
+    A sparse entry costs about as much as four dense ones (an index read and a gather).
+    """
+    return _locked(pair[1]) if data.shape[0] >= min_entries else pair[0]
+
+
 def l1_rows_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: np.ndarray, psi: np.ndarray,
                 support_only: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Worst-case rows of L1 balls around CSR rows: ``(indptr, indices, data, p @ v)`` of the result.
@@ -165,12 +177,11 @@ def l1_rows_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: np
     v = np.ascontiguousarray(v, dtype=np.float64)
     istar = int(v.shape[0] - 1 - np.argmax(v[::-1]))  # the last maximiser: the top of the stable sort
     idx_t = np.int32 if indices.dtype == np.int32 else np.int64  # scipy's int32 indices are used as they are
-    return _l1_csr(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
+    return _pick_csr(_L1_CSR, data)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
                    np.ascontiguousarray(data, dtype=np.float64), v, istar,
                    np.ascontiguousarray(psi, dtype=np.float64), bool(support_only))
 
 
-@njit(cache=True, nogil=True, parallel=True)
 def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: no cover - compiled
     """``max_p p . v`` per row without writing the rows (the robust Bellman operator's need)."""
     R = indptr.shape[0] - 1
@@ -210,6 +221,9 @@ def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # p
     return val
 
 
+_L1_VALUES_CSR = _compile(_l1_values_csr)
+
+
 def l1_values_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: np.ndarray, psi: np.ndarray,
                   support_only: bool) -> np.ndarray:
     """``max {p . v : ||p - pbar_r||_1 <= psi_r}`` for CSR rows ``pbar_r``, without forming the rows.
@@ -221,7 +235,7 @@ def l1_values_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: 
     v = np.ascontiguousarray(v, dtype=np.float64)
     istar = int(v.shape[0] - 1 - np.argmax(v[::-1]))
     idx_t = np.int32 if indices.dtype == np.int32 else np.int64
-    return _l1_values_csr(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
+    return _pick_csr(_L1_VALUES_CSR, data)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
                           np.ascontiguousarray(data, dtype=np.float64), v, istar,
                           np.ascontiguousarray(psi, dtype=np.float64), bool(support_only))
 
@@ -229,7 +243,6 @@ def l1_values_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: 
 # ---------------------------------------------------------------------------
 # L-infinity ball on CSR rows
 # ---------------------------------------------------------------------------
-@njit(cache=True, nogil=True, parallel=True)
 def _linf_csr(indptr, indices, data, order, rank, psi, support_only, cap_out):  # pragma: no cover - compiled
     """Greedy of the dense kernel on CSR rows into a padded buffer of ``2 nnz_r + 1`` slots per row.
 
@@ -311,6 +324,9 @@ def _linf_csr(indptr, indices, data, order, rank, psi, support_only, cap_out):  
     return base, counts, out_idx, out_val
 
 
+_LINF_CSR = _compile(_linf_csr)
+
+
 def _compress(base, counts, out_idx, out_val, S):
     """A canonical CSR array from the padded per-row buffers (zeros dropped, indices sorted)."""
     from scipy import sparse
@@ -337,7 +353,7 @@ def linf_rows_csr(P, v: np.ndarray, psi: np.ndarray, support_only: bool):
     rank = np.empty(S, dtype=np.int64)
     rank[order] = np.arange(S)
     left = np.empty(P.shape[0])
-    base, counts, idx, val = _linf_csr(P.indptr.astype(np.int64, copy=False), P.indices.astype(np.int64, copy=False),
+    base, counts, idx, val = _pick_csr(_LINF_CSR, P.data)(P.indptr.astype(np.int64, copy=False), P.indices.astype(np.int64, copy=False),
                                        np.ascontiguousarray(P.data, dtype=np.float64), order, rank,
                                        np.ascontiguousarray(psi, dtype=np.float64), bool(support_only), left)
     K = _compress(base, counts, idx, val, S)
@@ -347,7 +363,6 @@ def linf_rows_csr(P, v: np.ndarray, psi: np.ndarray, support_only: bool):
 # ---------------------------------------------------------------------------
 # weighted L1 ball on CSR rows (support_only: the problem lives on the row's support)
 # ---------------------------------------------------------------------------
-@njit(cache=True, nogil=True, parallel=True)
 def _wl1_csr_support(indptr, indices, data, v, wdata, psi, out, lam_out):  # pragma: no cover - compiled
     """The dense compiled weighted-L1 kernel on each row's support (``support_only``): gathers the row's
     entries, values and weights and runs the same exact-kink bisection."""
@@ -376,6 +391,7 @@ def _wl1_csr_support(indptr, indices, data, v, wdata, psi, out, lam_out):  # pra
 from ._kernels import _WL1  # noqa: E402  (the serial compiled dense kernel, called row by row above)
 
 _WL1_SERIAL = _WL1[0]
+_WL1_CSR = _compile(_wl1_csr_support)
 
 
 def weighted_l1_rows_csr(P, v: np.ndarray, psi: np.ndarray, wdata: np.ndarray):
@@ -392,7 +408,7 @@ def weighted_l1_rows_csr(P, v: np.ndarray, psi: np.ndarray, wdata: np.ndarray):
     s = s if s > 0 else 1.0
     out = np.empty(P.data.shape[0])
     lam = np.empty(P.shape[0])
-    _wl1_csr_support(P.indptr.astype(np.int64, copy=False), P.indices.astype(np.int64, copy=False),
+    _pick_csr(_WL1_CSR, P.data, PARALLEL_MIN_ENTRIES // 16)(P.indptr.astype(np.int64, copy=False), P.indices.astype(np.int64, copy=False),
                      np.ascontiguousarray(P.data, dtype=np.float64), v / s, np.ascontiguousarray(wdata, dtype=np.float64),
                      np.ascontiguousarray(psi, dtype=np.float64), out, lam)
     np.maximum(out, 0.0, out=out)
