@@ -155,3 +155,18 @@ def scenario_models(draw, *, max_S=4, max_A=3, max_K=4, gamma=None):
                 budget=float(rng.random() * 5), gamma=g, initial=draw(prob_rows((S,))),
                 ambiguity=r.ScenarioSet(kernels))
     return m, draw(policies(S, A))
+
+
+@st.composite
+def sparse_capable_models(draw, *, max_S=6, max_A=3, kind=None, gamma=None):
+    """``(dense, sparse)``: one random model in both representations (docs/sparse.md).
+
+    The sets that support sparse rows: L1 and L-infinity (support_only or
+    not) and the weighted L1 ball with ``support_only`` (a weighted ball
+    without it is drawn again with it).
+    """
+    m = draw(rcmdps(max_S=max_S, max_A=max_A, kind=kind, gamma=gamma))
+    amb = m.ambiguity
+    if isinstance(amb, r.WeightedL1Ball) and not amb.support_only:
+        m = m.replace(ambiguity=r.WeightedL1Ball(amb.radius, amb.weights, support_only=True))
+    return m, m.to_sparse()
