@@ -11,7 +11,12 @@ from ._model import RCMDP
 from ._sets import L1Ball
 from ._validation import as_float_array
 
-__all__ = ["hoeffding_radius", "estimate", "UnvisitedPairWarning"]
+__all__ = ["hoeffding_radius", "estimate", "UnvisitedPairWarning", "SPARSE_MIN_STATES", "SPARSE_MAX_DENSITY"]
+
+#: :func:`estimate` makes the nominal sparse (``sparse=None``) when ``S`` is at least this ...
+SPARSE_MIN_STATES = 200
+#: ... and at most this fraction of the nominal's ``S*A*S`` entries is nonzero (docs/sparse.md).
+SPARSE_MAX_DENSITY = 0.1
 
 
 class UnvisitedPairWarning(UserWarning):
@@ -78,7 +83,7 @@ def _first_bad(mask: np.ndarray) -> str:
     return ", ".join(str(int(i)) for i in np.argwhere(mask)[0])
 
 
-def _counts_from(data: Any, S: int | None, A: int | None) -> np.ndarray:
+def _counts_from(data: Any, S: int | None, A: int | None, as_csr: bool = False) -> Any:
     try:
         arr = np.asarray(data, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -108,6 +113,12 @@ def _counts_from(data: Any, S: int | None, A: int | None) -> np.ndarray:
             if tr.size and tr[:, j].max() >= lim:
                 i = int(np.argmax(tr[:, j]))
                 raise ValueError(f"`data[{i}]` has {name} = {tr[i, j]}, expected < {lim}")
+        if as_csr:  # never the dense (S, A, S) array: duplicates are summed by the conversion
+            from scipy import sparse
+
+            C = sparse.csr_array((np.ones(tr.shape[0]), (tr[:, 0] * A + tr[:, 1], tr[:, 2])), shape=(S * A, S))
+            C.sum_duplicates()
+            return C
         counts = np.zeros((S, A, S))
         np.add.at(counts, (tr[:, 0], tr[:, 1], tr[:, 2]), 1.0)
         return counts
@@ -128,6 +139,7 @@ def estimate(
     S: int | None = None,
     A: int | None = None,
     support_only: bool = False,
+    sparse: bool | None = None,
 ) -> RCMDP:
     """The empirical nominal model and its Hoeffding :class:`L1Ball`.
 
@@ -144,6 +156,14 @@ def estimate(
         Numbers of states and actions (for transition triples).
     support_only : bool, default False
         Passed to the :class:`L1Ball`.
+    sparse : bool or None, default None
+        The nominal's representation (docs/sparse.md): ``True`` sparse CSR
+        rows, ``False`` a dense ``(S, A, S)`` array, ``None`` sparse when
+        ``S >= 200`` (:data:`SPARSE_MIN_STATES`) and at most 10 percent
+        (:data:`SPARSE_MAX_DENSITY`) of the nominal's ``S*A*S`` entries are
+        nonzero (each unvisited pair counts ``S``), dense otherwise. With
+        ``(s, a, s')`` triples and a sparse result, no dense ``(S, A, S)``
+        array is ever formed.
 
     Returns
     -------
@@ -175,8 +195,27 @@ def estimate(
     for name, val in (("S", S), ("A", A)):
         if val is not None:
             _check_count(val, name)
+    if sparse is not None and not isinstance(sparse, (bool, np.bool_)):
+        raise ValueError(f"`sparse` must be True, False or None, got {sparse!r}")
+    triples = S is not None and A is not None and np.ndim(data) in (1, 2) and not hasattr(data, "tocsr")
+    if triples and sparse is not False:
+        C = _counts_from(data, S, A, as_csr=True)
+        n = (C @ np.ones(S)).reshape(S, A)
+        nnz = C.nnz + int((n == 0).sum()) * S
+        if sparse or (S >= SPARSE_MIN_STATES and nnz <= SPARSE_MAX_DENSITY * S * A * S):
+            return _estimate_csr(C, n, costs=costs, constraint_costs=constraint_costs, budget=budget, gamma=gamma,
+                                 initial=initial, delta=delta, support_only=support_only)
     counts = _counts_from(data, S, A)
     S_, A_ = counts.shape[0], counts.shape[1]
+    if sparse or (sparse is None and S_ >= SPARSE_MIN_STATES):
+        from scipy import sparse as sp
+
+        C = sp.csr_array(counts.reshape(S_ * A_, S_))
+        n = counts.sum(axis=2)
+        nnz = C.nnz + int((n == 0).sum()) * S_
+        if sparse or nnz <= SPARSE_MAX_DENSITY * S_ * A_ * S_:
+            return _estimate_csr(C, n, costs=costs, constraint_costs=constraint_costs, budget=budget, gamma=gamma,
+                                 initial=initial, delta=delta, support_only=support_only)
     n = counts.sum(axis=2)
     unvisited = n == 0
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -199,3 +238,30 @@ def estimate(
         initial=initial,
         ambiguity=L1Ball(psi, support_only=support_only),
     )
+
+
+def _estimate_csr(C: Any, n: np.ndarray, *, costs: Any, constraint_costs: Any, budget: float, gamma: float,
+                  initial: Any, delta: float, support_only: bool) -> RCMDP:
+    """:func:`estimate` with a sparse nominal from CSR counts ``C`` ``(S*A, S)`` and ``n`` ``(S, A)``."""
+    from scipy import sparse as sp
+
+    S = C.shape[1]
+    A = C.shape[0] // S
+    unvisited = n == 0
+    scale = np.where(unvisited, 1.0, n).reshape(-1)
+    P = sp.csr_array((C.data / np.repeat(scale, np.diff(C.indptr)), C.indices, C.indptr), shape=C.shape)
+    if unvisited.any():
+        s0, a0 = (int(i) for i in np.argwhere(unvisited)[0])
+        warnings.warn(
+            f"{int(unvisited.sum())} of {S * A} (s, a) pairs have no samples (first: ({s0}, {a0})); "
+            "they get a uniform nominal and radius 2 (the whole simplex)",
+            UnvisitedPairWarning,
+            stacklevel=3,
+        )
+        rows = np.flatnonzero(unvisited.reshape(-1))
+        U = sp.csr_array((np.full(rows.size * S, 1.0 / S), (np.repeat(rows, S), np.tile(np.arange(S), rows.size))),
+                         shape=C.shape)
+        P = sp.csr_array(P + U)
+    psi = hoeffding_radius(n, S, A, delta)
+    return RCMDP(transitions=P, costs=costs, constraint_costs=constraint_costs, budget=budget, gamma=gamma,
+                 initial=initial, ambiguity=L1Ball(psi, support_only=support_only))

@@ -38,6 +38,12 @@ Fields (all required unless marked optional):
     ``p0``, a list of ``S`` probabilities.
 ``transitions``
     ``pbar[s][a][s']``, shape ``(S, A, S)``; each row sums to 1 (within 1e-9).
+    A sparse model (docs/sparse.md) stores
+    ``{"csr": {"shape": [S*A, S], "indptr": ..., "indices": ..., "data": ...}}``
+    instead: its canonical CSR arrays (row ``s*A + a``), each an inline list
+    or an ``.npz`` reference (integer ``indptr``/``indices``, float
+    ``data``); the CSR structure is checked in full (``indptr`` starts at 0,
+    never decreases and ends at the entry count; indices in ``[0, S)``).
 ``costs``
     ``c[s][a]``, shape ``(S, A)`` (minimised).
 ``constraint_costs``
@@ -115,7 +121,7 @@ from typing import Any
 import numpy as np
 
 from ._limits import InputTooLarge, check_regular, read_regular
-from ._model import RCMDP, require_dense
+from ._model import RCMDP
 from ._sets import ambiguity_from_dict
 from .sets import registered
 from ._validation import as_float_array, check_stochastic, normalize_rows
@@ -581,7 +587,9 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
         arrays: dict[str, Any] = {}
         for key in _ARRAY_FIELDS:
             v = doc[key]
-            if _is_ref(v):
+            if key == "transitions" and isinstance(v, dict) and "csr" in v:
+                arrays[key] = _load_csr(v, cache, S, A, path)
+            elif _is_ref(v):
                 arrays[key] = cache.resolve(v, key)
             else:
                 _json_numbers(v, key, path)
@@ -598,7 +606,8 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
                              f"got {json.dumps(amb_doc['support_only'])[:40]}")
     finally:
         cache.close()
-    _expect_shape(arrays["transitions"], "transitions", ((S, A, S),), path)
+    if not _is_sparse(arrays["transitions"]):
+        _expect_shape(arrays["transitions"], "transitions", ((S, A, S),), path)
     _expect_shape(arrays["costs"], "costs", ((S, A),), path)
     _expect_shape(arrays["constraint_costs"], "constraint_costs", ((S, A), (S,)), path)
     _expect_shape(arrays["initial"], "initial", ((S,),), path)
@@ -620,10 +629,66 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
     return model
 
 
+def _is_sparse(x: Any) -> bool:
+    return type(x).__module__.startswith("scipy.sparse")
+
+
+def _load_csr(v: dict[str, Any], cache: "_NpzCache", S: int, A: int, path: Path) -> Any:
+    """The ``{"csr": {...}}`` form of ``transitions``: strict keys, bounded sizes, full CSR structure check."""
+    from scipy import sparse
+
+    if set(v) != {"csr"} or not isinstance(v["csr"], dict):
+        raise ValueError(f'{path}: `transitions` as sparse must be {{"csr": {{"shape": [S*A, S], "indptr": ..., '
+                         f'"indices": ..., "data": ...}}}}, got keys {sorted(v)[:10]}')
+    c = v["csr"]
+    if set(c) != {"shape", "indptr", "indices", "data"}:
+        raise ValueError(f"{path}: `transitions.csr` must have exactly the keys data, indices, indptr, shape; "
+                         f"got {sorted(c)[:10]}")
+    if c["shape"] != [S * A, S]:
+        raise ValueError(f"{path}: `transitions.csr.shape` must be [{S * A}, {S}] (S*A, S), got {c['shape']!r:.80}")
+    most = min(S * A * S, MAX_NPZ_ENTRIES)
+    arrs: dict[str, np.ndarray] = {}
+    for key, limit, kinds in (("indptr", S * A + 1, "iu"), ("indices", most, "iu"), ("data", most, "fiu")):
+        x = c[key]
+        field = f"transitions.csr.{key}"
+        if _is_ref(x):
+            a = cache.resolve(x, field, limit)
+        else:
+            _json_numbers(x, field, path)
+            a = np.asarray(x)
+            if a.size > limit:
+                raise ValueError(f"{path}: `{field}` has {a.size:,} entries, more than the {limit:,} it can have")
+            if a.size == 0 and key != "indptr":
+                a = a.astype(np.int64 if key == "indices" else np.float64)
+        if a.ndim != 1 or a.dtype.kind not in kinds:
+            raise ValueError(f"{path}: `{field}` must be a 1-D array of "
+                             f"{'integers' if kinds == 'iu' else 'numbers'}, got shape {a.shape}, dtype {a.dtype}")
+        arrs[key] = a
+    ptr, idx, dat = arrs["indptr"], arrs["indices"], arrs["data"]
+    nnz = idx.shape[0]
+    problem = None
+    if ptr.shape[0] != S * A + 1:
+        problem = f"`indptr` has {ptr.shape[0]} entries, expected S*A + 1 = {S * A + 1}"
+    elif dat.shape[0] != nnz:
+        problem = f"`data` has {dat.shape[0]} entries and `indices` {nnz}"
+    elif ptr[0] != 0 or ptr[-1] != nnz or np.any(np.diff(ptr) < 0):
+        problem = f"`indptr` must start at 0, never decrease and end at the entry count {nnz}"
+    elif nnz and (idx.min() < 0 or idx.max() >= S):
+        problem = f"`indices` must lie in [0, {S})"
+    if problem:
+        raise ValueError(f"{path}: `transitions.csr`: {problem}")
+    it = np.int32 if S * A < 2**31 - 1 and nnz < 2**31 - 1 else np.int64
+    return sparse.csr_array((dat.astype(np.float64), idx.astype(it), ptr.astype(it)), shape=(S * A, S))
+
+
 def _model_document(model: RCMDP, npz: bool | None, npz_name: str, description: str | None
                     ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     amb = model.ambiguity.to_dict()
-    fields: list[tuple[str, np.ndarray]] = [(k, getattr(model, k)) for k in _ARRAY_FIELDS]
+    keys = _ARRAY_FIELDS[1:] if model.is_sparse else _ARRAY_FIELDS
+    fields: list[tuple[str, np.ndarray]] = [(k, getattr(model, k)) for k in keys]
+    if model.is_sparse:
+        P = model.transitions
+        fields += [("transitions.indptr", P.indptr), ("transitions.indices", P.indices), ("transitions.data", P.data)]
     amb_fields = type(model.ambiguity).json_array_fields()
     fields += [(f"ambiguity.{k}", getattr(model.ambiguity, k)) for k in amb_fields if k in amb]
     stored: dict[str, np.ndarray] = {}
@@ -632,13 +697,16 @@ def _model_document(model: RCMDP, npz: bool | None, npz_name: str, description: 
         arr = np.asarray(arr)
         to_npz = (arr.ndim >= 1) if npz else (npz is None and arr.size >= NPZ_THRESHOLD)
         if to_npz:
-            stored[key] = np.ascontiguousarray(arr, dtype="<f8")
+            stored[key] = np.ascontiguousarray(arr, dtype="<i8" if arr.dtype.kind in "iu" else "<f8")
             refs[key] = {"npz": npz_name, "key": key}
         else:
             refs[key] = arr.tolist()
     for k in amb_fields:
         if k in amb:
             amb[k] = refs[f"ambiguity.{k}"]
+    if model.is_sparse:
+        refs["transitions"] = {"csr": {"shape": [int(n) for n in model.transitions.shape],
+                                       **{k: refs[f"transitions.{k}"] for k in ("indptr", "indices", "data")}}}
     doc: dict[str, Any] = {"format": MODEL_FORMAT, "version": MODEL_VERSION}
     if description is not None:
         doc["description"] = description
@@ -659,6 +727,9 @@ def _previous_npz(path: Path) -> set[str]:
     if not isinstance(doc, dict):
         return set()
     vals = [doc.get(k) for k in _ARRAY_FIELDS]
+    tr = doc.get("transitions")
+    if isinstance(tr, dict) and isinstance(tr.get("csr"), dict):
+        vals += list(tr["csr"].values())
     if isinstance(doc.get("ambiguity"), dict):
         vals += [doc["ambiguity"].get(k) for k in _amb_array_fields()]
     return {v["npz"] for v in vals if _is_ref(v) and isinstance(v.get("npz"), str)}
@@ -704,7 +775,6 @@ def save_model(model: RCMDP, path: PathLike, *, npz: bool | None = None, descrip
     """
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
-    require_dense(model, "save_model")
     if npz is not None and not isinstance(npz, bool):
         raise ValueError(f"`npz` must be True, False or None, got {npz!r}")
     if description is not None and not isinstance(description, str):
