@@ -83,6 +83,14 @@ def _first_bad(mask: np.ndarray) -> str:
     return ", ".join(str(int(i)) for i in np.argwhere(mask)[0])
 
 
+def _ndim(data: Any) -> int:
+    """``np.ndim(data)``, or -1 when ``data`` is not an array (:func:`_counts_from` then names the problem)."""
+    try:
+        return int(np.asarray(data, dtype=np.float64).ndim)
+    except (TypeError, ValueError):
+        return -1
+
+
 def _counts_from(data: Any, S: int | None, A: int | None, as_csr: bool = False) -> Any:
     try:
         arr = np.asarray(data, dtype=np.float64)
@@ -197,7 +205,7 @@ def estimate(
             _check_count(val, name)
     if sparse is not None and not isinstance(sparse, (bool, np.bool_)):
         raise ValueError(f"`sparse` must be True, False or None, got {sparse!r}")
-    triples = S is not None and A is not None and np.ndim(data) in (1, 2) and not hasattr(data, "tocsr")
+    triples = S is not None and A is not None and _ndim(data) in (1, 2)
     if triples and sparse is not False:
         C = _counts_from(data, S, A, as_csr=True)
         n = (C @ np.ones(S)).reshape(S, A)
