@@ -18,7 +18,7 @@ from scipy.sparse import linalg as splinalg
 
 from ._errors import ConvergenceError
 
-__all__ = ["best_response", "policy_values", "policy_matrix", "policy_matrix_csr", "sparse_policy_values",
+__all__ = ["best_response", "best_response_values", "policy_values", "policy_matrix", "policy_matrix_csr", "sparse_policy_values",
            "SparseSolve", "SPLU_MAX_STATES"]
 
 
@@ -126,6 +126,12 @@ def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *,
 
 def best_response(model, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None = None, *, max_iter: int = 1000,
                   rtol: float = 1e-11, floor: float = 1.0) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(v, K, iterations)``: :func:`best_response_values` without the last worst-case values."""
+    return best_response_values(model, pi, c, K0, max_iter=max_iter, rtol=rtol, floor=floor)[:3]
+
+
+def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *, max_iter: int = 1000,
+                         rtol: float = 1e-11, floor: float = 1.0) -> tuple[np.ndarray, Any, int, np.ndarray | None]:
     """``(v, K, iterations)``: a worst-case kernel ``K`` for the fixed policy ``pi`` and ``v = v^pi_K``.
 
     Adversary policy iteration (docs/evaluation.md): solve
@@ -136,6 +142,13 @@ def best_response(model, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None = 
     so it terminates; ``iterations`` counts the replacements. A set that
     answers :meth:`AmbiguitySet.best_response` itself (non-rectangular
     sets) is asked first. Unvalidated: callers check ``pi`` and ``c``.
+
+    The fourth element is ``Kv`` ``(S, A)``: the worst-case values against the
+    returned ``v`` from the final (non-improving) check, so that the caller
+    gets the robust Bellman operator ``T^pi v`` without another worst case;
+    None for a set's own answer. The kernel is copied only once a row is
+    replaced: when no row improves, the returned ``K`` is ``K0`` itself or
+    the model's read-only nominal array (never written to).
 
     Raises
     ------
@@ -148,24 +161,29 @@ def best_response(model, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None = 
         return _best_response_csr(model, pi, c, K0, max_iter=max_iter, rtol=rtol, floor=floor)
     own = amb.best_response(model, pi, c, K0, max_iter=max_iter, rtol=rtol, floor=floor)
     if own is not None:
-        return own
+        return (*own, None)
     g = model.gamma
-    K = np.array(model.transitions if K0 is None else K0, dtype=np.float64)
+    K = np.asarray(model.transitions if K0 is None else K0, dtype=np.float64)
+    owned = False  # K is the caller's (or the model's) array until the first replacement
     v = policy_values(K, c, pi, g)
     for it in range(max_iter + 1):
         Knew, Kv = amb.policy_worst_kernel(model, pi, v)
         improve = amb.improving(pi, Kv - K @ v, rtol * (floor + float(np.max(np.abs(v)))))
         if not improve.any():
-            return v, K, it
+            return v, K, it, Kv
         if it == max_iter:
             break
-        K[improve] = Knew[improve]
+        if owned:
+            np.copyto(K, Knew, where=improve[..., None])
+        else:
+            K = np.where(improve[..., None], Knew, K)  # one pass: the copy and the replacement
+            owned = True
         v = policy_values(K, c, pi, g)
     raise ConvergenceError(f"adversary policy iteration did not converge in {max_iter} iterations")
 
 
 def _best_response_csr(model, pi: np.ndarray, c: np.ndarray, K0: Any, *, max_iter: int, rtol: float,
-                       floor: float) -> tuple[np.ndarray, Any, int]:
+                       floor: float) -> tuple[np.ndarray, Any, int, np.ndarray]:
     """:func:`best_response` on CSR rows: ``K`` a ``csr_array`` ``(S*A, S)``; sparse solves warm-started."""
     from .sets._sparse_kernels import replace_rows_csr
 
@@ -178,7 +196,7 @@ def _best_response_csr(model, pi: np.ndarray, c: np.ndarray, K0: Any, *, max_ite
         Knew, Kv = amb.policy_worst_kernel(model, pi, v)
         improve = amb.improving(pi, Kv - (K @ v).reshape(S, A), rtol * (floor + float(np.max(np.abs(v)))))
         if not improve.any():
-            return v, K, it
+            return v, K, it, Kv
         if it == max_iter:
             break
         K = replace_rows_csr(K, Knew, improve.reshape(-1))

@@ -10,7 +10,7 @@ import numpy as np
 
 from scipy import sparse
 
-from ._adversary import best_response, policy_matrix_csr, sparse_policy_values
+from ._adversary import best_response, best_response_values, policy_matrix_csr, sparse_policy_values
 from ._errors import ConvergenceError
 from ._lp import lp_robust_values, lp_worst_rows
 from ._model import RCMDP, WHICH, require_dense
@@ -276,11 +276,20 @@ def _kernel_violation(model: RCMDP, K: Any) -> float:
     if model.is_sparse:
         return _kernel_violation_csr(model, K)
     P = model.transitions
-    viol = max(float(np.max(-K)), float(np.max(np.abs(K.sum(axis=2) - 1.0))), 0.0)
+    S = model.S
+    # one reduction each, no temporaries of K's size: -min(K), the row sums by BLAS
+    viol = max(-float(K.min()), float(np.max(np.abs(K @ np.ones(S) - 1.0))), 0.0)
     viol = max(viol, amb.radius_violation(K, P, model.radius))
     if amb.support_only:
-        viol = max(viol, float(np.max(np.where(P > 0, 0.0, np.abs(K)))))
+        viol = max(viol, off_support_max(K.reshape(-1, S), P.reshape(-1, S)))
     return viol
+
+
+def off_support_max(K: np.ndarray, P: np.ndarray) -> float:
+    """``max |K|`` over the entries where ``P == 0`` (0 if there are none), compiled (no boolean temporaries)."""
+    from .sets._kernels import off_support_max as _osm
+
+    return _osm(np.ascontiguousarray(K, dtype=np.float64), np.ascontiguousarray(P, dtype=np.float64))
 
 
 def _kernel_violation_csr(model: RCMDP, K: Any) -> float:
@@ -442,11 +451,13 @@ def robust_evaluate(
     c = model.stage_costs(which)
     g = model.gamma
     solver = ""
+    Kv_last = None
     t0 = time.perf_counter()
     if method == "pi":
         limit = 1000 if max_iter is None else int(max_iter)
         # a row is replaced only when it gains more than the rounding of K @ v, which scales with max |v|
-        v, K, it = best_response(model, pi, c, None, max_iter=limit, rtol=_PI_RTOL, floor=np.finfo(float).tiny)
+        v, K, it, Kv_last = best_response_values(model, pi, c, None, max_iter=limit, rtol=_PI_RTOL,
+                                                 floor=np.finfo(float).tiny)
         iters, stop = it, "exact"
     elif method == "vi":
         limit = 1_000_000 if max_iter is None else int(max_iter)
@@ -460,7 +471,11 @@ def robust_evaluate(
         K = lp_worst_rows(P, v, psi, model.ambiguity, W).reshape(model.S, model.A, model.S)
         iters, stop = 1, "solver"
     seconds = time.perf_counter() - t0
-    Tv = robust_bellman_values(model, pi, c, v)
+    if method == "pi" and Kv_last is not None:
+        # the final check of adversary policy iteration computed the exact greedy against v: T^pi v itself
+        Tv = (pi * (c + g * Kv_last)).sum(axis=1)
+    else:
+        Tv = robust_bellman_values(model, pi, c, v)
     residual = float(np.max(np.abs(Tv - v)))
     return RobustEvaluation(
         values=v,

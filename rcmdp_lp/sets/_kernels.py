@@ -396,3 +396,45 @@ def linf_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool 
     out = np.empty_like(P)
     _pick(_LINF, P)(P, np.argsort(v, kind="stable"), psi, bool(support_only), out)
     return out, out @ v
+
+
+# ---------------------------------------------------------------------------
+# kernel checks after robust evaluation (one pass, no temporaries of the kernel's size)
+# ---------------------------------------------------------------------------
+def _l1_dist(K, P, out):  # pragma: no cover - compiled
+    R, S = K.shape
+    for r in prange(R):
+        acc = 0.0
+        for j in range(S):
+            acc += abs(K[r, j] - P[r, j])
+        out[r] = acc
+
+
+def _off_support(K, P, out):  # pragma: no cover - compiled
+    R, S = K.shape
+    for r in prange(R):
+        m = 0.0
+        for j in range(S):
+            if P[r, j] == 0.0:
+                x = abs(K[r, j])
+                if x > m:
+                    m = x
+        out[r] = m
+
+
+_L1_DIST = _compile(_l1_dist)
+_OFF_SUPPORT = _compile(_off_support)
+
+
+def l1_distances(K: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``sum_j |K[r, j] - P[r, j]|`` per row of the C-contiguous float64 ``(R, S)`` arrays (compiled)."""
+    out = np.empty(K.shape[0])
+    _pick(_L1_DIST, K)(K, P, out)
+    return out
+
+
+def off_support_max(K: np.ndarray, P: np.ndarray) -> float:
+    """``max |K[r, j]|`` over the entries with ``P[r, j] == 0`` (0 if none), compiled."""
+    out = np.empty(K.shape[0])
+    _pick(_OFF_SUPPORT, K)(K, P, out)
+    return float(out.max()) if out.size else 0.0

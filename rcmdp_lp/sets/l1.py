@@ -40,6 +40,13 @@ class L1Ball(AmbiguitySet):
     def norm(self, diff: np.ndarray) -> np.ndarray:
         return np.abs(diff).sum(axis=-1)
 
+    def radius_violation(self, K, P, radius):
+        # compiled, one pass over K and P (the numpy norm builds two temporaries of K's size)
+        S = P.shape[-1]
+        d = _kernels.l1_distances(np.ascontiguousarray(K, dtype=np.float64).reshape(-1, S),
+                                  np.ascontiguousarray(P, dtype=np.float64).reshape(-1, S))
+        return float(np.max(d - np.broadcast_to(radius, P.shape[:-1]).reshape(-1)))
+
     def worst_rows(self, P, v, psi, W, method="fast"):
         if method == "fast":
             return _kernels.l1_rows(P, v, psi, self.support_only)
