@@ -42,11 +42,16 @@ def worst_rows(
 
 
 def worst_case(
-    nominal: Any, values: Any, ambiguity: AmbiguitySet, *, method: str = "fast"
+    nominal: Any, values: Any, ambiguity: AmbiguitySet, *, method: str = "fast", policy: Any = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The maximising distribution in the ambiguity set, row by row.
+    """The maximising distribution in the ambiguity set, row by row (or state by state).
 
-    Solves ``max { p . values : p in P(nominal_row) }`` for every row.
+    Solves ``max { p . values : p in P(nominal_row) }`` for every row. For an
+    s-rectangular set (:class:`SRectL1Ball`, ``rectangularity == "s"``) the
+    adversary's budget is shared by the actions of a state, so the worst case
+    depends on the policy: pass ``policy`` (S, A) and ``nominal`` (S, A, S);
+    the answer maximises ``sum_a policy(a|s) p[s, a] . values`` jointly at
+    every state (docs/sets.md, "s-rectangular L1").
 
     Parameters
     ----------
@@ -64,6 +69,10 @@ def worst_case(
         WeightedL1Ball or any registered set of docs/sets.md). Its radius
         broadcasts against ``nominal.shape[:-1]``; the weights of a
         :class:`WeightedL1Ball` against ``nominal.shape``.
+    policy : array_like, shape (S, A), optional
+        Required by s-rectangular sets (rows on the simplex within 1e-9);
+        s,a-rectangular sets do not depend on it and ignore it (its shape is
+        still checked against ``nominal``).
     method : {"fast", "numpy", "lp"}, default "fast"
         ``"fast"``: exact algorithms, compiled, rows in parallel: the greedy
         of docs/sets.md for L1 and L-infinity (one fused pass per row
@@ -87,7 +96,8 @@ def worst_case(
         A maximising distribution for each row. Ties are broken by a stable
         sort of ``values``; the value does not depend on the choice.
     value : ndarray, shape (...)
-        ``p @ values``.
+        ``p @ values`` (s-rectangular: per row; the state's joint objective is
+        ``(policy * value).sum(axis=1)``).
 
     Raises
     ------
@@ -110,6 +120,8 @@ def worst_case(
     [2.3, 1.1, 1.0]
     """
     check_choice(method, "method", METHODS)
+    if check_ambiguity(ambiguity).rectangularity == "s":
+        return _worst_case_joint(nominal, values, ambiguity, method, policy)
     if is_sparse(nominal):
         return _worst_case_csr(nominal, values, ambiguity, method)
     P = as_float_array(nominal, "nominal", finite=False)
@@ -121,6 +133,11 @@ def worst_case(
     v = as_float_array(values, "values", shape=(S,))
     check_ambiguity(ambiguity).require("sa", "worst_case")
     batch = P.shape[:-1]
+    if policy is not None:
+        pi = as_float_array(policy, "policy")
+        if pi.shape != batch:
+            raise ValueError(f"`policy` must have the shape of the nominal's rows {batch}, got shape {pi.shape}")
+        check_stochastic(pi, "policy")
     psi = np.ascontiguousarray(ambiguity.radius_for(batch), dtype=np.float64).reshape(-1)
     W = ambiguity.row_weights(P.shape)
     Pr = np.ascontiguousarray(P.reshape(-1, S))
@@ -137,6 +154,27 @@ def worst_case(
     Pr = normalize_rows(Pr)
     p, val = worst_rows(Pr, v, ambiguity, psi, W, method)
     return p.reshape(P.shape), val.reshape(batch)
+
+
+def _worst_case_joint(nominal: Any, values: Any, ambiguity: AmbiguitySet, method: str, policy: Any
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`worst_case` for an s-rectangular set: the joint per-state choice against ``policy``."""
+    if is_sparse(nominal):
+        raise ValueError(f"`nominal` must be dense (S, A, S) for an s-rectangular set ({ambiguity.describe()}); "
+                         "sparse rows are not supported by it yet")
+    P = as_float_array(nominal, "nominal")
+    if P.ndim != 3 or P.shape[0] == 0 or P.shape[1] == 0 or P.shape[2] != P.shape[0]:
+        raise ValueError(f"`nominal` must have shape (S, A, S) for an s-rectangular set, got shape {P.shape}")
+    S, A = P.shape[:2]
+    if policy is None:
+        raise ValueError("`policy` (S, A) is required: the worst case of an s-rectangular set shares the state's "
+                         "budget among its actions, so it depends on the policy (docs/sets.md)")
+    pi = as_float_array(policy, "policy", shape=(S, A))
+    pi = normalize_rows(check_stochastic(pi, "policy"))
+    v = as_float_array(values, "values", shape=(S,))
+    P = normalize_rows(check_stochastic(P, "nominal"))
+    ambiguity.validate(S, A)
+    return ambiguity.joint_worst_case(P, v, pi, method)
 
 
 def _worst_case_csr(nominal: Any, values: Any, ambiguity: AmbiguitySet, method: str) -> tuple[Any, np.ndarray]:

@@ -77,14 +77,35 @@ def test_worst_case_against_joint_lp(data):
     K, Kv = amb.policy_worst_kernel(m, pi, v, "fast")
     KL = srect_worst_lp(m.transitions, v, pi, amb.state_radius(m.S), amb.support_only)
     scale = 1.0 + np.max(np.abs(v))
-    assert np.allclose(_joint(K, pi, v), _joint(KL, pi, v), rtol=0, atol=1e-7 * scale), \
-        f"rad={amb.radius} pi={pi.tolist()} v={v.tolist()}"
+    msg = f"rad={amb.radius} pi={pi.tolist()} v={v.tolist()}"
+    assert np.allclose(_joint(K, pi, v), _joint(KL, pi, v), rtol=0, atol=1e-7 * scale), msg
+    # the public entry point with the policy gives the same joint worst case, inside the set
+    Kp, vals = r.worst_case(m.transitions, v, amb, policy=pi)
+    assert np.allclose(_joint(Kp, pi, v), _joint(KL, pi, v), rtol=0, atol=1e-7 * scale), msg
+    assert np.allclose(vals, Kp @ v, rtol=0, atol=1e-12 * scale), msg
+    assert amb.contains(Kp, m.transitions, tol=1e-12).all(), msg
 
 
-def test_worst_case_entry_point_refuses_and_needs_policy():
+def test_worst_case_entry_point_needs_policy():
     P = np.full((2, 2, 2), 0.5)
-    with pytest.raises(ValueError, match="worst_case needs an sa-rectangular ambiguity set, got SRectL1Ball"):
+    with pytest.raises(ValueError, match=r"`policy` \(S, A\) is required: the worst case of an s-rectangular"):
         r.worst_case(P, [0.0, 1.0], r.SRectL1Ball(0.1))
+    with pytest.raises(ValueError, match=r"`policy` must have shape \(2, 2\)"):
+        r.worst_case(P, [0.0, 1.0], r.SRectL1Ball(0.1), policy=[0.5, 0.5])
+    with pytest.raises(ValueError, match=r"`policy\[0\]` sums to 1.1, expected 1"):
+        r.worst_case(P, [0.0, 1.0], r.SRectL1Ball(0.1), policy=[[0.5, 0.6], [1.0, 0.0]])
+    with pytest.raises(ValueError, match=r"`nominal` must have shape \(S, A, S\) for an s-rectangular set"):
+        r.worst_case(np.full((2, 2), 0.5), [0.0, 1.0], r.SRectL1Ball(0.1), policy=[[1.0, 0.0], [1.0, 0.0]])
+    # one state, budget 0.2 shared by two actions: the whole budget goes to the action the policy weights
+    K, vals = r.worst_case(P, [0.0, 1.0], r.SRectL1Ball(0.2), policy=[[1.0, 0.0], [1.0, 0.0]])
+    assert np.allclose(K[:, 0], [[0.4, 0.6], [0.4, 0.6]]) and np.allclose(K[:, 1], 0.5), K
+    assert np.allclose(vals[:, 0], 0.6), vals
+    # an s,a-rectangular set ignores the policy (its shape is still checked)
+    p1, _ = r.worst_case(P, [0.0, 1.0], r.L1Ball(0.2))
+    p2, _ = r.worst_case(P, [0.0, 1.0], r.L1Ball(0.2), policy=[[1.0, 0.0], [0.0, 1.0]])
+    assert np.array_equal(p1, p2)
+    with pytest.raises(ValueError, match=r"`policy` must have the shape of the nominal's rows \(2, 2\)"):
+        r.worst_case(P, [0.0, 1.0], r.L1Ball(0.2), policy=[1.0, 0.0])
     m = _model(P, 0.1)
     with pytest.raises(ValueError, match="depends on the policy: `pi`"):
         m.ambiguity.policy_worst_kernel(m, None, np.zeros(2))

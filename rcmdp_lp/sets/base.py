@@ -227,6 +227,14 @@ class AmbiguitySet(abc.ABC):
         return None
 
     # -- s-rectangular sets (SRectL1Ball, rcmdp_lp/sets/srect_l1.py): hooks with row-wise defaults --
+    def joint_worst_case(self, P: np.ndarray, v: np.ndarray, pi: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(K (S, A, S), K @ v (S, A))``: the joint per-state worst case of an ``"s"`` set against ``pi``.
+
+        Serves :func:`rcmdp_lp.worst_case` with ``policy``; inputs validated.
+        """
+        raise ValueError(f"{type(self).__name__} has no joint per-state worst case (rectangularity "
+                         f"{self.rectangularity!r})")  # pragma: no cover - only "s" sets reach it
+
     def has_joint_worst_case(self) -> bool:
         """True for an ``"s"`` set that implements the joint per-state choice (overrides :meth:`policy_worst_kernel`).
 

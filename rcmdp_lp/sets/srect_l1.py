@@ -147,9 +147,11 @@ class SRectL1Ball(AmbiguitySet):
         """
         if pi is None:
             raise ValueError("the worst case of an SRectL1Ball depends on the policy: `pi` (S, A) is required")
-        P = model.transitions
-        rad = self.state_radius(model.S)
-        v = np.asarray(v, dtype=np.float64)
+        return self.joint_worst_case(model.transitions, np.asarray(v, dtype=np.float64), pi, method)
+
+    def joint_worst_case(self, P, v, pi, method="fast"):
+        """``(K, K @ v)`` for nominal ``P`` (S, A, S): the joint per-state choice against ``pi`` (inputs validated)."""
+        rad = self.state_radius(P.shape[0])
         if method == "fast":
             K, Kv, _ = _srect_kernels.srect_worst(P, v, pi, rad, self.support_only)
         elif method == "numpy":
