@@ -167,7 +167,7 @@ def test_flags_an_infeasible_policy():
 @pytest.mark.parametrize("seed,S", OPTIMUM_CASES)
 def test_passes_at_the_certified_optimum(seed, S):
     m = case(seed, S)
-    ref = reference_optimum(m, time_limit=10, tol=1e-7)
+    ref = reference_optimum(m, time_limit=30, tol=1e-7)  # stops when closed (about 1 s on a quiet machine)
     assert ref.upper - ref.lower <= 1e-6 * abs(ref.lower), ref
     mixed = (ref.policy > 1e-9) & (ref.policy < 1 - 1e-9)
     assert mixed.any(), ref.policy  # randomised optimum
