@@ -5,7 +5,8 @@ domains (inventory S = 8, river swim, machine replacement, Garnet S = 8, A = 3),
 (s, a); the epigraph rows with at most 600 inner iterations, the unconstrained and Lagrangian rows 300
 exact iterations, the paper's Algorithm 1 rows 300 episodes; the four variants (default algorithms)
 for 20 seeds, the comparison algorithms (Lagrangian, paper, paper with separate worst cases) for
-all 20 seeds as well (until this version: seeds 0-4); reference brackets for seed 0 at 5 s each.
+``--compare-seeds`` (default all 20; the results committed in validation/results/sweep_budget ran them
+for seeds 0-4 only, what fitted the time on the shared machine); reference brackets for seed 0 at 5 s each.
 Resumable: rerun the same command and only the missing runs are computed (validation/results/sweep_budget/runs).
 
     python validation/study_budget_sweep.py [--seeds 0-19] [--compare-seeds 0-19] [--jobs 2] [--out validation/results/sweep_budget]
