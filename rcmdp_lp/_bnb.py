@@ -70,6 +70,16 @@ over; boxes of width 0.1 around the optimum still have the root's bound.
 Branching therefore raises the inventory's lower end only slowly; the
 bracket there closes mostly from above.
 
+s-rectangular sets (``SRectL1Ball``). The box-restricted robust MDP is
+solved by the set's own ``box_pi`` (per-state min-max LPs, randomised
+where needed), so the search is the same. Its exact lower end cannot
+re-derive "worst rows, then the best policy": the adversary's per-state
+choice depends on the policy's weights. It fixes, per leaf, one kernel
+exactly inside the set (the adversary's max-min choice for the box, from
+the min-max LP's dual), which bounds the operator from below whatever the
+LP's accuracy (``AmbiguitySet.exact_box_row_values``; docs/reference.md,
+"s-rectangular sets").
+
 The global lower bound is the smallest bound among open and closed boxes
 (infeasible boxes contribute nothing). At the end every leaf bound (and
 every prune) is recomputed exactly (``lower_check = "exact-bnb"``); when
@@ -687,12 +697,12 @@ def reference_optimum(
 
     At radius 0 this is the nominal CMDP (:func:`rcmdp_lp.solve_cmdp` gives
     7.579365). With ``ambiguity=L1Ball(0.2)`` the bracket closes to 1e-3 in
-    a few hundred boxes (about 9.8222).
+    a few hundred boxes (about 9.8222). s-rectangular sets
+    (``SRectL1Ball``) work the same way, with a proven lower end
+    (docs/reference.md, "s-rectangular sets").
     """
     t0 = time.perf_counter()
     m = _check_model(model)
-    if m.ambiguity.rectangularity == "s":  # its exact lower end re-derives row-wise worst cases (docs/sets.md)
-        m.ambiguity.require("sa", "reference_optimum")
     time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
     tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     progress_every = float(as_float_array(progress_every, "progress_every", shape=(), positive=True))

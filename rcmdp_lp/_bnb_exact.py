@@ -18,7 +18,12 @@ computes it in exact rational arithmetic:
 * the worst rows ``argmax_{p in P_sa} p . v`` are the exact greedy rows of the
   exact model (nominal rows divided by their exact sums, radii taken
   literally: the same exact model that :func:`rcmdp_lp.certify` uses),
-  ordered by the exact order of ``v`` (ties do not change the maximum);
+  ordered by the exact order of ``v`` (ties do not change the maximum).
+  The set provides them (``AmbiguitySet.exact_box_row_values``); an
+  s-rectangular set, whose worst case couples the actions of a state and
+  depends on the policy, provides instead one kernel exactly inside the
+  set, the adversary's max-min choice for the box (any kernel of the set
+  gives a lower bound: the adversary may always play it);
 * ``c' = c + lam d`` with ``lam`` the float multiplier, both exact;
 * the minimum over ``B_s = {lo_s <= pi_s <= hi_s, sum = 1}`` is the exact
   greedy fill (an empty ``B_s`` makes the box empty: bound ``+inf``).
@@ -80,16 +85,17 @@ class ExactBoxChecker:
         S, A = self.m.S, self.m.A
         Q = _fmpq
         vq = QA.from_float(np.asarray(v, dtype=np.float64))
-        vfr = [Fraction(int(n), vq.D) for n in vq.N.reshape(-1)]
-        rows, _ = self.X.exact_rows(vfr, vq)
-        num = rows.N.dot(vq.N)
-        den = rows.D * vq.D
+        lo = np.asarray(lo, dtype=np.float64)
+        hi = np.asarray(hi, dtype=np.float64)
+        m = self.m
+        cost_f = m.constraint_costs if constraint else m.costs + lam * m.constraint_costs
+        # one kernel exactly inside the set (row-wise sets: the exact worst rows; s-rectangular: docs/reference.md)
+        num, den = m.ambiguity.exact_box_row_values(self.X, m, np.asarray(cost_f, dtype=np.float64), lo, hi,
+                                                    np.asarray(v, dtype=np.float64), vq)
         g = Q(self.g.numerator, self.g.denominator)
         lamq = _q(Fraction(lam))
         cost = self.dq if constraint else [[c + lamq * d for c, d in zip(cr, dr)] for cr, dr in zip(self.cq, self.dq)]
         vf = [Q(int(n), vq.D) for n in vq.N.reshape(-1)]
-        lo = np.asarray(lo, dtype=np.float64)
-        hi = np.asarray(hi, dtype=np.float64)
         qf = np.empty((S, A))
         qx = []
         for s in range(S):

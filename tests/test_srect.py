@@ -342,12 +342,6 @@ def test_solve_robust_mdp_bellman_by_1d_search(seed):
     assert np.max(np.abs(Tv - sol.values)) <= 1e-8 * (1 + np.max(np.abs(sol.values))), (Tv, sol.values)
 
 
-def test_reference_optimum_refused():
-    m = _model(np.full((2, 2, 2), 0.5), 0.1)
-    with pytest.raises(ValueError, match="reference_optimum needs an sa-rectangular ambiguity set"):
-        r.reference_optimum(m, time_limit=1.0)
-
-
 # ---------------------------------------------------------------------------
 # policy gradient: Danskin's gradient of the robust value
 # ---------------------------------------------------------------------------

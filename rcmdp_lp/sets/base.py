@@ -251,6 +251,29 @@ class AmbiguitySet(abc.ABC):
         """Verifier: :meth:`verify_row_values` for sets whose bound needs the policy ``Npi / Dpi`` (``"s"`` sets)."""
         return self.verify_row_values(NP, Npsi, Dpsi, Nu, Du, lam, S, A)
 
+    # -- s-rectangular sets: reference bounds --
+    def exact_box_row_values(self, X: Any, model: Any, cost: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                             v: np.ndarray, vq: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Reference bounds: exact ``w_r = p_r . v`` for the rows of ONE kernel ``p`` of the set, as ``(num, den)``.
+
+        :class:`rcmdp_lp._bnb_exact.ExactBoxChecker` bounds the box-restricted
+        robust Bellman operator from below by
+        ``(T_B v)(s) >= min_{pi_s in B_s} sum_a pi_s(a) (cost(s, a) + gamma w_{s,a})``,
+        which holds for any kernel exactly inside the set (the adversary may
+        always play it; docs/reference.md, "s-rectangular sets"). ``X`` is the
+        builder's exact view of the model (``rcmdp_lp._certify._Exact``),
+        ``cost`` ``(S, A)`` the float stage cost of the bound, ``lo``/``hi``
+        the box, ``v`` ``(S,)`` float values and ``vq`` the same as a ``QA``.
+        Row-wise sets (this default): the exact worst rows against ``v``,
+        which attain ``max_p p . v`` row by row, so the bound is the
+        operator itself. Returns integer object arrays ``num``, ``den``
+        ``(S*A,)``: ``w_r = num[r] / den[r]``.
+        """
+        from fractions import Fraction
+
+        rows, _ = X.exact_rows([Fraction(int(n), vq.D) for n in vq.N.reshape(-1)], vq)
+        return rows.N.dot(vq.N), rows.D * vq.D
+
     # -- LP reference (cvxpy) ---------------------------------------------
     def lp_cap(self, W: np.ndarray | None, R: int) -> np.ndarray:
         """Per-row radius at which the ball holds the whole simplex (the LP caps radii there)."""

@@ -36,7 +36,7 @@ from . import _srect_kernels
 from .base import AmbiguitySet, _readonly
 
 __all__ = ["SRectL1Ball", "srect_worst_numpy", "srect_worst_lp", "srect_lp_values", "srect_box_pi",
-           "srect_exact_greedy"]
+           "srect_exact_greedy", "srect_box_kernel", "srect_row_values"]
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -176,6 +176,16 @@ class SRectL1Ball(AmbiguitySet):
     def box_pi(self, model, c, lo, hi, *, policy=None, kernel=None, max_iter=1000):
         """Robust policy iteration over the box ``lo <= pi <= hi`` (see :func:`srect_box_pi`)."""
         return srect_box_pi(model, c, lo, hi, policy=policy, kernel=kernel, max_iter=max_iter)
+
+    # -- reference bounds (rcmdp_lp._bnb_exact) -------------------------------
+    def exact_box_row_values(self, X, model, cost, lo, hi, v, vq):
+        """Exact ``p_r . v`` of the adversary's max-min kernel for the box, made exactly feasible.
+
+        See :func:`srect_box_kernel`: a kernel exactly inside the set, so the
+        box bound it gives is valid whatever the float LP did.
+        """
+        K = srect_box_kernel(X, model, cost, lo, hi, v)
+        return srect_row_values(X, K, vq)
 
     # -- exact side, certificate builder ------------------------------------
     def exact_rows(self, X, v, vq):
@@ -356,7 +366,8 @@ def srect_lp_values(model: Any, pi: np.ndarray, cpi: np.ndarray) -> tuple[np.nda
 # ---------------------------------------------------------------------------
 # robust optimal policies: robust policy iteration with an exact per-state min-max LP
 # ---------------------------------------------------------------------------
-def _minmax_lp(model: Any, c: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _minmax_lp(model: Any, c: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+               moves: bool = False) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(pi, Tv)``: ``argmin_{lo_s <= pi_s <= hi_s} max_{p in P_s} sum_a pi_a (c_sa + gamma p_a . v)`` per state.
 
     The inner maximum is replaced by its LP dual (exact: strong duality),
@@ -365,6 +376,13 @@ def _minmax_lp(model: Any, c: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.
     lam_s, y_s)`` per state; all states go into one sparse HiGHS program
     (they are independent). ``v`` is shifted by its midpoint first (the
     objective moves by ``gamma`` times the shift).
+
+    With ``moves=True`` also returns the adversary's max-min choice read
+    from the LP's dual: ``z`` ``(S*A, S)``, the mass row ``(s, a)`` moves
+    from entry ``i`` to its best entry ``i*`` (the multipliers of the
+    constraints ``gamma pi_r v*_r - 2 lam_s <= y_ri``; those of
+    ``gamma pi_r v_i <= y_ri`` are the mass that stays, and the two sum to
+    ``pbar_ri``).
     """
     from scipy import sparse
     from scipy.optimize import linprog
@@ -393,24 +411,119 @@ def _minmax_lp(model: Any, c: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.
     data = np.concatenate([g * vs[cols], -np.ones(nz), g * vstar[rows], -2.0 * np.ones(nz), -np.ones(nz)])
     ri = np.concatenate([r1, r1, r2, r2, r2])
     ci = np.concatenate([rows, iy, rows, R + state, iy])
-    A_ub = sparse.csr_matrix((data, (ri, ci)), shape=(2 * nz, n))
-    A_eq = sparse.csr_matrix((np.ones(R), (np.repeat(np.arange(S), A), np.arange(R))), shape=(S, n))
     obj = np.concatenate([c.reshape(R), rad, Pr[rows, cols]])
-    bounds = [(float(l), float(h)) for l, h in zip(lo.reshape(R), hi.reshape(R))] + [(0, None)] * S + [(None, None)] * nz
-    res = linprog(obj, A_ub=A_ub, b_ub=np.zeros(2 * nz), A_eq=A_eq, b_eq=np.ones(S), bounds=bounds,
-                  method="highs-ds", options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10})
-    if res.status != 0:
+    col_lo = np.concatenate([lo.reshape(R), np.zeros(S), np.full(nz, -np.inf)])
+    col_hi = np.concatenate([hi.reshape(R), np.full(S, np.inf), np.full(nz, np.inf)])
+    # the rows above, then sum_a pi_sa = 1, as one column-wise matrix (one sort, no scipy.sparse overhead)
+    ri_all = np.concatenate([ri, 2 * nz + np.repeat(np.arange(S), A)])
+    ci_all = np.concatenate([ci, np.arange(R)])
+    d_all = np.concatenate([data, np.ones(R)])
+    order = np.lexsort((ri_all, ci_all))
+    start = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(ci_all, minlength=n), out=start[1:])
+    fast = _highs_direct(obj, (start, ri_all[order], d_all[order], 2 * nz + S, n),
+                         np.concatenate([np.full(2 * nz, -np.inf), np.ones(S)]),
+                         np.concatenate([np.zeros(2 * nz), np.ones(S)]), col_lo, col_hi)
+    if fast is not None:
+        x, row_dual = fast
+        marg = row_dual[:2 * nz]
+    else:
+        A_ub = sparse.csr_matrix((data, (ri, ci)), shape=(2 * nz, n))
+        A_eq = sparse.csr_matrix((np.ones(R), (np.repeat(np.arange(S), A), np.arange(R))), shape=(S, n))
+        bounds = [(float(l), float(h)) for l, h in zip(lo.reshape(R), hi.reshape(R))] + [(0, None)] * S \
+            + [(None, None)] * nz
         res = linprog(obj, A_ub=A_ub, b_ub=np.zeros(2 * nz), A_eq=A_eq, b_eq=np.ones(S), bounds=bounds,
-                      method="highs-ipm")
+                      method="highs-ds", options={"primal_feasibility_tolerance": 1e-10,
+                                                  "dual_feasibility_tolerance": 1e-10})
         if res.status != 0:
-            raise SolverError(f"HiGHS failed on the s-rectangular min-max LP (S={S}, A={A}): {res.message}")
-    x = res.x
+            res = linprog(obj, A_ub=A_ub, b_ub=np.zeros(2 * nz), A_eq=A_eq, b_eq=np.ones(S), bounds=bounds,
+                          method="highs-ipm")
+            if res.status != 0:
+                raise SolverError(f"HiGHS failed on the s-rectangular min-max LP (S={S}, A={A}): {res.message}")
+        x = res.x
+        marg = getattr(getattr(res, "ineqlin", None), "marginals", None)
     pi = np.clip(x[:R].reshape(S, A), lo, hi)
     pi = pi / pi.sum(axis=1, keepdims=True)
     per = c.reshape(R) * x[:R]
     Tv = (per.reshape(S, A).sum(axis=1) + rad * x[R:R + S]
           + np.bincount(state, weights=Pr[rows, cols] * x[iy], minlength=S)) + g * mid
-    return pi, Tv
+    if not moves:
+        return pi, Tv
+    z = np.zeros((R, S))
+    if marg is not None:
+        z[rows, cols] = np.clip(-np.asarray(marg, dtype=np.float64)[nz:], 0.0, None)
+    return pi, Tv, z
+
+
+def _highs_direct(c: np.ndarray, M: tuple, row_lo: np.ndarray, row_hi: np.ndarray, col_lo: np.ndarray,
+                  col_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``min c.x`` s.t. ``row_lo <= M x <= row_hi``, ``col_lo <= x <= col_hi`` by HiGHS's simplex through highspy.
+
+    ``M = (start, index, value, n_rows, n_cols)``, column-wise. Returns ``(x, row_dual)`` with ``row_dual``
+    in scipy's sign convention (the objective's derivative with respect to
+    the row bound: ``<= 0`` on active ``<=`` rows), or ``None`` when
+    highspy is unavailable or does not report an optimum (the caller then
+    uses ``scipy.optimize.linprog``). highspy is the HiGHS binding cvxpy
+    depends on; calling it directly avoids ``linprog``'s per-call input
+    checks, which dominate on the small programs of the reference search.
+    """
+    try:
+        import highspy
+    except ImportError:  # pragma: no cover - a dependency of cvxpy
+        return None
+    inf = highspy.kHighsInf
+    start, index, value, n_rows, n_cols = M
+    h = _highs_instance(highspy)
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = int(n_cols), int(n_rows)
+    lp.col_cost_ = np.asarray(c, dtype=np.float64)
+    lp.col_lower_ = np.where(np.isfinite(col_lo), col_lo, -inf)
+    lp.col_upper_ = np.where(np.isfinite(col_hi), col_hi, inf)
+    lp.row_lower_ = np.where(np.isfinite(row_lo), row_lo, -inf)
+    lp.row_upper_ = np.where(np.isfinite(row_hi), row_hi, inf)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = np.asarray(start, dtype=np.int32)
+    lp.a_matrix_.index_ = np.asarray(index, dtype=np.int32)
+    lp.a_matrix_.value_ = np.asarray(value, dtype=np.float64)
+    h.clearModel()
+    h.passModel(lp)
+    h.run()
+    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+        return None
+    sol = h.getSolution()
+    return np.array(sol.col_value, dtype=np.float64), np.array(sol.row_dual, dtype=np.float64)
+
+
+_HIGHS: list = []  # one silent solver per process (threads get their own)
+
+
+def _highs_instance(highspy: Any) -> Any:
+    """A silent, reused ``highspy.Highs`` (its banner, printed once per process at the first construction,
+    goes to /dev/null: command-line output such as ``--json`` must stay clean)."""
+    import os
+    import sys
+    import threading
+
+    tid = threading.get_ident()
+    for t, h in _HIGHS:
+        if t == tid:
+            return h
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            h = highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("solver", "simplex")
+    h.setOptionValue("presolve", "off")  # programs of a few hundred variables: presolve costs more than it saves
+    h.setOptionValue("primal_feasibility_tolerance", 1e-10)
+    h.setOptionValue("dual_feasibility_tolerance", 1e-10)
+    _HIGHS.append((tid, h))
+    return h
 
 
 def srect_box_pi(model: Any, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, policy: np.ndarray | None = None,
@@ -454,6 +567,92 @@ def srect_box_pi(model: Any, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, p
     q = c + g * (K @ v)
     return BoxSolution(policy=pi, values=v, kernel=K, q=q, lower_values=v - max(r, 0.0) / (1.0 - g),
                        residual=float(np.max(np.abs(Tv - v))), iterations=it)
+
+
+# ---------------------------------------------------------------------------
+# exact reference bounds: the adversary's max-min kernel for a box (rcmdp_lp._bnb_exact)
+# ---------------------------------------------------------------------------
+def srect_box_kernel(X: Any, model: Any, cost: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                     v: np.ndarray) -> list[tuple[int, dict[int, Fraction]]]:
+    """An exact kernel of the set close to the adversary's max-min choice for the box ``lo <= pi <= hi``.
+
+    The lower bound on the box-restricted operator ``(T_B v)(s) = min_{pi_s
+    in B_s} max_{p in P_s} sum_a pi_a (cost_sa + gamma p_a . v)`` fixes the
+    adversary: ``T_B v >= min_{pi_s in B_s} sum_a pi_a (cost_sa + gamma
+    phat_a . v)`` for any ``phat`` in ``P_s``, with equality at the
+    adversary's max-min choice (the per-state game is bilinear over
+    compact convex sets, so min-max = max-min, von Neumann). That choice is
+    read from the dual of the min-max LP (:func:`_minmax_lp`), then made
+    exactly feasible: row ``r`` moves ``m_ri = min(z_ri, pbar_ri)`` (exact
+    rationals from the floats) from entry ``i`` to its best entry ``i*_r``
+    (the first maximiser of ``v``, over the support with ``support_only``);
+    if a state's total ``2 sum m`` exceeds its exact budget ``r_s``, all its
+    moves are scaled by ``r_s / (2 sum m)``. Every row stays on the simplex
+    (and on the support), and the state's L1 deviation is ``2 sum m <=
+    r_s``: the kernel is exactly in the set, so the bound does not depend
+    on the LP's accuracy (only its tightness does).
+
+    Returns, per row ``r = s A + a``, ``(i*_r, {i: m_ri})``: the exact
+    moves (``i != i*_r``; the mass goes to ``i*_r``).
+    """
+    S, A = X.S, X.A
+    amb = model.ambiguity
+    v = np.asarray(v, dtype=np.float64)
+    _, _, z = _minmax_lp(model, np.asarray(cost, dtype=np.float64), v, np.asarray(lo, dtype=np.float64),
+                         np.asarray(hi, dtype=np.float64), moves=True)
+    NP = X.NP
+    tot0 = NP.sum(axis=1)
+    istar = _istar(model.transitions.reshape(S * A, S), v, amb.support_only)
+    psiN, psiD = X.psi.N.reshape(-1), X.psi.D
+    out: list[tuple[int, dict[int, Fraction]]] = []
+    for s in range(S):
+        state = []
+        used = Fraction(0)
+        for a in range(A):
+            r = s * A + a
+            mv: dict[int, Fraction] = {}
+            for i in np.nonzero(z[r] > 0)[0].tolist():
+                if i == istar[r] or NP[r, i] == 0:
+                    continue
+                m = min(Fraction(float(z[r, i])), Fraction(int(NP[r, i]), int(tot0[r])))
+                mv[i] = m
+                used += m
+            state.append(mv)
+        budget = Fraction(int(psiN[s * A]), psiD)
+        if 2 * used > budget:
+            f = budget / (2 * used)
+            state = [{i: m * f for i, m in mv.items()} for mv in state]
+        out.extend((int(istar[s * A + a]), mv) for a, mv in enumerate(state))
+    return out
+
+
+def _istar(Pr: np.ndarray, v: np.ndarray, support_only: bool) -> np.ndarray:
+    """The best entry of each row ``(R,)``: the first maximiser of ``v`` (over the row's support with ``support_only``)."""
+    if support_only:
+        return np.argmax(np.where(Pr > 0, v[None, :], -np.inf), axis=1)
+    return np.full(Pr.shape[0], int(np.argmax(v)))
+
+
+def srect_row_values(X: Any, moves: list[tuple[int, dict[int, Fraction]]], vq: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ``p_r . v`` for the kernel :func:`srect_box_kernel` describes, as integer ``(num, den)`` ``(S*A,)``.
+
+    ``p_r . v = pbar_r . v + sum_i m_ri (v_{i*_r} - v_i)`` with the exact
+    nominal rows ``NP_r / sum(NP_r)`` and the exact values ``vq``.
+    """
+    R = X.S * X.A
+    NP = X.NP
+    tot0 = NP.sum(axis=1)
+    vN, vD = vq.N.reshape(-1), vq.D
+    num = np.empty(R, dtype=object)
+    den = np.empty(R, dtype=object)
+    for r in range(R):
+        w = Fraction(int(NP[r].dot(vN)), int(tot0[r]) * vD)
+        istar, mv = moves[r]
+        top = int(vN[istar])
+        for i, m in mv.items():
+            w += m * Fraction(top - int(vN[i]), vD)
+        num[r], den[r] = w.numerator, w.denominator
+    return num, den
 
 
 # ---------------------------------------------------------------------------
