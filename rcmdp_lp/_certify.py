@@ -234,6 +234,11 @@ class Certificate:
     witness : int or None
         :class:`ScenarioSet` only: the index of the scenario ``kernel`` is
         (the lower bound's kernel).
+    kernel_sha256 : str or None
+        :class:`ScenarioSet` certificates only: the SHA-256 of the witness
+        scenario's float data (``ScenarioSet.kernel_sha256``); such a
+        certificate stores no ``kernel`` (None): the verifier reads it from
+        the model's set by ``witness`` (docs/file_formats.md).
 
     Examples
     --------
@@ -263,7 +268,7 @@ class Certificate:
     exact: Fraction | None
     u: np.ndarray
     lam: np.ndarray | None
-    kernel: np.ndarray
+    kernel: np.ndarray | None
     w: np.ndarray
     method: str
     iterations: int
@@ -271,6 +276,7 @@ class Certificate:
     seconds: float = 0.0
     per_kernel_u: np.ndarray | None = None
     witness: int | None = None
+    kernel_sha256: str | None = None
 
     def __repr__(self) -> str:
         ex = "None" if self.exact is None else str(self.exact) if len(str(self.exact.denominator)) < 30 else "<big>"
@@ -310,10 +316,11 @@ class Certificate:
             "evidence": {
                 "u": _qlist(self.u),
                 "lam": None if self.lam is None else _qlist(self.lam),
-                "kernel": _qlist(self.kernel),
+                "kernel": None if self.kernel is None else _qlist(self.kernel),
                 "w": _qlist(self.w),
                 **({} if self.per_kernel_u is None else {"per_kernel_u": _qlist(self.per_kernel_u),
                                                          "witness": int(self.witness)}),
+                **({} if self.kernel_sha256 is None else {"kernel_sha256": self.kernel_sha256}),
             },
             "method": self.method,
             "iterations": int(self.iterations),
@@ -403,6 +410,14 @@ class Certificate:
                 raise ValueError("`evidence.per_kernel_u` must be a non-empty list of value vectors and "
                                  "`evidence.witness` an integer kernel index")
             per = _ro(_parse_qarray(per, (len(per), S), "evidence.per_kernel_u"))
+        ksha = ev.get("kernel_sha256")  # scenario certificates without the kernel: the witness's digest
+        if ksha is not None and (per is None or not isinstance(ksha, str) or len(ksha) != 64
+                                 or any(ch not in "0123456789abcdef" for ch in ksha)):
+            raise ValueError("`evidence.kernel_sha256` must be a 64-digit lowercase hex SHA-256, in a scenario "
+                             "certificate (with `per_kernel_u` and `witness`)")
+        if ev["kernel"] is None and ksha is None:
+            raise ValueError("`evidence.kernel` must be an S x A x S array (only a scenario certificate with "
+                             "`evidence.kernel_sha256` may omit it)")
         return cls(
             model_digest=d["model_digest"],
             which=d["which"],
@@ -415,13 +430,14 @@ class Certificate:
             exact=None if d["exact"] is None else _parse_q(d["exact"], "exact"),
             u=_ro(_parse_qarray(ev["u"], (S,), "evidence.u")),
             lam=lam,
-            kernel=_ro(_parse_qarray(ev["kernel"], (S, A, S), "evidence.kernel")),
+            kernel=None if ev["kernel"] is None else _ro(_parse_qarray(ev["kernel"], (S, A, S), "evidence.kernel")),
             w=_ro(_parse_qarray(ev["w"], (S,), "evidence.w")),
             method=d["method"],
             iterations=d["iterations"],
             seal=d["seal"],
             per_kernel_u=per,
             witness=None if per is None else wit,
+            kernel_sha256=ksha,
         )
 
     def check(self, model: RCMDP) -> bool:

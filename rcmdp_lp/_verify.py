@@ -583,8 +583,11 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     info.update(which=which, verdict=verdict, thr=thr, lower=lower, upper=upper, source=d.get("threshold_source"))
     Nu, Du = _rationals(ev.get("u"), (S,), "evidence.u")
     Nw, Dw = _rationals(ev.get("w"), (S,), "evidence.w")
-    NK, DK = _rational_rows(ev.get("kernel"), (S, A, S), "evidence.kernel")
     amb = model.ambiguity
+    if amb.rectangularity == "none" and ev.get("kernel") is None:  # the set reads the witness kernel itself
+        NK = DK = None
+    else:
+        NK, DK = _rational_rows(ev.get("kernel"), (S, A, S), "evidence.kernel")
     if amb.rectangularity not in ("sa", "none") and not amb.has_joint_worst_case():
         # "none" sets check their own evidence (verify_evidence); "s" sets need the joint per-state worst case
         raise _Malformed(f"certificates of this format are for s,a-rectangular sets, the model's "

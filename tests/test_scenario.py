@@ -226,8 +226,17 @@ def test_tampered_scenario_certificates_fail_on_the_mathematics():
     K = m.ambiguity.K
     assert verify_report(m, _reseal(d)).ok
 
-    # a kernel entry changed (mass moved between two entries: still a distribution)
-    t = json.loads(json.dumps(d))
+    # the witness kernel is not stored: its index and digest name it
+    assert c.kernel is None and d["evidence"]["kernel"] is None
+    assert d["evidence"]["kernel_sha256"] == m.ambiguity.kernel_sha256(c.witness)
+
+    # a certificate in the earlier format (the witness kernel stored, no digest) still verifies
+    old = _with_kernel(d, m)
+    assert "kernel_sha256" not in old["evidence"] and verify_report(m, _reseal(old)).ok
+    assert Certificate.from_json(_reseal(old)).kernel is not None
+
+    # a kernel entry changed in such a certificate (mass moved between two entries: still a distribution)
+    t = json.loads(json.dumps(old))
     row = t["evidence"]["kernel"][0][0]
     a, b = Fraction(row[0]), Fraction(row[1])
     row[0], row[1] = str(a + Fraction(1, 64) * b), str(b - Fraction(1, 64) * b)
@@ -255,11 +264,51 @@ def test_tampered_scenario_certificates_fail_on_the_mathematics():
     assert not rep.ok and any(f"has {K - 1} vector(s), the model's ScenarioSet has {K} kernels" in f
                               for f in rep.failures), rep.failures
 
-    # the witness index pointed at another kernel
+    # the witness index pointed at another kernel: its digest no longer matches
     t = json.loads(json.dumps(d))
     t["evidence"]["witness"] = (d["evidence"]["witness"] + 1) % K
     rep = verify_report(m, _reseal(t))
+    assert not rep.ok and any("is not the digest of scenario" in f for f in rep.failures), rep.failures
+    # ... and with the digest rewritten to match the new index, the mathematics fails instead (w <= T_j w)
+    t["evidence"]["kernel_sha256"] = m.ambiguity.kernel_sha256(t["evidence"]["witness"])
+    rep = verify_report(m, _reseal(t))
+    assert not rep.ok and any("lower side" in f for f in rep.failures), rep.failures
+    # in the earlier format, a wrong index is caught by the stored kernel
+    t = json.loads(json.dumps(old))
+    t["evidence"]["witness"] = (d["evidence"]["witness"] + 1) % K
+    rep = verify_report(m, _reseal(t))
     assert not rep.ok and any("differ from scenario" in f for f in rep.failures), rep.failures
+
+    # a wrong digest (one hex digit changed), resealed
+    t = json.loads(json.dumps(d))
+    h = t["evidence"]["kernel_sha256"]
+    t["evidence"]["kernel_sha256"] = ("0" if h[0] != "0" else "1") + h[1:]
+    rep = verify_report(m, _reseal(t))
+    assert not rep.ok and any("is not the digest of scenario" in f for f in rep.failures), rep.failures
+    # a malformed digest, or no kernel and no digest: refused when read
+    for bad in ("xyz", None):
+        t = json.loads(json.dumps(d))
+        t["evidence"]["kernel_sha256"] = bad
+        if bad is None:
+            del t["evidence"]["kernel_sha256"]
+        with pytest.raises(ValueError, match="kernel_sha256|evidence.kernel"):
+            Certificate.from_json(json.dumps(t))
+
+
+def _with_kernel(d: dict, m) -> dict:
+    """The certificate ``d`` in the earlier format: the witness kernel stored exactly, no digest."""
+    t = json.loads(json.dumps(d))
+    K = m.ambiguity.kernels[d["evidence"]["witness"]]
+    rows = []
+    for s_ in range(m.S):
+        rows.append([])
+        for a in range(m.A):
+            fr = [Fraction(x) for x in K[s_, a].tolist()]
+            tot = sum(fr, Fraction(0))
+            rows[-1].append([f"{(x / tot).numerator}/{(x / tot).denominator}" for x in fr])
+    t["evidence"]["kernel"] = rows
+    del t["evidence"]["kernel_sha256"]
+    return t
 
 
 def test_a_certificate_without_the_worst_kernel_fails_against_the_full_set():

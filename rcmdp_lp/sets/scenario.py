@@ -22,6 +22,7 @@ need not be a scenario; include it as a kernel if it should count).
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -358,17 +359,24 @@ class ScenarioSet(AmbiguitySet):
         per = np.empty((Kn, S), dtype=object)
         for k in range(Kn):
             per[k, :] = list(us[k])
-        wrows = rows[j] if j in rows else self._exact_rows(j)
         cert = Certificate(
             model_digest=model.digest(), which=which, policy=_ro(np.array(pi, dtype=np.float64)), threshold=thr,
             threshold_source=source, verdict=verdict, lower=lower, upper=upper, exact=exact,
             u=_ro(np.array(us[iu], dtype=object)), lam=None,
-            kernel=_ro(_row_fracs(wrows).reshape(S, A, S)), w=_ro(np.array(ws[j], dtype=object)), method=method,
-            iterations=solved, seal="0" * 64, per_kernel_u=_ro(per), witness=j,
+            kernel=None, w=_ro(np.array(ws[j], dtype=object)), method=method,
+            iterations=solved, seal="0" * 64, per_kernel_u=_ro(per), witness=j, kernel_sha256=self.kernel_sha256(j),
         )
         object.__setattr__(cert, "seal", seal_of(cert.content()))
         object.__setattr__(cert, "seconds", time.perf_counter() - t0)
         return cert
+
+    def kernel_sha256(self, k: int) -> str:
+        """SHA-256 hex of scenario ``k``'s float data: its shape, then its little-endian float64 bytes.
+
+        A scenario certificate names its witness by index and this digest
+        instead of storing the kernel (docs/file_formats.md).
+        """
+        return hashlib.sha256(_array_bytes(self.kernels[k])).hexdigest()
 
     def _exact_rows(self, k: int):
         """Builder: kernel ``k``'s exact rows (``RowQ``): each float row divided by its exact sum."""
@@ -405,9 +413,12 @@ class ScenarioSet(AmbiguitySet):
 
         For every kernel ``k``: ``T_k u_k <= u_k`` (so ``v_k <= u_k``); the
         stored ``u`` is the ``u_k`` with the largest ``p0 . u_k`` and
-        ``upper == max_k p0 . u_k``; the stored kernel is exactly scenario
-        ``witness`` (each float row divided by its exact sum), ``w <=
-        T_witness w`` and ``lower == p0 . w``.
+        ``upper == max_k p0 . u_k``; the witness kernel is scenario
+        ``witness`` of the model's own set, whose digest must equal
+        ``evidence.kernel_sha256`` (certificates written before that field
+        store the kernel instead, and it must equal the scenario exactly,
+        each float row divided by its exact sum); ``w <= T_witness w`` and
+        ``lower == p0 . w``.
         """
         from .._verify import _Q, _rationals
 
@@ -445,11 +456,20 @@ class ScenarioSet(AmbiguitySet):
         if not bool(np.all(np.asarray(d.Nu * Db == Nb * d.Du, dtype=bool))):
             fails.append(f"upper side: stored u is not the per-kernel u_k of the largest p0 . u_k (kernel {ibest})")
         massw = NPw.sum(axis=1)
-        same = np.asarray(d.NK * massw[:, None] == NPw * d.DK[:, None], dtype=bool).all(axis=1)
-        if not same.all():
-            fails.append(f"kernel: {int((~same).sum())} row(s) differ from scenario {wit}, the claimed witness "
-                         f"(first row {int(np.argmin(same))})")
-        X, Y = _linear_bellman(d.NK, d.DK, d.Nw, d.Dw, d, S, A)
+        if d.NK is None:  # the witness by index and digest: the kernel is the model's own scenario
+            sha = ev.get("kernel_sha256")
+            mine = hashlib.sha256(_array_bytes(self.kernels[wit])).hexdigest()
+            if sha != mine:
+                fails.append(f"kernel: evidence.kernel_sha256 {str(sha)[:12]}... is not the digest of scenario "
+                             f"{wit}, the claimed witness ({mine[:12]}...)")
+            NK, DK = NPw, massw
+        else:  # certificates that store the witness kernel: it must be that scenario exactly
+            same = np.asarray(d.NK * massw[:, None] == NPw * d.DK[:, None], dtype=bool).all(axis=1)
+            if not same.all():
+                fails.append(f"kernel: {int((~same).sum())} row(s) differ from scenario {wit}, the claimed witness "
+                             f"(first row {int(np.argmin(same))})")
+            NK, DK = d.NK, d.DK
+        X, Y = _linear_bellman(NK, DK, d.Nw, d.Dw, d, S, A)
         bad = np.asarray(d.Nw * Y > X * d.Dw, dtype=bool)
         if bad.any():
             fails.append(f"lower side: w <= T^pi_K w fails in {int(bad.sum())} state(s) (first state "
@@ -563,16 +583,3 @@ def _residual_bounds(kernels: np.ndarray, V: np.ndarray, pi: np.ndarray, c: np.n
         hi.append(max(Fraction(float(a)) + Fraction(float(e)) for a, e in zip(r[k], E[k])))
         lo.append(max(-Fraction(float(a)) + Fraction(float(e)) for a, e in zip(r[k], E[k])))
     return hi, lo
-
-
-def _row_fracs(rows: Any) -> np.ndarray:
-    """Builder: the exact entries of rational rows ``N[r] / D[r]`` as reduced Fractions (one C-level gcd pass)."""
-    from .._exact import _reduced
-
-    N, D = rows.N, rows.D
-    G = np.gcd(N, D[:, None].astype(object))
-    P, Q = N // G, D[:, None] // G
-    out = np.empty(N.shape, dtype=object)
-    flat = out.reshape(-1)
-    flat[:] = [_reduced(int(p), int(q)) for p, q in zip(P.reshape(-1).tolist(), Q.reshape(-1).tolist())]
-    return out
