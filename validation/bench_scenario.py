@@ -20,6 +20,12 @@ p0 uniform, a random randomised policy. Timed side by side in one run, each
 The load (``uptime``) is recorded before and after: the machine is shared.
 Results: ``validation/results/scenario.json``.
 
+``--compare TREE [TREE ...]`` times certify and verify at S = 200, A = 10,
+K = 20 for several source trees side by side (alternating, one fresh
+process per run) and writes ``validation/results/scenario_witness.md``:
+issue 12's "certificate names the witness kernel by index" measured against
+the tree before it (``git archive <commit> | tar -x -C DIR``).
+
 Run: ``python validation/bench_scenario.py [--quick] [--exact] [--repeat N] [--out FILE]``. On a loaded
 machine multi-threaded BLAS can thrash (a batched 20 x 200 x 200 solve measured 5 s with the default
 threads against 0.05 s with ``OPENBLAS_NUM_THREADS=1`` at load 8); the environment is recorded.
@@ -32,6 +38,7 @@ import json
 import os
 import statistics
 import subprocess
+import sys
 import time
 from fractions import Fraction
 from pathlib import Path
@@ -95,14 +102,81 @@ def bench(S: int, A: int, K: int, repeat: int, exact: bool) -> dict:
     return row
 
 
+def child(S: int, A: int, K: int) -> None:
+    """One run of certify + verify (float route) with whichever rcmdp_lp is importable; prints one JSON line."""
+    import rcmdp_lp
+
+    m, pi = instance(S, A, K)
+    far = m.replace(budget=robust_evaluate(m, pi, which="constraint").value + 1.0)
+    t0 = time.perf_counter()
+    cert = certify(far, pi)
+    t_c = time.perf_counter() - t0
+    text = cert.to_json()
+    t_j = time.perf_counter() - t0 - t_c
+    t0 = time.perf_counter()
+    rep = verify_report(far, text)
+    t_v = time.perf_counter() - t0
+    print(json.dumps({"tree": str(Path(rcmdp_lp.__file__).parents[1]), "certify": t_c, "to_json": t_j,
+                      "verify": t_v, "bytes": len(text), "ok": bool(rep.ok and rep.proves_budget),
+                      "kernel_stored": json.loads(text)["evidence"]["kernel"] is not None}))
+
+
+def compare(trees: list[str], S: int, A: int, K: int, repeat: int, out: Path) -> None:
+    """Item 3 of issue 12, before/after side by side: the trees alternate, one fresh process per run."""
+    runs: dict[str, list[dict]] = {t: [] for t in trees}
+    load_before = _uptime()
+    for _ in range(repeat):
+        for t in trees:
+            env = dict(os.environ, PYTHONPATH=t)
+            res = subprocess.run([sys.executable, __file__, "--child", f"{S},{A},{K}"], env=env, capture_output=True,
+                                 text=True, check=True)
+            row = json.loads(res.stdout.strip().splitlines()[-1])
+            runs[t].append(row)
+            print(f"{t}: certify {row['certify']:.2f} s (+ to_json {row['to_json']:.2f} s), verify "
+                  f"{row['verify']:.2f} s, {row['bytes'] / 1e6:.2f} MB, kernel stored {row['kernel_stored']}, "
+                  f"ok {row['ok']}", flush=True)
+    load_after = _uptime()
+    lines = [f"# Scenario certificates: witness kernel stored vs named by index (S={S}, A={A}, K={K})", "",
+             f"`python validation/bench_scenario.py --compare {' '.join(trees)}`; the trees alternate, one fresh "
+             f"process per run, {repeat} runs each; {os.cpu_count()} cores shared; BLAS threads "
+             f"{os.environ.get('OPENBLAS_NUM_THREADS', 'default')}.", "",
+             f"Load before: {load_before}", f"Load after: {load_after}", "",
+             "| tree | kernel stored | certify min / median (s) | to_json min (s) | verify min / median (s) | "
+             "certificate (MB) | verify ok |", "|---|---|---|---|---|---|---|"]
+    for t, rs in runs.items():
+        c = [x["certify"] for x in rs]
+        v = [x["verify"] for x in rs]
+        lines.append(f"| `{t}` | {rs[0]['kernel_stored']} | {min(c):.2f} / {statistics.median(c):.2f} | "
+                     f"{min(x['to_json'] for x in rs):.2f} | {min(v):.2f} / {statistics.median(v):.2f} | "
+                     f"{rs[0]['bytes'] / 1e6:.2f} | {all(x['ok'] for x in rs)} |")
+    if len(trees) == 2:
+        a, b = (runs[t] for t in trees)
+        lines += ["", f"Ratios first/second tree (min): certify {min(x['certify'] for x in a) / min(x['certify'] for x in b):.2f}x, "
+                  f"verify {min(x['verify'] for x in a) / min(x['verify'] for x in b):.2f}x, size "
+                  f"{a[0]['bytes'] / b[0]['bytes']:.0f}x."]
+    text = "\n".join(lines) + "\n"
+    out.write_text(text)
+    print(text)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--compare", nargs="+", default=None, metavar="TREE",
+                    help="source trees to time side by side (certify + verify at S=200, A=10, K=20)")
     ap.add_argument("--quick", action="store_true", help="small sizes only (S = 50, A = 5, K = 5)")
     ap.add_argument("--exact", action="store_true", help="also time the exact route at the full size")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-save", action="store_true")
     ap.add_argument("--out", default=str(OUT), help="results file (default validation/results/scenario.json)")
     a = ap.parse_args(argv)
+    if a.child is not None:
+        child(*(int(x) for x in a.child.split(",")))
+        return 0
+    if a.compare is not None:
+        compare(a.compare, 200, 10, 20, a.repeat, Path(a.out) if a.out != str(OUT) else
+                OUT.parent / "scenario_witness.md")
+        return 0
     load_before = _uptime()
     sizes = [(50, 5, 5, True)] + ([] if a.quick else [(200, 10, 20, a.exact)])
     rows = []
