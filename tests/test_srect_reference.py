@@ -13,11 +13,15 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
+import subprocess
+import sys
 import time
 from fractions import Fraction
 
 import numpy as np
 import pytest
+from pathlib import Path
 
 import rcmdp_lp as r
 from rcmdp_lp import cli
@@ -199,6 +203,7 @@ def test_support_only_bracket_is_valid():
 
 
 def test_cli_solve_rcmdp_on_srect_model(tmp_path, capsys):
+    """``rcmdp solve --method rcmdp`` (the reference bracket) on an s-rectangular model file."""
     m = _tiny(1, 2)
     path = tmp_path / "m.json"
     r.save_model(m, path)
@@ -211,3 +216,18 @@ def test_cli_solve_rcmdp_on_srect_model(tmp_path, capsys):
     pi = r.load_policy(tmp_path / "pi.json")
     assert r.robust_evaluate(m, pi, which="constraint").value <= m.budget + 1e-12
     assert r.robust_evaluate(m, pi).value <= out["upper"] + 1e-12
+
+
+@pytest.mark.slow
+def test_cli_solve_json_stdout_is_clean_in_a_fresh_process(tmp_path):
+    """In a fresh process stdout is the JSON alone: HiGHS's banner (printed once per process, at the first
+    solver construction) must not reach it."""
+    m = _tiny(1, 2)
+    path = tmp_path / "m.json"
+    r.save_model(m, path)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(r.__file__).parents[1]),
+                                                       os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([sys.executable, "-m", "rcmdp_lp", "solve", str(path), "--method", "rcmdp", "--time-limit",
+                           "10", "--tol", "1e-3", "--json"], capture_output=True, text=True, env=env, timeout=300)
+    out = json.loads(proc.stdout)
+    assert proc.returncode == 0 and out["status"] == "optimal" and out["certified"], (out, proc.stderr)
