@@ -45,7 +45,7 @@ def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float) -> np.nda
 # ---------------------------------------------------------------------------
 #: Sparse policy evaluations with at most this many states use the sparse LU
 #: (``scipy.sparse.linalg.splu``); larger ones restarted GMRES (docs/sparse.md).
-SPLU_MAX_STATES = 20_000
+SPLU_MAX_STATES = 1_000
 
 
 def policy_matrix_csr(K: Any, pi: np.ndarray) -> Any:
@@ -74,8 +74,46 @@ class SparseSolve:
 
 #: A GMRES solve stops when ``max |r| <= _KRYLOV_ULPS eps (max|v| + max|c^pi|)`` (the float floor) ...
 _KRYLOV_ULPS = 64
-#: ... or after this many refinement rounds (each a restarted GMRES on the residual).
-_KRYLOV_ROUNDS = 8
+#: ... or after this many refinement rounds (each one GMRES cycle of _KRYLOV_RESTART steps on the residual).
+_KRYLOV_ROUNDS = 12
+_KRYLOV_RESTART = 30
+
+
+def _gmres_cycle(M: Any, r: np.ndarray, m: int) -> tuple[np.ndarray, int]:
+    """One GMRES(m) cycle for ``M d = r`` from ``d = 0``: ``(d, steps)``.
+
+    Arnoldi with classical Gram-Schmidt applied twice (CGS2: two BLAS
+    products per step, orthogonal to rounding), the small least-squares
+    problem solved once per step to stop early when its residual is below
+    ``eps`` times ``||r||`` (the refinement round recomputes the true residual).
+    """
+    S = r.shape[0]
+    beta = float(np.linalg.norm(r))
+    if beta == 0.0:
+        return np.zeros(S), 0
+    V = np.empty((m + 1, S))
+    H = np.zeros((m + 1, m))
+    V[0] = r / beta
+    e1 = np.zeros(m + 1)
+    e1[0] = beta
+    k = 0
+    y = np.zeros(0)
+    for j in range(m):
+        w = M @ V[j]
+        h = V[: j + 1] @ w
+        w -= h @ V[: j + 1]
+        h2 = V[: j + 1] @ w
+        w -= h2 @ V[: j + 1]
+        H[: j + 1, j] = h + h2
+        hn = float(np.linalg.norm(w))
+        H[j + 1, j] = hn
+        k = j + 1
+        y, *_ = np.linalg.lstsq(H[: k + 1, :k], e1[: k + 1], rcond=None)
+        res = float(np.linalg.norm(H[: k + 1, :k] @ y - e1[: k + 1]))
+        if hn <= 1e-300 or res <= np.finfo(float).eps * beta:
+            break
+        V[j + 1] = w / hn
+    return y @ V[:k], k
 
 
 def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *, x0: np.ndarray | None = None,
@@ -84,23 +122,25 @@ def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *,
 
     ``S <= SPLU_MAX_STATES`` (or ``method="splu"``): sparse LU
     (SuperLU, COLAMD ordering) and one step of iterative refinement.
-    Otherwise (or ``method="gmres"``): restarted GMRES (restart 30) from
-    ``x0``, in refinement rounds on the residual ``r = c^pi - M v``; it stops
-    at the float floor, ``max |r| <= 64 eps (max|v| + max|c^pi|)``, or after
-    8 rounds; the residual achieved is reported either way. ``I - gamma P``
+    Otherwise (or ``method="gmres"``): GMRES from ``x0`` in refinement
+    rounds, each one GMRES(30) cycle (:func:`_gmres_cycle`) on the true
+    residual ``r = c^pi - M v``; it stops at the float floor,
+    ``max |r| <= 64 eps (max|v| + max|c^pi|)``, or after 12 rounds; the
+    residual achieved is reported either way. ``I - gamma P``
     is strictly diagonally dominant (``||gamma P||_inf = gamma < 1``), so
     GMRES converges at least as fast as the Neumann series.
     """
     S = pi.shape[0]
     Ppi = policy_matrix_csr(K, pi)
     cpi = (pi * c).sum(axis=1)
-    M = (sparse.identity(S, format="csr") - gamma * Ppi).tocsc()
+    M = sparse.csr_array(sparse.identity(S, format="csr") - gamma * Ppi)
     use = method or ("splu" if S <= SPLU_MAX_STATES else "gmres")
     eps = np.finfo(float).eps
     cscale = float(np.max(np.abs(cpi))) if S else 0.0
     its = 0
     if use == "splu":
-        lu = splinalg.splu(M, permc_spec="COLAMD")
+        Mc = M.tocsc()
+        lu = splinalg.splu(Mc, permc_spec="COLAMD")
         v = lu.solve(cpi)
         r = cpi - M @ v
         v = v + lu.solve(r)
@@ -111,14 +151,8 @@ def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *,
             rn = float(np.max(np.abs(r)))
             if rn <= _KRYLOV_ULPS * eps * (float(np.max(np.abs(v))) + cscale):
                 break
-            count = [0]
-
-            def cb(_x: Any) -> None:
-                count[0] += 1
-
-            d, _info = splinalg.gmres(M, r, rtol=1e-13, atol=0.0, restart=30, maxiter=50, callback=cb,
-                                      callback_type="pr_norm")
-            its += count[0]
+            d, k = _gmres_cycle(M, r, _KRYLOV_RESTART)
+            its += k
             v = v + d
     res = float(np.max(np.abs(cpi + gamma * (Ppi @ v) - v))) if S else 0.0
     return SparseSolve(v, use, res, its)

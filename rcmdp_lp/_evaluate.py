@@ -142,8 +142,8 @@ class RobustEvaluation:
         operator ``T^pi``.
     value : float
         ``initial @ values``: the paper's ``vhat(p0)`` or ``uhat(p0)``.
-    kernel : ndarray, shape (S, A, S)
-        Worst-case transitions, inside the set: for s,a-rectangular sets every row maximises
+    kernel : ndarray, shape (S, A, S), or scipy.sparse.csr_array, shape (S*A, S)
+        Worst-case transitions (CSR rows ``s*A + a`` for a sparse model, docs/sparse.md), inside the set: for s,a-rectangular sets every row maximises
         ``p . values`` in its ball; for s-rectangular sets every state's rows maximise
         ``sum_a pi(a|s) p_{s,a} . values`` jointly; for a scenario set the kernel worst from ``p0``.
     iterations : int
@@ -388,6 +388,9 @@ def robust_evaluate(
         residual reaches the float floor (see ``tol``).
         ``"lp"``: one cvxpy program with the inner maximisations dualised,
         solved by Clarabel (small models only: it has ``S*A*S`` variables).
+        A sparse model (docs/sparse.md) supports ``"pi"`` (sparse solves:
+        LU up to 1,000 states, GMRES to the float floor beyond) and ``"vi"``
+        (value-only sweeps, ``O(nnz)`` each); the kernel is then CSR.
     tol : float, default 1e-10
         Tolerance of ``"vi"``, relative to the values' scale: sup-norm
         distance of the returned values to the fixed point at most
