@@ -106,3 +106,39 @@ def test_sparse_refusals_name_the_set_and_the_way_out():
         r.worst_case(l1.transitions, np.ones(2), r.L1Ball(0.1), method="lp")
     with pytest.raises(ValueError, match=r"`nominal\[1\]` sums to 0.5"):
         r.worst_case(sparse.csr_array(np.array([[1.0, 0.0], [0.5, 0.0]])), np.ones(2), r.L1Ball(0.1))
+
+
+def _random_sparse(S, A, k, seed):
+    rng = np.random.default_rng(seed)
+    cols = np.stack([rng.choice(S, size=k, replace=False) for _ in range(S * A)])
+    cols.sort(axis=1)
+    w = rng.dirichlet(np.ones(k), size=S * A)
+    P = sparse.csr_array((w.reshape(-1), cols.reshape(-1), np.arange(0, S * A * k + 1, k)), shape=(S * A, S))
+    return r.RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random(S), budget=1.0, gamma=0.95,
+                   initial=np.full(S, 1.0 / S), ambiguity=r.L1Ball(0.3)), rng.dirichlet(np.ones(A), size=S)
+
+
+def test_gmres_and_sparse_lu_agree_to_the_float_floor():
+    from rcmdp_lp._adversary import sparse_policy_values
+
+    m, pi = _random_sparse(400, 3, 4, seed=5)
+    lu = sparse_policy_values(m.transitions, m.costs, pi, m.gamma, method="splu")
+    kr = sparse_policy_values(m.transitions, m.costs, pi, m.gamma, method="gmres")
+    dense = r.evaluate(m.to_dense(), pi)
+    assert lu.method == "splu" and kr.method == "gmres" and kr.iterations > 0
+    scale = float(np.max(np.abs(dense.values)))
+    for sol in (lu, kr):
+        assert sol.residual <= 64 * np.finfo(float).eps * 2 * scale, (sol.method, sol.residual)
+        assert np.max(np.abs(sol.values - dense.values)) <= 1e-12 * scale, sol.method
+
+
+@pytest.mark.slow
+def test_large_sparse_robust_evaluation_pi_and_vi_agree():
+    """S = 20,000 (GMRES solves): adversary policy iteration and value iteration agree within their bounds."""
+    m, pi = _random_sparse(20_000, 4, 5, seed=7)
+    a = r.robust_evaluate(m, pi, method="pi")
+    b = r.robust_evaluate(m, pi, method="vi", tol=1e-12)
+    assert a.ok() and b.ok(), (a.residual, b.residual)
+    gap = float(np.max(np.abs(a.values - b.values)))
+    assert gap <= a.error_bound + b.error_bound + 1e-12 * float(np.max(np.abs(a.values))), (gap, a.error_bound, b.error_bound)
+    assert a.kernel.nnz <= m.nnz + m.S * m.A
