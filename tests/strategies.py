@@ -167,6 +167,6 @@ def sparse_capable_models(draw, *, max_S=6, max_A=3, kind=None, gamma=None):
     """
     m = draw(rcmdps(max_S=max_S, max_A=max_A, kind=kind, gamma=gamma))
     amb = m.ambiguity
-    if isinstance(amb, r.WeightedL1Ball) and not amb.support_only:
+    if amb.kind == "weighted_l1" and not amb.support_only:
         m = m.replace(ambiguity=r.WeightedL1Ball(amb.radius, amb.weights, support_only=True))
     return m, m.to_sparse()

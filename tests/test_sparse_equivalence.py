@@ -42,7 +42,7 @@ def test_worst_case_on_sparse_rows_matches_dense(data):
     P = data.draw(prob_rows((R, S)), label="P")
     v = data.draw(value_vectors(S), label="v")
     amb = data.draw(ambiguity_sets(R, 1, radius=data.draw(st.sampled_from([0.0, 0.05, 0.3, 1.0, 2.5]))), label="amb")
-    if isinstance(amb, r.WeightedL1Ball):
+    if amb.kind == "weighted_l1":
         amb = r.WeightedL1Ball(amb.radius, amb.weights.reshape(-1, amb.weights.shape[-1])[:R, :1].repeat(S, 1)
                                if amb.weights.shape[-1] == 1 else np.ones((R, S)) * 1.5, support_only=True)
     pd, vd = r.worst_case(P, v, amb)

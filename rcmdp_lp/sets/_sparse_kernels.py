@@ -12,8 +12,10 @@ shared stable ascending sort of ``v`` decides, so ``i*`` is the largest
 index among the maximisers, and mass leaves equal values from the smallest
 index first; dense and sparse rows therefore give identical kernels.
 
-Status: the building block of sparse models (not yet accepted by
-:class:`rcmdp_lp.RCMDP`). Measured on 4 million rows of 3 entries over
+These kernels serve sparse models (docs/sparse.md) through the set
+protocol's sparse hooks (``worst_rows_csr``, ``worst_values_csr``), with the
+L-infinity and weighted-L1 (``support_only``) kernels and
+:func:`replace_rows_csr` below. Measured on 4 million rows of 3 entries over
 10^6 states (2-core machine at load 4-5): :func:`l1_values_csr` (the robust
 Bellman operator's need) 1.5-1.7 s against 0.30 s for ``P @ v`` (4.9-5.8x);
 :func:`l1_rows_csr`, which also writes the rows, 3.6-3.7 s (9-12x), most of
