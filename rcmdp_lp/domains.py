@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
+from numba import njit as _njit
 from scipy.special import ndtr
 
 from ._data import estimate
@@ -51,6 +52,8 @@ __all__ = [
     "gridworld",
     "gridworld_rows",
     "GRIDWORLD_MAX_DENSE_SIDE",
+    "GRIDWORLD_MAX_SIDE",
+    "GRIDWORLD_MAX_RULE_SIDE",
     "midpoint_budget",
     "BUILDERS",
     "make",
@@ -809,10 +812,59 @@ def garnet(
 # ---------------------------------------------------------------------------
 # gridworld with hazards and slip
 # ---------------------------------------------------------------------------
-#: Largest side of a gridworld while models store dense (S, A, S) transitions (S = 1600: 82 MB).
+#: Largest side built with dense (S, A, S) transitions by default (S = 1600: 82 MB); larger grids are sparse.
 GRIDWORLD_MAX_DENSE_SIDE = 40
+#: Largest side of a gridworld (S = 10**6 states, A = 4, nnz <= 3 S A = 1.2e7).
+GRIDWORLD_MAX_SIDE = 1000
+#: Largest side for which ``budget=None`` applies the midpoint rule (S ~ 10**5; its value iterations take
+#: about 20 s there); larger grids need an explicit ``budget``.
+GRIDWORLD_MAX_RULE_SIDE = 316
 #: Moves of the four actions (row, column): up, right, down, left.
 _MOVES = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]])
+
+
+def _gridworld_targets(side: int, slip: float) -> tuple[np.ndarray, np.ndarray]:
+    """Next states and probabilities ``(S*A, 3)`` of the three moves of every row (vectorised, O(S) memory).
+
+    Column 0 is the intended move (``1 - slip``), columns 1 and 2 the moves
+    turned right and left (``slip / 2`` each); a move off the grid stays; the
+    goal rows (the last state) go to the goal w.p. 1 (columns 1, 2 carry 0).
+    Indices are int32 (``S <= 10**6``).
+    """
+    S, A = side * side, 4
+    s = np.arange(S, dtype=np.int32)
+    r, c = s // side, s % side
+    T = np.empty((S, A, 3), dtype=np.int32)
+    W = np.empty((S, A, 3), dtype=np.float64)
+    for a in range(A):                      # 4 actions x 3 directions: array operations over all states
+        for k, (d, pr) in enumerate(((a, 1.0 - slip), ((a + 1) % 4, slip / 2), ((a + 3) % 4, slip / 2))):
+            nr, nc = r + _MOVES[d, 0], c + _MOVES[d, 1]
+            inside = (nr >= 0) & (nr < side) & (nc >= 0) & (nc < side)
+            T[:, a, k] = np.where(inside, nr * side + nc, s)
+            W[:, a, k] = pr
+    T[S - 1] = S - 1
+    W[S - 1] = (1.0, 0.0, 0.0)
+    return T.reshape(S * A, 3), W.reshape(S * A, 3)
+
+
+def _gridworld_csr(side: int, slip: float) -> Any:
+    """The ``(S*A, S)`` transition rows as a canonical ``scipy.sparse.csr_array``.
+
+    Built from :func:`_gridworld_targets` without a Python loop over states:
+    three entries per row, duplicates (two moves that both stay) summed, zero
+    entries (``slip`` 0 or 1) removed, indices sorted. At most 3 stored
+    entries per row.
+    """
+    import scipy.sparse as sp
+
+    S, A = side * side, 4
+    T, W = _gridworld_targets(side, slip)
+    indptr = np.arange(0, 3 * S * A + 1, 3, dtype=np.int64 if 3 * S * A > 2**31 - 1 else np.int32)
+    P = sp.csr_array((W.ravel(), T.ravel(), indptr), shape=(S * A, S))
+    del T, W
+    P.sum_duplicates()                      # sorts the indices of every row, then merges equal ones
+    P.eliminate_zeros()
+    return P
 
 
 def gridworld_rows(side: int, slip: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -848,6 +900,75 @@ def gridworld_rows(side: int, slip: float) -> tuple[np.ndarray, np.ndarray, np.n
     return rows, cols, probs
 
 
+@_njit(cache=True)
+def _gs_sweeps(indptr, indices, data, c, v, gamma, tol, max_sweeps):  # pragma: no cover - compiled
+    """In-place Gauss-Seidel sweeps ``v[s] <- min_a c[s, a] + gamma P[s*A + a] . v``, states in
+    decreasing order (the goal is the last state), until a sweep changes ``v`` by at most
+    ``tol * max(1, |v|_inf)``. Returns the number of sweeps, or -1 without convergence."""
+    S, A = c.shape
+    for sweep in range(max_sweeps):
+        step = 0.0
+        vmax = 1.0
+        for s in range(S - 1, -1, -1):
+            best = np.inf
+            for a in range(A):
+                q = c[s, a]
+                if q == np.inf:
+                    continue
+                r = s * A + a
+                acc = 0.0
+                for k in range(indptr[r], indptr[r + 1]):
+                    acc += data[k] * v[indices[k]]
+                q += gamma * acc
+                if q < best:
+                    best = q
+            diff = abs(best - v[s])
+            if diff > step:
+                step = diff
+            v[s] = best
+            if abs(best) > vmax:
+                vmax = abs(best)
+        if step <= tol * vmax:
+            return sweep + 1
+    return -1
+
+
+def _value_iteration_csr(P: Any, c: np.ndarray, gamma: float) -> np.ndarray:
+    """Optimal values ``v`` (S,) of ``min`` on CSR rows, by Gauss-Seidel value iteration to the float floor.
+
+    Entries ``c[s, a] = inf`` exclude an action (a policy's value: every
+    other action excluded). Stops when a sweep changes ``v`` by at most
+    ``8 eps max(1, |v|_inf)``; Gauss-Seidel sweeps are ``gamma``-contractions
+    in the sup norm, so ``|v - v*|_inf <= gamma / (1 - gamma)`` times that.
+    """
+    v = np.zeros(c.shape[0])
+    n = _gs_sweeps(P.indptr, P.indices, P.data, np.ascontiguousarray(c, dtype=np.float64), v, float(gamma),
+                   8 * np.finfo(np.float64).eps, 100_000)
+    if n < 0:
+        raise ConvergenceError("value iteration did not reach the float floor (budget rule of rcmdp_lp.domains)")
+    return v
+
+
+def _midpoint_csr(P: Any, c: np.ndarray, d: np.ndarray, gamma: float, p0: np.ndarray) -> tuple[float, float, float]:
+    """The midpoint budget rule on CSR rows (large gridworlds): value iteration instead of policy iteration.
+
+    ``u_min = p0 . v_d`` with ``v_d`` the optimal constraint values (value
+    iteration to the float floor); the cost-optimal policy takes, in every
+    state, the first action whose converged Q-value is within
+    ``1e-9 (1 + |Q|)`` of the minimum; ``u_c`` is its constraint value.
+    """
+    S, A = c.shape
+    vd = _value_iteration_csr(P, d, gamma)
+    vc = _value_iteration_csr(P, c, gamma)
+    Qc = c + gamma * (P @ vc).reshape(S, A)
+    best = Qc.min(axis=1, keepdims=True)
+    act_c = np.argmax(Qc <= best + 1e-9 * (1.0 + np.abs(best)), axis=1)
+    d_pi = np.where(np.arange(A)[None, :] == act_c[:, None], d, np.inf)
+    u_min = float(p0 @ vd)
+    u_c = max(float(p0 @ _value_iteration_csr(P, d_pi, gamma)), u_min)
+    return 0.5 * (u_min + u_c), u_min, u_c
+
+
 def gridworld(
     side: int = 10,
     *,
@@ -856,23 +977,29 @@ def gridworld(
     rng: Any = 0,
     gamma: float = 0.95,
     budget: float | None = None,
+    sparse: bool | None = None,
 ) -> Domain:
-    r"""A ``side x side`` gridworld with hazards and slip (the large benchmark domain).
+    r"""A ``side x side`` gridworld with hazards and slip (the large benchmark domain, up to 10**6 states).
 
     The agent starts in the top-left corner (state 0) and pays 1 per step
     until it reaches the goal, the bottom-right corner (state ``S - 1``,
     absorbing, cost 0). Actions 0-3 move up, right, down, left; with
     probability ``slip`` the move goes sideways instead (``slip / 2`` each
     way); a move off the grid stays. Hazard cells (drawn at random, never
-    the start or the goal) cost 1 of the constraint at every step spent on
-    them, so the constraint value is the discounted number of steps on
-    hazards: the short way crosses them, the safe way is longer.
+    the start or the goal) carry the constraint: a state cost
+    ``d(s) = 1[s is a hazard]``, paid in the hazard cell, so every step
+    that enters a hazard cell (from outside, or by staying on it) is
+    charged once, one step after the move. The constraint value is the
+    discounted number of steps on hazards (``gamma`` times the discounted
+    number of moves onto hazard cells, since the start is safe); as a state
+    cost it moves with the adversary's transitions. The short way crosses
+    hazards, the safe way is longer.
 
     Parameters
     ----------
     side : int, default 10
-        Grid side, ``2 <= side <=`` :data:`GRIDWORLD_MAX_DENSE_SIDE` while
-        models store dense transitions; ``S = side**2``, ``A = 4``.
+        Grid side, ``2 <= side <=`` :data:`GRIDWORLD_MAX_SIDE` (1000);
+        ``S = side**2``, ``A = 4``.
     slip : float, default 0.2
         Probability of a sideways move, in ``[0, 1]``.
     hazard_density : float, default 0.1
@@ -882,18 +1009,42 @@ def gridworld(
         for an int; a fresh recorded seed for None).
     gamma : float, default 0.95
     budget : float, optional
-        Default: the midpoint rule of :func:`midpoint_budget`.
+        Default: the midpoint rule of :func:`midpoint_budget` (dense models:
+        exact policy iteration; sparse models: value iteration to the float
+        floor, see Notes). Required for ``side >``
+        :data:`GRIDWORLD_MAX_RULE_SIDE` (316, ``S ~ 10**5``), where the rule's
+        value iterations would take minutes.
+    sparse : bool or None, default None
+        The representation of the transitions: None chooses dense for
+        ``side <=`` :data:`GRIDWORLD_MAX_DENSE_SIDE` (40, ``S = 1600``) and
+        sparse (a ``(S*A, S)`` CSR matrix, docs/sparse.md) above; True or
+        False forces it (dense refused above ``side = 40``).
 
     Returns
     -------
     Domain
-        ``name = "gridworld"``; ``params["hazards"]`` lists the hazard states.
+        ``name = "gridworld"``; ``params["hazards"]`` lists the hazard
+        states (``params["n_hazards"]`` their number, and for sparse models
+        ``params["sparse"] = True``).
 
     Notes
     -----
-    Every row has at most 3 distinct next states (:func:`gridworld_rows`
-    builds them as COO triples, the sparse form). The transitions are
-    stored densely for now, which bounds ``side``.
+    Every row has at most 3 distinct next states. The rows are built as a
+    CSR matrix by array operations over all states at once (no Python loop
+    over states, memory O(S)): 12 bytes per stored entry, about 150 MB at
+    ``side = 1000`` (``nnz = 1.2e7``); the dense model is that matrix
+    densified, identical to summing the COO triples of
+    :func:`gridworld_rows`. The same parameters (and seed) give the same
+    model and digest in either representation's own digest (the two
+    representations of one model have different digests).
+
+    For sparse models the default budget is the midpoint rule computed by
+    value iteration (``u_min``: optimal constraint values; the cost-optimal
+    policy: first action within ``1e-9 (1 + |Q|)`` of the minimal converged
+    Q-value; ``u_c`` its constraint value by a GMRES solve polished by
+    fixed-point sweeps); ``params["budget_rule"]`` is then
+    ``"midpoint-vi"``. At exact ties this may pick another cost-optimal
+    policy than the dense rule (policy iteration from action 0).
 
     Examples
     --------
@@ -904,11 +1055,24 @@ def gridworld(
     >>> bool(d.model.transitions[15, :, 15].min() == 1.0), 0 in d.params["hazards"]
     (True, False)
     """
-    side = _check_int(side, "side", 2, GRIDWORLD_MAX_DENSE_SIDE)
+    side = _check_int(side, "side", 2, GRIDWORLD_MAX_SIDE)
     slip = _check_prob(slip, "slip")
     hazard_density = _check_prob(hazard_density, "hazard_density", open_high=True)
     gamma = check_gamma(gamma)
     budget = _check_budget(budget)
+    if sparse is None:
+        use_sparse = side > GRIDWORLD_MAX_DENSE_SIDE
+    elif isinstance(sparse, (bool, np.bool_)):
+        use_sparse = bool(sparse)
+    else:
+        raise ValueError(f"`sparse` must be None, True or False, got {sparse!r}")
+    if budget is None and side > GRIDWORLD_MAX_RULE_SIDE:
+        raise ValueError(f"`budget` must be given for side > {GRIDWORLD_MAX_RULE_SIDE} (S > "
+                         f"{GRIDWORLD_MAX_RULE_SIDE**2}): the midpoint rule's value iterations take minutes "
+                         f"there; got side = {side} and budget = None")
+    if not use_sparse and side > GRIDWORLD_MAX_DENSE_SIDE:
+        raise ValueError(f"`side` must be <= {GRIDWORLD_MAX_DENSE_SIDE} for dense transitions (sparse=False), "
+                         f"got {side} (S = {side * side}); use sparse=None or True")
     seed = None
     if rng is None:
         seed = int(np.random.default_rng().integers(2**63 - 1))
@@ -921,15 +1085,13 @@ def gridworld(
     S, A = side * side, 4
     hazard = gen.random(S) < hazard_density
     hazard[0] = hazard[S - 1] = False
-    rows, cols, probs = gridworld_rows(side, slip)
-    P = np.zeros((S * A, S))
-    np.add.at(P, (rows, cols), probs)
-    P = P.reshape(S, A, S)
+    P = _gridworld_csr(side, slip)
     costs = np.ones((S, A))
     costs[S - 1] = 0.0
     d = hazard.astype(np.float64)
     p0 = np.zeros(S)
     p0[0] = 1.0
+    hazards = np.flatnonzero(hazard)
     params = {
         "side": side,
         "S": S,
@@ -937,13 +1099,24 @@ def gridworld(
         "hazard_density": hazard_density,
         "seed": seed,
         "gamma": gamma,
-        "hazards": np.flatnonzero(hazard).tolist(),
+        "hazards": hazards.tolist(),
         "actions": ["up", "right", "down", "left"],
         "constraint": "d(s) = 1 on hazard cells (discounted steps on hazards)",
         "initial": "e_0 (top-left corner); goal: state S - 1 (bottom-right, absorbing)",
     }
-    return _finish("gridworld", params, budget, transitions=P, costs=costs, constraint_costs=d,
-                   gamma=gamma, initial=p0)
+    if not use_sparse:
+        return _finish("gridworld", params, budget, transitions=P.toarray().reshape(S, A, S), costs=costs,
+                       constraint_costs=d, gamma=gamma, initial=p0)
+    params.update(sparse=True, n_hazards=int(hazards.size))
+    if budget is None:
+        b, u_min, u_c = _midpoint_csr(P, costs, np.repeat(d[:, None], A, axis=1), gamma, p0)
+        params.update(budget=b, budget_rule="midpoint-vi", u_min=u_min, u_cost_optimal=u_c)
+    else:
+        b = float(budget)
+        params.update(budget=b, budget_rule="given")
+    model = RCMDP(transitions=P, costs=costs, constraint_costs=d, budget=b, gamma=gamma, initial=p0,
+                  ambiguity=L1Ball(0.0))
+    return Domain(name="gridworld", model=model, params=params)
 
 
 BUILDERS: dict[str, Callable[..., Domain]] = {

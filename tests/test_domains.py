@@ -400,12 +400,14 @@ def test_gridworld_without_slip_is_a_shortest_path():
 
 
 def test_gridworld_budget_binds_and_errors():
-    from rcmdp_lp.domains import GRIDWORLD_MAX_DENSE_SIDE, gridworld
+    from rcmdp_lp.domains import GRIDWORLD_MAX_DENSE_SIDE, GRIDWORLD_MAX_SIDE, gridworld
 
     p = gridworld(6, rng=0).params
     assert p["u_min"] < p["budget"] < p["u_cost_optimal"], p
+    with pytest.raises(ValueError, match=r"`side` must be <= 40 for dense"):
+        gridworld(GRIDWORLD_MAX_DENSE_SIDE + 1, sparse=False)
     with pytest.raises(ValueError, match=r"`side` must be"):
-        gridworld(GRIDWORLD_MAX_DENSE_SIDE + 1)
+        gridworld(GRIDWORLD_MAX_SIDE + 1)
     with pytest.raises(ValueError, match=r"`slip`"):
         gridworld(4, slip=1.5)
     with pytest.raises(ValueError, match=r"`hazard_density`"):
