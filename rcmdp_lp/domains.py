@@ -172,6 +172,7 @@ class Domain:
         >>> c.shape, int(c.sum(axis=2).min()), int(c.sum(axis=2).max())
         ((6, 2, 6), 50, 50)
         """
+        require_dense(self.model, "Domain.sample_counts")
         n = _check_int(n, "n", 1)
         gen = as_rng(rng)
         m = self.model

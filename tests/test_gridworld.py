@@ -1,0 +1,144 @@
+"""Tests of the large gridworld (rcmdp_lp.domains.gridworld, sides 2..1000): rows, hazards, constraint, budget."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from rcmdp_lp import domains, evaluate
+from rcmdp_lp.domains import GRIDWORLD_MAX_DENSE_SIDE, GRIDWORLD_MAX_RULE_SIDE, GRIDWORLD_MAX_SIDE, gridworld
+
+MOVES = {0: (-1, 0), 1: (0, 1), 2: (1, 0), 3: (0, -1)}  # up, right, down, left
+
+
+def brute_rows(side: int, slip: float) -> np.ndarray:
+    """The (S*A, S) transition matrix by a loop over states and actions (independent of the builder)."""
+    S, A = side * side, 4
+    P = np.zeros((S * A, S))
+    for s in range(S):
+        r, c = divmod(s, side)
+        for a in range(A):
+            if s == S - 1:
+                P[s * A + a, s] = 1.0
+                continue
+            for d, pr in ((a, 1.0 - slip), ((a + 1) % 4, slip / 2), ((a + 3) % 4, slip / 2)):
+                nr, nc = r + MOVES[d][0], c + MOVES[d][1]
+                t = nr * side + nc if 0 <= nr < side and 0 <= nc < side else s
+                P[s * A + a, t] += pr
+    return P
+
+
+@pytest.mark.parametrize("side,slip", [(2, 0.2), (3, 0.0), (5, 0.3), (7, 1.0), (12, 0.2), (25, 0.1)])
+def test_rows_equal_brute_force_and_coo_rows(side, slip):
+    d = gridworld(side, slip=slip, hazard_density=0.2, rng=1, budget=1.0, sparse=True)
+    m = d.model
+    assert m.is_sparse and m.S == side * side and m.A == 4
+    P = m.rows_csr()
+    ref = brute_rows(side, slip)
+    # identical to the brute-force loop up to rounding of the row normalisation (tolerance 1e-15 absolute)
+    assert np.max(np.abs(P.toarray() - ref)) <= 1e-15, (side, slip)
+    nnz_row = np.diff(P.indptr)
+    assert nnz_row.max() <= 3 <= 5 and nnz_row.min() >= 1, (side, slip, nnz_row.max())
+    assert np.max(np.abs(np.asarray(P.sum(axis=1)).ravel() - 1.0)) <= 1e-12
+    assert np.count_nonzero(ref) == P.nnz  # no explicit zeros stored, no entry missing
+    if side <= GRIDWORLD_MAX_DENSE_SIDE:
+        rows, cols, probs = domains.gridworld_rows(side, slip)
+        coo = np.zeros((m.S * m.A, m.S))
+        np.add.at(coo, (rows, cols), probs)
+        dense = gridworld(side, slip=slip, hazard_density=0.2, rng=1, budget=1.0)
+        assert not dense.model.is_sparse
+        assert np.array_equal(dense.model.transitions.reshape(m.S * m.A, m.S), coo)
+        assert np.array_equal(dense.model.transitions, P.toarray().reshape(m.S, m.A, m.S))
+        assert np.array_equal(dense.model.constraint_costs, m.constraint_costs)
+        assert dense.params["hazards"] == d.params["hazards"]
+
+
+def test_hazards_reproducible_by_seed_and_never_start_or_goal():
+    a = gridworld(60, hazard_density=0.3, rng=5, budget=2.0)
+    b = gridworld(60, hazard_density=0.3, rng=5, budget=2.0)
+    c = gridworld(60, hazard_density=0.3, rng=6, budget=2.0)
+    assert a.model.is_sparse and a.params["sparse"] is True  # side 60 > 40: sparse by default
+    assert a.model.digest() == b.model.digest() and a.params["hazards"] == b.params["hazards"]
+    assert a.params["hazards"] != c.params["hazards"] and a.model.digest() != c.model.digest()
+    g1 = gridworld(60, hazard_density=0.3, rng=np.random.default_rng(5), budget=2.0)
+    assert g1.params["hazards"] == a.params["hazards"] and g1.params["seed"] is None
+    hz = np.array(a.params["hazards"])
+    S = a.model.S
+    assert 0 not in hz and S - 1 not in hz and a.params["n_hazards"] == hz.size
+    # the count is Binomial(S - 2, 0.3): within 5 standard deviations of the mean
+    mean, sd = 0.3 * (S - 2), np.sqrt(0.3 * 0.7 * (S - 2))
+    assert abs(hz.size - mean) <= 5 * sd, (hz.size, mean, sd)
+    fresh = gridworld(45, rng=None, budget=1.0)
+    assert fresh.params["seed"] is not None
+    assert gridworld(45, rng=fresh.params["seed"], budget=1.0).model.digest() == fresh.model.digest()
+
+
+@pytest.mark.parametrize("side,slip", [(4, 0.2), (6, 0.4)])
+def test_constraint_cost_only_on_hazards_and_counts_entries(side, slip):
+    """d(s, a) = 1 exactly on hazard states; its value is gamma x the discounted moves onto hazard cells.
+
+    Independent route: the transition cost 1[s' is a hazard] averaged over the (nominal) row,
+    dH(s, a) = P(s, a, H), evaluated for the same policy: sum_t gamma^t P(s_{t+1} in H) and the state
+    cost's sum_t gamma^t P(s_t in H) differ by the factor gamma because the start is never a hazard.
+    """
+    d = gridworld(side, slip=slip, hazard_density=0.35, rng=2, gamma=0.9, budget=1.0)
+    m = d.model
+    hz = np.zeros(m.S, dtype=bool)
+    hz[d.params["hazards"]] = True
+    assert hz.any()
+    D = np.asarray(m.constraint_costs)
+    assert D.shape in ((m.S,), (m.S, m.A))
+    D2 = D if D.ndim == 2 else np.repeat(D[:, None], m.A, axis=1)
+    assert np.array_equal(D2 != 0, np.repeat(hz[:, None], m.A, axis=1)) and set(np.unique(D2)) <= {0.0, 1.0}
+    pi = np.random.default_rng(0).dirichlet(np.ones(m.A), size=m.S)
+    u_state = evaluate(m, pi, which="constraint").value
+    dH = m.transitions[:, :, hz].sum(axis=2)
+    from rcmdp_lp import RCMDP
+
+    m_enter = RCMDP(transitions=m.transitions, costs=m.costs, constraint_costs=dH, budget=1.0, gamma=m.gamma,
+                    initial=m.initial, ambiguity=m.ambiguity)
+    u_enter = evaluate(m_enter, pi, which="constraint").value
+    assert abs(u_state - m.gamma * u_enter) <= 1e-12 * (1.0 + abs(u_state)), (u_state, u_enter)
+
+
+def test_sparse_midpoint_rule_agrees_with_dense_u_min():
+    """The value-iteration rule (sparse) against the policy-iteration rule (dense) on the same grid."""
+    for side, seed in ((6, 0), (9, 3)):
+        ds = gridworld(side, rng=seed, sparse=True).params
+        dd = gridworld(side, rng=seed).params
+        assert ds["budget_rule"] == "midpoint-vi" and dd["budget_rule"] == "midpoint"
+        assert abs(ds["u_min"] - dd["u_min"]) <= 1e-12 * (1 + abs(dd["u_min"])), (side, ds["u_min"], dd["u_min"])
+        assert ds["u_min"] <= ds["budget"] <= ds["u_cost_optimal"]
+        assert ds["budget"] == 0.5 * (ds["u_min"] + ds["u_cost_optimal"])
+
+
+def test_errors():
+    with pytest.raises(ValueError, match=r"`side` must be an integer in \[2, 1000\]"):
+        gridworld(GRIDWORLD_MAX_SIDE + 1, budget=1.0)
+    with pytest.raises(ValueError, match=r"`budget` must be given for side > 316"):
+        gridworld(GRIDWORLD_MAX_RULE_SIDE + 1)
+    with pytest.raises(ValueError, match=r"`side` must be <= 40 for dense"):
+        gridworld(GRIDWORLD_MAX_DENSE_SIDE + 1, sparse=False, budget=1.0)
+    with pytest.raises(ValueError, match=r"`sparse` must be None, True or False"):
+        gridworld(4, sparse="yes")
+    with pytest.raises(ValueError, match=r"Domain.sample_counts does not support sparse"):
+        gridworld(50, budget=1.0).sample(10, rng=0)
+
+
+@pytest.mark.slow
+def test_million_states_build():
+    """side = 1000: S = 10**6, the rows stochastic with <= 3 entries, built in O(S) memory."""
+    import resource
+    import time
+
+    t0 = time.perf_counter()
+    d = gridworld(GRIDWORLD_MAX_SIDE, budget=1.0)
+    elapsed = time.perf_counter() - t0
+    m = d.model
+    P = m.rows_csr()
+    assert m.S == 10**6 and isinstance(P, sp.csr_array) and P.nnz <= 3 * m.S * m.A
+    assert np.diff(P.indptr).max() <= 3
+    assert np.max(np.abs(np.asarray(P.sum(axis=1)).ravel() - 1.0)) <= 1e-12
+    rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    assert elapsed < 60 and rss_gb < 4, (elapsed, rss_gb)
