@@ -12,7 +12,7 @@ from rcmdp_lp import domains as _domains
 __all__ = ["DOMAIN_NAMES", "DOMAIN_DEFAULTS", "DOMAIN_QUICK", "DEFAULT_PG", "DOMAIN_PG", "LABELS", "COLORS"]
 
 #: Domain names accepted by :class:`StudyConfig` (``"river-swim"`` spellings are normalised).
-DOMAIN_NAMES = ("inventory", "river_swim", "machine_replacement", "garnet")
+DOMAIN_NAMES = ("inventory", "river_swim", "machine_replacement", "garnet", "gridworld")
 
 #: Builder arguments of each domain in the full study and in the quick one.
 DOMAIN_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -20,12 +20,14 @@ DOMAIN_DEFAULTS: dict[str, dict[str, Any]] = {
     "river_swim": {},
     "machine_replacement": {},
     "garnet": {"S": 20, "A": 4, "branching": 4, "rng": 1},
+    "gridworld": {"side": 5, "rng": 0},  # S = 25, A = 4: dense, the study's exact references stay fast
 }
 DOMAIN_QUICK: dict[str, dict[str, Any]] = {
     "inventory": {"S": 8},
     "river_swim": {},
     "machine_replacement": {},
     "garnet": {"S": 8, "A": 3, "branching": 3, "rng": 1},
+    "gridworld": {"side": 3, "rng": 0},
 }
 
 #: PGConfig fields of the study: none, i.e. the package defaults of :class:`rcmdp_pg.PGConfig`
