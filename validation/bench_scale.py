@@ -176,13 +176,14 @@ def worker_b(spec: dict) -> dict:
 
     side = spec["side"]
     rss_import = _rss_mb()
-    w = domains.gridworld(45, budget=1.0, rng=0).model  # warm-up: compiled kernels load (or compile) here
-    w = w.replace(ambiguity=r.L1Ball(0.5))
-    try:
-        r.robust_evaluate(w, np.full((w.S, w.A), 1.0 / w.A), method=spec.get("method", "pi"))
-    except Exception:  # noqa: BLE001 - the timed call below records the error
-        pass
-    del w
+    if spec.get("warm", True):
+        w = domains.gridworld(45, budget=1.0, rng=0).model  # warm-up: compiled kernels load (or compile) here
+        w = w.replace(ambiguity=r.L1Ball(0.5))
+        try:
+            r.robust_evaluate(w, np.full((w.S, w.A), 1.0 / w.A), method=spec.get("method", "pi"))
+        except Exception:  # noqa: BLE001 - the timed call below records the error
+            pass
+        del w
     t0 = time.perf_counter()
     d = domains.gridworld(side, budget=1.0, rng=0)
     t_build = time.perf_counter() - t0
@@ -239,13 +240,12 @@ def worker_c(spec: dict) -> dict:
         have_rows = False
         out["rows_error"] = f"{type(exc).__name__}: {str(exc)[:200]}"
     vals_fn = None
-    try:
-        from rcmdp_lp.sets._sparse_kernels import l1_values_csr
-
+    try:  # the set protocol's values-only sweep (the route robust evaluation takes)
         psis = np.full(P.shape[0], psi)
+        W = amb.csr_weights(P, P.shape)
 
         def vals_fn():
-            return l1_values_csr(P.indptr, P.indices, P.data, v, psis, False)
+            return amb.worst_values_csr(P, v, psis, W)
 
         vals_fn()
     except Exception as exc:  # noqa: BLE001
@@ -278,8 +278,26 @@ WORKERS = {"a": worker_a, "b": worker_b, "c": worker_c}
 # ---------------------------------------------------------------------------
 # parent
 # ---------------------------------------------------------------------------
-def run_worker(part: str, spec: dict, root: Path, timeout: float = 1800.0) -> dict:
+BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+INPROCESS = False  # --inprocess (tests): run the workers here, no fresh interpreter (RSS is then the process's)
+
+
+def run_worker(part: str, spec: dict, root: Path, timeout: float = 1800.0, blas_threads: int = 1) -> dict:
+    """Run one worker in a fresh interpreter importing ``root``; ``blas_threads`` 0 leaves BLAS threading alone."""
+    if INPROCESS:
+        if Path(root).resolve() != ROOT:
+            raise SystemExit("bench_scale: error: --inprocess runs only the current code (not part a's e1baeee)")
+        t0 = time.perf_counter()
+        res = json.loads(json.dumps(WORKERS[part](spec)))
+        res.update(wall=time.perf_counter() - t0, blas_threads="in process")
+        return res
     env = dict(os.environ, PYTHONPATH=str(root))
+    for k in BLAS_VARS:
+        env.pop(k, None)
+        if blas_threads > 0:
+            env[k] = str(blas_threads)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", part, json.dumps(spec)]
     t0 = time.perf_counter()
     try:
@@ -291,6 +309,7 @@ def run_worker(part: str, spec: dict, root: Path, timeout: float = 1800.0) -> di
                 "wall": time.perf_counter() - t0}
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     res["wall"] = time.perf_counter() - t0
+    res["blas_threads"] = blas_threads if blas_threads > 0 else "library default"
     return res
 
 
@@ -323,13 +342,13 @@ def part_a(args, log) -> dict:
     results: dict = {}
     for name, inst in insts.items():
         big = inst["S"] * inst["A"] >= 10_000
-        rep = {"bellman": 3 if args.quick else (10 if not big else 5), "evaluate": 1 if args.quick else 3,
-               "solve": 1 if args.quick else (3 if not big else 2)}
+        rep = {"bellman": 3 if args.quick else (10 if not big else 5),
+               "evaluate": 1 if args.quick else (3 if not big else 2), "solve": 1 if args.quick else (3 if not big else 1)}
         spec = dict(inst, repeat=rep, seed=args.seed)
         runs = {"old": [], "now": []}
         for rd in range(rounds):  # interleaved: old, now, old, now ...
             for which, root in (("old", old_root), ("now", ROOT)):
-                res = run_worker("a", spec, root)
+                res = run_worker("a", spec, root, blas_threads=args.blas_threads)
                 runs[which].append(res)
                 log(f"  (a) {name} round {rd + 1} {which}: " + (res.get("error") or
                     ", ".join(f"{op} {fmt(res[op]['t'])}" for op in ("bellman", "evaluate", "solve") if op in res)
@@ -362,11 +381,15 @@ def summarise_a(res_a: dict) -> list[dict]:
 
 
 def part_b(args, log) -> list[dict]:
-    sides = [10, 45] if args.quick else [100, 316, 1000]
+    sides = [45] if args.quick else [100, 316, 1000]
+    runs = [(s, args.blas_threads) for s in sides]
+    if not args.quick and args.blas_threads > 0 and not INPROCESS:
+        runs.append((316, 0))  # the same size with BLAS threading left at the library's default
     out = []
-    for side in sides:
-        spec = {"side": side, "psi": args.psi, "certify": ["certify"] if side == 316 and args.certify else []}
-        res = run_worker("b", spec, ROOT)
+    for side, bt in runs:
+        spec = {"side": side, "psi": args.psi, "warm": not args.quick,
+                "certify": ["certify"] if side == 316 and args.certify and bt == args.blas_threads else []}
+        res = run_worker("b", spec, ROOT, blas_threads=bt)
         log(f"  (b) side {side}: " + (res.get("error") or
             f"S {res['S']}, build {fmt(res['t_build'])}, robust_evaluate {fmt(res.get('t_eval'))}"
             f" ({res.get('iterations')} it, residual {res.get('residual')}), peak RSS {res['rss_peak_mb']:.0f} MB"
@@ -378,8 +401,9 @@ def part_b(args, log) -> list[dict]:
 
 
 def part_c(args, log) -> dict:
-    side = 100 if args.quick else 1000
-    res = run_worker("c", {"side": side, "psi": args.psi, "repeat": 5 if args.quick else 20}, ROOT)
+    side = 45 if args.quick else 1000
+    res = run_worker("c", {"side": side, "psi": args.psi, "repeat": 3 if args.quick else 20}, ROOT,
+                     blas_threads=args.blas_threads)
     if "error" not in res:
         log(f"  (c) side {side}: P @ v {fmt(res['t_matvec'])}, values sweep {fmt(res.get('t_values'))}, "
             f"worst_case rows+values {fmt(res.get('t_rows'))}")
@@ -404,6 +428,7 @@ def figure(res_b: list[dict], path: Path) -> None:
         ax1.loglog(*zip(*te), "s-", label="robust_evaluate (pi)")
     ax1.loglog(S, tb[-1] * S / S[-1], ":", color="gray", label="slope 1 (O(S))")
     ax1.axhline(120, color="r", lw=0.8, ls="--", label="goal at 1e6: 120 s")
+    ax1.plot([1e5], [15], "rv", label="goal at 1e5: 15 s")
     ax1.set_xlabel("states S"); ax1.set_ylabel("seconds"); ax1.legend(fontsize=7); ax1.grid(True, which="both", alpha=0.3)
     rss = np.array([x["rss_peak_mb"] for x in ok]) / 1024
     ax2.loglog(S, rss, "o-", label="peak RSS (process)")
@@ -419,7 +444,8 @@ def figure(res_b: list[dict], path: Path) -> None:
 
 
 def write_report(path: Path, meta: dict, rows_a, res_b, res_c) -> str:
-    L = [f"# bench_scale results ({meta['date']})", "", f"Machine: {meta['machine']}", "",
+    L = [f"# bench_scale results ({meta['date']})", "", f"Machine: {meta['machine']}; BLAS threads of the "
+         f"workers: {meta.get('blas_threads')} (OPENBLAS/OMP/MKL_NUM_THREADS)", "",
          f"Load before: `{meta['uptime_before']}`", f"Load after: `{meta['uptime_after']}`", ""]
     if rows_a:
         L += ["## (a) The CRAAM table (CRAAM times INFERRED, not measured)", "",
@@ -439,23 +465,23 @@ def write_report(path: Path, meta: dict, rows_a, res_b, res_c) -> str:
         L.append("")
     if res_b:
         L += ["## (b) Gridworld: build and robust_evaluate (pi) of a randomised policy, each in a fresh process", "",
-              "| S | nnz(P) | radius | build | robust_evaluate | iterations | residual | peak RSS | goal |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| S | nnz(P) | radius | BLAS threads | build | robust_evaluate | iterations | residual | peak RSS | goal |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
         goals = {10**4: "", 99856: "evaluate < 15 s", 10**6: "evaluate < 120 s, RSS < 4 GB"}
         for x in res_b:
             if "S" not in x:
-                L.append(f"| ? | | | | {x.get('error')} | | | | |")
+                L.append(f"| ? | | | | | {x.get('error')} | | | | |")
                 continue
             te = x.get("t_eval")
             g = goals.get(x["S"], "")
             if te is not None and g:
                 ok = (te < 15) if x["S"] == 99856 else (te < 120 and x["rss_peak_mb"] < 4096)
                 g += " (met)" if ok else " (NOT met)"
-            L.append(f"| {x['S']} | {x['nnz']} | {x['psi']:.3g} | {fmt(x['t_build'])} | "
+            L.append(f"| {x['S']} | {x['nnz']} | {x['psi']:.3g} | {x.get('blas_threads')} | {fmt(x['t_build'])} | "
                      f"{fmt(te) if te is not None else 'not run: ' + x.get('error', '')} | {x.get('iterations', '')} | "
                      f"{num(x.get('residual'), '.1e')} | {x['rss_peak_mb'] / 1024:.2f} GB | {g} |")
         L.append("")
-        cert = [x for x in res_b if x.get("S") == 99856]
+        cert = [x for x in res_b if x.get("S") == 99856 and x.get("blas_threads") != "library default"]
         for x in cert:
             if "t_certify" in x:
                 L.append(f"certify / verify at S = {x['S']}: {fmt(x['t_certify'])} / {fmt(x['t_verify'])} "
@@ -473,7 +499,7 @@ def write_report(path: Path, meta: dict, rows_a, res_b, res_c) -> str:
                   f"(numba threads {res_c.get('numba_threads')}; scipy's mat-vec is single-threaded).", "",
                   "| operation | time | / P @ v | goal |", "|---|---|---|---|",
                   f"| P @ v (scipy CSR) | {fmt(tm)} | 1 | |",
-                  f"| robust Bellman sweep, values only (L1 kernel on CSR rows) | {fmt(tv)} | "
+                  f"| robust Bellman sweep, values only (L1Ball.worst_values_csr) | {fmt(tv)} | "
                   f"{'' if tv is None else f'{tv / tm:.2f}'} | <= 5x{'' if tv is None else (' (met)' if tv / tm <= 5 else ' (NOT met)')} |",
                   f"| worst_case(P, v, L1Ball): rows and values | {fmt(tr)} | {'' if tr is None else f'{tr / tm:.2f}'} | |"]
         L.append("")
@@ -482,7 +508,8 @@ def write_report(path: Path, meta: dict, rows_a, res_b, res_c) -> str:
     return text
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    global INPROCESS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small sizes (a test runs this)")
     ap.add_argument("--parts", default="abc", help="which parts to run (letters of a, b, c)")
@@ -490,11 +517,15 @@ def main() -> None:
     ap.add_argument("--instances", default=None, help="comma-separated instances of (a) (default: all three)")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds per instance in (a)")
     ap.add_argument("--psi", default="hoeffding", help="L1 radius of (b), (c): 'hoeffding' (n=100, delta 0.9) or a number")
+    ap.add_argument("--blas-threads", type=int, default=1,
+                    help="OPENBLAS/OMP/MKL_NUM_THREADS of the workers (default 1; 0: the library default)")
     ap.add_argument("--no-certify", dest="certify", action="store_false")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="results directory (default validation/results/scale; --quick: none)")
+    ap.add_argument("--inprocess", action="store_true", help="run parts b, c in this process (tests)")
     ap.add_argument("--worker", nargs=2, metavar=("PART", "SPEC"), help=argparse.SUPPRESS)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    INPROCESS = bool(args.inprocess)
     if args.worker:
         part, spec = args.worker
         print(json.dumps(WORKERS[part](json.loads(spec))))
@@ -512,7 +543,9 @@ def main() -> None:
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                        f"{platform.system()} {platform.release()}, Python {platform.python_version()}, numpy {np.__version__}",
             "uptime_before": uptime()}
-    log(f"bench_scale: {meta['machine']}; load: {meta['uptime_before']}")
+    meta["blas_threads"] = args.blas_threads if args.blas_threads > 0 else "library default"
+    log(f"bench_scale: {meta['machine']}; BLAS threads of the workers: {meta['blas_threads']}; "
+        f"load: {meta['uptime_before']}")
     res_a = part_a(args, log) if "a" in args.parts else {}
     rows_a = summarise_a(res_a) if res_a else []
     res_b = part_b(args, log) if "b" in args.parts else []
@@ -520,11 +553,11 @@ def main() -> None:
     meta["uptime_after"] = uptime()
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        tag = "" if not args.quick else "_quick"
+        tag = "_" + "".join(sorted(args.parts)) + ("" if not args.quick else "_quick")
         (out / f"results{tag}.json").write_text(json.dumps(
             {"meta": meta, "a": rows_a, "a_runs": res_a, "b": res_b, "c": res_c}, indent=1, default=str))
         if res_b:
-            figure(res_b, out / f"scale{tag}.png")
+            figure([x for x in res_b if x.get("blas_threads") != "library default"], out / f"scale{tag}.png")
         text = write_report(out / f"results{tag}.md", meta, rows_a, res_b, res_c)
     else:
         import tempfile
