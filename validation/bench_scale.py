@@ -203,19 +203,6 @@ def worker_b(spec: dict) -> dict:
     except Exception as exc:  # noqa: BLE001 - recorded as "not run" with the reason
         out.update(t_eval=None, error=f"{type(exc).__name__}: {str(exc)[:200]}")
     out["rss_peak_mb"] = _rss_mb()
-    for what in spec.get("certify", []):  # certify / verify (float-bracket route) where supported
-        try:
-            t0 = time.perf_counter()
-            if what == "certify":
-                cert = r.certify(m, pi)
-                out["t_certify"] = time.perf_counter() - t0
-                t0 = time.perf_counter()
-                rep = r.verify(cert, m)
-                out["t_verify"] = time.perf_counter() - t0
-                out["verify_ok"] = bool(getattr(rep, "ok", rep))
-        except Exception as exc:  # noqa: BLE001
-            out["certify_error"] = f"{type(exc).__name__}: {str(exc)[:200]}"
-        out["rss_peak_mb"] = _rss_mb()
     return out
 
 
@@ -272,7 +259,65 @@ def worker_c(spec: dict) -> dict:
     return out
 
 
-WORKERS = {"a": worker_a, "b": worker_b, "c": worker_c}
+def worker_cert(spec: dict) -> dict:
+    """certify and verify (float-bracket route) on a gridworld saved as raw CSR arrays by the parent.
+
+    Runs in the tree given to the parent (``--cert-root``, e.g. a checkout of the branch with sparse
+    certificates), which need not have this gridworld builder: the model comes from the npz file.
+    """
+    import scipy.sparse as sp
+
+    import rcmdp_lp as r
+
+    z = np.load(spec["npz"])
+    S, A = int(z["S"]), int(z["A"])
+    P = sp.csr_array((z["data"], z["indices"], z["indptr"]), shape=(S * A, S))
+    m = r.RCMDP(transitions=P, costs=z["costs"], constraint_costs=z["d"], budget=float(z["budget"]),
+                gamma=float(z["gamma"]), initial=z["p0"], ambiguity=r.L1Ball(float(z["psi"])))
+    pi = np.random.default_rng(1).dirichlet(np.ones(A), size=S)
+    out = {"S": S, "nnz": int(P.nnz), "psi": float(z["psi"]), "budget": float(z["budget"])}
+    t0 = time.perf_counter()
+    cert = r.certify(m, pi)
+    out["t_certify"] = time.perf_counter() - t0
+    out["route"] = str(getattr(cert, "route", getattr(cert, "method", "")))
+    out["verdict"] = str(getattr(cert, "verdict", ""))
+    t0 = time.perf_counter()
+    ok = r.verify(m, cert, policy=pi)
+    out["t_verify"] = time.perf_counter() - t0
+    out["verify_ok"] = bool(ok)
+    out["rss_peak_mb"] = _rss_mb()
+    return out
+
+
+WORKERS = {"a": worker_a, "b": worker_b, "c": worker_c, "cert": worker_cert}
+
+
+def part_cert(args, log) -> dict:
+    """certify / verify at S = 99856 in ``--cert-root`` (the model saved as arrays from this tree's builder)."""
+    import tempfile
+
+    import rcmdp_lp as r
+    from rcmdp_lp import domains
+
+    side = 45 if args.quick else 316
+    m = domains.gridworld(side, budget=1.0, rng=0).model
+    P = m.rows_csr()
+    psi = float(r.hoeffding_radius(100, m.S, m.A, 0.9)) if args.psi == "hoeffding" else float(args.psi)
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "grid.npz"
+        np.savez(f, S=m.S, A=m.A, data=P.data, indices=P.indices, indptr=P.indptr, costs=np.asarray(m.costs),
+                 d=np.asarray(m.constraint_costs), p0=np.asarray(m.initial), budget=m.budget, gamma=m.gamma, psi=psi)
+        res = run_worker("cert", {"npz": str(f)}, Path(args.cert_root), blas_threads=args.blas_threads)
+    res["cert_root"] = str(args.cert_root)
+    try:
+        res["cert_commit"] = subprocess.run(["git", "-C", str(args.cert_root), "rev-parse", "--short", "HEAD"],
+                                            capture_output=True, text=True).stdout.strip()
+    except OSError:
+        pass
+    log(f"  (b) certify/verify at S = {m.S} in {args.cert_root} ({res.get('cert_commit')}): "
+        + (res.get("error") or f"certify {fmt(res['t_certify'])}, verify {fmt(res['t_verify'])}, "
+                                f"ok {res['verify_ok']}, peak RSS {res['rss_peak_mb']:.0f} MB"))
+    return res
 
 
 # ---------------------------------------------------------------------------
@@ -287,7 +332,7 @@ INPROCESS = False  # --inprocess (tests): run the workers here, no fresh interpr
 def run_worker(part: str, spec: dict, root: Path, timeout: float = 1800.0, blas_threads: int = 1) -> dict:
     """Run one worker in a fresh interpreter importing ``root``; ``blas_threads`` 0 leaves BLAS threading alone."""
     if INPROCESS:
-        if Path(root).resolve() != ROOT:
+        if Path(root).resolve() != ROOT and part != "cert":
             raise SystemExit("bench_scale: error: --inprocess runs only the current code (not part a's e1baeee)")
         t0 = time.perf_counter()
         res = json.loads(json.dumps(WORKERS[part](spec)))
@@ -387,8 +432,7 @@ def part_b(args, log) -> list[dict]:
         runs.append((316, 0))  # the same size with BLAS threading left at the library's default
     out = []
     for side, bt in runs:
-        spec = {"side": side, "psi": args.psi, "warm": not args.quick,
-                "certify": ["certify"] if side == 316 and args.certify and bt == args.blas_threads else []}
+        spec = {"side": side, "psi": args.psi, "warm": not args.quick, "certify": []}
         res = run_worker("b", spec, ROOT, blas_threads=bt)
         log(f"  (b) side {side}: " + (res.get("error") or
             f"S {res['S']}, build {fmt(res['t_build'])}, robust_evaluate {fmt(res.get('t_eval'))}"
@@ -397,6 +441,11 @@ def part_b(args, log) -> list[dict]:
                else (f", certify: {res['certify_error']}" if 'certify_error' in res else ""))
             + (f"; {res['error']}" if res.get("error") else "")))
         out.append(res)
+    if args.certify:
+        args.cert_root = args.cert_root or str(ROOT)
+        cert = part_cert(args, log)
+        cert["certify_row"] = True
+        out.append(cert)
     return out
 
 
@@ -444,7 +493,7 @@ def figure(res_b: list[dict], path: Path) -> None:
 
 
 def write_report(path: Path, meta: dict, rows_a, res_b, res_c) -> str:
-    L = [f"# bench_scale results ({meta['date']})", "", f"Machine: {meta['machine']}; BLAS threads of the "
+    L = [f"# bench_scale results ({meta['date']}, code at {meta.get('commit', '?')})", "", f"Machine: {meta['machine']}; BLAS threads of the "
          f"workers: {meta.get('blas_threads')} (OPENBLAS/OMP/MKL_NUM_THREADS)", "",
          f"Load before: `{meta['uptime_before']}`", f"Load after: `{meta['uptime_after']}`", ""]
     if rows_a:
@@ -469,6 +518,8 @@ def write_report(path: Path, meta: dict, rows_a, res_b, res_c) -> str:
               "|---|---|---|---|---|---|---|---|---|---|"]
         goals = {10**4: "", 99856: "evaluate < 15 s", 10**6: "evaluate < 120 s, RSS < 4 GB"}
         for x in res_b:
+            if x.get("certify_row"):
+                continue
             if "S" not in x:
                 L.append(f"| ? | | | | | {x.get('error')} | | | | |")
                 continue
@@ -481,13 +532,19 @@ def write_report(path: Path, meta: dict, rows_a, res_b, res_c) -> str:
                      f"{fmt(te) if te is not None else 'not run: ' + x.get('error', '')} | {x.get('iterations', '')} | "
                      f"{num(x.get('residual'), '.1e')} | {x['rss_peak_mb'] / 1024:.2f} GB | {g} |")
         L.append("")
-        cert = [x for x in res_b if x.get("S") == 99856 and x.get("blas_threads") != "library default"]
+        cert = [x for x in res_b if x.get("certify_row")]
+        if not cert:
+            L.append("certify / verify at S = 99856: not run (TODO: --no-certify given)")
         for x in cert:
+            where = f"in {x.get('cert_root')} at {x.get('cert_commit')}"
             if "t_certify" in x:
-                L.append(f"certify / verify at S = {x['S']}: {fmt(x['t_certify'])} / {fmt(x['t_verify'])} "
-                         f"(goal: each < 2 min), verify ok: {x.get('verify_ok')}")
+                ok = x["t_certify"] < 120 and x["t_verify"] < 120
+                L.append(f"certify / verify (float-bracket route) at S = {x['S']} {where}: certify "
+                         f"{fmt(x['t_certify'])}, verify {fmt(x['t_verify'])} (goal: each < 2 min: "
+                         f"{'met' if ok else 'NOT met'}), verify ok: {x.get('verify_ok')}, verdict "
+                         f"{x.get('verdict')} (route {x.get('route')}), peak RSS {x['rss_peak_mb'] / 1024:.2f} GB")
             else:
-                L.append(f"certify / verify at S = 99856: not run ({x.get('certify_error', 'TODO: sparse certify/verify not available in this run')})")
+                L.append(f"certify / verify at S = 99856: not run ({x.get('error')}) {where}")
         L.append("")
     if res_c:
         L += ["## (c) One robust Bellman sweep on sparse rows vs one sparse mat-vec", ""]
@@ -512,23 +569,34 @@ def main(argv: list[str] | None = None) -> None:
     global INPROCESS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small sizes (a test runs this)")
-    ap.add_argument("--parts", default="abc", help="which parts to run (letters of a, b, c)")
+    ap.add_argument("--parts", default="abc",
+                    help="which parts to run (letters of a, b, c; v: only the certify/verify row of b)")
     ap.add_argument("--old-root", default="/tmp/e1b", help=f"a checkout of {OLD_COMMIT} for part (a)")
     ap.add_argument("--instances", default=None, help="comma-separated instances of (a) (default: all three)")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds per instance in (a)")
     ap.add_argument("--psi", default="hoeffding", help="L1 radius of (b), (c): 'hoeffding' (n=100, delta 0.9) or a number")
     ap.add_argument("--blas-threads", type=int, default=1,
                     help="OPENBLAS/OMP/MKL_NUM_THREADS of the workers (default 1; 0: the library default)")
+    ap.add_argument("--cert-root", default=None,
+                    help="a tree whose certify/verify support sparse models (part b's certify row; default: this one)")
     ap.add_argument("--no-certify", dest="certify", action="store_false")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="results directory (default validation/results/scale; --quick: none)")
     ap.add_argument("--inprocess", action="store_true", help="run parts b, c in this process (tests)")
+    ap.add_argument("--replot", default=None, metavar="RESULTS.json",
+                    help="redraw the figure of a results file (next to it) and exit")
     ap.add_argument("--worker", nargs=2, metavar=("PART", "SPEC"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     INPROCESS = bool(args.inprocess)
     if args.worker:
         part, spec = args.worker
         print(json.dumps(WORKERS[part](json.loads(spec))))
+        return
+    if args.replot:
+        f = Path(args.replot)
+        res_b = json.loads(f.read_text())["b"]
+        figure([x for x in res_b if x.get("blas_threads") != "library default" and not x.get("certify_row")],
+               f.with_name(f.stem.replace("results", "scale") + ".png"))
         return
     if args.psi != "hoeffding":
         args.psi = float(args.psi)
@@ -542,13 +610,18 @@ def main(argv: list[str] | None = None) -> None:
     meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
                        f"{platform.system()} {platform.release()}, Python {platform.python_version()}, numpy {np.__version__}",
-            "uptime_before": uptime()}
+            "uptime_before": uptime(),
+            "commit": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                     text=True).stdout.strip()}
     meta["blas_threads"] = args.blas_threads if args.blas_threads > 0 else "library default"
     log(f"bench_scale: {meta['machine']}; BLAS threads of the workers: {meta['blas_threads']}; "
         f"load: {meta['uptime_before']}")
     res_a = part_a(args, log) if "a" in args.parts else {}
     rows_a = summarise_a(res_a) if res_a else []
     res_b = part_b(args, log) if "b" in args.parts else []
+    if "v" in args.parts and "b" not in args.parts:  # only the certify / verify row of (b)
+        args.cert_root = args.cert_root or str(ROOT)
+        res_b = [dict(part_cert(args, log), certify_row=True)]
     res_c = part_c(args, log) if "c" in args.parts else {}
     meta["uptime_after"] = uptime()
     if out is not None:
@@ -556,8 +629,9 @@ def main(argv: list[str] | None = None) -> None:
         tag = "_" + "".join(sorted(args.parts)) + ("" if not args.quick else "_quick")
         (out / f"results{tag}.json").write_text(json.dumps(
             {"meta": meta, "a": rows_a, "a_runs": res_a, "b": res_b, "c": res_c}, indent=1, default=str))
-        if res_b:
-            figure([x for x in res_b if x.get("blas_threads") != "library default"], out / f"scale{tag}.png")
+        if any(not x.get("certify_row") for x in res_b):
+            figure([x for x in res_b if x.get("blas_threads") != "library default" and not x.get("certify_row")],
+                   out / f"scale{tag}.png")
         text = write_report(out / f"results{tag}.md", meta, rows_a, res_b, res_c)
     else:
         import tempfile
