@@ -28,7 +28,10 @@ def test_quick_mode_runs_and_agrees_with_dense(tmp_path):
     """``--quick --parts bc`` (in process: the subprocess form is the same workers) and its numbers."""
     _bench_module().main(["--quick", "--parts", "bc", "--inprocess", "--out", str(tmp_path)])
     res = json.loads((tmp_path / "results_bc_quick.json").read_text())
-    (b,) = res["b"]
+    b, cert = res["b"]
+    # the certify / verify row ran (this tree supports sparse certificates) or says why not
+    assert cert["certify_row"] and (cert.get("verify_ok") is True or "error" in cert), cert
+    assert "certify / verify" in (tmp_path / "results_bc_quick.md").read_text()
     assert b["S"] == 45 * 45 and b["sparse"] and b.get("t_eval") is not None, b
     assert (tmp_path / "scale_bc_quick.png").stat().st_size > 1000
     assert "(b) Gridworld" in (tmp_path / "results_bc_quick.md").read_text()

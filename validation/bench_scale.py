@@ -335,7 +335,10 @@ def run_worker(part: str, spec: dict, root: Path, timeout: float = 1800.0, blas_
         if Path(root).resolve() != ROOT and part != "cert":
             raise SystemExit("bench_scale: error: --inprocess runs only the current code (not part a's e1baeee)")
         t0 = time.perf_counter()
-        res = json.loads(json.dumps(WORKERS[part](spec)))
+        try:
+            res = json.loads(json.dumps(WORKERS[part](spec)))
+        except Exception as exc:  # noqa: BLE001 - as a failed subprocess: recorded, the run goes on
+            res = {"error": f"{type(exc).__name__}: {str(exc)[:200]}"}
         res.update(wall=time.perf_counter() - t0, blas_threads="in process")
         return res
     env = dict(os.environ, PYTHONPATH=str(root))
