@@ -289,7 +289,48 @@ def worker_cert(spec: dict) -> dict:
     return out
 
 
-WORKERS = {"a": worker_a, "b": worker_b, "c": worker_c, "cert": worker_cert}
+def worker_prof(spec: dict) -> dict:
+    """cProfile of one robust_evaluate (pi): the sparse instance of (a) or a gridworld; top entries by own time."""
+    import cProfile
+    import io
+    import pstats
+
+    import rcmdp_lp as r
+    from rcmdp_lp import domains
+
+    if spec["what"] == "sparse5000":
+        small = _setup_a(r, 24, 5, 6, 99)
+        r.robust_evaluate(small[0], small[3])  # warm-up
+        m, _, _, pi, *_ = _setup_a(r, 5000, 5, 10, 0)
+    else:
+        w = domains.gridworld(45, budget=1.0).model.replace(ambiguity=r.L1Ball(0.5))
+        r.robust_evaluate(w, np.full((w.S, w.A), 1.0 / w.A))  # warm-up
+        m0 = domains.gridworld(spec["side"], budget=1.0, rng=0).model
+        m = m0.replace(ambiguity=r.L1Ball(float(r.hoeffding_radius(100, m0.S, m0.A, 0.9))))
+        pi = np.random.default_rng(1).dirichlet(np.ones(m.A), size=m.S)
+    pr = cProfile.Profile()
+    t0 = time.perf_counter()
+    pr.enable()
+    r.robust_evaluate(m, pi)
+    pr.disable()
+    t = time.perf_counter() - t0
+    buf = io.StringIO()
+    pstats.Stats(pr, stream=buf).sort_stats("tottime").print_stats(6)
+    return {"what": spec["what"], "S": m.S, "t": t, "profile": buf.getvalue()}
+
+
+WORKERS = {"a": worker_a, "b": worker_b, "c": worker_c, "cert": worker_cert, "prof": worker_prof}
+
+
+def part_prof(args, log) -> list[dict]:
+    """Where robust_evaluate spends its time: sparse5000 (1 BLAS thread), gridworld side 150 (1 and default)."""
+    out = []
+    for what, side, bt in (("sparse5000", None, 1), ("gridworld", 150, 1), ("gridworld", 150, 0)):
+        res = run_worker("prof", {"what": what, "side": side}, ROOT, blas_threads=bt)
+        log(f"  (p) {what} {side or ''} BLAS threads {res.get('blas_threads')}: "
+            + (res.get("error") or f"robust_evaluate {fmt(res['t'])} under the profiler"))
+        out.append(res)
+    return out
 
 
 def part_cert(args, log) -> dict:
@@ -495,7 +536,7 @@ def figure(res_b: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(path: Path, meta: dict, rows_a, res_b, res_c) -> str:
+def write_report(path: Path, meta: dict, rows_a, res_b, res_c, res_p=()) -> str:
     L = [f"# bench_scale results ({meta['date']}, code at {meta.get('commit', '?')})", "", f"Machine: {meta['machine']}; BLAS threads of the "
          f"workers: {meta.get('blas_threads')} (OPENBLAS/OMP/MKL_NUM_THREADS)", "",
          f"Load before: `{meta['uptime_before']}`", f"Load after: `{meta['uptime_after']}`", ""]
@@ -563,6 +604,12 @@ def write_report(path: Path, meta: dict, rows_a, res_b, res_c) -> str:
                   f"{'' if tv is None else f'{tv / tm:.2f}'} | <= 5x{'' if tv is None else (' (met)' if tv / tm <= 5 else ' (NOT met)')} |",
                   f"| worst_case(P, v, L1Ball): rows and values | {fmt(tr)} | {'' if tr is None else f'{tr / tm:.2f}'} | |"]
         L.append("")
+    if res_p:
+        L += ["## (p) Profiles of robust_evaluate (pi), top entries by own time", ""]
+        for x in res_p:
+            L += [f"### {x.get('what')} S = {x.get('S')}, BLAS threads {x.get('blas_threads')}: "
+                  f"{fmt(x.get('t')) if x.get('t') is not None else x.get('error')}", "", "```",
+                  (x.get("profile") or "").strip(), "```", ""]
     text = "\n".join(L)
     path.write_text(text)
     return text
@@ -573,7 +620,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small sizes (a test runs this)")
     ap.add_argument("--parts", default="abc",
-                    help="which parts to run (letters of a, b, c; v: only the certify/verify row of b)")
+                    help="which parts to run (letters of a, b, c; v: only the certify/verify row of b; p: profiles)")
     ap.add_argument("--old-root", default="/tmp/e1b", help=f"a checkout of {OLD_COMMIT} for part (a)")
     ap.add_argument("--instances", default=None, help="comma-separated instances of (a) (default: all three)")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds per instance in (a)")
@@ -626,21 +673,22 @@ def main(argv: list[str] | None = None) -> None:
         args.cert_root = args.cert_root or str(ROOT)
         res_b = [dict(part_cert(args, log), certify_row=True)]
     res_c = part_c(args, log) if "c" in args.parts else {}
+    res_p = part_prof(args, log) if "p" in args.parts else []
     meta["uptime_after"] = uptime()
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         tag = "_" + "".join(sorted(args.parts)) + ("" if not args.quick else "_quick")
         (out / f"results{tag}.json").write_text(json.dumps(
-            {"meta": meta, "a": rows_a, "a_runs": res_a, "b": res_b, "c": res_c}, indent=1, default=str))
+            {"meta": meta, "a": rows_a, "a_runs": res_a, "b": res_b, "c": res_c, "p": res_p}, indent=1, default=str))
         if any(not x.get("certify_row") for x in res_b):
             figure([x for x in res_b if x.get("blas_threads") != "library default" and not x.get("certify_row")],
                    out / f"scale{tag}.png")
-        text = write_report(out / f"results{tag}.md", meta, rows_a, res_b, res_c)
+        text = write_report(out / f"results{tag}.md", meta, rows_a, res_b, res_c, res_p)
     else:
         import tempfile
 
         with tempfile.TemporaryDirectory() as tmp:
-            text = write_report(Path(tmp) / "r.md", meta, rows_a, res_b, res_c)
+            text = write_report(Path(tmp) / "r.md", meta, rows_a, res_b, res_c, res_p)
     print(text)
 
 
