@@ -471,8 +471,10 @@ def summarise_a(res_a: dict) -> list[dict]:
 
 def part_b(args, log) -> list[dict]:
     sides = [45] if args.quick else [100, 316, 1000]
+    if args.sides:
+        sides = [int(x) for x in args.sides.split(",")]
     runs = [(s, args.blas_threads) for s in sides]
-    if not args.quick and args.blas_threads > 0 and not INPROCESS:
+    if not args.quick and args.blas_threads > 0 and not INPROCESS and not args.sides:
         runs.append((316, 0))  # the same size with BLAS threading left at the library's default
     out = []
     for side, bt in runs:
@@ -622,6 +624,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--parts", default="abc",
                     help="which parts to run (letters of a, b, c; v: only the certify/verify row of b; p: profiles)")
     ap.add_argument("--old-root", default="/tmp/e1b", help=f"a checkout of {OLD_COMMIT} for part (a)")
+    ap.add_argument("--sides", default=None, help="comma-separated gridworld sides of (b) (default 100,316,1000)")
     ap.add_argument("--instances", default=None, help="comma-separated instances of (a) (default: all three)")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds per instance in (a)")
     ap.add_argument("--psi", default="hoeffding", help="L1 radius of (b), (c): 'hoeffding' (n=100, delta 0.9) or a number")
