@@ -149,6 +149,8 @@ def _check_digits(d: dict[str, Any], digits: int) -> None:
     ev = d.get("evidence")
     if isinstance(ev, dict):
         stack += [(ev.get(k), f"evidence.{k}") for k in ("u", "lam", "kernel", "w", "per_kernel_u")]
+        if isinstance(ev.get("kernel_csr"), dict):
+            stack.append((ev["kernel_csr"].get("data"), "evidence.kernel_csr.data"))
     while stack:
         node, name = stack.pop()
         if isinstance(node, list):
@@ -210,8 +212,9 @@ class Certificate:
         Weighted L1 only: per-row multipliers ``lam >= 0``; the dual bound
         ``g(lam)`` replaces the (non-exact) greedy in ``T^pi u``. s-rectangular
         L1: one multiplier per state, repeated over the columns (docs/certificates.md).
-    kernel : ndarray of Fraction, shape (S, A, S)
-        Witness transition model ``K`` with every row inside its set.
+    kernel : ndarray of Fraction, shape (S, A, S), or None
+        Witness transition model ``K`` with every row inside its set (None
+        for a sparse model: see ``kernel_csr``).
     w : ndarray of Fraction, shape (S,)
         Sub-solution: ``w <= T^pi_K w`` componentwise.
     method : str
@@ -234,6 +237,10 @@ class Certificate:
     witness : int or None
         :class:`ScenarioSet` only: the index of the scenario ``kernel`` is
         (the lower bound's kernel).
+    kernel_csr : RationalCSR or None
+        Sparse models only: the witness kernel as rational CSR rows ``(S*A, S)``
+        (:class:`rcmdp_lp._sparse_cert.RationalCSR`; docs/certificates.md,
+        "Sparse models"); ``kernel`` is then None.
 
     Examples
     --------
@@ -263,7 +270,7 @@ class Certificate:
     exact: Fraction | None
     u: np.ndarray
     lam: np.ndarray | None
-    kernel: np.ndarray
+    kernel: np.ndarray | None
     w: np.ndarray
     method: str
     iterations: int
@@ -271,6 +278,7 @@ class Certificate:
     seconds: float = 0.0
     per_kernel_u: np.ndarray | None = None
     witness: int | None = None
+    kernel_csr: Any = None
 
     def __repr__(self) -> str:
         ex = "None" if self.exact is None else str(self.exact) if len(str(self.exact.denominator)) < 30 else "<big>"
@@ -310,10 +318,11 @@ class Certificate:
             "evidence": {
                 "u": _qlist(self.u),
                 "lam": None if self.lam is None else _qlist(self.lam),
-                "kernel": _qlist(self.kernel),
+                "kernel": None if self.kernel is None else _qlist(self.kernel),
                 "w": _qlist(self.w),
                 **({} if self.per_kernel_u is None else {"per_kernel_u": _qlist(self.per_kernel_u),
                                                          "witness": int(self.witness)}),
+                **({} if self.kernel_csr is None else {"kernel_csr": self.kernel_csr.to_json()}),
             },
             "method": self.method,
             "iterations": int(self.iterations),
@@ -325,8 +334,9 @@ class Certificate:
         Top-level keys: ``schema`` ("rcmdp-certificate"), ``version`` (1),
         ``model_digest``, ``which``, ``S``, ``A``, ``policy``, ``threshold``,
         ``threshold_source``, ``verdict``, ``lower``, ``upper``, ``exact``
-        (or null), ``evidence`` (``u``, ``lam`` or null, ``kernel``, ``w``),
-        ``method``, ``iterations``, ``seal``.
+        (or null), ``evidence`` (``u``, ``lam`` or null, ``kernel``, ``w``;
+        sparse models: ``kernel`` null and ``kernel_csr``), ``method``,
+        ``iterations``, ``seal``.
         """
         d = self.content()
         d["seal"] = self.seal
@@ -403,6 +413,13 @@ class Certificate:
                 raise ValueError("`evidence.per_kernel_u` must be a non-empty list of value vectors and "
                                  "`evidence.witness` an integer kernel index")
             per = _ro(_parse_qarray(per, (len(per), S), "evidence.per_kernel_u"))
+        kcsr = None
+        if ev.get("kernel_csr") is not None:
+            from ._sparse_cert import parse_kernel_csr
+
+            kcsr = parse_kernel_csr(ev["kernel_csr"], S, A)
+        elif ev["kernel"] is None:
+            raise ValueError("`evidence.kernel` is null and `evidence.kernel_csr` is missing: no witness kernel")
         return cls(
             model_digest=d["model_digest"],
             which=d["which"],
@@ -415,13 +432,14 @@ class Certificate:
             exact=None if d["exact"] is None else _parse_q(d["exact"], "exact"),
             u=_ro(_parse_qarray(ev["u"], (S,), "evidence.u")),
             lam=lam,
-            kernel=_ro(_parse_qarray(ev["kernel"], (S, A, S), "evidence.kernel")),
+            kernel=None if kcsr is not None else _ro(_parse_qarray(ev["kernel"], (S, A, S), "evidence.kernel")),
             w=_ro(_parse_qarray(ev["w"], (S,), "evidence.w")),
             method=d["method"],
             iterations=d["iterations"],
             seal=d["seal"],
             per_kernel_u=per,
             witness=None if per is None else wit,
+            kernel_csr=kcsr,
         )
 
     def check(self, model: RCMDP) -> bool:
@@ -612,6 +630,8 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     else:
         source = "given"
         thr = as_fraction(threshold, "threshold")
+    if getattr(model, "is_sparse", False):  # CSR rows: docs/certificates.md, "Sparse models"
+        return _certify_sparse(model, pi, which, thr, source, t0)
     own = model.ambiguity.certificate(model, pi, which=which, threshold=thr, source=source, t0=t0)
     if own is not None:  # non-rectangular sets build their own evidence (ScenarioSet: per kernel)
         return own
@@ -686,5 +706,22 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     )
     seal = seal_of(cert.content())
     object.__setattr__(cert, "seal", seal)
+    object.__setattr__(cert, "seconds", time.perf_counter() - t0)
+    return cert
+
+
+def _certify_sparse(model: RCMDP, pi: np.ndarray, which: str, thr: Fraction | None, source: str,
+                    t0: float) -> Certificate:
+    """:func:`certify` for a model with sparse transitions (rcmdp_lp._sparse_cert)."""
+    from ._sparse_cert import certify_sparse
+
+    ev = certify_sparse(model, pi, which=which, thr=thr, source=source)
+    cert = Certificate(
+        model_digest=model.digest(), which=which, policy=_ro(np.array(pi, dtype=np.float64)),
+        threshold=ev["threshold"], threshold_source=source, verdict=ev["verdict"], lower=ev["lower"],
+        upper=ev["upper"], exact=ev["exact"], u=_ro(np.array(ev["u"], dtype=object)), lam=None, kernel=None,
+        w=_ro(np.array(ev["w"], dtype=object)), method=ev["method"], iterations=int(ev["iterations"]),
+        seal="0" * 64, kernel_csr=ev["kernel_csr"])
+    object.__setattr__(cert, "seal", seal_of(cert.content()))
     object.__setattr__(cert, "seconds", time.perf_counter() - t0)
     return cert

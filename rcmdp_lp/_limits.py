@@ -105,7 +105,8 @@ def _bits_of_floats(a: np.ndarray) -> int:
 
 def model_bits(model: Any, policy: np.ndarray | None = None) -> int:
     """Bit size of the model's data as exact rationals (largest numerator/denominator of its floats)."""
-    parts = [model.transitions, model.costs, model.constraint_costs, model.initial,
+    tr = model.transitions.data if getattr(model, "is_sparse", False) else model.transitions  # CSR: its stored values
+    parts = [tr, model.costs, model.constraint_costs, model.initial,
              np.asarray(model.radius), np.array([model.gamma, model.budget])]
     parts += model.ambiguity.exact_arrays()  # the set's data (radius, weights, scenario kernels)
     if policy is not None:

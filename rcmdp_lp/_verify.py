@@ -31,6 +31,7 @@ import numpy as np
 from ._limits import MAX_FILE_BYTES, check_max_bytes, model_bits, rational_digit_limit
 from ._model import RCMDP
 from ._validation import as_float_array, check_stochastic, exact_simplex_rows, normalize_rows
+from . import _sparse_verify as _sv
 
 try:  # optional: GMP-backed big integers for the exact route's huge rationals
     import flint as _fl
@@ -583,8 +584,18 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     info.update(which=which, verdict=verdict, thr=thr, lower=lower, upper=upper, source=d.get("threshold_source"))
     Nu, Du = _rationals(ev.get("u"), (S,), "evidence.u")
     Nw, Dw = _rationals(ev.get("w"), (S,), "evidence.w")
-    NK, DK = _rational_rows(ev.get("kernel"), (S, A, S), "evidence.kernel")
     amb = model.ambiguity
+    sparse = bool(getattr(model, "is_sparse", False))  # CSR rows: rcmdp_lp._sparse_verify
+    if sparse:
+        if amb.rectangularity != "sa" or amb.kind not in _sv.SPARSE_KINDS or amb.needs_multipliers:
+            raise _Malformed(f"certificates of sparse models are checked for L1Ball only, the model has "
+                             f"{type(amb).__name__}")
+        if ev.get("kernel_csr") is None:
+            raise _Malformed("`evidence.kernel_csr` is required for a model with sparse transitions")
+    else:
+        if ev.get("kernel_csr") is not None:
+            raise _Malformed("`evidence.kernel_csr` is for models with sparse transitions; this model is dense")
+        NK, DK = _rational_rows(ev.get("kernel"), (S, A, S), "evidence.kernel")
     if amb.rectangularity not in ("sa", "none") and not amb.has_joint_worst_case():
         # "none" sets check their own evidence (verify_evidence); "s" sets need the joint per-state worst case
         raise _Malformed(f"certificates of this format are for s,a-rectangular sets, the model's "
@@ -595,8 +606,9 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         raise _Malformed(f"`evidence.lam` is required for a {type(amb).__name__} model")
 
     # ---- model data, exactly ----------------------------------------------
-    NP, _ = _floats(model.transitions.reshape(S * A, S))
-    mass = NP.sum(axis=1)
+    if not sparse:
+        NP, _ = _floats(model.transitions.reshape(S * A, S))
+        mass = NP.sum(axis=1)
     Npsi, Dpsi = _floats(np.ascontiguousarray(model.radius).reshape(-1))
     gam = Fraction(model.gamma)
     N0, D0 = _floats(model.initial)
@@ -653,6 +665,12 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     def listed(bad: list[bool]) -> str:
         return _states(np.array(bad, dtype=bool))
 
+    if sparse:
+        _sparse_sides(model, ev, bellman, listed, Npsi, Dpsi, Nu, Du, Nw, Dw, N0, D0, upper, lower,
+                      Npi, Dpi, Nc, Dc, gn, gd, fails)
+        _claims(verdict, thr, lower, upper, exact, fails)
+        return
+
     # ---- upper side: T^pi u <= u ------------------------------------------
     lam = None
     if weighted:
@@ -695,6 +713,49 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r}")
 
     _claims(verdict, thr, lower, upper, exact, fails)
+
+
+def _sparse_sides(model, ev, bellman, listed, Npsi, Dpsi, Nu, Du, Nw, Dw, N0, D0, upper, lower,
+                  Npi, Dpi, Nc, Dc, gn, gd, fails) -> None:
+    """Both sides of a sparse model's certificate on CSR rows (docs/certificates.md, "Sparse models")."""
+    S, A = model.S, model.A
+    amb = model.ambiguity
+    P = model.transitions
+    Pptr = np.asarray(P.indptr, dtype=np.int64)
+    Pidx = np.asarray(P.indices, dtype=np.int64)
+    NP, _ = _floats(np.asarray(P.data))
+    Npsi = Npsi.reshape(-1)
+    if Npsi.size != S * A:
+        Npsi = np.broadcast_to(Npsi, (S * A,)).copy()
+    # ---- upper side: T^pi u <= u, the inner maximum by the exact greedy on CSR rows
+    num, one = _sv.l1_values(Pptr, Pidx, NP, Npsi, Dpsi, Nu, amb.support_only)
+    bad = bellman(num, one, Du, Nu, Du)
+    if any(bad):
+        fails.append(f"upper side: T^pi u <= u fails in {sum(bad)} state(s): {listed(bad)}")
+    pu = _Q(int(N0.dot(Nu)), D0 * Du)
+    if pu != upper:
+        fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r}")
+    # ---- lower side: every witness row exactly in its ball, w <= T^pi_K w
+    Kptr, Kidx, NK, DK = _sv.read_kernel(ev.get("kernel_csr"), S, A, int(Pidx.size) + S * A)
+    if (NK < 0).any():
+        fails.append(f"kernel: negative entries in {len(set(np.repeat(np.arange(S * A), np.diff(Kptr))[np.asarray(NK < 0, dtype=bool)].tolist()))} row(s)")
+    sums = _sv._rowsum(NK, Kptr)
+    off = np.asarray(sums != DK, dtype=bool)
+    if off.any():
+        fails.append(f"kernel: {int(off.sum())} row(s) do not sum to exactly 1 (first row {int(np.argmax(off))})")
+    out = _sv.kernel_l1_excess(Pptr, Pidx, NP, Kptr, Kidx, NK, DK, Npsi, Dpsi)
+    if out.any():
+        fails.append(f"kernel: {int(out.sum())} row(s) lie outside their {amb.kind} ball (first row {int(np.argmax(out))})")
+    if amb.support_only:
+        leak = _sv.off_support(Pptr, Pidx, NP, Kptr, Kidx, NK)
+        if leak.any():
+            fails.append(f"kernel: {int(leak.sum())} row(s) put mass off the nominal support")
+    bad = _lower_bad(_sv.kernel_values(Kptr, Kidx, NK, Nw), DK, Dw, Nw, Npi, Dpi, Nc, Dc, gn, gd, S, A)
+    if any(bad):
+        fails.append(f"lower side: w <= T^pi_K w fails in {sum(bad)} state(s): {listed(bad)}")
+    pw = _Q(int(N0.dot(Nw)), D0 * Dw)
+    if pw != lower:
+        fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r}")
 
 
 def _claims(verdict: str, thr: _Q, lower: _Q, upper: _Q, exact: _Q | None, fails: list[str]) -> None:

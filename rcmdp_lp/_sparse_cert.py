@@ -1,0 +1,411 @@
+"""Certificates of sparse models: the BUILDER side on CSR rows (docs/certificates.md, "Sparse models").
+
+:func:`rcmdp_lp.certify` calls :func:`certify_sparse` for a model whose
+transitions are stored sparse (``model.is_sparse``). The route is the dense
+float-bracket route of :mod:`rcmdp_lp._certify`, with every exact step done
+on the CSR rows (work and memory grow with ``nnz``, never with ``S^2 A``):
+
+1. float adversary policy iteration (:func:`rcmdp_lp.robust_evaluate`,
+   ``method="pi"``) gives values ``v``;
+2. the exact greedy of the L1 ball against ``v`` on every CSR row (integer
+   arithmetic, one common unit per row, vectorised over the nonzeros): a
+   witness kernel ``K`` exactly inside the set whose row values ``K_r . v``
+   are exactly ``max_{p in set_r} p . v`` (the greedy is exact);
+3. ``u = v + k_up`` and ``w = v - k_dn`` with ``k`` the dyadic round-up of
+   ``max(+-(T^pi v - v), 0) / (1 - gamma sigma)``, so ``T^pi u <= u`` and
+   ``w <= T^pi_K w`` hold exactly;
+4. when the bracket does not decide the threshold, exact rational adversary
+   policy iteration runs on the dense view, for models up to
+   :data:`EXACT_PI_MAX_STATES` states (the exact dense solve grows like
+   ``S^3``; above it ``certify`` refuses with a clear error).
+
+The witness is stored as rational CSR (:class:`RationalCSR`; the certificate
+field ``evidence.kernel_csr``, docs/file_formats.md). The verifier
+(:mod:`rcmdp_lp._verify` with :mod:`rcmdp_lp._sparse_verify`) re-derives all
+of it independently; this module is never imported there.
+
+Sets: :class:`rcmdp_lp.L1Ball` (``support_only`` or not). Other sets on a
+sparse model are refused (``ValueError``) until their exact CSR rows exist.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+
+from ._errors import RcmdpError
+from ._exact import QA, RowQ, ceil_dyadic
+
+__all__ = ["RationalCSR", "EXACT_PI_MAX_STATES", "l1_exact_rows_csr", "certify_sparse", "sparse_supported"]
+
+#: Largest ``S`` for which a sparse model's undecided bracket goes to exact
+#: rational adversary policy iteration (on the dense view, python-flint
+#: solves). Measured in validation/results/sparse_cert/ (docs/certificates.md).
+EXACT_PI_MAX_STATES = 1000
+
+#: The set kinds whose exact CSR rows exist here (and in the verifier).
+_KINDS = ("l1",)
+
+
+def sparse_supported(amb: Any) -> bool:
+    """True when certificates of a sparse model with this ambiguity set are built (and verified)."""
+    return amb.rectangularity == "sa" and amb.kind in _KINDS and not amb.needs_multipliers
+
+
+def _refuse(amb: Any, what: str) -> None:
+    if not sparse_supported(amb):
+        raise ValueError(f"{what} on a model with sparse transitions supports L1Ball only (support_only or not), "
+                         f"got {type(amb).__name__}; use model.to_dense() for this set")
+
+
+@dataclass(frozen=True, eq=False)
+class RationalCSR:
+    """Rational rows in CSR form: row ``r`` has entries ``numer[k] / denom[r]`` at ``indices[k]``, ``indptr[r] <= k < indptr[r+1]``.
+
+    Attributes
+    ----------
+    shape : tuple of int
+        ``(S*A, S)``.
+    indptr : ndarray of int64, shape (S*A + 1,)
+    indices : ndarray of int64, shape (nnz,)
+        Column indices, strictly increasing within each row.
+    numer : ndarray of object (Python int), shape (nnz,)
+        Integer numerators.
+    denom : ndarray of object (Python int), shape (S*A,)
+        One positive denominator per row.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> K = RationalCSR((1, 3), np.array([0, 2]), np.array([0, 2]),
+    ...                 np.array([1, 3], dtype=object), np.array([4], dtype=object))
+    >>> K.row(0)
+    {0: Fraction(1, 4), 2: Fraction(3, 4)}
+    """
+
+    shape: tuple[int, int]
+    indptr: np.ndarray
+    indices: np.ndarray
+    numer: np.ndarray
+    denom: np.ndarray
+
+    @property
+    def nnz(self) -> int:
+        """Stored entries."""
+        return int(self.indices.size)
+
+    def row(self, r: int) -> dict[int, Fraction]:
+        """Row ``r`` as ``{column: Fraction}``."""
+        a, b = int(self.indptr[r]), int(self.indptr[r + 1])
+        d = int(self.denom[r])
+        return {int(j): Fraction(int(n), d) for j, n in zip(self.indices[a:b], self.numer[a:b])}
+
+    def to_float(self) -> Any:
+        """The rows rounded to floats, as a ``scipy.sparse.csr_array``."""
+        from scipy import sparse
+
+        rows = np.repeat(np.arange(self.shape[0]), np.diff(self.indptr))
+        vals = np.array([_approx(int(n), int(d)) for n, d in zip(self.numer, self.denom[rows])], dtype=np.float64)
+        return sparse.csr_array((vals, self.indices.copy(), self.indptr.copy()), shape=self.shape)
+
+    def to_dense_fracs(self) -> np.ndarray:
+        """Dense object array ``(S*A, S)`` of Fractions (small models only)."""
+        R, S = self.shape
+        out = np.full((R, S), Fraction(0), dtype=object)
+        for r in range(R):
+            for j, q in self.row(r).items():
+                out[r, j] = q
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        """``{"shape", "indptr", "indices", "data"}`` with ``data`` as ``"p/q"`` strings (docs/file_formats.md)."""
+        rows = np.repeat(np.arange(self.shape[0]), np.diff(self.indptr))
+        den = self.denom[rows].tolist()
+        num = self.numer.tolist()
+        gcd = math.gcd
+        data = []
+        for n, d in zip(num, den):  # reduced, so that parsing and writing again gives the same text
+            g = gcd(n, d)
+            data.append(f"{n // g}/{d // g}")
+        return {"shape": [int(self.shape[0]), int(self.shape[1])],
+                "indptr": [int(x) for x in self.indptr], "indices": [int(x) for x in self.indices],
+                "data": data}
+
+    @classmethod
+    def from_dense(cls, K: RowQ, S: int) -> "RationalCSR":
+        """The nonzeros of dense exact rows ``K`` (``RowQ`` ``(R, S)``)."""
+        N = K.N
+        nz = np.asarray(N != 0, dtype=bool)
+        indptr = np.concatenate([[0], np.cumsum(nz.sum(axis=1))]).astype(np.int64)
+        r, c = np.nonzero(nz)
+        return cls((N.shape[0], S), indptr, c.astype(np.int64), N[r, c], np.asarray(K.D, dtype=object).copy())
+
+
+def _approx(p: int, q: int) -> float:
+    return float(Fraction(p, q)) if p else 0.0
+
+
+def _segsum(x: np.ndarray, indptr: np.ndarray) -> np.ndarray:
+    """Row sums of CSR-ordered entries (every row non-empty)."""
+    return np.add.reduceat(x, indptr[:-1]) if x.size else np.zeros(indptr.size - 1, dtype=object)
+
+
+def l1_exact_rows_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, S: int, v: np.ndarray,
+                      psi: np.ndarray, support_only: bool) -> tuple[RationalCSR, np.ndarray]:
+    """Exact L1 greedy rows on CSR nominal rows against float values ``v``, and their exact values.
+
+    The exact nominal row is the float row divided by its exact sum. Row
+    ``r`` moves ``eps = min(psi_r / 2, 1 - pbar[i*])`` to ``i*`` (the state of
+    largest ``v``, the last of the stable ascending sort; with
+    ``support_only``, the last of the row's support in that order) and takes
+    it from the row's other entries in increasing order of ``v``, each down
+    to 0 (docs/sets.md). All masses are integers in units of
+    ``1 / (mass_r * 2 * psi.D)`` with ``mass_r`` the row's exact sum at the
+    data's common dyadic scale.
+
+    Parameters
+    ----------
+    indptr, indices, data : ndarray
+        Canonical CSR arrays of the nominal rows ``(R, S)`` (sorted indices,
+        no duplicates, every row non-empty).
+    S : int
+    v : ndarray, shape (S,)
+        Float values (taken exactly).
+    psi : ndarray, shape (R,)
+        Float radii (taken exactly).
+    support_only : bool
+
+    Returns
+    -------
+    K : RationalCSR
+        The worst-case rows, exactly inside their balls (zeros dropped).
+    value_num : ndarray of object, shape (R,)
+        ``K_r . v = value_num[r] / (K.denom[r] * vq.D)`` with ``vq = QA.from_float(v)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> K, val = l1_exact_rows_csr(np.array([0, 2]), np.array([0, 1]), np.array([0.5, 0.5]), 3,
+    ...                            np.array([0.0, 1.0, 2.0]), np.array([0.5]), False)
+    >>> K.row(0)
+    {0: Fraction(1, 4), 1: Fraction(1, 2), 2: Fraction(1, 4)}
+    """
+    indptr = np.asarray(indptr, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    R = indptr.size - 1
+    counts = np.diff(indptr)
+    if (counts <= 0).any():
+        raise ValueError("`transitions` has an empty row; every row must be a distribution")
+    rows = np.repeat(np.arange(R, dtype=np.int64), counts)
+    NPd = QA.from_float(np.asarray(data, dtype=np.float64)).N
+    mass = _segsum(NPd, indptr)
+    pq = QA.from_float(np.asarray(psi, dtype=np.float64).reshape(-1))
+    m = NPd * (2 * pq.D)
+    tot = mass * (2 * pq.D)
+    half = mass * pq.N
+    order = np.argsort(v, kind="stable")
+    rank = np.empty(S, dtype=np.int64)
+    rank[order] = np.arange(S)
+    perm = np.lexsort((rank[indices], rows))  # entries sorted within rows by increasing v
+    col_s = indices[perm]
+    m_s = m[perm]
+    last = indptr[1:] - 1  # position (sorted) of each row's largest-v entry
+    if support_only:
+        star_pos = last
+        istar = col_s[star_pos]
+        has = np.ones(R, dtype=bool)
+    else:
+        istar = np.full(R, int(order[-1]), dtype=np.int64)
+        has = col_s[last] == istar  # the largest v is the sort's last: in the row iff it is the row's last
+        star_pos = last
+    zero = np.zeros(R, dtype=object)
+    pstar = np.where(has, m_s[star_pos], zero)
+    eps = np.minimum(half, tot - pstar)
+    G = m_s.copy()
+    G[star_pos[has]] = 0
+    C = np.cumsum(G)
+    base = np.concatenate([np.zeros(1, dtype=object), C[indptr[1:-1] - 1]]) if R > 1 else np.zeros(1, dtype=object)
+    C = C - base[rows]
+    e = eps[rows]
+    removed = np.minimum(C, e) - np.minimum(C - G, e)
+    Ks = G - removed
+    Ks[star_pos[has]] = pstar[has] + eps[has]
+    # add the new i* entries of rows without it, put entries back in column order, drop zeros
+    add = ~has
+    all_rows = np.concatenate([rows, np.nonzero(add)[0]])
+    all_cols = np.concatenate([col_s, istar[add]])
+    all_vals = np.concatenate([Ks, eps[add].astype(object)])
+    keep = np.asarray(all_vals != 0, dtype=bool)
+    all_rows, all_cols, all_vals = all_rows[keep], all_cols[keep], all_vals[keep]
+    o = np.lexsort((all_cols, all_rows))
+    all_rows, all_cols, all_vals = all_rows[o], all_cols[o], all_vals[o]
+    kptr = np.zeros(R + 1, dtype=np.int64)
+    np.cumsum(np.bincount(all_rows, minlength=R), out=kptr[1:])
+    K = RationalCSR((R, S), kptr, all_cols.astype(np.int64), all_vals, tot)
+    vq = QA.from_float(np.asarray(v, dtype=np.float64))
+    value = _segsum(all_vals * vq.N[all_cols], kptr)
+    return K, value
+
+
+def _row_values(K: RationalCSR, vq: QA) -> np.ndarray:
+    """``K_r . v`` exactly, as numerators over ``K.denom[r] * vq.D``."""
+    return _segsum(K.numer * vq.N[K.indices], K.indptr)
+
+
+def _fr(x: np.ndarray) -> np.ndarray:
+    out = np.empty(x.size, dtype=object)
+    out[:] = [Fraction(t) for t in np.asarray(x, dtype=np.float64).reshape(-1).tolist()]
+    return out.reshape(np.shape(x))
+
+
+def _apply(pi_fr: np.ndarray, c_fr: np.ndarray, gamma: Fraction, num: np.ndarray, den: np.ndarray,
+           S: int, A: int) -> np.ndarray:
+    """``sum_a pi(a|s) (c(s,a) + gamma num/den)`` per state, as Fractions."""
+    q = np.empty(num.size, dtype=object)
+    q[:] = [Fraction(int(n), int(d)) for n, d in zip(num, den)]
+    q = q.reshape(S, A)
+    return (pi_fr * (c_fr + gamma * q)).sum(axis=1)
+
+
+def certify_sparse(model: Any, pi: np.ndarray, *, which: str, thr: Fraction | None, source: str,
+                   float_values: np.ndarray | None = None) -> dict[str, Any]:
+    """The evidence of a sparse model's certificate (:func:`rcmdp_lp.certify` builds the object).
+
+    Returns a dict with ``verdict``, ``lower``, ``upper``, ``exact``, ``u``,
+    ``w``, ``kernel_csr`` (:class:`RationalCSR`), ``method``, ``iterations``
+    and ``threshold``. ``float_values`` (tests) replaces step 1's float
+    adversary policy iteration.
+    """
+    _refuse(model.ambiguity, "certify")
+    S, A = model.S, model.A
+    amb = model.ambiguity
+    P = model.transitions
+    psi = np.ascontiguousarray(amb.radius_for((S, A)), dtype=np.float64).reshape(-1)
+    pi_fr = _fr(pi)
+    sigma = max(pi_fr.sum(axis=1))
+    gamma = Fraction(model.gamma)
+    if gamma * sigma >= 1:
+        raise ValueError("`policy` rows sum to more than 1/gamma: no contraction, nothing to certify")
+    if float_values is None:
+        from ._evaluate import robust_evaluate
+
+        float_values = robust_evaluate(model, pi, which=which, method="pi").values
+    v = np.asarray(float_values, dtype=np.float64)
+    K, num = l1_exact_rows_csr(P.indptr, P.indices, P.data, S, v, psi, amb.support_only)
+    vq = QA.from_float(v)
+    c_fr = _fr(model.stage_costs(which))
+    vf = _fr(v)
+    T = _apply(pi_fr, c_fr, gamma, num, K.denom * vq.D, S, A)
+    one_minus = 1 - gamma * sigma
+    res = T - vf  # the greedy is exact: T^pi v = T^pi_K v
+    k_up = ceil_dyadic(max(max(res), Fraction(0)) / one_minus)
+    k_dn = ceil_dyadic(max(max(-res), Fraction(0)) / one_minus)
+    u = vf + k_up
+    w = vf - k_dn
+    p0 = _fr(model.initial)
+    upper = sum((a * b for a, b in zip(p0, u)), Fraction(0))
+    lower = sum((a * b for a, b in zip(p0, w)), Fraction(0))
+    if thr is None:
+        thr = upper
+    out = dict(threshold=thr, lower=lower, upper=upper, exact=None, u=u, w=w, kernel_csr=K,
+               method="float-pi+inflate", iterations=0)
+    if upper <= thr:
+        out["verdict"] = "meets"
+    elif lower > thr:
+        out["verdict"] = "violates"
+    else:
+        out.update(_exact_dense(model, pi, which, K, thr))
+    return out
+
+
+def _exact_dense(model: Any, pi: np.ndarray, which: str, K: RationalCSR, thr: Fraction) -> dict[str, Any]:
+    """The exact tie-break on the dense view (``S <= EXACT_PI_MAX_STATES``)."""
+    S, A = model.S, model.A
+    if S > EXACT_PI_MAX_STATES:
+        raise RcmdpError(
+            f"certify: the float bracket of this sparse model does not decide the threshold, and the exact "
+            f"tie-break (exact rational adversary policy iteration, dense S x S rational solves) is limited to "
+            f"S <= {EXACT_PI_MAX_STATES:,} states (this model has S = {S:,}); pass a threshold away from the value "
+            f"or certify a smaller model (docs/certificates.md, 'Sparse models')")
+    from ._certify import _Exact, _exact_pi
+
+    X = _Exact(model.to_dense(), pi, which)
+    Kd = K.to_dense_fracs()
+    D = np.empty(S * A, dtype=object)
+    D[:] = [math.lcm(*[q.denominator for q in row]) for row in Kd]
+    N = np.empty_like(Kd)
+    for r in range(S * A):
+        N[r] = [q.numerator * (D[r] // q.denominator) for q in Kd[r]]
+    vex, Kx, iters, backend, _ = _exact_pi(X, RowQ(N, D))
+    exact = QA.from_fracs(vex).dot_vec(QA.from_float(model.initial))
+    u = np.empty(S, dtype=object)
+    u[:] = vex
+    return dict(exact=exact, u=u, w=u, lower=exact, upper=exact, kernel_csr=RationalCSR.from_dense(Kx, S),
+                verdict="meets" if exact <= thr else "violates", method=f"exact-pi/{backend}", iterations=int(iters))
+
+
+def _int_list(x: Any, n: int | None, field: str) -> np.ndarray:
+    if not isinstance(x, list) or (n is not None and len(x) != n):
+        want = f"a list of {n:,} integers" if n is not None else "a list of integers"
+        got = f"length {len(x):,}" if isinstance(x, list) else type(x).__name__
+        raise ValueError(f"`{field}` must be {want}, got {got}")
+    if any(type(t) is not int for t in x):
+        raise ValueError(f"`{field}` must hold integers only")
+    return np.array(x, dtype=np.int64) if x else np.zeros(0, dtype=np.int64)
+
+
+def check_csr_structure(node: Any, S: int, A: int, field: str = "evidence.kernel_csr") -> tuple[np.ndarray, np.ndarray, list]:
+    """Sizes and structure of a stored rational CSR kernel, checked before any arithmetic.
+
+    ``shape == [S*A, S]``; ``indptr`` has ``S*A + 1`` non-decreasing entries
+    from 0 to ``nnz``; ``indices`` and ``data`` have ``nnz <= S*A*S`` entries,
+    column indices in ``[0, S)`` strictly increasing within each row.
+    Returns ``(indptr, indices, data)`` (data still text).
+    """
+    if not isinstance(node, dict) or set(node) != {"shape", "indptr", "indices", "data"}:
+        got = sorted(node) if isinstance(node, dict) else type(node).__name__
+        raise ValueError(f"`{field}` must be an object with keys data, indices, indptr, shape; got {got}")
+    R = S * A
+    if node["shape"] != [R, S]:
+        raise ValueError(f"`{field}.shape` must be [{R}, {S}], got {node['shape']!r:.60}")
+    data = node["data"]
+    if not isinstance(data, list) or len(data) > R * S:
+        raise ValueError(f"`{field}.data` must be a list of at most {R * S:,} rationals")
+    indptr = _int_list(node["indptr"], R + 1, f"{field}.indptr")
+    indices = _int_list(node["indices"], len(data), f"{field}.indices")
+    if indptr[0] != 0 or (np.diff(indptr) < 0).any() or indptr[-1] != len(data):
+        raise ValueError(f"`{field}.indptr` must rise from 0 to len(data) = {len(data):,}")
+    if indices.size and (indices.min() < 0 or indices.max() >= S):
+        raise ValueError(f"`{field}.indices` must lie in [0, {S})")
+    rows = np.repeat(np.arange(R), np.diff(indptr))
+    if indices.size > 1:
+        same = rows[1:] == rows[:-1]
+        if (indices[1:][same] <= indices[:-1][same]).any():
+            raise ValueError(f"`{field}.indices` must be strictly increasing within each row")
+    return indptr, indices, data
+
+
+def parse_kernel_csr(node: Any, S: int, A: int) -> RationalCSR:
+    """:class:`RationalCSR` from a certificate's ``evidence.kernel_csr`` (structure checked first)."""
+    from ._certify import _fast_q, _parse_q
+
+    indptr, indices, data = check_csr_structure(node, S, A)
+    try:
+        fr = [_fast_q(t) for t in data]
+    except (ValueError, TypeError, AttributeError, ZeroDivisionError):
+        for i, t in enumerate(data):
+            _parse_q(t, f"evidence.kernel_csr.data[{i}]")
+        raise  # pragma: no cover
+    R = S * A
+    denom = np.empty(R, dtype=object)
+    numer = np.empty(len(fr), dtype=object)
+    for r in range(R):
+        a, b = int(indptr[r]), int(indptr[r + 1])
+        d = math.lcm(*[q.denominator for q in fr[a:b]]) if b > a else 1
+        denom[r] = d
+        numer[a:b] = [q.numerator * (d // q.denominator) for q in fr[a:b]]
+    return RationalCSR((R, S), indptr, indices, numer, denom)

@@ -1,0 +1,192 @@
+"""The independent verifier's exact checks on CSR rows (docs/certificates.md, "Sparse models").
+
+Used only by :mod:`rcmdp_lp._verify` for models with sparse transitions;
+written separately from the builder (:mod:`rcmdp_lp._sparse_cert`) and
+sharing no code with it: it uses the verifier's own rational parsing and
+size guards (:mod:`rcmdp_lp._verify`). Representation: integer object
+arrays of the CSR entries with one positive denominator per row (kernel) or
+one common denominator (model data, values).
+
+Checks provided:
+
+- :func:`read_kernel`: the stored ``evidence.kernel_csr`` (structure and
+  sizes first, then the rationals);
+- :func:`l1_values`: the exact ``max_{p in set_r} p . u`` of every L1 ball
+  around a sparse nominal row (the greedy of docs/sets.md, with the exact
+  order of ``u``);
+- :func:`kernel_l1_excess`: the exact L1 distance of every witness row to its
+  exact nominal row, over the union of the two supports;
+- :func:`kernel_values`: ``K_r . w`` exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SPARSE_KINDS", "read_kernel", "l1_values", "kernel_l1_excess", "kernel_values", "off_support"]
+
+#: Set kinds whose sparse certificates this verifier checks.
+SPARSE_KINDS = ("l1",)
+
+
+def _v():
+    from . import _verify  # the verifier's helpers (imported late: _verify imports this module)
+
+    return _verify
+
+
+def _row_of(indptr: np.ndarray) -> np.ndarray:
+    return np.repeat(np.arange(indptr.size - 1, dtype=np.int64), np.diff(indptr))
+
+
+def _rowsum(x: np.ndarray, indptr: np.ndarray) -> np.ndarray:
+    """Per-row sums of entries in CSR order (empty rows give 0)."""
+    R = indptr.size - 1
+    out = np.zeros(R, dtype=object)
+    nonempty = np.diff(indptr) > 0
+    if x.size:
+        out[nonempty] = np.add.reduceat(x, indptr[:-1][nonempty])
+    return out
+
+
+def read_kernel(node: Any, S: int, A: int, nnz_limit: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(indptr, indices, NK, DK)`` of a stored CSR witness: row ``r`` is ``NK[k] / DK[r]`` at ``indices[k]``.
+
+    Refused (the verifier's ``_Malformed``) before any arithmetic: a node that
+    is not ``{"shape": [S*A, S], "indptr", "indices", "data"}``, more than
+    ``nnz_limit`` entries, an ``indptr`` that does not rise from 0 to
+    ``nnz``, column indices outside ``[0, S)`` or not strictly increasing
+    within a row.
+    """
+    V = _v()
+    R = S * A
+    if not isinstance(node, dict) or sorted(node) != ["data", "indices", "indptr", "shape"]:
+        raise V._Malformed("`evidence.kernel_csr` must be an object with keys shape, indptr, indices, data")
+    if node["shape"] != [R, S]:
+        raise V._Malformed(f"`evidence.kernel_csr.shape` must be [{R}, {S}]")
+    ptr, idx, dat = node["indptr"], node["indices"], node["data"]
+    if not isinstance(dat, list) or not isinstance(idx, list) or not isinstance(ptr, list):
+        raise V._Malformed("`evidence.kernel_csr` fields must be lists")
+    if len(dat) > nnz_limit:
+        raise V._TooLarge(f"`evidence.kernel_csr` has {len(dat):,} entries; a witness for this model has at most "
+                          f"{nnz_limit:,} (refused before any arithmetic)")
+    if len(ptr) != R + 1 or len(idx) != len(dat):
+        raise V._Malformed(f"`evidence.kernel_csr` needs {R + 1} indptr entries and as many indices as data")
+    if any(type(t) is not int for t in ptr) or any(type(t) is not int for t in idx):
+        raise V._Malformed("`evidence.kernel_csr.indptr` and `.indices` must hold integers")
+    indptr = np.array(ptr, dtype=np.int64)
+    indices = np.array(idx, dtype=np.int64) if idx else np.zeros(0, dtype=np.int64)
+    if indptr[0] != 0 or indptr[-1] != len(dat) or (indptr[1:] < indptr[:-1]).any():
+        raise V._Malformed("`evidence.kernel_csr.indptr` must rise from 0 to the number of entries")
+    if indices.size and (int(indices.min()) < 0 or int(indices.max()) >= S):
+        raise V._Malformed(f"`evidence.kernel_csr.indices` must lie in [0, {S})")
+    rows = _row_of(indptr)
+    same = rows[1:] == rows[:-1]
+    if (indices[1:][same] <= indices[:-1][same]).any():
+        raise V._Malformed("`evidence.kernel_csr.indices` must be strictly increasing within each row")
+    pairs = [V._pq(s, "evidence.kernel_csr.data") for s in dat]
+    NK = np.empty(len(pairs), dtype=object)
+    DK = np.empty(R, dtype=object)
+    for r in range(R):
+        a, b = int(indptr[r]), int(indptr[r + 1])
+        dens = [q for _, q in pairs[a:b]]
+        V._lcm_guard(dens, "a row of `evidence.kernel_csr`")
+        L = math.lcm(*dens) if dens else 1
+        DK[r] = L
+        NK[a:b] = [p * (L // q) for p, q in pairs[a:b]]
+    return indptr, indices, NK, DK
+
+
+def l1_values(indptr: np.ndarray, indices: np.ndarray, NP: np.ndarray, Npsi: np.ndarray, Dpsi: int,
+              Nu: np.ndarray, support_only: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ``max {p . u : ||p - pbar_r||_1 <= psi_r, p in simplex}`` per CSR row, as ``num / (one * Du)``.
+
+    ``NP`` are integer numerators of the nominal entries (the exact row is
+    ``NP / sum(NP)`` over the row), ``Npsi / Dpsi`` the radii per row, ``Nu``
+    the values' numerators over their common ``Du``. Returns ``(num, one)``.
+    """
+    R = indptr.size - 1
+    rows = _row_of(indptr)
+    S = Nu.size
+    pos = np.empty(S, dtype=np.int64)
+    pos[np.argsort(Nu, kind="stable")] = np.arange(S)  # exact: Python int comparisons
+    keep = np.asarray(NP != 0, dtype=bool)  # a stored zero is not support
+    rows, cols, m0 = rows[keep], indices[keep], NP[keep]
+    mass = np.zeros(R, dtype=object)
+    ptr = np.zeros(R + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=R), out=ptr[1:])
+    mass = _rowsum(m0, ptr)
+    srt = np.lexsort((pos[cols], rows))
+    rows, cols, m = rows[srt], cols[srt], m0[srt] * (2 * Dpsi)
+    one = mass * (2 * Dpsi)
+    half = mass * Npsi
+    top = ptr[1:] - 1  # each row's entry of largest u
+    if support_only:
+        star = cols[top]
+        inrow = np.ones(R, dtype=bool)
+    else:
+        star = np.full(R, int(np.argmax(pos)), dtype=np.int64)
+        inrow = cols[top] == star
+    mstar = np.where(inrow, m[top], np.zeros(R, dtype=object))
+    eps = np.minimum(half, one - mstar)
+    rest = m.copy()
+    rest[top[inrow]] = 0
+    run = np.cumsum(rest)
+    start = ptr[:-1]
+    offset = np.where(start > 0, run[np.maximum(start - 1, 0)], np.zeros(R, dtype=object))
+    cum = run - offset[rows]
+    cut = np.minimum(cum, eps[rows])
+    prev = np.minimum(cum - rest, eps[rows])
+    kept = rest - (cut - prev)
+    num = _rowsum(kept * Nu[cols], ptr) + eps * Nu[star]
+    return num, one
+
+
+def kernel_l1_excess(Pptr: np.ndarray, Pidx: np.ndarray, NP: np.ndarray, Kptr: np.ndarray, Kidx: np.ndarray,
+                     NK: np.ndarray, DK: np.ndarray, Npsi: np.ndarray, Dpsi: int) -> np.ndarray:
+    """Boolean per row: ``||K_r - pbar_r||_1 > psi_r`` exactly, over the union of the supports."""
+    R = Pptr.size - 1
+    S = 1 + int(max(Pidx.max(initial=0), Kidx.max(initial=0)))
+    mass = _rowsum(NP, Pptr)
+    pr, kr = _row_of(Pptr), _row_of(Kptr)
+    key = np.concatenate([pr * S + Pidx, kr * S + Kidx])
+    val = np.concatenate([-(NP * DK[pr]), NK * mass[kr]])  # unit 1 / (DK_r mass_r)
+    o = np.argsort(key, kind="stable")
+    key, val = key[o], val[o]
+    first = np.ones(key.size, dtype=bool)
+    first[1:] = key[1:] != key[:-1]
+    starts = np.nonzero(first)[0]
+    diff = np.add.reduceat(val, starts)
+    diff = np.where(np.asarray(diff < 0, dtype=bool), -diff, diff)
+    urow = key[starts] // S
+    ptr = np.zeros(R + 1, dtype=np.int64)
+    np.cumsum(np.bincount(urow, minlength=R), out=ptr[1:])
+    size = _rowsum(diff, ptr)
+    return np.asarray(size * Dpsi > Npsi * (DK * mass), dtype=bool)
+
+
+def off_support(Pptr: np.ndarray, Pidx: np.ndarray, NP: np.ndarray, Kptr: np.ndarray, Kidx: np.ndarray,
+                NK: np.ndarray) -> np.ndarray:
+    """Boolean per row: the witness row puts positive mass where the nominal row is 0."""
+    R = Pptr.size - 1
+    S = 1 + int(max(Pidx.max(initial=0), Kidx.max(initial=0)))
+    on = np.asarray(NP != 0, dtype=bool)
+    pkeys = np.sort(_row_of(Pptr)[on] * S + Pidx[on])
+    kr = _row_of(Kptr)
+    pos = np.asarray(NK != 0, dtype=bool)
+    kkeys = kr * S + Kidx
+    hit = np.searchsorted(pkeys, kkeys)
+    found = (hit < pkeys.size) & (pkeys[np.minimum(hit, max(pkeys.size - 1, 0))] == kkeys) if pkeys.size else \
+        np.zeros(kkeys.size, dtype=bool)
+    bad = pos & ~found
+    out = np.zeros(R, dtype=bool)
+    out[kr[bad]] = True
+    return out
+
+
+def kernel_values(Kptr: np.ndarray, Kidx: np.ndarray, NK: np.ndarray, Nw: np.ndarray) -> np.ndarray:
+    """``K_r . w`` per row as numerators over ``DK[r] * Dw``."""
+    return _rowsum(NK * Nw[Kidx], Kptr)
