@@ -44,7 +44,7 @@ from ._limits import MAX_FILE_BYTES, check_max_bytes, rational_digit_limit
 from ._evaluate import check_policy, model_rows, robust_evaluate
 from ._exact import _flint
 from ._exact import QA, RowQ, ceil_dyadic, matvec, solve
-from ._model import RCMDP, WHICH, require_dense
+from ._model import RCMDP, WHICH
 from ._validation import as_fraction, check_choice, exact_simplex_rows
 
 
@@ -621,7 +621,6 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     >>> c.verdict, float(c.lower) <= 0.625 <= float(c.upper)
     ('meets', True)
     """
-    require_dense(model, "certify")
     t0 = time.perf_counter()
     pi = exact_simplex_rows(check_policy(policy, model))
     check_choice(which, "which", WHICH)
@@ -631,7 +630,7 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     else:
         source = "given"
         thr = as_fraction(threshold, "threshold")
-    if getattr(model, "is_sparse", False):  # CSR rows: docs/certificates.md, "Sparse models"
+    if model.is_sparse:  # CSR rows: docs/certificates.md, "Sparse models"
         return _certify_sparse(model, pi, which, thr, source, t0)
     own = model.ambiguity.certificate(model, pi, which=which, threshold=thr, source=source, t0=t0)
     if own is not None:  # non-rectangular sets build their own evidence (ScenarioSet: per kernel)

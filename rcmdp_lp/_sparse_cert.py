@@ -124,16 +124,13 @@ class RationalCSR:
     def to_json(self) -> dict[str, Any]:
         """``{"shape", "indptr", "indices", "data"}`` with ``data`` as ``"p/q"`` strings (docs/file_formats.md)."""
         rows = np.repeat(np.arange(self.shape[0]), np.diff(self.indptr))
-        den = self.denom[rows].tolist()
-        num = self.numer.tolist()
-        gcd = math.gcd
-        data = []
-        for n, d in zip(num, den):  # reduced, so that parsing and writing again gives the same text
-            g = gcd(n, d)
-            data.append(f"{n // g}/{d // g}")
+        den = ["/" + str(int(d)) for d in self.denom]
+        # every entry of a row over the row's denominator (not reduced): parsing takes the
+        # lcm of a row's denominators, so reading and writing again gives the same text
+        data = list(map(str.__add__, map(str, self.numer.tolist()), [den[r] for r in rows.tolist()]))
         return {"shape": [int(self.shape[0]), int(self.shape[1])],
-                "indptr": [int(x) for x in self.indptr], "indices": [int(x) for x in self.indices],
-                "data": data}
+                "indptr": np.asarray(self.indptr, dtype=np.int64).tolist(),
+                "indices": np.asarray(self.indices, dtype=np.int64).tolist(), "data": data}
 
     @classmethod
     def from_dense(cls, K: RowQ, S: int) -> "RationalCSR":
@@ -262,13 +259,37 @@ def _fr(x: np.ndarray) -> np.ndarray:
     return out.reshape(np.shape(x))
 
 
-def _apply(pi_fr: np.ndarray, c_fr: np.ndarray, gamma: Fraction, num: np.ndarray, den: np.ndarray,
-           S: int, A: int) -> np.ndarray:
-    """``sum_a pi(a|s) (c(s,a) + gamma num/den)`` per state, as Fractions."""
-    q = np.empty(num.size, dtype=object)
-    q[:] = [Fraction(int(n), int(d)) for n, d in zip(num, den)]
-    q = q.reshape(S, A)
-    return (pi_fr * (c_fr + gamma * q)).sum(axis=1)
+def _residual_bounds(piq: QA, cq: QA, gamma: Fraction, num: np.ndarray, tot: np.ndarray, vq: QA,
+                     S: int, A: int) -> tuple[Fraction, Fraction]:
+    """``(r_up, r_dn)``: dyadic numbers ``>= max_s (T v - v)(s)`` and ``>= max_s (v - T v)(s)``, and ``>= 0``.
+
+    ``(T v)(s) = sum_a pi (c + gamma num / (tot vq.D))``, in integers: state
+    ``s`` is scaled by ``Q_s = piq.D cq.D gamma.den L_s vq.D`` with ``L_s =
+    lcm_a tot(s, a)``; each state's residual ``R_s / Q_s`` is rounded up to a
+    multiple of ``2**-m`` (the largest round-up bounds the exact maximum).
+    """
+    gn, gd = gamma.numerator, gamma.denominator
+    T2 = tot.reshape(S, A)
+    L = np.empty(S, dtype=object)
+    L[:] = [math.lcm(*row) for row in T2.tolist()]
+    share = L[:, None] // T2
+    Npi = piq.N.reshape(S, A)
+    X = ((gd * vq.D) * L) * (Npi * cq.N.reshape(S, A)).sum(axis=1) \
+        + (gn * cq.D) * (Npi * num.reshape(S, A) * share).sum(axis=1)
+    Q = ((piq.D * cq.D * gd * vq.D) * L)
+    R = X - vq.N * ((piq.D * cq.D * gd) * L)  # (T v - v)(s) = R_s / Q_s
+    out = []
+    for sign in (1, -1):
+        Rs = R * sign
+        pos = [(int(r), int(q)) for r, q in zip(Rs.tolist(), Q.tolist()) if r > 0]
+        if not pos:
+            out.append(Fraction(0))
+            continue
+        best = max(r / q for r, q in pos)  # float approximation (int true division: no overflow)
+        m = max(64, 64 - math.frexp(best)[1]) if best > 0 else 1100
+        ks = -((-(Rs * (1 << m))) // Q)  # ceil(R_s 2^m / Q_s), exactly
+        out.append(Fraction(int(ks.max()), 1 << m))
+    return out[0], out[1]
 
 
 def certify_sparse(model: Any, pi: np.ndarray, *, which: str, thr: Fraction | None, source: str,
@@ -285,30 +306,30 @@ def certify_sparse(model: Any, pi: np.ndarray, *, which: str, thr: Fraction | No
     amb = model.ambiguity
     P = model.transitions
     psi = np.ascontiguousarray(amb.radius_for((S, A)), dtype=np.float64).reshape(-1)
-    pi_fr = _fr(pi)
-    sigma = max(pi_fr.sum(axis=1))
+    piq = QA.from_float(pi)
+    sigma = Fraction(int(piq.N.sum(axis=1).max()), piq.D)  # max_s sum_a pi(a|s), exactly
     gamma = Fraction(model.gamma)
     if gamma * sigma >= 1:
         raise ValueError("`policy` rows sum to more than 1/gamma: no contraction, nothing to certify")
     if float_values is None:
-        from ._evaluate import robust_evaluate
-
-        float_values = robust_evaluate(model, pi, which=which, method="pi").values
+        float_values = _float_robust_values(model, pi, which)
     v = np.asarray(float_values, dtype=np.float64)
     K, num = l1_exact_rows_csr(P.indptr, P.indices, P.data, S, v, psi, amb.support_only)
     vq = QA.from_float(v)
-    c_fr = _fr(model.stage_costs(which))
-    vf = _fr(v)
-    T = _apply(pi_fr, c_fr, gamma, num, K.denom * vq.D, S, A)
+    cq = QA.from_float(model.stage_costs(which))
     one_minus = 1 - gamma * sigma
-    res = T - vf  # the greedy is exact: T^pi v = T^pi_K v
-    k_up = ceil_dyadic(max(max(res), Fraction(0)) / one_minus)
-    k_dn = ceil_dyadic(max(max(-res), Fraction(0)) / one_minus)
+    # the greedy is exact, so T^pi v = T^pi_K v: one residual serves both sides
+    r_up, r_dn = _residual_bounds(piq, cq, gamma, num, K.denom, vq, S, A)
+    k_up = ceil_dyadic(r_up / one_minus)  # T (v + k) = T v + gamma sigma_s k <= v + k
+    k_dn = ceil_dyadic(r_dn / one_minus)
+    vf = _fr(v)
     u = vf + k_up
     w = vf - k_dn
-    p0 = _fr(model.initial)
-    upper = sum((a * b for a, b in zip(p0, u)), Fraction(0))
-    lower = sum((a * b for a, b in zip(p0, w)), Fraction(0))
+    p0 = QA.from_float(model.initial)
+    p0v = Fraction(int(p0.N.dot(vq.N)), p0.D * vq.D)
+    mass0 = Fraction(int(p0.N.sum()), p0.D)
+    upper = p0v + k_up * mass0
+    lower = p0v - k_dn * mass0
     if thr is None:
         thr = upper
     out = dict(threshold=thr, lower=lower, upper=upper, exact=None, u=u, w=w, kernel_csr=K,
@@ -320,6 +341,14 @@ def certify_sparse(model: Any, pi: np.ndarray, *, which: str, thr: Fraction | No
     else:
         out.update(_exact_dense(model, pi, which, K, thr))
     return out
+
+
+def _float_robust_values(model: Any, pi: np.ndarray, which: str) -> np.ndarray:
+    """Step 1: float adversary policy iteration on the CSR rows (sparse LU solves)."""
+    from ._sparse_float import l1_adversary_pi
+
+    v, _, _ = l1_adversary_pi(model, pi, model.stage_costs(which))
+    return v
 
 
 def _exact_dense(model: Any, pi: np.ndarray, which: str, K: RationalCSR, thr: Fraction) -> dict[str, Any]:
@@ -391,21 +420,27 @@ def check_csr_structure(node: Any, S: int, A: int, field: str = "evidence.kernel
 
 def parse_kernel_csr(node: Any, S: int, A: int) -> RationalCSR:
     """:class:`RationalCSR` from a certificate's ``evidence.kernel_csr`` (structure checked first)."""
-    from ._certify import _fast_q, _parse_q
+    from ._certify import _int, _parse_q
 
     indptr, indices, data = check_csr_structure(node, S, A)
-    try:
-        fr = [_fast_q(t) for t in data]
-    except (ValueError, TypeError, AttributeError, ZeroDivisionError):
-        for i, t in enumerate(data):
+    pq: list[tuple[int, int]] = []
+    for i, t in enumerate(data):  # kept as written (not reduced): the text round-trips
+        try:
+            p, sep, q = t.partition("/")
+            pair = (_int(p), _int(q) if sep else 1)
+            if pair[1] <= 0:
+                raise ValueError
+        except (ValueError, TypeError, AttributeError):
             _parse_q(t, f"evidence.kernel_csr.data[{i}]")
-        raise  # pragma: no cover
+            raise  # pragma: no cover - _parse_q raised
+        pq.append(pair)
     R = S * A
     denom = np.empty(R, dtype=object)
-    numer = np.empty(len(fr), dtype=object)
+    numer = np.empty(len(pq), dtype=object)
     for r in range(R):
         a, b = int(indptr[r]), int(indptr[r + 1])
-        d = math.lcm(*[q.denominator for q in fr[a:b]]) if b > a else 1
+        dens = [q for _, q in pq[a:b]]
+        d = math.lcm(*dens) if dens else 1
         denom[r] = d
-        numer[a:b] = [q.numerator * (d // q.denominator) for q in fr[a:b]]
+        numer[a:b] = [p * (d // q) for p, q in pq[a:b]]
     return RationalCSR((R, S), indptr, indices, numer, denom)

@@ -87,17 +87,44 @@ def read_kernel(node: Any, S: int, A: int, nnz_limit: int) -> tuple[np.ndarray, 
     same = rows[1:] == rows[:-1]
     if (indices[1:][same] <= indices[:-1][same]).any():
         raise V._Malformed("`evidence.kernel_csr.indices` must be strictly increasing within each row")
-    pairs = [V._pq(s, "evidence.kernel_csr.data") for s in dat]
-    NK = np.empty(len(pairs), dtype=object)
-    DK = np.empty(R, dtype=object)
-    for r in range(R):
+    P_, Q_ = _read_rationals(dat, V)
+    Qf = Q_[indptr[:-1][rows]] if rows.size else Q_  # the first denominator of each entry's row
+    uniform = np.ones(R, dtype=bool)
+    differs = np.asarray(Q_ != Qf, dtype=bool)
+    uniform[rows[differs]] = False
+    DK = np.ones(R, dtype=object)
+    nonempty = np.diff(indptr) > 0
+    first = indptr[:-1]
+    DK[nonempty & uniform] = Q_[first[nonempty & uniform]]
+    for r in np.nonzero(~uniform)[0].tolist():  # rows whose entries have different denominators
         a, b = int(indptr[r]), int(indptr[r + 1])
-        dens = [q for _, q in pairs[a:b]]
+        dens = Q_[a:b].tolist()
         V._lcm_guard(dens, "a row of `evidence.kernel_csr`")
-        L = math.lcm(*dens) if dens else 1
-        DK[r] = L
-        NK[a:b] = [p * (L // q) for p, q in pairs[a:b]]
+        DK[r] = math.lcm(*dens)
+    NK = P_ * (DK[rows] // Q_) if rows.size else P_
     return indptr, indices, NK, DK
+
+
+def _read_rationals(dat: list, V: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Numerators and denominators of ``"p/q"`` strings (the verifier's digit limit; ``_pq`` for the errors)."""
+    lim = V._DIGITS[0]
+    P_ = np.empty(len(dat), dtype=object)
+    Q_ = np.empty(len(dat), dtype=object)
+    try:
+        if any(type(t) is not str or len(t) > lim for t in dat):
+            raise ValueError
+        parts = [t.split("/") for t in dat]
+        if any(len(x) != 2 or not x[1].isdigit() or not x[0].lstrip("-").isdigit() for x in parts):
+            raise ValueError
+        P_[:] = [int(x[0]) for x in parts]
+        Q_[:] = [int(x[1]) for x in parts]
+        if (Q_ <= 0).any():
+            raise ValueError
+    except ValueError:  # the careful parser names the problem (or accepts a long but valid number)
+        pairs = [V._pq(t, "evidence.kernel_csr.data") for t in dat]
+        P_[:] = [p for p, _ in pairs]
+        Q_[:] = [q for _, q in pairs]
+    return P_, Q_
 
 
 def l1_values(indptr: np.ndarray, indices: np.ndarray, NP: np.ndarray, Npsi: np.ndarray, Dpsi: int,

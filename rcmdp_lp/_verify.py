@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ._limits import MAX_FILE_BYTES, check_max_bytes, model_bits, rational_digit_limit
-from ._model import RCMDP, require_dense
+from ._model import RCMDP
 from ._validation import as_float_array, check_stochastic, exact_simplex_rows, normalize_rows
 from . import _sparse_verify as _sv
 
@@ -474,7 +474,6 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_byt
     >>> verify_report(m.replace(gamma=0.25), certify(m, [[1.0], [1.0]])).failures[0][:30]
     'model digest mismatch: the cer'
     """
-    require_dense(model, "verify")
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
     limit = MAX_FILE_BYTES if max_bytes is None else check_max_bytes(max_bytes)
@@ -586,7 +585,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     Nu, Du = _rationals(ev.get("u"), (S,), "evidence.u")
     Nw, Dw = _rationals(ev.get("w"), (S,), "evidence.w")
     amb = model.ambiguity
-    sparse = bool(getattr(model, "is_sparse", False))  # CSR rows: rcmdp_lp._sparse_verify
+    sparse = model.is_sparse  # CSR rows: rcmdp_lp._sparse_verify
     if sparse:
         if amb.rectangularity != "sa" or amb.kind not in _sv.SPARSE_KINDS or amb.needs_multipliers:
             raise _Malformed(f"certificates of sparse models are checked for L1Ball only, the model has "
