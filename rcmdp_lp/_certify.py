@@ -150,7 +150,7 @@ def _check_digits(d: dict[str, Any], digits: int) -> None:
     if isinstance(ev, dict):
         stack += [(ev.get(k), f"evidence.{k}") for k in ("u", "lam", "kernel", "w", "per_kernel_u")]
         if isinstance(ev.get("kernel_csr"), dict):
-            stack.append((ev["kernel_csr"].get("data"), "evidence.kernel_csr.data"))
+            stack += [(ev["kernel_csr"].get(k), f"evidence.kernel_csr.{k}") for k in ("numer", "denom")]
     while stack:
         node, name = stack.pop()
         if isinstance(node, list):

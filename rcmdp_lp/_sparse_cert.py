@@ -47,6 +47,9 @@ __all__ = ["RationalCSR", "EXACT_PI_MAX_STATES", "l1_exact_rows_csr", "certify_s
 #: solves). Measured in validation/results/sparse_cert/ (docs/certificates.md).
 EXACT_PI_MAX_STATES = 1000
 
+#: Float values of models with at most this many dense entries come from the dense view.
+_DENSE_VIEW_MAX = 2**18
+
 #: The set kinds whose exact CSR rows exist here (and in the verifier).
 _KINDS = ("l1",)
 
@@ -122,15 +125,24 @@ class RationalCSR:
         return out
 
     def to_json(self) -> dict[str, Any]:
-        """``{"shape", "indptr", "indices", "data"}`` with ``data`` as ``"p/q"`` strings (docs/file_formats.md)."""
-        rows = np.repeat(np.arange(self.shape[0]), np.diff(self.indptr))
-        den = ["/" + str(int(d)) for d in self.denom]
-        # every entry of a row over the row's denominator (not reduced): parsing takes the
-        # lcm of a row's denominators, so reading and writing again gives the same text
-        data = list(map(str.__add__, map(str, self.numer.tolist()), [den[r] for r in rows.tolist()]))
+        """``{"shape", "indptr", "indices", "numer", "denom"}``, integers as decimal strings (docs/file_formats.md).
+
+        Row ``r`` is ``numer[k] / denom[r]`` for ``indptr[r] <= k < indptr[r+1]``,
+        each row reduced by the gcd of its denominator and numerators.
+        """
+        R = self.shape[0]
+        rows = np.repeat(np.arange(R), np.diff(self.indptr))
+        nonempty = np.diff(self.indptr) > 0
+        g = np.ones(R, dtype=object)
+        if self.numer.size:
+            g[nonempty] = np.gcd.reduceat(self.numer, self.indptr[:-1][nonempty])
+        g = np.gcd(g, self.denom)
+        g[np.asarray(g == 0, dtype=bool)] = 1
         return {"shape": [int(self.shape[0]), int(self.shape[1])],
                 "indptr": np.asarray(self.indptr, dtype=np.int64).tolist(),
-                "indices": np.asarray(self.indices, dtype=np.int64).tolist(), "data": data}
+                "indices": np.asarray(self.indices, dtype=np.int64).tolist(),
+                "numer": list(map(str, (self.numer // g[rows]).tolist())),
+                "denom": list(map(str, (self.denom // g).tolist()))}
 
     @classmethod
     def from_dense(cls, K: RowQ, S: int) -> "RationalCSR":
@@ -344,8 +356,17 @@ def certify_sparse(model: Any, pi: np.ndarray, *, which: str, thr: Fraction | No
 
 
 def _float_robust_values(model: Any, pi: np.ndarray, which: str) -> np.ndarray:
-    """Step 1: float adversary policy iteration on the CSR rows (sparse LU solves)."""
+    """Step 1: float adversary policy iteration on the CSR rows (Krylov solves).
+
+    A small model (``S*A*S <= _DENSE_VIEW_MAX = 2**18``) is evaluated on its dense view, which is
+    faster there (the float values only seed the exact repair).
+    """
     from ._sparse_float import l1_adversary_pi
+
+    if model.S * model.A * model.S <= _DENSE_VIEW_MAX:
+        from ._evaluate import robust_evaluate
+
+        return np.asarray(robust_evaluate(model.to_dense(), pi, which=which, method="pi").values)
 
     v, _, _ = l1_adversary_pi(model, pi, model.stage_costs(which))
     return v
@@ -387,27 +408,31 @@ def _int_list(x: Any, n: int | None, field: str) -> np.ndarray:
     return np.array(x, dtype=np.int64) if x else np.zeros(0, dtype=np.int64)
 
 
-def check_csr_structure(node: Any, S: int, A: int, field: str = "evidence.kernel_csr") -> tuple[np.ndarray, np.ndarray, list]:
+def check_csr_structure(node: Any, S: int, A: int, field: str = "evidence.kernel_csr") -> tuple[np.ndarray, np.ndarray, list, list]:
     """Sizes and structure of a stored rational CSR kernel, checked before any arithmetic.
 
     ``shape == [S*A, S]``; ``indptr`` has ``S*A + 1`` non-decreasing entries
-    from 0 to ``nnz``; ``indices`` and ``data`` have ``nnz <= S*A*S`` entries,
-    column indices in ``[0, S)`` strictly increasing within each row.
-    Returns ``(indptr, indices, data)`` (data still text).
+    from 0 to ``nnz``; ``indices`` and ``numer`` have ``nnz <= S*A*S``
+    entries, column indices in ``[0, S)`` strictly increasing within each
+    row; ``denom`` has ``S*A`` entries. Returns ``(indptr, indices, numer,
+    denom)`` (the numbers still text).
     """
-    if not isinstance(node, dict) or set(node) != {"shape", "indptr", "indices", "data"}:
+    keys = {"shape", "indptr", "indices", "numer", "denom"}
+    if not isinstance(node, dict) or set(node) != keys:
         got = sorted(node) if isinstance(node, dict) else type(node).__name__
-        raise ValueError(f"`{field}` must be an object with keys data, indices, indptr, shape; got {got}")
+        raise ValueError(f"`{field}` must be an object with keys {', '.join(sorted(keys))}; got {got}")
     R = S * A
     if node["shape"] != [R, S]:
         raise ValueError(f"`{field}.shape` must be [{R}, {S}], got {node['shape']!r:.60}")
-    data = node["data"]
-    if not isinstance(data, list) or len(data) > R * S:
-        raise ValueError(f"`{field}.data` must be a list of at most {R * S:,} rationals")
+    numer, denom = node["numer"], node["denom"]
+    if not isinstance(numer, list) or len(numer) > R * S:
+        raise ValueError(f"`{field}.numer` must be a list of at most {R * S:,} integers")
+    if not isinstance(denom, list) or len(denom) != R:
+        raise ValueError(f"`{field}.denom` must be a list of {R:,} positive integers")
     indptr = _int_list(node["indptr"], R + 1, f"{field}.indptr")
-    indices = _int_list(node["indices"], len(data), f"{field}.indices")
-    if indptr[0] != 0 or (np.diff(indptr) < 0).any() or indptr[-1] != len(data):
-        raise ValueError(f"`{field}.indptr` must rise from 0 to len(data) = {len(data):,}")
+    indices = _int_list(node["indices"], len(numer), f"{field}.indices")
+    if indptr[0] != 0 or (np.diff(indptr) < 0).any() or indptr[-1] != len(numer):
+        raise ValueError(f"`{field}.indptr` must rise from 0 to len(numer) = {len(numer):,}")
     if indices.size and (indices.min() < 0 or indices.max() >= S):
         raise ValueError(f"`{field}.indices` must lie in [0, {S})")
     rows = np.repeat(np.arange(R), np.diff(indptr))
@@ -415,32 +440,28 @@ def check_csr_structure(node: Any, S: int, A: int, field: str = "evidence.kernel
         same = rows[1:] == rows[:-1]
         if (indices[1:][same] <= indices[:-1][same]).any():
             raise ValueError(f"`{field}.indices` must be strictly increasing within each row")
-    return indptr, indices, data
+    return indptr, indices, numer, denom
 
 
 def parse_kernel_csr(node: Any, S: int, A: int) -> RationalCSR:
     """:class:`RationalCSR` from a certificate's ``evidence.kernel_csr`` (structure checked first)."""
-    from ._certify import _int, _parse_q
+    from ._certify import _int
 
-    indptr, indices, data = check_csr_structure(node, S, A)
-    pq: list[tuple[int, int]] = []
-    for i, t in enumerate(data):  # kept as written (not reduced): the text round-trips
-        try:
-            p, sep, q = t.partition("/")
-            pair = (_int(p), _int(q) if sep else 1)
-            if pair[1] <= 0:
-                raise ValueError
-        except (ValueError, TypeError, AttributeError):
-            _parse_q(t, f"evidence.kernel_csr.data[{i}]")
-            raise  # pragma: no cover - _parse_q raised
-        pq.append(pair)
-    R = S * A
-    denom = np.empty(R, dtype=object)
-    numer = np.empty(len(pq), dtype=object)
-    for r in range(R):
-        a, b = int(indptr[r]), int(indptr[r + 1])
-        dens = [q for _, q in pq[a:b]]
-        d = math.lcm(*dens) if dens else 1
-        denom[r] = d
-        numer[a:b] = [p * (d // q) for p, q in pq[a:b]]
-    return RationalCSR((R, S), indptr, indices, numer, denom)
+    indptr, indices, numer, denom = check_csr_structure(node, S, A)
+
+    def ints(xs: list, field: str, positive: bool) -> np.ndarray:
+        out = np.empty(len(xs), dtype=object)
+        for i, t in enumerate(xs):
+            try:
+                if not isinstance(t, str):
+                    raise TypeError
+                out[i] = _int(t)
+            except (ValueError, TypeError):
+                raise ValueError(f"`{field}[{i}]` must be a decimal integer string, got {t!r:.40}") from None
+            if positive and out[i] <= 0:
+                raise ValueError(f"`{field}[{i}]` must be positive, got {t!r:.40}")
+        return out
+
+    N = ints(numer, "evidence.kernel_csr.numer", False)
+    D = ints(denom, "evidence.kernel_csr.denom", True)
+    return RationalCSR((S * A, S), indptr, indices, N, D)

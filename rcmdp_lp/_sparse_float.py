@@ -8,7 +8,7 @@
   so a Krylov solve converges fast on any sparsity pattern, where a sparse LU
   can fill in completely (random transition graphs are expanders: at S = 3000
   with 5 next states per row, ``splu`` took 13 s per factorisation). Rule:
-  GMRES (restart 40) to a relative 2-norm residual of ``1e-13``, then
+  dense LU up to 300 states; above, GMRES (restart 40) to a relative 2-norm residual of ``1e-13``, then
   iterative refinement (GMRES on the residual) until the max-norm residual
   ``||M x - b||_inf`` is at most ``32 eps (||b||_inf + ||x||_inf)`` or stops
   decreasing; the achieved relative residual is returned (and reported by the
@@ -32,6 +32,9 @@ from scipy.sparse import linalg as spla
 
 from ._errors import RcmdpError
 
+#: Systems up to this size are solved by a dense LU (``numpy.linalg.solve``).
+_DENSE_SOLVE = 300
+
 __all__ = ["policy_matrix", "solve_discounted", "sparse_values", "occupancy", "l1_adversary_pi"]
 
 
@@ -50,6 +53,12 @@ def solve_discounted(Pm: Any, b: np.ndarray, gamma: float, x0: np.ndarray | None
     """
     S = Pm.shape[0]
     Pm = sparse.csr_array(Pm)
+    if S <= _DENSE_SOLVE:  # small: a dense LU is faster and accurate to rounding
+        Md = np.eye(S) - gamma * Pm.toarray()
+        bd = np.asarray(b, dtype=np.float64)
+        x = np.linalg.solve(Md, bd)
+        bn = float(np.max(np.abs(bd))) if bd.size else 0.0
+        return x, (float(np.max(np.abs(Md @ x - bd))) / bn if bn > 0 else 0.0)
     M = spla.LinearOperator((S, S), matvec=lambda x: x - gamma * (Pm @ x), dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     bn = float(np.max(np.abs(b))) if b.size else 0.0

@@ -56,30 +56,32 @@ def read_kernel(node: Any, S: int, A: int, nnz_limit: int) -> tuple[np.ndarray, 
     """``(indptr, indices, NK, DK)`` of a stored CSR witness: row ``r`` is ``NK[k] / DK[r]`` at ``indices[k]``.
 
     Refused (the verifier's ``_Malformed``) before any arithmetic: a node that
-    is not ``{"shape": [S*A, S], "indptr", "indices", "data"}``, more than
-    ``nnz_limit`` entries, an ``indptr`` that does not rise from 0 to
-    ``nnz``, column indices outside ``[0, S)`` or not strictly increasing
-    within a row.
+    is not ``{"shape": [S*A, S], "indptr", "indices", "numer", "denom"}``,
+    more than ``nnz_limit`` entries, an ``indptr`` that does not rise from 0
+    to ``nnz``, column indices outside ``[0, S)`` or not strictly increasing
+    within a row, a number with more digits than the model allows, a
+    denominator that is not positive.
     """
     V = _v()
     R = S * A
-    if not isinstance(node, dict) or sorted(node) != ["data", "indices", "indptr", "shape"]:
-        raise V._Malformed("`evidence.kernel_csr` must be an object with keys shape, indptr, indices, data")
+    if not isinstance(node, dict) or sorted(node) != ["denom", "indices", "indptr", "numer", "shape"]:
+        raise V._Malformed("`evidence.kernel_csr` must be an object with keys shape, indptr, indices, numer, denom")
     if node["shape"] != [R, S]:
         raise V._Malformed(f"`evidence.kernel_csr.shape` must be [{R}, {S}]")
-    ptr, idx, dat = node["indptr"], node["indices"], node["data"]
-    if not isinstance(dat, list) or not isinstance(idx, list) or not isinstance(ptr, list):
+    ptr, idx, num, den = node["indptr"], node["indices"], node["numer"], node["denom"]
+    if not all(isinstance(x, list) for x in (ptr, idx, num, den)):
         raise V._Malformed("`evidence.kernel_csr` fields must be lists")
-    if len(dat) > nnz_limit:
-        raise V._TooLarge(f"`evidence.kernel_csr` has {len(dat):,} entries; a witness for this model has at most "
+    if len(num) > nnz_limit:
+        raise V._TooLarge(f"`evidence.kernel_csr` has {len(num):,} entries; a witness for this model has at most "
                           f"{nnz_limit:,} (refused before any arithmetic)")
-    if len(ptr) != R + 1 or len(idx) != len(dat):
-        raise V._Malformed(f"`evidence.kernel_csr` needs {R + 1} indptr entries and as many indices as data")
+    if len(ptr) != R + 1 or len(idx) != len(num) or len(den) != R:
+        raise V._Malformed(f"`evidence.kernel_csr` needs {R + 1} indptr entries, {R} denominators and as many "
+                           "indices as numerators")
     if any(type(t) is not int for t in ptr) or any(type(t) is not int for t in idx):
         raise V._Malformed("`evidence.kernel_csr.indptr` and `.indices` must hold integers")
     indptr = np.array(ptr, dtype=np.int64)
     indices = np.array(idx, dtype=np.int64) if idx else np.zeros(0, dtype=np.int64)
-    if indptr[0] != 0 or indptr[-1] != len(dat) or (indptr[1:] < indptr[:-1]).any():
+    if indptr[0] != 0 or indptr[-1] != len(num) or (indptr[1:] < indptr[:-1]).any():
         raise V._Malformed("`evidence.kernel_csr.indptr` must rise from 0 to the number of entries")
     if indices.size and (int(indices.min()) < 0 or int(indices.max()) >= S):
         raise V._Malformed(f"`evidence.kernel_csr.indices` must lie in [0, {S})")
@@ -87,44 +89,29 @@ def read_kernel(node: Any, S: int, A: int, nnz_limit: int) -> tuple[np.ndarray, 
     same = rows[1:] == rows[:-1]
     if (indices[1:][same] <= indices[:-1][same]).any():
         raise V._Malformed("`evidence.kernel_csr.indices` must be strictly increasing within each row")
-    P_, Q_ = _read_rationals(dat, V)
-    Qf = Q_[indptr[:-1][rows]] if rows.size else Q_  # the first denominator of each entry's row
-    uniform = np.ones(R, dtype=bool)
-    differs = np.asarray(Q_ != Qf, dtype=bool)
-    uniform[rows[differs]] = False
-    DK = np.ones(R, dtype=object)
-    nonempty = np.diff(indptr) > 0
-    first = indptr[:-1]
-    DK[nonempty & uniform] = Q_[first[nonempty & uniform]]
-    for r in np.nonzero(~uniform)[0].tolist():  # rows whose entries have different denominators
-        a, b = int(indptr[r]), int(indptr[r + 1])
-        dens = Q_[a:b].tolist()
-        V._lcm_guard(dens, "a row of `evidence.kernel_csr`")
-        DK[r] = math.lcm(*dens)
-    NK = P_ * (DK[rows] // Q_) if rows.size else P_
+    NK = _read_ints(num, "evidence.kernel_csr.numer", V)
+    DK = _read_ints(den, "evidence.kernel_csr.denom", V)
+    if (DK <= 0).any():
+        raise V._Malformed("`evidence.kernel_csr.denom` must hold positive integers")
     return indptr, indices, NK, DK
 
 
-def _read_rationals(dat: list, V: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Numerators and denominators of ``"p/q"`` strings (the verifier's digit limit; ``_pq`` for the errors)."""
+def _read_ints(xs: list, name: str, V: Any) -> np.ndarray:
+    """Decimal integer strings, at most the verifier's digit limit (checked before converting)."""
     lim = V._DIGITS[0]
-    P_ = np.empty(len(dat), dtype=object)
-    Q_ = np.empty(len(dat), dtype=object)
+    out = np.empty(len(xs), dtype=object)
+    if any(type(t) is not str for t in xs):
+        raise V._Malformed(f"`{name}` entries must be decimal integer strings")
+    if any(len(t) > lim + 1 for t in xs):
+        raise V._TooLarge(f"`{name}` has a number with more than {lim:,} digits, more than a certificate for this "
+                          "model needs (refused before any arithmetic)")
+    if not all(t.isdecimal() or (t[:1] == "-" and t[1:].isdecimal()) for t in xs):
+        raise V._Malformed(f"`{name}` entries must be decimal integer strings")
     try:
-        if any(type(t) is not str or len(t) > lim for t in dat):
-            raise ValueError
-        parts = [t.split("/") for t in dat]
-        if any(len(x) != 2 or not x[1].isdigit() or not x[0].lstrip("-").isdigit() for x in parts):
-            raise ValueError
-        P_[:] = [int(x[0]) for x in parts]
-        Q_[:] = [int(x[1]) for x in parts]
-        if (Q_ <= 0).any():
-            raise ValueError
-    except ValueError:  # the careful parser names the problem (or accepts a long but valid number)
-        pairs = [V._pq(t, "evidence.kernel_csr.data") for t in dat]
-        P_[:] = [p for p, _ in pairs]
-        Q_[:] = [q for _, q in pairs]
-    return P_, Q_
+        out[:] = [int(t) for t in xs]
+    except ValueError:  # more than Python's default 4300 digits: the chunked parser
+        out[:] = [V._big(t) for t in xs]
+    return out
 
 
 def l1_values(indptr: np.ndarray, indices: np.ndarray, NP: np.ndarray, Npsi: np.ndarray, Dpsi: int,
@@ -168,7 +155,7 @@ def l1_values(indptr: np.ndarray, indices: np.ndarray, NP: np.ndarray, Npsi: np.
     cut = np.minimum(cum, eps[rows])
     prev = np.minimum(cum - rest, eps[rows])
     kept = rest - (cut - prev)
-    num = _rowsum(kept * Nu[cols], ptr) + eps * Nu[star]
+    num = _rowsum(kept * Nu[cols], ptr) + (mstar + eps) * Nu[star]  # i* keeps its own mass and gains eps
     return num, one
 
 

@@ -1,0 +1,259 @@
+"""Certificates of sparse models (docs/certificates.md, "Sparse models"): builder, verifier, tampering."""
+
+from __future__ import annotations
+
+import json
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from scipy import sparse
+
+from rcmdp_lp import RCMDP, Certificate, L1Ball, LInfBall, certify, verify, verify_report
+from rcmdp_lp import _sparse_cert, _sparse_verify
+from rcmdp_lp._exact import QA
+from rcmdp_lp._verify import _floats, _seal
+from rcmdp_lp.sets.l1 import _l1_value, l1_rows
+
+from strategies import model_and_policy
+
+
+def _model(S=12, A=3, seed=0, support_only=False, radius=0.3, budget=5.0):
+    rng = np.random.default_rng(seed)
+    P = rng.random((S, A, S)) * (rng.random((S, A, S)) < 0.25)
+    P[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, S, (S, A))] += 0.5
+    P /= P.sum(-1, keepdims=True)
+    m = RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random((S, A)), budget=budget,
+              gamma=0.9, initial=np.full(S, 1.0 / S), ambiguity=L1Ball(radius, support_only=support_only))
+    pi = rng.random((S, A)) + 0.1
+    return m, pi / pi.sum(axis=1, keepdims=True)
+
+
+def _reseal(d: dict) -> str:
+    """A tampered certificate with a valid seal: only the tampered check can fail."""
+    d["seal"] = _seal(d)
+    return json.dumps(d)
+
+
+# --------------------------------------------------------------------------- exact rows on CSR
+@pytest.mark.parametrize("support_only", [False, True])
+def test_exact_csr_rows_equal_the_dense_exact_greedy(support_only):
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        S, R = int(rng.integers(1, 7)), int(rng.integers(1, 6))
+        P = rng.random((R, S)) * (rng.random((R, S)) < 0.5)
+        P[np.arange(R), rng.integers(0, S, R)] += 0.3
+        P /= P.sum(1, keepdims=True)
+        v = rng.integers(0, 4, S).astype(float)  # many ties
+        psi = rng.random(R) * rng.choice([0.5, 3.0])
+        C = sparse.csr_array(P)
+        K, val = _sparse_cert.l1_exact_rows_csr(C.indptr, C.indices, C.data, S, v, psi, support_only)
+        Kd = l1_rows(QA.from_float(P).N, QA.from_float(psi), np.argsort(v, kind="stable"), support_only)
+        vq = QA.from_float(v)
+        for r in range(R):
+            dense = {j: Fraction(int(Kd.N[r, j]), int(Kd.D[r])) for j in range(S) if Kd.N[r, j] != 0}
+            assert K.row(r) == dense, (trial, r, P[r], v, psi[r])
+            assert Fraction(int(val[r]), int(K.denom[r]) * vq.D) == sum(q * Fraction(v[j]) for j, q in dense.items())
+        # the verifier's own sparse greedy gives the same exact values as its dense one
+        NP, _ = _floats(C.data)
+        Npsi, Dpsi = _floats(psi)
+        Nu, Du = _floats(v)
+        num, one = _sparse_verify.l1_values(C.indptr.astype(np.int64), C.indices.astype(np.int64), NP, Npsi, Dpsi,
+                                            Nu, support_only)
+        NPd, _ = _floats(P)
+        numd, oned, _ = _l1_value(NPd, Npsi, Dpsi, Nu, Du, support_only)
+        for r in range(R):
+            assert Fraction(int(num[r]), int(one[r])) == Fraction(int(numd[r]), int(oned[r])), (trial, r)
+
+
+# --------------------------------------------------------------------------- end to end
+@pytest.mark.parametrize("support_only", [False, True])
+def test_sparse_certificate_verifies_and_round_trips(support_only):
+    m, pi = _model(support_only=support_only)
+    ms = m.to_sparse()
+    c = certify(ms, pi)
+    assert c.kernel is None and c.kernel_csr is not None and c.method == "float-pi+inflate"
+    assert c.kernel_csr.nnz <= ms.nnz + ms.S * ms.A  # one entry outside the support at most per row
+    rep = verify_report(ms, c)
+    assert rep.ok, rep.failures
+    back = Certificate.from_json(c.to_json())
+    assert back.to_json() == c.to_json() and verify(ms, back)
+    # a sparse certificate does not verify against the dense model (other digest), and vice versa
+    assert "model digest mismatch" in verify_report(m, c).failures[0]
+    cd = certify(m, pi)
+    assert "kernel_csr" not in json.loads(cd.to_json())["evidence"]  # dense format unchanged
+    assert not verify(ms, cd)
+
+
+def test_sparse_exact_tie_break_matches_dense():
+    m, pi = _model(S=8)
+    ms = m.to_sparse()
+    c0 = certify(ms, pi, which="cost")
+    thr = (c0.lower + c0.upper) / 2
+    c = certify(ms, pi, which="cost", threshold=thr)
+    cd = certify(m, pi, which="cost", threshold=thr)
+    assert c.method.startswith("exact-pi") and cd.method.startswith("exact-pi")
+    assert c.exact == cd.exact and c.verdict == cd.verdict
+    assert verify(ms, c)
+
+
+def test_sparse_exact_tie_break_refused_above_its_size(monkeypatch):
+    m, pi = _model(S=8)
+    ms = m.to_sparse()
+    c0 = certify(ms, pi, which="cost")
+    monkeypatch.setattr(_sparse_cert, "EXACT_PI_MAX_STATES", 7)
+    with pytest.raises(Exception, match="limited to S <= 7 states"):
+        certify(ms, pi, which="cost", threshold=(c0.lower + c0.upper) / 2)
+
+
+def test_sparse_other_sets_refused():
+    m, pi = _model(S=6)
+    ms = m.replace(ambiguity=LInfBall(0.1)).to_sparse()
+    with pytest.raises(ValueError, match="supports L1Ball only"):
+        certify(ms, pi)
+
+
+@settings(max_examples=30)
+@given(model_and_policy(kind="l1", max_S=5, max_A=3))
+def test_dense_and_sparse_certify_agree(mp):
+    m, pi = mp
+    ms = m.to_sparse()
+    cd, cs = certify(m, pi), certify(ms, pi)
+    scale = (float(np.max(np.abs(m.constraint_costs))) + 1.0) / (1.0 - m.gamma)
+    msg = f"dense {cd!r} sparse {cs!r} model {m.transitions.tolist()} radius {m.ambiguity.radius.tolist()}"
+    assert cd.verdict == cs.verdict, msg
+    assert abs(float(cd.lower - cs.lower)) <= 1e-9 * scale and abs(float(cd.upper - cs.upper)) <= 1e-9 * scale, msg
+    if cd.exact is not None and cs.exact is not None:
+        assert cd.exact == cs.exact, msg
+    assert verify(ms, cs), verify_report(ms, cs).failures
+
+
+@pytest.mark.parametrize("support_only", [False, True])
+def test_csr_float_route_on_a_small_model(monkeypatch, support_only):
+    """The CSR float policy iteration and Krylov solves, forced on a small model, against the dense route."""
+    from rcmdp_lp import _sparse_float
+
+    m, pi = _model(S=15, seed=2, support_only=support_only)
+    ms = m.to_sparse()
+    cd = certify(m, pi)
+    monkeypatch.setattr(_sparse_cert, "_DENSE_VIEW_MAX", 0)
+    monkeypatch.setattr(_sparse_float, "_DENSE_SOLVE", 0)
+    v, K, _ = _sparse_float.l1_adversary_pi(ms, pi, ms.constraint_costs)
+    from rcmdp_lp import robust_evaluate
+
+    ref = robust_evaluate(m, pi, which="constraint", method="pi").values
+    assert np.max(np.abs(v - ref)) <= 1e-11 * np.max(np.abs(ref)), np.max(np.abs(v - ref))
+    c = certify(ms, pi)
+    assert c.verdict == cd.verdict and abs(float(c.lower - cd.lower)) <= 1e-10 and abs(float(c.upper - cd.upper)) <= 1e-10
+    assert verify(ms, c)
+
+
+@pytest.mark.slow
+def test_sparse_route_above_the_dense_shortcut_brackets_the_dense_value():
+    """S = 300, A = 4: the CSR float policy iteration (Krylov solves) and the exact repair on CSR rows."""
+    from rcmdp_lp import robust_evaluate
+    from rcmdp_lp._sparse_float import l1_adversary_pi
+
+    S, A = 300, 4
+    rng = np.random.default_rng(11)
+    cols = rng.integers(0, S, size=(S * A, 5))
+    P = sparse.csr_array((rng.dirichlet(np.ones(5), size=S * A).reshape(-1), (np.repeat(np.arange(S * A), 5),
+                          cols.reshape(-1))), shape=(S * A, S))
+    P.sum_duplicates()
+    ms = RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random((S, A)), budget=100.0,
+               gamma=0.95, initial=np.full(S, 1.0 / S), ambiguity=L1Ball(0.2))
+    assert S * A * S > 2**18  # not the small-model shortcut
+    pi = rng.dirichlet(np.ones(A), size=S)
+    ref = robust_evaluate(ms.to_dense(), pi, which="constraint", method="pi")
+    v, K, _ = l1_adversary_pi(ms, pi, ms.constraint_costs)
+    assert np.max(np.abs(v - ref.values)) <= 1e-10 * np.max(np.abs(ref.values))
+    c = certify(ms, pi)
+    assert c.method == "float-pi+inflate" and c.verdict == "meets"
+    scale = 1.0 / (1.0 - ms.gamma)
+    assert float(c.lower) - 1e-9 * scale <= ref.value <= float(c.upper) + 1e-9 * scale
+    assert float(c.upper - c.lower) <= 1e-9 * scale
+    assert verify(ms, c)
+
+
+# --------------------------------------------------------------------------- tampering
+@pytest.fixture(scope="module")
+def signed():
+    m, pi = _model(S=10, seed=5)
+    ms = m.to_sparse()
+    c = certify(ms, pi)
+    assert verify(ms, c)
+    return ms, json.loads(c.to_json())
+
+
+def _fails(ms, d):
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok
+    return " | ".join(rep.failures)
+
+
+def test_tamper_one_rational(signed):
+    ms, d0 = signed
+    d = json.loads(json.dumps(d0))
+    K = d["evidence"]["kernel_csr"]
+    K["numer"][0] = str(int(K["numer"][0]) + 1)
+    assert "do not sum to exactly 1" in _fails(ms, d)
+
+
+def test_tamper_one_index(signed):
+    ms, d0 = signed
+    d = json.loads(json.dumps(d0))
+    K = d["evidence"]["kernel_csr"]
+    # move the first entry of row 0 to a column the row does not use (keeps indices sorted)
+    used = set(K["indices"][K["indptr"][0]:K["indptr"][1]])
+    first = K["indices"][0]
+    free = [j for j in range(first) if j not in used]
+    if not free:
+        pytest.skip("no free column before the first entry")  # pragma: no cover - seed 5 has one
+    K["indices"][0] = free[0]
+    f = _fails(ms, d)
+    assert "outside their l1 ball" in f or "T^pi_K w fails" in f, f
+
+
+def test_tamper_witness_outside_the_ball(signed):
+    ms, d0 = signed
+    d = json.loads(json.dumps(d0))
+    K = d["evidence"]["kernel_csr"]
+    a, b = K["indptr"][0], K["indptr"][1]
+    # row 0 becomes the point mass on its first column: still a distribution, far outside the ball
+    for k in range(a, b):
+        K["numer"][k] = K["denom"][0] if k == a else "0"
+    assert "outside their l1 ball" in _fails(ms, d)
+
+
+def test_tamper_digest_and_seal(signed):
+    ms, d0 = signed
+    d = json.loads(json.dumps(d0))
+    d["model_digest"] = "0" * 64
+    assert "model digest mismatch" in _fails(ms, d)
+    d = json.loads(json.dumps(d0))
+    d["evidence"]["u"][0] = "0/1"
+    rep = verify_report(ms, json.dumps(d))  # not resealed
+    assert not rep.ok and any("seal mismatch" in f for f in rep.failures)
+    assert any("T^pi u <= u fails" in f for f in rep.failures), rep.failures
+
+
+def test_sparse_witness_sizes_checked_before_arithmetic(signed):
+    ms, d0 = signed
+    d = json.loads(json.dumps(d0))
+    K = d["evidence"]["kernel_csr"]
+    extra = ms.nnz + ms.S * ms.A + 1
+    K["numer"] = ["1"] * extra
+    K["indices"] = [0] * extra
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok and "at most" in rep.failures[-1] and "refused before any arithmetic" in rep.failures[-1]
+    d = json.loads(json.dumps(d0))
+    d["evidence"]["kernel_csr"]["indptr"][1] = 10**6
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok and "indptr" in rep.failures[-1]
+    with pytest.raises(ValueError, match="kernel_csr.indptr"):
+        Certificate.from_json(_reseal(d))
+    d = json.loads(json.dumps(d0))
+    d["evidence"]["kernel_csr"]["denom"][0] = "9" * 10**6
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok and "digits" in " ".join(rep.failures)
