@@ -468,7 +468,10 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
     >>> r.policy.round(4).tolist()
     [[0.9841, 0.0159], [0.0, 1.0]]
     """
-    require_dense(model, "solve_cmdp")
+    if getattr(model, "is_sparse", False):  # CSR rows, HiGHS (rcmdp_lp._sparse_cmdp)
+        from ._sparse_cmdp import solve_cmdp_sparse
+
+        return solve_cmdp_sparse(_check_model(model))
     import cvxpy as cp  # imported here: it costs about a second and most callers never need it
 
     model = _check_model(model)

@@ -257,3 +257,30 @@ def test_sparse_witness_sizes_checked_before_arithmetic(signed):
     d["evidence"]["kernel_csr"]["denom"][0] = "9" * 10**6
     rep = verify_report(ms, _reseal(d))
     assert not rep.ok and "digits" in " ".join(rep.failures)
+
+
+# --------------------------------------------------------------------------- solve_cmdp on CSR rows
+@pytest.mark.parametrize("seed,budget", [(0, 2.0), (1, 5.0), (3, 0.1)])
+def test_solve_cmdp_sparse_matches_dense(seed, budget):
+    from rcmdp_lp import solve_cmdp
+
+    m, _ = _model(S=12, seed=seed, budget=budget)
+    a, b = solve_cmdp(m), solve_cmdp(m.to_sparse())
+    assert a.status == b.status, (a.status, b.status)
+    assert b.method == "occupancy-lp/highs-sparse"
+    if a.status == "optimal":
+        scale = a.cost_scale
+        assert abs(a.value - b.value) <= 1e-8 * scale and abs(a.policy_value - b.policy_value) <= 1e-8 * scale
+        assert b.ok() and b.lower <= b.policy_value + 1e-9 * scale
+    else:
+        assert abs(a.min_constraint - b.min_constraint) <= 1e-8 * a.constraint_scale
+
+
+def test_flow_matrix_csr_equals_the_dense_flow_matrix():
+    from rcmdp_lp._reference import _flow_matrix
+    from rcmdp_lp._sparse_cmdp import flow_matrix_csr
+
+    m, _ = _model(S=9, A=2, seed=4)
+    M = flow_matrix_csr(m.rows_csr(), m.S, m.A, m.gamma)
+    assert sparse.issparse(M) and M.nnz <= m.nnz + m.S * m.A
+    assert np.array_equal(M.toarray(), _flow_matrix(m).toarray())

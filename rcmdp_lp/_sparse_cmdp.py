@@ -1,0 +1,144 @@
+"""The nominal occupancy LP of :func:`rcmdp_lp.solve_cmdp` for sparse models (docs/reference.md).
+
+The flow-conservation constraints ``sum_a x(s', a) - gamma sum_{s,a} P(s'|s,a)
+x(s, a) = p0(s')`` are one sparse matrix ``M = E - gamma P^T`` ``(S, S*A)``
+built from the CSR rows (``nnz(P) + S*A`` entries; never a dense
+``(S*A, S)`` array), and HiGHS (``scipy.optimize.linprog(method="highs")``)
+solves the LP in the same scaled units as the dense route: ``y = (1 - gamma)
+x``, costs shifted by their midpoints and scaled to ``[-1, 1]``. The
+policy's values are computed by sparse solves
+(:func:`rcmdp_lp._sparse_float.sparse_values`) and the Lagrangian lower bound
+by policy iteration on the CSR rows, with the Bellman residual subtracted
+(``v* >= v - max(v - T v, 0) / (1 - gamma)``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+from scipy import sparse
+from scipy.optimize import linprog
+
+from ._errors import SolverError
+from ._sparse_float import sparse_values
+
+__all__ = ["flow_matrix_csr", "solve_cmdp_sparse"]
+
+
+def flow_matrix_csr(P: Any, S: int, A: int, gamma: float) -> sparse.csr_array:
+    """``M (S, S*A)``, ``(M x)[s'] = sum_a x[s', a] - gamma sum_{s,a} P[s*A+a, s'] x[s*A+a]``, from CSR rows ``P``."""
+    P = sparse.csr_array(P)
+    E = sparse.csr_array((np.ones(S * A), np.arange(S * A), np.arange(S + 1) * A), shape=(S, S * A))
+    return (E - gamma * P.T).tocsr()
+
+
+def _mid_half(a: np.ndarray) -> tuple[float, float]:
+    lo, hi = (float(a.min()), float(a.max())) if a.size else (0.0, 0.0)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+
+def _policy_from_occupancy(x: np.ndarray) -> np.ndarray:
+    occ = x.sum(axis=1)
+    zero = occ <= 1e-10 * max(occ.sum(), 1e-300)
+    pi = np.where(zero[:, None], 1.0 / x.shape[1], x / np.where(zero, 1.0, occ)[:, None])
+    pi = np.where(pi <= 1e-9, 0.0, pi)
+    return pi / pi.sum(axis=1, keepdims=True)
+
+
+def _lagrangian_lower(P: Any, L: np.ndarray, p0: np.ndarray, gamma: float, const: float,
+                      max_iter: int = 200) -> float:
+    """``min_pi v^pi(L)(p0) + const`` from below: Howard policy iteration on CSR rows, minus the residual bound."""
+    S, A = L.shape
+    pi = np.zeros((S, A))
+    pi[np.arange(S), np.argmin(L, axis=1)] = 1.0
+    v, _ = sparse_values(P, pi, L, gamma)
+    for _ in range(max_iter):
+        Q = L + gamma * (P @ v).reshape(S, A)
+        a = np.argmin(Q, axis=1)
+        cur = (pi * Q).sum(axis=1)
+        better = Q[np.arange(S), a] < cur - 1e-12 * (1.0 + np.abs(cur))
+        if not better.any():
+            break
+        pi[better] = 0.0
+        pi[np.nonzero(better)[0], a[better]] = 1.0
+        v, _ = sparse_values(P, pi, L, gamma, x0=v)
+    Tv = (L + gamma * (P @ v).reshape(S, A)).min(axis=1)
+    r = max(float(np.max(v - Tv)), 0.0)  # T v >= v - r  =>  v* >= v - r / (1 - gamma)
+    return float(p0 @ v) - r / (1.0 - gamma) + const
+
+
+def solve_cmdp_sparse(model: Any) -> Any:
+    """:func:`rcmdp_lp.solve_cmdp` for a model with sparse transitions (module docstring)."""
+    from ._reference import CMDPSolution
+
+    t0 = time.perf_counter()
+    S, A, g = model.S, model.A, model.gamma
+    P = model.rows_csr()
+    M = flow_matrix_csr(P, S, A, g)
+    cf = model.costs.reshape(-1)
+    df = model.constraint_costs.reshape(-1)
+    d0 = float(model.budget)
+    c_mid, c_half = _mid_half(cf)
+    d_mid, d_half = _mid_half(df)
+    cost_scale = float(np.max(np.abs(cf))) / (1.0 - g)
+    constraint_scale = max(float(np.max(np.abs(df))) / (1.0 - g), abs(d0))
+    cs = (cf - c_mid) / c_half if c_half > 0 else np.zeros_like(cf)
+    ds = (df - d_mid) / d_half if d_half > 0 else np.zeros_like(df)
+    rhs = (1.0 - g) * model.initial
+    what = f"the sparse occupancy LP (S={S}, A={A}, nnz={P.nnz})"
+
+    def lp(obj: np.ndarray, budget: float | None):
+        kw: dict[str, Any] = {}
+        if budget is not None:
+            kw = dict(A_ub=sparse.csr_array(ds.reshape(1, -1)), b_ub=np.array([budget]))
+        return linprog(obj, A_eq=M, b_eq=rhs, bounds=(0, None), method="highs", **kw)
+
+    if d_half > 0:
+        b = float(np.clip(((1.0 - g) * d0 - d_mid) / d_half, -2.0, 2.0))
+        feasible = True
+    else:
+        b = None
+        feasible = d_mid <= (1.0 - g) * d0 + 1e-12 * max(abs(d_mid), (1.0 - g) * abs(d0))
+    res = lp(cs, b) if feasible else None
+    if res is not None and res.status == 2 and b is not None:  # infeasible, or at the boundary: min d.y decides
+        r2 = lp(ds, None)
+        if r2.status != 0:
+            raise SolverError(f"HiGHS returned status {r2.status} ({r2.message}) on the constraint-minimising "
+                              f"occupancy LP, expected optimal")
+        if float(r2.fun) <= b + 1e-9:
+            res = lp(cs, max(b, float(r2.fun)))
+        else:
+            res, feasible = r2, False
+    if res is None:  # constant d above the budget
+        res, feasible = lp(np.zeros(S * A), None), False
+    if res.status != 0:
+        raise SolverError(f"HiGHS returned status {res.status} ({res.message}) on {what}, expected optimal")
+    yv = np.clip(np.asarray(res.x, dtype=np.float64), 0.0, None)
+    xv = (yv / (1.0 - g)).reshape(S, A)
+    pi = _policy_from_occupancy(xv)
+    vd, _ = sparse_values(P, pi, model.constraint_costs, g)
+    flow_res = float(np.max(np.abs(M @ xv.reshape(-1) - model.initial)))
+    cval = (d_mid + d_half * float(ds @ yv)) / (1.0 - g) if d_half > 0 else d_mid / (1.0 - g)
+    if not feasible:
+        return CMDPSolution(
+            value=math.inf, values=np.full(S, math.inf), policy=pi, occupancy=xv, multiplier=math.nan,
+            status="infeasible", method="occupancy-lp/highs-sparse", constraint_value=float(cval),
+            min_constraint=float(cval), flow_residual=flow_res, seconds=time.perf_counter() - t0,
+            policy_value=math.inf, policy_constraint=float(model.initial @ vd), lower=math.nan,
+            cost_scale=cost_scale, constraint_scale=constraint_scale, budget=d0)
+    v, _ = sparse_values(P, pi, model.costs, g)
+    mu = 0.0
+    if b is not None and c_half > 0:
+        mu = max(-float(res.ineqlin.marginals[0]), 0.0) * c_half / d_half
+    value = (c_mid + c_half * float(cs @ yv)) / (1.0 - g) if c_half > 0 else c_mid / (1.0 - g)
+    Lc = model.costs + mu * model.constraint_costs
+    lower = _lagrangian_lower(P, Lc, model.initial, g, -mu * d0)
+    return CMDPSolution(
+        value=float(value), values=v, policy=pi, occupancy=xv, multiplier=mu, status="optimal",
+        method="occupancy-lp/highs-sparse", constraint_value=float(cval), min_constraint=None,
+        flow_residual=flow_res, seconds=time.perf_counter() - t0, policy_value=float(model.initial @ v),
+        policy_constraint=float(model.initial @ vd), lower=float(lower), cost_scale=cost_scale,
+        constraint_scale=constraint_scale, budget=d0)
