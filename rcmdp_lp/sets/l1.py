@@ -40,6 +40,13 @@ class L1Ball(AmbiguitySet):
     def norm(self, diff: np.ndarray) -> np.ndarray:
         return np.abs(diff).sum(axis=-1)
 
+    def radius_violation(self, K, P, radius):
+        # compiled, one pass over K and P (the numpy norm builds two temporaries of K's size)
+        S = P.shape[-1]
+        d = _kernels.l1_distances(np.ascontiguousarray(K, dtype=np.float64).reshape(-1, S),
+                                  np.ascontiguousarray(P, dtype=np.float64).reshape(-1, S))
+        return float(np.max(d - np.broadcast_to(radius, P.shape[:-1]).reshape(-1)))
+
     def worst_rows(self, P, v, psi, W, method="fast"):
         if method == "fast":
             return _kernels.l1_rows(P, v, psi, self.support_only)
@@ -50,6 +57,29 @@ class L1Ball(AmbiguitySet):
         # The paper's set: the input check (row sums and minima) runs in the
         # same pass over the data as the greedy and the value.
         return _kernels.l1_rows_checked(P, v, psi, self.support_only)
+
+    # -- sparse rows --
+    def check_sparse(self, what):
+        return None
+
+    def worst_rows_csr(self, P, v, psi, W):
+        from scipy import sparse
+
+        from ._sparse_kernels import l1_rows_csr
+
+        ptr, idx, dat, val = l1_rows_csr(P.indptr, P.indices, P.data, v, psi, self.support_only)
+        K = sparse.csr_array((dat, idx, ptr), shape=P.shape)
+        K.has_sorted_indices = True
+        K.eliminate_zeros()
+        return K, val
+
+    def worst_values_csr(self, P, v, psi, W):
+        from ._sparse_kernels import l1_values_csr
+
+        return l1_values_csr(P.indptr, P.indices, P.data, v, psi, self.support_only)
+
+    def norm_csr(self, D, shape):
+        return np.asarray(abs(D).sum(axis=1)).reshape(-1)
 
     def lp_constraints(self, cp, p, P, psi, W):
         t = cp.Variable(P.shape, nonneg=True)
