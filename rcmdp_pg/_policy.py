@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from scipy import sparse
+
 from rcmdp_lp._evaluate import policy_matrix
 from rcmdp_lp._validation import as_float_array
 
@@ -80,14 +82,34 @@ def kernel_gradient(K: np.ndarray, c: np.ndarray, pi: np.ndarray, gamma: float, 
     ``d v^pi_K(p0) / d theta_sa = dK(s) pi(a|s) (Q(s,a) - V(s))``.
     With ``K`` a worst-case kernel of ``pi`` this is Danskin's gradient of
     the robust value (one element of the subdifferential where the worst
-    case is not unique). Unvalidated.
+    case is not unique). ``K`` may be dense ``(S, A, S)`` (LU solves) or a
+    ``scipy.sparse`` array ``(S*A, S)`` of CSR rows (two Krylov solves,
+    :func:`rcmdp_lp._sparse_float.solve_discounted`: GMRES to the float
+    floor with a reported residual; docs/policy_gradient.md, "Sparse
+    models"). Unvalidated.
     """
+    if sparse.issparse(K):  # CSR rows (S*A, S): Krylov solves (rcmdp_lp._sparse_float.solve_discounted)
+        return _kernel_gradient_csr(K, c, pi, gamma, p0)
     S = K.shape[0]
     M = np.eye(S) - gamma * policy_matrix(K, pi)
     lu_rhs = np.stack([(pi * c).sum(axis=1), p0], axis=1)
     V = np.linalg.solve(M, lu_rhs[:, 0])
     d = np.linalg.solve(M.T, lu_rhs[:, 1])
     Q = c + gamma * (K @ V)
+    adv = Q - V[:, None]
+    grad = d[:, None] * pi * adv
+    return KernelGradient(float(p0 @ V), V, d, adv, grad)
+
+
+def _kernel_gradient_csr(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, p0: np.ndarray) -> KernelGradient:
+    """:func:`kernel_gradient` for CSR kernel rows ``K`` ``(S*A, S)``."""
+    from rcmdp_lp._sparse_float import policy_matrix as pm_csr, solve_discounted
+
+    S, A = pi.shape
+    Ppi = pm_csr(K, pi)
+    V, _ = solve_discounted(Ppi, (pi * c).sum(axis=1), gamma)
+    d, _ = solve_discounted(Ppi.T.tocsr(), np.asarray(p0, dtype=np.float64), gamma)
+    Q = c + gamma * (sparse.csr_array(K) @ V).reshape(S, A)
     adv = Q - V[:, None]
     grad = d[:, None] * pi * adv
     return KernelGradient(float(p0 @ V), V, d, adv, grad)

@@ -375,7 +375,6 @@ def train(
     >>> r.status, r.policy.shape, bool(r.lam >= 0)
     ('completed', (2, 2), True)
     """
-    require_dense(model, "rcmdp_pg.train")
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
     check_choice(variant, "variant", VARIANTS)
@@ -394,6 +393,8 @@ def train(
     alg = config.algorithm if algorithm is None else check_choice(algorithm, "algorithm", ALGORITHMS)
     if alg == "auto":
         alg = "epigraph" if variant.endswith("-constrained") else "lagrangian"
+    if model.is_sparse and (alg != "lagrangian" or gradient != "exact"):  # sparse: the exact Lagrangian path only
+        require_dense(model, f"rcmdp_pg.train(algorithm={alg!r}, gradient={gradient!r})")
     if alg == "epigraph":
         if not variant.endswith("-constrained"):
             raise ValueError(f"`algorithm` 'epigraph' needs a constrained variant, got variant={variant!r}")

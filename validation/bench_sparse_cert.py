@@ -48,6 +48,20 @@ def random_sparse_model(S: int, A: int = 4, k: int = 5, *, seed: int = 0, gamma:
                  gamma=gamma, initial=np.full(S, 1.0 / S), ambiguity=L1Ball(psi, support_only=support_only))
 
 
+def local_sparse_model(S: int, A: int = 4, *, seed: int = 0, gamma: float = 0.95, budget: float = 1e6) -> RCMDP:
+    """Like :func:`random_sparse_model` but local: row ``(s, a)`` moves to ``s - 2 .. s + 2`` (mod S), as a gridworld does."""
+    rng = np.random.default_rng(seed)
+    R, k = S * A, 5
+    cols = (np.repeat(np.arange(S), A)[:, None] + np.arange(-2, 3)[None, :]) % S
+    w = rng.dirichlet(np.ones(k), size=R)
+    P = sparse.csr_array((w.reshape(-1), (np.repeat(np.arange(R), k), cols.reshape(-1))), shape=(R, S))
+    P.sum_duplicates()
+    n, delta = 1000, 0.05
+    psi = math.sqrt(2.0 / n * (math.log(S) + math.log(A) + k * math.log(2.0) - math.log(delta)))
+    return RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random((S, A)), budget=budget,
+                 gamma=gamma, initial=np.full(S, 1.0 / S), ambiguity=L1Ball(psi))
+
+
 def random_policy(S: int, A: int, seed: int = 1) -> np.ndarray:
     pi = np.random.default_rng(seed).random((S, A)) + 0.1
     return pi / pi.sum(axis=1, keepdims=True)
@@ -92,10 +106,39 @@ def bench_exact(S: int) -> None:
           f"verify {tv:.1f} s (valid {r.ok}), peak RSS {peak_mb():.0f} MB | {load()}", flush=True)
 
 
+def bench_pg(S: int) -> None:
+    from rcmdp_pg import train
+
+    for name, make in (("random", random_sparse_model), ("local", local_sparse_model)):
+        m = make(S, budget=9.0)
+        for variant in ("nonrobust-constrained", "robust-constrained"):
+            n = 3
+            r = train(m, variant=variant, gradient="exact", algorithm="lagrangian", iterations=n, rng=0)
+            per = np.diff(np.concatenate([[0.0], r.history["time"]]))
+            print(f"pg S={S} {name} {variant}: exact-gradient iteration {per[0]:.2f} s (first), "
+                  f"{float(np.median(per[1:])):.2f} s (median of the next {n - 1}), peak RSS {peak_mb():.0f} MB | "
+                  f"{load()}", flush=True)
+
+
+def bench_cmdp(S: int) -> None:
+    from rcmdp_lp import solve_cmdp
+
+    for name, make in (("local", local_sparse_model), ("random", random_sparse_model)):
+        if name == "random" and S > 1000:
+            print(f"cmdp S={S} random: skipped (HiGHS took 8-40 s at S = 1000 and 169 s at S = 3000 on random "
+                  f"graphs: the factorisations fill in)", flush=True)
+            continue
+        m = make(S, budget=9.0)
+        t = time.perf_counter()
+        r = solve_cmdp(m)
+        print(f"cmdp S={S} {name}: solve_cmdp {time.perf_counter() - t:.1f} s ({r.method}, {r.status}, ok {r.ok()}, "
+              f"flow residual {r.flow_residual:.2g}), peak RSS {peak_mb():.0f} MB | {load()}", flush=True)
+
+
 def main(argv: list[str]) -> None:
     what, sizes = argv[0], [int(x) for x in argv[1:]]
     for S in sizes:
-        {"certify": bench_certify, "exact": bench_exact}[what](S)
+        {"certify": bench_certify, "exact": bench_exact, "pg": bench_pg, "cmdp": bench_cmdp}[what](S)
 
 
 if __name__ == "__main__":

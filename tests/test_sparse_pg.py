@@ -1,0 +1,52 @@
+"""Exact-gradient policy gradient on sparse models (docs/policy_gradient.md, "Sparse models")."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rcmdp_lp import RCMDP, L1Ball
+from rcmdp_pg import train
+from rcmdp_pg._policy import kernel_gradient
+
+
+def _model(S=15, A=3, seed=1, budget=3.0):
+    rng = np.random.default_rng(seed)
+    P = rng.random((S, A, S)) * (rng.random((S, A, S)) < 0.25)
+    P[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, S, (S, A))] += 0.5
+    P /= P.sum(-1, keepdims=True)
+    return RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random((S, A)), budget=budget,
+                 gamma=0.9, initial=np.full(S, 1.0 / S), ambiguity=L1Ball(0.3))
+
+
+def test_kernel_gradient_csr_equals_dense(monkeypatch):
+    from rcmdp_lp import _sparse_float
+
+    monkeypatch.setattr(_sparse_float, "_DENSE_SOLVE", 0)  # the Krylov route, not the small-model LU
+    m = _model()
+    rng = np.random.default_rng(0)
+    pi = rng.dirichlet(np.ones(m.A), size=m.S)
+    a = kernel_gradient(m.transitions, m.costs, pi, m.gamma, m.initial)
+    b = kernel_gradient(m.rows_csr(), m.costs, pi, m.gamma, m.initial)
+    scale = 1.0 / (1.0 - m.gamma)
+    assert abs(a.value - b.value) <= 1e-12 * scale
+    for x, y in ((a.V, b.V), (a.occupancy, b.occupancy), (a.advantage, b.advantage), (a.grad, b.grad)):
+        assert np.max(np.abs(np.asarray(x) - np.asarray(y))) <= 1e-11 * scale
+
+
+@pytest.mark.parametrize("variant", ["nonrobust-unconstrained", "robust-unconstrained", "robust-constrained"])
+def test_train_exact_sparse_follows_the_dense_path(variant):
+    m = _model()
+    kw = dict(variant=variant, gradient="exact", iterations=15, rng=0, algorithm="lagrangian")
+    a, b = train(m, **kw), train(m.to_sparse(), **kw)
+    assert np.max(np.abs(a.policy - b.policy)) <= 1e-9
+    assert abs(a.lam - b.lam) <= 1e-9 * (1.0 + abs(a.lam))
+    assert np.allclose(a.history["vhat"], b.history["vhat"], rtol=0, atol=1e-9)
+
+
+def test_train_sparse_refuses_what_it_does_not_support():
+    ms = _model().to_sparse()
+    with pytest.raises(ValueError, match="does not support sparse transitions yet"):
+        train(ms, variant="robust-constrained", gradient="monte-carlo", iterations=2, rng=0, algorithm="lagrangian")
+    with pytest.raises(ValueError, match="does not support sparse transitions yet"):
+        train(ms, variant="robust-constrained", gradient="exact", iterations=2, rng=0, algorithm="epigraph")
