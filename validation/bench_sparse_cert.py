@@ -109,7 +109,10 @@ def bench_exact(S: int) -> None:
 def bench_pg(S: int) -> None:
     from rcmdp_pg import train
 
+    kinds = [x for x in sys.argv[2:] if not x.isdigit()] or ["random", "local"]
     for name, make in (("random", random_sparse_model), ("local", local_sparse_model)):
+        if name not in kinds:
+            continue
         m = make(S, budget=9.0)
         for variant in ("nonrobust-constrained", "robust-constrained"):
             n = 3
@@ -136,7 +139,7 @@ def bench_cmdp(S: int) -> None:
 
 
 def main(argv: list[str]) -> None:
-    what, sizes = argv[0], [int(x) for x in argv[1:]]
+    what, sizes = argv[0], [int(x) for x in argv[1:] if x.isdigit()]
     for S in sizes:
         {"certify": bench_certify, "exact": bench_exact, "pg": bench_pg, "cmdp": bench_cmdp}[what](S)
 
