@@ -6,6 +6,7 @@ import time
 from typing import Any, Callable
 
 import numpy as np
+from scipy import sparse
 
 from rcmdp_lp import RCMDP
 from rcmdp_lp._model import require_dense
@@ -137,7 +138,44 @@ def _sample_rows(cdf_rows: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.minimum(idx, n - 1)
 
 
-def _rollout(kcdf: np.ndarray, pcdf: np.ndarray, p0cdf: np.ndarray, B: int, T: int, rng: np.random.Generator):
+class _CSRSampler:
+    """Next-state sampling from CSR kernel rows ``(S*A, S)``: the same draws as the dense cumulative rows.
+
+    Each row's cumulative sums run over its stored entries in column order
+    (adding the dense row's zeros changes no partial sum), padded with
+    ``+inf`` to the longest row; a uniform ``u`` picks the first entry whose
+    cumulative sum is ``>= u`` (the row's last entry if rounding leaves
+    ``u`` above the row's total). Memory: ``S*A`` times the longest row.
+    """
+
+    def __init__(self, K, A: int) -> None:
+        from scipy import sparse
+
+        K = sparse.csr_array(K)
+        self.A = A
+        ptr = np.asarray(K.indptr, dtype=np.int64)
+        lens = np.diff(ptr)
+        n = int(lens.max()) if lens.size else 1
+        R = lens.size
+        rows = np.repeat(np.arange(R), lens)
+        pos = np.arange(ptr[-1]) - ptr[rows]
+        C = np.full((R, n), np.inf)
+        I = np.zeros((R, n), dtype=np.int64)
+        cum = np.asarray(K.data, dtype=np.float64).copy()
+        for j in range(1, n):  # sequential partial sums within each row, as np.cumsum along a dense row
+            at = np.nonzero(pos == j)[0]
+            cum[at] = cum[at - 1] + cum[at]
+        C[rows, pos] = cum
+        I[rows, pos] = K.indices
+        self.C, self.I, self.last = C, I, np.maximum(lens - 1, 0)
+
+    def __call__(self, s: np.ndarray, a: np.ndarray, u: np.ndarray) -> np.ndarray:
+        r = s * self.A + a
+        k = np.minimum((self.C[r] < u[:, None]).sum(axis=1), self.last[r])
+        return self.I[r, k]
+
+
+def _rollout(kcdf: Any, pcdf: np.ndarray, p0cdf: np.ndarray, B: int, T: int, rng: np.random.Generator):
     """``B`` episodes of ``T`` steps advanced together; returns states and actions, shape (T, B).
 
     ``kcdf`` (S, A, S) and ``pcdf`` (S, A) are cumulative sums of the kernel
@@ -152,7 +190,7 @@ def _rollout(kcdf: np.ndarray, pcdf: np.ndarray, p0cdf: np.ndarray, B: int, T: i
         a = _sample_rows(pcdf[s], U[2 * t + 1])
         states[t] = s
         actions[t] = a
-        s = _sample_rows(kcdf[s, a], U[2 * t + 2])
+        s = kcdf(s, a, U[2 * t + 2]) if callable(kcdf) else _sample_rows(kcdf[s, a], U[2 * t + 2])
     return states, actions
 
 
@@ -191,7 +229,8 @@ def _mc_estimate(model, pi, kernels, B, T, rng, disc):
     c, d = model.costs, model.constraint_costs
     p0cdf = np.cumsum(model.initial)
     pcdf = np.cumsum(pi, axis=1)
-    batches = [_rollout(np.cumsum(K, axis=2), pcdf, p0cdf, B, T, rng) for K in kernels]
+    batches = [_rollout(_CSRSampler(K, model.A) if sparse.issparse(K) else np.cumsum(K, axis=2), pcdf, p0cdf, B, T, rng)
+               for K in kernels]
     st, ac = batches[0]
     st2, ac2 = batches[-1]
     G = _returns(c[st, ac], model.gamma)
@@ -205,7 +244,7 @@ def _mc_kernels(model: RCMDP, pi: np.ndarray, variant: str, adversary: str, warm
     """Sampling kernels: worst cases against the exact robust values of the current policy."""
     robust, constrained = _flags(variant)
     if not robust:
-        return [np.asarray(model.transitions)]
+        return [model.transitions if model.is_sparse else np.asarray(model.transitions)]
     if not constrained or adversary == "cost":
         whiches = ["cost"]
     elif adversary == "constraint":
@@ -393,8 +432,8 @@ def train(
     alg = config.algorithm if algorithm is None else check_choice(algorithm, "algorithm", ALGORITHMS)
     if alg == "auto":
         alg = "epigraph" if variant.endswith("-constrained") else "lagrangian"
-    if model.is_sparse and (alg != "lagrangian" or gradient != "exact"):  # sparse: the exact Lagrangian path only
-        require_dense(model, f"rcmdp_pg.train(algorithm={alg!r}, gradient={gradient!r})")
+    if model.is_sparse and alg != "lagrangian":  # sparse: the Lagrangian solver (exact or Monte Carlo) only
+        require_dense(model, f"rcmdp_pg.train(algorithm={alg!r})")
     if alg == "epigraph":
         if not variant.endswith("-constrained"):
             raise ValueError(f"`algorithm` 'epigraph' needs a constrained variant, got variant={variant!r}")

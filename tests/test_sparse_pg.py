@@ -44,9 +44,28 @@ def test_train_exact_sparse_follows_the_dense_path(variant):
     assert np.allclose(a.history["vhat"], b.history["vhat"], rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("variant", ["nonrobust-constrained", "robust-constrained"])
+def test_monte_carlo_on_csr_rows_draws_what_the_dense_sampler_draws(variant):
+    m = _model(S=10)
+    kw = dict(variant=variant, gradient="monte-carlo", iterations=3, rng=7, algorithm="lagrangian")
+    a, b = train(m, **kw), train(m.to_sparse(), **kw)
+    # same seed, same draws: the CSR sampler picks the state the dense cumulative row picks
+    assert np.max(np.abs(a.theta - b.theta)) <= 1e-9, np.max(np.abs(a.theta - b.theta))
+    assert np.allclose(a.history["vhat"], b.history["vhat"], rtol=0, atol=1e-9)
+
+
+def test_csr_sampler_matches_the_dense_cumulative_rows():
+    from rcmdp_pg._train import _CSRSampler, _sample_rows
+
+    m = _model(S=8, A=2, seed=3)
+    smp = _CSRSampler(m.rows_csr(), m.A)
+    rng = np.random.default_rng(0)
+    s, a, u = rng.integers(0, m.S, 5000), rng.integers(0, m.A, 5000), rng.random(5000)
+    dense = _sample_rows(np.cumsum(m.transitions, axis=2)[s, a], u)
+    assert np.array_equal(smp(s, a, u), dense)
+
+
 def test_train_sparse_refuses_what_it_does_not_support():
     ms = _model().to_sparse()
-    with pytest.raises(ValueError, match="does not support sparse transitions yet"):
-        train(ms, variant="robust-constrained", gradient="monte-carlo", iterations=2, rng=0, algorithm="lagrangian")
     with pytest.raises(ValueError, match="does not support sparse transitions yet"):
         train(ms, variant="robust-constrained", gradient="exact", iterations=2, rng=0, algorithm="epigraph")
