@@ -44,8 +44,10 @@ __all__ = ["RationalCSR", "EXACT_PI_MAX_STATES", "l1_exact_rows_csr", "certify_s
 
 #: Largest ``S`` for which a sparse model's undecided bracket goes to exact
 #: rational adversary policy iteration (on the dense view, python-flint
-#: solves). Measured in validation/results/sparse_cert/ (docs/certificates.md).
-EXACT_PI_MAX_STATES = 1000
+#: solves). Measured (validation/results/sparse_cert/exact.txt): 45 s at
+#: S = 200, A = 4 on the loaded 2-core machine; the exact solve grows like
+#: S^3 to S^4 (its denominators grow with S), so S = 10^3 would take hours.
+EXACT_PI_MAX_STATES = 300
 
 #: Float values of models with at most this many dense entries come from the dense view.
 _DENSE_VIEW_MAX = 2**18

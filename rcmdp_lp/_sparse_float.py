@@ -8,8 +8,9 @@
   so a Krylov solve converges fast on any sparsity pattern, where a sparse LU
   can fill in completely (random transition graphs are expanders: at S = 3000
   with 5 next states per row, ``splu`` took 13 s per factorisation). Rule:
-  dense LU up to 300 states; above, GMRES (restart 40) to a relative 2-norm residual of ``1e-13``, then
-  iterative refinement (GMRES on the residual) until the max-norm residual
+  dense LU up to 300 states; above, BiCGSTAB (GMRES with restart 40 if it breaks
+  down or does not converge) to a relative 2-norm residual of ``1e-13``, then
+  iterative refinement (the same solve on the residual) until the max-norm residual
   ``||M x - b||_inf`` is at most ``32 eps (||b||_inf + ||x||_inf)`` or stops
   decreasing; the achieved relative residual is returned (and reported by the
   callers).
@@ -64,14 +65,18 @@ def solve_discounted(Pm: Any, b: np.ndarray, gamma: float, x0: np.ndarray | None
     bn = float(np.max(np.abs(b))) if b.size else 0.0
     if bn == 0.0:
         return np.zeros(S), 0.0
-    x, _ = spla.gmres(M, b, x0=x0, rtol=1e-13, atol=0.0, restart=40, maxiter=50)
+    x, info = spla.bicgstab(M, b, x0=x0, rtol=1e-13, atol=0.0, maxiter=2000)
+    if info != 0 or not np.all(np.isfinite(x)):  # breakdown or no convergence: GMRES
+        x, _ = spla.gmres(M, b, x0=x0, rtol=1e-13, atol=0.0, restart=40, maxiter=50)
     eps = np.finfo(np.float64).eps
     r = b - (x - gamma * (Pm @ x))
     rn = float(np.max(np.abs(r)))
     for _ in range(6):
         if rn <= 32 * eps * (bn + float(np.max(np.abs(x)))):
             break
-        dx, _ = spla.gmres(M, r, rtol=1e-10, atol=0.0, restart=40, maxiter=20)
+        dx, info = spla.bicgstab(M, r, rtol=1e-10, atol=0.0, maxiter=2000)
+        if info != 0 or not np.all(np.isfinite(dx)):
+            dx, _ = spla.gmres(M, r, rtol=1e-10, atol=0.0, restart=40, maxiter=20)
         xn = x + dx
         rnew = b - (xn - gamma * (Pm @ xn))
         rnn = float(np.max(np.abs(rnew)))
