@@ -44,7 +44,7 @@ from ._limits import MAX_FILE_BYTES, check_max_bytes, rational_digit_limit
 from ._evaluate import check_policy, model_rows, robust_evaluate
 from ._exact import _flint
 from ._exact import QA, RowQ, ceil_dyadic, matvec, solve
-from ._model import RCMDP, WHICH, require_dense
+from ._model import RCMDP, WHICH
 from ._validation import as_fraction, check_choice, exact_simplex_rows
 
 
@@ -149,6 +149,8 @@ def _check_digits(d: dict[str, Any], digits: int) -> None:
     ev = d.get("evidence")
     if isinstance(ev, dict):
         stack += [(ev.get(k), f"evidence.{k}") for k in ("u", "lam", "kernel", "w", "per_kernel_u")]
+        if isinstance(ev.get("kernel_csr"), dict):
+            stack += [(ev["kernel_csr"].get(k), f"evidence.kernel_csr.{k}") for k in ("numer", "denom")]
     while stack:
         node, name = stack.pop()
         if isinstance(node, list):
@@ -210,8 +212,9 @@ class Certificate:
         Weighted L1 only: per-row multipliers ``lam >= 0``; the dual bound
         ``g(lam)`` replaces the (non-exact) greedy in ``T^pi u``. s-rectangular
         L1: one multiplier per state, repeated over the columns (docs/certificates.md).
-    kernel : ndarray of Fraction, shape (S, A, S)
-        Witness transition model ``K`` with every row inside its set.
+    kernel : ndarray of Fraction, shape (S, A, S), or None
+        Witness transition model ``K`` with every row inside its set (None
+        for a sparse model: see ``kernel_csr``).
     w : ndarray of Fraction, shape (S,)
         Sub-solution: ``w <= T^pi_K w`` componentwise.
     method : str
@@ -239,6 +242,10 @@ class Certificate:
         scenario's float data (``ScenarioSet.kernel_sha256``); such a
         certificate stores no ``kernel`` (None): the verifier reads it from
         the model's set by ``witness`` (docs/file_formats.md).
+    kernel_csr : RationalCSR or None
+        Sparse models only: the witness kernel as rational CSR rows ``(S*A, S)``
+        (:class:`rcmdp_lp._sparse_cert.RationalCSR`; docs/certificates.md,
+        "Sparse models"); ``kernel`` is then None.
 
     Examples
     --------
@@ -277,6 +284,7 @@ class Certificate:
     per_kernel_u: np.ndarray | None = None
     witness: int | None = None
     kernel_sha256: str | None = None
+    kernel_csr: Any = None
 
     def __repr__(self) -> str:
         ex = "None" if self.exact is None else str(self.exact) if len(str(self.exact.denominator)) < 30 else "<big>"
@@ -321,6 +329,7 @@ class Certificate:
                 **({} if self.per_kernel_u is None else {"per_kernel_u": _qlist(self.per_kernel_u),
                                                          "witness": int(self.witness)}),
                 **({} if self.kernel_sha256 is None else {"kernel_sha256": self.kernel_sha256}),
+                **({} if self.kernel_csr is None else {"kernel_csr": self.kernel_csr.to_json()}),
             },
             "method": self.method,
             "iterations": int(self.iterations),
@@ -332,8 +341,9 @@ class Certificate:
         Top-level keys: ``schema`` ("rcmdp-certificate"), ``version`` (1),
         ``model_digest``, ``which``, ``S``, ``A``, ``policy``, ``threshold``,
         ``threshold_source``, ``verdict``, ``lower``, ``upper``, ``exact``
-        (or null), ``evidence`` (``u``, ``lam`` or null, ``kernel``, ``w``),
-        ``method``, ``iterations``, ``seal``.
+        (or null), ``evidence`` (``u``, ``lam`` or null, ``kernel``, ``w``;
+        sparse models: ``kernel`` null and ``kernel_csr``), ``method``,
+        ``iterations``, ``seal``.
         """
         d = self.content()
         d["seal"] = self.seal
@@ -415,9 +425,15 @@ class Certificate:
                                  or any(ch not in "0123456789abcdef" for ch in ksha)):
             raise ValueError("`evidence.kernel_sha256` must be a 64-digit lowercase hex SHA-256, in a scenario "
                              "certificate (with `per_kernel_u` and `witness`)")
-        if ev["kernel"] is None and ksha is None:
+        kcsr = None
+        if ev.get("kernel_csr") is not None:
+            from ._sparse_cert import parse_kernel_csr
+
+            kcsr = parse_kernel_csr(ev["kernel_csr"], S, A)
+        elif ev["kernel"] is None and ksha is None:
             raise ValueError("`evidence.kernel` must be an S x A x S array (only a scenario certificate with "
-                             "`evidence.kernel_sha256` may omit it)")
+                             "`evidence.kernel_sha256`, or a sparse model's certificate with "
+                             "`evidence.kernel_csr`, may omit it)")
         return cls(
             model_digest=d["model_digest"],
             which=d["which"],
@@ -430,14 +446,14 @@ class Certificate:
             exact=None if d["exact"] is None else _parse_q(d["exact"], "exact"),
             u=_ro(_parse_qarray(ev["u"], (S,), "evidence.u")),
             lam=lam,
-            kernel=None if ev["kernel"] is None else _ro(_parse_qarray(ev["kernel"], (S, A, S), "evidence.kernel")),
+            kernel=None if (kcsr is not None or ev["kernel"] is None) else _ro(_parse_qarray(ev["kernel"], (S, A, S), "evidence.kernel")),
             w=_ro(_parse_qarray(ev["w"], (S,), "evidence.w")),
             method=d["method"],
             iterations=d["iterations"],
             seal=d["seal"],
             per_kernel_u=per,
             witness=None if per is None else wit,
-            kernel_sha256=ksha,
+            kernel_sha256=ksha, kernel_csr=kcsr,
         )
 
     def check(self, model: RCMDP) -> bool:
@@ -619,7 +635,6 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     >>> c.verdict, float(c.lower) <= 0.625 <= float(c.upper)
     ('meets', True)
     """
-    require_dense(model, "certify")
     t0 = time.perf_counter()
     pi = exact_simplex_rows(check_policy(policy, model))
     check_choice(which, "which", WHICH)
@@ -629,6 +644,8 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     else:
         source = "given"
         thr = as_fraction(threshold, "threshold")
+    if model.is_sparse:  # CSR rows: docs/certificates.md, "Sparse models"
+        return _certify_sparse(model, pi, which, thr, source, t0)
     own = model.ambiguity.certificate(model, pi, which=which, threshold=thr, source=source, t0=t0)
     if own is not None:  # non-rectangular sets build their own evidence (ScenarioSet: per kernel)
         return own
@@ -703,5 +720,22 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
     )
     seal = seal_of(cert.content())
     object.__setattr__(cert, "seal", seal)
+    object.__setattr__(cert, "seconds", time.perf_counter() - t0)
+    return cert
+
+
+def _certify_sparse(model: RCMDP, pi: np.ndarray, which: str, thr: Fraction | None, source: str,
+                    t0: float) -> Certificate:
+    """:func:`certify` for a model with sparse transitions (rcmdp_lp._sparse_cert)."""
+    from ._sparse_cert import certify_sparse
+
+    ev = certify_sparse(model, pi, which=which, thr=thr, source=source)
+    cert = Certificate(
+        model_digest=model.digest(), which=which, policy=_ro(np.array(pi, dtype=np.float64)),
+        threshold=ev["threshold"], threshold_source=source, verdict=ev["verdict"], lower=ev["lower"],
+        upper=ev["upper"], exact=ev["exact"], u=_ro(np.array(ev["u"], dtype=object)), lam=None, kernel=None,
+        w=_ro(np.array(ev["w"], dtype=object)), method=ev["method"], iterations=int(ev["iterations"]),
+        seal="0" * 64, kernel_csr=ev["kernel_csr"])
+    object.__setattr__(cert, "seal", seal_of(cert.content()))
     object.__setattr__(cert, "seconds", time.perf_counter() - t0)
     return cert

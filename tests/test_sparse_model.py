@@ -144,10 +144,11 @@ def test_functions_without_sparse_support_refuse_clearly():
     S, A = 4, 2
     m = _model(_random_sparse(S, A, 2), S, A)
     pi = np.full((S, A), 1.0 / A)
-    with pytest.raises(ValueError, match=r"certify does not support sparse transitions yet; use model.to_dense\(\)"):
-        r.certify(m, pi)
-    with pytest.raises(ValueError, match=r"solve_cmdp does not support sparse transitions yet"):
-        r.solve_cmdp(m)
+    # certify/verify and solve_cmdp support sparse models (tests/test_sparse_cert.py); these still refuse:
+    with pytest.raises(ValueError, match=r"epigraph_solve does not support sparse transitions yet"):
+        from rcmdp_lp._epigraph import epigraph_solve
+
+        epigraph_solve(m)
     with pytest.raises(ValueError, match=r"reference_optimum does not support sparse transitions yet"):
         r.reference_optimum(m)
     with pytest.raises(ValueError, match=r"lagrangian_bound does not support sparse transitions yet"):
