@@ -120,7 +120,7 @@ def worst_case(
     [2.3, 1.1, 1.0]
     """
     check_choice(method, "method", METHODS)
-    if check_ambiguity(ambiguity).rectangularity == "s":
+    if check_ambiguity(ambiguity).rectangularity == "s" and ambiguity.has_joint_worst_case():
         return _worst_case_joint(nominal, values, ambiguity, method, policy)
     if is_sparse(nominal):
         return _worst_case_csr(nominal, values, ambiguity, method)
