@@ -10,7 +10,9 @@ import numpy as np
 
 from scipy import sparse
 
-from ._adversary import best_response, best_response_values, policy_matrix_csr, sparse_policy_values
+from ._adversary import (  # noqa: F401 - policy_matrix, policy_values: re-exported for the package
+    best_response, best_response_values, policy_matrix, policy_matrix_csr, policy_values, sparse_policy_values,
+)
 from ._errors import ConvergenceError
 from ._lp import lp_robust_values, lp_worst_rows
 from ._model import RCMDP, WHICH, require_dense
@@ -44,21 +46,7 @@ def check_policy(policy: Any, model: RCMDP, name: str = "policy") -> np.ndarray:
 # ---------------------------------------------------------------------------
 # unvalidated kernels shared by the package
 # ---------------------------------------------------------------------------
-def policy_matrix(K: Any, pi: np.ndarray) -> Any:
-    """``P^pi_K[s, s'] = sum_a pi(a|s) K[s, a, s']`` (sparse ``K`` ``(S*A, S)``: a CSR ``(S, S)``; dense: a batched
-    matmul, since einsum's path search cost more than the product at small S)."""
-    if sparse.issparse(K):
-        return policy_matrix_csr(K, pi)
-    return np.matmul(pi[:, None, :], K)[:, 0, :]
-
-
-def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float) -> np.ndarray:
-    """Solve ``(I - gamma P^pi_K) v = c^pi`` exactly (LU, float64; sparse ``K``: sparse LU or GMRES)."""
-    if sparse.issparse(K):
-        return sparse_policy_values(K, c, pi, gamma).values
-    S = K.shape[0]
-    M = np.eye(S) - gamma * policy_matrix(K, pi)
-    return np.linalg.solve(M, (pi * c).sum(axis=1))
+# policy_matrix and policy_values: one implementation, in rcmdp_lp._adversary (imported above)
 
 
 def model_rows(model: RCMDP) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
