@@ -634,19 +634,18 @@ def check_optimality(
         "cost": _Term(model, pi, c, Vc, vhat, ev_c.kernel, ev_c.values, stat_tol),
         "constraint": _Term(model, pi, d, Vu, uhat, ev_u.kernel, ev_u.values, stat_tol),
     }
-    reached = np.zeros(model.S, dtype=bool)
-    for o in terms["cost"].occ + terms["constraint"].occ:
-        reached |= o > 1e-12 * max(float(np.max(o)), np.finfo(float).tiny)
-    for _ in range(_BUNDLE_ROUNDS):
+    for k in range(_BUNDLE_ROUNDS):
+        reached = np.zeros(model.S, dtype=bool)
+        for o in terms["cost"].occ + terms["constraint"].occ:
+            reached |= o > 1e-12 * max(float(np.max(o)), np.finfo(float).tiny)
         target, t, w_c, w_u = _stat_lp(terms["cost"].rows, terms["constraint"].rows, sigma, pi)
         target = np.where(reached[:, None], target, pi)
         D = target - pi
         decrease = max(-t, 0.0) + 0.0  # + 0.0: no negative zero
-        if decrease <= stat_tol:
-            break
         # Danskin: where worst cases tie, the one-sided derivative is the max over the maximising kernels;
-        # probe pi + eps D for the kernels that are worst in the direction D and add their rows (a bundle)
-        if not _probe(model, pi, D, terms, t, sigma):
+        # probe pi + eps D for the kernels that are worst in the direction D and add their rows (a bundle);
+        # the loop always ends on a solve with every row found
+        if decrease <= stat_tol or k == _BUNDLE_ROUNDS - 1 or not _probe(model, pi, D, terms, t, sigma):
             break
     pred = {"cost": terms["cost"].slope(D), "constraint": terms["constraint"].slope(D)}
     mu_rel = w_u / w_c if w_c > 0 else math.inf
