@@ -213,3 +213,13 @@ def test_rows_csv_round_trips_floats_exactly():
     assert [float(r["value"]) for r in back] == [0.1 + 0.2, -1e-300]
     assert [r["seed"] for r in back] == ["3", "4"] and back[0]["meets"] == "True"
     assert rows_csv([]) == ""
+
+
+def test_budget_sweep_defaults_to_the_four_paper_domains():
+    # regression: adding the gridworld to DOMAIN_NAMES silently added it to the budget sweep's default domains
+    from rcmdp_pg.study import DOMAIN_NAMES
+    from rcmdp_pg.study.budget_sweep import budget_sweep_specs
+
+    specs = budget_sweep_specs(seeds=[0], positions=[0.5], algorithms=[], reference_seeds=[])
+    assert sorted({s.domain for s in specs}) == ["garnet", "inventory", "machine_replacement", "river_swim"]
+    assert "gridworld" in DOMAIN_NAMES

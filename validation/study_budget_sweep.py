@@ -20,14 +20,15 @@ import subprocess
 import time
 
 from rcmdp_pg._cli_study import parse_seeds
-from rcmdp_pg.study import DOMAIN_NAMES, budget_sweep
+from rcmdp_pg.study import budget_sweep
+from rcmdp_pg.study._common import PAPER_DOMAINS
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", default="0-19")
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--domains", nargs="+", default=list(DOMAIN_NAMES))
+    ap.add_argument("--domains", nargs="+", default=list(PAPER_DOMAINS))
     ap.add_argument("--out", default="validation/results/sweep_budget")
     ap.add_argument("--compare-seeds", default="0-19")
     a = ap.parse_args()

@@ -23,7 +23,8 @@ import time
 from pathlib import Path
 
 from rcmdp_pg._cli_study import parse_seeds
-from rcmdp_pg.study import DOMAIN_NAMES, default_config, run_study
+from rcmdp_pg.study import default_config, run_study
+from rcmdp_pg.study._common import PAPER_DOMAINS
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -39,7 +40,7 @@ def main() -> int:
     args = ap.parse_args()
     out = Path(args.out)
     print(f"python {platform.python_version()}, {platform.machine()}, output {out}")
-    doms = list(DOMAIN_NAMES) if args.all_domains else ["inventory"]
+    doms = list(PAPER_DOMAINS) if args.all_domains else ["inventory"]
     results, seconds = {}, {}
     sw = None
     for d in doms:

@@ -9,10 +9,13 @@ import numpy as np
 
 from rcmdp_lp import domains as _domains
 
-__all__ = ["DOMAIN_NAMES", "DOMAIN_DEFAULTS", "DOMAIN_QUICK", "DEFAULT_PG", "DOMAIN_PG", "LABELS", "COLORS"]
+__all__ = ["DOMAIN_NAMES", "PAPER_DOMAINS", "DOMAIN_DEFAULTS", "DOMAIN_QUICK", "DEFAULT_PG", "DOMAIN_PG", "LABELS", "COLORS"]
 
 #: Domain names accepted by :class:`StudyConfig` (``"river-swim"`` spellings are normalised).
 DOMAIN_NAMES = ("inventory", "river_swim", "machine_replacement", "garnet", "gridworld")
+#: The paper's study domains: the defaults of the budget sweep and of ``validation/study_inventory.py --all-domains``
+#: (the gridworld is run on request, ``--domain gridworld``).
+PAPER_DOMAINS = DOMAIN_NAMES[:4]
 
 #: Builder arguments of each domain in the full study and in the quick one.
 DOMAIN_DEFAULTS: dict[str, dict[str, Any]] = {

@@ -31,7 +31,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from ._common import COLORS, DOMAIN_NAMES, _norm_domain
+from ._common import COLORS, PAPER_DOMAINS, _norm_domain
 from .budget import budget_grid
 from .config import ALGORITHM_LABELS, COMPARE_ALGORITHMS, default_config
 from .stats import mean_ci, wilson_ci
@@ -61,7 +61,7 @@ def _row_of(spec: dict) -> str:
 
 
 def budget_sweep_specs(
-    domains: Iterable[str] = DOMAIN_NAMES,
+    domains: Iterable[str] = PAPER_DOMAINS,
     seeds: Iterable[int] = range(20),
     positions: Iterable[float] | None = None,
     *,
@@ -370,7 +370,7 @@ def _share(r: dict, k: str) -> str:
 
 
 def budget_sweep(
-    domains: Iterable[str] = DOMAIN_NAMES,
+    domains: Iterable[str] = PAPER_DOMAINS,
     seeds: Iterable[int] = range(20),
     positions: Iterable[float] | None = None,
     *,
