@@ -386,6 +386,26 @@ def _mid_half(a: np.ndarray) -> tuple[float, float]:
     return 0.5 * (lo + hi), 0.5 * (hi - lo)
 
 
+def _lp_units(model: RCMDP) -> tuple:
+    """The occupancy LP's scaled units, shared by the dense and the sparse route (docs/reference.md).
+
+    ``(cf, df, d0, c_mid, c_half, d_mid, d_half, cost_scale, constraint_scale, cs, rhs)``: flat costs,
+    their midpoints and half-ranges, the value scales, the scaled cost ``cs`` in ``[-1, 1]`` and the
+    flow right-hand side ``(1 - gamma) p0``.
+    """
+    g = model.gamma
+    cf = model.costs.reshape(-1)
+    df = model.constraint_costs.reshape(-1)
+    d0 = float(model.budget)
+    c_mid, c_half = _mid_half(cf)
+    d_mid, d_half = _mid_half(df)
+    cost_scale = float(np.max(np.abs(cf))) / (1.0 - g)
+    constraint_scale = max(float(np.max(np.abs(df))) / (1.0 - g), abs(d0))
+    cs = (cf - c_mid) / c_half if c_half > 0 else np.zeros_like(cf)
+    rhs = (1.0 - g) * model.initial
+    return cf, df, d0, c_mid, c_half, d_mid, d_half, cost_scale, constraint_scale, cs, rhs
+
+
 #: Scaled units (data in [-1, 1]): how far below the budget the smallest
 #: achievable constraint value must be before a failed LP is retried at the
 #: boundary instead of being reported infeasible.
@@ -478,15 +498,7 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
     t0 = time.perf_counter()
     S, A, g = model.S, model.A, model.gamma
     M = _flow_matrix(model)
-    cf = model.costs.reshape(-1)
-    df = model.constraint_costs.reshape(-1)
-    d0 = float(model.budget)
-    c_mid, c_half = _mid_half(cf)
-    d_mid, d_half = _mid_half(df)
-    cost_scale = float(np.max(np.abs(cf))) / (1.0 - g)
-    constraint_scale = max(float(np.max(np.abs(df))) / (1.0 - g), abs(d0))
-    cs = (cf - c_mid) / c_half if c_half > 0 else np.zeros_like(cf)
-    rhs = (1.0 - g) * model.initial
+    cf, df, d0, c_mid, c_half, d_mid, d_half, cost_scale, constraint_scale, cs, rhs = _lp_units(model)
     what = f"the occupancy LP (S={S}, A={A})"
 
     def flow_lp(obj: np.ndarray, budget_row: float | None, label: str):

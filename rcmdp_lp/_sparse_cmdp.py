@@ -35,11 +35,6 @@ def flow_matrix_csr(P: Any, S: int, A: int, gamma: float) -> sparse.csr_array:
     return (E - gamma * P.T).tocsr()
 
 
-def _mid_half(a: np.ndarray) -> tuple[float, float]:
-    lo, hi = (float(a.min()), float(a.max())) if a.size else (0.0, 0.0)
-    return 0.5 * (lo + hi), 0.5 * (hi - lo)
-
-
 def _policy_from_occupancy(x: np.ndarray) -> np.ndarray:
     occ = x.sum(axis=1)
     zero = occ <= 1e-10 * max(occ.sum(), 1e-300)
@@ -72,22 +67,14 @@ def _lagrangian_lower(P: Any, L: np.ndarray, p0: np.ndarray, gamma: float, const
 
 def solve_cmdp_sparse(model: Any) -> Any:
     """:func:`rcmdp_lp.solve_cmdp` for a model with sparse transitions (module docstring)."""
-    from ._reference import CMDPSolution
+    from ._reference import CMDPSolution, _lp_units
 
     t0 = time.perf_counter()
     S, A, g = model.S, model.A, model.gamma
     P = model.rows_csr()
     M = flow_matrix_csr(P, S, A, g)
-    cf = model.costs.reshape(-1)
-    df = model.constraint_costs.reshape(-1)
-    d0 = float(model.budget)
-    c_mid, c_half = _mid_half(cf)
-    d_mid, d_half = _mid_half(df)
-    cost_scale = float(np.max(np.abs(cf))) / (1.0 - g)
-    constraint_scale = max(float(np.max(np.abs(df))) / (1.0 - g), abs(d0))
-    cs = (cf - c_mid) / c_half if c_half > 0 else np.zeros_like(cf)
+    cf, df, d0, c_mid, c_half, d_mid, d_half, cost_scale, constraint_scale, cs, rhs = _lp_units(model)
     ds = (df - d_mid) / d_half if d_half > 0 else np.zeros_like(df)
-    rhs = (1.0 - g) * model.initial
     what = f"the sparse occupancy LP (S={S}, A={A}, nnz={P.nnz})"
 
     def lp(obj: np.ndarray, budget: float | None):

@@ -580,7 +580,7 @@ def write_report(path: Path, meta: dict, rows_a, res_b, res_c, res_p=()) -> str:
         L.append("")
         cert = [x for x in res_b if x.get("certify_row")]
         if not cert:
-            L.append("certify / verify at S = 99856: not run (TODO: --no-certify given)")
+            L.append("certify / verify at S = 99856: not run (--no-certify given)")
         for x in cert:
             where = f"in {x.get('cert_root')} at {x.get('cert_commit')}"
             if "t_certify" in x:
