@@ -142,3 +142,35 @@ def test_large_sparse_robust_evaluation_pi_and_vi_agree():
     gap = float(np.max(np.abs(a.values - b.values)))
     assert gap <= a.error_bound + b.error_bound + 1e-12 * float(np.max(np.abs(a.values))), (gap, a.error_bound, b.error_bound)
     assert a.kernel.nnz <= m.nnz + m.S * m.A
+
+
+@pytest.mark.parametrize("support_only", [False, True])
+def test_values_only_sparse_kernel_matches_the_dense_kernel_on_every_branch(support_only):
+    """``l1_values_csr`` (one pass when the first donor gives all of eps) against the dense compiled kernel.
+
+    Rows of 1-6 entries over 40 states, radii from 0 to beyond the simplex, values with ties: the
+    cases cover the one-pass exit (the smallest donor holds eps), several donors, the point mass, eps 0
+    and a row whose only entry is i*. Tolerance 1e-14 of the values' scale (rounding of the sums).
+    """
+    from rcmdp_lp.sets import _kernels
+    from rcmdp_lp.sets._sparse_kernels import l1_values_csr
+
+    rng = np.random.default_rng(7)
+    R, S = 600, 40
+    P = np.zeros((R, S))
+    for row in range(R):
+        k = int(rng.integers(1, 7))
+        cols = rng.choice(S, size=k, replace=False)
+        P[row, cols] = rng.dirichlet(np.ones(k) * (0.3 if row % 3 == 0 else 3.0))
+    P[0] = 0.0
+    P[0, 5] = 1.0  # one entry
+    v = np.round(rng.normal(size=S), 1)  # ties
+    P[1] = 0.0
+    P[1, int(S - 1 - np.argmax(v[::-1]))] = 1.0  # the only entry is i*
+    psi = rng.choice([0.0, 0.01, 0.05, 0.2, 0.6, 1.5, 2.5], size=R)
+    _, want = _kernels.l1_rows(np.ascontiguousarray(P), v, psi, support_only)
+    C = sparse.csr_array(P)
+    C.sort_indices()
+    got = l1_values_csr(C.indptr, C.indices, C.data, v, psi, support_only)
+    err = np.abs(got - want).max()
+    assert err <= 1e-14 * max(1.0, np.abs(v).max()), (err, support_only)

@@ -15,11 +15,13 @@ index first; dense and sparse rows therefore give identical kernels.
 These kernels serve sparse models (docs/sparse.md) through the set
 protocol's sparse hooks (``worst_rows_csr``, ``worst_values_csr``), with the
 L-infinity and weighted-L1 (``support_only``) kernels and
-:func:`replace_rows_csr` below. Measured on 4 million rows of 3 entries over
-10^6 states (2-core machine at load 4-5): :func:`l1_values_csr` (the robust
-Bellman operator's need) 1.5-1.7 s against 0.30 s for ``P @ v`` (4.9-5.8x);
-:func:`l1_rows_csr`, which also writes the rows, 3.6-3.7 s (9-12x), most of
-it in writing three output arrays.
+:func:`replace_rows_csr` below. Measured on the 10^6-state gridworld's 4
+million rows of 3 entries (2-core machine at load 8-9.5, best of 20, old and
+new code alternating): :func:`l1_values_csr` (the robust Bellman operator's
+need) 231-260 ms at radius 0.1 (3.2-3.8x one ``P @ v``; 677-762 ms before its
+one-pass exit) and 118-148 ms at the Hoeffding radius 118 (1.5-2.0x; 300-333
+ms before the point-mass exit read no values); :func:`l1_rows_csr`, which also
+writes the rows, is slower (most of it in writing three output arrays).
 """
 
 from __future__ import annotations
@@ -190,16 +192,52 @@ def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # p
     val = np.empty(R, dtype=np.float64)
     for r in prange(R):
         a, b = indptr[r], indptr[r + 1]
-        i, pos = _star(indices, data, a, b, v, istar_all, support_only)
-        pstar = data[pos] if pos >= 0 else 0.0
         half = 0.5 * psi[r]
-        if half >= 1.0 - pstar:
-            val[r] = v[i]
-            continue
         eps = half if half > 0.0 else 0.0
-        dot = eps * v[i]
-        for k in range(a, b):
-            dot += data[k] * v[indices[k]]
+        if not support_only:
+            # i* in the row by its index (no gathers: most rows are point masses at large radii), then one
+            # pass that accumulates the dot product in the order of the general loop below and finds the
+            # first donor (the smallest v among the other positive entries); it ends the row when that donor
+            # holds all of eps (the general loop's first and last step, the same arithmetic)
+            i = istar_all
+            pos = -1
+            for k in range(a, b):  # the row's indices are sorted
+                if indices[k] >= i:
+                    if indices[k] == i:
+                        pos = k
+                    break
+            pstar = data[pos] if pos >= 0 else 0.0
+            vi = v[i]
+            if half >= 1.0 - pstar:
+                val[r] = vi
+                continue
+            dot = eps * vi
+            bv = np.inf
+            bd = 0.0
+            for k in range(a, b):
+                x = v[indices[k]]
+                dk = data[k]
+                dot += dk * x
+                # branch-free; the entries come in increasing index order, so the strict < keeps the first
+                # of tied values, as the stable sort does
+                c = (k != pos) & (dk > 0.0) & (x < bv)
+                bv = x if c else bv
+                bd = dk if c else bd
+            if eps <= 0.0:
+                val[r] = dot
+                continue
+            if bd >= eps:  # the first donor gives all of eps: the general loop's first and last step
+                val[r] = dot - eps * bv
+                continue
+        else:
+            i, pos = _star(indices, data, a, b, v, istar_all, support_only)
+            pstar = data[pos] if pos >= 0 else 0.0
+            if half >= 1.0 - pstar:
+                val[r] = v[i]
+                continue
+            dot = eps * v[i]
+            for k in range(a, b):
+                dot += data[k] * v[indices[k]]
         # remove eps from the other entries in the stable ascending order of v: each entry passed is
         # emptied, the last one only in part, so no per-entry state is needed
         left = eps
