@@ -19,7 +19,8 @@ from scipy.sparse import linalg as splinalg
 from ._errors import ConvergenceError
 
 __all__ = ["best_response", "best_response_values", "policy_values", "policy_matrix", "policy_matrix_csr", "sparse_policy_values",
-           "SparseSolve", "SPLU_MAX_STATES"]
+           "SparseSolve", "SPLU_MAX_STATES",
+           "dense_krylov", "DENSE_KRYLOV_MIN_STATES"]
 
 
 def policy_matrix(K: Any, pi: np.ndarray) -> Any:
@@ -32,12 +33,125 @@ def policy_matrix(K: Any, pi: np.ndarray) -> Any:
     return np.matmul(pi[:, None, :], K)[:, 0, :]
 
 
-def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float) -> np.ndarray:
-    """Solve ``(I - gamma P^pi_K) v = c^pi`` (LU, float64; sparse ``K``: :func:`sparse_policy_values`)."""
+#: Dense policy evaluations with at least this many states try restarted GMRES first (:func:`dense_krylov`);
+#: smaller ones (and any system GMRES does not finish within its budget) use the dense LU.
+DENSE_KRYLOV_MIN_STATES = 300
+#: The dense GMRES stops when ``max |c^pi - M v| <= _DENSE_KRYLOV_ULPS eps (max|v| + max|c^pi|)`` (the float floor).
+_DENSE_KRYLOV_ULPS = 16
+_DENSE_KRYLOV_RESTART = 20
+
+
+def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *, x0: np.ndarray | None = None) -> np.ndarray:
+    """Solve ``(I - gamma P^pi_K) v = c^pi`` (float64; sparse ``K``: :func:`sparse_policy_values`).
+
+    Dense: from ``DENSE_KRYLOV_MIN_STATES`` states on, restarted GMRES from
+    ``x0`` (:func:`dense_krylov`, ``O(S^2)`` per step) to the float floor
+    within a budget of about a fifth of the LU's work, the LU otherwise.
+    """
     if sparse.issparse(K):
-        return sparse_policy_values(K, c, pi, gamma).values
-    M = np.eye(K.shape[0]) - gamma * policy_matrix(K, pi)
-    return np.linalg.solve(M, (pi * c).sum(axis=1))
+        return sparse_policy_values(K, c, pi, gamma, x0=x0).values
+    S = K.shape[0]
+    M = np.eye(S) - gamma * policy_matrix(K, pi)
+    b = (pi * c).sum(axis=1)
+    if S >= DENSE_KRYLOV_MIN_STATES:
+        v = dense_krylov(M, b, x0, max(24, S // 16))
+        if v is not None:
+            return v
+    return np.linalg.solve(M, b)
+
+
+def _rows_dot(K: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``K @ v`` for a dense kernel ``(..., S)``: compiled rows (no threaded BLAS on a busy machine), shape ``K.shape[:-1]``."""
+    from .sets._kernels import matvec
+
+    S = K.shape[-1]
+    return matvec(np.ascontiguousarray(K, dtype=np.float64).reshape(-1, S), v).reshape(K.shape[:-1])
+
+
+def dense_krylov(M: np.ndarray, b: np.ndarray, x0: np.ndarray | None, max_products: int) -> np.ndarray | None:
+    """``M x = b`` by GMRES(20) restarted on the true residual, or ``None`` if it needs more than ``max_products`` products.
+
+    Each cycle is Arnoldi with classical Gram-Schmidt applied twice (CGS2)
+    and Givens rotations (the residual estimate costs nothing per step); a
+    cycle ends early once the estimate is below half the target. The
+    solve ends when the TRUE residual ``b - M x`` (recomputed at each
+    restart) is at the float floor,
+    ``max |b - M x| <= 16 eps (max|x| + max|b|)``. For ``M = I - gamma P``
+    with ``P`` stochastic, ``||M^-1||_inf <= 1 / (1 - gamma)``, so ``x`` is
+    then within ``16 eps (max|x| + max|b|) / (1 - gamma)`` of the exact
+    solution, the accuracy of the LU. Random dense rows (mixing) converge in
+    a handful of products. ``None`` sends the caller to the LU: the budget
+    is used up, or the rate of the cycles so far predicts it would be.
+    """
+    from scipy.linalg import solve_triangular
+
+    from .sets._kernels import matvec
+
+    S = b.shape[0]
+    M = np.ascontiguousarray(M, dtype=np.float64)
+    eps = np.finfo(float).eps
+    x = np.zeros(S) if x0 is None else np.array(x0, dtype=np.float64)
+    bscale = float(np.max(np.abs(b))) if S else 0.0
+    m = _DENSE_KRYLOV_RESTART
+    V = np.empty((m + 1, S))
+    used = 0
+    first = None
+    while True:
+        r = b - matvec(M, x)
+        used += 1
+        tol = _DENSE_KRYLOV_ULPS * eps * (float(np.max(np.abs(x))) + bscale)
+        rn = float(np.max(np.abs(r)))
+        if not np.isfinite(tol) or not np.isfinite(rn):
+            return None
+        if rn <= tol:
+            return x
+        if used >= max_products:
+            return None
+        if first is None:
+            first = (rn, used)
+        elif rn < first[0]:
+            # the rate so far predicts the products still needed: give up early when over budget
+            rate = np.log(rn / first[0]) / (used - first[1])
+            if used + np.log(tol / rn) / rate > max_products:
+                return None
+        else:
+            return None  # no progress in a whole cycle
+        beta = float(np.linalg.norm(r))
+        V[0] = r / beta
+        R = np.zeros((m, m))
+        cs = np.zeros(m)
+        sn = np.zeros(m)
+        g = np.zeros(m + 1)
+        g[0] = beta
+        k = 0
+        for j in range(min(m, max_products - used)):
+            w = matvec(M, V[j])
+            used += 1
+            h = V[: j + 1] @ w
+            w -= h @ V[: j + 1]
+            h2 = V[: j + 1] @ w
+            w -= h2 @ V[: j + 1]
+            h += h2
+            hn = float(np.linalg.norm(w))
+            for i in range(j):  # the earlier rotations
+                t = cs[i] * h[i] + sn[i] * h[i + 1]
+                h[i + 1] = -sn[i] * h[i] + cs[i] * h[i + 1]
+                h[i] = t
+            den = float(np.hypot(h[j], hn))
+            if den == 0.0:
+                break
+            cs[j], sn[j] = h[j] / den, hn / den
+            h[j] = den
+            R[: j + 1, j] = h
+            g[j + 1] = -sn[j] * g[j]
+            g[j] = cs[j] * g[j]
+            k = j + 1
+            if abs(g[j + 1]) <= 0.5 * tol or hn <= 1e-300:
+                break
+            V[j + 1] = w / hn
+        if k == 0:
+            return None
+        x = x + solve_triangular(R[:k, :k], g[:k], check_finite=False) @ V[:k]
 
 
 # ---------------------------------------------------------------------------
@@ -202,17 +316,19 @@ def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *
     v = policy_values(K, c, pi, g)
     for it in range(max_iter + 1):
         Knew, Kv = amb.policy_worst_kernel(model, pi, v)
-        improve = amb.improving(pi, Kv - K @ v, rtol * (floor + float(np.max(np.abs(v)))))
+        improve = amb.improving(pi, Kv - _rows_dot(K, v), rtol * (floor + float(np.max(np.abs(v)))))
         if not improve.any():
             return v, K, it, Kv
         if it == max_iter:
             break
-        if owned:
+        if improve.all():
+            K, owned = Knew, False  # every row replaced: the set's answer itself (not written to)
+        elif owned:
             np.copyto(K, Knew, where=improve[..., None])
         else:
             K = np.where(improve[..., None], Knew, K)  # one pass: the copy and the replacement
             owned = True
-        v = policy_values(K, c, pi, g)
+        v = policy_values(K, c, pi, g, x0=v)
     raise ConvergenceError(f"adversary policy iteration did not converge in {max_iter} iterations")
 
 

@@ -264,21 +264,7 @@ def _kernel_violation(model: RCMDP, K: Any) -> float:
     amb = model.ambiguity
     if model.is_sparse:
         return _kernel_violation_csr(model, K)
-    P = model.transitions
-    S = model.S
-    # one reduction each, no temporaries of K's size: -min(K), the row sums by BLAS
-    viol = max(-float(K.min()), float(np.max(np.abs(K @ np.ones(S) - 1.0))), 0.0)
-    viol = max(viol, amb.radius_violation(K, P, model.radius))
-    if amb.support_only:
-        viol = max(viol, off_support_max(K.reshape(-1, S), P.reshape(-1, S)))
-    return viol
-
-
-def off_support_max(K: np.ndarray, P: np.ndarray) -> float:
-    """``max |K|`` over the entries where ``P == 0`` (0 if there are none), compiled (no boolean temporaries)."""
-    from .sets._kernels import off_support_max as _osm
-
-    return _osm(np.ascontiguousarray(K, dtype=np.float64), np.ascontiguousarray(P, dtype=np.float64))
+    return amb.kernel_violation(K, model.transitions, model.radius)
 
 
 def _kernel_violation_csr(model: RCMDP, K: Any) -> float:

@@ -12,30 +12,28 @@ independent second implementation the tests compare against.
 
 from __future__ import annotations
 
+import os
 import threading
 import types
 
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["l1_rows", "l1_rows_checked", "linf_rows", "weighted_l1_rows"]
+__all__ = ["l1_rows", "l1_rows_checked", "linf_rows", "weighted_l1_rows", "l1_kernel_violation", "parallel_ok", "matvec"]
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc"})
-def _copy_stats(row, o, v, S):  # pragma: no cover - compiled
-    """Copy ``row`` into ``o``; return its sum, minus its number of negative entries, and ``row . v``.
+def _row_stats(row, v, S):  # pragma: no cover - compiled
+    """Sum, minus the number of negative entries, and ``row . v`` of ``row``: one read-only vectorised pass.
 
-    One vectorised pass. Only re-association is allowed (no 'no-NaN'
-    assumption): a NaN or an infinity still reaches the sum, which is what
-    the input check reads. Counting negatives (a select) vectorises where a
-    running minimum does not.
+    Only re-association is allowed (no 'no-NaN' assumption): a NaN or an
+    infinity still reaches the sum, which is what the input check reads.
     """
     acc = 0.0
     neg = 0.0
     dot = 0.0
     for j in range(S):
         x = row[j]
-        o[j] = x
         acc += x
         neg += 1.0 if x < 0.0 else 0.0
         dot += x * v[j]
@@ -43,20 +41,24 @@ def _copy_stats(row, o, v, S):  # pragma: no cover - compiled
 
 
 def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins):  # pragma: no cover - compiled
-    """The L1 greedy of :func:`_l1` fused with the input check and the value.
+    """The L1 greedy of docs/sets.md fused with the input check and the value; ``out`` must be zeroed.
 
-    One pass per row: copy it while taking its sum and minimum (the caller
-    raises on bad rows afterwards) and ``pbar . v``; then the walk, which
-    updates the value by what it moves. When more than half of the other
-    mass moves, the row is cleared and the walk runs down from the highest
-    values over the mass that stays, so a walk never visits more than about
-    half of a row's mass.
+    One read-only pass per row takes its sum and minimum (the caller raises
+    on bad rows afterwards) and ``pbar . v``. A row whose ball holds the
+    whole simplex there (``psi / 2 >= 1 - pbar[i*]``, always so for ``psi
+    >= 2``) gets the unit vector at ``i*`` and nothing else is written
+    (``out`` is zero). Otherwise the row is copied and walked from the
+    lowest values, updating the value by what moves; when more than half of
+    the other mass moves, the walk runs down from the highest values over
+    the mass that stays instead (nothing is copied), so a walk never visits
+    more than about half of a row's mass. The copy and walk run while the
+    row is in cache.
     """
     R, S = P.shape
     for r in prange(R):
         row = P[r]
         o = out[r]
-        acc, mn, dot = _copy_stats(row, o, v, S)
+        acc, mn, dot = _row_stats(row, v, S)
         sums[r] = acc
         mins[r] = mn
         k = S - 1
@@ -67,19 +69,15 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins):  # pragma: 
         pstar = row[istar]
         half = 0.5 * psi[r]
         if half >= 1.0 - pstar:
-            for j in range(S):
-                o[j] = 0.0
             o[istar] = 1.0
             val[r] = v[istar]
             continue
         eps = half if half > 0.0 else 0.0
         rest = 1.0 - pstar  # mass of the other entries
         if eps > 0.5 * rest:
-            # Most of the other mass moves: clear the row and walk down from the
-            # highest values instead, restoring the rest - eps that stays.
+            # Most of the other mass moves: walk down from the highest values
+            # instead, restoring the rest - eps that stays (o is zero).
             keep = rest - eps
-            for j in range(S):
-                o[j] = 0.0
             acc = 0.0
             k = S - 1
             while keep > 0.0 and k >= 0:
@@ -99,6 +97,8 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins):  # pragma: 
             o[istar] = 1.0 - (rest - eps - keep)
             val[r] = acc + o[istar] * v[istar]
             continue
+        for j in range(S):
+            o[j] = row[j]
         remaining = eps
         k = 0
         while remaining > 0.0 and k < S:
@@ -301,7 +301,7 @@ def _wl1(P, v, W, psi, support_only, out, val, lam_out):  # pragma: no cover - c
 PARALLEL_MIN_ENTRIES = 1 << 17
 
 
-def _compile(fn):
+def _compile(fn, **options):
     """A serial and a parallel compiled variant of ``fn``.
 
     The parallel one is compiled from a copy with its own qualified name:
@@ -310,7 +310,7 @@ def _compile(fn):
     """
     par = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_parallel", fn.__defaults__, fn.__closure__)
     par.__qualname__ = fn.__qualname__ + "_parallel"
-    return njit(cache=True, nogil=True)(fn), njit(parallel=True, cache=True, nogil=True)(par)
+    return njit(cache=True, nogil=True, **options)(fn), njit(parallel=True, cache=True, nogil=True, **options)(par)
 
 
 _L1_FUSED = _compile(_l1_fused)
@@ -331,8 +331,32 @@ def _locked(fn):
     return call
 
 
+#: The parallel variant also needs an idle core: with the 1-minute load average at or above the number of
+#: usable cores minus this margin, the serial variant runs. A parallel region on a machine whose cores are
+#: all busy waits for descheduled threads: 8-15 ms instead of 0.4-0.8 ms serially for the L1 greedy on
+#: 1,000 rows of 200 states at load 3.5 on 2 cores (validation/bench_scale.py, part (a)); the rows are
+#: independent, so both variants give the same bits.
+PARALLEL_IDLE_MARGIN = 0.5
+
+try:
+    _NCPU = len(os.sched_getaffinity(0))
+except (AttributeError, OSError):  # pragma: no cover - not Linux
+    _NCPU = os.cpu_count() or 1
+
+
+def parallel_ok(n_entries: int, min_entries: int = PARALLEL_MIN_ENTRIES) -> bool:
+    """Whether a batch of ``n_entries`` entries runs the parallel variant: large enough, and a core idle."""
+    if n_entries < min_entries or _NCPU < 2:
+        return False
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # pragma: no cover - no load average: trust the size alone
+        return True
+    return load < _NCPU - PARALLEL_IDLE_MARGIN
+
+
 def _pick(pair, X, min_entries: int = PARALLEL_MIN_ENTRIES):
-    return _locked(pair[1]) if X.size >= min_entries else pair[0]
+    return _locked(pair[1]) if parallel_ok(X.size, min_entries) else pair[0]
 
 
 def weighted_l1_rows(
@@ -380,7 +404,7 @@ def l1_rows_checked(
     they fail.
     """
     R = P.shape[0]
-    out = np.empty_like(P)
+    out = np.zeros(P.shape)  # calloc: the kernel writes only the entries it keeps (fresh pages are zero already)
     val, sums, mins = np.empty(R), np.empty(R), np.empty(R)
     _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, sums, mins)
     return out, val, sums, mins
@@ -422,7 +446,49 @@ def _off_support(K, P, out):  # pragma: no cover - compiled
         out[r] = m
 
 
+def _l1_check(K, P, psi, support_only, out):  # pragma: no cover - compiled
+    """Per row: ``max(-min K, |sum K - 1|, ||K - P||_1 - psi, max |K| off the support of P)`` (one pass)."""
+    R, S = K.shape
+    for r in prange(R):
+        mn = 0.0
+        tot = 0.0
+        dist = 0.0
+        off = 0.0
+        for j in range(S):
+            x = K[r, j]
+            y = P[r, j]
+            if x < mn:
+                mn = x
+            tot += x
+            dist += abs(x - y)
+            if support_only and y == 0.0 and abs(x) > off:
+                off = abs(x)
+        w = -mn
+        d = abs(tot - 1.0)
+        if d > w:
+            w = d
+        d = dist - psi[r]
+        if d > w:
+            w = d
+        if off > w:
+            w = off
+        if tot != tot or dist != dist:  # a NaN (or infinities) in K: reported, not lost in the comparisons
+            w = np.nan
+        out[r] = w
+
+
+def _matvec(X, v, out):  # pragma: no cover - compiled
+    R, S = X.shape
+    for r in prange(R):
+        acc = 0.0
+        for j in range(S):
+            acc += X[r, j] * v[j]
+        out[r] = acc
+
+
 _L1_DIST = _compile(_l1_dist)
+_L1_CHECK = _compile(_l1_check)
+_MATVEC = _compile(_matvec, fastmath={"reassoc"})  # re-association only: the sum vectorises
 _OFF_SUPPORT = _compile(_off_support)
 
 
@@ -438,3 +504,29 @@ def off_support_max(K: np.ndarray, P: np.ndarray) -> float:
     out = np.empty(K.shape[0])
     _pick(_OFF_SUPPORT, K)(K, P, out)
     return float(out.max()) if out.size else 0.0
+
+
+def l1_kernel_violation(K: np.ndarray, P: np.ndarray, psi: np.ndarray, support_only: bool = False) -> float:
+    """Largest violation of the L1 set by the rows of ``K`` ``(R, S)`` (nominal ``P``, radii ``psi`` ``(R,)``), compiled.
+
+    ``max`` over rows of ``-min K``, ``|sum K - 1|``, ``||K - P||_1 - psi`` and,
+    with ``support_only``, ``max |K|`` where ``P == 0``; 0 when every row is
+    in the set exactly. One pass over ``K`` and ``P`` (no temporaries).
+    """
+    out = np.empty(K.shape[0])
+    _pick(_L1_CHECK, K)(K, P, np.ascontiguousarray(psi, dtype=np.float64), bool(support_only), out)
+    return max(float(out.max()), 0.0) if out.size else 0.0
+
+
+def matvec(X: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``X @ v`` for a C-contiguous float64 ``(R, S)`` ``X``, compiled; threads only when a core is idle.
+
+    Memory-bound: one serial pass runs at the speed of the memory bus,
+    while a threaded BLAS ``gemv`` on a machine whose cores are busy waits
+    for its descheduled threads (0.3 ms -> 16 ms per product of 1,000 x
+    1,000 at load 3.8 on 2 cores; :func:`parallel_ok`). Rounding differs
+    from BLAS only by the order of the additions.
+    """
+    out = np.empty(X.shape[0])
+    _pick(_MATVEC, X)(X, np.ascontiguousarray(v, dtype=np.float64), out)
+    return out

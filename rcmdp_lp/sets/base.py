@@ -246,6 +246,24 @@ class AmbiguitySet(abc.ABC):
         """Largest float excess of the norm of ``K - P`` over the radius (``"sa"``: per row; ``"s"``: per state)."""
         return float(np.max(self.norm(K - P) - radius))
 
+    def kernel_violation(self, K: np.ndarray, P: np.ndarray, radius: np.ndarray) -> float:
+        """Largest float violation of the set by a dense kernel ``K`` ``(S, A, S)`` (nominal ``P``, radius ``(S, A)``).
+
+        The maximum of ``-min K``, the rows' ``|sum - 1|``, :meth:`radius_violation`
+        and, with ``support_only``, ``max |K|`` off the nominal's support; 0
+        when ``K`` is in the set exactly (``RobustEvaluation.kernel_violation``).
+        """
+        from ._kernels import off_support_max
+
+        S = P.shape[-1]
+        # one reduction each, no temporaries of K's size: -min(K), the row sums by BLAS
+        viol = max(-float(K.min()), float(np.max(np.abs(K @ np.ones(S) - 1.0))), 0.0)
+        viol = max(viol, self.radius_violation(K, P, radius))
+        if self.support_only:
+            viol = max(viol, off_support_max(np.ascontiguousarray(K, dtype=np.float64).reshape(-1, S),
+                                             np.ascontiguousarray(P, dtype=np.float64).reshape(-1, S)))
+        return viol
+
     def lp_robust_values(self, model: Any, pi: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, str] | None:
         """``(v, K, solver)`` of ``robust_evaluate(method="lp")`` for sets with their own LP; ``None``: the row-wise dual LP."""
         return None

@@ -47,6 +47,13 @@ class L1Ball(AmbiguitySet):
                                   np.ascontiguousarray(P, dtype=np.float64).reshape(-1, S))
         return float(np.max(d - np.broadcast_to(radius, P.shape[:-1]).reshape(-1)))
 
+    def kernel_violation(self, K, P, radius):
+        # sign, sums, radius and support in one compiled pass over K and P
+        S = P.shape[-1]
+        return _kernels.l1_kernel_violation(np.ascontiguousarray(K, dtype=np.float64).reshape(-1, S),
+                                            np.ascontiguousarray(P, dtype=np.float64).reshape(-1, S),
+                                            np.broadcast_to(radius, P.shape[:-1]).reshape(-1), self.support_only)
+
     def worst_rows(self, P, v, psi, W, method="fast"):
         if method == "fast":
             return _kernels.l1_rows(P, v, psi, self.support_only)
