@@ -35,7 +35,7 @@ def policy_matrix(K: Any, pi: np.ndarray) -> Any:
 
 #: Dense policy evaluations with at least this many states try restarted GMRES first (:func:`dense_krylov`);
 #: smaller ones (and any system GMRES does not finish within its budget) use the dense LU.
-DENSE_KRYLOV_MIN_STATES = 300
+DENSE_KRYLOV_MIN_STATES = 100
 #: The dense GMRES stops when ``max |c^pi - M v| <= _DENSE_KRYLOV_ULPS eps (max|v| + max|c^pi|)`` (the float floor).
 _DENSE_KRYLOV_ULPS = 16
 _DENSE_KRYLOV_RESTART = 20

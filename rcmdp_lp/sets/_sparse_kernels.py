@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ._kernels import PARALLEL_MIN_ENTRIES, _compile, _locked
+from ._kernels import PARALLEL_MIN_ENTRIES, _compile, _locked, parallel_ok
 
 __all__ = ["l1_rows_csr", "l1_values_csr", "linf_rows_csr", "weighted_l1_rows_csr", "replace_rows_csr"]
 
@@ -162,7 +162,7 @@ def _pick_csr(pair, data, min_entries: int = PARALLEL_MIN_ENTRIES // 4):
 
     A sparse entry costs about as much as four dense ones (an index read and a gather).
     """
-    return _locked(pair[1]) if data.shape[0] >= min_entries else pair[0]
+    return _locked(pair[1]) if parallel_ok(data.shape[0], min_entries) else pair[0]  # large, and a core idle
 
 
 def l1_rows_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: np.ndarray, psi: np.ndarray,

@@ -1,0 +1,218 @@
+"""Fast dense paths: whole-simplex L1 rows, the fused kernel check, the dense GMRES, load-aware threads.
+
+Each fast path is checked against an independent route: the numpy greedy and the cvxpy LP for the worst
+rows, the set's generic kernel check, the dense LU for policy values, robust value iteration for
+robust_evaluate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import rcmdp_lp as r
+from rcmdp_lp import _adversary
+from rcmdp_lp.sets import _kernels
+from rcmdp_lp.sets.base import AmbiguitySet
+from strategies import prob_rows, value_vectors
+
+
+@st.composite
+def whole_simplex_rows(draw):
+    """Rows (with zeros, ties in v) and an L1 radius at or above the whole-simplex threshold of some rows."""
+    S = draw(st.integers(2, 8))
+    R = draw(st.integers(1, 6))
+    P = draw(prob_rows((R, S)))
+    v = draw(value_vectors(S))
+    psi = draw(st.sampled_from([2.0, 2.5, 1e6, 1.999999, 1.9]))
+    return P, v, psi, draw(st.booleans())
+
+
+@given(whole_simplex_rows())
+@settings(max_examples=40)
+def test_whole_simplex_rows_match_numpy(problem):
+    P, v, psi, support_only = problem
+    amb = r.L1Ball(psi, support_only=support_only)
+    info = f"P={P.tolist()} v={v.tolist()} psi={psi} support_only={support_only}"
+    pf, vf = r.worst_case(P, v, amb)
+    pn, vn = r.worst_case(P, v, amb, method="numpy")
+    scale = 1.0 + np.abs(v).max()
+    assert np.max(np.abs(vf - vn)) <= 1e-12 * scale, info
+    assert amb.contains(pf, P, tol=1e-12).all(), info
+    np.testing.assert_allclose(vf, (pf * v).sum(axis=1), rtol=0, atol=1e-12 * scale, err_msg=info)
+    if psi >= 2.0:  # the whole simplex (or its support face): the unit vector at the top value, ties as numpy
+        top = v.max() if not support_only else np.array([v[P[k] > 0].max() for k in range(P.shape[0])])
+        np.testing.assert_array_equal(vf, np.broadcast_to(top, vf.shape), err_msg=info)
+        np.testing.assert_array_equal(pf, pn, err_msg=info)
+        assert ((pf == 0.0) | (pf == 1.0)).all(), info
+
+
+@pytest.mark.parametrize("support_only", [False, True])
+def test_whole_simplex_rows_match_lp(support_only):
+    # one cvxpy problem for a batch of rows with zeros and ties: radii below, at and above the threshold
+    rng = np.random.default_rng(8 + support_only)
+    S, R = 7, 24
+    P = rng.dirichlet(np.full(S, 0.5), size=R)
+    P[P < 0.08] = 0.0
+    P /= P.sum(axis=1, keepdims=True)
+    v = np.round(rng.normal(size=S))
+    psi = np.resize([1.9, 2.0, 2.5, 1e6, 0.05, 2 * (1 - P.max())], R)
+    amb = r.L1Ball(psi, support_only=support_only)
+    pf, vf = r.worst_case(P, v, amb)
+    pl, vl = r.worst_case(P, v, amb, method="lp")
+    assert np.max(np.abs(vf - vl)) <= 1e-7 * (1 + np.abs(v).max())
+    assert amb.contains(pf, P, tol=1e-12).all()
+
+
+def test_whole_simplex_rows_large_batch_match_numpy():
+    # the batch the parallel kernel may take (>= PARALLEL_MIN_ENTRIES entries), zeros and ties
+    rng = np.random.default_rng(3)
+    S = 400
+    P = rng.dirichlet(np.full(S, 0.3), size=500)
+    P[P < 1e-3] = 0.0
+    P /= P.sum(axis=1, keepdims=True)
+    v = np.round(rng.normal(size=S) * 3)
+    for amb in (r.L1Ball(2.0), r.L1Ball(rng.uniform(1.5, 3.0, size=500)), r.L1Ball(3.0, support_only=True),
+                r.L1Ball(0.05), r.L1Ball(0.05, support_only=True)):
+        pf, vf = r.worst_case(P, v, amb)
+        pn, vn = r.worst_case(P, v, amb, method="numpy")
+        assert np.max(np.abs(vf - vn)) <= 1e-12 * (1 + np.abs(v).max()), amb
+        assert np.max(np.abs(pf - pn)) <= 1e-12, amb
+
+
+def _generic_violation(amb, K, P, radius):
+    return AmbiguitySet.kernel_violation(amb, K, P, radius)
+
+
+@pytest.mark.parametrize("support_only", [False, True])
+def test_fused_kernel_violation_matches_generic(support_only):
+    rng = np.random.default_rng(5)
+    S, A = 6, 3
+    P = rng.dirichlet(np.full(S, 0.5), size=(S, A))
+    P[P < 0.05] = 0.0
+    P /= P.sum(axis=-1, keepdims=True)
+    radius = rng.uniform(0.0, 0.6, size=(S, A))
+    amb = r.L1Ball(radius, support_only=support_only)
+    v = rng.normal(size=S)
+    K = r.worst_case(P, v, amb)[0]
+    assert amb.kernel_violation(K, P, radius) <= 1e-15
+    for spoil in range(5):
+        B = K.copy()
+        s, a, j = rng.integers(S), rng.integers(A), rng.integers(S)
+        if spoil == 0:
+            B[s, a, j] -= 0.3  # negative entry or sum off
+        elif spoil == 1:
+            B[s, a] *= 1.01  # sum off
+        elif spoil == 2:
+            B[s, a] = np.roll(B[s, a], 1)  # radius (and support) excess
+        elif spoil == 3:
+            off = np.flatnonzero(P[s, a] == 0)
+            if off.size:
+                B[s, a, off[0]] += 0.01
+                B[s, a, np.argmax(B[s, a])] -= 0.01
+        else:
+            B[s, a, j] = np.nan
+        fast = amb.kernel_violation(B, P, radius)
+        slow = _generic_violation(amb, B, P, radius)
+        if spoil == 4:
+            assert np.isnan(fast) and np.isnan(slow)
+        else:
+            assert fast == pytest.approx(slow, rel=1e-12, abs=1e-15), (spoil, fast, slow)
+            if spoil != 3 or support_only:  # off-support mass violates only support_only
+                assert fast > 1e-6, spoil
+
+
+def _dense_model(S, A, seed, conc=1.0, gamma=0.95, psi=0.3):
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.full(S, conc), size=(S, A))
+    return r.RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random((S, A)), budget=1.0,
+                   gamma=gamma, initial=np.full(S, 1.0 / S), ambiguity=r.L1Ball(psi)), rng.dirichlet(np.ones(A), size=S)
+
+
+def test_dense_krylov_matches_lu_and_falls_back():
+    rng = np.random.default_rng(9)
+    S = 150
+    for kind in ("mixing", "sparse-ish", "cycle"):
+        if kind == "mixing":
+            P = rng.dirichlet(np.ones(S), size=S)
+        elif kind == "sparse-ish":
+            P = rng.dirichlet(np.full(S, 0.02), size=S)
+        else:  # a deterministic cycle: eigenvalues on the unit circle, GMRES must give up (the LU serves)
+            P = np.roll(np.eye(S), 1, axis=1)
+        M = np.eye(S) - 0.95 * P
+        b = rng.random(S)
+        x = _adversary.dense_krylov(M, b, None, max(24, S // 16))
+        lu = np.linalg.solve(M, b)
+        if kind == "cycle":
+            assert x is None
+            continue
+        if x is None:  # over budget: the caller's LU serves (allowed, except for the mixing rows)
+            assert kind != "mixing"
+            continue
+        assert np.max(np.abs(b - M @ x)) <= 16 * np.finfo(float).eps * (np.abs(x).max() + np.abs(b).max()) * 2, kind
+        assert np.max(np.abs(x - lu)) <= 1e-12 * np.abs(lu).max(), kind
+    # warm start at the answer: no cycle at all
+    P = rng.dirichlet(np.ones(S), size=S)
+    M = np.eye(S) - 0.9 * P
+    b = rng.random(S)
+    lu = np.linalg.solve(M, b)
+    assert np.max(np.abs(_adversary.dense_krylov(M, b, lu, 24) - lu)) <= 1e-13 * np.abs(lu).max()
+
+
+def test_policy_values_krylov_route_matches_lu(monkeypatch):
+    m, pi = _dense_model(_adversary.DENSE_KRYLOV_MIN_STATES + 20, 3, 1)
+    v = _adversary.policy_values(m.transitions, m.costs, pi, m.gamma)
+    monkeypatch.setattr(_adversary, "DENSE_KRYLOV_MIN_STATES", 10**9)
+    v_lu = _adversary.policy_values(m.transitions, m.costs, pi, m.gamma)
+    assert np.max(np.abs(v - v_lu)) <= 1e-12 * np.abs(v_lu).max()
+
+
+@pytest.mark.parametrize("psi, support_only", [(0.05, False), (3.0, False), (1.2, True)])
+def test_robust_evaluate_krylov_route_matches_lu_and_vi(monkeypatch, psi, support_only):
+    S = _adversary.DENSE_KRYLOV_MIN_STATES + 10
+    m, pi = _dense_model(S, 3, 2, conc=0.5, gamma=0.9)
+    if support_only:
+        P = np.where(m.transitions < 1e-3, 0.0, m.transitions)
+        m = m.replace(transitions=P / P.sum(axis=-1, keepdims=True))
+    m = m.replace(ambiguity=r.L1Ball(psi, support_only=support_only))
+    ev = r.robust_evaluate(m, pi, method="pi")
+    vi = r.robust_evaluate(m, pi, method="vi")
+    monkeypatch.setattr(_adversary, "DENSE_KRYLOV_MIN_STATES", 10**9)
+    lu = r.robust_evaluate(m, pi, method="pi")
+    scale = np.abs(lu.values).max()
+    assert np.max(np.abs(ev.values - lu.values)) <= 1e-12 * scale
+    assert np.max(np.abs(ev.values - vi.values)) <= 1e-10 * scale
+    assert ev.residual <= 1e-13 * scale and ev.kernel_violation <= 1e-13
+    assert ev.kernel_violation == pytest.approx(lu.kernel_violation, abs=1e-15)
+
+
+def test_adversary_all_rows_replaced_keeps_model_kernel():
+    # psi >= 2: every row is replaced in the first step; the model's nominal array must stay untouched
+    m, pi = _dense_model(30, 2, 4, psi=2.5)
+    before = m.transitions.copy()
+    ev = r.robust_evaluate(m, pi, method="pi")
+    assert np.array_equal(m.transitions, before)
+    assert ev.iterations >= 1 and ev.kernel_violation <= 1e-15
+    vi = r.robust_evaluate(m, pi, method="vi")
+    assert np.max(np.abs(ev.values - vi.values)) <= 1e-10 * np.abs(vi.values).max()
+
+
+def test_matvec_matches_blas():
+    rng = np.random.default_rng(6)
+    for R, S in ((3, 5), (700, 300)):
+        X = rng.normal(size=(R, S))
+        v = rng.normal(size=S)
+        assert np.max(np.abs(_kernels.matvec(X, v) - X @ v)) <= 1e-12 * np.abs(X).sum(axis=1).max()
+
+
+def test_parallel_ok_needs_size_and_an_idle_core(monkeypatch):
+    assert not _kernels.parallel_ok(_kernels.PARALLEL_MIN_ENTRIES - 1)
+    monkeypatch.setattr(_kernels, "_NCPU", 4)
+    monkeypatch.setattr(_kernels.os, "getloadavg", lambda: (10.0, 10.0, 10.0))
+    assert not _kernels.parallel_ok(10**9)
+    monkeypatch.setattr(_kernels.os, "getloadavg", lambda: (0.2, 0.2, 0.2))
+    assert _kernels.parallel_ok(10**9)
+    assert not _kernels.parallel_ok(10)
+    monkeypatch.setattr(_kernels, "_NCPU", 1)
+    assert not _kernels.parallel_ok(10**9)
