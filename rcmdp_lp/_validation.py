@@ -333,6 +333,9 @@ def sparse_transitions(x: Any, name: str = "transitions", *, rows: bool = False)
         raise ValueError(f"`{name}` must be real, got a complex sparse matrix (dtype {x.dtype})")
     if kind not in "biuf":
         raise ValueError(f"`{name}` must be a numeric sparse matrix, got dtype {x.dtype}")
+    fast = _canonical_csr(x, shape, S)
+    if fast is not None:
+        return fast
     M = sparse.csr_array(x, dtype=np.float64, copy=True)
     M.sum_duplicates()  # also sorts the indices
     A = R // S
@@ -361,6 +364,31 @@ def sparse_transitions(x: Any, name: str = "transitions", *, rows: bool = False)
     if off.any():
         counts = np.diff(M.indptr)
         M.data /= np.repeat(np.where(off, sums, 1.0), counts)
+    for arr in (M.data, M.indices, M.indptr):
+        arr.setflags(write=False)
+    return M
+
+
+def _canonical_csr(x: Any, shape: tuple[int, int], S: int) -> Any:
+    """:func:`sparse_transitions` in one compiled pass for the common input, or ``None`` (the general path).
+
+    The common input: float64 CSR with sorted, distinct indices, every entry
+    finite and positive, every row summing to 1 within rounding (``8 eps S``).
+    Anything else (duplicates, zeros, bad entries, rows to normalise or
+    reject) takes the general path, which also words the errors.
+    """
+    from scipy import sparse
+
+    if getattr(x, "format", None) != "csr" or x.dtype != np.float64:
+        return None
+    from .sets._kernels import csr_rows_ok
+
+    sums = csr_rows_ok(x.indptr, x.indices, x.data, S)
+    if sums is None or np.any(np.abs(sums - 1.0) > tol_sum(S)):
+        return None
+    nnz = int(x.indptr[-1])
+    M = sparse.csr_array((np.array(x.data[:nnz]), np.array(x.indices[:nnz]), np.array(x.indptr)), shape=shape)
+    M.has_canonical_format = True
     for arr in (M.data, M.indices, M.indptr):
         arr.setflags(write=False)
     return M

@@ -216,3 +216,43 @@ def test_parallel_ok_needs_size_and_an_idle_core(monkeypatch):
     assert not _kernels.parallel_ok(10)
     monkeypatch.setattr(_kernels, "_NCPU", 1)
     assert not _kernels.parallel_ok(10**9)
+
+
+def test_sparse_validation_fast_path_matches_general_path(monkeypatch):
+    # the one-pass check of canonical float64 CSR returns what the general path returns, and defers otherwise
+    from scipy import sparse
+
+    from rcmdp_lp import _validation
+
+    rng = np.random.default_rng(12)
+    R, S, k = 40, 9, 4
+    nxt = np.sort(np.stack([rng.choice(S, size=k, replace=False) for _ in range(R)]), axis=1)
+    w = rng.random((R, k))
+    w /= w.sum(axis=1, keepdims=True)
+    base = sparse.csr_array((w.ravel(), nxt.ravel(), np.arange(0, R * k + 1, k)), shape=(R, S))
+    dup = sparse.csr_array((np.r_[0.25, 0.25, 0.5], [0, 0, 1], [0, 3]), shape=(1, S))  # duplicate index
+    unsorted = sparse.csr_array((np.r_[0.5, 0.5], [3, 1], [0, 2]), shape=(1, S))
+    zero = sparse.csr_array((np.r_[0.0, 1.0], [1, 2], [0, 2]), shape=(1, S))
+    off = sparse.csr_array((np.r_[0.5, 0.5 + 1e-12], [1, 2], [0, 2]), shape=(1, S))  # normalised
+    f32 = sparse.csr_array((np.r_[0.5, 0.25, 0.25].astype(np.float32), [1, 2, 5], [0, 3]), shape=(1, S))
+    cases = [base, sparse.csr_matrix(base), dup, unsorted, zero, off, f32]
+    general = {}
+    for i, X in enumerate(cases):
+        fast = _validation.sparse_transitions(X, "nominal", rows=True)
+        with monkeypatch.context() as mp:
+            mp.setattr(_validation, "_canonical_csr", lambda *a: None)
+            general[i] = _validation.sparse_transitions(X, "nominal", rows=True)
+        G = general[i]
+        assert fast.shape == G.shape and fast.has_canonical_format, i
+        assert np.array_equal(fast.indptr, G.indptr) and np.array_equal(fast.indices, G.indices), i
+        assert np.array_equal(fast.data, G.data), i
+        assert not fast.data.flags.writeable and not fast.indices.flags.writeable, i
+    assert _validation._canonical_csr(base, base.shape, S) is not None
+    for X in (dup, unsorted, zero, off):
+        assert _validation._canonical_csr(X, X.shape, S) is None
+    bad = sparse.csr_array((np.r_[0.5, np.nan], [1, 2], [0, 2]), shape=(1, S))
+    with pytest.raises(ValueError, match=r"`nominal\[0, 2\]` is nan, expected a finite number"):
+        _validation.sparse_transitions(bad, "nominal", rows=True)
+    neg = sparse.csr_array((np.r_[1.5, -0.5], [1, 2], [0, 2]), shape=(1, S))
+    with pytest.raises(ValueError, match=r"expected a probability >= 0"):
+        _validation.sparse_transitions(neg, "nominal", rows=True)

@@ -19,7 +19,7 @@ import types
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["l1_rows", "l1_rows_checked", "linf_rows", "weighted_l1_rows", "l1_kernel_violation", "parallel_ok", "matvec"]
+__all__ = ["l1_rows", "l1_rows_checked", "linf_rows", "weighted_l1_rows", "l1_kernel_violation", "parallel_ok", "matvec", "csr_rows_ok"]
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc"})
@@ -530,3 +530,36 @@ def matvec(X: np.ndarray, v: np.ndarray) -> np.ndarray:
     out = np.empty(X.shape[0])
     _pick(_MATVEC, X)(X, np.ascontiguousarray(v, dtype=np.float64), out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _csr_check(indptr, indices, data, S, sums):  # pragma: no cover - compiled
+    """One pass over CSR arrays: 0 if canonical (indices strictly increasing in [0, S)), finite, > 0; else 1.
+
+    ``sums`` receives the row sums (meaningful only when 0 is returned).
+    """
+    R = indptr.shape[0] - 1
+    if indptr[0] != 0 or indptr[R] > data.shape[0] or indptr[R] > indices.shape[0]:
+        return 1
+    for r in range(R):
+        a = indptr[r]
+        b = indptr[r + 1]
+        if b < a:
+            return 1
+        acc = 0.0
+        last = -1
+        for k in range(a, b):
+            j = indices[k]
+            x = data[k]
+            if j <= last or j >= S or not (x > 0.0) or not (x < np.inf):
+                return 1
+            last = j
+            acc += x
+        sums[r] = acc
+    return 0
+
+
+def csr_rows_ok(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, S: int) -> np.ndarray | None:
+    """Row sums of a CSR matrix that is canonical, finite and strictly positive (compiled, one pass), else ``None``."""
+    sums = np.empty(indptr.shape[0] - 1)
+    return sums if _csr_check(indptr, indices, data, int(S), sums) == 0 else None
