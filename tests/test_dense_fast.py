@@ -210,12 +210,14 @@ def test_parallel_ok_needs_size_and_an_idle_core(monkeypatch):
     assert not _kernels.parallel_ok(_kernels.PARALLEL_MIN_ENTRIES - 1)
     monkeypatch.setattr(_kernels, "_NCPU", 4)
     monkeypatch.setattr(_kernels.os, "getloadavg", lambda: (10.0, 10.0, 10.0))
-    assert not _kernels.parallel_ok(10**9)
+    assert not _kernels.parallel_ok(_kernels.PARALLEL_ALWAYS_ENTRIES - 1)
+    assert _kernels.parallel_ok(_kernels.PARALLEL_ALWAYS_ENTRIES)  # huge batches: threads whatever the load
     monkeypatch.setattr(_kernels.os, "getloadavg", lambda: (0.2, 0.2, 0.2))
     assert _kernels.parallel_ok(10**9)
     assert not _kernels.parallel_ok(10)
     monkeypatch.setattr(_kernels, "_NCPU", 1)
     assert not _kernels.parallel_ok(10**9)
+    assert not _kernels.parallel_ok(10**9, 2 * 10**9)  # the caller's own threshold still applies
 
 
 def test_sparse_validation_fast_path_matches_general_path(monkeypatch):

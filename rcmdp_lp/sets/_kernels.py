@@ -344,10 +344,18 @@ except (AttributeError, OSError):  # pragma: no cover - not Linux
     _NCPU = os.cpu_count() or 1
 
 
+#: Batches with at least this many entries run in parallel whatever the load: the wait for descheduled
+#: threads is then small against the work, and on a saturated machine two threads get two time slices
+#: (the L1 greedy on 10,000 rows of 1,000 states at load 16 on 2 cores: 92 ms parallel, 134 ms serial).
+PARALLEL_ALWAYS_ENTRIES = 1 << 22
+
+
 def parallel_ok(n_entries: int, min_entries: int = PARALLEL_MIN_ENTRIES) -> bool:
-    """Whether a batch of ``n_entries`` entries runs the parallel variant: large enough, and a core idle."""
+    """Whether a batch of ``n_entries`` entries runs the parallel variant: large enough, and a core idle (or huge)."""
     if n_entries < min_entries or _NCPU < 2:
         return False
+    if n_entries >= max(min_entries, PARALLEL_ALWAYS_ENTRIES):
+        return True
     try:
         load = os.getloadavg()[0]
     except OSError:  # pragma: no cover - no load average: trust the size alone
