@@ -189,7 +189,11 @@ def _worst_case_csr(nominal: Any, values: Any, ambiguity: AmbiguitySet, method: 
     if R == 0:
         raise ValueError("`nominal` has no rows, expected at least one")
     # the model's validation: canonical CSR, finite, >= 0, rows sum to 1 (normalised past rounding)
-    P = sparse_transitions(nominal, "nominal", rows=True)
+    from .sets._sparse_kernels import csr_rows_ok
+    from ._validation import tol_sum
+
+    # canonical, valid rows are used as they are (one compiled pass); others get the model's validation
+    P = nominal if csr_rows_ok(nominal, S, tol_sum(S)) else sparse_transitions(nominal, "nominal", rows=True)
     v = as_float_array(values, "values", shape=(S,))
     psi = np.ascontiguousarray(ambiguity.radius_for((R,)), dtype=np.float64).reshape(-1)
     return ambiguity.worst_rows_csr(P, v, psi, ambiguity.csr_weights(P, (R, S)))

@@ -142,3 +142,71 @@ def test_large_sparse_robust_evaluation_pi_and_vi_agree():
     gap = float(np.max(np.abs(a.values - b.values)))
     assert gap <= a.error_bound + b.error_bound + 1e-12 * float(np.max(np.abs(a.values))), (gap, a.error_bound, b.error_bound)
     assert a.kernel.nnz <= m.nnz + m.S * m.A
+
+
+def test_worst_case_fast_check_of_canonical_rows_and_the_full_validation_of_the_rest():
+    """``worst_case`` uses canonical valid CSR rows as they are (csr_rows_ok) and sends every other input to
+    the model's validation: each defect is detected, and the answer equals that of the canonical rows."""
+    from rcmdp_lp.sets._sparse_kernels import csr_rows_ok
+    from rcmdp_lp._validation import tol_sum
+
+    rng = np.random.default_rng(3)
+    R, S = 9, 6
+    P = rng.dirichlet(np.ones(S), size=R) * (rng.random((R, S)) < 0.6)
+    P[:, 0] += 1e-3
+    P /= P.sum(axis=1, keepdims=True)
+    v = rng.normal(size=S)
+    C = sparse.csr_array(P)
+    assert csr_rows_ok(C, S, tol_sum(S)) and csr_rows_ok(sparse.csr_matrix(P), S, tol_sum(S))
+    ref = r.worst_case(C, v, r.L1Ball(0.3))
+    # defects, each caught by the fast check
+    unsorted = sparse.csr_array((np.concatenate([C.data[C.indptr[i]:C.indptr[i + 1]][::-1] for i in range(R)]),
+                                 np.concatenate([C.indices[C.indptr[i]:C.indptr[i + 1]][::-1] for i in range(R)]),
+                                 C.indptr.copy()), shape=C.shape)
+    j0 = int(np.flatnonzero(P[0] == 0)[0])
+    Q = P.copy()
+    Q[0, j0] = 1.0
+    zeros = sparse.csr_array(Q)
+    zeros.data[j0 - int(np.count_nonzero(P[0, :j0] == 0))] = 0.0  # row 0 is P[0] with an explicit zero stored
+    assert np.array_equal(zeros.toarray(), P) and zeros.nnz == C.nnz + 1
+    off = sparse.csr_array(C * (1 + 1e-11))  # off by more than rounding: normalised
+    for name, X in (("unsorted", unsorted), ("explicit zero", zeros), ("coo", C.tocoo()), ("off", off)):
+        assert not csr_rows_ok(X, S, tol_sum(S)), name
+        got = r.worst_case(X, v, r.L1Ball(0.3))
+        assert np.max(np.abs(got[1] - ref[1])) <= 1e-15 and abs(got[0] - ref[0]).max() <= 1e-15, name
+    bad = C.copy()
+    bad.data[2] = np.nan
+    assert not csr_rows_ok(bad, S, tol_sum(S))
+    with pytest.raises(ValueError, match=r"`nominal\[0, \d\]` is nan, expected a finite number"):
+        r.worst_case(bad, v, r.L1Ball(0.3))
+    bad = C.copy()
+    bad.data[0] = -bad.data[0]
+    with pytest.raises(ValueError, match=r"expected a probability >= 0"):
+        r.worst_case(bad, v, r.L1Ball(0.3))
+    bad = C.copy()
+    bad.data[C.indptr[1]] += 0.25
+    with pytest.raises(ValueError, match=r"`nominal\[1\]` sums to"):
+        r.worst_case(bad, v, r.L1Ball(0.3))
+
+
+@pytest.mark.parametrize("support_only", [False, True])
+def test_whole_simplex_fast_path_equals_the_numpy_greedy(support_only):
+    """Radius >= 2 (the ball holds the simplex): the compiled CSR kernel's shortcut (no scan of the row)
+    gives the numpy greedy's rows exactly, ties included (the last maximiser of v takes the mass); the other
+    rows (radius 1.5, 1.99) take the general greedy, equal up to rounding."""
+    from rcmdp_lp.sets.l1 import l1_worst
+
+    rng = np.random.default_rng(11)
+    R, S = 40, 8
+    P = rng.dirichlet(np.ones(S), size=R) * (rng.random((R, S)) < 0.5)
+    P[np.arange(R), rng.integers(0, S, R)] += 0.1
+    P /= P.sum(axis=1, keepdims=True)
+    for v in (rng.normal(size=S), np.round(rng.normal(size=S)), np.zeros(S)):  # the last two with ties
+        psi = rng.choice([1.5, 1.99, 2.0, 2.5, 40.0], size=R)
+        amb = r.L1Ball(psi, support_only=support_only)
+        Ks, vs = r.worst_case(sparse.csr_array(P), v, amb)
+        Kd = l1_worst(P, v, psi, support_only)
+        whole = psi >= 2.0
+        assert np.array_equal(Ks.toarray()[whole], Kd[whole]), (v, psi, Ks.toarray(), Kd)
+        assert np.max(np.abs(Ks.toarray() - Kd)) <= 1e-15, (v, psi)  # the rows of the general greedy
+        assert np.max(np.abs(vs - Kd @ v)) <= 1e-15 * max(1.0, np.abs(v).max())

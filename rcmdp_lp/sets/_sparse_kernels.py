@@ -24,12 +24,14 @@ it in writing three output arrays.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit, prange
 
 from ._kernels import PARALLEL_MIN_ENTRIES, _compile, _locked
 
-__all__ = ["l1_rows_csr", "l1_values_csr", "linf_rows_csr", "weighted_l1_rows_csr", "replace_rows_csr"]
+__all__ = ["l1_rows_csr", "l1_values_csr", "linf_rows_csr", "weighted_l1_rows_csr", "replace_rows_csr", "csr_rows_ok"]
 
 #: Rows with at most this many entries walk by selection (no allocation); longer rows sort.
 _SELECT_MAX = 24
@@ -67,6 +69,13 @@ def _l1_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: 
     point = np.empty(R, dtype=np.bool_)
     for r in prange(R):
         a, b = indptr[r], indptr[r + 1]
+        if psi[r] >= 2.0 and not support_only:
+            # the ball holds the whole simplex: the point mass at i*, whatever the row (no scan of the row)
+            stars[r] = istar_all
+            spos[r] = -1
+            point[r] = True
+            counts[r] = 1
+            continue
         i, pos = _star(indices, data, a, b, v, istar_all, support_only)
         stars[r] = i
         spos[r] = pos
@@ -157,6 +166,14 @@ def _l1_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: 
 _L1_CSR = _compile(_l1_csr)
 
 
+#: The L1 kernels on CSR rows run in parallel threads from this many stored entries on. One pass
+#: costs about 1-10 ns per entry serially, while waking numba's worker threads for a parallel region
+#: cost 10-30 ms on this 2-core machine under load (measured at S = 5000, A = 5, 10 entries per row:
+#: 0.2 ms serial, 13-35 ms parallel inside ``worst_case``), so only batches of millions of entries
+#: (the 10^6-state gridworld's 1.2e7) are worth it.
+L1_CSR_PARALLEL_MIN_ENTRIES = 1 << 21
+
+
 def _pick_csr(pair, data, min_entries: int = PARALLEL_MIN_ENTRIES // 4):
     """The serial variant for small batches (a parallel region costs more than it saves), else the parallel one.
 
@@ -179,7 +196,7 @@ def l1_rows_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: np
     v = np.ascontiguousarray(v, dtype=np.float64)
     istar = int(v.shape[0] - 1 - np.argmax(v[::-1]))  # the last maximiser: the top of the stable sort
     idx_t = np.int32 if indices.dtype == np.int32 else np.int64  # scipy's int32 indices are used as they are
-    return _pick_csr(_L1_CSR, data)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
+    return _pick_csr(_L1_CSR, data, L1_CSR_PARALLEL_MIN_ENTRIES)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
                    np.ascontiguousarray(data, dtype=np.float64), v, istar,
                    np.ascontiguousarray(psi, dtype=np.float64), bool(support_only))
 
@@ -190,6 +207,9 @@ def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # p
     val = np.empty(R, dtype=np.float64)
     for r in prange(R):
         a, b = indptr[r], indptr[r + 1]
+        if psi[r] >= 2.0 and not support_only:  # the whole simplex: v[i*] (no scan of the row)
+            val[r] = v[istar_all]
+            continue
         i, pos = _star(indices, data, a, b, v, istar_all, support_only)
         pstar = data[pos] if pos >= 0 else 0.0
         half = 0.5 * psi[r]
@@ -237,7 +257,7 @@ def l1_values_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: 
     v = np.ascontiguousarray(v, dtype=np.float64)
     istar = int(v.shape[0] - 1 - np.argmax(v[::-1]))
     idx_t = np.int32 if indices.dtype == np.int32 else np.int64
-    return _pick_csr(_L1_VALUES_CSR, data)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
+    return _pick_csr(_L1_VALUES_CSR, data, L1_CSR_PARALLEL_MIN_ENTRIES)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
                           np.ascontiguousarray(data, dtype=np.float64), v, istar,
                           np.ascontiguousarray(psi, dtype=np.float64), bool(support_only))
 
@@ -417,6 +437,51 @@ def weighted_l1_rows_csr(P, v: np.ndarray, psi: np.ndarray, wdata: np.ndarray):
     K = sparse.csr_array((out, P.indices.copy(), P.indptr.copy()), shape=P.shape)
     K.eliminate_zeros()
     return K, K @ v, lam * s
+
+
+# ---------------------------------------------------------------------------
+# a one-pass check of CSR rows that are already canonical (worst_case's fast path)
+# ---------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _csr_rows_ok(indptr, indices, data, S, tol):  # pragma: no cover - compiled
+    """True iff the CSR arrays are canonical (row pointers from 0 to nnz, indices strictly increasing in
+    ``[0, S)`` within each row), every entry in ``(0, 1]`` (NaN fails), and every row sums to 1 within ``tol``.
+
+    Branch-free accumulation of one flag (a branch per entry made it 2-4x slower).
+    """
+    R = indptr.shape[0] - 1
+    nnz = data.shape[0]
+    if indptr[0] != 0 or indptr[R] != nnz or indices.shape[0] != nnz:
+        return False
+    for r in range(R):  # monotone pointers first: the pass below reads data[indptr[r]:indptr[r + 1]]
+        if indptr[r + 1] < indptr[r]:
+            return False
+    ok = True
+    for r in range(R):
+        prev = -1
+        acc = 0.0
+        for k in range(indptr[r], indptr[r + 1]):
+            j = indices[k]
+            x = data[k]
+            ok &= (j > prev) & (x > 0.0) & (x <= 1.0)
+            acc += x
+            prev = j
+        ok &= (prev < S) & (abs(acc - 1.0) <= tol)
+    return ok
+
+
+def csr_rows_ok(P: Any, S: int, tol: float) -> bool:
+    """Whether the sparse rows ``P`` can be used as they are: CSR with float64 data, canonical, entries
+    finite and positive (no explicit zeros), rows summing to 1 within ``tol`` (one compiled pass, no copy).
+
+    ``False`` sends the caller to the full validation
+    (:func:`rcmdp_lp._validation.sparse_transitions`), which copies,
+    canonicalises, normalises past rounding or raises the precise error.
+    """
+    if getattr(P, "format", None) != "csr" or P.dtype != np.float64 or P.indices.dtype not in (np.int32, np.int64) \
+            or P.indptr.dtype != P.indices.dtype:
+        return False
+    return bool(_csr_rows_ok(P.indptr, P.indices, P.data, int(S), float(tol)))
 
 
 # ---------------------------------------------------------------------------
