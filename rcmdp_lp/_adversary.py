@@ -13,13 +13,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy import sparse
+from scipy import linalg, sparse
 from scipy.sparse import linalg as splinalg
 
 from ._errors import ConvergenceError
 
 __all__ = ["best_response", "best_response_values", "policy_values", "policy_matrix", "policy_matrix_csr", "sparse_policy_values",
-           "SparseSolve", "SPLU_MAX_STATES"]
+           "sparse_occupancy", "SparseSolve", "SPLU_MAX_STATES"]
 
 
 def policy_matrix(K: Any, pi: np.ndarray) -> Any:
@@ -72,90 +72,181 @@ class SparseSolve:
         self.values, self.method, self.residual, self.iterations = values, method, residual, iterations
 
 
-#: A GMRES solve stops when ``max |r| <= _KRYLOV_ULPS eps (max|v| + max|c^pi|)`` (the float floor) ...
+#: A GMRES solve stops when ``max |r| <= _KRYLOV_ULPS eps (max|x| + max|b|)`` (the float floor) ...
 _KRYLOV_ULPS = 64
 #: ... or after this many refinement rounds (each one GMRES cycle of _KRYLOV_RESTART steps on the residual).
 _KRYLOV_ROUNDS = 12
 _KRYLOV_RESTART = 30
 
 
-def _gmres_cycle(M: Any, r: np.ndarray, m: int) -> tuple[np.ndarray, int]:
-    """One GMRES(m) cycle for ``M d = r`` from ``d = 0``: ``(d, steps)``.
+def _gmres_cycle(P: Any, gamma: float, r: np.ndarray, m: int) -> tuple[np.ndarray, int]:
+    """One GMRES(m) cycle for ``(I - gamma P) d = r`` from ``d = 0``: ``(d, steps)``.
 
-    Arnoldi with classical Gram-Schmidt applied twice (CGS2: two BLAS
-    products per step, orthogonal to rounding), the small least-squares
-    problem solved once per step to stop early when its residual is below
-    ``eps`` times ``||r||`` (the refinement round recomputes the true residual).
+    The Arnoldi process runs on ``P`` (``P @ x``: a sparse matrix or its
+    transpose view): ``I - gamma P`` has the same Krylov spaces and the
+    Hessenberg matrix ``[I; 0] - gamma H_P``. Classical Gram-Schmidt with one
+    reorthogonalisation pass when the first one cancels (``||w'|| < ||w|| /
+    sqrt 2``: "twice is enough", Daniel, Gragg, Kaufman and Stewart 1976),
+    which on ``P`` (eigenvalues mostly small) is needed less often than on
+    ``I - gamma P``. The Hessenberg matrix is reduced by Givens rotations as
+    it grows (Saad 2003, Algorithm 6.9), so the small least-squares residual
+    is known at every step at ``O(j)`` cost; the cycle stops early once it is
+    below ``eps`` times ``||r||`` (the refinement round recomputes the true
+    residual).
     """
     S = r.shape[0]
     beta = float(np.linalg.norm(r))
     if beta == 0.0:
         return np.zeros(S), 0
+    eps = np.finfo(float).eps
     V = np.empty((m + 1, S))
-    H = np.zeros((m + 1, m))
+    R = np.zeros((m, m))  # the rotated Hessenberg matrix: upper triangular
+    cs = np.zeros(m)
+    sn = np.zeros(m)
+    g = np.zeros(m + 1)
+    g[0] = beta
     V[0] = r / beta
-    e1 = np.zeros(m + 1)
-    e1[0] = beta
     k = 0
-    y = np.zeros(0)
     for j in range(m):
-        w = M @ V[j]
+        w = P @ V[j]
+        w0 = float(np.linalg.norm(w))
         h = V[: j + 1] @ w
         w -= h @ V[: j + 1]
-        h2 = V[: j + 1] @ w
-        w -= h2 @ V[: j + 1]
-        H[: j + 1, j] = h + h2
         hn = float(np.linalg.norm(w))
-        H[j + 1, j] = hn
+        if hn < 0.7071067811865476 * w0:  # cancellation: orthogonalise again
+            h2 = V[: j + 1] @ w
+            w -= h2 @ V[: j + 1]
+            h += h2
+            hn = float(np.linalg.norm(w))
+        col = (-gamma * h).tolist()
+        col[j] += 1.0
+        sub = -gamma * hn
+        for i in range(j):  # the previous rotations applied to the new column
+            a, b = col[i], col[i + 1]
+            col[i] = cs[i] * a + sn[i] * b
+            col[i + 1] = -sn[i] * a + cs[i] * b
+        a = col[j]
+        den = float(np.hypot(a, sub))
+        if den == 0.0:  # singular on the Krylov space (not for I - gamma P with gamma < 1): stop here
+            break
+        cs[j], sn[j] = a / den, sub / den
+        col[j] = den
+        R[: j + 1, j] = col[: j + 1]
+        g[j + 1] = -sn[j] * g[j]
+        g[j] = cs[j] * g[j]
         k = j + 1
-        y, *_ = np.linalg.lstsq(H[: k + 1, :k], e1[: k + 1], rcond=None)
-        res = float(np.linalg.norm(H[: k + 1, :k] @ y - e1[: k + 1]))
-        if hn <= 1e-300 or res <= np.finfo(float).eps * beta:
+        if hn <= 1e-300 or abs(g[j + 1]) <= eps * beta:
             break
         V[j + 1] = w / hn
+    if k == 0:
+        return np.zeros(S), 0
+    y = linalg.solve_triangular(R[:k, :k], g[:k])
     return y @ V[:k], k
 
 
+class _Shifted:
+    """``I - gamma P`` as an operator (``M @ x = x - gamma (P @ x)``) without forming the matrix."""
+
+    __slots__ = ("P", "gamma")
+
+    def __init__(self, P: Any, gamma: float) -> None:
+        self.P, self.gamma = P, gamma
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        return x - self.gamma * (self.P @ x)
+
+
+def _krylov(P: Any, gamma: float, b: np.ndarray, x0: np.ndarray | None) -> tuple[np.ndarray, int, float]:
+    """GMRES in refinement rounds for ``(I - gamma P) x = b`` from ``x0``: ``(x, inner steps, max |b - M x|)``.
+
+    Each round is one GMRES(30) cycle (:func:`_gmres_cycle`) on the true
+    residual ``r = b - M x``; it stops at the float floor,
+    ``max |r| <= 64 eps (max|x| + max|b|)``, or after 12 rounds.
+    """
+    eps = np.finfo(float).eps
+    S = b.shape[0]
+    bscale = float(np.max(np.abs(b))) if S else 0.0
+    M = _Shifted(P, gamma)
+    x = np.zeros(S) if x0 is None else np.array(x0, dtype=np.float64)
+    its = 0
+    rn = 0.0
+    for _ in range(_KRYLOV_ROUNDS + 1):
+        r = b - M @ x
+        rn = float(np.max(np.abs(r))) if S else 0.0
+        if rn <= _KRYLOV_ULPS * eps * ((float(np.max(np.abs(x))) if S else 0.0) + bscale) or _ == _KRYLOV_ROUNDS:
+            break
+        d, k = _gmres_cycle(P, gamma, r, _KRYLOV_RESTART)
+        its += k
+        x = x + d
+    return x, its, rn
+
+
+def _int32_csr(P: Any) -> Any:
+    """``P`` with int32 index arrays when they fit (a smaller, faster mat-vec); ``P`` itself otherwise."""
+    if P.indices.dtype == np.int32 or max(P.shape) >= 2**31 - 1 or P.nnz >= 2**31 - 1:
+        return P
+    Q = sparse.csr_array((P.data, P.indices.astype(np.int32), P.indptr.astype(np.int32)), shape=P.shape)
+    Q.has_sorted_indices = bool(P.has_sorted_indices)
+    return Q
+
+
 def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *, x0: np.ndarray | None = None,
-                         method: str | None = None) -> SparseSolve:
+                         method: str | None = None, Ppi: Any = None) -> SparseSolve:
     """Solve ``(I - gamma P^pi_K) v = c^pi`` for CSR rows ``K`` ``(S*A, S)``.
 
     ``S <= SPLU_MAX_STATES`` (or ``method="splu"``): sparse LU
     (SuperLU, COLAMD ordering) and one step of iterative refinement.
     Otherwise (or ``method="gmres"``): GMRES from ``x0`` in refinement
-    rounds, each one GMRES(30) cycle (:func:`_gmres_cycle`) on the true
-    residual ``r = c^pi - M v``; it stops at the float floor,
-    ``max |r| <= 64 eps (max|v| + max|c^pi|)``, or after 12 rounds; the
-    residual achieved is reported either way. ``I - gamma P``
+    rounds (:func:`_krylov`), each one GMRES(30) cycle (:func:`_gmres_cycle`)
+    on the true residual ``r = c^pi - (v - gamma P^pi v)`` (the operator is
+    applied as ``v - gamma (P^pi @ v)``, never formed); it stops at the float
+    floor, ``max |r| <= 64 eps (max|v| + max|c^pi|)``, or after 12 rounds;
+    the residual achieved is reported either way. ``I - gamma P``
     is strictly diagonally dominant (``||gamma P||_inf = gamma < 1``), so
-    GMRES converges at least as fast as the Neumann series.
+    GMRES converges at least as fast as the Neumann series. ``Ppi``: the
+    policy matrix :func:`policy_matrix_csr` ``(K, pi)`` if the caller has it.
     """
     S = pi.shape[0]
-    Ppi = policy_matrix_csr(K, pi)
+    Ppi = policy_matrix_csr(K, pi) if Ppi is None else Ppi
     cpi = (pi * c).sum(axis=1)
-    M = sparse.csr_array(sparse.identity(S, format="csr") - gamma * Ppi)
     use = method or ("splu" if S <= SPLU_MAX_STATES else "gmres")
-    eps = np.finfo(float).eps
-    cscale = float(np.max(np.abs(cpi))) if S else 0.0
     its = 0
     if use == "splu":
-        Mc = M.tocsc()
-        lu = splinalg.splu(Mc, permc_spec="COLAMD")
+        M = sparse.csr_array(sparse.identity(S, format="csr") - gamma * Ppi)
+        lu = splinalg.splu(M.tocsc(), permc_spec="COLAMD")
         v = lu.solve(cpi)
         r = cpi - M @ v
         v = v + lu.solve(r)
     else:
-        v = np.zeros(S) if x0 is None else np.array(x0, dtype=np.float64)
-        for _ in range(_KRYLOV_ROUNDS):
-            r = cpi - M @ v
-            rn = float(np.max(np.abs(r)))
-            if rn <= _KRYLOV_ULPS * eps * (float(np.max(np.abs(v))) + cscale):
-                break
-            d, k = _gmres_cycle(M, r, _KRYLOV_RESTART)
-            its += k
-            v = v + d
+        v, its, _ = _krylov(_int32_csr(Ppi), gamma, cpi, x0)
     res = float(np.max(np.abs(cpi + gamma * (Ppi @ v) - v))) if S else 0.0
     return SparseSolve(v, use, res, its)
+
+
+def sparse_occupancy(Ppi: Any, p0: np.ndarray, gamma: float, *, x0: np.ndarray | None = None,
+                     method: str | None = None) -> SparseSolve:
+    """Solve ``(I - gamma P^pi^T) d = p0`` (the unnormalised discounted occupancy) for a CSR ``Ppi`` ``(S, S)``.
+
+    The transposed system of :func:`sparse_policy_values`, by the same rule:
+    sparse LU up to :data:`SPLU_MAX_STATES` states, else GMRES from ``x0``
+    to the float floor (``max |r| <= 64 eps (max|d| + max|p0|)``) on the
+    transposed matrix (a CSC view, no copy); ``residual`` is
+    ``max |p0 + gamma P^T d - d|`` recomputed.
+    """
+    S = Ppi.shape[0]
+    b = np.asarray(p0, dtype=np.float64)
+    use = method or ("splu" if S <= SPLU_MAX_STATES else "gmres")
+    its = 0
+    PT = Ppi.T
+    if use == "splu":
+        M = sparse.csr_array(sparse.identity(S, format="csr") - gamma * sparse.csr_array(PT))
+        lu = splinalg.splu(M.tocsc(), permc_spec="COLAMD")
+        d = lu.solve(b)
+        d = d + lu.solve(b - M @ d)
+    else:
+        d, its, _ = _krylov(_int32_csr(sparse.csr_array(Ppi)).T, gamma, b, x0)
+    res = float(np.max(np.abs(b + gamma * (PT @ d) - d))) if S else 0.0
+    return SparseSolve(d, use, res, its)
 
 
 def best_response(model, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None = None, *, max_iter: int = 1000,
@@ -217,15 +308,20 @@ def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *
 
 
 def _best_response_csr(model, pi: np.ndarray, c: np.ndarray, K0: Any, *, max_iter: int, rtol: float,
-                       floor: float) -> tuple[np.ndarray, Any, int, np.ndarray]:
-    """:func:`best_response` on CSR rows: ``K`` a ``csr_array`` ``(S*A, S)``; sparse solves warm-started."""
+                       floor: float, x0: np.ndarray | None = None) -> tuple[np.ndarray, Any, int, np.ndarray]:
+    """:func:`best_response` on CSR rows: ``K`` a ``csr_array`` ``(S*A, S)``; sparse solves warm-started.
+
+    ``x0`` (values near ``v^pi_K0``, e.g. the previous policy's) starts the first solve's Krylov
+    iteration; each later solve starts from the previous one's values. The answer does not depend on
+    the starts beyond the solves' float floor.
+    """
     from .sets._sparse_kernels import replace_rows_csr
 
     amb = model.ambiguity
     S, A = model.S, model.A
     g = model.gamma
     K = model.transitions if K0 is None else K0
-    v = sparse_policy_values(K, c, pi, g).values
+    v = sparse_policy_values(K, c, pi, g, x0=x0).values
     for it in range(max_iter + 1):
         Knew, Kv = amb.policy_worst_kernel(model, pi, v)
         improve = amb.improving(pi, Kv - (K @ v).reshape(S, A), rtol * (floor + float(np.max(np.abs(v)))))

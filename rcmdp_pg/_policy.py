@@ -83,12 +83,11 @@ def kernel_gradient(K: np.ndarray, c: np.ndarray, pi: np.ndarray, gamma: float, 
     With ``K`` a worst-case kernel of ``pi`` this is Danskin's gradient of
     the robust value (one element of the subdifferential where the worst
     case is not unique). ``K`` may be dense ``(S, A, S)`` (LU solves) or a
-    ``scipy.sparse`` array ``(S*A, S)`` of CSR rows (two Krylov solves,
-    :func:`rcmdp_lp._sparse_float.solve_discounted`: GMRES to the float
-    floor with a reported residual; docs/policy_gradient.md, "Sparse
-    models"). Unvalidated.
+    ``scipy.sparse`` array ``(S*A, S)`` of CSR rows (two sparse solves,
+    :func:`sparse_gradient_parts`: sparse LU up to 1000 states, else GMRES to
+    the float floor; docs/policy_gradient.md, "Sparse models"). Unvalidated.
     """
-    if sparse.issparse(K):  # CSR rows (S*A, S): Krylov solves (rcmdp_lp._sparse_float.solve_discounted)
+    if sparse.issparse(K):  # CSR rows (S*A, S): sparse solves (sparse_gradient_parts)
         return _kernel_gradient_csr(K, c, pi, gamma, p0)
     S = K.shape[0]
     M = np.eye(S) - gamma * policy_matrix(K, pi)
@@ -102,14 +101,32 @@ def kernel_gradient(K: np.ndarray, c: np.ndarray, pi: np.ndarray, gamma: float, 
 
 
 def _kernel_gradient_csr(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, p0: np.ndarray) -> KernelGradient:
-    """:func:`kernel_gradient` for CSR kernel rows ``K`` ``(S*A, S)``."""
-    from rcmdp_lp._sparse_float import policy_matrix as pm_csr, solve_discounted
+    """:func:`kernel_gradient` for CSR kernel rows ``K`` ``(S*A, S)`` (cold solves)."""
+    return sparse_gradient_parts(K, c, pi, gamma, p0)
+
+
+def sparse_gradient_parts(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, p0: np.ndarray, *,
+                          V: np.ndarray | None = None, occupancy: np.ndarray | None = None, Ppi: Any = None,
+                          x0: np.ndarray | None = None, d0: np.ndarray | None = None) -> KernelGradient:
+    """:func:`kernel_gradient` on CSR rows ``K`` with the solves the caller can share or warm-start.
+
+    ``V`` (``v^pi_K``, e.g. from the adversary's last solve) and
+    ``occupancy`` (``p0^T (I - gamma P^pi_K)^{-1}``, the same for every
+    stage cost under one kernel) are used as given; the missing ones are
+    solved (:func:`rcmdp_lp._adversary.sparse_policy_values`,
+    :func:`rcmdp_lp._adversary.sparse_occupancy`: sparse LU up to 1000
+    states, else GMRES to the float floor from ``x0`` / ``d0``). ``Ppi`` is
+    ``P^pi_K`` if the caller has it. Unvalidated.
+    """
+    from rcmdp_lp._adversary import policy_matrix_csr, sparse_occupancy, sparse_policy_values
 
     S, A = pi.shape
-    Ppi = pm_csr(K, pi)
-    V, _ = solve_discounted(Ppi, (pi * c).sum(axis=1), gamma)
-    d, _ = solve_discounted(Ppi.T.tocsr(), np.asarray(p0, dtype=np.float64), gamma)
-    Q = c + gamma * (sparse.csr_array(K) @ V).reshape(S, A)
+    if (V is None or occupancy is None) and Ppi is None:
+        Ppi = policy_matrix_csr(K, pi)
+    if V is None:
+        V = sparse_policy_values(K, c, pi, gamma, x0=x0, Ppi=Ppi).values
+    d = sparse_occupancy(Ppi, p0, gamma, x0=d0).values if occupancy is None else occupancy
+    Q = c + gamma * (K @ V).reshape(S, A)
     adv = Q - V[:, None]
     grad = d[:, None] * pi * adv
     return KernelGradient(float(p0 @ V), V, d, adv, grad)

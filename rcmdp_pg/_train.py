@@ -10,7 +10,7 @@ from scipy import sparse
 
 from rcmdp_lp import RCMDP
 from rcmdp_lp._model import require_dense
-from rcmdp_lp._adversary import best_response
+from rcmdp_lp._adversary import _best_response_csr, best_response
 from rcmdp_lp._evaluate import policy_values, worst_kernel
 from rcmdp_lp._validation import as_float_array, as_rng, check_choice
 
@@ -29,7 +29,8 @@ def _flags(variant: str) -> tuple[bool, bool]:
     return variant.startswith("robust"), variant.endswith("-constrained")
 
 
-def _robust_pi(model: RCMDP, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None, tol: float = 1e-10):
+def _robust_pi(model: RCMDP, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None, tol: float = 1e-10,
+               v0: np.ndarray | None = None):
     """Adversary policy iteration (docs/evaluation.md) warm-started from ``K0``; returns ``(values, K)``.
 
     The same iteration as ``rcmdp_lp.robust_evaluate(method="pi")``
@@ -38,8 +39,52 @@ def _robust_pi(model: RCMDP, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | Non
     previous iteration's worst case, so that a slowly moving policy needs one
     solve per term. Unvalidated.
     """
+    if model.is_sparse:  # the CSR route, its first Krylov solve started from v0 (the previous values)
+        model.ambiguity.check_sparse("adversary policy iteration")
+        v, K, _, _ = _best_response_csr(model, pi, c, K0, max_iter=1000, rtol=tol, floor=1.0, x0=v0)
+        return v, K
     v, K, _ = best_response(model, pi, c, K0, max_iter=1000, rtol=tol, floor=1.0)
     return v, K
+
+
+def _sparse_parts(model: RCMDP, pi: np.ndarray, variant: str, adversary: str, warm: dict | None):
+    """``(gc, gd, vhat, uhat)`` of :func:`lagrangian_gradient` on a sparse model, with shared, warm solves.
+
+    The same quantities as two :func:`kernel_gradient` calls under the
+    kernels of :func:`_kernels`, with fewer solves: the robust values of a
+    term are the adversary's last solve (``v^pi_K`` exactly), one
+    occupancy serves both terms when they share a kernel (always for the
+    nonrobust variants), and every Krylov solve starts from the previous
+    iterate's vector in ``warm`` (values ``Vc``, ``Vd``, occupancies ``dc``,
+    ``dd``; the worst kernels as before). Unvalidated.
+    """
+    from rcmdp_lp._adversary import policy_matrix_csr
+
+    from ._policy import sparse_gradient_parts
+
+    robust, constrained = _flags(variant)
+    warm = {} if warm is None else warm
+    g, p0 = model.gamma, model.initial
+    Vc = Vd = None
+    vhat = uhat = None
+    if not robust:
+        Kc = Kd = model.transitions
+    else:
+        Vc, Kc = _robust_pi(model, pi, model.costs, warm.get("cost"), v0=warm.get("Vc"))
+        Vd, Kd = _robust_pi(model, pi, model.constraint_costs, warm.get("constraint"), v0=warm.get("Vd"))
+        warm["cost"], warm["constraint"] = Kc, Kd
+        vhat, uhat = float(p0 @ Vc), float(p0 @ Vd)
+        if constrained and adversary == "cost":
+            Kd, Vd = Kc, None  # the constraint under the cost's worst kernel: solved below
+        elif constrained and adversary == "constraint":
+            Kc, Vc = Kd, None
+    Pc = policy_matrix_csr(Kc, pi)
+    Pd = Pc if Kd is Kc else policy_matrix_csr(Kd, pi)
+    gc = sparse_gradient_parts(Kc, model.costs, pi, g, p0, V=Vc, Ppi=Pc, x0=warm.get("Vc"), d0=warm.get("dc"))
+    gd = sparse_gradient_parts(Kd, model.constraint_costs, pi, g, p0, V=Vd, Ppi=Pd, x0=warm.get("Vd"),
+                               d0=warm.get("dd"), occupancy=gc.occupancy if Kd is Kc else None)
+    warm["Vc"], warm["Vd"], warm["dc"], warm["dd"] = gc.V, gd.V, gc.occupancy, gd.occupancy
+    return gc, gd, vhat, uhat
 
 
 def _kernels(model: RCMDP, pi: np.ndarray, variant: str, adversary: str, warm: dict | None = None):
@@ -111,10 +156,13 @@ def lagrangian_gradient(
     ``= J_d - d0``.
     """
     pi = _softmax(theta)
-    Kc, Kd, vhat, uhat = _kernels(model, pi, variant, adversary, warm)
-    g, p0 = model.gamma, model.initial
-    gc = kernel_gradient(Kc, model.costs, pi, g, p0)
-    gd = kernel_gradient(Kd, model.constraint_costs, pi, g, p0)
+    if model.is_sparse:
+        gc, gd, vhat, uhat = _sparse_parts(model, pi, variant, adversary, warm)
+    else:
+        Kc, Kd, vhat, uhat = _kernels(model, pi, variant, adversary, warm)
+        g, p0 = model.gamma, model.initial
+        gc = kernel_gradient(Kc, model.costs, pi, g, p0)
+        gd = kernel_gradient(Kd, model.constraint_costs, pi, g, p0)
     return {
         "L": gc.value + lam * (gd.value - model.budget),
         "Jc": gc.value,

@@ -43,24 +43,6 @@ def _before(va, ia, vb, ib):  # pragma: no cover - compiled
     return va < vb or (va == vb and ia < ib)
 
 
-@njit(cache=True, nogil=True)
-def _star(indices, data, a, b, v, istar_all, support_only):  # pragma: no cover - compiled
-    """``(i*, position of i* in the row or -1)`` for the row ``indices[a:b]``."""
-    if support_only:
-        best, pos = -1, -1
-        for k in range(a, b):
-            j = indices[k]
-            if data[k] > 0.0 and (best < 0 or _before(v[best], best, v[j], j)):
-                best, pos = j, k
-        if best < 0:  # an empty row cannot be a distribution; the caller validated the rows
-            return indices[a], a
-        return best, pos
-    for k in range(a, b):
-        if indices[k] == istar_all:
-            return istar_all, k
-    return istar_all, -1
-
-
 def _l1_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: no cover - compiled
     R = indptr.shape[0] - 1
     counts = np.empty(R, dtype=np.int64)
@@ -76,7 +58,23 @@ def _l1_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: 
             point[r] = True
             counts[r] = 1
             continue
-        i, pos = _star(indices, data, a, b, v, istar_all, support_only)
+        # i* (the maximiser of v, over all states or, with support_only, over the row's positive entries)
+        # and its position in the row (-1: not stored), written out here: a compiled helper called per row
+        # with array arguments cost reference counting (about 10x slower at 5 entries per row)
+        i, pos = istar_all, -1
+        if support_only:
+            i = -1
+            for k in range(a, b):
+                j = indices[k]
+                if data[k] > 0.0 and (i < 0 or _before(v[i], i, v[j], j)):
+                    i, pos = j, k
+            if i < 0:  # an empty row cannot be a distribution; the caller validated the rows
+                i, pos = indices[a], a
+        else:
+            for k in range(a, b):
+                if indices[k] == istar_all:
+                    pos = k
+                    break
         stars[r] = i
         spos[r] = pos
         pstar = data[pos] if pos >= 0 else 0.0
@@ -196,9 +194,10 @@ def l1_rows_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: np
     v = np.ascontiguousarray(v, dtype=np.float64)
     istar = int(v.shape[0] - 1 - np.argmax(v[::-1]))  # the last maximiser: the top of the stable sort
     idx_t = np.int32 if indices.dtype == np.int32 else np.int64  # scipy's int32 indices are used as they are
-    return _pick_csr(_L1_CSR, data, L1_CSR_PARALLEL_MIN_ENTRIES)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
-                   np.ascontiguousarray(data, dtype=np.float64), v, istar,
-                   np.ascontiguousarray(psi, dtype=np.float64), bool(support_only))
+    return _pick_csr(_L1_CSR, data, L1_CSR_PARALLEL_MIN_ENTRIES)(
+        np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
+        np.ascontiguousarray(data, dtype=np.float64), v, istar, np.ascontiguousarray(psi, dtype=np.float64),
+        bool(support_only))
 
 
 def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: no cover - compiled
@@ -210,7 +209,23 @@ def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # p
         if psi[r] >= 2.0 and not support_only:  # the whole simplex: v[i*] (no scan of the row)
             val[r] = v[istar_all]
             continue
-        i, pos = _star(indices, data, a, b, v, istar_all, support_only)
+        # i* (the maximiser of v, over all states or, with support_only, over the row's positive entries)
+        # and its position in the row (-1: not stored), written out here: a compiled helper called per row
+        # with array arguments cost reference counting (about 10x slower at 5 entries per row)
+        i, pos = istar_all, -1
+        if support_only:
+            i = -1
+            for k in range(a, b):
+                j = indices[k]
+                if data[k] > 0.0 and (i < 0 or _before(v[i], i, v[j], j)):
+                    i, pos = j, k
+            if i < 0:  # an empty row cannot be a distribution; the caller validated the rows
+                i, pos = indices[a], a
+        else:
+            for k in range(a, b):
+                if indices[k] == istar_all:
+                    pos = k
+                    break
         pstar = data[pos] if pos >= 0 else 0.0
         half = 0.5 * psi[r]
         if half >= 1.0 - pstar:
@@ -257,9 +272,10 @@ def l1_values_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: 
     v = np.ascontiguousarray(v, dtype=np.float64)
     istar = int(v.shape[0] - 1 - np.argmax(v[::-1]))
     idx_t = np.int32 if indices.dtype == np.int32 else np.int64
-    return _pick_csr(_L1_VALUES_CSR, data, L1_CSR_PARALLEL_MIN_ENTRIES)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
-                          np.ascontiguousarray(data, dtype=np.float64), v, istar,
-                          np.ascontiguousarray(psi, dtype=np.float64), bool(support_only))
+    return _pick_csr(_L1_VALUES_CSR, data, L1_CSR_PARALLEL_MIN_ENTRIES)(
+        np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
+        np.ascontiguousarray(data, dtype=np.float64), v, istar, np.ascontiguousarray(psi, dtype=np.float64),
+        bool(support_only))
 
 
 # ---------------------------------------------------------------------------
