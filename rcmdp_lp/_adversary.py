@@ -79,7 +79,7 @@ _KRYLOV_ROUNDS = 12
 _KRYLOV_RESTART = 30
 
 
-def _gmres_cycle(P: Any, gamma: float, r: np.ndarray, m: int) -> tuple[np.ndarray, int]:
+def _gmres_cycle(P: Any, gamma: float, r: np.ndarray, m: int, atol: float = 0.0) -> tuple[np.ndarray, int]:
     """One GMRES(m) cycle for ``(I - gamma P) d = r`` from ``d = 0``: ``(d, steps)``.
 
     The Arnoldi process runs on ``P`` (``P @ x``: a sparse matrix or its
@@ -91,7 +91,8 @@ def _gmres_cycle(P: Any, gamma: float, r: np.ndarray, m: int) -> tuple[np.ndarra
     ``I - gamma P``. The Hessenberg matrix is reduced by Givens rotations as
     it grows (Saad 2003, Algorithm 6.9), so the small least-squares residual
     is known at every step at ``O(j)`` cost; the cycle stops early once it is
-    below ``eps`` times ``||r||`` (the refinement round recomputes the true
+    below ``eps`` times ``||r||`` or below ``atol`` (an absolute 2-norm target,
+    which bounds the max-norm; the refinement round recomputes the true
     residual).
     """
     S = r.shape[0]
@@ -135,7 +136,7 @@ def _gmres_cycle(P: Any, gamma: float, r: np.ndarray, m: int) -> tuple[np.ndarra
         g[j + 1] = -sn[j] * g[j]
         g[j] = cs[j] * g[j]
         k = j + 1
-        if hn <= 1e-300 or abs(g[j + 1]) <= eps * beta:
+        if hn <= 1e-300 or abs(g[j + 1]) <= max(eps * beta, atol):
             break
         V[j + 1] = w / hn
     if k == 0:
@@ -160,7 +161,9 @@ def _krylov(P: Any, gamma: float, b: np.ndarray, x0: np.ndarray | None) -> tuple
     """GMRES in refinement rounds for ``(I - gamma P) x = b`` from ``x0``: ``(x, inner steps, max |b - M x|)``.
 
     Each round is one GMRES(30) cycle (:func:`_gmres_cycle`) on the true
-    residual ``r = b - M x``; it stops at the float floor,
+    residual ``r = b - M x``, itself stopping once its 2-norm estimate is
+    below half the float floor (so a warm start close to the answer takes
+    few steps); the rounds stop at the float floor,
     ``max |r| <= 64 eps (max|x| + max|b|)``, or after 12 rounds.
     """
     eps = np.finfo(float).eps
@@ -175,7 +178,9 @@ def _krylov(P: Any, gamma: float, b: np.ndarray, x0: np.ndarray | None) -> tuple
         rn = float(np.max(np.abs(r))) if S else 0.0
         if rn <= _KRYLOV_ULPS * eps * ((float(np.max(np.abs(x))) if S else 0.0) + bscale) or _ == _KRYLOV_ROUNDS:
             break
-        d, k = _gmres_cycle(P, gamma, r, _KRYLOV_RESTART)
+        # the cycle's target: half the float floor, with max|x| >= max|b| / (1 + gamma) (||I - gamma P||_inf)
+        xs = max(float(np.max(np.abs(x))) if S else 0.0, bscale / (1.0 + gamma))
+        d, k = _gmres_cycle(P, gamma, r, _KRYLOV_RESTART, 0.5 * _KRYLOV_ULPS * eps * (xs + bscale))
         its += k
         x = x + d
     return x, its, rn

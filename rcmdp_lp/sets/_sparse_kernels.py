@@ -503,27 +503,43 @@ def csr_rows_ok(P: Any, S: int, tol: float) -> bool:
 # ---------------------------------------------------------------------------
 # CSR utilities for adversary policy iteration
 # ---------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _replace_rows(kp, ki, kd, np_, ni, nd, mask, ptr, idx, dat):  # pragma: no cover - compiled
+    R = mask.shape[0]
+    ptr[0] = 0
+    for r in range(R):
+        ptr[r + 1] = ptr[r] + ((np_[r + 1] - np_[r]) if mask[r] else (kp[r + 1] - kp[r]))
+    for r in range(R):
+        o = ptr[r]
+        if mask[r]:
+            for k in range(np_[r], np_[r + 1]):
+                idx[o] = ni[k]
+                dat[o] = nd[k]
+                o += 1
+        else:
+            for k in range(kp[r], kp[r + 1]):
+                idx[o] = ki[k]
+                dat[o] = kd[k]
+                o += 1
+
+
 def replace_rows_csr(K, Knew, mask: np.ndarray):
     """A CSR array with the rows of ``Knew`` where ``mask`` (``(R,)`` bool) and those of ``K`` elsewhere.
 
-    ``O(nnz)`` index arithmetic, no sort: the rows keep their canonical order.
+    ``O(nnz)``, one compiled pass, no sort: the rows keep their canonical order.
     """
     from scipy import sparse
 
     R = K.shape[0]
-    ck = np.diff(K.indptr)
-    cn = np.diff(Knew.indptr)
-    cnt = np.where(mask, cn, ck)
-    ptr = np.zeros(R + 1, dtype=np.int64)
-    np.cumsum(cnt, out=ptr[1:])
-    idx = np.empty(int(ptr[-1]), dtype=np.result_type(K.indices.dtype, Knew.indices.dtype))
-    dat = np.empty(int(ptr[-1]))
-    for M, c, rows_on in ((K, ck, ~mask), (Knew, cn, mask)):
-        keep = np.repeat(rows_on, c)
-        off = np.arange(M.indices.shape[0]) - np.repeat(M.indptr[:-1], c)
-        pos = (np.repeat(ptr[:-1], c) + off)[keep]
-        idx[pos] = M.indices[keep]
-        dat[pos] = M.data[keep]
+    mask = np.ascontiguousarray(mask, dtype=np.bool_)
+    n = int(np.where(mask, np.diff(Knew.indptr), np.diff(K.indptr)).sum())
+    it = np.result_type(K.indices.dtype, Knew.indices.dtype)
+    ptr = np.empty(R + 1, dtype=np.int64)
+    idx = np.empty(n, dtype=it)
+    dat = np.empty(n)
+    _replace_rows(K.indptr.astype(np.int64, copy=False), K.indices.astype(it, copy=False), K.data,
+                  Knew.indptr.astype(np.int64, copy=False), Knew.indices.astype(it, copy=False), Knew.data, mask, ptr,
+                  idx, dat)
     out = sparse.csr_array((dat, idx, ptr), shape=K.shape)
     out.has_sorted_indices = True
     out.has_canonical_format = True
