@@ -210,3 +210,26 @@ def test_whole_simplex_fast_path_equals_the_numpy_greedy(support_only):
         assert np.array_equal(Ks.toarray()[whole], Kd[whole]), (v, psi, Ks.toarray(), Kd)
         assert np.max(np.abs(Ks.toarray() - Kd)) <= 1e-15, (v, psi)  # the rows of the general greedy
         assert np.max(np.abs(vs - Kd @ v)) <= 1e-15 * max(1.0, np.abs(v).max())
+
+
+def test_gmres_warm_start_and_the_transposed_solve_agree_with_dense_lu():
+    """sparse_policy_values from a nearby start equals the cold solve, and sparse_occupancy (GMRES on the
+    transposed CSC view) equals the dense LU of ``(I - gamma P^T) d = p0``, both to the float floor."""
+    from rcmdp_lp._adversary import policy_matrix_csr, sparse_occupancy, sparse_policy_values
+
+    m, pi = _random_sparse(400, 3, 4, seed=8)
+    cold = sparse_policy_values(m.transitions, m.costs, pi, m.gamma, method="gmres")
+    x0 = cold.values * (1 + 1e-3 * np.random.default_rng(0).normal(size=m.S))
+    warm = sparse_policy_values(m.transitions, m.costs, pi, m.gamma, method="gmres", x0=x0)
+    scale = float(np.max(np.abs(cold.values)))
+    assert 0 < warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
+    assert np.max(np.abs(warm.values - cold.values)) <= 1e-13 * scale
+    Ppi = policy_matrix_csr(m.transitions, pi)
+    d = sparse_occupancy(Ppi, m.initial, m.gamma, method="gmres")
+    lu = sparse_occupancy(Ppi, m.initial, m.gamma, method="splu")
+    ref = np.linalg.solve(np.eye(m.S) - m.gamma * Ppi.toarray().T, m.initial)
+    dscale = float(np.max(np.abs(ref)))
+    for sol in (d, lu):
+        assert np.max(np.abs(sol.values - ref)) <= 1e-12 * dscale, sol.method
+        assert sol.residual <= 64 * np.finfo(float).eps * 2 * dscale, (sol.method, sol.residual)
+    assert d.method == "gmres" and d.iterations > 0

@@ -20,9 +20,9 @@ def _model(S=15, A=3, seed=1, budget=3.0):
 
 
 def test_kernel_gradient_csr_equals_dense(monkeypatch):
-    from rcmdp_lp import _sparse_float
+    from rcmdp_lp import _adversary
 
-    monkeypatch.setattr(_sparse_float, "_DENSE_SOLVE", 0)  # the Krylov route, not the small-model LU
+    monkeypatch.setattr(_adversary, "SPLU_MAX_STATES", 0)  # the Krylov route, not the small-model LU
     m = _model()
     rng = np.random.default_rng(0)
     pi = rng.dirichlet(np.ones(m.A), size=m.S)
@@ -69,3 +69,31 @@ def test_train_sparse_refuses_what_it_does_not_support():
     ms = _model().to_sparse()
     with pytest.raises(ValueError, match="does not support sparse transitions yet"):
         train(ms, variant="robust-constrained", gradient="exact", iterations=2, rng=0, algorithm="epigraph")
+
+
+@pytest.mark.parametrize("variant,adversary", [("nonrobust-constrained", "separate"), ("robust-constrained", "separate"),
+                                               ("robust-constrained", "cost")])
+def test_warm_started_sparse_gradient_equals_the_cold_dense_one(monkeypatch, variant, adversary):
+    """The sparse exact-gradient step (shared solves, Krylov and adversary warm-started from the previous
+    iterate) gives the dense route's value, occupancies and gradient at the new iterate (1e-11 relative)."""
+    from rcmdp_lp import _adversary
+    from rcmdp_pg._train import lagrangian_gradient
+
+    monkeypatch.setattr(_adversary, "SPLU_MAX_STATES", 0)  # GMRES with warm starts, not the small-model LU
+    m = _model(S=30, A=3, seed=4)
+    s = m.to_sparse()
+    rng = np.random.default_rng(2)
+    theta = rng.normal(size=(m.S, m.A))
+    warm: dict = {}
+    lagrangian_gradient(s, theta, 0.7, variant, adversary, warm)  # fills the warm starts
+    assert {"Vc", "Vd", "dc", "dd"} <= set(warm)
+    theta2 = theta + 0.05 * rng.normal(size=theta.shape)
+    a = lagrangian_gradient(m, theta2, 0.7, variant, adversary)
+    b = lagrangian_gradient(s, theta2, 0.7, variant, adversary, warm)
+    scale = 1.0 / (1.0 - m.gamma)
+    for key in ("L", "Jc", "Jd", "vhat", "uhat"):
+        assert abs(a[key] - b[key]) <= 1e-11 * scale, (key, a[key], b[key])
+    for key in ("grad", "advantage"):
+        assert np.max(np.abs(a[key] - b[key])) <= 1e-11 * scale, key
+    for x, y in zip(a["parts"], b["parts"]):
+        assert np.max(np.abs(x.occupancy - y.occupancy)) <= 1e-11 * scale
