@@ -145,6 +145,18 @@ def _gmres_cycle(P: Any, gamma: float, r: np.ndarray, m: int, atol: float = 0.0)
     return y @ V[:k], k
 
 
+class _Square:
+    """``P^2`` as an operator (``P @ (P @ x)``): the right-preconditioned system of :func:`_krylov`."""
+
+    __slots__ = ("P",)
+
+    def __init__(self, P: Any) -> None:
+        self.P = P
+
+    def __matmul__(self, x: np.ndarray) -> np.ndarray:
+        return self.P @ (self.P @ x)
+
+
 class _Shifted:
     """``I - gamma P`` as an operator (``M @ x = x - gamma (P @ x)``) without forming the matrix."""
 
@@ -180,7 +192,11 @@ def _krylov(P: Any, gamma: float, b: np.ndarray, x0: np.ndarray | None) -> tuple
             break
         # the cycle's target: half the float floor, with max|x| >= max|b| / (1 + gamma) (||I - gamma P||_inf)
         xs = max(float(np.max(np.abs(x))) if S else 0.0, bscale / (1.0 + gamma))
-        d, k = _gmres_cycle(P, gamma, r, _KRYLOV_RESTART, 0.5 * _KRYLOV_ULPS * eps * (xs + bscale))
+        # right preconditioner I + gamma P: (I - gamma P)(I + gamma P) = I - gamma^2 P^2, whose eigenvalues
+        # 1 - gamma^2 lambda^2 cluster twice as fast (|lambda| < 1 off the Perron root), and whose residual
+        # r - (I - gamma^2 P^2) y is the true one of d = y + gamma P y
+        y, k = _gmres_cycle(_Square(P), gamma * gamma, r, _KRYLOV_RESTART, 0.5 * _KRYLOV_ULPS * eps * (xs + bscale))
+        d = y + gamma * (P @ y)
         its += k
         x = x + d
     return x, its, rn
