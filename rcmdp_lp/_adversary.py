@@ -343,13 +343,25 @@ def _best_response_csr(model, pi: np.ndarray, c: np.ndarray, K0: Any, *, max_ite
     g = model.gamma
     K = model.transitions if K0 is None else K0
     v = sparse_policy_values(K, c, pi, g, x0=x0).values
+    # the check needs only the worst-case values (worst_values_csr does not write rows); the worst rows
+    # are formed only for the rows that improve (sparse sets are all s,a-rectangular: row by row)
+    P = model.transitions
+    psi = np.ascontiguousarray(amb.radius_for((S, A)), dtype=np.float64).reshape(-1)
+    W = amb.csr_weights(P, (S, A, S))
     for it in range(max_iter + 1):
-        Knew, Kv = amb.policy_worst_kernel(model, pi, v)
+        Kv = np.asarray(amb.worst_values_csr(P, v, psi, W)).reshape(S, A)
         improve = amb.improving(pi, Kv - (K @ v).reshape(S, A), rtol * (floor + float(np.max(np.abs(v)))))
         if not improve.any():
             return v, K, it, Kv
         if it == max_iter:
             break
-        K = replace_rows_csr(K, Knew, improve.reshape(-1))
+        mask = improve.reshape(-1)
+        if W is None:  # the improving rows only
+            rows = np.flatnonzero(mask)
+            Knew, _ = amb.worst_rows_csr(sparse.csr_array(P[rows]), v, psi[rows], None)
+            K = replace_rows_csr(K, Knew, mask, compact=True)
+        else:  # per-entry set data aligned with P.data: all rows
+            Knew, _ = amb.worst_rows_csr(P, v, psi, W)
+            K = replace_rows_csr(K, Knew, mask)
         v = sparse_policy_values(K, c, pi, g, x0=v).values
     raise ConvergenceError(f"adversary policy iteration did not converge in {max_iter} iterations")

@@ -233,3 +233,21 @@ def test_gmres_warm_start_and_the_transposed_solve_agree_with_dense_lu():
         assert np.max(np.abs(sol.values - ref)) <= 1e-12 * dscale, sol.method
         assert sol.residual <= 64 * np.finfo(float).eps * 2 * dscale, (sol.method, sol.residual)
     assert d.method == "gmres" and d.iterations > 0
+
+
+def test_replace_rows_csr_full_and_compact_equal_the_dense_selection():
+    """The compiled row replacement of sparse adversary policy iteration: ``Knew`` with all rows or only the
+    replacing ones (``compact``) gives ``np.where(mask, Knew, K)`` exactly, in canonical order."""
+    from rcmdp_lp.sets._sparse_kernels import replace_rows_csr
+
+    rng = np.random.default_rng(5)
+    for R, S in ((1, 1), (9, 4), (60, 30)):
+        K = sparse.random_array((R, S), density=0.3, format="csr", rng=rng)
+        N = sparse.random_array((R, S), density=0.4, format="csr", rng=rng)
+        mask = rng.random(R) < 0.4
+        ref = np.where(mask[:, None], N.toarray(), K.toarray())
+        for out in (replace_rows_csr(K, N, mask),
+                    replace_rows_csr(K, sparse.csr_array(N[np.flatnonzero(mask)]), mask, compact=True)):
+            assert np.array_equal(out.toarray(), ref), (R, S, mask)
+            assert out.has_canonical_format and all(
+                (np.diff(out.indices[out.indptr[i]:out.indptr[i + 1]]) > 0).all() for i in range(R))

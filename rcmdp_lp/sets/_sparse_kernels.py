@@ -504,15 +504,24 @@ def csr_rows_ok(P: Any, S: int, tol: float) -> bool:
 # CSR utilities for adversary policy iteration
 # ---------------------------------------------------------------------------
 @njit(cache=True, nogil=True)
-def _replace_rows(kp, ki, kd, np_, ni, nd, mask, ptr, idx, dat):  # pragma: no cover - compiled
+def _replace_rows(kp, ki, kd, np_, ni, nd, mask, ptr, idx, dat, compact):  # pragma: no cover - compiled
     R = mask.shape[0]
     ptr[0] = 0
+    q = 0  # the row of Knew: r, or with compact the rank of r among the masked rows
     for r in range(R):
-        ptr[r + 1] = ptr[r] + ((np_[r + 1] - np_[r]) if mask[r] else (kp[r + 1] - kp[r]))
+        if mask[r]:
+            n = r if not compact else q
+            ptr[r + 1] = ptr[r] + (np_[n + 1] - np_[n])
+            q += 1
+        else:
+            ptr[r + 1] = ptr[r] + (kp[r + 1] - kp[r])
+    q = 0
     for r in range(R):
         o = ptr[r]
         if mask[r]:
-            for k in range(np_[r], np_[r + 1]):
+            n = r if not compact else q
+            q += 1
+            for k in range(np_[n], np_[n + 1]):
                 idx[o] = ni[k]
                 dat[o] = nd[k]
                 o += 1
@@ -523,23 +532,28 @@ def _replace_rows(kp, ki, kd, np_, ni, nd, mask, ptr, idx, dat):  # pragma: no c
                 o += 1
 
 
-def replace_rows_csr(K, Knew, mask: np.ndarray):
+def replace_rows_csr(K, Knew, mask: np.ndarray, compact: bool = False):
     """A CSR array with the rows of ``Knew`` where ``mask`` (``(R,)`` bool) and those of ``K`` elsewhere.
 
-    ``O(nnz)``, one compiled pass, no sort: the rows keep their canonical order.
+    ``compact``: ``Knew`` holds only the replacing rows, ``mask.sum()`` of them in order. ``O(nnz)``,
+    one compiled pass, no sort: the rows keep their canonical order.
     """
     from scipy import sparse
 
     R = K.shape[0]
     mask = np.ascontiguousarray(mask, dtype=np.bool_)
-    n = int(np.where(mask, np.diff(Knew.indptr), np.diff(K.indptr)).sum())
+    ck = np.diff(K.indptr)
+    if compact:
+        n = int(ck[~mask].sum()) + int(Knew.indptr[-1])
+    else:
+        n = int(np.where(mask, np.diff(Knew.indptr), ck).sum())
     it = np.result_type(K.indices.dtype, Knew.indices.dtype)
     ptr = np.empty(R + 1, dtype=np.int64)
     idx = np.empty(n, dtype=it)
     dat = np.empty(n)
     _replace_rows(K.indptr.astype(np.int64, copy=False), K.indices.astype(it, copy=False), K.data,
                   Knew.indptr.astype(np.int64, copy=False), Knew.indices.astype(it, copy=False), Knew.data, mask, ptr,
-                  idx, dat)
+                  idx, dat, bool(compact))
     out = sparse.csr_array((dat, idx, ptr), shape=K.shape)
     out.has_sorted_indices = True
     out.has_canonical_format = True
