@@ -26,12 +26,14 @@ writes the rows, is slower (most of it in writing three output arrays).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit, prange
 
 from ._kernels import PARALLEL_MIN_ENTRIES, _compile, _locked, parallel_ok
 
-__all__ = ["l1_rows_csr", "l1_values_csr", "linf_rows_csr", "weighted_l1_rows_csr", "replace_rows_csr"]
+__all__ = ["l1_rows_csr", "l1_values_csr", "linf_rows_csr", "weighted_l1_rows_csr", "replace_rows_csr", "csr_rows_ok"]
 
 #: Rows with at most this many entries walk by selection (no allocation); longer rows sort.
 _SELECT_MAX = 24
@@ -43,24 +45,6 @@ def _before(va, ia, vb, ib):  # pragma: no cover - compiled
     return va < vb or (va == vb and ia < ib)
 
 
-@njit(cache=True, nogil=True)
-def _star(indices, data, a, b, v, istar_all, support_only):  # pragma: no cover - compiled
-    """``(i*, position of i* in the row or -1)`` for the row ``indices[a:b]``."""
-    if support_only:
-        best, pos = -1, -1
-        for k in range(a, b):
-            j = indices[k]
-            if data[k] > 0.0 and (best < 0 or _before(v[best], best, v[j], j)):
-                best, pos = j, k
-        if best < 0:  # an empty row cannot be a distribution; the caller validated the rows
-            return indices[a], a
-        return best, pos
-    for k in range(a, b):
-        if indices[k] == istar_all:
-            return istar_all, k
-    return istar_all, -1
-
-
 def _l1_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: no cover - compiled
     R = indptr.shape[0] - 1
     counts = np.empty(R, dtype=np.int64)
@@ -69,7 +53,30 @@ def _l1_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: 
     point = np.empty(R, dtype=np.bool_)
     for r in prange(R):
         a, b = indptr[r], indptr[r + 1]
-        i, pos = _star(indices, data, a, b, v, istar_all, support_only)
+        if psi[r] >= 2.0 and not support_only:
+            # the ball holds the whole simplex: the point mass at i*, whatever the row (no scan of the row)
+            stars[r] = istar_all
+            spos[r] = -1
+            point[r] = True
+            counts[r] = 1
+            continue
+        # i* (the maximiser of v, over all states or, with support_only, over the row's positive entries)
+        # and its position in the row (-1: not stored), written out here: a compiled helper called per row
+        # with array arguments cost reference counting (about 10x slower at 5 entries per row)
+        i, pos = istar_all, -1
+        if support_only:
+            i = -1
+            for k in range(a, b):
+                j = indices[k]
+                if data[k] > 0.0 and (i < 0 or _before(v[i], i, v[j], j)):
+                    i, pos = j, k
+            if i < 0:  # an empty row cannot be a distribution; the caller validated the rows
+                i, pos = indices[a], a
+        else:
+            for k in range(a, b):
+                if indices[k] == istar_all:
+                    pos = k
+                    break
         stars[r] = i
         spos[r] = pos
         pstar = data[pos] if pos >= 0 else 0.0
@@ -159,6 +166,14 @@ def _l1_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: 
 _L1_CSR = _compile(_l1_csr)
 
 
+#: The L1 kernels on CSR rows run in parallel threads from this many stored entries on. One pass
+#: costs about 1-10 ns per entry serially, while waking numba's worker threads for a parallel region
+#: cost 10-30 ms on this 2-core machine under load (measured at S = 5000, A = 5, 10 entries per row:
+#: 0.2 ms serial, 13-35 ms parallel inside ``worst_case``), so only batches of millions of entries
+#: (the 10^6-state gridworld's 1.2e7) are worth it.
+L1_CSR_PARALLEL_MIN_ENTRIES = 1 << 21
+
+
 def _pick_csr(pair, data, min_entries: int = PARALLEL_MIN_ENTRIES // 4):
     """The serial variant for small batches (a parallel region costs more than it saves), else the parallel one.
 
@@ -181,9 +196,10 @@ def l1_rows_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: np
     v = np.ascontiguousarray(v, dtype=np.float64)
     istar = int(v.shape[0] - 1 - np.argmax(v[::-1]))  # the last maximiser: the top of the stable sort
     idx_t = np.int32 if indices.dtype == np.int32 else np.int64  # scipy's int32 indices are used as they are
-    return _pick_csr(_L1_CSR, data)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
-                   np.ascontiguousarray(data, dtype=np.float64), v, istar,
-                   np.ascontiguousarray(psi, dtype=np.float64), bool(support_only))
+    return _pick_csr(_L1_CSR, data, L1_CSR_PARALLEL_MIN_ENTRIES)(
+        np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
+        np.ascontiguousarray(data, dtype=np.float64), v, istar, np.ascontiguousarray(psi, dtype=np.float64),
+        bool(support_only))
 
 
 def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: no cover - compiled
@@ -192,6 +208,9 @@ def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # p
     val = np.empty(R, dtype=np.float64)
     for r in prange(R):
         a, b = indptr[r], indptr[r + 1]
+        if psi[r] >= 2.0 and not support_only:  # the whole simplex: v[i*] (no scan of the row)
+            val[r] = v[istar_all]
+            continue
         half = 0.5 * psi[r]
         eps = half if half > 0.0 else 0.0
         if not support_only:
@@ -230,7 +249,16 @@ def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # p
                 val[r] = dot - eps * bv
                 continue
         else:
-            i, pos = _star(indices, data, a, b, v, istar_all, support_only)
+            # i* (the maximiser of v over the row's positive entries) and its position, written out here: a
+            # compiled helper called per row with array arguments cost reference counting (about 10x slower
+            # at 5 entries per row)
+            i, pos = -1, -1
+            for k in range(a, b):
+                j = indices[k]
+                if data[k] > 0.0 and (i < 0 or _before(v[i], i, v[j], j)):
+                    i, pos = j, k
+            if i < 0:  # an empty row cannot be a distribution; the caller validated the rows
+                i, pos = indices[a], a
             pstar = data[pos] if pos >= 0 else 0.0
             if half >= 1.0 - pstar:
                 val[r] = v[i]
@@ -275,9 +303,10 @@ def l1_values_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: 
     v = np.ascontiguousarray(v, dtype=np.float64)
     istar = int(v.shape[0] - 1 - np.argmax(v[::-1]))
     idx_t = np.int32 if indices.dtype == np.int32 else np.int64
-    return _pick_csr(_L1_VALUES_CSR, data)(np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
-                          np.ascontiguousarray(data, dtype=np.float64), v, istar,
-                          np.ascontiguousarray(psi, dtype=np.float64), bool(support_only))
+    return _pick_csr(_L1_VALUES_CSR, data, L1_CSR_PARALLEL_MIN_ENTRIES)(
+        np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
+        np.ascontiguousarray(data, dtype=np.float64), v, istar, np.ascontiguousarray(psi, dtype=np.float64),
+        bool(support_only))
 
 
 # ---------------------------------------------------------------------------
@@ -458,29 +487,104 @@ def weighted_l1_rows_csr(P, v: np.ndarray, psi: np.ndarray, wdata: np.ndarray):
 
 
 # ---------------------------------------------------------------------------
+# a one-pass check of CSR rows that are already canonical (worst_case's fast path)
+# ---------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _csr_rows_ok(indptr, indices, data, S, tol):  # pragma: no cover - compiled
+    """True iff the CSR arrays are canonical (row pointers from 0 to nnz, indices strictly increasing in
+    ``[0, S)`` within each row), every entry in ``(0, 1]`` (NaN fails), and every row sums to 1 within ``tol``.
+
+    Branch-free accumulation of one flag (a branch per entry made it 2-4x slower).
+    """
+    R = indptr.shape[0] - 1
+    nnz = data.shape[0]
+    if indptr[0] != 0 or indptr[R] != nnz or indices.shape[0] != nnz:
+        return False
+    for r in range(R):  # monotone pointers first: the pass below reads data[indptr[r]:indptr[r + 1]]
+        if indptr[r + 1] < indptr[r]:
+            return False
+    ok = True
+    for r in range(R):
+        prev = -1
+        acc = 0.0
+        for k in range(indptr[r], indptr[r + 1]):
+            j = indices[k]
+            x = data[k]
+            ok &= (j > prev) & (x > 0.0) & (x <= 1.0)
+            acc += x
+            prev = j
+        ok &= (prev < S) & (abs(acc - 1.0) <= tol)
+    return ok
+
+
+def csr_rows_ok(P: Any, S: int, tol: float) -> bool:
+    """Whether the sparse rows ``P`` can be used as they are: CSR with float64 data, canonical, entries
+    finite and positive (no explicit zeros), rows summing to 1 within ``tol`` (one compiled pass, no copy).
+
+    ``False`` sends the caller to the full validation
+    (:func:`rcmdp_lp._validation.sparse_transitions`), which copies,
+    canonicalises, normalises past rounding or raises the precise error.
+    """
+    if getattr(P, "format", None) != "csr" or P.dtype != np.float64 or P.indices.dtype not in (np.int32, np.int64) \
+            or P.indptr.dtype != P.indices.dtype:
+        return False
+    return bool(_csr_rows_ok(P.indptr, P.indices, P.data, int(S), float(tol)))
+
+
+# ---------------------------------------------------------------------------
 # CSR utilities for adversary policy iteration
 # ---------------------------------------------------------------------------
-def replace_rows_csr(K, Knew, mask: np.ndarray):
+@njit(cache=True, nogil=True)
+def _replace_rows(kp, ki, kd, np_, ni, nd, mask, ptr, idx, dat, compact):  # pragma: no cover - compiled
+    R = mask.shape[0]
+    ptr[0] = 0
+    q = 0  # the row of Knew: r, or with compact the rank of r among the masked rows
+    for r in range(R):
+        if mask[r]:
+            n = r if not compact else q
+            ptr[r + 1] = ptr[r] + (np_[n + 1] - np_[n])
+            q += 1
+        else:
+            ptr[r + 1] = ptr[r] + (kp[r + 1] - kp[r])
+    q = 0
+    for r in range(R):
+        o = ptr[r]
+        if mask[r]:
+            n = r if not compact else q
+            q += 1
+            for k in range(np_[n], np_[n + 1]):
+                idx[o] = ni[k]
+                dat[o] = nd[k]
+                o += 1
+        else:
+            for k in range(kp[r], kp[r + 1]):
+                idx[o] = ki[k]
+                dat[o] = kd[k]
+                o += 1
+
+
+def replace_rows_csr(K, Knew, mask: np.ndarray, compact: bool = False):
     """A CSR array with the rows of ``Knew`` where ``mask`` (``(R,)`` bool) and those of ``K`` elsewhere.
 
-    ``O(nnz)`` index arithmetic, no sort: the rows keep their canonical order.
+    ``compact``: ``Knew`` holds only the replacing rows, ``mask.sum()`` of them in order. ``O(nnz)``,
+    one compiled pass, no sort: the rows keep their canonical order.
     """
     from scipy import sparse
 
     R = K.shape[0]
+    mask = np.ascontiguousarray(mask, dtype=np.bool_)
     ck = np.diff(K.indptr)
-    cn = np.diff(Knew.indptr)
-    cnt = np.where(mask, cn, ck)
-    ptr = np.zeros(R + 1, dtype=np.int64)
-    np.cumsum(cnt, out=ptr[1:])
-    idx = np.empty(int(ptr[-1]), dtype=np.result_type(K.indices.dtype, Knew.indices.dtype))
-    dat = np.empty(int(ptr[-1]))
-    for M, c, rows_on in ((K, ck, ~mask), (Knew, cn, mask)):
-        keep = np.repeat(rows_on, c)
-        off = np.arange(M.indices.shape[0]) - np.repeat(M.indptr[:-1], c)
-        pos = (np.repeat(ptr[:-1], c) + off)[keep]
-        idx[pos] = M.indices[keep]
-        dat[pos] = M.data[keep]
+    if compact:
+        n = int(ck[~mask].sum()) + int(Knew.indptr[-1])
+    else:
+        n = int(np.where(mask, np.diff(Knew.indptr), ck).sum())
+    it = np.result_type(K.indices.dtype, Knew.indices.dtype)
+    ptr = np.empty(R + 1, dtype=np.int64)
+    idx = np.empty(n, dtype=it)
+    dat = np.empty(n)
+    _replace_rows(K.indptr.astype(np.int64, copy=False), K.indices.astype(it, copy=False), K.data,
+                  Knew.indptr.astype(np.int64, copy=False), Knew.indices.astype(it, copy=False), Knew.data, mask, ptr,
+                  idx, dat, bool(compact))
     out = sparse.csr_array((dat, idx, ptr), shape=K.shape)
     out.has_sorted_indices = True
     out.has_canonical_format = True
