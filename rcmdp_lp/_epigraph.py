@@ -57,10 +57,13 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
+from scipy import sparse
+from scipy.sparse import linalg as splinalg
 
+from ._adversary import policy_matrix_csr
 from ._epigraph_kernels import _prox_dual_nb, warm_up
 from ._mdp import box_pi, full_box, occupancy, robust_values
-from ._model import RCMDP, require_dense
+from ._model import RCMDP
 from ._validation import as_float_array, as_rng
 
 __all__ = ["EpigraphSolution", "EpigraphStep", "epigraph_solve", "InnerResult", "inner_solve", "epigraph_gradient"]
@@ -126,10 +129,13 @@ class _Evaluator:
         g = m.gamma
         res = []
         for c, K, val in ((m.costs, Kc, vhat), (m.constraint_costs, Kd, uhat)):
-            M = np.eye(m.S) - g * np.matmul(pi[:, None, :], K)[:, 0, :]
-            V = np.linalg.solve(M, (pi * c).sum(axis=1))
-            d = np.linalg.solve(M.T, m.initial)
-            Q = c + g * (K @ V)
+            if sparse.issparse(K):
+                V, d, Q = _sparse_solves(m, K, pi, c)
+            else:
+                M = np.eye(m.S) - g * np.matmul(pi[:, None, :], K)[:, 0, :]
+                V = np.linalg.solve(M, (pi * c).sum(axis=1))
+                d = np.linalg.solve(M.T, m.initial)
+                Q = c + g * (K @ V)
             res.append(_Term(val, V, K, d, Q - V[:, None]))
         return res[0], res[1]
 
@@ -156,12 +162,38 @@ def epigraph_gradient(model: RCMDP, policy: np.ndarray, b: float, *, robust: boo
 
 def _piece(model: RCMDP, pi: np.ndarray, K: np.ndarray, c: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """``(v^pi_K(p0), d_K, g_K)`` of one kernel: value, occupancy and direct-parametrisation gradient ``d_K(s) A_K(s, a)``."""
+    if sparse.issparse(K):
+        V, d, Q = _sparse_solves(model, K, pi, c)
+        return float(model.initial @ V), d, d[:, None] * (Q - V[:, None])
     g = model.gamma
     M = np.eye(model.S) - g * np.matmul(pi[:, None, :], K)[:, 0, :]
     V = np.linalg.solve(M, (pi * c).sum(axis=1))
     d = np.linalg.solve(M.T, model.initial)
     Q = c + g * (K @ V)
     return float(model.initial @ V), d, d[:, None] * (Q - V[:, None])
+
+
+def _sparse_solves(model: RCMDP, K: Any, pi: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(V, d, Q)`` for CSR rows ``K`` ``(S*A, S)``: one sparse LU of ``M = I - gamma P^pi_K`` serves both solves.
+
+    ``V = M^{-1} c^pi`` and the occupancy ``d = M^{-T} p0`` (SuperLU, COLAMD
+    ordering; ``trans="T"`` for the transpose), each with one step of
+    iterative refinement on its true residual (as
+    :func:`rcmdp_lp._adversary.sparse_policy_values`); ``Q = c + gamma K V``
+    ``(S, A)``. docs/epigraph.md, "Sparse models".
+    """
+    S, A = pi.shape
+    g = model.gamma
+    M = sparse.csr_array(sparse.identity(S, format="csr") - g * policy_matrix_csr(K, pi))
+    lu = splinalg.splu(M.tocsc(), permc_spec="COLAMD")
+    cpi = (pi * c).sum(axis=1)
+    V = lu.solve(cpi)
+    V = V + lu.solve(cpi - M @ V)
+    p0 = np.asarray(model.initial, dtype=np.float64)
+    d = lu.solve(p0, trans="T")
+    d = d + lu.solve(p0 - M.T @ d, trans="T")
+    Q = c + g * (K @ V).reshape(S, A)
+    return V, d, Q
 
 
 def _prox_dual(a: np.ndarray, G: np.ndarray, pi: np.ndarray, m: np.ndarray, eta: float, lam0: np.ndarray,
@@ -209,8 +241,18 @@ class InnerResult:
     interrupted: bool = False
 
 
-def _same(K: np.ndarray, Ks: list) -> bool:
-    return any(np.array_equal(K, J) for J in Ks)
+def _equal(K: Any, J: Any) -> bool:
+    """Exact equality of two kernels, dense ``(S, A, S)`` or canonical CSR ``(S*A, S)``."""
+    if sparse.issparse(K) or sparse.issparse(J):
+        if not (sparse.issparse(K) and sparse.issparse(J)) or K.shape != J.shape or K.nnz != J.nnz:
+            return False
+        return (np.array_equal(K.indptr, J.indptr) and np.array_equal(K.indices, J.indices)
+                and np.array_equal(K.data, J.data))
+    return np.array_equal(K, J)
+
+
+def _same(K: Any, Ks: list) -> bool:
+    return any(_equal(K, J) for J in Ks)
 
 
 def inner_solve(
@@ -293,8 +335,8 @@ def inner_solve(
                 eta = min(2.0 * eta, 1e300)
                 accepted = True
                 # the new worst cases lead the bundle; keep a few old kernels (still near-worst nearby)
-                bc = [Kc.copy()] + [K for K in bc if not np.array_equal(K, Kc)][: bundle_size - 1]
-                bd = [Kd.copy()] + [K for K in bd if not np.array_equal(K, Kd)][: bundle_size - 1]
+                bc = [Kc.copy()] + [K for K in bc if not _equal(K, Kc)][: bundle_size - 1]
+                bd = [Kd.copy()] + [K for K in bd if not _equal(K, Kd)][: bundle_size - 1]
                 lam = None
                 break
             added = False
@@ -632,11 +674,12 @@ def epigraph_solve(
     >>> sol.feasible, sol.status in ("converged", "max-bisections"), sol.b_lo <= sol.vhat
     (True, True, True)
     """
-    require_dense(model, "epigraph_solve")
     from ._evaluate import check_policy, evaluate, robust_evaluate
 
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
+    if model.is_sparse:  # CSR rows: the set must have sparse worst cases (docs/sparse.md)
+        model.ambiguity.check_sparse("epigraph_solve")
     if not isinstance(robust, (bool, np.bool_)):
         raise ValueError(f"`robust` must be a bool, got {robust!r}")
     robust = bool(robust)

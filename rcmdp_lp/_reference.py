@@ -653,6 +653,12 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
 # ---------------------------------------------------------------------------
 # 4. Lagrangian bounds
 # ---------------------------------------------------------------------------
+def _check_sparse_set(model: RCMDP, who: str) -> None:
+    """Sparse models: the set must have worst cases on CSR rows (docs/sparse.md); it raises otherwise."""
+    if model.is_sparse:
+        model.ambiguity.check_sparse(who)
+
+
 def _check_lam(lam: Any, name: str = "lam") -> float:
     x = float(as_float_array(lam, name, shape=(), nonnegative=True))
     return x
@@ -810,8 +816,8 @@ def lagrangian_bound(model: RCMDP, lam: float) -> LagrangianBound:
     >>> round(lagrangian_bound(m, 0.0).value, 6), round(lagrangian_bound(m, 1.0).value, 6)
     (8.47561, 5.0)
     """
-    require_dense(model, "lagrangian_bound")
     model = _check_model(model)
+    _check_sparse_set(model, "lagrangian_bound")
     lam = _check_lam(lam)
     lo, hi = full_box(model.S, model.A)
     L = _Lagrangian(model, lo, hi)
@@ -925,8 +931,8 @@ def best_lagrangian_bound(
     >>> round(b.lam, 4), round(b.value, 4)
     (0.1984, 9.0079)
     """
-    require_dense(model, "best_lagrangian_bound")
     model = _check_model(model)
+    _check_sparse_set(model, "best_lagrangian_bound")
     if not isinstance(grid, (int, np.integer)) or grid < 3:
         raise ValueError(f"`grid` must be an integer >= 3, got {grid!r}")
     if not isinstance(refine, (int, np.integer)) or refine < 0:

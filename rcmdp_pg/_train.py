@@ -432,8 +432,9 @@ def train(
     alg = config.algorithm if algorithm is None else check_choice(algorithm, "algorithm", ALGORITHMS)
     if alg == "auto":
         alg = "epigraph" if variant.endswith("-constrained") else "lagrangian"
-    if model.is_sparse and alg != "lagrangian":  # sparse: the Lagrangian solver (exact or Monte Carlo) only
-        require_dense(model, f"rcmdp_pg.train(algorithm={alg!r})")
+    if model.is_sparse and alg != "lagrangian" and not (alg == "epigraph" and gradient == "exact"):
+        # sparse: the Lagrangian solver (exact or Monte Carlo) and the exact-gradient epigraph solver only
+        require_dense(model, f"rcmdp_pg.train(algorithm={alg!r}, gradient={gradient!r})")
     if alg == "epigraph":
         if not variant.endswith("-constrained"):
             raise ValueError(f"`algorithm` 'epigraph' needs a constrained variant, got variant={variant!r}")

@@ -68,4 +68,4 @@ def test_csr_sampler_matches_the_dense_cumulative_rows():
 def test_train_sparse_refuses_what_it_does_not_support():
     ms = _model().to_sparse()
     with pytest.raises(ValueError, match="does not support sparse transitions yet"):
-        train(ms, variant="robust-constrained", gradient="exact", iterations=2, rng=0, algorithm="epigraph")
+        train(ms, variant="robust-constrained", gradient="monte-carlo", iterations=2, rng=0, algorithm="epigraph")

@@ -1,0 +1,89 @@
+"""The epigraph solver, the Lagrangian bounds and the root reference on sparse models (docs/epigraph.md, docs/reference.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rcmdp_lp import RCMDP, L1Ball, SRectL1Ball, best_lagrangian_bound, lagrangian_bound, robust_evaluate
+from rcmdp_lp._epigraph import _Evaluator, _piece, epigraph_solve
+from rcmdp_lp._mdp import box_pi, full_box
+
+
+def _model(S=8, A=2, seed=1, radius=0.3):
+    """A random model whose budget binds: halfway between min uhat and uhat of the robust cost minimiser."""
+    rng = np.random.default_rng(seed)
+    P = rng.random((S, A, S)) * (rng.random((S, A, S)) < 0.3)
+    P[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, S, (S, A))] += 0.5
+    P /= P.sum(-1, keepdims=True)
+    m = RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random((S, A)), budget=1.0,
+              gamma=0.9, initial=np.full(S, 1.0 / S), ambiguity=L1Ball(radius))
+    lo, hi = full_box(S, A)
+    ud = box_pi(m, m.constraint_costs, lo, hi).value(m)
+    uc = robust_evaluate(m, box_pi(m, m.costs, lo, hi).policy, which="constraint").value
+    assert uc > ud + 1e-6, (ud, uc)  # the budget below binds
+    return m.replace(budget=0.5 * (ud + uc))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_sparse_epigraph_pieces_equal_dense(seed):
+    """Values, worst kernels, occupancies and Danskin gradients of both terms: CSR == dense to rounding."""
+    m = _model(S=12, A=3, seed=seed)
+    ms = m.to_sparse()
+    pi = np.random.default_rng(seed).dirichlet(np.ones(m.A), size=m.S)
+    ed, es = _Evaluator(m, True), _Evaluator(ms, True)
+    vd, ud, Kcd, Kdd = ed.values(pi)
+    vs, us, Kcs, Kds = es.values(pi)
+    scale = 1.0 / (1.0 - m.gamma)
+    assert abs(vd - vs) <= 1e-12 * scale and abs(ud - us) <= 1e-12 * scale, (vd, vs, ud, us)
+    for (K, Ks, c) in ((Kcd, Kcs, m.costs), (Kdd, Kds, m.constraint_costs)):
+        assert np.max(np.abs(K.reshape(m.S * m.A, m.S) - Ks.toarray())) <= 1e-15, "worst kernels differ"
+        a, b = _piece(m, pi, K, c), _piece(ms, pi, Ks, c)
+        assert abs(a[0] - b[0]) <= 1e-12 * scale
+        assert np.max(np.abs(a[1] - b[1])) <= 1e-12 * scale, "occupancies differ"
+        assert np.max(np.abs(a[2] - b[2])) <= 1e-11 * scale, "gradients differ"
+    td, ts = ed.terms(pi, Kcd, Kdd, vd, ud), es.terms(pi, Kcs, Kds, vs, us)
+    for x, y in zip(td, ts):
+        assert np.max(np.abs(x.grad - y.grad)) <= 1e-11 * scale
+
+
+def test_sparse_lagrangian_bound_equals_dense():
+    m = _model(S=12, A=3, seed=3)
+    ms = m.to_sparse()
+    for lam in (0.0, 0.7, 5.0):
+        a, b = lagrangian_bound(m, lam), lagrangian_bound(ms, lam)
+        assert abs(a.value - b.value) <= 1e-12 * abs(a.value), (lam, a.value, b.value)
+        assert np.array_equal(a.policy, b.policy)
+    a, b = best_lagrangian_bound(m), best_lagrangian_bound(ms)
+    assert abs(a.value - b.value) <= 1e-12 * abs(a.value) and abs(a.lam - b.lam) <= 1e-9 * (1 + a.lam), (a, b)
+
+
+def test_sparse_epigraph_is_certified_above_the_bound_and_matches_dense():
+    """End to end: certified feasible on CSR rows, above the sparse bound, and the dense solve's value.
+
+    The two solves follow the same algorithm, but rounding-level differences (LU against dense solves)
+    can flip an accept/reject test, so they are compared at the bisection tolerance, not at rounding.
+    """
+    m = _model(S=8, A=2, seed=1)
+    ms = m.to_sparse()
+    sd = epigraph_solve(m, rng=0, rtol=1e-7)
+    ss = epigraph_solve(ms, rng=0, rtol=1e-7)
+    assert ss.feasible and ss.certified and ss.certificate.verdict == "meets", ss
+    assert ss.lower_bound <= ss.vhat and ss.lower_source == "lagrangian", ss
+    assert abs(ss.lower_bound - sd.lower_bound) <= 1e-12 * abs(sd.lower_bound), (ss, sd)
+    assert abs(ss.vhat - sd.vhat) <= 1e-6 * abs(sd.vhat), (ss, sd)
+    # its values re-derived on the dense copy of the same model
+    assert abs(robust_evaluate(m, ss.policy, which="cost").value - ss.vhat) <= 1e-9 * abs(ss.vhat)
+    assert ss.check(ms)
+
+
+def test_sparse_refusals_of_sets_without_csr_rows():
+    P = np.array([[[0.5, 0.5], [1.0, 0.0]], [[0.0, 1.0], [0.3, 0.7]]])
+    sr = RCMDP(transitions=P, costs=np.ones((2, 2)), constraint_costs=np.zeros(2), budget=1.0, gamma=0.9,
+               initial=[1.0, 0.0], ambiguity=SRectL1Ball(0.2)).to_sparse()
+    with pytest.raises(ValueError, match=r"epigraph_solve with SRectL1Ball does not support sparse transitions"):
+        epigraph_solve(sr)
+    with pytest.raises(ValueError, match=r"lagrangian_bound with SRectL1Ball does not support sparse transitions"):
+        lagrangian_bound(sr, 1.0)
+    with pytest.raises(ValueError, match=r"best_lagrangian_bound with SRectL1Ball does not support sparse"):
+        best_lagrangian_bound(sr)
