@@ -102,7 +102,7 @@ import numpy as np
 from ._mdp import policy_values
 from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_values
 from ._evaluate import check_policy
-from ._model import RCMDP, require_dense
+from ._model import RCMDP
 from ._reference import _check_model, _Lagrangian, default_lam_max, feasibility_tol
 from ._validation import as_float_array, check_choice
 
@@ -701,7 +701,6 @@ def reference_optimum(
     (``SRectL1Ball``) work the same way, with a proven lower end
     (docs/reference.md, "s-rectangular sets").
     """
-    require_dense(model, "reference_optimum")
     t0 = time.perf_counter()
     m = _check_model(model)
     time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
@@ -722,6 +721,13 @@ def reference_optimum(
         if isinstance(candidates, np.ndarray) and candidates.ndim == 2:
             raise ValueError("`candidates` must be a sequence of (S, A) policies, got one (S, A) array: wrap it in a list")
         cand_policies = [check_policy(c, m, f"candidates[{i}]") for i, c in enumerate(candidates)]
+    if m.is_sparse:  # CSR rows: the root bracket only (docs/reference.md, "Sparse models")
+        m.ambiguity.check_sparse("reference_optimum")
+        if branch:
+            raise ValueError("`branch` must be False for a model with sparse transitions: reference_optimum "
+                             "computes the root bracket there (the best Lagrangian bound, re-derived exactly, and "
+                             "certified incumbents from the mixture search and the epigraph solver; "
+                             "docs/reference.md, 'Sparse models'), got branch=True")
     if m.ambiguity.rectangularity == "none":  # a scenario set: per-kernel bounds (rcmdp_lp._bnb_scenario)
         from ._bnb_scenario import scenario_reference
 
@@ -749,6 +755,7 @@ def reference_optimum(
     if not math.isfinite(lam_max):
         lam_max = 1e8 * (1.0 + abs(sol_0.value(m)))
     search = _Search(m, tol, branching)
+    search.statewise = not m.is_sparse  # the state-by-state search costs up to S robust evaluations
     for pi_c in cand_policies:
         if search.uhat(pi_c, None)[0] <= d0 - search.margin:
             search.add(pi_c, None, "candidate")
@@ -835,6 +842,12 @@ def reference_optimum(
     def global_lower() -> float:
         return min(heap[0][0] if heap else math.inf, closed_min)
 
+    if m.is_sparse and epigraph and root_lb < search.incumbent - 0.5 * tol:
+        # sparse models: no branching, so the epigraph solver is the root's upper end (no SLP polish)
+        search.source = "epigraph"
+        epi_status = _epigraph_incumbent(search, m, root_lb, epigraph_time if epigraph_time is not None
+                                         else 0.5 * time_limit)
+        search.source = "bnb"
     if root_lb >= search.incumbent - 0.5 * tol or not branch:
         close(root_lb, root_cert)
     else:
@@ -870,7 +883,15 @@ def reference_optimum(
     if not math.isfinite(lower):  # every box pruned as infeasible after the root
         lower = root_lb
     lower_check = "float"
-    if certify is not None and exact_lower:
+    if m.is_sparse:
+        from ._sparse_cert import sparse_supported
+
+        if certify is not None and exact_lower and sparse_supported(m.ambiguity):
+            from ._bnb_exact import exact_root_bound_csr, round_down
+
+            lower = root_lb = round_down(exact_root_bound_csr(m, root_cert[2], root_cert[3]))
+            lower_check = "exact-root"
+    elif certify is not None and exact_lower:
         leaves = [(lb_, node.cert) for lb_, _, node in heap] + closed
         lower, root_lb, lower_check = _exact_lower(m, lower, root_lb, root_cert, leaves, pruned,
                                                    exact_time if exact_time is not None else max(10.0, 0.25 * time_limit))

@@ -42,7 +42,7 @@ import numpy as np
 from ._exact import QA
 from ._model import RCMDP
 
-__all__ = ["ExactBoxChecker"]
+__all__ = ["ExactBoxChecker", "exact_root_bound_csr"]
 
 try:  # python-flint's rationals are about five times faster than Fraction here
     from flint import fmpq as _fmpq
@@ -145,3 +145,47 @@ def round_down(F: Fraction) -> float:
     """The largest float ``<= F``."""
     f = float(F)
     return f if Fraction(f) <= F else math.nextafter(f, -math.inf)
+
+
+def exact_root_bound_csr(model: RCMDP, lam: float, v: np.ndarray) -> Fraction:
+    """The exact ``LB(lam)`` lower bound of the full policy box at ``v`` for a sparse (CSR) model.
+
+    The root of :func:`rcmdp_lp.reference_optimum` on a sparse model
+    (docs/reference.md, "Sparse models"): the same deflation as
+    :meth:`ExactBoxChecker.deflated` for the full box, where the minimum
+    over ``B_s`` is the minimum over actions, with the exact worst rows
+    computed on the CSR rows (:func:`rcmdp_lp._sparse_cert.l1_exact_rows_csr`:
+    the exact greedy of the L1 ball, the nominal rows divided by their exact
+    sums, as :func:`rcmdp_lp.certify` does): ``p0 . (v - max(r, 0) / (1 -
+    gamma)) - lam d0`` with ``r = max_s (v - T v)(s)`` exactly. Work grows
+    with ``nnz``, not ``S^2``. The caller checks ``sparse_supported``.
+    """
+    from ._sparse_cert import l1_exact_rows_csr
+
+    S, A = model.S, model.A
+    amb = model.ambiguity
+    P = model.transitions
+    v = np.asarray(v, dtype=np.float64)
+    psi = np.ascontiguousarray(amb.radius_for((S, A)), dtype=np.float64).reshape(-1)
+    K, num = l1_exact_rows_csr(P.indptr, P.indices, P.data, S, v, psi, amb.support_only)
+    vq = QA.from_float(v)
+    Q = _fmpq
+    g = Fraction(model.gamma)
+    gq = Q(g.numerator, g.denominator)
+    lamq = _q(Fraction(lam))
+    c = np.asarray(model.costs, dtype=np.float64).reshape(-1).tolist()
+    d = np.asarray(model.constraint_costs, dtype=np.float64).reshape(-1).tolist()
+    den = (K.denom * vq.D).tolist()
+    qx = [Q(*ci.as_integer_ratio()) + lamq * Q(*di.as_integer_ratio()) + gq * Q(int(n), int(dd))
+          for ci, di, n, dd in zip(c, d, num.tolist(), den)]
+    vf = [Q(int(n), vq.D) for n in vq.N.reshape(-1).tolist()]
+    r = None
+    for s in range(S):
+        t = min(qx[s * A: (s + 1) * A])
+        gap = vf[s] - t
+        r = gap if r is None or gap > r else r
+    k = max(r, Q(0)) / (1 - gq)
+    p0 = [Q(*x.as_integer_ratio()) for x in np.asarray(model.initial, dtype=np.float64).tolist()]
+    tot = sum((p * (x - k) for p, x in zip(p0, vf) if p != 0), Q(0))
+    w = Fraction(int(tot.p), int(tot.q))
+    return w - Fraction(lam) * Fraction(model.budget)
