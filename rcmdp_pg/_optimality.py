@@ -53,7 +53,6 @@ from typing import Any, Sequence
 import numpy as np
 
 from rcmdp_lp import RCMDP
-from rcmdp_lp._model import require_dense
 from rcmdp_lp._evaluate import check_policy, robust_evaluate
 from rcmdp_lp._adversary import policy_values
 from rcmdp_lp._mdp import occupancy, robust_values
@@ -410,7 +409,7 @@ class _Term:
     def add(self, K: np.ndarray, v: np.ndarray) -> None:
         """Add the row of kernel ``K`` with ``v = v_K^pi``."""
         occ = occupancy(self.model, K, self.pi)
-        A = self.c + self.model.gamma * (K @ v) - v[:, None]
+        A = self.c + self.model.gamma * np.reshape(K @ v, self.c.shape) - v[:, None]  # CSR K: (S*A,)
         self.rows.append(occ[:, None] * A / self.scale)
         self.occ.append(occ)
 
@@ -424,7 +423,7 @@ class _Term:
         if not float(self.model.initial @ v) >= self.value - self.tie:
             return False
         occ = occupancy(self.model, K, self.pi)
-        A = self.c + self.model.gamma * (K @ v) - v[:, None]
+        A = self.c + self.model.gamma * np.reshape(K @ v, self.c.shape) - v[:, None]  # CSR K: (S*A,)
         row = occ[:, None] * A / self.scale
         if not float(np.sum(row * D)) > bar:
             return False
@@ -600,10 +599,11 @@ def check_optimality(
     >>> bad.ok, bad.feasible, bad.stationary, bad.improvement is not None
     (False, True, False, True)
     """
-    require_dense(model, "rcmdp_pg.check_optimality")
     t0 = time.perf_counter()
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
+    if model.is_sparse:  # CSR rows: the set must have sparse worst cases (docs/optimality.md)
+        model.ambiguity.check_sparse("rcmdp_pg.check_optimality")
     pi = np.array(check_policy(policy, model, "policy"), dtype=np.float64)
     stat_tol = _tol(stat_tol, "stat_tol")
     gap_tol = _tol(gap, "gap")

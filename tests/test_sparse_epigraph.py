@@ -58,6 +58,17 @@ def test_sparse_lagrangian_bound_equals_dense():
     assert abs(a.value - b.value) <= 1e-12 * abs(a.value) and abs(a.lam - b.lam) <= 1e-9 * (1 + a.lam), (a, b)
 
 
+def test_sparse_epigraph_short_run_is_certified_above_the_bound():
+    m = _model(S=6, A=2, seed=1)
+    ms = m.to_sparse()
+    ss = epigraph_solve(ms, rng=0, max_bisections=3)
+    assert ss.feasible and ss.certified and ss.certificate.verdict == "meets", ss
+    assert ss.lower_bound <= ss.b_lo <= ss.vhat and ss.lower_source == "lagrangian", ss
+    assert abs(ss.lower_bound - best_lagrangian_bound(m).value) <= 1e-12 * abs(ss.lower_bound)
+    assert ss.check(ms)
+
+
+@pytest.mark.slow
 def test_sparse_epigraph_is_certified_above_the_bound_and_matches_dense():
     """End to end: certified feasible on CSR rows, above the sparse bound, and the dense solve's value.
 
@@ -87,3 +98,31 @@ def test_sparse_refusals_of_sets_without_csr_rows():
         lagrangian_bound(sr, 1.0)
     with pytest.raises(ValueError, match=r"best_lagrangian_bound with SRectL1Ball does not support sparse"):
         best_lagrangian_bound(sr)
+
+
+def test_check_optimality_on_csr_rows_equals_dense():
+    from rcmdp_pg import check_optimality
+
+    m = _model(S=10, A=3, seed=2)
+    pi = np.full((m.S, m.A), 1.0 / m.A)
+    a, b = check_optimality(m, pi, improve=False), check_optimality(m.to_sparse(), pi, improve=False)
+    assert a.feasible == b.feasible and a.stationary == b.stationary, (a, b)
+    assert abs(a.decrease - b.decrease) <= 1e-9 * max(a.decrease, 1e-12), (a.decrease, b.decrease)
+    assert a.decrease > 1e-3  # the uniform policy is far from stationary here: the test can fail
+    assert a.kernels == b.kernels
+
+
+def test_sparse_reference_root_bracket_equals_dense_root():
+    """branch=False on CSR rows: the exact root lower end and the certified upper end of the dense root."""
+    from rcmdp_lp import reference_optimum
+
+    m = _model(S=6, A=2, seed=2)
+    ms = m.to_sparse()
+    with pytest.raises(ValueError, match=r"`branch` must be False for a model with sparse transitions"):
+        reference_optimum(ms)
+    a = reference_optimum(m, branch=False, epigraph=False)
+    # the dense root also searches state by state (skipped on CSR rows): its policy joins as a candidate
+    b = reference_optimum(ms, branch=False, epigraph=False, candidates=[a.policy])
+    assert a.lower_check == b.lower_check == "exact-root", (a, b)
+    assert abs(a.lower - b.lower) <= 1e-12 * abs(a.lower) and abs(a.upper - b.upper) <= 1e-9 * abs(a.upper), (a, b)
+    assert b.lower <= b.upper and b.certificate.verdict == "meets" and b.status == "incomplete", b
