@@ -644,6 +644,10 @@ def reference_optimum(
         Absolute gap at which the bracket counts as closed.
     branch : bool, default True
         False: stop after the root (Lagrangian bound and the mixture search).
+        Sparse models (CSR rows) need ``branch=False``: the root bracket,
+        with the epigraph solver as its upper end and the root bound
+        re-derived exactly on the CSR rows (docs/reference.md, "Sparse
+        models").
     progress : callable, optional
         Called with a :class:`BnBProgress` about every ``progress_every``
         seconds during the branch and bound, and once at the end.

@@ -603,7 +603,9 @@ def epigraph_solve(
     (module docstring; docs/epigraph.md), warm-started from the previous
     solve. The returned policy is certified feasible by
     :func:`rcmdp_lp.certify` (verdict "meets") and its objective is its
-    robust value.
+    robust value. Sparse models (CSR rows) work with the sets that have
+    worst cases on sparse rows: one sparse LU per linear piece gives its
+    values and occupancy (docs/epigraph.md, "Sparse models").
 
     Parameters
     ----------

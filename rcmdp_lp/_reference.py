@@ -791,6 +791,8 @@ def lagrangian_bound(model: RCMDP, lam: float) -> LagrangianBound:
     robust policy iteration (deterministic minimiser). The reported value
     subtracts the optimality residual (``values`` in
     :class:`LagrangianBound`), so it is a bound up to float rounding.
+    Sparse models: policy iteration on the CSR rows, same deflation and
+    allowance (docs/reference.md, "Sparse models").
 
     Parameters
     ----------

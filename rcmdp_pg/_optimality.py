@@ -602,7 +602,7 @@ def check_optimality(
     t0 = time.perf_counter()
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
-    if model.is_sparse:  # CSR rows: the set must have sparse worst cases (docs/optimality.md)
+    if model.is_sparse:  # CSR rows: the set must have sparse worst cases (docs/sparse.md)
         model.ambiguity.check_sparse("rcmdp_pg.check_optimality")
     pi = np.array(check_policy(policy, model, "policy"), dtype=np.float64)
     stat_tol = _tol(stat_tol, "stat_tol")
