@@ -26,7 +26,7 @@ from ._errors import SolverError
 from ._mdp import policy_values
 from ._lp import solve_lp
 from ._mdp import BoxSolution, box_pi, full_box, lagrange_costs, robust_values
-from ._model import RCMDP, WHICH, require_dense
+from ._model import RCMDP, WHICH
 from ._validation import as_float_array, check_choice
 
 __all__ = [
