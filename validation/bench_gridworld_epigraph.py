@@ -51,9 +51,10 @@ from rcmdp_pg import train
 OUT = Path(__file__).resolve().parent / "results" / "scale"
 
 
-def instance(side: int, radius: float, gamma: float):
+def instance(side: int, radius: float, gamma: float, support_only: bool = False):
     """The gridworld with an L1 ball of ``radius`` and the binding midpoint budget (and the two ends)."""
-    m = domains.gridworld(side, gamma=gamma, budget=1.0).model.replace(ambiguity=L1Ball(radius))
+    amb = L1Ball(radius, support_only=support_only)
+    m = domains.gridworld(side, gamma=gamma, budget=1.0).model.replace(ambiguity=amb)
     lo, hi = full_box(m.S, m.A)
     sd = box_pi(m, m.constraint_costs, lo, hi)
     s0 = box_pi(m, m.costs, lo, hi)
@@ -68,10 +69,12 @@ def certified(m, pi) -> dict:
             "uhat": float(robust_evaluate(m, pi, which="constraint").value), "verdict": c.verdict}
 
 
-def run(side: int, radius: float, gamma: float, epi_time: float, ref_time: float, pg_iterations: int) -> dict:
+def run(side: int, radius: float, gamma: float, epi_time: float, ref_time: float, pg_iterations: int,
+        support_only: bool = False) -> dict:
     t = time.perf_counter()
-    m, u_min, u_c, v_unc = instance(side, radius, gamma)
+    m, u_min, u_c, v_unc = instance(side, radius, gamma, support_only)
     row: dict = {"side": side, "S": m.S, "A": m.A, "nnz": int(m.transitions.nnz), "radius": radius, "gamma": gamma,
+                 "support_only": support_only,
                  "budget": m.budget, "u_min": u_min, "u_cost_optimal": u_c, "v_unconstrained_lower": v_unc,
                  "setup_seconds": time.perf_counter() - t}
     print(f"S={m.S} radius={radius}: d0={m.budget:.6g} (u_min {u_min:.6g}, u(cost-opt) {u_c:.6g})", flush=True)
@@ -121,6 +124,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
            f"Hoeffding radius of the paper (delta 0.9) here: {meta['hoeffding_n100']:.3g} at n = 100, "
            f"{meta['hoeffding_n1e4']:.3g} at n = 10^4 samples per pair; the radii below are chosen small (the ball "
            "at 2 is the whole simplex).", "",
+           f"Ambiguity: `L1Ball(radius{', support_only=True' if rows[0]['support_only'] else ''})`, gamma "
+           f"{rows[0]['gamma']}.", "",
            "| radius | d0 | solver | vhat (certified) | uhat | verdict | time (s) | lower end | gap (vhat - lower)/|lower| "
            "| gap / attainable range |",
            "|---|---|---|---|---|---|---|---|---|---|"]
@@ -153,13 +158,17 @@ def main() -> None:
     ap.add_argument("--epigraph-time", type=float, default=300.0)
     ap.add_argument("--ref-time", type=float, default=600.0)
     ap.add_argument("--pg-iterations", type=int, default=300)
+    ap.add_argument("--support-only", action="store_true",
+                    help="L1Ball(radius, support_only=True): the adversary keeps each row's support (the goal stays "
+                         "absorbing)")
     ap.add_argument("--out", default="gridworld_epigraph")
     args = ap.parse_args()
     S = args.side * args.side
     meta = {"machine": f"{platform.machine()} / {os.cpu_count()} cores", "load_before": os.getloadavg(),
             "hoeffding_n100": float(hoeffding_radius(100, S, 4, 0.9)),
             "hoeffding_n1e4": float(hoeffding_radius(10**4, S, 4, 0.9))}
-    rows = [run(args.side, r, args.gamma, args.epigraph_time, args.ref_time, args.pg_iterations) for r in args.radii]
+    rows = [run(args.side, r, args.gamma, args.epigraph_time, args.ref_time, args.pg_iterations, args.support_only)
+            for r in args.radii]
     meta["load_after"] = os.getloadavg()
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / f"{args.out}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=float))
