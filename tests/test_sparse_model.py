@@ -144,12 +144,7 @@ def test_functions_without_sparse_support_refuse_clearly():
     S, A = 4, 2
     m = _model(_random_sparse(S, A, 2), S, A)
     pi = np.full((S, A), 1.0 / A)
-    # certify/verify and solve_cmdp support sparse models (tests/test_sparse_cert.py); these still refuse:
-    with pytest.raises(ValueError, match=r"epigraph_solve does not support sparse transitions yet"):
-        from rcmdp_lp._epigraph import epigraph_solve
-
-        epigraph_solve(m)
-    with pytest.raises(ValueError, match=r"reference_optimum does not support sparse transitions yet"):
+    # certify/verify, solve_cmdp, the Lagrangian bounds and the epigraph solver support sparse models
+    # (tests/test_sparse_cert.py, tests/test_sparse_epigraph.py); branch and bound still refuses:
+    with pytest.raises(ValueError, match=r"`branch` must be False for a model with sparse transitions"):
         r.reference_optimum(m)
-    with pytest.raises(ValueError, match=r"lagrangian_bound does not support sparse transitions yet"):
-        r.lagrangian_bound(m, 1.0)
