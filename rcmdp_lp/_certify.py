@@ -155,6 +155,11 @@ def _check_digits(d: dict[str, Any], digits: int) -> None:
         node, name = stack.pop()
         if isinstance(node, list):
             stack.extend((x, name) for x in node)
+        elif isinstance(node, str) and name.startswith("evidence.kernel_csr.") and len(node) > digits + 1:
+            longest = max(map(len, node.split(" ")))  # "encoding": "joined": space-separated integers
+            if longest > digits + 1:
+                raise ValueError(f"`{name}` has a number with {longest:,} digits, more than the limit of "
+                                 f"{digits:,} (refused before any arithmetic)")
         elif isinstance(node, str) and len(node) > digits + 2:
             p, _, q = node.partition("/")
             if max(len(p), len(q)) > digits + 1:

@@ -31,6 +31,7 @@ sparse model are refused (``ValueError``) until their exact CSR rows exist.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -51,6 +52,10 @@ EXACT_PI_MAX_STATES = 300
 
 #: Float values of models with at most this many dense entries come from the dense view.
 _DENSE_VIEW_MAX = 2**18
+
+#: ``evidence.kernel_csr.encoding`` of the compact form: numerators and denominators as space-joined decimal strings.
+JOINED = "joined"
+_NOT_DECIMAL = re.compile(r"[^0-9 \-]")
 
 #: The set kinds whose exact CSR rows exist here (and in the verifier).
 _KINDS = ("l1",)
@@ -127,11 +132,40 @@ class RationalCSR:
         return out
 
     def to_json(self) -> dict[str, Any]:
-        """``{"shape", "indptr", "indices", "numer", "denom"}``, integers as decimal strings (docs/file_formats.md).
+        """The certificate node ``evidence.kernel_csr`` (docs/file_formats.md), computed once and cached.
 
-        Row ``r`` is ``numer[k] / denom[r]`` for ``indptr[r] <= k < indptr[r+1]``,
-        each row reduced by the gcd of its denominator and numerators.
+        ``{"encoding": "joined", "shape", "indptr", "indices", "numer", "denom"}``:
+        ``indptr`` and ``indices`` are lists of integers, ``numer`` (``nnz``
+        integers) and ``denom`` (``S*A`` positive integers) are each ONE string
+        of decimal integers separated by single spaces. Row ``r`` is
+        ``numer[k] / denom[r]`` for ``indptr[r] <= k < indptr[r+1]``, each row
+        reduced by the gcd of its denominator and numerators. The node is
+        cached (the object is immutable): sealing and writing share it.
         """
+        cached = self.__dict__.get("_json")
+        if cached is None:
+            numer, denom = self._reduced()
+            cached = {"encoding": JOINED, "shape": [int(self.shape[0]), int(self.shape[1])],
+                      "indptr": np.asarray(self.indptr, dtype=np.int64).tolist(),
+                      "indices": np.asarray(self.indices, dtype=np.int64).tolist(),
+                      "numer": _joined(numer), "denom": _joined(denom)}
+            object.__setattr__(self, "_json", cached)
+        return cached
+
+    def to_json_lists(self) -> dict[str, Any]:
+        """The node in the first format (``numer`` and ``denom`` as lists of decimal strings, no ``encoding``).
+
+        Certificates written before the joined encoding carry this form; the
+        verifier still reads it (tests build such certificates with it).
+        """
+        numer, denom = self._reduced()
+        return {"shape": [int(self.shape[0]), int(self.shape[1])],
+                "indptr": np.asarray(self.indptr, dtype=np.int64).tolist(),
+                "indices": np.asarray(self.indices, dtype=np.int64).tolist(),
+                "numer": list(map(_dec, numer.tolist())), "denom": list(map(_dec, denom.tolist()))}
+
+    def _reduced(self) -> tuple[np.ndarray, np.ndarray]:
+        """Numerators and row denominators divided by each row's gcd."""
         R = self.shape[0]
         rows = np.repeat(np.arange(R), np.diff(self.indptr))
         nonempty = np.diff(self.indptr) > 0
@@ -140,11 +174,7 @@ class RationalCSR:
             g[nonempty] = np.gcd.reduceat(self.numer, self.indptr[:-1][nonempty])
         g = np.gcd(g, self.denom)
         g[np.asarray(g == 0, dtype=bool)] = 1
-        return {"shape": [int(self.shape[0]), int(self.shape[1])],
-                "indptr": np.asarray(self.indptr, dtype=np.int64).tolist(),
-                "indices": np.asarray(self.indices, dtype=np.int64).tolist(),
-                "numer": list(map(str, (self.numer // g[rows]).tolist())),
-                "denom": list(map(str, (self.denom // g).tolist()))}
+        return self.numer // g[rows], self.denom // g
 
     @classmethod
     def from_dense(cls, K: RowQ, S: int) -> "RationalCSR":
@@ -154,6 +184,22 @@ class RationalCSR:
         indptr = np.concatenate([[0], np.cumsum(nz.sum(axis=1))]).astype(np.int64)
         r, c = np.nonzero(nz)
         return cls((N.shape[0], S), indptr, c.astype(np.int64), N[r, c], np.asarray(K.D, dtype=object).copy())
+
+
+def _dec(n: int) -> str:
+    """Decimal text of an int of any size (the certificate builder's writer)."""
+    from ._certify import _dec as dec
+
+    return dec(n)
+
+
+def _joined(x: np.ndarray) -> str:
+    """Space-joined decimal text of integers (``str`` in bulk; any size)."""
+    vals = x.tolist()
+    try:
+        return " ".join(map(str, vals))
+    except ValueError:  # an int beyond Python's str conversion limit: the chunked writer
+        return " ".join(map(_dec, vals))
 
 
 def _approx(p: int, q: int) -> float:
@@ -410,23 +456,47 @@ def _int_list(x: Any, n: int | None, field: str) -> np.ndarray:
     return np.array(x, dtype=np.int64) if x else np.zeros(0, dtype=np.int64)
 
 
+def _split_joined(text: Any, field: str, most: int) -> list[str]:
+    """The pieces of a space-joined decimal string (count bounded before splitting)."""
+    if not isinstance(text, str):
+        raise ValueError(f"`{field}` must be a string of space-separated decimal integers (encoding {JOINED!r}), "
+                         f"got {type(text).__name__}")
+    if not text:
+        return []
+    if text.count(" ") + 1 > most:
+        raise ValueError(f"`{field}` must hold at most {most:,} integers")
+    if _NOT_DECIMAL.search(text) is not None:
+        raise ValueError(f"`{field}` must hold decimal integers (digits and '-') separated by single spaces")
+    return text.split(" ")
+
+
 def check_csr_structure(node: Any, S: int, A: int, field: str = "evidence.kernel_csr") -> tuple[np.ndarray, np.ndarray, list, list]:
     """Sizes and structure of a stored rational CSR kernel, checked before any arithmetic.
 
     ``shape == [S*A, S]``; ``indptr`` has ``S*A + 1`` non-decreasing entries
     from 0 to ``nnz``; ``indices`` and ``numer`` have ``nnz <= S*A*S``
     entries, column indices in ``[0, S)`` strictly increasing within each
-    row; ``denom`` has ``S*A`` entries. Returns ``(indptr, indices, numer,
-    denom)`` (the numbers still text).
+    row; ``denom`` has ``S*A`` entries. Both encodings are read: the first
+    (``numer`` and ``denom`` lists of decimal strings) and ``"encoding":
+    "joined"`` (each one space-joined string). Returns ``(indptr, indices,
+    numer, denom)`` (the numbers still text, as lists).
     """
     keys = {"shape", "indptr", "indices", "numer", "denom"}
+    joined = isinstance(node, dict) and "encoding" in node
+    if joined:
+        keys = keys | {"encoding"}
     if not isinstance(node, dict) or set(node) != keys:
         got = sorted(node) if isinstance(node, dict) else type(node).__name__
         raise ValueError(f"`{field}` must be an object with keys {', '.join(sorted(keys))}; got {got}")
+    if joined and node["encoding"] != JOINED:
+        raise ValueError(f"`{field}.encoding` must be {JOINED!r} (or absent), got {node['encoding']!r:.40}")
     R = S * A
     if node["shape"] != [R, S]:
         raise ValueError(f"`{field}.shape` must be [{R}, {S}], got {node['shape']!r:.60}")
     numer, denom = node["numer"], node["denom"]
+    if joined:
+        numer = _split_joined(numer, f"{field}.numer", R * S)
+        denom = _split_joined(denom, f"{field}.denom", R)
     if not isinstance(numer, list) or len(numer) > R * S:
         raise ValueError(f"`{field}.numer` must be a list of at most {R * S:,} integers")
     if not isinstance(denom, list) or len(denom) != R:
@@ -453,6 +523,14 @@ def parse_kernel_csr(node: Any, S: int, A: int) -> RationalCSR:
 
     def ints(xs: list, field: str, positive: bool) -> np.ndarray:
         out = np.empty(len(xs), dtype=object)
+        try:  # fast path; on any bad entry the loop below names it
+            if not all(type(t) is str for t in xs):
+                raise TypeError
+            out[:] = [_int(t) for t in xs]
+            if not positive or not (out <= 0).any():
+                return out
+        except (ValueError, TypeError):
+            pass
         for i, t in enumerate(xs):
             try:
                 if not isinstance(t, str):
@@ -462,7 +540,7 @@ def parse_kernel_csr(node: Any, S: int, A: int) -> RationalCSR:
                 raise ValueError(f"`{field}[{i}]` must be a decimal integer string, got {t!r:.40}") from None
             if positive and out[i] <= 0:
                 raise ValueError(f"`{field}[{i}]` must be positive, got {t!r:.40}")
-        return out
+        return out  # pragma: no cover - the fast path returns valid input
 
     N = ints(numer, "evidence.kernel_csr.numer", False)
     D = ints(denom, "evidence.kernel_csr.denom", True)

@@ -22,6 +22,7 @@ Checks provided:
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -52,36 +53,61 @@ def _rowsum(x: np.ndarray, indptr: np.ndarray) -> np.ndarray:
     return out
 
 
+#: ``evidence.kernel_csr.encoding`` of the compact form (numerators and denominators space-joined).
+_JOINED = "joined"
+_NOT_INT_TEXT = re.compile(r"[^0-9 \-]")  # the only characters a joined list of decimal integers may hold
+
+
 def read_kernel(node: Any, S: int, A: int, nnz_limit: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(indptr, indices, NK, DK)`` of a stored CSR witness: row ``r`` is ``NK[k] / DK[r]`` at ``indices[k]``.
 
-    Refused (the verifier's ``_Malformed``) before any arithmetic: a node that
-    is not ``{"shape": [S*A, S], "indptr", "indices", "numer", "denom"}``,
-    more than ``nnz_limit`` entries, an ``indptr`` that does not rise from 0
-    to ``nnz``, column indices outside ``[0, S)`` or not strictly increasing
-    within a row, a number with more digits than the model allows, a
-    denominator that is not positive.
+    Two encodings (docs/file_formats.md): the first, ``{"shape": [S*A, S],
+    "indptr", "indices", "numer", "denom"}`` with ``numer`` and ``denom``
+    lists of decimal strings, and ``"encoding": "joined"``, where ``numer``
+    and ``denom`` are each one string of decimal integers separated by single
+    spaces. Refused (the verifier's ``_Malformed``) before any arithmetic: a
+    node with other keys or another encoding, more than ``nnz_limit`` entries
+    (counted before the text is split), an ``indptr`` that does not rise from
+    0 to ``nnz``, column indices outside ``[0, S)`` or not strictly
+    increasing within a row, a character other than a digit, ``-`` or a
+    single separating space in a joined string, a number with more digits
+    than the model allows, a denominator that is not positive.
     """
     V = _v()
     R = S * A
-    if not isinstance(node, dict) or sorted(node) != ["denom", "indices", "indptr", "numer", "shape"]:
-        raise V._Malformed("`evidence.kernel_csr` must be an object with keys shape, indptr, indices, numer, denom")
+    keys = ["denom", "indices", "indptr", "numer", "shape"]
+    joined = isinstance(node, dict) and "encoding" in node
+    if joined:
+        keys = ["denom", "encoding", "indices", "indptr", "numer", "shape"]
+    if not isinstance(node, dict) or sorted(node) != keys:
+        raise V._Malformed("`evidence.kernel_csr` must be an object with keys shape, indptr, indices, numer, denom "
+                           "(and optionally encoding)")
+    if joined and node["encoding"] != _JOINED:
+        raise V._Malformed(f"`evidence.kernel_csr.encoding` must be {_JOINED!r}, got {node['encoding']!r:.40}")
     if node["shape"] != [R, S]:
         raise V._Malformed(f"`evidence.kernel_csr.shape` must be [{R}, {S}]")
     ptr, idx, num, den = node["indptr"], node["indices"], node["numer"], node["denom"]
-    if not all(isinstance(x, list) for x in (ptr, idx, num, den)):
-        raise V._Malformed("`evidence.kernel_csr` fields must be lists")
-    if len(num) > nnz_limit:
-        raise V._TooLarge(f"`evidence.kernel_csr` has {len(num):,} entries; a witness for this model has at most "
+    if joined:
+        if not (isinstance(ptr, list) and isinstance(idx, list) and isinstance(num, str) and isinstance(den, str)):
+            raise V._Malformed("`evidence.kernel_csr` (encoding 'joined'): indptr and indices must be lists, numer "
+                               "and denom strings")
+        n_num = num.count(" ") + 1 if num else 0
+        n_den = den.count(" ") + 1 if den else 0
+    else:
+        if not all(isinstance(x, list) for x in (ptr, idx, num, den)):
+            raise V._Malformed("`evidence.kernel_csr` fields must be lists")
+        n_num, n_den = len(num), len(den)
+    if n_num > nnz_limit:
+        raise V._TooLarge(f"`evidence.kernel_csr` has {n_num:,} entries; a witness for this model has at most "
                           f"{nnz_limit:,} (refused before any arithmetic)")
-    if len(ptr) != R + 1 or len(idx) != len(num) or len(den) != R:
+    if len(ptr) != R + 1 or len(idx) != n_num or n_den != R:
         raise V._Malformed(f"`evidence.kernel_csr` needs {R + 1} indptr entries, {R} denominators and as many "
                            "indices as numerators")
     if any(type(t) is not int for t in ptr) or any(type(t) is not int for t in idx):
         raise V._Malformed("`evidence.kernel_csr.indptr` and `.indices` must hold integers")
     indptr = np.array(ptr, dtype=np.int64)
     indices = np.array(idx, dtype=np.int64) if idx else np.zeros(0, dtype=np.int64)
-    if indptr[0] != 0 or indptr[-1] != len(num) or (indptr[1:] < indptr[:-1]).any():
+    if indptr[0] != 0 or indptr[-1] != n_num or (indptr[1:] < indptr[:-1]).any():
         raise V._Malformed("`evidence.kernel_csr.indptr` must rise from 0 to the number of entries")
     if indices.size and (int(indices.min()) < 0 or int(indices.max()) >= S):
         raise V._Malformed(f"`evidence.kernel_csr.indices` must lie in [0, {S})")
@@ -89,11 +115,37 @@ def read_kernel(node: Any, S: int, A: int, nnz_limit: int) -> tuple[np.ndarray, 
     same = rows[1:] == rows[:-1]
     if (indices[1:][same] <= indices[:-1][same]).any():
         raise V._Malformed("`evidence.kernel_csr.indices` must be strictly increasing within each row")
-    NK = _read_ints(num, "evidence.kernel_csr.numer", V)
-    DK = _read_ints(den, "evidence.kernel_csr.denom", V)
+    if joined:
+        NK = _read_joined(num, n_num, "evidence.kernel_csr.numer", V)
+        DK = _read_joined(den, n_den, "evidence.kernel_csr.denom", V)
+    else:
+        NK = _read_ints(num, "evidence.kernel_csr.numer", V)
+        DK = _read_ints(den, "evidence.kernel_csr.denom", V)
     if (DK <= 0).any():
         raise V._Malformed("`evidence.kernel_csr.denom` must hold positive integers")
     return indptr, indices, NK, DK
+
+
+def _read_joined(text: str, n: int, name: str, V: Any) -> np.ndarray:
+    """``n`` decimal integers from one string, separated by single spaces (characters and digits checked first)."""
+    out = np.empty(n, dtype=object)
+    if n == 0:
+        return out
+    if _NOT_INT_TEXT.search(text) is not None:
+        raise V._Malformed(f"`{name}` must hold decimal integers separated by single spaces")
+    toks = text.split(" ")
+    lim = V._DIGITS[0]
+    if max(map(len, toks)) > lim + 1:
+        raise V._TooLarge(f"`{name}` has a number with more than {lim:,} digits, more than a certificate for this "
+                          "model needs (refused before any arithmetic)")
+    try:  # the characters are digits and "-": int() refuses "", "-", "1-2" and "--1"
+        out[:] = list(map(int, toks))
+    except ValueError:
+        try:  # more than Python's default 4300 digits: the chunked parser
+            out[:] = [V._big(t) for t in toks]
+        except ValueError:
+            raise V._Malformed(f"`{name}` must hold decimal integers separated by single spaces") from None
+    return out
 
 
 def _read_ints(xs: list, name: str, V: Any) -> np.ndarray:

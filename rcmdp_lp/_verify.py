@@ -186,8 +186,28 @@ def _matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _floats(x: np.ndarray) -> tuple[np.ndarray, int]:
+    """Model floats as exact integers ``N`` over one power of two ``D`` (vectorised; no rounding).
+
+    Every finite float is ``M 2**-k`` with an integer mantissa ``|M| < 2**53``
+    (``numpy.frexp``); trailing zero bits of ``M`` are removed so that ``D =
+    2**max(0, max k)`` is the least common denominator, the same ``(N, D)`` as
+    ``float.as_integer_ratio`` followed by the lcm of the denominators.
+    """
     x = np.asarray(x, dtype=np.float64)
-    return _from_pairs([v.as_integer_ratio() for v in x.reshape(-1).tolist()], x.shape)
+    flat = x.reshape(-1)
+    if not np.isfinite(flat).all():
+        raise _Malformed("model data must be finite")
+    m, e = np.frexp(flat)
+    M = np.ldexp(m, 53).astype(np.int64)  # exact: |m| < 1 has at most 53 significant bits
+    k = 53 - e.astype(np.int64)  # flat = M / 2**k
+    nz = M != 0
+    low = np.where(nz, M & -M, 1)  # lowest set bit of M (a power of two up to 2**52: exact in float)
+    tz = np.log2(low.astype(np.float64)).astype(np.int64)
+    M = M >> tz
+    k = np.where(nz, k - tz, 0)
+    K = max(int(k.max(initial=0)), 0)
+    N = np.left_shift(M.astype(object), (K - k).astype(object))  # K - k >= 0
+    return np.asarray(N, dtype=object).reshape(x.shape), 1 << K
 
 
 def _rationals(node: Any, shape: tuple[int, ...], name: str) -> tuple[np.ndarray, int]:
@@ -378,8 +398,7 @@ def _seal(d: dict[str, Any]) -> str:
 def _lower_bad(num, drow, dglob, Nw, Npi, Dpi, Nc, Dc, gn, gd, S, A) -> list[bool]:
     """States where ``w_s > sum_a pi (c + gamma (K w)(s, a))`` (rows ``K w = num / (drow dglob)``)."""
     dr = drow.reshape(S, A)
-    L = np.empty(S, dtype=object)
-    L[:] = [math.lcm(*[int(x) for x in row]) for row in dr]
+    L = np.lcm.reduce(dr, axis=1) if A > 1 else dr[:, 0].copy()
     share = L[:, None] // dr
     small_c = (Npi * Nc * gd * L[:, None]).sum(axis=1)
     T = small_c * dglob + ((Npi * (gn * Dc) * share) * num.reshape(S, A)).sum(axis=1)  # over Dpi Dc gd dglob L_s
@@ -653,8 +672,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         (small: the denominators of the rows), so no gcd of big numbers is taken.
         """
         dr = drow.reshape(S, A)
-        L = np.empty(S, dtype=object)
-        L[:] = [math.lcm(*[int(x) for x in row]) for row in dr]
+        L = np.lcm.reduce(dr, axis=1) if A > 1 else dr[:, 0].copy()
         share = L[:, None] // dr  # L_s / drow(s, a)
         # T_s * (Dpi Dc gd L_s dglob) = dglob * sum_a Npi Nc gd L_s + sum_a (Npi gn Dc share) num
         # (small factors are multiplied first: one big product per row and per state)

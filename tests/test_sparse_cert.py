@@ -177,31 +177,63 @@ def test_sparse_route_above_the_dense_shortcut_brackets_the_dense_value():
 
 
 # --------------------------------------------------------------------------- tampering
+# Every tamper test runs on both encodings of evidence.kernel_csr: "joined" (what certify writes) and the
+# first form (lists of decimal strings, no "encoding" key), which the verifier still reads.
+def _to_lists(K: dict) -> dict:
+    """A kernel_csr node in the first form (numer and denom as lists of strings, no encoding)."""
+    out = {k: v for k, v in K.items() if k != "encoding"}
+    if K.get("encoding") == "joined":
+        out["numer"] = K["numer"].split(" ") if K["numer"] else []
+        out["denom"] = K["denom"].split(" ") if K["denom"] else []
+    return out
+
+
+def _encode(d: dict, enc: str) -> dict:
+    """``d`` (kernel in list form) with its kernel in encoding ``enc``."""
+    d = json.loads(json.dumps(d))
+    if enc == "joined":
+        K = d["evidence"]["kernel_csr"]
+        d["evidence"]["kernel_csr"] = {"encoding": "joined", **{k: v for k, v in K.items()},
+                                       "numer": " ".join(K["numer"]), "denom": " ".join(K["denom"])}
+    return d
+
+
 @pytest.fixture(scope="module")
-def signed():
+def signed_lists():
+    """A genuine certificate with its kernel in list form (the tests tamper lists, then encode)."""
     m, pi = _model(S=10, seed=5)
     ms = m.to_sparse()
     c = certify(ms, pi)
     assert verify(ms, c)
-    return ms, json.loads(c.to_json())
+    d = json.loads(c.to_json())
+    assert d["evidence"]["kernel_csr"]["encoding"] == "joined" and isinstance(d["evidence"]["kernel_csr"]["numer"], str)
+    d["evidence"]["kernel_csr"] = _to_lists(d["evidence"]["kernel_csr"])
+    return ms, d
 
 
-def _fails(ms, d):
-    rep = verify_report(ms, _reseal(d))
+@pytest.fixture(scope="module", params=["joined", "lists"])
+def signed(request, signed_lists):
+    ms, d = signed_lists
+    assert verify(ms, _reseal(_encode(d, request.param)))  # the untampered certificate, in this encoding
+    return ms, d, request.param
+
+
+def _fails(ms, d, enc):
+    rep = verify_report(ms, _reseal(_encode(d, enc)))
     assert not rep.ok
     return " | ".join(rep.failures)
 
 
 def test_tamper_one_rational(signed):
-    ms, d0 = signed
+    ms, d0, enc = signed
     d = json.loads(json.dumps(d0))
     K = d["evidence"]["kernel_csr"]
     K["numer"][0] = str(int(K["numer"][0]) + 1)
-    assert "do not sum to exactly 1" in _fails(ms, d)
+    assert "do not sum to exactly 1" in _fails(ms, d, enc)
 
 
 def test_tamper_one_index(signed):
-    ms, d0 = signed
+    ms, d0, enc = signed
     d = json.loads(json.dumps(d0))
     K = d["evidence"]["kernel_csr"]
     # move the first entry of row 0 to a column the row does not use (keeps indices sorted)
@@ -211,52 +243,131 @@ def test_tamper_one_index(signed):
     if not free:
         pytest.skip("no free column before the first entry")  # pragma: no cover - seed 5 has one
     K["indices"][0] = free[0]
-    f = _fails(ms, d)
+    f = _fails(ms, d, enc)
     assert "outside their l1 ball" in f or "T^pi_K w fails" in f, f
 
 
 def test_tamper_witness_outside_the_ball(signed):
-    ms, d0 = signed
+    ms, d0, enc = signed
     d = json.loads(json.dumps(d0))
     K = d["evidence"]["kernel_csr"]
     a, b = K["indptr"][0], K["indptr"][1]
     # row 0 becomes the point mass on its first column: still a distribution, far outside the ball
     for k in range(a, b):
         K["numer"][k] = K["denom"][0] if k == a else "0"
-    assert "outside their l1 ball" in _fails(ms, d)
+    assert "outside their l1 ball" in _fails(ms, d, enc)
+
+
+def test_tamper_one_denominator(signed):
+    ms, d0, enc = signed
+    d = json.loads(json.dumps(d0))
+    K = d["evidence"]["kernel_csr"]
+    K["denom"][-1] = str(2 * int(K["denom"][-1]))  # the last row now sums to 1/2
+    assert "do not sum to exactly 1" in _fails(ms, d, enc)
+    K["denom"][-1] = "-" + K["denom"][-1]
+    assert "positive" in _fails(ms, d, enc)
 
 
 def test_tamper_digest_and_seal(signed):
-    ms, d0 = signed
+    ms, d0, enc = signed
     d = json.loads(json.dumps(d0))
     d["model_digest"] = "0" * 64
-    assert "model digest mismatch" in _fails(ms, d)
-    d = json.loads(json.dumps(d0))
+    assert "model digest mismatch" in _fails(ms, d, enc)
+    d = _encode(d0, enc)
     d["evidence"]["u"][0] = "0/1"
     rep = verify_report(ms, json.dumps(d))  # not resealed
     assert not rep.ok and any("seal mismatch" in f for f in rep.failures)
     assert any("T^pi u <= u fails" in f for f in rep.failures), rep.failures
+    d = _encode(d0, enc)
+    K = d["evidence"]["kernel_csr"]
+    K["numer"] = K["numer"][:-1] + ["1"] if enc == "lists" else K["numer"] + "1"  # one digit more, not resealed
+    rep = verify_report(ms, json.dumps(d))
+    assert not rep.ok and any("seal mismatch" in f for f in rep.failures), rep.failures
 
 
 def test_sparse_witness_sizes_checked_before_arithmetic(signed):
-    ms, d0 = signed
+    ms, d0, enc = signed
     d = json.loads(json.dumps(d0))
     K = d["evidence"]["kernel_csr"]
     extra = ms.nnz + ms.S * ms.A + 1
     K["numer"] = ["1"] * extra
     K["indices"] = [0] * extra
-    rep = verify_report(ms, _reseal(d))
+    rep = verify_report(ms, _reseal(_encode(d, enc)))
     assert not rep.ok and "at most" in rep.failures[-1] and "refused before any arithmetic" in rep.failures[-1]
     d = json.loads(json.dumps(d0))
     d["evidence"]["kernel_csr"]["indptr"][1] = 10**6
-    rep = verify_report(ms, _reseal(d))
+    rep = verify_report(ms, _reseal(_encode(d, enc)))
     assert not rep.ok and "indptr" in rep.failures[-1]
     with pytest.raises(ValueError, match="kernel_csr.indptr"):
-        Certificate.from_json(_reseal(d))
+        Certificate.from_json(_reseal(_encode(d, enc)))
     d = json.loads(json.dumps(d0))
     d["evidence"]["kernel_csr"]["denom"][0] = "9" * 10**6
-    rep = verify_report(ms, _reseal(d))
+    rep = verify_report(ms, _reseal(_encode(d, enc)))
     assert not rep.ok and "digits" in " ".join(rep.failures)
+    with pytest.raises(ValueError, match="digits"):
+        Certificate.from_json(_reseal(_encode(d, enc)))
+
+
+@pytest.mark.parametrize("numer, what", [
+    (lambda t: t[t.index(" "):], "single spaces"),  # the first number emptied: same count, an empty piece
+    (lambda t: t.replace(" ", "  ", 1), "numerators"),  # a double space: one piece too many
+    (lambda t: t + " ", "numerators"),  # a trailing separator
+    (lambda t: t.rsplit(" ", 1)[0], "numerators"),  # one number fewer than indices
+    (lambda t: "1,2" + t[t.index(" "):], "single spaces"),  # another separator
+    (lambda t: "+" + t, "single spaces"),  # int() would accept a sign '+'
+    (lambda t: "1_0" + t[t.index(" "):], "single spaces"),  # and underscores
+    (lambda t: "\u0663" + t[t.index(" "):], "single spaces"),  # and non-ASCII digits
+    (lambda t: "1-2" + t[t.index(" "):], "single spaces"),
+    (lambda t: "1\t2" + t[t.index(" "):], "single spaces"),
+    (lambda t: ["1"] * (t.count(" ") + 1), "must be lists"),  # a list under encoding "joined"
+])
+def test_tamper_joined_text(signed_lists, numer, what):
+    ms, d0 = signed_lists
+    d = _encode(d0, "joined")
+    K = d["evidence"]["kernel_csr"]
+    K["numer"] = numer(K["numer"])
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok and what in rep.failures[-1] and "malformed certificate" in rep.failures[-1], rep.failures
+    with pytest.raises(ValueError, match="kernel_csr"):
+        Certificate.from_json(_reseal(d))
+
+
+def test_tamper_joined_count_refused_before_splitting(signed_lists):
+    ms, d0 = signed_lists
+    d = _encode(d0, "joined")
+    extra = ms.nnz + ms.S * ms.A + 1
+    d["evidence"]["kernel_csr"]["numer"] = " ".join(["1"] * extra)
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok and "refused before any arithmetic" in rep.failures[-1], rep.failures
+    for bad in ("joined-v2", None, 2):
+        d = _encode(d0, "joined")
+        d["evidence"]["kernel_csr"]["encoding"] = bad
+        rep = verify_report(ms, _reseal(d))
+        assert not rep.ok and "encoding" in rep.failures[-1], (bad, rep.failures)
+        with pytest.raises(ValueError, match="encoding"):
+            Certificate.from_json(_reseal(d))
+
+
+def test_old_format_certificate_still_verifies():
+    """A certificate written by the first sparse builder (kernel numerators as lists; tests/data) verifies,
+    and a certificate now written for the same model is the same proof with the kernel re-encoded."""
+    from pathlib import Path
+
+    text = (Path(__file__).parent / "data" / "sparse_certificate_lists_v1.json").read_text()
+    m, pi = _model(S=10, seed=5)
+    ms = m.to_sparse()
+    old = json.loads(text)
+    assert "encoding" not in old["evidence"]["kernel_csr"] and isinstance(old["evidence"]["kernel_csr"]["numer"], list)
+    rep = verify_report(ms, text, policy=pi)
+    assert rep.ok and rep.proves_budget, rep.failures
+    c_old = Certificate.from_json(text)
+    new = json.loads(certify(ms, pi).to_json())
+    assert _to_lists(new["evidence"]["kernel_csr"]) == old["evidence"]["kernel_csr"]
+    for k in ("lower", "upper", "threshold", "verdict", "model_digest", "policy"):
+        assert new[k] == old[k], k
+    assert new["evidence"]["u"] == old["evidence"]["u"] and new["evidence"]["w"] == old["evidence"]["w"]
+    assert all(c_old.kernel_csr.row(r) == Certificate.from_json(json.dumps(new)).kernel_csr.row(r)
+               for r in range(ms.S * ms.A))
 
 
 # --------------------------------------------------------------------------- solve_cmdp on CSR rows
