@@ -311,7 +311,21 @@ class Certificate:
 
     # -- serialisation ----------------------------------------------------
     def content(self) -> dict[str, Any]:
-        """The sealed content as a JSON-ready dict (everything but ``seal``)."""
+        """The sealed content as a JSON-ready dict (everything but ``seal``; a fresh dict on every call)."""
+        return self._build_content()
+
+    def _canonical(self) -> str:
+        """The canonical JSON of :meth:`content` (sorted keys, no spaces): what the seal hashes.
+
+        Built once and kept (the object is immutable): the seal and :meth:`to_json` share it.
+        """
+        blob = self.__dict__.get("_canonical_json")
+        if blob is None:
+            blob = json.dumps(self._build_content(), sort_keys=True, separators=(",", ":"))
+            object.__setattr__(self, "_canonical_json", blob)
+        return blob
+
+    def _build_content(self) -> dict[str, Any]:
         return {
             "schema": SCHEMA,
             "version": VERSION,
@@ -319,7 +333,7 @@ class Certificate:
             "which": self.which,
             "S": int(self.S),
             "A": int(self.A),
-            "policy": [[float(x).hex() for x in row] for row in self.policy],
+            "policy": [[x.hex() for x in row] for row in np.asarray(self.policy, dtype=np.float64).tolist()],
             "threshold": _q(self.threshold),
             "threshold_source": self.threshold_source,
             "verdict": self.verdict,
@@ -343,6 +357,9 @@ class Certificate:
     def to_json(self) -> str:
         """Serialise: rationals as ``"p/q"``, the policy as ``float.hex``, plus the seal.
 
+        The text is the canonical JSON the seal hashes (sorted keys, no
+        spaces) with ``seal`` appended as the last key.
+
         Top-level keys: ``schema`` ("rcmdp-certificate"), ``version`` (1),
         ``model_digest``, ``which``, ``S``, ``A``, ``policy``, ``threshold``,
         ``threshold_source``, ``verdict``, ``lower``, ``upper``, ``exact``
@@ -350,9 +367,8 @@ class Certificate:
         sparse models: ``kernel`` null and ``kernel_csr``), ``method``,
         ``iterations``, ``seal``.
         """
-        d = self.content()
-        d["seal"] = self.seal
-        return json.dumps(d, separators=(",", ":"))
+        blob = self._canonical()  # the sealed content, then the seal as the last key
+        return blob[:-1] + ',"seal":' + json.dumps(self.seal) + "}"
 
     @classmethod
     def from_json(cls, text: str, *, max_bytes: int | None = None, max_digits: int | None = None) -> "Certificate":
@@ -470,8 +486,12 @@ class Certificate:
 
 def seal_of(content: dict[str, Any]) -> str:
     """SHA-256 hex of the canonical JSON of ``content`` (sorted keys, no spaces)."""
-    blob = json.dumps(content, sort_keys=True, separators=(",", ":")).encode()
-    return hashlib.sha256(SEAL_TAG + blob).hexdigest()
+    return _seal_text(json.dumps(content, sort_keys=True, separators=(",", ":")))
+
+
+def _seal_text(blob: str) -> str:
+    """SHA-256 hex of the seal tag followed by canonical JSON text."""
+    return hashlib.sha256(SEAL_TAG + blob.encode()).hexdigest()
 
 
 # ---------------------------------------------------------------------------
@@ -723,7 +743,7 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
         iterations=int(iters),
         seal="0" * 64,
     )
-    seal = seal_of(cert.content())
+    seal = _seal_text(cert._canonical())
     object.__setattr__(cert, "seal", seal)
     object.__setattr__(cert, "seconds", time.perf_counter() - t0)
     return cert
@@ -741,6 +761,6 @@ def _certify_sparse(model: RCMDP, pi: np.ndarray, which: str, thr: Fraction | No
         upper=ev["upper"], exact=ev["exact"], u=_ro(np.array(ev["u"], dtype=object)), lam=None, kernel=None,
         w=_ro(np.array(ev["w"], dtype=object)), method=ev["method"], iterations=int(ev["iterations"]),
         seal="0" * 64, kernel_csr=ev["kernel_csr"])
-    object.__setattr__(cert, "seal", seal_of(cert.content()))
+    object.__setattr__(cert, "seal", _seal_text(cert._canonical()))
     object.__setattr__(cert, "seconds", time.perf_counter() - t0)
     return cert

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from ._errors import RcmdpError
-from ._exact import QA, RowQ, ceil_dyadic
+from ._exact import QA, RowQ, _reduced, ceil_dyadic
 
 __all__ = ["RationalCSR", "EXACT_PI_MAX_STATES", "l1_exact_rows_csr", "certify_sparse", "sparse_supported"]
 
@@ -319,6 +319,20 @@ def _fr(x: np.ndarray) -> np.ndarray:
     return out.reshape(np.shape(x))
 
 
+def _shifted(vq: QA, k: Fraction) -> np.ndarray:
+    """``v + k`` as reduced Fractions, for dyadic ``v = vq.N / vq.D`` and ``k`` (vectorised, no per-entry gcd loop)."""
+    kd = k.denominator
+    if kd & (kd - 1):  # pragma: no cover - k comes from ceil_dyadic
+        raise ArithmeticError("the inflation is not dyadic")
+    D = max(vq.D, kd)  # both powers of two
+    N = vq.N * (D // vq.D) + k.numerator * (D // kd)
+    g = np.gcd(N, D)  # a power of two; N == 0 gives D, i.e. 0/1
+    num, den = (N // g).tolist(), (D // g).tolist()
+    out = np.empty(len(num), dtype=object)
+    out[:] = [_reduced(p, q) for p, q in zip(num, den)]
+    return out
+
+
 def _residual_bounds(piq: QA, cq: QA, gamma: Fraction, num: np.ndarray, tot: np.ndarray, vq: QA,
                      S: int, A: int) -> tuple[Fraction, Fraction]:
     """``(r_up, r_dn)``: dyadic numbers ``>= max_s (T v - v)(s)`` and ``>= max_s (v - T v)(s)``, and ``>= 0``.
@@ -382,9 +396,8 @@ def certify_sparse(model: Any, pi: np.ndarray, *, which: str, thr: Fraction | No
     r_up, r_dn = _residual_bounds(piq, cq, gamma, num, K.denom, vq, S, A)
     k_up = ceil_dyadic(r_up / one_minus)  # T (v + k) = T v + gamma sigma_s k <= v + k
     k_dn = ceil_dyadic(r_dn / one_minus)
-    vf = _fr(v)
-    u = vf + k_up
-    w = vf - k_dn
+    u = _shifted(vq, k_up)
+    w = _shifted(vq, -k_dn)
     p0 = QA.from_float(model.initial)
     p0v = Fraction(int(p0.N.dot(vq.N)), p0.D * vq.D)
     mass0 = Fraction(int(p0.N.sum()), p0.D)

@@ -22,7 +22,6 @@ Checks provided:
 from __future__ import annotations
 
 import math
-import re
 from typing import Any
 
 import numpy as np
@@ -55,7 +54,6 @@ def _rowsum(x: np.ndarray, indptr: np.ndarray) -> np.ndarray:
 
 #: ``evidence.kernel_csr.encoding`` of the compact form (numerators and denominators space-joined).
 _JOINED = "joined"
-_NOT_INT_TEXT = re.compile(r"[^0-9 \-]")  # the only characters a joined list of decimal integers may hold
 
 
 def read_kernel(node: Any, S: int, A: int, nnz_limit: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -131,7 +129,7 @@ def _read_joined(text: str, n: int, name: str, V: Any) -> np.ndarray:
     out = np.empty(n, dtype=object)
     if n == 0:
         return out
-    if _NOT_INT_TEXT.search(text) is not None:
+    if not text.isascii() or text.encode("ascii").translate(None, b"0123456789 -"):
         raise V._Malformed(f"`{name}` must hold decimal integers separated by single spaces")
     toks = text.split(" ")
     lim = V._DIGITS[0]

@@ -150,12 +150,34 @@ class _TooLarge(_Malformed):
 # exact conversion helpers (independent of the builder's)
 # ---------------------------------------------------------------------------
 def _lcm_guard(dens: Any, what: str) -> None:
-    """Refuse before computing it an lcm whose size (at most the sum of the distinct sizes) exceeds the limit."""
-    bits = sum(q.bit_length() for q in set(dens))
+    """Refuse a common denominator larger than a genuine certificate can need, without computing a bigger one.
+
+    The lcm of the distinct denominators has at most the sum of their sizes
+    in bits: when that sum is within the limit nothing is computed. Otherwise
+    the lcm is accumulated (largest first, python-flint for big numbers) and
+    refused as soon as it passes the limit, so no intermediate ever exceeds
+    twice the limit. A genuine exact-route certificate needs this: its values
+    have many distinct denominators, all divisors of one determinant, whose
+    sizes sum to far more than their lcm (about 720,000 against 470,000 bits
+    at S = 200).
+    """
+    distinct = set(dens)
+    bits = sum(q.bit_length() for q in distinct)
     limit = int(_DIGITS[0] * 3.33) + 64
-    if bits > limit:
-        raise _TooLarge(f"{what} has denominators whose common multiple may need {bits:,} bits; a certificate for "
-                        f"this model needs at most {limit:,} (refused before any arithmetic)")
+    if bits <= limit:
+        return
+    big = _fl is not None
+    L = _fl.fmpz(1) if big else 1
+    for q in sorted(distinct, key=lambda x: -x.bit_length()):
+        if big:
+            L = L.lcm(_fl.fmpz(q))
+            size = int(L.bit_length()) if hasattr(L, "bit_length") else int(L).bit_length()
+        else:  # pragma: no cover - python-flint is a dependency
+            L = math.lcm(L, q)
+            size = L.bit_length()
+        if size > limit:
+            raise _TooLarge(f"{what} has denominators whose common multiple needs more than {limit:,} bits, more "
+                            f"than a certificate for this model needs (refused before any further arithmetic)")
 
 
 def _from_pairs(pairs: list[tuple[int, int]], shape: tuple[int, ...], what: str | None = None) -> tuple[np.ndarray, int]:

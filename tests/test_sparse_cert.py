@@ -395,3 +395,50 @@ def test_flow_matrix_csr_equals_the_dense_flow_matrix():
     M = flow_matrix_csr(m.rows_csr(), m.S, m.A, m.gamma)
     assert sparse.issparse(M) and M.nnz <= m.nnz + m.S * m.A
     assert np.array_equal(M.toarray(), _flow_matrix(m).toarray())
+
+
+# --------------------------------------------------------------------------- the verifier's lcm guard
+def test_lcm_guard_bounds_the_lcm_not_the_sum_of_sizes():
+    """Denominators that share one big factor (as an exact solve's values do) pass although their sizes sum
+    past the limit; pairwise unrelated ones of the same sizes are refused, before an lcm past the limit."""
+    from rcmdp_lp import _verify as V
+
+    rng = np.random.default_rng(3)
+    D0 = int.from_bytes(rng.bytes(450), "little") | 1  # a ~3600-bit "determinant"
+    shared = [D0 * k for k in range(1, 201)]  # 200 distinct divisors-times-cofactors of one number
+    unrelated = [int.from_bytes(rng.bytes(450), "little") | 1 for _ in range(200)]
+    old = V._DIGITS[0]
+    try:
+        V._DIGITS[0] = 140_900  # the limit at S = 200: about 469,000 bits
+        limit = int(V._DIGITS[0] * 3.33) + 64
+        assert sum(q.bit_length() for q in shared) > limit  # the former guard refused this
+        V._lcm_guard(shared, "`evidence.u`")  # lcm about 3,900 bits: accepted
+        with pytest.raises(V._TooLarge, match="common multiple needs more than"):
+            V._lcm_guard(unrelated, "`evidence.u`")
+        V._lcm_guard(unrelated[:100], "`evidence.u`")  # 360,000 bits: within the limit
+    finally:
+        V._DIGITS[0] = old
+
+
+@pytest.mark.slow
+def test_exact_route_certificate_at_200_states_verifies():
+    """A genuine exact-route certificate at S = 200 (denominators summing past the lcm guard's old estimate)
+    verifies; the same certificate with its values' denominators made pairwise unrelated is refused."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
+    from bench_sparse_cert import random_policy, random_sparse_model
+
+    m = random_sparse_model(200, budget=0.0)
+    pi = random_policy(200, m.A)
+    c0 = certify(m, pi, which="cost")
+    c = certify(m, pi, which="cost", threshold=(c0.lower + c0.upper) / 2)
+    assert c.method.startswith("exact-pi")
+    rep = verify_report(m, c)
+    assert rep.ok, rep.failures
+    d = json.loads(c.to_json())
+    rng = np.random.default_rng(0)
+    d["evidence"]["u"] = [f"1/{int.from_bytes(rng.bytes(2000), 'little') | 1}" for _ in range(200)]
+    rep = verify_report(m, _reseal(d))
+    assert not rep.ok and "common multiple" in " ".join(rep.failures), rep.failures
