@@ -76,7 +76,7 @@ def solve_discounted(Pm: Any, b: np.ndarray, gamma: float, x0: np.ndarray | None
             break
         dx, info = spla.bicgstab(M, r, rtol=1e-10, atol=0.0, maxiter=2000)
         if info != 0 or not np.all(np.isfinite(dx)):
-            dx, _ = spla.gmres(M, r, rtol=1e-10, atol=0.0, restart=40, maxiter=20)
+            dx, _ = spla.gmres(M, r, rtol=1e-10, atol=0.0, restart=40, maxiter=2)  # a step, not a solve
         xn = x + dx
         rnew = b - (xn - gamma * (Pm @ xn))
         rnn = float(np.max(np.abs(rnew)))

@@ -439,6 +439,6 @@ def test_exact_route_certificate_at_200_states_verifies():
     assert rep.ok, rep.failures
     d = json.loads(c.to_json())
     rng = np.random.default_rng(0)
-    d["evidence"]["u"] = [f"1/{int.from_bytes(rng.bytes(2000), 'little') | 1}" for _ in range(200)]
+    d["evidence"]["u"] = [f"1/{int.from_bytes(rng.bytes(1500), 'little') | 1}" for _ in range(200)]  # 3,600 digits each
     rep = verify_report(m, _reseal(d))
     assert not rep.ok and "common multiple" in " ".join(rep.failures), rep.failures

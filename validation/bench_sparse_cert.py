@@ -13,9 +13,12 @@ Usage::
     python validation/bench_sparse_cert.py exact 200 500 1000
     python validation/bench_sparse_cert.py pg 10000
     python validation/bench_sparse_cert.py cmdp 10000
+    python validation/bench_sparse_cert.py compare --old-root /tmp/old --repeats 2 10000 100000
 
 Prints one line per measurement (and ``uptime``); results go to
-validation/results/sparse_cert/.
+validation/results/sparse_cert/. ``compare`` runs ``certify`` on this tree and on an older one
+(``--old-root``, e.g. ``git archive <commit> | tar -x -C /tmp/old``) alternating, each in a fresh
+process, and prints the ratios.
 """
 
 from __future__ import annotations
@@ -81,14 +84,55 @@ def bench_certify(S: int) -> None:
     t = time.perf_counter()
     c = certify(m, pi)
     tc = time.perf_counter() - t
+    t = time.perf_counter()
     text = c.to_json()
+    tj = time.perf_counter() - t
     t = time.perf_counter()
     r = verify_report(m, text)
     tv = time.perf_counter() - t
     print(f"certify S={S} A={m.A} nnz={m.nnz} psi={float(m.ambiguity.radius):.4f}: certify {tc:.1f} s "
           f"({c.method}, {c.verdict}, bracket width {float(c.upper - c.lower):.3g}, kernel nnz {c.kernel_csr.nnz}), "
-          f"JSON {len(text) / 2**20:.0f} MiB, verify {tv:.1f} s (valid {r.ok}), peak RSS {peak_mb():.0f} MB | "
-          f"{load()}", flush=True)
+          f"JSON {len(text) / 2**20:.0f} MiB (to_json {tj:.1f} s), verify {tv:.1f} s (valid {r.ok}), "
+          f"peak RSS {peak_mb():.0f} MB, lower {c.lower}, upper {c.upper} | {load()}", flush=True)
+
+
+def bench_compare(sizes: list[int], old_root: str, repeats: int = 1) -> None:
+    """``certify`` on this tree and on ``old_root`` (e.g. a ``git archive`` of the previous commit), alternating.
+
+    Each measurement is a fresh process (``PYTHONPATH`` = the tree measured) running this script's
+    ``certify`` part; the order alternates (new, old, old, new, ...) so that a change of load hits both.
+    Prints each line and the ratios old / new of certify, to_json and verify, and whether the two trees
+    certified the same bracket (exact rationals).
+    """
+    import re
+
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    pat = re.compile(r"certify ([0-9.]+) s .*to_json ([0-9.]+) s\), verify ([0-9.]+) s .*lower (\S+), upper (\S+) \|")
+    for S in sizes:
+        got: dict[str, list] = {"new": [], "old": []}
+        order = [("new", here), ("old", old_root)]
+        for i in range(repeats):
+            for name, root in (order if i % 2 == 0 else order[::-1]):
+                env = dict(os.environ, PYTHONPATH=root, PYTHONHASHSEED="0")
+                out = subprocess.run([sys.executable, os.path.abspath(__file__), "certify", str(S)], env=env,
+                                     capture_output=True, text=True).stdout.strip().splitlines()
+                line = out[-1] if out else "(no output)"
+                print(f"  [{name}: {root}] {line}", flush=True)
+                mt = pat.search(line)
+                if mt is None:
+                    old_pat = re.search(r"certify ([0-9.]+) s .*verify ([0-9.]+) s", line)  # a tree without to_json timing
+                    if old_pat:
+                        got[name].append((float(old_pat[1]), float("nan"), float(old_pat[2]), None, None))
+                    continue
+                got[name].append((float(mt[1]), float(mt[2]), float(mt[3]), mt[4], mt[5]))
+        if got["new"] and got["old"]:
+            n, o = np.array([g[:3] for g in got["new"]]), np.array([g[:3] for g in got["old"]])
+            same = {(g[3], g[4]) for g in got["new"] + got["old"]}
+            print(f"compare S={S}: old/new certify {o[:, 0].mean() / n[:, 0].mean():.2f}x "
+                  f"({o[:, 0].mean():.1f} s / {n[:, 0].mean():.1f} s), to_json {o[:, 1].mean() / n[:, 1].mean():.2f}x "
+                  f"({o[:, 1].mean():.1f} s / {n[:, 1].mean():.1f} s), verify {o[:, 2].mean() / n[:, 2].mean():.2f}x "
+                  f"({o[:, 2].mean():.1f} s / {n[:, 2].mean():.1f} s); same bracket in both trees: "
+                  f"{len(same) == 1} | {load()}", flush=True)
 
 
 def bench_exact(S: int) -> None:
@@ -140,6 +184,12 @@ def bench_cmdp(S: int) -> None:
 
 def main(argv: list[str]) -> None:
     what, sizes = argv[0], [int(x) for x in argv[1:] if x.isdigit()]
+    if what == "compare":  # compare --old-root PATH [--repeats N] S...
+        root = argv[argv.index("--old-root") + 1]
+        reps = int(argv[argv.index("--repeats") + 1]) if "--repeats" in argv else 1
+        sizes = [int(x) for i, x in enumerate(argv[1:], 1) if x.isdigit() and argv[i - 1] != "--repeats"]
+        bench_compare(sizes, root, reps)
+        return
     for S in sizes:
         {"certify": bench_certify, "exact": bench_exact, "pg": bench_pg, "cmdp": bench_cmdp}[what](S)
 
