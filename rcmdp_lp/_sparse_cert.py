@@ -344,8 +344,7 @@ def _residual_bounds(piq: QA, cq: QA, gamma: Fraction, num: np.ndarray, tot: np.
     """
     gn, gd = gamma.numerator, gamma.denominator
     T2 = tot.reshape(S, A)
-    L = np.empty(S, dtype=object)
-    L[:] = [math.lcm(*row) for row in T2.tolist()]
+    L = np.lcm.reduce(T2, axis=1) if A > 1 else T2[:, 0].copy()
     share = L[:, None] // T2
     Npi = piq.N.reshape(S, A)
     X = ((gd * vq.D) * L) * (Npi * cq.N.reshape(S, A)).sum(axis=1) \
