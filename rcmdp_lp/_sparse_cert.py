@@ -139,8 +139,8 @@ class RationalCSR:
         integers) and ``denom`` (``S*A`` positive integers) are each ONE string
         of decimal integers separated by single spaces. Row ``r`` is
         ``numer[k] / denom[r]`` for ``indptr[r] <= k < indptr[r+1]``, each row
-        reduced by the gcd of its denominator and numerators. The node is
-        cached (the object is immutable): sealing and writing share it.
+        reduced by the gcd of its denominator and numerators. The text is
+        built once (the object is immutable); each call returns a fresh dict.
         """
         cached = self.__dict__.get("_json")
         if cached is None:
@@ -150,7 +150,7 @@ class RationalCSR:
                       "indices": np.asarray(self.indices, dtype=np.int64).tolist(),
                       "numer": _joined(numer), "denom": _joined(denom)}
             object.__setattr__(self, "_json", cached)
-        return cached
+        return {**cached, "indptr": list(cached["indptr"]), "indices": list(cached["indices"])}  # callers may edit it
 
     def to_json_lists(self) -> dict[str, Any]:
         """The node in the first format (``numer`` and ``denom`` as lists of decimal strings, no ``encoding``).

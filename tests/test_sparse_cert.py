@@ -79,6 +79,12 @@ def test_sparse_certificate_verifies_and_round_trips(support_only):
     assert rep.ok, rep.failures
     back = Certificate.from_json(c.to_json())
     assert back.to_json() == c.to_json() and verify(ms, back)
+    node = json.loads(c.to_json())["evidence"]["kernel_csr"]
+    assert node["encoding"] == "joined" and len(node["numer"].split(" ")) == c.kernel_csr.nnz
+    assert all(back.kernel_csr.row(r) == c.kernel_csr.row(r) for r in range(ms.S * ms.A))  # exact rationals back
+    handed = c.kernel_csr.to_json()
+    handed["indices"][0] = -1  # the node handed out is a copy: the cached one is unchanged
+    assert c.kernel_csr.to_json()["indices"][0] == node["indices"][0] != -1
     # a sparse certificate does not verify against the dense model (other digest), and vice versa
     assert "model digest mismatch" in verify_report(m, c).failures[0]
     cd = certify(m, pi)
