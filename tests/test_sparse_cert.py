@@ -410,18 +410,18 @@ def test_lcm_guard_bounds_the_lcm_not_the_sum_of_sizes():
     from rcmdp_lp import _verify as V
 
     rng = np.random.default_rng(3)
-    D0 = int.from_bytes(rng.bytes(450), "little") | 1  # a ~3600-bit "determinant"
-    shared = [D0 * k for k in range(1, 201)]  # 200 distinct divisors-times-cofactors of one number
-    unrelated = [int.from_bytes(rng.bytes(450), "little") | 1 for _ in range(200)]
+    D0 = int.from_bytes(rng.bytes(45), "little") | 1  # a ~360-bit "determinant"
+    shared = [D0 * k for k in range(1, 201)]  # 200 distinct small multiples of one number
+    unrelated = [int.from_bytes(rng.bytes(45), "little") | 1 for _ in range(200)]
     old = V._DIGITS[0]
     try:
-        V._DIGITS[0] = 140_900  # the limit at S = 200: about 469,000 bits
+        V._DIGITS[0] = 14_090  # a limit of about 47,000 bits (S = 200 at a tenth of the scale)
         limit = int(V._DIGITS[0] * 3.33) + 64
         assert sum(q.bit_length() for q in shared) > limit  # the former guard refused this
-        V._lcm_guard(shared, "`evidence.u`")  # lcm about 3,900 bits: accepted
+        V._lcm_guard(shared, "`evidence.u`")  # sizes sum to 72,000 bits, the lcm has about 650: accepted
         with pytest.raises(V._TooLarge, match="common multiple needs more than"):
             V._lcm_guard(unrelated, "`evidence.u`")
-        V._lcm_guard(unrelated[:100], "`evidence.u`")  # 360,000 bits: within the limit
+        V._lcm_guard(unrelated[:100], "`evidence.u`")  # 36,000 bits: within the limit
     finally:
         V._DIGITS[0] = old
 
