@@ -150,12 +150,34 @@ class _TooLarge(_Malformed):
 # exact conversion helpers (independent of the builder's)
 # ---------------------------------------------------------------------------
 def _lcm_guard(dens: Any, what: str) -> None:
-    """Refuse before computing it an lcm whose size (at most the sum of the distinct sizes) exceeds the limit."""
-    bits = sum(q.bit_length() for q in set(dens))
+    """Refuse a common denominator larger than a genuine certificate can need, without computing a bigger one.
+
+    The lcm of the distinct denominators has at most the sum of their sizes
+    in bits: when that sum is within the limit nothing is computed. Otherwise
+    the lcm is accumulated (largest first, python-flint for big numbers) and
+    refused as soon as it passes the limit, so no intermediate ever exceeds
+    twice the limit. A genuine exact-route certificate needs this: its values
+    have many distinct denominators, all divisors of one determinant, whose
+    sizes sum to far more than their lcm (about 720,000 against 470,000 bits
+    at S = 200).
+    """
+    distinct = set(dens)
+    bits = sum(q.bit_length() for q in distinct)
     limit = int(_DIGITS[0] * 3.33) + 64
-    if bits > limit:
-        raise _TooLarge(f"{what} has denominators whose common multiple may need {bits:,} bits; a certificate for "
-                        f"this model needs at most {limit:,} (refused before any arithmetic)")
+    if bits <= limit:
+        return
+    big = _fl is not None
+    L = _fl.fmpz(1) if big else 1
+    for q in sorted(distinct, key=lambda x: -x.bit_length()):
+        if big:
+            L = L.lcm(_fl.fmpz(q))
+            size = int(L.bit_length()) if hasattr(L, "bit_length") else int(L).bit_length()
+        else:  # pragma: no cover - python-flint is a dependency
+            L = math.lcm(L, q)
+            size = L.bit_length()
+        if size > limit:
+            raise _TooLarge(f"{what} has denominators whose common multiple needs more than {limit:,} bits, more "
+                            f"than a certificate for this model needs (refused before any further arithmetic)")
 
 
 def _from_pairs(pairs: list[tuple[int, int]], shape: tuple[int, ...], what: str | None = None) -> tuple[np.ndarray, int]:
@@ -186,8 +208,28 @@ def _matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _floats(x: np.ndarray) -> tuple[np.ndarray, int]:
+    """Model floats as exact integers ``N`` over one power of two ``D`` (vectorised; no rounding).
+
+    Every finite float is ``M 2**-k`` with an integer mantissa ``|M| < 2**53``
+    (``numpy.frexp``); trailing zero bits of ``M`` are removed so that ``D =
+    2**max(0, max k)`` is the least common denominator, the same ``(N, D)`` as
+    ``float.as_integer_ratio`` followed by the lcm of the denominators.
+    """
     x = np.asarray(x, dtype=np.float64)
-    return _from_pairs([v.as_integer_ratio() for v in x.reshape(-1).tolist()], x.shape)
+    flat = x.reshape(-1)
+    if not np.isfinite(flat).all():
+        raise _Malformed("model data must be finite")
+    m, e = np.frexp(flat)
+    M = np.ldexp(m, 53).astype(np.int64)  # exact: |m| < 1 has at most 53 significant bits
+    k = 53 - e.astype(np.int64)  # flat = M / 2**k
+    nz = M != 0
+    low = np.where(nz, M & -M, 1)  # lowest set bit of M (a power of two up to 2**52: exact in float)
+    tz = np.log2(low.astype(np.float64)).astype(np.int64)
+    M = M >> tz
+    k = np.where(nz, k - tz, 0)
+    K = max(int(k.max(initial=0)), 0)
+    N = np.left_shift(M.astype(object), (K - k).astype(object))  # K - k >= 0
+    return np.asarray(N, dtype=object).reshape(x.shape), 1 << K
 
 
 def _rationals(node: Any, shape: tuple[int, ...], name: str) -> tuple[np.ndarray, int]:
@@ -378,8 +420,7 @@ def _seal(d: dict[str, Any]) -> str:
 def _lower_bad(num, drow, dglob, Nw, Npi, Dpi, Nc, Dc, gn, gd, S, A) -> list[bool]:
     """States where ``w_s > sum_a pi (c + gamma (K w)(s, a))`` (rows ``K w = num / (drow dglob)``)."""
     dr = drow.reshape(S, A)
-    L = np.empty(S, dtype=object)
-    L[:] = [math.lcm(*[int(x) for x in row]) for row in dr]
+    L = np.lcm.reduce(dr, axis=1) if A > 1 else dr[:, 0].copy()
     share = L[:, None] // dr
     small_c = (Npi * Nc * gd * L[:, None]).sum(axis=1)
     T = small_c * dglob + ((Npi * (gn * Dc) * share) * num.reshape(S, A)).sum(axis=1)  # over Dpi Dc gd dglob L_s
@@ -653,8 +694,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         (small: the denominators of the rows), so no gcd of big numbers is taken.
         """
         dr = drow.reshape(S, A)
-        L = np.empty(S, dtype=object)
-        L[:] = [math.lcm(*[int(x) for x in row]) for row in dr]
+        L = np.lcm.reduce(dr, axis=1) if A > 1 else dr[:, 0].copy()
         share = L[:, None] // dr  # L_s / drow(s, a)
         # T_s * (Dpi Dc gd L_s dglob) = dglob * sum_a Npi Nc gd L_s + sum_a (Npi gn Dc share) num
         # (small factors are multiplied first: one big product per row and per state)
