@@ -40,25 +40,53 @@ def _row_stats(row, v, S):  # pragma: no cover - compiled
     return acc, -neg, dot
 
 
+@njit(cache=True, nogil=True, fastmath={"reassoc"})
+def _copy_stats(row, o, v, S):  # pragma: no cover - compiled
+    """:func:`_row_stats` that also copies ``row`` into ``o`` in the same pass (rows that keep most entries)."""
+    acc = 0.0
+    neg = 0.0
+    dot = 0.0
+    for j in range(S):
+        x = row[j]
+        o[j] = x
+        acc += x
+        neg += 1.0 if x < 0.0 else 0.0
+        dot += x * v[j]
+    return acc, -neg, dot
+
+
 def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins):  # pragma: no cover - compiled
-    """The L1 greedy of docs/sets.md fused with the input check and the value; ``out`` must be zeroed.
+    """The L1 greedy of docs/sets.md fused with the input check and the value (every entry of ``out`` written).
 
     One read-only pass per row takes its sum and minimum (the caller raises
     on bad rows afterwards) and ``pbar . v``. A row whose ball holds the
     whole simplex there (``psi / 2 >= 1 - pbar[i*]``, always so for ``psi
-    >= 2``) gets the unit vector at ``i*`` and nothing else is written
-    (``out`` is zero). Otherwise the row is copied and walked from the
+    >= 2``) gets the unit vector at ``i*`` without a walk. Otherwise the row is copied and walked from the
     lowest values, updating the value by what moves; when more than half of
     the other mass moves, the walk runs down from the highest values over
-    the mass that stays instead (nothing is copied), so a walk never visits
-    more than about half of a row's mass. The copy and walk run while the
-    row is in cache.
+    the mass that stays instead (the row is cleared, not copied), so a walk never visits
+    more than about half of a row's mass. Without ``support_only`` ``i*``
+    is known before the row is read, and a row walked from the lowest values
+    is copied in the statistics pass itself (one pass, as before the unit
+    vector shortcut); with ``support_only`` the copy and walk follow while
+    the row is in cache.
     """
     R, S = P.shape
     for r in prange(R):
         row = P[r]
         o = out[r]
-        acc, mn, dot = _row_stats(row, v, S)
+        # Without support_only i* is known before the row is read: a row walked from the lowest values
+        # (neither a unit vector nor a walk down) is copied in the same pass as its statistics
+        copied = False
+        if not support_only:
+            h0 = 0.5 * psi[r]
+            p0 = row[order[S - 1]]
+            e0 = h0 if h0 > 0.0 else 0.0
+            copied = not (h0 >= 1.0 - p0) and not (e0 > 0.5 * (1.0 - p0))
+        if copied:
+            acc, mn, dot = _copy_stats(row, o, v, S)
+        else:
+            acc, mn, dot = _row_stats(row, v, S)
         sums[r] = acc
         mins[r] = mn
         k = S - 1
@@ -69,15 +97,19 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins):  # pragma: 
         pstar = row[istar]
         half = 0.5 * psi[r]
         if half >= 1.0 - pstar:
+            for j in range(S):
+                o[j] = 0.0
             o[istar] = 1.0
             val[r] = v[istar]
             continue
         eps = half if half > 0.0 else 0.0
         rest = 1.0 - pstar  # mass of the other entries
         if eps > 0.5 * rest:
-            # Most of the other mass moves: walk down from the highest values
-            # instead, restoring the rest - eps that stays (o is zero).
+            # Most of the other mass moves: clear the row and walk down from the
+            # highest values instead, restoring the rest - eps that stays.
             keep = rest - eps
+            for j in range(S):
+                o[j] = 0.0
             acc = 0.0
             k = S - 1
             while keep > 0.0 and k >= 0:
@@ -97,8 +129,9 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins):  # pragma: 
             o[istar] = 1.0 - (rest - eps - keep)
             val[r] = acc + o[istar] * v[istar]
             continue
-        for j in range(S):
-            o[j] = row[j]
+        if not copied:
+            for j in range(S):
+                o[j] = row[j]
         remaining = eps
         k = 0
         while remaining > 0.0 and k < S:
@@ -412,7 +445,7 @@ def l1_rows_checked(
     they fail.
     """
     R = P.shape[0]
-    out = np.zeros(P.shape)  # calloc: the kernel writes only the entries it keeps (fresh pages are zero already)
+    out = np.empty_like(P)  # the kernel writes every entry (np.zeros measured 15-25% slower here: 10,000 x 1,000)
     val, sums, mins = np.empty(R), np.empty(R), np.empty(R)
     _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, sums, mins)
     return out, val, sums, mins
