@@ -112,7 +112,7 @@ def check_bracket(m: RCMDP, r, tol: float, n_grid: int) -> None:
 # ---------------------------------------------------------------------------
 # the bracket on tiny instances (S <= 3, A = 2)
 # ---------------------------------------------------------------------------
-@pytest.mark.parametrize("seed", [0, 2, 3])
+@pytest.mark.parametrize("seed", [0, pytest.param(2, marks=pytest.mark.slow), pytest.param(3, marks=pytest.mark.slow)])
 def test_bracket_contains_grid_optimum_S3(seed):
     m = instance(seed)
     # these close in a few hundred boxes (1-5 s on an idle core); the limit only guards a loaded machine
@@ -120,7 +120,7 @@ def test_bracket_contains_grid_optimum_S3(seed):
     check_bracket(m, r, 1e-3, 21)
 
 
-@pytest.mark.parametrize("seed", [1, 4])
+@pytest.mark.parametrize("seed", [1, pytest.param(4, marks=pytest.mark.slow)])
 def test_bracket_contains_grid_optimum_S2(seed):
     m = instance(seed, S=2, radius=0.4, frac=0.4)
     r = reference_optimum(m, time_limit=120, tol=1e-3)

@@ -121,6 +121,7 @@ def test_monte_carlo_gradient_is_unbiased(variant, adversary):
     assert zj < 5.0, (np.mean(Jds), exact["Jd"])
 
 
+@pytest.mark.slow
 def test_monte_carlo_training_agrees_with_exact(model0):
     """Monte Carlo training (plain gradient, 1000 iterations of 2 x 64 episodes) ends near the
     exact run. Stated tolerance: robust cost within 5% and robust constraint within 3% of d0;
@@ -148,7 +149,7 @@ def small_rcmdps(draw):
     return random_model(seed, S=S, A=2, gamma=gamma, radius=radius, frac=frac)
 
 
-@settings(max_examples=6)
+@settings(max_examples=3)  # 3 random models keep the default suite within its budget (6 took 20 s)
 @given(small_rcmdps())
 def test_exact_pg_certified_feasible_and_near_reference(model):
     from rcmdp_lp._bnb import reference_optimum

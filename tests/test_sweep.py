@@ -92,6 +92,7 @@ def test_joblib_processes_match_serial(serial, tmp_path):
     assert {r["pid"] for r in par.records} != {os.getpid()}
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_matches_serial(serial, tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     res, _ = serial
