@@ -6,13 +6,13 @@ Constrained-MDPs" (2020); the mathematics is in docs/ of the project.
 
 from ._data import UnvisitedPairWarning, estimate, hoeffding_radius
 from ._errors import ConvergenceError, RcmdpError, SolverError
-from ._evaluate import Evaluation, RobustEvaluation, evaluate, robust_evaluate
+from ._evaluate import Evaluation, RobustEvaluation, bellman_operator, evaluate, robust_evaluate
 from ._io import load_model, load_policy, save_model, save_policy
 from ._model import RCMDP
 from .sets import AmbiguitySet, L1Ball, LInfBall, WeightedL1Ball
 from .sets import SRectL1Ball
 from .sets import ScenarioSet
-from ._worst import worst_case
+from ._worst import worst_case, worst_case_values
 from ._certify import Certificate, certify
 from ._verify import VerifyReport, policy_sha256, verify, verify_report
 from ._reference import (
@@ -50,8 +50,10 @@ __all__ = [
     "estimate",
     "UnvisitedPairWarning",
     "worst_case",
+    "worst_case_values",
     "evaluate",
     "robust_evaluate",
+    "bellman_operator",
     "Evaluation",
     "RobustEvaluation",
     "RcmdpError",

@@ -19,7 +19,7 @@ from ._model import RCMDP, WHICH, require_dense
 from ._validation import as_float_array, check_choice, check_stochastic, is_sparse, normalize_rows, sparse_transitions
 from ._worst import worst_rows
 
-__all__ = ["Evaluation", "RobustEvaluation", "evaluate", "robust_evaluate", "check_policy"]
+__all__ = ["Evaluation", "RobustEvaluation", "evaluate", "robust_evaluate", "bellman_operator", "check_policy"]
 
 
 #: Adversary policy iteration replaces a row only when it gains more than this
@@ -84,6 +84,92 @@ def robust_bellman_values(model: RCMDP, pi: np.ndarray, c: np.ndarray, v: np.nda
         Kv = amb.worst_values_csr(P, v, psi, amb.csr_weights(P, (S, A, S))).reshape(S, A)
         return (pi * (c + model.gamma * Kv)).sum(axis=1)
     return robust_bellman(model, pi, c, v)[0]
+
+
+def bellman_operator(model: RCMDP, values: Any, *, policy: Any = None, which: str = "cost") -> np.ndarray:
+    """One application of the robust Bellman operator of ``model`` to ``values``.
+
+    Without ``policy``, the optimality operator
+    ``(T v)(s) = min_a [c(s, a) + gamma max_{p in P_sa} p . v]``; with one,
+    the policy's operator
+    ``(T^pi v)(s) = sum_a pi(a|s) [c(s, a) + gamma max_{p in P_sa} p . v]``
+    (s-rectangular sets: the joint per-state worst case against ``pi``,
+    docs/sets.md). ``which`` picks the stage cost ``c`` (``"constraint"``:
+    the constraint cost ``d``).
+
+    The model's rows were validated when it was built (and are read-only),
+    so only ``values`` and ``policy`` are checked here; the worst-case
+    values are computed without forming the worst-case rows where the set
+    allows (the L1 ball: dense rows are read once and nothing of their size
+    is written; sparse rows: one pass over the CSR arrays). The same
+    numbers as ``c + gamma * worst_case(P, v, amb)[1]`` to rounding.
+
+    Parameters
+    ----------
+    model : RCMDP
+        An s,a- or s-rectangular model (non-rectangular sets have no robust
+        Bellman operator: ``ValueError``).
+    values : array_like, shape (S,)
+        Finite value vector ``v``.
+    policy : array_like, shape (S, A), optional
+        Rows on the simplex (within 1e-9). Required by s-rectangular sets.
+    which : {"cost", "constraint"}, default "cost"
+
+    Returns
+    -------
+    ndarray, shape (S,)
+        ``T v`` (or ``T^pi v``).
+
+    References
+    ----------
+    docs/evaluation.md (the robust Bellman operator); the paper, Section 2.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rcmdp_lp import RCMDP, L1Ball, bellman_operator
+    >>> P = np.array([[[1.0, 0.0], [0.0, 1.0]], [[0.0, 1.0], [0.0, 1.0]]])
+    >>> m = RCMDP(transitions=P, costs=[[1.0, 2.0], [0.0, 0.0]], constraint_costs=[0.0, 0.0],
+    ...           budget=0.0, gamma=0.5, initial=[1.0, 0.0], ambiguity=L1Ball(0.5))
+    >>> bellman_operator(m, [2.0, 0.0]).tolist()
+    [2.0, 0.25]
+    >>> bellman_operator(m, [2.0, 0.0], policy=[[0.5, 0.5], [1.0, 0.0]]).tolist()
+    [2.125, 0.25]
+    """
+    if not isinstance(model, RCMDP):
+        raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
+    check_choice(which, "which", WHICH)
+    S, A = model.S, model.A
+    v = as_float_array(values, "values", shape=(S,))
+    pi = None if policy is None else check_policy(policy, model)
+    amb = model.ambiguity
+    if amb.rectangularity == "none":
+        raise ValueError(f"the ambiguity set {amb.describe()} is not rectangular: it has no robust Bellman operator "
+                         "(docs/sets.md); use robust_evaluate for a policy's worst-case value")
+    c = model.stage_costs(which)
+    g = model.gamma
+    if amb.has_joint_worst_case():  # s-rectangular: the worst case depends on the policy
+        if pi is None:
+            raise ValueError("`policy` (S, A) is required: the worst case of an s-rectangular set depends on the "
+                             "policy (docs/sets.md)")
+        return robust_bellman(model, pi, c, v)[0]
+    if model.is_sparse:
+        amb.check_sparse("bellman_operator")
+        P = model.transitions
+        psi = np.ascontiguousarray(amb.radius_for((S, A)), dtype=np.float64).reshape(-1)
+        Kv = np.asarray(amb.worst_values_csr(P, v, psi, amb.csr_weights(P, (S, A, S)))).reshape(S, A)
+    elif S == 1:
+        Kv = np.full((S, A), float(v[0]))
+    else:
+        P, psi, W = model_rows(model)
+        Kv = np.asarray(amb.worst_values(P, v, psi, W)).reshape(S, A)
+    q = c + g * Kv
+    if pi is not None:
+        return np.einsum("sa,sa->s", pi, q)
+    out = q[:, 0].copy()  # a column at a time: numpy's reduction over a short last axis is slow (0.3 ms at 5000 x 5)
+    for a in range(1, A):
+        np.minimum(out, q[:, a], out=out)
+    return out
 
 
 def robust_bellman(model: RCMDP, pi: np.ndarray, c: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, Any]:

@@ -14,7 +14,7 @@ from ._validation import (
     sparse_transitions,
 )
 
-__all__ = ["worst_case", "worst_rows", "METHODS"]
+__all__ = ["worst_case", "worst_case_values", "worst_rows", "METHODS"]
 
 #: ``"fast"``: compiled greedy; ``"numpy"``: the same greedy in numpy (a second,
 #: independent implementation kept for cross-checks); ``"lp"``: cvxpy/Clarabel.
@@ -154,6 +154,85 @@ def worst_case(
     Pr = normalize_rows(Pr)
     p, val = worst_rows(Pr, v, ambiguity, psi, W, method)
     return p.reshape(P.shape), val.reshape(batch)
+
+
+def worst_case_values(
+    nominal: Any, values: Any, ambiguity: AmbiguitySet, *, method: str = "fast", policy: Any = None
+) -> np.ndarray:
+    """The worst-case values ``max { p . values : p in P(nominal_row) }`` row by row, without the rows.
+
+    The same numbers as ``worst_case(nominal, values, ambiguity)[1]`` (to
+    rounding: the same greedy, the sums in the same order where the kernel
+    walks from the lowest values), with the same validation, but the
+    maximising rows ``p`` are not formed. This is what a robust Bellman
+    operator needs, ``(T v)(s) = min_a c(s, a) + gamma worst_case_values(P, v, amb)[s, a]``:
+    on the L1 ball each row is read once and nothing of the rows' size is
+    written (dense rows: one fused pass with the input check; sparse rows:
+    the check of the canonical CSR rows runs in the same pass as the value).
+    Other sets, ``method="numpy"``/``"lp"`` and s-rectangular sets return
+    :func:`worst_case`'s values.
+
+    Parameters
+    ----------
+    nominal, values, ambiguity, method, policy
+        As for :func:`worst_case`.
+
+    Returns
+    -------
+    value : ndarray, shape (...)
+        One value per row (``nominal.shape[:-1]``; ``(R,)`` for sparse rows ``(R, S)``).
+
+    References
+    ----------
+    docs/sets.md; docs/evaluation.md (the robust Bellman operator).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rcmdp_lp import worst_case_values, L1Ball
+    >>> pbar = np.array([[0.4, 0.3, 0.1, 0.2]]); z = np.array([1.0, 2.0, 5.0, 4.0])
+    >>> [round(-float(worst_case_values(pbar, -z, L1Ball(r))[0]), 12) for r in (0, 1, 2)]
+    [2.3, 1.1, 1.0]
+    """
+    check_choice(method, "method", METHODS)
+    amb = check_ambiguity(ambiguity)
+    if method != "fast" or (amb.rectangularity == "s" and amb.has_joint_worst_case()):
+        return worst_case(nominal, values, ambiguity, method=method, policy=policy)[1]
+    if is_sparse(nominal):
+        amb.require("sa", "worst_case_values")
+        amb.check_sparse("worst_case_values")
+        if len(nominal.shape) != 2 or nominal.shape[1] == 0:
+            raise ValueError(f"`nominal` as a sparse matrix must have shape (R, S) with S >= 1, got shape {nominal.shape}")
+        R, S = (int(n) for n in nominal.shape)
+        if R == 0:
+            raise ValueError("`nominal` has no rows, expected at least one")
+        from ._validation import tol_sum
+
+        v = as_float_array(values, "values", shape=(S,))
+        psi = np.ascontiguousarray(amb.radius_for((R,)), dtype=np.float64).reshape(-1)
+        val = amb.worst_values_csr_checked(nominal, v, psi, S, tol_sum(S))  # None: not such rows, or no such kernel
+        if val is not None:
+            return val
+        P = sparse_transitions(nominal, "nominal", rows=True)
+        return np.asarray(amb.worst_values_csr(P, v, psi, amb.csr_weights(P, (R, S))))
+    P = as_float_array(nominal, "nominal", finite=False)
+    if P.ndim < 1 or P.shape[-1] == 0 or policy is not None:
+        return worst_case(nominal, values, ambiguity, method=method, policy=policy)[1]
+    S = P.shape[-1]
+    v = as_float_array(values, "values", shape=(S,))
+    amb.require("sa", "worst_case_values")
+    batch = P.shape[:-1]
+    psi = np.ascontiguousarray(amb.radius_for(batch), dtype=np.float64).reshape(-1)
+    W = amb.row_weights(P.shape)
+    Pr = np.ascontiguousarray(P.reshape(-1, S))
+    fused = amb.worst_values_checked(Pr, v, psi, W) if S > 1 else None
+    if fused is None:
+        return worst_case(nominal, values, ambiguity, method=method)[1]
+    val, sums, mins = fused
+    check_stochastic_stats(P, "nominal", sums, mins)
+    if np.any(np.abs(sums - 1.0) > 8.0 * np.finfo(float).eps * S):
+        _, val = worst_rows(normalize_rows(Pr), v, amb, psi, W, method)
+    return val.reshape(batch)
 
 
 def _worst_case_joint(nominal: Any, values: Any, ambiguity: AmbiguitySet, method: str, policy: Any

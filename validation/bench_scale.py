@@ -22,7 +22,11 @@ distinct next states drawn uniformly, probabilities Dirichlet(1, ..., 1); costs 
 Dirichlet(1, ..., 1) per state; ``v`` standard normal; the L1 ball of the paper's Hoeffding radius
 ``hoeffding_radius(100, S, A, 0.9)`` (above 2 for S >= 1000: the ball is then the whole simplex, as in the
 review's runs); gamma 0.95. The robust solve is ``solve_robust_mdp(model, certified=False)`` (the float
-solve; CRAAM certifies nothing), in both versions.
+solve; CRAAM certifies nothing), in both versions. The Bellman row times ``min_a c + gamma max_p p . v``
+for one ``v``: at e1baeee through the public ``worst_case`` (which validates the rows and forms the
+worst-case rows), now through ``bellman_operator(model, v)`` (the model's rows, validated once when it was
+built; values only, no rows formed; a row whose ball holds the whole simplex is not read beyond
+``p[argmax v]``). The route is recorded in the results.
 
 Run: ``python validation/bench_scale.py [--quick] [--parts abc] [--old-root /tmp/e1b]``; results in
 validation/results/scale/ (``--quick``: small sizes, printed only, unless ``--out`` is given).
@@ -143,7 +147,9 @@ def worker_a(spec: dict) -> dict:
 
     def run(m, Prows, costs, pi, v, amb, reps):
         def bellman():
-            _, val = r.worst_case(Prows, v, amb)
+            if hasattr(r, "bellman_operator"):  # the model's operator: values only (rows validated at construction)
+                return r.bellman_operator(m, v)
+            _, val = r.worst_case(Prows, v, amb)  # e1baeee: the public worst case (validates, forms the rows)
             return (costs + GAMMA * np.asarray(val).reshape(costs.shape)).min(axis=1)
 
         out = {}
@@ -162,6 +168,7 @@ def worker_a(spec: dict) -> dict:
     small = _setup_a(r, 24, A, None if k is None else min(k, 6), 99)
     run(*small[:6], {"bellman": 1, "evaluate": 1, "solve": 1})  # warm-up
     m, Prows, costs, pi, v, amb, psi, route = _setup_a(r, S, A, k, spec.get("seed", 0))
+    route += "; Bellman via " + ("bellman_operator(model, v)" if hasattr(r, "bellman_operator") else "worst_case(rows, v)")
     out = {"route": route, "psi": psi, "S": S, "A": A, "k": k}
     out.update(run(m, Prows, costs, pi, v, amb, rep))
     out["rss_mb"] = _rss_mb()

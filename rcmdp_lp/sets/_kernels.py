@@ -19,7 +19,7 @@ import types
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["l1_rows", "l1_rows_checked", "linf_rows", "weighted_l1_rows", "l1_kernel_violation", "parallel_ok", "matvec", "csr_rows_ok"]
+__all__ = ["l1_rows", "l1_rows_checked", "l1_values_checked", "l1_values", "linf_rows", "weighted_l1_rows", "l1_kernel_violation", "parallel_ok", "matvec", "csr_rows_ok"]
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc"})
@@ -149,6 +149,78 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins):  # pragma: 
                         remaining = 0.0
             k += 1
         o[istar] = pstar + (eps - remaining)
+        val[r] = dot + (eps - remaining) * v[istar]
+
+
+def _l1_values_fused(P, v, order, psi, support_only, stats, val, sums, mins):  # pragma: no cover - compiled
+    """:func:`_l1_fused` without writing the rows: the worst-case values ``max_p p . v`` and the row statistics.
+
+    The same walks as :func:`_l1_fused` (from the lowest values, updating
+    ``pbar . v`` by what moves; or, when more than half of the other mass
+    moves, down from the highest values over the mass that stays), with the
+    same arithmetic. One read of each row for the statistics and
+    ``pbar . v``, then the walk while the row is in cache; nothing of the
+    row's size is written. Without ``stats`` (rows validated by the caller)
+    ``sums`` and ``mins`` are not written, and a row whose ball holds the
+    whole simplex (``psi / 2 >= 1 - pbar[i*]``, always so for ``psi >= 2``)
+    is not read beyond ``pbar[i*]``: its value is ``v[i*]``.
+    """
+    R, S = P.shape
+    for r in prange(R):
+        row = P[r]
+        dot = 0.0
+        if stats:
+            acc, mn, dot = _row_stats(row, v, S)
+            sums[r] = acc
+            mins[r] = mn
+        k = S - 1
+        if support_only:
+            while k > 0 and row[order[k]] <= 0.0:
+                k -= 1
+        istar = order[k]
+        pstar = row[istar]
+        half = 0.5 * psi[r]
+        if half >= 1.0 - pstar:
+            val[r] = v[istar]
+            continue
+        if not stats:
+            acc, mn, dot = _row_stats(row, v, S)  # the vectorised pass (the statistics are not needed)
+        eps = half if half > 0.0 else 0.0
+        rest = 1.0 - pstar
+        if eps > 0.5 * rest:
+            # most of the other mass moves: walk down from the highest values over the mass that stays
+            # (the kernel's arithmetic for such rows)
+            keep = rest - eps
+            acc = 0.0
+            k = S - 1
+            while keep > 0.0 and k >= 0:
+                j = order[k]
+                if j != istar:
+                    x = row[j]
+                    if x > 0.0:
+                        if x <= keep:
+                            keep -= x
+                            acc += x * v[j]
+                        else:
+                            acc += keep * v[j]
+                            keep = 0.0
+                k -= 1
+            val[r] = acc + (1.0 - (rest - eps - keep)) * v[istar]
+            continue
+        remaining = eps
+        k = 0
+        while remaining > 0.0 and k < S:
+            j = order[k]
+            if j != istar:
+                x = row[j]
+                if x > 0.0:
+                    if x <= remaining:
+                        remaining -= x
+                        dot -= x * v[j]
+                    else:
+                        dot -= remaining * v[j]
+                        remaining = 0.0
+            k += 1
         val[r] = dot + (eps - remaining) * v[istar]
 
 
@@ -347,6 +419,7 @@ def _compile(fn, **options):
 
 
 _L1_FUSED = _compile(_l1_fused)
+_L1_VALUES_FUSED = _compile(_l1_values_fused)
 _LINF = _compile(_linf)
 _WL1 = _compile(_wl1)
 
@@ -449,6 +522,34 @@ def l1_rows_checked(
     val, sums, mins = np.empty(R), np.empty(R), np.empty(R)
     _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, sums, mins)
     return out, val, sums, mins
+
+
+def l1_values_checked(
+    P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The worst-case values of :func:`l1_rows_checked` without the rows: ``(p @ v, row_sums, row_flags)``.
+
+    One read of ``P`` ``(R, S)`` and no output of its size (the robust
+    Bellman operator's need); the caller checks the statistics as for
+    :func:`l1_rows_checked`.
+    """
+    R = P.shape[0]
+    val, sums, mins = np.empty(R), np.empty(R), np.empty(R)
+    _pick(_L1_VALUES_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), True, val, sums, mins)
+    return val, sums, mins
+
+
+def l1_values(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool = False) -> np.ndarray:
+    """:func:`l1_values_checked` for rows the caller has validated: the values only.
+
+    A row whose ball holds the whole simplex is not read beyond its entry
+    at ``i* = argmax v`` (the value is ``v[i*]``); the other rows are read
+    once, as in :func:`l1_values_checked`.
+    """
+    R = P.shape[0]
+    val = np.empty(R)
+    _pick(_L1_VALUES_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), False, val, val, val)
+    return val
 
 
 def l1_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool = False) -> tuple[np.ndarray, np.ndarray]:

@@ -33,7 +33,7 @@ from numba import njit, prange
 
 from ._kernels import PARALLEL_MIN_ENTRIES, _compile, _locked, parallel_ok
 
-__all__ = ["l1_rows_csr", "l1_values_csr", "linf_rows_csr", "weighted_l1_rows_csr", "replace_rows_csr", "csr_rows_ok"]
+__all__ = ["l1_rows_csr", "l1_values_csr", "l1_values_csr_checked", "linf_rows_csr", "weighted_l1_rows_csr", "replace_rows_csr", "csr_rows_ok"]
 
 #: Rows with at most this many entries walk by selection (no allocation); longer rows sort.
 _SELECT_MAX = 24
@@ -202,12 +202,42 @@ def l1_rows_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: np
         bool(support_only))
 
 
-def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # pragma: no cover - compiled
-    """``max_p p . v`` per row without writing the rows (the robust Bellman operator's need)."""
+def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only, check, S, tol):  # pragma: no cover - compiled
+    """``max_p p . v`` per row without writing the rows (the robust Bellman operator's need).
+
+    Returns ``(val, bad)``. With ``check``, each row is first validated
+    while it comes into cache, as :func:`_csr_rows_ok` does (indices
+    strictly increasing in ``[0, S)``, entries in ``(0, 1]``, the sum within
+    ``tol`` of 1), and ``bad`` counts the rows that fail (their values are
+    then meaningless); the pointers are checked before any row is read
+    (``bad = R + 1`` when they are not canonical). Without ``check``, ``bad`` is 0.
+    """
     R = indptr.shape[0] - 1
     val = np.empty(R, dtype=np.float64)
+    if check:
+        if indptr[0] != 0 or indptr[R] != data.shape[0] or indices.shape[0] != data.shape[0]:
+            return val, R + 1
+        for r in range(R):
+            if indptr[r + 1] < indptr[r]:
+                return val, R + 1
+    bad = 0
     for r in prange(R):
         a, b = indptr[r], indptr[r + 1]
+        if check:
+            prev = -1
+            acc = 0.0
+            nb = 0
+            for k in range(a, b):
+                j = indices[k]
+                x = data[k]
+                nb += (j <= prev) | (x <= 0.0) | (x > 1.0) | (x != x)
+                acc += x
+                prev = j
+            nb += (prev >= S) | (abs(acc - 1.0) > tol) | (acc != acc)
+            if nb > 0:
+                bad += 1
+                val[r] = np.nan
+                continue
         if psi[r] >= 2.0 and not support_only:  # the whole simplex: v[i*] (no scan of the row)
             val[r] = v[istar_all]
             continue
@@ -286,7 +316,7 @@ def _l1_values_csr(indptr, indices, data, v, istar_all, psi, support_only):  # p
             left -= take
             lv, li = bv, indices[best]
         val[r] = dot
-    return val
+    return val, bad
 
 
 _L1_VALUES_CSR = _compile(_l1_values_csr)
@@ -306,7 +336,28 @@ def l1_values_csr(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, v: 
     return _pick_csr(_L1_VALUES_CSR, data, L1_CSR_PARALLEL_MIN_ENTRIES)(
         np.ascontiguousarray(indptr, dtype=idx_t), np.ascontiguousarray(indices, dtype=idx_t),
         np.ascontiguousarray(data, dtype=np.float64), v, istar, np.ascontiguousarray(psi, dtype=np.float64),
-        bool(support_only))
+        bool(support_only), False, 0, 0.0)[0]
+
+
+def l1_values_csr_checked(P: Any, v: np.ndarray, psi: np.ndarray, support_only: bool, S: int, tol: float
+                          ) -> np.ndarray | None:
+    """:func:`l1_values_csr` on rows not validated yet: the values, or ``None`` if the rows are not usable as they are.
+
+    Each row is checked as :func:`csr_rows_ok` checks it (canonical CSR,
+    float64, entries in ``(0, 1]``, the sum within ``tol`` of 1) while it is
+    read for the value: one pass instead of two. ``None`` sends the caller
+    to the full validation (which copies, canonicalises, normalises past
+    rounding or raises the precise error).
+    """
+    if getattr(P, "format", None) != "csr" or P.dtype != np.float64 or P.indices.dtype not in (np.int32, np.int64) \
+            or P.indptr.dtype != P.indices.dtype:
+        return None
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    istar = int(v.shape[0] - 1 - np.argmax(v[::-1]))
+    val, bad = _pick_csr(_L1_VALUES_CSR, P.data, L1_CSR_PARALLEL_MIN_ENTRIES)(
+        P.indptr, P.indices, P.data, v, istar, np.ascontiguousarray(psi, dtype=np.float64), bool(support_only),
+        True, int(S), float(tol))
+    return None if bad else val
 
 
 # ---------------------------------------------------------------------------

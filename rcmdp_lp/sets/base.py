@@ -179,6 +179,23 @@ class AmbiguitySet(abc.ABC):
         """Optional fused ``(p, p @ v, row_sums, row_flags)`` (input check in the same pass), or ``None``."""
         return None
 
+    def worst_values(self, P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray | None) -> np.ndarray:
+        """``max_{p in set_r} p . v`` for validated dense rows ``P`` ``(R, S)``, ``S >= 2`` (the robust Bellman operator).
+
+        Default: the values of :meth:`worst_rows` (``"fast"``); a set that
+        can skip forming the rows overrides it.
+        """
+        return self.worst_rows(P, v, psi, W, "fast")[1]
+
+    def worst_values_checked(self, P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray | None):
+        """Optional fused ``(p @ v, row_sums, row_flags)`` without the rows ``p``, or ``None`` (the default).
+
+        What :func:`rcmdp_lp.worst_case_values` uses on dense rows: a set
+        with a kernel that reads each row once and writes nothing of its
+        size overrides it; ``None`` makes the caller use :meth:`worst_rows`.
+        """
+        return None
+
     # -- the adversary's response to a fixed policy (every rectangularity) ----
     def policy_worst_kernel(self, model: Any, pi: np.ndarray, v: np.ndarray,
                             method: str = "fast") -> tuple[np.ndarray, np.ndarray]:
@@ -399,6 +416,17 @@ class AmbiguitySet(abc.ABC):
     def worst_values_csr(self, P: Any, v: np.ndarray, psi: np.ndarray, W: np.ndarray | None) -> np.ndarray:
         """``max_{p in set_r} p . v`` per CSR row without forming the rows (default: :meth:`worst_rows_csr`)."""
         return self.worst_rows_csr(P, v, psi, W)[1]
+
+    def worst_values_csr_checked(self, P: Any, v: np.ndarray, psi: np.ndarray, S: int, tol: float
+                                 ) -> np.ndarray | None:
+        """Optional: :meth:`worst_values_csr` on CSR rows not validated yet, checked in the same pass.
+
+        Returns the values, or ``None`` when the rows are not canonical,
+        positive and summing to 1 within ``tol`` as they are, or when the set
+        has no such kernel (this default); the caller then validates the rows
+        and calls :meth:`worst_values_csr`.
+        """
+        return None
 
     def norm_csr(self, D: Any, shape: tuple[int, ...]) -> np.ndarray:
         """The set's norm of the sparse differences ``D = K - P`` (CSR ``(R, S)``) per row (float)."""

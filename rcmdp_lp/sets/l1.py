@@ -65,6 +65,12 @@ class L1Ball(AmbiguitySet):
         # same pass over the data as the greedy and the value.
         return _kernels.l1_rows_checked(P, v, psi, self.support_only)
 
+    def worst_values(self, P, v, psi, W):
+        return _kernels.l1_values(P, v, psi, self.support_only)
+
+    def worst_values_checked(self, P, v, psi, W):
+        return _kernels.l1_values_checked(P, v, psi, self.support_only)
+
     # -- sparse rows --
     def check_sparse(self, what):
         return None
@@ -84,6 +90,11 @@ class L1Ball(AmbiguitySet):
         from ._sparse_kernels import l1_values_csr
 
         return l1_values_csr(P.indptr, P.indices, P.data, v, psi, self.support_only)
+
+    def worst_values_csr_checked(self, P, v, psi, S, tol):
+        from ._sparse_kernels import l1_values_csr_checked
+
+        return l1_values_csr_checked(P, v, psi, self.support_only, S, tol)
 
     def norm_csr(self, D, shape):
         return np.asarray(abs(D).sum(axis=1)).reshape(-1)
