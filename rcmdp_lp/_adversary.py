@@ -17,10 +17,11 @@ from scipy import linalg, sparse
 from scipy.sparse import linalg as splinalg
 
 from ._errors import ConvergenceError
+from ._porteus import porteus_solve
 
 __all__ = ["best_response", "best_response_values", "policy_values", "policy_matrix", "policy_matrix_csr", "sparse_policy_values",
            "sparse_occupancy", "SparseSolve", "SPLU_MAX_STATES",
-           "dense_krylov", "DENSE_KRYLOV_MIN_STATES"]
+           "dense_krylov", "DENSE_KRYLOV_MIN_STATES", "DENSE_PORTEUS_MIN_STATES"]
 
 
 def policy_matrix(K: Any, pi: np.ndarray) -> Any:
@@ -34,8 +35,18 @@ def policy_matrix(K: Any, pi: np.ndarray) -> Any:
 
 
 #: Dense policy evaluations with at least this many states try restarted GMRES first (:func:`dense_krylov`);
-#: smaller ones (and any system GMRES does not finish within its budget) use the dense LU.
-DENSE_KRYLOV_MIN_STATES = 100
+#: smaller ones (and any system GMRES does not finish within its budget) use the dense LU. The crossover
+#: measured on random mixing rows (gamma 0.95, one BLAS thread, 2-core machine, two runs): LU 0.5-0.8 ms vs
+#: GMRES 1.3-2.0 ms at 150 states, 1.1-1.6 vs 2.2-4.5 at 200, 2.0-3.9 vs 1.8-5.1 at 300, 4.0 vs 3.0 at 400,
+#: 11 vs 5 at 600 (the Python overhead of GMRES's steps dominates below a few hundred states).
+DENSE_KRYLOV_MIN_STATES = 300
+#: Dense policy evaluations with at least this many states try value iteration with Porteus's extrapolation
+#: first (:func:`rcmdp_lp._porteus.porteus_solve`, compiled sweeps, at most ``DENSE_PORTEUS_SWEEPS``; it
+#: stops early when its error bound stalls), then GMRES, then the LU. Measured on random mixing rows at
+#: gamma 0.95 (one BLAS thread): 0.55 ms against the LU's 1.45 ms at 200 states, 3.3 ms against GMRES's
+#: 7.5 ms at 600; on a slowly mixing ring it gives up after about six sweeps (0.3 ms at 200 states).
+DENSE_PORTEUS_MIN_STATES = 64
+DENSE_PORTEUS_SWEEPS = 60
 #: The dense GMRES stops when ``max |c^pi - M v| <= _DENSE_KRYLOV_ULPS eps (max|v| + max|c^pi|)`` (the float floor).
 _DENSE_KRYLOV_ULPS = 16
 _DENSE_KRYLOV_RESTART = 20
@@ -44,15 +55,25 @@ _DENSE_KRYLOV_RESTART = 20
 def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *, x0: np.ndarray | None = None) -> np.ndarray:
     """Solve ``(I - gamma P^pi_K) v = c^pi`` (float64; sparse ``K``: :func:`sparse_policy_values`).
 
-    Dense: from ``DENSE_KRYLOV_MIN_STATES`` states on, restarted GMRES from
-    ``x0`` (:func:`dense_krylov`, ``O(S^2)`` per step) to the float floor
-    within a budget of about a fifth of the LU's work, the LU otherwise.
+    Dense: from ``DENSE_PORTEUS_MIN_STATES`` states on, extrapolated value
+    iteration from ``x0`` first (:func:`rcmdp_lp._porteus.porteus_solve`,
+    accepted only at the float floor of the true residual); from
+    ``DENSE_KRYLOV_MIN_STATES`` states on, restarted GMRES from ``x0``
+    (:func:`dense_krylov`, ``O(S^2)`` per step) to the float floor within a
+    budget of about a fifth of the LU's work; the LU otherwise.
     """
     if sparse.issparse(K):
         return sparse_policy_values(K, c, pi, gamma, x0=x0).values
     S = K.shape[0]
-    M = np.eye(S) - gamma * policy_matrix(K, pi)
+    Ppi = policy_matrix(K, pi)
     b = (pi * c).sum(axis=1)
+    if S >= DENSE_PORTEUS_MIN_STATES:
+        v = porteus_solve(Ppi, b, gamma, x0, DENSE_PORTEUS_SWEEPS)
+        if v is not None:
+            return v
+    M = Ppi
+    M *= -gamma  # I - gamma P^pi in place (no identity temporary)
+    M.flat[:: S + 1] += 1.0
     if S >= DENSE_KRYLOV_MIN_STATES:
         v = dense_krylov(M, b, x0, max(24, S // 16))
         if v is not None:
@@ -426,6 +447,8 @@ def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *
     K = np.asarray(model.transitions if K0 is None else K0, dtype=np.float64)
     owned = False  # K is the caller's (or the model's) array until the first replacement
     v = policy_values(K, c, pi, g)
+    if amb.rectangularity == "sa" and model.S > 1:
+        return _best_response_rows(model, pi, c, K, v, max_iter=max_iter, rtol=rtol, floor=floor)
     for it in range(max_iter + 1):
         Knew, Kv = amb.policy_worst_kernel(model, pi, v)
         improve = amb.improving(pi, Kv - _rows_dot(K, v), rtol * (floor + float(np.max(np.abs(v)))))
@@ -440,6 +463,45 @@ def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *
         else:
             K = np.where(improve[..., None], Knew, K)  # one pass: the copy and the replacement
             owned = True
+        v = policy_values(K, c, pi, g, x0=v)
+    raise ConvergenceError(f"adversary policy iteration did not converge in {max_iter} iterations")
+
+
+def _best_response_rows(model, pi: np.ndarray, c: np.ndarray, K: np.ndarray, v: np.ndarray, *, max_iter: int,
+                        rtol: float, floor: float) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """Adversary policy iteration on dense rows of an s,a-rectangular set, values first.
+
+    The improvement check needs only the worst-case values against ``v``
+    (:meth:`AmbiguitySet.worst_values`: the L1 ball reads each row once and
+    writes nothing of its size); the worst-case rows are formed only for the
+    rows that improve. The iterates, the replaced rows and the answer are
+    those of the generic loop of :func:`best_response_values` (the same
+    greedy against the same ``v``).
+    """
+    amb = model.ambiguity
+    S, A = model.S, model.A
+    g = model.gamma
+    P = model.transitions.reshape(S * A, S)
+    psi = np.ascontiguousarray(amb.radius_for((S, A)), dtype=np.float64).reshape(-1)
+    W = amb.row_weights((S, A, S))
+    owned = False
+    for it in range(max_iter + 1):
+        Kv = np.asarray(amb.worst_values(P, v, psi, W)).reshape(S, A)
+        improve = amb.improving(pi, Kv - _rows_dot(K, v), rtol * (floor + float(np.max(np.abs(v)))))
+        if not improve.any():
+            return v, K, it, Kv
+        if it == max_iter:
+            break
+        if improve.all():
+            Knew, _ = amb.worst_rows(P, v, psi, W, "fast")
+            K, owned = Knew.reshape(S, A, S), True  # every row replaced: a fresh array
+        else:
+            rows = np.flatnonzero(improve.reshape(-1))
+            Knew, _ = amb.worst_rows(np.ascontiguousarray(P[rows]), v, psi[rows], None if W is None else W[rows],
+                                     "fast")
+            if not owned:
+                K, owned = np.array(K, dtype=np.float64), True
+            K.reshape(S * A, S)[rows] = Knew
         v = policy_values(K, c, pi, g, x0=v)
     raise ConvergenceError(f"adversary policy iteration did not converge in {max_iter} iterations")
 

@@ -160,7 +160,48 @@ def test_dense_krylov_matches_lu_and_falls_back():
     assert np.max(np.abs(_adversary.dense_krylov(M, b, lu, 24) - lu)) <= 1e-13 * np.abs(lu).max()
 
 
+def test_porteus_solve_matches_lu_and_gives_up_where_rows_do_not_mix():
+    from rcmdp_lp._porteus import porteus_solve
+
+    rng = np.random.default_rng(5)
+    eps = np.finfo(float).eps
+    for S, g in ((80, 0.95), (200, 0.99), (150, 0.5)):
+        P = rng.dirichlet(np.ones(S), size=S)
+        b = rng.normal(size=S) * 10.0
+        lu = np.linalg.solve(np.eye(S) - g * P, b)
+        x = porteus_solve(P, b, g, None, 60)
+        assert x is not None, (S, g)
+        # the acceptance rule: the true residual at the float floor, hence within 16 eps (...) / (1 - g) of v
+        assert np.max(np.abs(b - (x - g * P @ x))) <= 16 * eps * (np.abs(x).max() + np.abs(b).max())
+        assert np.max(np.abs(x - lu)) <= 16 * eps * (np.abs(x).max() + np.abs(b).max()) / (1 - g) * 1.01, (S, g)
+        # a warm start at the answer is accepted at once
+        assert np.max(np.abs(porteus_solve(P, b, g, lu, 60) - lu)) <= 1e-13 * np.abs(lu).max()
+    # a slowly mixing ring and a deterministic cycle: the bound stalls, None (the caller's LU serves)
+    S = 200
+    i = np.arange(S)
+    ring = np.zeros((S, S))
+    ring[i, i], ring[i, (i + 1) % S], ring[i, (i - 1) % S] = 0.5, 0.3, 0.2
+    assert porteus_solve(ring, rng.random(S), 0.95, None, 60) is None
+    assert porteus_solve(np.roll(np.eye(S), 1, axis=1), rng.random(S), 0.95, None, 60) is None
+    # the whole route: policy values on the ring equal the LU's
+    K = np.repeat(ring[:, None, :], 2, axis=1)
+    pi = rng.dirichlet(np.ones(2), size=S)
+    c = rng.random((S, 2))
+    v = _adversary.policy_values(K, c, pi, 0.95)
+    lu = np.linalg.solve(np.eye(S) - 0.95 * ring, (pi * c).sum(axis=1))
+    assert np.max(np.abs(v - lu)) <= 1e-13 * np.abs(lu).max()
+
+
+def test_policy_values_porteus_route_matches_lu(monkeypatch):
+    m, pi = _dense_model(_adversary.DENSE_PORTEUS_MIN_STATES + 36, 3, 4)
+    v = _adversary.policy_values(m.transitions, m.costs, pi, m.gamma)
+    monkeypatch.setattr(_adversary, "DENSE_PORTEUS_MIN_STATES", 10**9)
+    v_lu = _adversary.policy_values(m.transitions, m.costs, pi, m.gamma)
+    assert np.max(np.abs(v - v_lu)) <= 1e-12 * np.abs(v_lu).max()
+
+
 def test_policy_values_krylov_route_matches_lu(monkeypatch):
+    monkeypatch.setattr(_adversary, "DENSE_PORTEUS_MIN_STATES", 10**9)  # GMRES itself, not the sweeps before it
     m, pi = _dense_model(_adversary.DENSE_KRYLOV_MIN_STATES + 20, 3, 1)
     v = _adversary.policy_values(m.transitions, m.costs, pi, m.gamma)
     monkeypatch.setattr(_adversary, "DENSE_KRYLOV_MIN_STATES", 10**9)
@@ -170,6 +211,7 @@ def test_policy_values_krylov_route_matches_lu(monkeypatch):
 
 @pytest.mark.parametrize("psi, support_only", [(0.05, False), (3.0, False), (1.2, True)])
 def test_robust_evaluate_krylov_route_matches_lu_and_vi(monkeypatch, psi, support_only):
+    monkeypatch.setattr(_adversary, "DENSE_PORTEUS_MIN_STATES", 10**9)
     S = _adversary.DENSE_KRYLOV_MIN_STATES + 10
     m, pi = _dense_model(S, 3, 2, conc=0.5, gamma=0.9)
     if support_only:

@@ -55,7 +55,7 @@ def _copy_stats(row, o, v, S):  # pragma: no cover - compiled
     return acc, -neg, dot
 
 
-def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins):  # pragma: no cover - compiled
+def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats=True):  # pragma: no cover - compiled
     """The L1 greedy of docs/sets.md fused with the input check and the value (every entry of ``out`` written).
 
     One read-only pass per row takes its sum and minimum (the caller raises
@@ -82,6 +82,14 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins):  # pragma: 
             h0 = 0.5 * psi[r]
             p0 = row[order[S - 1]]
             e0 = h0 if h0 > 0.0 else 0.0
+            if not stats and h0 >= 1.0 - p0:
+                # validated rows (no statistics wanted) whose ball holds the whole simplex: the unit
+                # vector at i*, the row not read beyond p[i*]
+                for j in range(S):
+                    o[j] = 0.0
+                o[order[S - 1]] = 1.0
+                val[r] = v[order[S - 1]]
+                continue
             copied = not (h0 >= 1.0 - p0) and not (e0 > 0.5 * (1.0 - p0))
         if copied:
             acc, mn, dot = _copy_stats(row, o, v, S)
@@ -553,8 +561,17 @@ def l1_values(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool 
 
 
 def l1_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Compiled L1 greedy: ``(p, p @ v)`` for the rows of ``P`` ``(R, S)`` (C-contiguous float64)."""
-    return l1_rows_checked(P, v, psi, support_only)[:2]
+    """Compiled L1 greedy: ``(p, p @ v)`` for the validated rows of ``P`` ``(R, S)`` (C-contiguous float64).
+
+    :func:`l1_rows_checked` without the statistics: a row whose ball holds
+    the whole simplex is not read beyond ``p[i*]`` (its answer is the unit
+    vector at ``i*``); the others get the same pass and walk.
+    """
+    R = P.shape[0]
+    out = np.empty_like(P)
+    val = np.empty(R)
+    _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, val, val, False)
+    return out, val
 
 
 def linf_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
