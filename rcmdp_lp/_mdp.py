@@ -32,7 +32,7 @@ import numpy as np
 from scipy import sparse
 
 from ._errors import ConvergenceError
-from ._adversary import best_response, policy_matrix, policy_values
+from ._adversary import best_response, best_response_values, policy_matrix, policy_values
 from ._evaluate import worst_kernel
 from ._model import RCMDP
 
@@ -179,10 +179,18 @@ def box_pi(
     g = model.gamma
     pi = greedy_fill(c, lo, hi) if policy is None else np.array(policy, dtype=np.float64)
     K = kernel
+    Kv = None
     for it in range(max_iter + 1):
-        v, K = robust_values(model, c, pi, K, robust=robust)
-        Kw = worst(model, v) if robust else model.transitions
-        q = c + g * np.reshape(Kw @ v, c.shape)
+        if robust:
+            # the adversary's final check computed the worst-case values against v: q without a kernel
+            v, K, _, Kv = best_response_values(model, pi, c, K, max_iter=1000, rtol=IMPROVE_TOL, floor=1.0)
+        else:
+            v, K = robust_values(model, c, pi, K, robust=False)
+        if Kv is None:
+            Kw = worst(model, v) if robust else model.transitions
+            Kv = np.reshape(Kw @ v, c.shape)
+        q = c + g * Kv
+        Kv = None
         new = greedy_fill(q, lo, hi)
         cur = (pi * q).sum(axis=1)
         best = (new * q).sum(axis=1)
@@ -196,6 +204,7 @@ def box_pi(
     Tv = best
     r = float(np.max(v - Tv))
     lower = v - max(r, 0.0) / (1.0 - g)
+    Kw = worst(model, v) if robust else model.transitions  # the worst-case rows against the final values, once
     return BoxSolution(
         policy=pi, values=v, kernel=Kw, q=q, lower_values=lower,
         residual=float(np.max(np.abs(Tv - v))), iterations=it,
