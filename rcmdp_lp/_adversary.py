@@ -495,6 +495,13 @@ def _best_response_rows(model, pi: np.ndarray, c: np.ndarray, K: np.ndarray, v: 
         if improve.all():
             Knew, _ = amb.worst_rows(P, v, psi, W, "fast")
             K, owned = Knew.reshape(S, A, S), True  # every row replaced: a fresh array
+        elif 4 * int(np.count_nonzero(improve)) >= improve.size:
+            # many rows: all rows in one pass (gathering the rows costs more than the kernel saves)
+            Knew = amb.worst_rows(P, v, psi, W, "fast")[0].reshape(S, A, S)
+            if owned:
+                np.copyto(K, Knew, where=improve[..., None])
+            else:
+                K, owned = np.where(improve[..., None], Knew, K), True
         else:
             rows = np.flatnonzero(improve.reshape(-1))
             Knew, _ = amb.worst_rows(np.ascontiguousarray(P[rows]), v, psi[rows], None if W is None else W[rows],

@@ -300,3 +300,45 @@ def test_sparse_validation_fast_path_matches_general_path(monkeypatch):
     neg = sparse.csr_array((np.r_[1.5, -0.5], [1, 2], [0, 2]), shape=(1, S))
     with pytest.raises(ValueError, match=r"expected a probability >= 0"):
         _validation.sparse_transitions(neg, "nominal", rows=True)
+
+
+def _generic_best_response(m, pi, c):
+    """The generic adversary policy iteration (every row re-formed each step): the independent route."""
+    K = np.asarray(m.transitions)
+    v = _adversary.policy_values(K, c, pi, m.gamma)
+    for it in range(1000):
+        Knew, Kv = m.ambiguity.policy_worst_kernel(m, pi, v)
+        improve = Kv - np.einsum("sat,t->sa", K, v) > 256 * np.finfo(float).eps * np.abs(v).max()
+        if not improve.any():
+            return v, K, it
+        K = np.where(improve[..., None], Knew, K)
+        v = _adversary.policy_values(K, c, pi, m.gamma)
+    raise AssertionError("no convergence")
+
+
+@pytest.mark.parametrize("S, A, psi, support_only", [(6, 3, 0.05, False), (30, 4, 0.3, False), (80, 3, 1.7, False),
+                                                     (40, 5, 0.6, True), (70, 2, 2.5, False)])
+def test_values_first_adversary_matches_generic_loop(monkeypatch, S, A, psi, support_only):
+    # the values-first loop forms rows for all, many (one pass) or few (gathered) improving rows: same answer
+    sizes = []
+    real = r.L1Ball.worst_rows
+
+    def spy(self, P, v, psi_, W, method="fast"):
+        sizes.append(P.shape[0])
+        return real(self, P, v, psi_, W, method)
+
+    monkeypatch.setattr(r.L1Ball, "worst_rows", spy)
+    for seed in range(4):
+        m, pi = _dense_model(S, A, 10 + seed, conc=0.3, gamma=0.9, psi=psi)
+        if support_only:
+            P = np.where(np.asarray(m.transitions) < 1e-2, 0.0, m.transitions)
+            m = m.replace(transitions=P / P.sum(axis=-1, keepdims=True), ambiguity=r.L1Ball(psi, support_only=True))
+        c = m.costs
+        v, K, it, Kv = _adversary.best_response_values(m, pi, c, None, rtol=256 * np.finfo(float).eps,
+                                                       floor=np.finfo(float).tiny)
+        v0, K0, it0 = _generic_best_response(m, pi, c)
+        scale = np.abs(v0).max()
+        assert np.max(np.abs(v - v0)) <= 1e-12 * scale, (S, A, psi, seed)
+        assert np.max(np.abs(np.einsum("sat,t->sa", K, v) - Kv)) <= 1e-12 * scale
+        assert m.ambiguity.kernel_violation(K, m.transitions, m.radius) <= 1e-12
+    assert sizes, "the values-first loop formed no rows"
