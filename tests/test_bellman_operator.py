@@ -15,7 +15,7 @@ from scipy import sparse
 
 import rcmdp_lp as r
 from rcmdp_lp.sets import _kernels
-from strategies import ambiguity_sets, policies, prob_rows, sparse_capable_models, srect_instances, value_vectors
+from strategies import policies, prob_rows, sparse_capable_models, srect_instances, value_vectors
 
 #: The worst-case values agree with the kernel-forming routes to rounding: relative to max |v|.
 TOL = 1e-12
@@ -23,18 +23,23 @@ TOL = 1e-12
 
 @st.composite
 def rows_values_set(draw):
+    """Rows ``(R, S)``, a value vector with or without ties, and a set with one radius per row or a scalar."""
     S = draw(st.integers(1, 9))
     R = draw(st.integers(1, 12))
     P = draw(prob_rows((R, S)))
     v = draw(value_vectors(S))
-    amb = draw(ambiguity_sets(R, 1))
-    if np.ndim(amb.radius) == 2:  # the strategy's per-(s, a) radii: one per row here
-        amb = type(amb)(amb.radius[:, 0], support_only=amb.support_only) if amb.kind != "weighted_l1" else \
-            r.WeightedL1Ball(amb.radius[:, 0], amb.weights[:, 0, :1].repeat(S, axis=1), support_only=amb.support_only)
-    if amb.kind == "weighted_l1":
-        amb = r.WeightedL1Ball(amb.radius, np.broadcast_to(np.asarray(amb.weights).reshape(-1)[:1], (R, S)).copy(),
-                               support_only=amb.support_only)
-    return P, v, amb
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    kind = draw(st.sampled_from(["l1", "linf", "weighted_l1"]))
+    radius = draw(st.sampled_from([0.0, 0.05, 0.5, 1.7, 2.0, 3.5, "rows"]))
+    if radius == "rows":
+        radius = rng.choice([0.0, 0.1, 0.7, 2.5], size=R)
+    support_only = draw(st.booleans())
+    if kind == "l1":
+        return P, v, r.L1Ball(radius, support_only=support_only)
+    if kind == "linf":
+        return P, v, r.LInfBall(np.asarray(radius) / 4, support_only=support_only)
+    return P, v, r.WeightedL1Ball(radius, rng.uniform(0.3, 3.0, size=(R, S)), support_only=support_only)
 
 
 @given(rows_values_set())
@@ -63,8 +68,8 @@ def test_bellman_operator_matches_worst_case_dense_and_sparse(ms, data):
         for m in (dense, sp):
             T = r.bellman_operator(m, v, which=which)
             Tpi = r.bellman_operator(m, v, policy=pi, which=which)
-            assert np.max(np.abs(T - q.min(axis=1))) <= TOL * scale, (m.describe() if hasattr(m, "describe") else m, v)
-            assert np.max(np.abs(Tpi - (pi * q).sum(axis=1))) <= TOL * scale
+            assert np.max(np.abs(T - q.min(axis=1))) <= TOL * scale, (m.is_sparse, which, v, T, q)
+            assert np.max(np.abs(Tpi - (pi * q).sum(axis=1))) <= TOL * scale, (m.is_sparse, which, v, pi)
 
 
 @given(srect_instances(max_S=4, max_A=3), st.data())
