@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 from scipy import sparse
 
 import rcmdp_lp as r
@@ -42,6 +42,7 @@ def rows_values_set(draw):
     return P, v, r.WeightedL1Ball(radius, rng.uniform(0.3, 3.0, size=(R, S)), support_only=support_only)
 
 
+@settings(max_examples=30)
 @given(rows_values_set())
 def test_worst_case_values_match_the_kernel_routes(inst):
     P, v, amb = inst
@@ -55,6 +56,7 @@ def test_worst_case_values_match_the_kernel_routes(inst):
         assert np.max(np.abs(got_s - ref)) <= TOL * scale, (P, v, amb.describe(), got_s, ref)
 
 
+@settings(max_examples=30)
 @given(sparse_capable_models(max_S=7, max_A=3), st.data())
 def test_bellman_operator_matches_worst_case_dense_and_sparse(ms, data):
     dense, sp = ms

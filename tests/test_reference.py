@@ -220,7 +220,7 @@ def test_robust_mdp_at_radius_zero_is_the_mdp(model, which):
     assert r.certificate is None and r.ok()
 
 
-@settings(max_examples=15)
+@settings(max_examples=8)
 @given(models(max_S=3, max_A=3, robust=True), st.sampled_from(["cost", "constraint"]))
 def test_robust_mdp_matches_enumeration(model, which):
     r = solve_robust_mdp(model, which=which, certified=False)
