@@ -486,13 +486,22 @@ def _best_response_rows(model, pi: np.ndarray, c: np.ndarray, K: np.ndarray, v: 
     W = amb.row_weights((S, A, S))
     owned = False
     for it in range(max_iter + 1):
-        Kv = np.asarray(amb.worst_values(P, v, psi, W)).reshape(S, A)
+        Knew = None
+        if it == 0 and K is model.transitions:
+            # from the nominal kernel nearly every row improves: form the worst rows at once (their values
+            # come with them) rather than a values pass followed by a rows pass
+            Knew, Kv = amb.worst_rows(P, v, psi, W, "fast")
+            Knew, Kv = Knew.reshape(S, A, S), Kv.reshape(S, A)
+        else:
+            Kv = np.asarray(amb.worst_values(P, v, psi, W)).reshape(S, A)
         improve = amb.improving(pi, Kv - _rows_dot(K, v), rtol * (floor + float(np.max(np.abs(v)))))
         if not improve.any():
             return v, K, it, Kv
         if it == max_iter:
             break
-        if improve.all():
+        if Knew is not None:
+            K, owned = (Knew, True) if improve.all() else (np.where(improve[..., None], Knew, K), True)
+        elif improve.all():
             Knew, _ = amb.worst_rows(P, v, psi, W, "fast")
             K, owned = Knew.reshape(S, A, S), True  # every row replaced: a fresh array
         elif 4 * int(np.count_nonzero(improve)) >= improve.size:
