@@ -10,6 +10,7 @@ whose adversary is not a policy iteration, e.g. a finite set of kernels).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -19,7 +20,8 @@ from scipy.sparse import linalg as splinalg
 from ._errors import ConvergenceError
 
 __all__ = ["best_response", "best_response_values", "policy_values", "policy_matrix", "policy_matrix_csr", "sparse_policy_values",
-           "sparse_occupancy", "SparseSolve", "SPLU_MAX_STATES",
+           "sparse_occupancy", "SparseSolve", "SPLU_MAX_STATES", "SPLU_MAX_BANDED_STATES", "SPLU_MAX_FILL",
+           "splu_fill_bound", "sparse_solver_for",
            "dense_krylov", "DENSE_KRYLOV_MIN_STATES"]
 
 
@@ -158,8 +160,67 @@ def dense_krylov(M: np.ndarray, b: np.ndarray, x0: np.ndarray | None, max_produc
 # sparse kernels (docs/sparse.md)
 # ---------------------------------------------------------------------------
 #: Sparse policy evaluations with at most this many states use the sparse LU
-#: (``scipy.sparse.linalg.splu``); larger ones restarted GMRES (docs/sparse.md).
+#: (``scipy.sparse.linalg.splu``); larger ones restarted GMRES (docs/sparse.md) unless
+#: :func:`sparse_solver_for` predicts a small fill-in.
 SPLU_MAX_STATES = 1_000
+#: Above :data:`SPLU_MAX_STATES` and up to this many states the LU is still used when
+#: :func:`splu_fill_bound` is at most :data:`SPLU_MAX_FILL` entries (none above: GMRES, no check).
+SPLU_MAX_BANDED_STATES = 20_000
+SPLU_MAX_FILL = 1_000_000
+
+
+def splu_fill_bound(Ppi: Any) -> int:
+    """An upper bound on the entries of ``L + U`` of an LU of ``I - gamma Ppi`` (states in their own order).
+
+    Rows and columns with more than ``max(16, 10 sqrt(S))`` entries (COLAMD's
+    dense threshold) are set aside and eliminated last: each adds at most
+    ``2 S`` entries. For the rest, an LU without pivoting in the states' own
+    order fills only inside the envelopes: row ``i`` of ``L`` from its first
+    entry left of the diagonal, column ``j`` of ``U`` from its first entry
+    above it. The bound is ``2 S`` (both diagonals, as SuperLU stores
+    them) plus the two envelope sizes plus the dense part; ``O(nnz)``, no
+    factorisation. SuperLU's own ordering (COLAMD) fills
+    less (2-3 times on the gridworld); a model whose states are numbered at
+    random gets a large bound, hence GMRES (docs/sparse.md).
+    """
+    S = Ppi.shape[0]
+    C = sparse.csr_array(Ppi)
+    rows = np.repeat(np.arange(S, dtype=np.int64), np.diff(C.indptr))
+    cols = np.asarray(C.indices, dtype=np.int64)
+    lim = max(16.0, 10.0 * math.sqrt(S))
+    dense = (np.diff(C.indptr) > lim) | (np.bincount(cols, minlength=S) > lim)
+    n_dense = int(dense.sum())
+    if n_dense:
+        keep = ~(dense[rows] | dense[cols])
+        rank = np.cumsum(~dense) - 1  # the sparse states renumbered in their order
+        rows, cols = rank[rows[keep]], rank[cols[keep]]
+    n = S - n_dense
+    first_l = np.arange(n, dtype=np.int64)  # row envelope of L: first column <= i
+    np.minimum.at(first_l, rows, cols)
+    first_u = np.arange(n, dtype=np.int64)  # column envelope of U: first row <= j
+    np.minimum.at(first_u, cols, rows)
+    idx = np.arange(n, dtype=np.int64)
+    return int(2 * S + (idx - first_l).sum() + (idx - first_u).sum() + 2 * n_dense * S)
+
+
+def sparse_solver_for(Ppi: Any) -> str:
+    """``"splu"`` or ``"gmres"``: the solver of ``(I - gamma Ppi) x = b`` (and its transpose) for a CSR ``Ppi`` ``(S, S)``.
+
+    The sparse LU when ``S <=`` :data:`SPLU_MAX_STATES` (1,000), or when
+    ``S <=`` :data:`SPLU_MAX_BANDED_STATES` (20,000) and
+    :func:`splu_fill_bound` is at most :data:`SPLU_MAX_FILL` (10^6 entries:
+    a factorisation of about 0.02-0.05 s here, e.g. the gridworld up to
+    about 70 x 70); GMRES otherwise. On the 50 x 50 gridworld
+    (near-deterministic policies, gamma 0.99) the LU took 0.02 s per solve
+    and GMRES 0.05-0.12 s, stopping at its 12-round cap with a residual of
+    1e-8 (docs/sparse.md).
+    """
+    S = Ppi.shape[0]
+    if S <= SPLU_MAX_STATES:
+        return "splu"
+    if S > SPLU_MAX_BANDED_STATES:
+        return "gmres"
+    return "splu" if splu_fill_bound(Ppi) <= SPLU_MAX_FILL else "gmres"
 
 
 def policy_matrix_csr(K: Any, pi: np.ndarray) -> Any:
@@ -329,7 +390,7 @@ def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *,
                          method: str | None = None, Ppi: Any = None) -> SparseSolve:
     """Solve ``(I - gamma P^pi_K) v = c^pi`` for CSR rows ``K`` ``(S*A, S)``.
 
-    ``S <= SPLU_MAX_STATES`` (or ``method="splu"``): sparse LU
+    :func:`sparse_solver_for` ``"splu"`` (or ``method="splu"``): sparse LU
     (SuperLU, COLAMD ordering) and one step of iterative refinement.
     Otherwise (or ``method="gmres"``): GMRES from ``x0`` in refinement
     rounds (:func:`_krylov`), each one GMRES(30) cycle (:func:`_gmres_cycle`)
@@ -344,7 +405,7 @@ def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *,
     S = pi.shape[0]
     Ppi = policy_matrix_csr(K, pi) if Ppi is None else Ppi
     cpi = (pi * c).sum(axis=1)
-    use = method or ("splu" if S <= SPLU_MAX_STATES else "gmres")
+    use = method or sparse_solver_for(Ppi)
     its = 0
     if use == "splu":
         M = sparse.csr_array(sparse.identity(S, format="csr") - gamma * Ppi)
@@ -362,15 +423,15 @@ def sparse_occupancy(Ppi: Any, p0: np.ndarray, gamma: float, *, x0: np.ndarray |
                      method: str | None = None) -> SparseSolve:
     """Solve ``(I - gamma P^pi^T) d = p0`` (the unnormalised discounted occupancy) for a CSR ``Ppi`` ``(S, S)``.
 
-    The transposed system of :func:`sparse_policy_values`, by the same rule:
-    sparse LU up to :data:`SPLU_MAX_STATES` states, else GMRES from ``x0``
+    The transposed system of :func:`sparse_policy_values`, by the same rule
+    (:func:`sparse_solver_for`): sparse LU, else GMRES from ``x0``
     to the float floor (``max |r| <= 64 eps (max|d| + max|p0|)``) on the
     transposed matrix (a CSC view, no copy); ``residual`` is
     ``max |p0 + gamma P^T d - d|`` recomputed.
     """
     S = Ppi.shape[0]
     b = np.asarray(p0, dtype=np.float64)
-    use = method or ("splu" if S <= SPLU_MAX_STATES else "gmres")
+    use = method or sparse_solver_for(Ppi)
     its = 0
     PT = Ppi.T
     if use == "splu":

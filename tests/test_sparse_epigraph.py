@@ -126,3 +126,49 @@ def test_sparse_reference_root_bracket_equals_dense_root():
     assert a.lower_check == b.lower_check == "exact-root", (a, b)
     assert abs(a.lower - b.lower) <= 1e-12 * abs(a.lower) and abs(a.upper - b.upper) <= 1e-9 * abs(a.upper), (a, b)
     assert b.lower <= b.upper and b.certificate.verdict == "meets" and b.status == "incomplete", b
+
+
+def test_sparse_solver_rule_lu_on_a_grid_gmres_on_an_expander(monkeypatch):
+    """The LU/GMRES rule (rcmdp_lp._adversary.sparse_solver_for): above SPLU_MAX_STATES the gridworld's
+    predicted fill-in is small, so the LU; a random 5-next-state model's is not, so GMRES. The fill bound
+    bounds the fill of SuperLU's factor in the states' order without pivoting; the LU route gives the GMRES
+    route's values and occupancies within 1e-12 of the scale 1/(1 - gamma)."""
+    from scipy import sparse
+    from scipy.sparse import linalg as splinalg
+
+    from rcmdp_lp import _adversary, domains
+    from rcmdp_lp._adversary import (SPLU_MAX_FILL, SPLU_MAX_STATES, policy_matrix_csr, sparse_occupancy,
+                                     sparse_policy_values, sparse_solver_for, splu_fill_bound)
+
+    m = domains.gridworld(40, budget=1.0, sparse=True).model  # S = 1600 > SPLU_MAX_STATES
+    assert m.S > SPLU_MAX_STATES
+    rng = np.random.default_rng(0)
+    pi = rng.dirichlet(np.ones(m.A), size=m.S)
+    Ppi = policy_matrix_csr(m.transitions, pi)
+    bound = splu_fill_bound(Ppi)
+    M = sparse.csc_matrix(sparse.identity(m.S, format="csc") - m.gamma * sparse.csc_matrix(Ppi))
+    lu = splinalg.splu(M, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    assert np.array_equal(lu.perm_r, np.arange(m.S)) and np.array_equal(lu.perm_c, np.arange(m.S))
+    assert lu.L.nnz + lu.U.nnz <= bound <= SPLU_MAX_FILL, (lu.L.nnz + lu.U.nnz, bound)
+    assert sparse_solver_for(Ppi) == "splu"
+    scale = 1.0 / (1.0 - m.gamma)
+    a = sparse_policy_values(m.transitions, m.costs, pi, m.gamma)
+    b = sparse_policy_values(m.transitions, m.costs, pi, m.gamma, method="gmres")
+    assert a.method == "splu" and b.method == "gmres" and np.max(np.abs(a.values - b.values)) <= 1e-12 * scale
+    d = sparse_occupancy(Ppi, m.initial, m.gamma)
+    e = sparse_occupancy(Ppi, m.initial, m.gamma, method="gmres")
+    assert d.method == "splu" and np.max(np.abs(d.values - e.values)) <= 1e-12 * scale
+    # a column receiving mass from every row (the worst case off the support) is set aside, not a fill-in
+    Pd = sparse.csr_array(0.9 * Ppi + 0.1 * sparse.csr_array((np.ones(m.S), (np.arange(m.S), np.zeros(m.S, int))),
+                                                              shape=(m.S, m.S)))
+    assert sparse_solver_for(Pd) == "splu" and splu_fill_bound(Pd) <= bound + 4 * m.S
+    # an expander: 5 random next states per row
+    S = 1500
+    cols = rng.integers(0, S, size=(S, 5))
+    R = sparse.csr_array((rng.random(S * 5) + 0.1, (np.repeat(np.arange(S), 5), cols.ravel())), shape=(S, S))
+    R = sparse.csr_array(R / R.sum(axis=1)[:, None])
+    assert splu_fill_bound(R) > SPLU_MAX_FILL and sparse_solver_for(R) == "gmres"
+    # above SPLU_MAX_BANDED_STATES no prediction: GMRES
+    monkeypatch.setattr(_adversary, "SPLU_MAX_BANDED_STATES", m.S - 1)
+    assert sparse_solver_for(Ppi) == "gmres"
+    assert sparse_policy_values(m.transitions, m.costs, pi, m.gamma).method == "gmres"

@@ -23,6 +23,7 @@ def test_kernel_gradient_csr_equals_dense(monkeypatch):
     from rcmdp_lp import _adversary
 
     monkeypatch.setattr(_adversary, "SPLU_MAX_STATES", 0)  # the Krylov route, not the small-model LU
+    monkeypatch.setattr(_adversary, "SPLU_MAX_BANDED_STATES", 0)  # nor the LU of a small predicted fill-in
     m = _model()
     rng = np.random.default_rng(0)
     pi = rng.dirichlet(np.ones(m.A), size=m.S)
@@ -80,6 +81,7 @@ def test_warm_started_sparse_gradient_equals_the_cold_dense_one(monkeypatch, var
     from rcmdp_pg._train import lagrangian_gradient
 
     monkeypatch.setattr(_adversary, "SPLU_MAX_STATES", 0)  # GMRES with warm starts, not the small-model LU
+    monkeypatch.setattr(_adversary, "SPLU_MAX_BANDED_STATES", 0)  # nor the LU of a small predicted fill-in
     m = _model(S=30, A=3, seed=4)
     s = m.to_sparse()
     rng = np.random.default_rng(2)

@@ -36,6 +36,7 @@ if solver == "splu":
     adv.SPLU_MAX_STATES = 10**9
 elif solver == "gmres":
     adv.SPLU_MAX_STATES = 0
+    adv.SPLU_MAX_BANDED_STATES = 0
 w, wpi = random_sparse_model(2000, 4, 5, seed=1)   # warm-up: load the compiled kernels (serial and parallel)
 r.robust_evaluate(w, wpi, method=method)
 del w, wpi
