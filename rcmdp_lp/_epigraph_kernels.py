@@ -12,10 +12,21 @@ __all__ = ["_prox_dual_nb"]
 
 
 @njit(cache=True, nogil=True)
-def _proj_row(y: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """Euclidean projection of one vector onto the simplex (sort-based), written into ``out``."""
+def _insertion_sort_desc(y: np.ndarray, u: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``u[:] = y`` sorted in decreasing order (insertion sort; ``u`` and ``y`` distinct)."""
+    for k in range(y.shape[0]):
+        x = y[k]
+        i = k
+        while i > 0 and u[i - 1] < x:
+            u[i] = u[i - 1]
+            i -= 1
+        u[i] = x
+
+
+@njit(cache=True, nogil=True)
+def _proj_tail(y: np.ndarray, u: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The projection of ``y`` onto the simplex into ``out``, given ``u``: ``y`` in decreasing order (may be ``out``)."""
     n = y.shape[0]
-    u = np.sort(y)[::-1]
     css = 0.0
     theta = 0.0
     for k in range(n):
@@ -30,6 +41,20 @@ def _proj_row(y: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - com
         tot += out[k]
     for k in range(n):
         out[k] /= tot
+
+
+@njit(cache=True, nogil=True)
+def _proj_row(y: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Euclidean projection of one vector onto the simplex (sort-based), written into ``out`` (not ``y``).
+
+    Up to 16 entries (the number of actions) the decreasing order is an insertion sort into ``out``
+    (no allocation; the same order as ``np.sort``, so the same result to the bit); beyond, ``np.sort``.
+    """
+    if y.shape[0] <= 16:
+        _insertion_sort_desc(y, out)
+        _proj_tail(y, out, out)
+    else:
+        _proj_tail(y, np.sort(y)[::-1], out)
 
 
 @njit(cache=True, nogil=True)
