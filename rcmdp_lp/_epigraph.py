@@ -38,7 +38,9 @@ A threshold ``b`` is decided as
   first-order model over the whole simplex cannot reach ``F_b <= 0``
   (``min_{pi'} max_i [f_i + <g_i, pi' - pi>] > 0``, a Fritz John point up to
   tolerance): the lower end is raised, on local evidence only (the
-  problem is not convex);
+  problem is not convex; a feasible policy found later with ``vhat`` below
+  such a threshold refutes it, and the lower end falls back to the largest
+  threshold still below the upper end);
 - ``"undecided"``: otherwise (iteration or time budget exhausted while
   still improving). The solver restarts from other policies (the
   incumbent, the constraint minimiser, a random policy); if still
@@ -340,13 +342,18 @@ def inner_solve(
                 lam = None
                 break
             added = False
+            full = False
+            # a full bundle drops its oldest added kernel, never the first: the worst case at the current
+            # policy, whose linearisation is exact there; cycling through a full bundle shortens the step
             if not _same(Kcn, bc):
-                bc = (bc + [Kcn.copy()])[-bundle_size:] if len(bc) >= bundle_size else bc + [Kcn.copy()]
+                full = full or len(bc) >= bundle_size
+                bc = [bc[0]] + (bc[1:] + [Kcn.copy()])[-(bundle_size - 1):]
                 added = True
             if not _same(Kdn, bd):
-                bd = (bd + [Kdn.copy()])[-bundle_size:] if len(bd) >= bundle_size else bd + [Kdn.copy()]
+                full = full or len(bd) >= bundle_size
+                bd = [bd[0]] + (bd[1:] + [Kdn.copy()])[-(bundle_size - 1):]
                 added = True
-            if not added:
+            if not added or full:
                 eta *= 0.5
             lam = None
             if eta < 1e-300:
@@ -430,8 +437,10 @@ class EpigraphSolution:
         The constraint certificate of ``policy`` (robust variant only).
     b_lo, b_hi : float
         Final bisection bracket: ``b_hi = vhat`` of the returned policy
-        (when feasible); ``b_lo`` the largest threshold declared infeasible
-        (proven or local) or the starting lower bound.
+        (when feasible); ``b_lo`` the largest threshold below ``b_hi`` declared
+        infeasible (proven or local) or the starting lower bound (a threshold
+        declared infeasible on local evidence and then beaten by a feasible
+        policy is dropped).
     lower_bound : float
         The certified lower bound on OPT used (the best shared-adversary
         Lagrangian bound, or the caller's ``b_lo``): ``lower_bound <= OPT`` is
@@ -788,6 +797,8 @@ def epigraph_solve(
     cur = starts[0] if warm_pi is not None else inc_pi
     n_undec = 0
     undec_at = -math.inf  # the largest undecided threshold: later thresholds stay above it
+    local_at: list[float] = []  # thresholds declared infeasible (proven or local), and undecided ones
+    undec_list: list[float] = []
     total_it = 0
     status = "max-bisections"
     eta = None
@@ -853,10 +864,17 @@ def epigraph_solve(
             bhi = min(bhi, inc_v)
         elif decision in ("infeasible-local", "infeasible-proven"):
             blo = max(blo, b)
+            local_at.append(b)
         else:
             n_undec += 1
             undec_at = max(undec_at, b)
+            undec_list.append(b)
         bhi = min(bhi, inc_v)
+        if blo > bhi or undec_at >= bhi:
+            # a feasible policy with vhat below thresholds declared infeasible on local evidence (a stall
+            # on a plateau) refutes them: the bracket keeps only the thresholds below the new upper end
+            blo = max([lower] + [t for t in local_at if t < bhi])
+            undec_at = max([-math.inf] + [t for t in undec_list if t < bhi])
         rec = EpigraphStep(
             b=float(b), decision=decision, F=float(res.F) if res else math.nan,
             gap=float(res.gap) if res else math.nan, vhat=float(res.vhat) if res else math.nan,
