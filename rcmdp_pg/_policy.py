@@ -84,8 +84,8 @@ def kernel_gradient(K: np.ndarray, c: np.ndarray, pi: np.ndarray, gamma: float, 
     the robust value (one element of the subdifferential where the worst
     case is not unique). ``K`` may be dense ``(S, A, S)`` (LU solves) or a
     ``scipy.sparse`` array ``(S*A, S)`` of CSR rows (two sparse solves,
-    :func:`sparse_gradient_parts`: sparse LU up to 1000 states, else GMRES to
-    the float floor; docs/policy_gradient.md, "Sparse models"). Unvalidated.
+    :func:`sparse_gradient_parts`: sparse LU or GMRES to the float floor by
+    :func:`rcmdp_lp._adversary.sparse_solver_for`; docs/policy_gradient.md, "Sparse models"). Unvalidated.
     """
     if sparse.issparse(K):  # CSR rows (S*A, S): sparse solves (sparse_gradient_parts)
         return _kernel_gradient_csr(K, c, pi, gamma, p0)
@@ -114,8 +114,9 @@ def sparse_gradient_parts(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, p
     ``occupancy`` (``p0^T (I - gamma P^pi_K)^{-1}``, the same for every
     stage cost under one kernel) are used as given; the missing ones are
     solved (:func:`rcmdp_lp._adversary.sparse_policy_values`,
-    :func:`rcmdp_lp._adversary.sparse_occupancy`: sparse LU up to 1000
-    states, else GMRES to the float floor from ``x0`` / ``d0``). ``Ppi`` is
+    :func:`rcmdp_lp._adversary.sparse_occupancy`: sparse LU or GMRES to
+    the float floor from ``x0`` / ``d0``, by
+    :func:`rcmdp_lp._adversary.sparse_solver_for`). ``Ppi`` is
     ``P^pi_K`` if the caller has it. Unvalidated.
     """
     from rcmdp_lp._adversary import policy_matrix_csr, sparse_occupancy, sparse_policy_values
