@@ -27,13 +27,28 @@ the unconstrained robust optimum: the goal is about 98 steps away, so
 ``gamma^98 ~ 0.0065`` of the value depends on the policy at all), the gap
 is also reported as a fraction of that attainable range.
 
+The instance that tests the goal (``--gamma 0.99 --support-only --radii 0.1
+--out gridworld_epigraph_g099``): with ``support_only=True`` the goal stays
+absorbing (without it the adversary moves ``psi / 2`` of the goal's mass back
+every step and every cost is within ``1e-4`` of ``1 / (1 - gamma)``), and at
+gamma 0.99 the horizon (~100 steps) is that of the path to the goal (~98
+steps), so reaching it early or never changes the cost by tens of percent:
+the attainable range ``[v_unc, 1 / (1 - gamma)] = [73.8, 100]`` is 35% of
+``v_unc`` (the run records ``range_ratio = (v_max - v_unc) / |v_unc|`` and
+requires it above 10%; ``v_max`` is ``1 / (1 - gamma)``, costs being at most
+1 per step, and the robust cost of the policy "always up" is recorded as an
+attained value near it). At gamma 0.95 (the default, as in the first runs)
+the range is ``[19.98, 20]``, 0.12%: any feasible policy is within 1%.
+
 Run: ``python validation/bench_gridworld_epigraph.py [--radii 0.1 0.3]``;
-writes ``validation/results/scale/gridworld_epigraph.json`` and ``.md``.
+writes ``validation/results/scale/gridworld_epigraph.json`` and ``.md``
+(``--out`` names other files).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -84,7 +99,8 @@ def run(side: int, radius: float, gamma: float, epi_time: float, ref_time: float
     t_epi = time.perf_counter() - t
     row["epigraph"] = {"vhat": sol.vhat, "uhat": sol.uhat, "verdict": sol.certificate.verdict if sol.certificate
                        else None, "status": sol.status, "seconds": t_epi, "iterations": sol.iterations,
-                       "bisections": len(sol.trace), "lower_bound": sol.lower_bound, "undecided": sol.undecided}
+                       "bisections": len(sol.trace), "lower_bound": sol.lower_bound, "undecided": sol.undecided,
+                       "b_lo": sol.b_lo, "b_hi": sol.b_hi, "trace": [dataclasses.asdict(t) for t in sol.trace]}
     print(f"  epigraph: {sol!r} in {t_epi:.1f} s", flush=True)
 
     t = time.perf_counter()
@@ -98,6 +114,14 @@ def run(side: int, radius: float, gamma: float, epi_time: float, ref_time: float
           flush=True)
     lower = ref.lower
     span = 1.0 / (1.0 - gamma) - v_unc
+    up = np.zeros((m.S, m.A))
+    up[:, 0] = 1.0  # "always up": never heads for the goal on purpose
+    row["v_max"] = 1.0 / (1.0 - gamma)
+    row["v_always_up"] = float(robust_evaluate(m, up, which="cost").value)
+    row["range_ratio"] = span / abs(v_unc)
+    row["discriminates"] = bool(row["range_ratio"] > 0.1)
+    print(f"  attainable range [{v_unc:.6g}, {row['v_max']:.6g}] (always up: {row['v_always_up']:.6g}): "
+          f"(v_max - v_unc)/|v_unc| = {row['range_ratio']:.3g}", flush=True)
 
     t = time.perf_counter()
     res = train(m, variant="robust-constrained", gradient="exact", algorithm="lagrangian", iterations=pg_iterations,
@@ -108,6 +132,9 @@ def run(side: int, radius: float, gamma: float, epi_time: float, ref_time: float
     row["lagrangian_pg"] = pg
     print(f"  lagrangian PG: vhat {pg['vhat']:.10g} uhat {pg['uhat']:.6g} {pg['verdict']} in {t_pg:.1f} s", flush=True)
 
+    # the first bisection step whose upper end (a feasible policy's float vhat) is within 1% of the lower end
+    first = [t for t in sol.trace if t.b_hi <= lower + 0.01 * abs(lower)]
+    row["epigraph"]["seconds_to_1pct"] = first[0].seconds if first else None
     for key in ("epigraph", "lagrangian_pg"):
         r = row[key]
         r["gap"] = (r["vhat"] - lower) / abs(lower)
@@ -126,15 +153,23 @@ def markdown(rows: list[dict], meta: dict) -> str:
            "at 2 is the whole simplex).", "",
            f"Ambiguity: `L1Ball(radius{', support_only=True' if rows[0]['support_only'] else ''})`, gamma "
            f"{rows[0]['gamma']}.", "",
+           "| radius | attainable range [v_unc, v_max] | always up | (v_max - v_unc)/abs(v_unc) | the 1% goal "
+           "discriminates (> 10%) |", "|---|---|---|---|---|"]
+    for r in rows:
+        if "range_ratio" in r:
+            out.append(f"| {r['radius']} | [{r['v_unconstrained_lower']:.6g}, {r['v_max']:.6g}] | "
+                       f"{r['v_always_up']:.6g} | {r['range_ratio']:.3g} | {'yes' if r['discriminates'] else 'NO'} |")
+    out += ["",
            "| radius | d0 | solver | vhat (certified) | uhat | verdict | time (s) | lower end | gap (vhat - lower)/|lower| "
-           "| gap / attainable range |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "| gap / attainable range | goal met |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lo = r["reference"]["lower"]
         for key, name in (("epigraph", "epigraph"), ("lagrangian_pg", "Lagrangian PG (exact)")):
             x = r[key]
             out.append(f"| {r['radius']} | {r['budget']:.6g} | {name} | {x['vhat']:.10g} | {x['uhat']:.6g} | "
-                       f"{x['verdict']} | {x['seconds']:.1f} | {lo:.10g} | {x['gap']:.2e} | {x['gap_of_range']:.2e} |")
+                       f"{x['verdict']} | {x['seconds']:.1f} | {lo:.10g} | {x['gap']:.2e} | {x['gap_of_range']:.2e} | "
+                       f"{'yes' if x['meets_goal'] else 'no'} |")
     out += ["", "Lower end: `reference_optimum(model, branch=False, candidates=[epigraph policy])` on the sparse "
             "model: the best shared-adversary Lagrangian bound at the root, re-derived in exact rational "
             "arithmetic on the CSR rows (`lower_check`); branch and bound is not run on sparse models "
@@ -144,6 +179,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
         out.append(f"- radius {r['radius']}: reference [{ref['lower']:.10g}, {ref['upper']:.10g}], "
                    f"lower_check {ref['lower_check']}, lam {ref['lam']:.4g}, {ref['seconds']:.1f} s; epigraph "
                    f"status {r['epigraph']['status']}, {r['epigraph']['bisections']} bisections, "
+                   f"first within 1% of the lower end after {r['epigraph'].get('seconds_to_1pct') or float('nan'):.1f} s, "
                    f"{r['epigraph']['iterations']} inner iterations; u_min {r['u_min']:.6g}, u(cost-optimal) "
                    f"{r['u_cost_optimal']:.6g}; the unconstrained robust optimum is at least "
                    f"{r['v_unconstrained_lower']:.10g} and every cost is at most {1 / (1 - r['gamma']):.6g}.")
