@@ -794,7 +794,10 @@ def epigraph_solve(
     bhi = inc_v
     trace: list[EpigraphStep] = []
     starts = [inc_pi] if warm_pi is None else [warm_pi, inc_pi]
-    cur = starts[0] if warm_pi is not None else inc_pi
+    # the first inner solve starts from the Lagrangian minimiser (the lower bound's policy: low cost, the
+    # constraint over budget, so F_b's constraint term has an informative gradient) unless warm-started;
+    # the incumbent (a mixture with the constraint minimiser) may sit on a plateau vhat ~ 1 / (1 - gamma)
+    cur = starts[0] if warm_pi is not None else lag_pi
     n_undec = 0
     undec_at = -math.inf  # the largest undecided threshold: later thresholds stay above it
     local_at: list[float] = []  # thresholds declared infeasible (proven or local), and undecided ones
