@@ -52,6 +52,7 @@ import dataclasses
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -145,7 +146,7 @@ def run(side: int, radius: float, gamma: float, epi_time: float, ref_time: float
 
 def markdown(rows: list[dict], meta: dict) -> str:
     out = ["# The epigraph solver on the 50 x 50 gridworld (sparse) against the reference's lower end", "",
-           f"`python validation/bench_gridworld_epigraph.py` on {meta['machine']}; load average "
+           f"`{meta.get('command', 'python validation/bench_gridworld_epigraph.py')}` on {meta['machine']}; load average "
            f"{meta['load_before'][0]:.1f} before, {meta['load_after'][0]:.1f} after (2 cores shared: times are "
            "inflated). Goal (issue 13): a certified-feasible policy within 1% of the reference's lower end.", "",
            f"Hoeffding radius of the paper (delta 0.9) here: {meta['hoeffding_n100']:.3g} at n = 100, "
@@ -201,6 +202,7 @@ def main() -> None:
     args = ap.parse_args()
     S = args.side * args.side
     meta = {"machine": f"{platform.machine()} / {os.cpu_count()} cores", "load_before": os.getloadavg(),
+            "command": " ".join(["python validation/bench_gridworld_epigraph.py"] + sys.argv[1:]),
             "hoeffding_n100": float(hoeffding_radius(100, S, 4, 0.9)),
             "hoeffding_n1e4": float(hoeffding_radius(10**4, S, 4, 0.9))}
     rows = [run(args.side, r, args.gamma, args.epigraph_time, args.ref_time, args.pg_iterations, args.support_only)
