@@ -345,13 +345,13 @@ def inner_solve(
             full = False
             # a full bundle drops its oldest added kernel, never the first: the worst case at the current
             # policy, whose linearisation is exact there; cycling through a full bundle shortens the step
-            if not _same(Kcn, bc):
+            if not _same(Kcn, bc) and bundle_size > 1:
                 full = full or len(bc) >= bundle_size
-                bc = [bc[0]] + (bc[1:] + [Kcn.copy()])[-(bundle_size - 1):]
+                bc = [bc[0]] + (bc[1:] + [Kcn.copy()])[1 - bundle_size:]
                 added = True
-            if not _same(Kdn, bd):
+            if not _same(Kdn, bd) and bundle_size > 1:
                 full = full or len(bd) >= bundle_size
-                bd = [bd[0]] + (bd[1:] + [Kdn.copy()])[-(bundle_size - 1):]
+                bd = [bd[0]] + (bd[1:] + [Kdn.copy()])[1 - bundle_size:]
                 added = True
             if not added or full:
                 eta *= 0.5
