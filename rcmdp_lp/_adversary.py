@@ -562,23 +562,15 @@ def _best_response_rows(model, pi: np.ndarray, c: np.ndarray, K: np.ndarray, v: 
             break
         if Knew is not None:
             K, owned = (Knew, True) if improve.all() else (np.where(improve[..., None], Knew, K), True)
-        elif improve.all():
+        elif not owned and improve.all():
             Knew, _ = amb.worst_rows(P, v, psi, W, "fast")
             K, owned = Knew.reshape(S, A, S), True  # every row replaced: a fresh array
-        elif 4 * int(np.count_nonzero(improve)) >= improve.size:
-            # many rows: all rows in one pass (gathering the rows costs more than the kernel saves)
-            Knew = amb.worst_rows(P, v, psi, W, "fast")[0].reshape(S, A, S)
-            if owned:
-                np.copyto(K, Knew, where=improve[..., None])
-            else:
-                K, owned = np.where(improve[..., None], Knew, K), True
         else:
-            rows = np.flatnonzero(improve.reshape(-1))
-            Knew, _ = amb.worst_rows(np.ascontiguousarray(P[rows]), v, psi[rows], None if W is None else W[rows],
-                                     "fast")
             if not owned:
-                K, owned = np.array(K, dtype=np.float64), True
-            K.reshape(S * A, S)[rows] = Knew
+                K, owned = np.array(K, dtype=np.float64, order="C"), True
+            # the improving rows written into K in place (no temporaries of the kernel's size: on this machine
+            # a fresh 1.6 MB array costs about as much in page faults as the kernel pass itself)
+            amb.worst_rows_into(P, v, psi, W, np.flatnonzero(improve.reshape(-1)), K.reshape(S * A, S))
         v = policy_values(K, c, pi, g, x0=v)
     raise ConvergenceError(f"adversary policy iteration did not converge in {max_iter} iterations")
 

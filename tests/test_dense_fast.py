@@ -342,3 +342,31 @@ def test_values_first_adversary_matches_generic_loop(monkeypatch, S, A, psi, sup
         assert np.max(np.abs(np.einsum("sat,t->sa", K, v) - Kv)) <= 1e-12 * scale
         assert m.ambiguity.kernel_violation(K, m.transitions, m.radius) <= 1e-12
     assert sizes, "the values-first loop formed no rows"
+
+
+def test_l1_rows_into_writes_only_the_given_rows():
+    rng = np.random.default_rng(21)
+    P = np.ascontiguousarray(rng.dirichlet(np.full(30, 0.4), size=90))
+    v = rng.normal(size=30)
+    for psi, so in ((0.2, False), (1.3, True), (2.5, False)):
+        full, _ = _kernels.l1_rows(P, v, np.full(90, psi), so)
+        out = np.full_like(P, -7.0)
+        rows = np.sort(rng.choice(90, size=37, replace=False))
+        _kernels.l1_rows_into(P, v, np.full(90, psi), so, rows, out)
+        assert np.array_equal(out[rows], full[rows]), psi
+        rest = np.setdiff1d(np.arange(90), rows)
+        assert np.all(out[rest] == -7.0), psi
+
+
+@pytest.mark.parametrize("kind", ["linf", "weighted_l1"])
+def test_values_first_adversary_default_hooks_match_generic_loop(kind):
+    # sets without their own in-place kernel use the protocol's defaults (gathered rows, values from the rows)
+    for seed in range(3):
+        m, pi = _dense_model(25, 3, 30 + seed, conc=0.3, gamma=0.9)
+        rng = np.random.default_rng(seed)
+        amb = r.LInfBall(0.05) if kind == "linf" else r.WeightedL1Ball(0.4, rng.uniform(0.5, 2.0, size=(25, 3, 25)))
+        m = m.replace(ambiguity=amb)
+        v, K, it, Kv = _adversary.best_response_values(m, pi, m.costs, None, rtol=256 * np.finfo(float).eps,
+                                                       floor=np.finfo(float).tiny)
+        v0, K0, it0 = _generic_best_response(m, pi, m.costs)
+        assert np.max(np.abs(v - v0)) <= 1e-11 * np.abs(v0).max(), (kind, seed)

@@ -19,7 +19,7 @@ import types
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["l1_rows", "l1_rows_checked", "l1_values_checked", "l1_values", "linf_rows", "weighted_l1_rows", "l1_kernel_violation", "parallel_ok", "matvec", "csr_rows_ok"]
+__all__ = ["l1_rows", "l1_rows_checked", "l1_values_checked", "l1_values", "l1_rows_into", "linf_rows", "weighted_l1_rows", "l1_kernel_violation", "parallel_ok", "matvec", "csr_rows_ok"]
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc"})
@@ -55,7 +55,7 @@ def _copy_stats(row, o, v, S):  # pragma: no cover - compiled
     return acc, -neg, dot
 
 
-def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats=True):  # pragma: no cover - compiled
+def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats, rows):  # pragma: no cover - compiled
     """The L1 greedy of docs/sets.md fused with the input check and the value (every entry of ``out`` written).
 
     One read-only pass per row takes its sum and minimum (the caller raises
@@ -69,10 +69,16 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats=True):
     is known before the row is read, and a row walked from the lowest values
     is copied in the statistics pass itself (one pass, as before the unit
     vector shortcut); with ``support_only`` the copy and walk follow while
-    the row is in cache.
+    the row is in cache. ``rows`` (int64) restricts the pass to those rows
+    (``out``, ``val``, ``sums`` and ``mins`` are written there only); an
+    empty ``rows`` means every row.
     """
     R, S = P.shape
-    for r in prange(R):
+    n = R if rows.shape[0] == 0 else rows.shape[0]
+    for k_ in prange(n):
+        r = np.int64(k_)
+        if rows.shape[0] > 0:
+            r = rows[k_]
         row = P[r]
         o = out[r]
         # Without support_only i* is known before the row is read: a row walked from the lowest values
@@ -427,6 +433,7 @@ def _compile(fn, **options):
 
 
 _L1_FUSED = _compile(_l1_fused)
+_ALL_ROWS = np.zeros(0, dtype=np.int64)  # the fused kernel's "every row"
 _L1_VALUES_FUSED = _compile(_l1_values_fused)
 _LINF = _compile(_linf)
 _WL1 = _compile(_wl1)
@@ -528,7 +535,8 @@ def l1_rows_checked(
     R = P.shape[0]
     out = np.empty_like(P)  # the kernel writes every entry (np.zeros measured 15-25% slower here: 10,000 x 1,000)
     val, sums, mins = np.empty(R), np.empty(R), np.empty(R)
-    _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, sums, mins)
+    _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, sums, mins, True,
+                        _ALL_ROWS)
     return out, val, sums, mins
 
 
@@ -570,8 +578,25 @@ def l1_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool = 
     R = P.shape[0]
     out = np.empty_like(P)
     val = np.empty(R)
-    _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, val, val, False)
+    _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, val, val, False,
+                        _ALL_ROWS)
     return out, val
+
+
+def l1_rows_into(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool, rows: np.ndarray,
+                 out: np.ndarray) -> None:
+    """:func:`l1_rows` for the validated rows ``rows`` of ``P`` only, written into ``out[rows]`` in place.
+
+    ``out`` ``(R, S)`` C-contiguous float64 (adversary policy iteration's
+    kernel); the other rows of ``out`` are not touched. No array of the
+    batch's size is allocated.
+    """
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    if rows.size == 0:
+        return
+    val = np.empty(P.shape[0])
+    _pick(_L1_FUSED, out, PARALLEL_MIN_ENTRIES * P.shape[0] // max(rows.size, 1))(
+        P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, val, val, False, rows)
 
 
 def linf_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool = False) -> tuple[np.ndarray, np.ndarray]:

@@ -179,6 +179,17 @@ class AmbiguitySet(abc.ABC):
         """Optional fused ``(p, p @ v, row_sums, row_flags)`` (input check in the same pass), or ``None``."""
         return None
 
+    def worst_rows_into(self, P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray | None,
+                        rows: np.ndarray, out: np.ndarray) -> None:
+        """Write the worst-case rows ``rows`` (indices into the validated dense rows ``P`` ``(R, S)``) into ``out[rows]``.
+
+        Adversary policy iteration's in-place row replacement. Default: the
+        rows of :meth:`worst_rows` on the gathered rows; a set whose kernel
+        can write the rows in place overrides it (no batch-sized temporaries).
+        """
+        Knew, _ = self.worst_rows(np.ascontiguousarray(P[rows]), v, psi[rows], None if W is None else W[rows], "fast")
+        out[rows] = Knew
+
     def worst_values(self, P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray | None) -> np.ndarray:
         """``max_{p in set_r} p . v`` for validated dense rows ``P`` ``(R, S)``, ``S >= 2`` (the robust Bellman operator).
 

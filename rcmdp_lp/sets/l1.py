@@ -65,6 +65,9 @@ class L1Ball(AmbiguitySet):
         # same pass over the data as the greedy and the value.
         return _kernels.l1_rows_checked(P, v, psi, self.support_only)
 
+    def worst_rows_into(self, P, v, psi, W, rows, out):
+        _kernels.l1_rows_into(P, v, psi, self.support_only, rows, out)
+
     def worst_values(self, P, v, psi, W):
         return _kernels.l1_values(P, v, psi, self.support_only)
 
