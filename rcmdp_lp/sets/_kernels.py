@@ -70,14 +70,19 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats, rows)
     is copied in the statistics pass itself (one pass, as before the unit
     vector shortcut); with ``support_only`` the copy and walk follow while
     the row is in cache. ``rows`` (int64) restricts the pass to those rows
-    (``out``, ``val``, ``sums`` and ``mins`` are written there only); an
-    empty ``rows`` means every row.
+    (``out``, ``val``, ``sums`` and ``mins`` are written there only);
+    ``None`` means every row.
     """
     R, S = P.shape
-    n = R if rows.shape[0] == 0 else rows.shape[0]
+    # rows is None: every row (numba compiles this case on its own and prunes the indirection)
+    if rows is None:
+        n = R
+    else:
+        n = rows.shape[0]
     for k_ in prange(n):
-        r = np.int64(k_)
-        if rows.shape[0] > 0:
+        if rows is None:
+            r = k_
+        else:
             r = rows[k_]
         row = P[r]
         o = out[r]
@@ -433,7 +438,6 @@ def _compile(fn, **options):
 
 
 _L1_FUSED = _compile(_l1_fused)
-_ALL_ROWS = np.zeros(0, dtype=np.int64)  # the fused kernel's "every row"
 _L1_VALUES_FUSED = _compile(_l1_values_fused)
 _LINF = _compile(_linf)
 _WL1 = _compile(_wl1)
@@ -536,7 +540,7 @@ def l1_rows_checked(
     out = np.empty_like(P)  # the kernel writes every entry (np.zeros measured 15-25% slower here: 10,000 x 1,000)
     val, sums, mins = np.empty(R), np.empty(R), np.empty(R)
     _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, sums, mins, True,
-                        _ALL_ROWS)
+                        None)
     return out, val, sums, mins
 
 
@@ -579,7 +583,7 @@ def l1_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, support_only: bool = 
     out = np.empty_like(P)
     val = np.empty(R)
     _pick(_L1_FUSED, P)(P, v, np.argsort(v, kind="stable"), psi, bool(support_only), out, val, val, val, False,
-                        _ALL_ROWS)
+                        None)
     return out, val
 
 
