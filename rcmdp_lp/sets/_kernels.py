@@ -81,9 +81,9 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats, rows)
         n = rows.shape[0]
     for k_ in prange(n):
         if rows is None:
-            r = k_
+            r = np.int64(k_)
         else:
-            r = rows[k_]
+            r = np.int64(rows[k_])
         row = P[r]
         o = out[r]
         # Without support_only i* is known before the row is read: a row walked from the lowest values
