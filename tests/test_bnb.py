@@ -298,6 +298,7 @@ def test_progress_line_overwrites_on_a_tty_and_prints_lines_otherwise():
     assert len(lines) == 2 and "\r" not in plain.getvalue() and lines[1].startswith("rcmdp solve:"), lines
 
 
+@pytest.mark.slow  # about 9-10 s (default suite budget)
 def test_candidates_tighten_upper_and_infeasible_ones_are_ignored():
     # a caller's policy (e.g. a solver under test) joins the incumbents: with the search stopped at the root,
     # the upper end can only come from the mixture search or the candidate.

@@ -159,6 +159,7 @@ def test_exact_root_fallback_when_time_is_short():
     assert abs(r.lagrangian_lower - r2.lagrangian_lower) <= 1e-9 * (1 + abs(r2.lagrangian_lower))
 
 
+@pytest.mark.slow  # about 9-10 s (default suite budget)
 def test_epigraph_policy_becomes_the_incumbent(monkeypatch):
     """A policy handed back by the epigraph solver is certified and used (measured: 2.3439 vs 2.4112 without)."""
     m = instance(7, S=6, A=3, radius=0.3)

@@ -213,6 +213,7 @@ def test_json_sweep_uses_the_canonical_domain_name(tmp_path, capsys):
     assert doc["summary"][0]["worst_case_constraint_mean"] == rec["robust_constraint"], (doc["summary"], rec)
 
 
+@pytest.mark.slow  # about 9-10 s (default suite budget)
 def test_json_study_uses_the_canonical_domain_name(tmp_path, capsys):
     out = tmp_path / "study"
     doc = _json_object(_inproc(capsys, ["study", "--domain", "river-swim", *TINY, "--out", str(out), "--json",

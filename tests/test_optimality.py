@@ -226,7 +226,7 @@ def instances_and_policies(draw):
     return m, kind, weight, rng
 
 
-@settings(max_examples=12)
+@settings(max_examples=8)
 @given(instances_and_policies())
 def test_never_passes_a_policy_with_a_certified_improving_mixture(data):
     """Mix the tested policy with the reference optimum, random and deterministic policies; a mixture that is

@@ -283,6 +283,7 @@ def test_config_validation_messages():
     assert StudyConfig.from_dict(QUICK_CONFIG.to_dict()) == QUICK_CONFIG
 
 
+@pytest.mark.slow  # about 9-10 s (default suite budget)
 def test_cli_study_command_runs_other_domain(tmp_path, capsys):
     import argparse
 
