@@ -179,18 +179,16 @@ def box_pi(
     g = model.gamma
     pi = greedy_fill(c, lo, hi) if policy is None else np.array(policy, dtype=np.float64)
     K = kernel
-    Kv = None
     for it in range(max_iter + 1):
         if robust:
             # the adversary's final check computed the worst-case values against v: q without a kernel
             v, K, _, Kv = best_response_values(model, pi, c, K, max_iter=1000, rtol=IMPROVE_TOL, floor=1.0)
+            if Kv is None:  # a set that answered the adversary itself
+                Kv = np.reshape(worst(model, v) @ v, c.shape)
         else:
             v, K = robust_values(model, c, pi, K, robust=False)
-        if Kv is None:
-            Kw = worst(model, v) if robust else model.transitions
-            Kv = np.reshape(Kw @ v, c.shape)
+            Kv = np.reshape(model.transitions @ v, c.shape)
         q = c + g * Kv
-        Kv = None
         new = greedy_fill(q, lo, hi)
         cur = (pi * q).sum(axis=1)
         best = (new * q).sum(axis=1)
