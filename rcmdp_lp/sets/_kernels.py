@@ -58,20 +58,24 @@ def _copy_stats(row, o, v, S):  # pragma: no cover - compiled
 def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats, rows):  # pragma: no cover - compiled
     """The L1 greedy of docs/sets.md fused with the input check and the value (every entry of ``out`` written).
 
-    One read-only pass per row takes its sum and minimum (the caller raises
-    on bad rows afterwards) and ``pbar . v``. A row whose ball holds the
-    whole simplex there (``psi / 2 >= 1 - pbar[i*]``, always so for ``psi
-    >= 2``) gets the unit vector at ``i*`` without a walk. Otherwise the row is copied and walked from the
-    lowest values, updating the value by what moves; when more than half of
-    the other mass moves, the walk runs down from the highest values over
-    the mass that stays instead (the row is cleared, not copied), so a walk never visits
-    more than about half of a row's mass. Without ``support_only`` ``i*``
-    is known before the row is read, and a row walked from the lowest values
-    is copied in the statistics pass itself (one pass, as before the unit
-    vector shortcut); with ``support_only`` the copy and walk follow while
-    the row is in cache. ``rows`` (int64) restricts the pass to those rows
-    (``out``, ``val``, ``sums`` and ``mins`` are written there only);
-    ``None`` means every row.
+    One pass per row copies it into ``out`` while taking its sum and
+    minimum (the caller raises on bad rows afterwards) and ``pbar . v``;
+    then the walk from the lowest values, which updates the value by what
+    moves. When more than half of the other mass moves, the row is cleared
+    and the walk runs down from the highest values over the mass that stays,
+    so a walk never visits more than about half of a row's mass. A row whose
+    ball holds the whole simplex (``psi / 2 >= 1 - pbar[i*]``, always so for
+    ``psi >= 2``) gets the unit vector at ``i*``; without ``stats`` (rows
+    the caller validated) and without ``support_only`` (``i*`` known before
+    the row is read) such a row is not read beyond ``pbar[i*]``. ``rows``
+    (int64) restricts the pass to those rows (``out``, ``val``, ``sums`` and
+    ``mins`` are written there only); ``None`` means every row.
+
+    The copy is made in the statistics pass even for rows that are then
+    cleared: a read-only statistics pass with the copy only where needed
+    (one fewer write per cleared row) measured 5-15% slower on 10,000 rows
+    of 1,000 states at every radius (the branch costs more than the write
+    saves; ``validation/bench_core.py`` against the kernel before it).
     """
     R, S = P.shape
     # rows is None: every row (numba compiles this case on its own and prunes the indirection)
@@ -86,13 +90,9 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats, rows)
             r = np.int64(rows[k_])
         row = P[r]
         o = out[r]
-        # Without support_only i* is known before the row is read: a row walked from the lowest values
-        # (neither a unit vector nor a walk down) is copied in the same pass as its statistics
-        copied = False
         if not support_only:
             h0 = 0.5 * psi[r]
             p0 = row[order[S - 1]]
-            e0 = h0 if h0 > 0.0 else 0.0
             if not stats and h0 >= 1.0 - p0:
                 # validated rows (no statistics wanted) whose ball holds the whole simplex: the unit
                 # vector at i*, the row not read beyond p[i*]
@@ -101,11 +101,7 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats, rows)
                 o[order[S - 1]] = 1.0
                 val[r] = v[order[S - 1]]
                 continue
-            copied = not (h0 >= 1.0 - p0) and not (e0 > 0.5 * (1.0 - p0))
-        if copied:
-            acc, mn, dot = _copy_stats(row, o, v, S)
-        else:
-            acc, mn, dot = _row_stats(row, v, S)
+        acc, mn, dot = _copy_stats(row, o, v, S)
         sums[r] = acc
         mins[r] = mn
         k = S - 1
@@ -148,9 +144,6 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats, rows)
             o[istar] = 1.0 - (rest - eps - keep)
             val[r] = acc + o[istar] * v[istar]
             continue
-        if not copied:
-            for j in range(S):
-                o[j] = row[j]
         remaining = eps
         k = 0
         while remaining > 0.0 and k < S:
