@@ -136,8 +136,9 @@ def _setup_a(r, S: int, A: int, k: int | None, seed: int):
 def worker_a(spec: dict) -> dict:
     """Time the Bellman operator, robust_evaluate(pi) and solve_robust_mdp on one instance.
 
-    A warm-up on a small instance of the same kind first (compiled kernels load or compile), then the
-    best of ``repeat`` runs of each operation on the instance.
+    A warm-up on a small instance of the same kind first (compiled kernels load or compile), one untimed
+    call of each operation on the instance itself (``spec["warm_instance"]``, default true: the routes
+    and kernels that depend on the size load there), then the best of ``repeat`` runs of each operation.
     """
     import rcmdp_lp as r
 
@@ -168,6 +169,11 @@ def worker_a(spec: dict) -> dict:
     small = _setup_a(r, 24, A, None if k is None else min(k, 6), 99)
     run(*small[:6], {"bellman": 1, "evaluate": 1, "solve": 1})  # warm-up
     m, Prows, costs, pi, v, amb, psi, route = _setup_a(r, S, A, k, spec.get("seed", 0))
+    if spec.get("warm_instance", True):
+        # one untimed call of each operation on the instance itself: the small warm-up does not reach the
+        # size-dependent routes (compiled kernels that load on their first call, e.g. value iteration from
+        # 64 states, GMRES from 300) nor the allocator's steady state for arrays of this size
+        run(m, Prows, costs, pi, v, amb, {op: 1 for op in ("bellman", "evaluate", "solve")})
     route += "; Bellman via " + ("bellman_operator(model, v)" if hasattr(r, "bellman_operator") else "worst_case(rows, v)")
     out = {"route": route, "psi": psi, "S": S, "A": A, "k": k}
     out.update(run(m, Prows, costs, pi, v, amb, rep))
@@ -440,7 +446,10 @@ def part_a(args, log) -> dict:
         big = inst["S"] * inst["A"] >= 10_000
         rep = {"bellman": 3 if args.quick else (10 if not big else 5),
                "evaluate": 1 if args.quick else (3 if not big else 2), "solve": 1 if args.quick else (3 if not big else 1)}
-        spec = dict(inst, repeat=rep, seed=args.seed)
+        # instances timed in milliseconds get one untimed call of each operation on the instance first (the
+        # first calls there load size-dependent kernels: 60-80 ms, then 8-9 ms, then 5 ms for the S = 200
+        # evaluation); on the big ones that is noise against seconds and would add e1baeee's 25 s + 17 s
+        spec = dict(inst, repeat=rep, seed=args.seed, warm_instance=not big)
         runs = {"old": [], "now": []}
         for rd in range(rounds):  # interleaved: old, now, old, now ...
             for which, root in (("old", old_root), ("now", ROOT)):
