@@ -26,13 +26,17 @@ __all__ = ["best_response", "best_response_values", "policy_values", "policy_mat
            "dense_krylov", "DENSE_KRYLOV_MIN_STATES", "DENSE_PORTEUS_MIN_STATES"]
 
 
-def policy_matrix(K: Any, pi: np.ndarray) -> Any:
+def policy_matrix(K: Any, pi: np.ndarray, out: np.ndarray | None = None) -> Any:
     """``P^pi_K[s, s'] = sum_a pi(a|s) K[s, a, s']`` (a batched matmul: no einsum path search per call).
 
-    A sparse ``K`` ``(S*A, S)`` gives a sparse ``(S, S)`` (:func:`policy_matrix_csr`).
+    A sparse ``K`` ``(S*A, S)`` gives a sparse ``(S, S)`` (:func:`policy_matrix_csr`). ``out``
+    (dense only): a C-contiguous float64 ``(S, S)`` array to write into (no new array).
     """
     if sparse.issparse(K):
         return policy_matrix_csr(K, pi)
+    if out is not None:
+        np.matmul(pi[:, None, :], K, out=out.reshape(out.shape[0], 1, out.shape[1]))
+        return out
     return np.matmul(pi[:, None, :], K)[:, 0, :]
 
 
@@ -54,7 +58,8 @@ _DENSE_KRYLOV_ULPS = 16
 _DENSE_KRYLOV_RESTART = 20
 
 
-def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *, x0: np.ndarray | None = None) -> np.ndarray:
+def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *, x0: np.ndarray | None = None,
+                  work: np.ndarray | None = None) -> np.ndarray:
     """Solve ``(I - gamma P^pi_K) v = c^pi`` (float64; sparse ``K``: :func:`sparse_policy_values`).
 
     Dense: from ``DENSE_PORTEUS_MIN_STATES`` states on, extrapolated value
@@ -62,12 +67,14 @@ def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *, x0: np
     accepted only at the float floor of the true residual); from
     ``DENSE_KRYLOV_MIN_STATES`` states on, restarted GMRES from ``x0``
     (:func:`dense_krylov`, ``O(S^2)`` per step) to the float floor within a
-    budget of about a fifth of the LU's work; the LU otherwise.
+    budget of about a fifth of the LU's work; the LU otherwise. ``work``
+    (dense only): a scratch ``(S, S)`` float64 array that ``P^pi`` is built
+    in (overwritten), so that a loop of solves reuses one array.
     """
     if sparse.issparse(K):
         return sparse_policy_values(K, c, pi, gamma, x0=x0).values
     S = K.shape[0]
-    Ppi = policy_matrix(K, pi)
+    Ppi = policy_matrix(K, pi, out=work)
     b = (pi * c).sum(axis=1)
     if S >= DENSE_PORTEUS_MIN_STATES:
         v = porteus_solve(Ppi, b, gamma, x0, DENSE_PORTEUS_SWEEPS)
@@ -473,7 +480,8 @@ def best_response(model, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None = 
 
 
 def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *, max_iter: int = 1000,
-                         rtol: float = 1e-11, floor: float = 1.0) -> tuple[np.ndarray, Any, int, np.ndarray | None]:
+                         rtol: float = 1e-11, floor: float = 1.0,
+                         k0_owned: bool = False) -> tuple[np.ndarray, Any, int, np.ndarray | None]:
     """``(v, K, iterations)``: a worst-case kernel ``K`` for the fixed policy ``pi`` and ``v = v^pi_K``.
 
     Adversary policy iteration (docs/evaluation.md): solve
@@ -490,7 +498,9 @@ def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *
     gets the robust Bellman operator ``T^pi v`` without another worst case;
     None for a set's own answer. The kernel is copied only once a row is
     replaced: when no row improves, the returned ``K`` is ``K0`` itself or
-    the model's read-only nominal array (never written to).
+    the model's read-only nominal array (never written to). ``k0_owned``:
+    the caller gives ``K0`` away (a dense C-contiguous float64 array nobody
+    else reads), so rows are replaced in it in place rather than in a copy.
 
     Raises
     ------
@@ -507,9 +517,13 @@ def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *
     g = model.gamma
     K = np.asarray(model.transitions if K0 is None else K0, dtype=np.float64)
     owned = False  # K is the caller's (or the model's) array until the first replacement
-    v = policy_values(K, c, pi, g)
     if amb.rectangularity == "sa" and model.S > 1:
-        return _best_response_rows(model, pi, c, K, v, max_iter=max_iter, rtol=rtol, floor=floor)
+        work = np.empty((model.S, model.S))  # P^pi of every solve (one array: no page faults per solve)
+        v = policy_values(K, c, pi, g, work=work)
+        own = (k0_owned and K0 is not None and K is K0 and K.flags.c_contiguous and K.flags.writeable)
+        return _best_response_rows(model, pi, c, K, v, max_iter=max_iter, rtol=rtol, floor=floor, owned=own,
+                                   work=work)
+    v = policy_values(K, c, pi, g)
     for it in range(max_iter + 1):
         Knew, Kv = amb.policy_worst_kernel(model, pi, v)
         improve = amb.improving(pi, Kv - _rows_dot(K, v), rtol * (floor + float(np.max(np.abs(v)))))
@@ -529,7 +543,8 @@ def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *
 
 
 def _best_response_rows(model, pi: np.ndarray, c: np.ndarray, K: np.ndarray, v: np.ndarray, *, max_iter: int,
-                        rtol: float, floor: float) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+                        rtol: float, floor: float, owned: bool = False,
+                        work: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
     """Adversary policy iteration on dense rows of an s,a-rectangular set, values first.
 
     The improvement check needs only the worst-case values against ``v``
@@ -537,7 +552,9 @@ def _best_response_rows(model, pi: np.ndarray, c: np.ndarray, K: np.ndarray, v: 
     writes nothing of its size); the worst-case rows are formed only for the
     rows that improve. The iterates, the replaced rows and the answer are
     those of the generic loop of :func:`best_response_values` (the same
-    greedy against the same ``v``).
+    greedy against the same ``v``). ``owned``: ``K`` may be written in
+    place from the start; ``work``: the ``(S, S)`` scratch array of the
+    solves.
     """
     amb = model.ambiguity
     S, A = model.S, model.A
@@ -545,7 +562,6 @@ def _best_response_rows(model, pi: np.ndarray, c: np.ndarray, K: np.ndarray, v: 
     P = model.transitions.reshape(S * A, S)
     psi = np.ascontiguousarray(amb.radius_for((S, A)), dtype=np.float64).reshape(-1)
     W = amb.row_weights((S, A, S))
-    owned = False
     for it in range(max_iter + 1):
         Knew = None
         if it == 0 and K is model.transitions:
@@ -571,7 +587,7 @@ def _best_response_rows(model, pi: np.ndarray, c: np.ndarray, K: np.ndarray, v: 
             # the improving rows written into K in place (no temporaries of the kernel's size: on this machine
             # a fresh 1.6 MB array costs about as much in page faults as the kernel pass itself)
             amb.worst_rows_into(P, v, psi, W, np.flatnonzero(improve.reshape(-1)), K.reshape(S * A, S))
-        v = policy_values(K, c, pi, g, x0=v)
+        v = policy_values(K, c, pi, g, x0=v, work=work)
     raise ConvergenceError(f"adversary policy iteration did not converge in {max_iter} iterations")
 
 

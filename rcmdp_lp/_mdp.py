@@ -61,6 +61,12 @@ def full_box(S: int, A: int) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros((S, A)), np.ones((S, A))
 
 
+def _made_here(K: Any, kernel: Any, model: RCMDP) -> bool:
+    """Whether ``K`` is a dense kernel :func:`box_pi` made itself (not the caller's ``kernel``, not the model's rows)."""
+    return (isinstance(K, np.ndarray) and K is not kernel and K is not model.transitions and K.flags.c_contiguous
+            and K.flags.writeable)
+
+
 def greedy_fill(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """``argmin {pi_s . q_s : lo_s <= pi_s <= hi_s, sum pi_s = 1}`` for every row ``s``.
 
@@ -181,8 +187,12 @@ def box_pi(
     K = kernel
     for it in range(max_iter + 1):
         if robust:
-            # the adversary's final check computed the worst-case values against v: q without a kernel
-            v, K, _, Kv = best_response_values(model, pi, c, K, max_iter=1000, rtol=IMPROVE_TOL, floor=1.0)
+            # the adversary's final check computed the worst-case values against v: q without a kernel. A kernel
+            # an earlier step of this loop made (not the caller's warm start, not the model's rows) is
+            # replaced in place: no fresh array of the kernel's size per step (their page faults cost as
+            # much as the kernel pass at S = 200)
+            v, K, _, Kv = best_response_values(model, pi, c, K, max_iter=1000, rtol=IMPROVE_TOL, floor=1.0,
+                                               k0_owned=_made_here(K, kernel, model))
             if Kv is None:  # a set that answered the adversary itself
                 Kv = np.reshape(worst(model, v) @ v, c.shape)
         else:
@@ -202,7 +212,18 @@ def box_pi(
     Tv = best
     r = float(np.max(v - Tv))
     lower = v - max(r, 0.0) / (1.0 - g)
-    Kw = worst(model, v) if robust else model.transitions  # the worst-case rows against the final values, once
+    if not robust:
+        Kw = model.transitions
+    elif _made_here(K, kernel, model) and model.ambiguity.rectangularity == "sa" and not model.is_sparse:
+        # the worst-case rows against the final values, once, written over the last step's kernel (the same
+        # greedy, the same bits as worst(model, v))
+        P = model.transitions.reshape(model.S * model.A, model.S)
+        psi = np.ascontiguousarray(model.ambiguity.radius_for((model.S, model.A)), dtype=np.float64).reshape(-1)
+        model.ambiguity.worst_rows_into(P, v, psi, model.ambiguity.row_weights((model.S, model.A, model.S)),
+                                        np.arange(P.shape[0], dtype=np.int64), K.reshape(P.shape))
+        Kw = K
+    else:
+        Kw = worst(model, v)  # the worst-case rows against the final values, once
     return BoxSolution(
         policy=pi, values=v, kernel=Kw, q=q, lower_values=lower,
         residual=float(np.max(np.abs(Tv - v))), iterations=it,

@@ -370,3 +370,51 @@ def test_values_first_adversary_default_hooks_match_generic_loop(kind):
                                                        floor=np.finfo(float).tiny)
         v0, K0, it0 = _generic_best_response(m, pi, m.costs)
         assert np.max(np.abs(v - v0)) <= 1e-11 * np.abs(v0).max(), (kind, seed)
+
+
+@pytest.mark.parametrize("kind", ["l1", "linf"])
+def test_box_pi_writes_only_kernels_it_made(monkeypatch, kind):
+    # box_pi replaces rows in place in the kernels its own steps made and writes its final worst-case rows over
+    # the last one; the caller's warm-start kernel and the model's rows are never written, and the answer is
+    # the same (bits) as with fresh arrays: the final kernel is worst_kernel(model, values)
+    from rcmdp_lp import _evaluate, _mdp
+
+    fresh = []
+    real_worst = _mdp.worst
+    monkeypatch.setattr(_mdp, "worst", lambda model, v: fresh.append(1) or real_worst(model, v))
+    for seed in range(3):
+        m, pi = _dense_model(60, 4, 50 + seed, conc=0.3, gamma=0.9, psi=0.6)
+        if kind == "linf":
+            m = m.replace(ambiguity=r.LInfBall(0.02))
+        lo, hi = _mdp.full_box(m.S, m.A)
+        warm = _mdp.box_pi(m, m.costs[:, ::-1], lo, hi)  # another problem's solution: a warm start that must move
+        K0 = warm.kernel
+        K0_copy = K0.copy()
+        nominal = np.array(m.transitions)
+        n_fresh = len(fresh)
+        sol = _mdp.box_pi(m, m.costs, lo, hi, policy=warm.policy, kernel=K0)
+        assert len(fresh) == n_fresh, "the final rows were not written over the loop's own kernel"
+        assert np.array_equal(K0, K0_copy), "the caller's kernel was written"
+        assert np.array_equal(np.asarray(m.transitions), nominal), "the model's rows were written"
+        assert sol.kernel is not K0
+        assert np.array_equal(sol.kernel, _evaluate.worst_kernel(m, sol.values)), (kind, seed)
+        cold = _mdp.box_pi(m, m.costs, lo, hi)
+        assert np.max(np.abs(cold.values - sol.values)) <= 1e-12 * np.abs(sol.values).max(), (kind, seed)
+        # k0_owned: the same answer (bits) as the copy
+        pol = cold.policy
+        a = _adversary.best_response_values(m, pol, m.costs, K0_copy.copy(), rtol=1e-11, floor=1.0)
+        own = K0_copy.copy()
+        b = _adversary.best_response_values(m, pol, m.costs, own, rtol=1e-11, floor=1.0, k0_owned=True)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]), (kind, seed)
+
+
+def test_policy_values_work_array_gives_the_same_bits():
+    rng = np.random.default_rng(3)
+    for S in (20, 120, 350):  # the LU, Porteus and GMRES routes
+        K = rng.dirichlet(np.full(S, 0.5), size=(S, 3))
+        pi = rng.dirichlet(np.ones(3), size=S)
+        c = rng.normal(size=(S, 3))
+        work = np.full((S, S), np.nan)
+        a = _adversary.policy_values(K, c, pi, 0.95)
+        b = _adversary.policy_values(K, c, pi, 0.95, work=work)
+        assert np.array_equal(a, b), S
