@@ -446,10 +446,11 @@ def part_a(args, log) -> dict:
         big = inst["S"] * inst["A"] >= 10_000
         rep = {"bellman": 3 if args.quick else (10 if not big else 5),
                "evaluate": 1 if args.quick else (3 if not big else 2), "solve": 1 if args.quick else (3 if not big else 1)}
-        # instances timed in milliseconds get one untimed call of each operation on the instance first (the
-        # first calls there load size-dependent kernels: 60-80 ms, then 8-9 ms, then 5 ms for the S = 200
-        # evaluation); on the big ones that is noise against seconds and would add e1baeee's 25 s + 17 s
-        spec = dict(inst, repeat=rep, seed=args.seed, warm_instance=not big)
+        # one untimed call of each operation on the instance first, for both versions (the first calls there
+        # load size-dependent kernels: 60-80 ms, then 8-9 ms, then 5 ms for the S = 200 evaluation; at S = 1000
+        # the best of 2 evaluations was 108-129 ms against 71-83 ms for the best of 6). It costs e1baeee's
+        # sparse evaluation and solve (about 40 s) once more per round
+        spec = dict(inst, repeat=rep, seed=args.seed, warm_instance=True)
         runs = {"old": [], "now": []}
         for rd in range(rounds):  # interleaved: old, now, old, now ...
             for which, root in (("old", old_root), ("now", ROOT)):
