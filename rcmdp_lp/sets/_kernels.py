@@ -74,8 +74,9 @@ def _l1_fused(P, v, order, psi, support_only, out, val, sums, mins, stats, rows)
     The copy is made in the statistics pass even for rows that are then
     cleared: a read-only statistics pass with the copy only where needed
     (one fewer write per cleared row) measured 5-15% slower on 10,000 rows
-    of 1,000 states at every radius (the branch costs more than the write
-    saves; ``validation/bench_core.py`` against the kernel before it).
+    of 1,000 states at every radius, the two compiled kernels timed against
+    each other in one process (the branch costs more than the write saves;
+    README, "Dense paths, no slowdown").
     """
     R, S = P.shape
     # rows is None: every row (numba compiles this case on its own and prunes the indirection)
