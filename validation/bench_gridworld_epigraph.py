@@ -5,8 +5,9 @@ density 0.1, gamma 0.95; sparse CSR rows, at most 3 next states per row)
 with an L1 ball of a SMALL radius (``--radii``, default 0.1 and 0.3; the
 paper's Hoeffding radius is 5.9 at n = 100 and 0.59 at n = 10^4 samples per
 pair here, delta = 0.9). The budget binds: ``d0`` is halfway between
-``min_pi uhat`` (robust policy iteration on the constraint) and the ``uhat``
-of the robust cost minimiser.
+``min_pi uhat`` (robust policy iteration on the constraint) and the smallest
+``uhat`` among the robust cost minimisers (:func:`instance`: independent of
+how ties between equally short paths are broken).
 
 Measured side by side, in one run:
 
@@ -68,14 +69,24 @@ OUT = Path(__file__).resolve().parent / "results" / "scale"
 
 
 def instance(side: int, radius: float, gamma: float, support_only: bool = False):
-    """The gridworld with an L1 ball of ``radius`` and the binding midpoint budget (and the two ends)."""
+    """The gridworld with an L1 ball of ``radius`` and the binding midpoint budget (and the two ends).
+
+    ``u_c`` is the smallest ``uhat`` among the robust cost minimisers: robust policy iteration on the
+    constraint over the policies that use only cost-optimal actions (``q_c`` within ``1e-9 (1 + max|v|)``
+    of its row minimum; every such policy has the optimal robust cost). Unlike the ``uhat`` of the one
+    minimiser policy iteration returns, it does not depend on how ties between equally short paths are
+    broken (that moved ``d0`` at radius 0.3 from 7.88078 to 7.91395 between two versions of the code).
+    Every robust cost minimiser violates the budget.
+    """
     amb = L1Ball(radius, support_only=support_only)
     m = domains.gridworld(side, gamma=gamma, budget=1.0).model.replace(ambiguity=amb)
     lo, hi = full_box(m.S, m.A)
     sd = box_pi(m, m.constraint_costs, lo, hi)
     s0 = box_pi(m, m.costs, lo, hi)
     u_min = sd.value(m)
-    u_c = robust_evaluate(m, s0.policy, which="constraint").value
+    optimal = s0.q <= s0.q.min(axis=1, keepdims=True) + 1e-9 * (1.0 + float(np.max(np.abs(s0.values))))
+    su = box_pi(m, m.constraint_costs, lo, optimal.astype(np.float64))
+    u_c = float(robust_evaluate(m, su.policy, which="constraint").value)
     return m.replace(budget=0.5 * (u_min + u_c)), u_min, u_c, s0.lower(m)
 
 

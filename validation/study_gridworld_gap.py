@@ -1,4 +1,4 @@
-"""Where the gridworld's 1.95% lies (issue 13): the epigraph policy seen through the shared-adversary bound.
+"""Where the gridworld's gap at radius 0.3 lies (issue 13): the epigraph policy seen through the shared-adversary bound.
 
 Instance: the one of ``bench_gridworld_epigraph.py`` that tests the goal (the 50 x 50 gridworld, gamma
 0.99, ``L1Ball(0.3, support_only=True)``, the binding midpoint budget). The reference's lower end there
@@ -19,7 +19,7 @@ between its cost and the bound at ``lam`` splits exactly into three non-negative
   policy search in that bound's own terms could remove).
 
 If at the root's multiplier the last term is small and the slack makes up the gap, the epigraph policy
-(nearly) minimises the shared Lagrangian there and the 1.95% is the shared relaxation's loss at that
+(nearly) minimises the shared Lagrangian there and the gap is the shared relaxation's loss at that
 policy: evidence, not proof, that the lower end rather than the solver is weak (a better policy could still
 exist; only a bound without the shared adversary could show there is none). The script also reports the
 shared Lagrangian's own minimisers ``pi_lam`` (robust policy iteration on ``c + lam d``) as candidate
