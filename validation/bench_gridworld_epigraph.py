@@ -73,7 +73,7 @@ def instance(side: int, radius: float, gamma: float, support_only: bool = False)
 
     ``u_c`` is the smallest ``uhat`` among the robust cost minimisers: robust policy iteration on the
     constraint over the policies that use only cost-optimal actions (``q_c`` within ``1e-9 (1 + max|v|)``
-    of its row minimum; every such policy has the optimal robust cost). Unlike the ``uhat`` of the one
+    of its row minimum; every such policy has the optimal robust cost, to that tolerance). Unlike the ``uhat`` of the one
     minimiser policy iteration returns, it does not depend on how ties between equally short paths are
     broken (that moved ``d0`` at radius 0.3 from 7.88078 to 7.91395 between two versions of the code).
     Every robust cost minimiser violates the budget.
