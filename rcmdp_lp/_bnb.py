@@ -81,10 +81,13 @@ LP's accuracy (``AmbiguitySet.exact_box_row_values``; docs/reference.md,
 "s-rectangular sets").
 
 The global lower bound is the smallest bound among open and closed boxes
-(infeasible boxes contribute nothing). At the end every leaf bound (and
-every prune) is recomputed exactly (``lower_check = "exact-bnb"``); when
-that does not fit in ``exact_time`` only the root box's bound is
-(``"exact-root"``, a weaker but proven lower end).
+(infeasible boxes contribute nothing). At the end the search tree is
+replayed best first on exact bounds (:func:`_exact_lower`): a frontier of
+boxes that covers the policy space, whose smallest exact bound is proven at
+every moment, is refined from the root towards the leaves. Reaching every
+leaf re-derives every leaf bound and every prune (``lower_check =
+"exact-bnb"``); when ``exact_time`` runs out first the frontier's minimum is
+returned (``"exact-partial"``, proven, at least the exact root bound).
 """
 
 from __future__ import annotations
@@ -206,9 +209,12 @@ class Reference:
         ``"failed (<exception>)"``.
     lower_check : str
         ``"exact-bnb"``: every leaf bound and every prune re-derived exactly;
-        ``"exact-root"``: only the root box's bound (the time for the exact
-        pass ran out, or ``branch=False``); ``"float"``: not re-derived
-        (``exact_lower=False`` or no certificate module).
+        ``"exact-partial"``: the exact pass ran out of ``exact_time`` part-way
+        and ``lower`` is the smallest exact bound over a cover of the search
+        tree (proven, between the exact root bound and the float lower end);
+        ``"exact-root"``: only the root box's bound (nothing was branched, or
+        the float lower end did not rise above the root's); ``"float"``: not
+        re-derived (``exact_lower=False`` or no certificate module).
     """
 
     lower: float
@@ -249,6 +255,25 @@ class _Node:
     warm_lag: tuple  # (q, kernel) of the parent's Lagrangian minimiser
     warm_d: tuple    # (q, kernel) of the parent's uhat-minimiser
     cert: tuple = ()  # (lo, hi, lam, values) of the box whose Lagrangian bound is ``lb`` (itself or an ancestor)
+    rec: "_Rec | None" = None  # this box in the search tree (kept for the exact pass)
+
+
+class _Rec:
+    """One box of the search tree, as the exact pass needs it (internal; :func:`_exact_lower`).
+
+    ``lb`` and ``cert`` as in :class:`_Node` (after the box was bounded:
+    its own bound if better than its parent's); ``kids`` the records of its
+    children once it was split (None for a leaf); ``prune`` the ``(lo, hi,
+    uhat values)`` of a box pruned as infeasible.
+    """
+
+    __slots__ = ("lb", "cert", "kids", "prune")
+
+    def __init__(self, lb: float, cert: tuple) -> None:
+        self.lb = lb
+        self.cert = cert
+        self.kids: list[_Rec] | None = None
+        self.prune: tuple | None = None
 
 
 class _Search:
@@ -553,51 +578,119 @@ def _epigraph_incumbent(search: _Search, m: RCMDP, lower: float, seconds: float)
     return f"{sol.status}, vhat {sol.vhat:.10g}"
 
 
-def _exact_lower(m: RCMDP, lower: float, root_lb: float, root_cert: tuple, leaves: list[tuple[float, tuple]],
-                 pruned: list[tuple[np.ndarray, np.ndarray, np.ndarray]], seconds: float) -> tuple[float, float, str]:
-    """Re-derive the lower end in exact rational arithmetic (module ``rcmdp_lp._bnb_exact``).
+#: Cap on the exact checks of :func:`_exact_lower` (None: only ``exact_time`` limits them); tests set it to
+#: stop the pass part-way deterministically.
+_EXACT_MAX_CHECKS: int | None = None
 
-    ``"exact-bnb"``: every leaf's Lagrangian bound was recomputed exactly at
-    its float values and every pruned box re-proven infeasible; the lower end
-    is the smallest exact leaf bound (rounded down), at least the exact root
-    bound. ``"exact-root"``: the time ran out (or a pruned box could not be
-    re-proven), so the lower end is the exact bound of the root box alone.
+
+def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: float) -> tuple[float, float, str]:
+    """Re-derive the lower end in exact rational arithmetic (module ``rcmdp_lp._bnb_exact``), any time.
+
+    When re-deriving every leaf and every prune (the tree's internal boxes
+    skipped) is projected to fit in ``seconds``, that is done first
+    (``"exact-bnb"``, at about half the cost of the replay); if the projection
+    fails on the way, the replay below takes over, reusing what was checked.
+
+    The search tree is replayed best first on *exact* bounds. The frontier
+    starts at the root and always covers the policy space (a box's children
+    cover it exactly), so the smallest exact bound on the frontier is a
+    proven lower end at every moment. The box with the smallest exact bound
+    is replaced by its children; a child's exact bound is the larger of its
+    parent's (valid: the parent's box holds it) and its own certificate's
+    (computed once per certificate: children inherit their parent's when
+    their own bound was not better). A pruned child is re-proven
+    infeasible and leaves the frontier; if that fails it keeps its parent's
+    bound (still valid). The replay stops when every leaf is reached
+    (``"exact-bnb"``: the same bound as re-deriving every leaf and every
+    prune) or ``seconds`` run out (``"exact-partial"``: the frontier's
+    minimum, between the exact root bound and the float lower end). With
+    nothing branched, no float gain over the root, or no time to replace the
+    root, ``"exact-root"``.
+
+    Returns ``(lower, exact root bound, lower_check)``.
     """
     from ._bnb_exact import ExactBoxChecker, round_down
 
     t_end = time.perf_counter() + seconds
     X = ExactBoxChecker(m)
-    lo_r, hi_r, lam_r, v_r = root_cert
-    root = X.lagrangian_bound(lo_r, hi_r, lam_r, v_r)
-    root_f = -math.inf if root is None else round_down(root)
-    if lower <= root_lb or not (leaves or pruned):
+    cache: dict[int, float] = {}
+    checks = 0
+
+    def exact(cert: tuple) -> float:
+        nonlocal checks
+        key = id(cert[3])
+        if key not in cache:
+            checks += 1
+            b = X.lagrangian_bound(*cert)
+            cache[key] = math.inf if b is None else round_down(b)  # None: the box holds no policy
+        return cache[key]
+
+    proven: dict[int, bool] = {}
+
+    def prune_holds(rec: _Rec) -> bool:
+        nonlocal checks
+        if id(rec) not in proven:
+            checks += 1
+            proven[id(rec)] = X.infeasible(*rec.prune)
+        return proven[id(rec)]
+
+    root_f = exact(root.cert)
+    if root_f == math.inf:  # the full box is never empty; stay on the safe side
+        root_f = -math.inf
+    if lower <= root_lb or root.kids is None:
         return root_f, root_f, "exact-root"
-    certs: dict[int, tuple] = {}
-    for _, cert in leaves:
-        certs.setdefault(id(cert[3]), cert)
-    total = len(pruned) + len(certs)
-    t_start = time.perf_counter()
-    done = 0
-
-    def hopeless() -> bool:  # out of time, or projected to run out (checked after a few leaves)
-        now = time.perf_counter()
-        if now > t_end:
-            return True
-        return done >= 8 and (now - t_start) / done * (total - done) > t_end - now
-
-    for lo_, hi_, vd in pruned:
-        if hopeless() or not X.infeasible(lo_, hi_, vd):
+    # 1. the leaves alone (about half the work of the replay) when that is projected to fit
+    leaf_certs: dict[int, tuple] = {}
+    prunes: list[_Rec] = []
+    todo = list(root.kids)
+    while todo:
+        x = todo.pop()
+        if x.prune is not None:
+            prunes.append(x)
+        elif x.kids is None:
+            leaf_certs.setdefault(id(x.cert[3]), x.cert)
+        else:
+            todo.extend(x.kids)
+    n = len(prunes) + len(leaf_certs)
+    if _EXACT_MAX_CHECKS is None or n <= _EXACT_MAX_CHECKS - checks:
+        t1, done, complete = time.perf_counter(), 0, True
+        for item in itertools.chain(prunes, leaf_certs.values()):
+            now = time.perf_counter()
+            if now > t_end or (done >= 8 and (now - t1) / done * (n - done) > t_end - now):
+                complete = False  # projected past the budget: the replay below, reusing what was checked
+                break
+            if isinstance(item, _Rec):
+                if not prune_holds(item):
+                    complete = False  # not re-proven: the replay gives that box its parent's bound
+                    break
+            else:
+                exact(item)
+            done += 1
+        if complete:
+            best = min((cache[key] for key in leaf_certs), default=math.inf)
+            return max(best, root_f), root_f, "exact-bnb"
+    # 2. the any-time replay
+    counter = itertools.count()
+    frontier: list[tuple[float, int, _Rec]] = [(root_f, next(counter), root)]
+    reached = math.inf  # smallest exact bound among the leaves reached
+    while frontier:
+        if time.perf_counter() > t_end or (_EXACT_MAX_CHECKS is not None and checks >= _EXACT_MAX_CHECKS):
+            break
+        e, _, rec = heapq.heappop(frontier)
+        if rec.kids is None:
+            reached = min(reached, e)
+            continue
+        for kid in rec.kids:
+            if kid.prune is not None:
+                if not prune_holds(kid):
+                    reached = min(reached, e)  # not re-proven: the parent's bound covers it
+                continue
+            heapq.heappush(frontier, (max(e, exact(kid.cert)), next(counter), kid))
+    if frontier:
+        if frontier[0][2] is root:  # out of time before the root was replaced: its bound alone
             return root_f, root_f, "exact-root"
-        done += 1
-    exact: dict[int, float] = {}
-    for key, cert in certs.items():
-        if hopeless():
-            return root_f, root_f, "exact-root"
-        b = X.lagrangian_bound(*cert)
-        exact[key] = math.inf if b is None else round_down(b)
-        done += 1
-    best = min((exact[id(cert[3])] for _, cert in leaves), default=math.inf)
-    return max(best, root_f), root_f, "exact-bnb"
+        return max(min(reached, frontier[0][0]), root_f), root_f, "exact-partial"
+    return max(reached, root_f), root_f, "exact-bnb"
 
 
 def reference_optimum(
@@ -675,9 +768,12 @@ def reference_optimum(
         Re-derive the lower end in exact rational arithmetic at the end
         (``Reference.lower_check``).
     exact_time : float, optional
-        Seconds for that pass (default ``max(10, 0.25 * time_limit)``); it
-        stops early, falling back to the exact root bound, when its own
-        timing projects it past this budget.
+        Seconds for that pass (default ``max(10, 0.25 * time_limit)``). The
+        pass is an any-time replay of the search tree: when the time runs out
+        it returns the best bound proven so far (``"exact-partial"``), never
+        less than the exact root bound. It costs a few ms per box of the tree
+        at ``S = 20`` (more with ``S * A``), and the tree is kept in memory
+        for it (about twice the open boxes' memory).
 
     Returns
     -------
@@ -764,8 +860,8 @@ def reference_optimum(
         if search.uhat(pi_c, None)[0] <= d0 - search.margin:
             search.add(pi_c, None, "candidate")
 
-    pruned: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (lo, hi, uhat values) of pruned boxes
-    closed: list[tuple[float, tuple]] = []  # (lb, cert) of closed boxes
+    # the search tree, kept only for the exact pass over the lower end (_exact_lower)
+    keep_tree = certify is not None and exact_lower and not m.is_sparse
 
     def process(lo_: np.ndarray, hi_: np.ndarray, node: _Node | None
                 ) -> tuple[float, tuple, _Lagrangian | None, BoxSolution | None]:
@@ -778,7 +874,8 @@ def reference_optimum(
             qd, Kd = node.warm_d
             sd = box_pi(m, m.constraint_costs, lo_, hi_, policy=greedy_fill(qd, lo_, hi_), kernel=Kd)
             if sd.lower(m) > d0 + ftol:
-                pruned.append((lo_, hi_, sd.values))
+                if node.rec is not None:
+                    node.rec.prune = (lo_, hi_, sd.values)
                 return math.inf, (), None, None
             ql, Kl = node.warm_lag
             L = _Lagrangian(m, lo_, hi_, warm=(greedy_fill(ql, lo_, hi_), Kl))
@@ -829,18 +926,27 @@ def reference_optimum(
     closed_min = math.inf
     boxes = 1
 
-    def close(lb: float, cert: tuple) -> None:
+    def close(lb: float, cert: tuple, rec: _Rec | None) -> None:
         nonlocal closed_min
         closed_min = min(closed_min, lb)
-        closed.append((lb, cert))
+        if rec is not None:
+            rec.lb, rec.cert = lb, cert
 
-    def push_children(L: _Lagrangian, sd: BoxSolution, lo_: np.ndarray, hi_: np.ndarray, lb: float, cert: tuple) -> None:
+    def push_children(L: _Lagrangian, sd: BoxSolution, lo_: np.ndarray, hi_: np.ndarray, lb: float, cert: tuple,
+                      rec: _Rec | None) -> None:
         kids = search.split(L, lo_, hi_)
         if not kids:  # a point box: its bound is exact
-            close(lb, cert)
+            close(lb, cert, rec)
+            return
         e = L.best()
+        if rec is not None:
+            rec.lb, rec.cert, rec.kids = lb, cert, []
         for clo, chi in kids:
-            node = _Node(clo, chi, lb, e.lam, (e.sol.q, e.sol.kernel), (sd.q, sd.kernel), cert)
+            crec = None
+            if rec is not None:
+                crec = _Rec(lb, cert)
+                rec.kids.append(crec)
+            node = _Node(clo, chi, lb, e.lam, (e.sol.q, e.sol.kernel), (sd.q, sd.kernel), cert, crec)
             heapq.heappush(heap, (lb, next(counter), node))
 
     def global_lower() -> float:
@@ -852,10 +958,11 @@ def reference_optimum(
         epi_status = _epigraph_incumbent(search, m, root_lb, epigraph_time if epigraph_time is not None
                                          else 0.5 * time_limit)
         search.source = "bnb"
+    root_rec = _Rec(root_lb, root_cert)
     if root_lb >= search.incumbent - 0.5 * tol or not branch:
-        close(root_lb, root_cert)
+        close(root_lb, root_cert, root_rec)
     else:
-        push_children(L0, sd0, lo, hi, root_lb, root_cert)
+        push_children(L0, sd0, lo, hi, root_lb, root_cert, root_rec if keep_tree else None)
     last_report = time.perf_counter()
     timed_out = False
     while heap:
@@ -866,7 +973,7 @@ def reference_optimum(
             break
         lb0, _, node = heapq.heappop(heap)
         if lb0 >= search.incumbent - 0.5 * tol:
-            close(lb0, node.cert)
+            close(lb0, node.cert, None)  # its record keeps the bound it was pushed with
             continue
         lb, cert, L, sd = process(node.lo, node.hi, node)
         boxes += 1
@@ -876,9 +983,9 @@ def reference_optimum(
             polish_best()
         if L is not None:
             if lb >= search.incumbent - 0.5 * tol:
-                close(lb, cert)
+                close(lb, cert, node.rec)
             else:
-                push_children(L, sd, node.lo, node.hi, lb, cert)
+                push_children(L, sd, node.lo, node.hi, lb, cert, node.rec)
         if progress is not None and time.perf_counter() - last_report >= progress_every:
             last_report = time.perf_counter()
             gl = global_lower()
@@ -895,9 +1002,8 @@ def reference_optimum(
 
             lower = root_lb = round_down(exact_root_bound_csr(m, root_cert[2], root_cert[3]))
             lower_check = "exact-root"
-    elif certify is not None and exact_lower:
-        leaves = [(lb_, node.cert) for lb_, _, node in heap] + closed
-        lower, root_lb, lower_check = _exact_lower(m, lower, root_lb, root_cert, leaves, pruned,
+    elif keep_tree:
+        lower, root_lb, lower_check = _exact_lower(m, lower, root_lb, root_rec,
                                                    exact_time if exact_time is not None else max(10.0, 0.25 * time_limit))
 
     # certification of the best float candidates

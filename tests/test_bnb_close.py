@@ -159,6 +159,95 @@ def test_exact_root_fallback_when_time_is_short():
     assert abs(r.lagrangian_lower - r2.lagrangian_lower) <= 1e-9 * (1 + abs(r2.lagrangian_lower))
 
 
+def _leaves(rec):
+    """The leaf records (open, closed and pruned boxes) of a search tree."""
+    out, todo = [], [rec]
+    while todo:
+        x = todo.pop()
+        if x.kids is None:
+            out.append(x)
+        else:
+            todo.extend(x.kids)
+    return out
+
+
+def test_exact_pass_keeps_the_parents_bound_for_a_prune_it_cannot_prove():
+    """A pruned box whose infeasibility does not hold exactly is covered by its parent's bound, not dropped."""
+    import rcmdp_lp._bnb as bnb
+
+    m = instance(0)
+    lo, hi = full_box(m.S, m.A)
+    lam = 0.0
+    root = bnb._Rec(0.0, (lo, hi, lam, box_pi(m, lagrange_costs(m, lam), lo, hi).values))
+    lo_a, hi_a = lo.copy(), hi.copy()
+    hi_a[0, 0] = 0.5
+    lo_b, hi_b = lo.copy(), hi.copy()
+    lo_b[0, 0] = 0.5
+    a = bnb._Rec(0.0, (lo_a, hi_a, lam, box_pi(m, lagrange_costs(m, lam), lo_a, hi_a).values))
+    b = bnb._Rec(0.0, root.cert)
+    b.prune = (lo_b, hi_b, box_pi(m, m.constraint_costs, lo_b, hi_b).values)  # a false claim: B holds feasible policies
+    root.kids = [a, b]
+    X = ExactBoxChecker(m)
+    assert not X.infeasible(*b.prune)
+    root_x = float(X.lagrangian_bound(*root.cert))
+    a_x = float(X.lagrangian_bound(*a.cert))
+    assert a_x > root_x + 1e-6, (a_x, root_x)  # dropping B would claim A's higher bound for the whole space
+    lower, root_f, how = bnb._exact_lower(m, a_x, root_x - 1.0, root, 30.0)
+    assert how == "exact-bnb" and lower == root_f and abs(root_f - root_x) <= 1e-12 * (1 + abs(root_x)), (
+        lower, root_f, how, a_x)
+
+
+@pytest.mark.parametrize("args", [dict(seed=0), dict(seed=7, S=6, A=3, radius=0.3)])
+def test_exact_pass_is_anytime_and_matches_the_leaf_route(monkeypatch, args):
+    """The exact pass replays the tree: capped part-way it proves a bound between the exact root bound and the
+    full pass's, non-decreasing in the number of checks; complete, it is at least the old route's bound (every
+    leaf re-derived exactly, every prune re-proven) and below a certified-feasible value (regression: a long run
+    whose exact pass did not fit used to fall back to the root bound, however far the search had got)."""
+    import rcmdp_lp._bnb as bnb
+
+    m = instance(**args)
+    seen = {}
+    orig = bnb._exact_lower
+
+    def spy(*a):
+        seen["args"] = a
+        return orig(*a)
+
+    monkeypatch.setattr(bnb, "_exact_lower", spy)
+    ref = reference_optimum(m, time_limit=2, tol=1e-9, epigraph=False, polish=False, exact_time=60)
+    mm, lower_f, root_lb, root, _ = seen["args"]
+    full, root_x, how = orig(mm, lower_f, root_lb, root, 60.0)
+    msg = f"{args} ref=[{ref.lower!r}, {ref.upper!r}] float lower {lower_f!r} root {root_x!r} full {full!r} {how}"
+    assert how == "exact-bnb" and ref.lower_check == "exact-bnb" and ref.lower == full, msg
+    assert root_x <= full <= ref.upper and full >= lower_f - 1e-9 * (1 + abs(lower_f)), msg
+    assert full > root_x + 1e-3, msg  # the search raised the bound: the cap below has something to show
+    # the old route: the smallest exact leaf bound, every prune re-proven (an independent reading of the tree)
+    X = ExactBoxChecker(mm)
+    leaf_bounds = []
+    for leaf in _leaves(root):
+        if leaf.prune is not None:
+            assert X.infeasible(*leaf.prune), msg
+            continue
+        b = X.lagrangian_bound(*leaf.cert)
+        leaf_bounds.append(float("inf") if b is None else float(b))
+    old = max(min(leaf_bounds), root_x)
+    assert full >= old - 1e-12 * (1 + abs(old)), (msg, old)
+    # capped, the pass replays the tree instead (the cap stands for a short exact_time); the replay's bounds
+    # carry a parent's bound down to its children, so they may exceed the leaf route's by rounding only
+    slack = 1e-9 * (1 + abs(full))
+    prev, partial = root_x, 0
+    for k in (1, 2, 3, 5, 10, 30, 100, 300):
+        monkeypatch.setattr(bnb, "_EXACT_MAX_CHECKS", k)
+        lo_k, root_k, how_k = orig(mm, lower_f, root_lb, root, 60.0)
+        assert root_k == root_x and prev <= lo_k <= full + slack, (msg, k, lo_k, how_k)
+        assert how_k in ("exact-root", "exact-partial", "exact-bnb"), (msg, k, how_k)
+        if how_k == "exact-root":
+            assert lo_k == root_x, (msg, k, lo_k)
+        partial += how_k == "exact-partial" and root_x < lo_k < full - slack
+        prev = lo_k
+    assert partial >= 2, (msg, partial)
+
+
 @pytest.mark.slow  # about 9-10 s (default suite budget)
 def test_epigraph_policy_becomes_the_incumbent(monkeypatch):
     """A policy handed back by the epigraph solver is certified and used (measured: 2.3439 vs 2.4112 without)."""

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import rcmdp_lp as r
 from rcmdp_lp import cli
-from rcmdp_lp._bnb import _exact_lower
+from rcmdp_lp._bnb import _Rec, _exact_lower
 from rcmdp_lp._bnb_exact import ExactBoxChecker
 from rcmdp_lp._mdp import box_pi, full_box, lagrange_costs
 from rcmdp_lp.sets.srect_l1 import srect_box_kernel
@@ -172,7 +172,9 @@ def test_exact_check_rejects_too_high_bounds():
     # a leaf whose float claim is far too high: the exact pass re-derives it from its values
     sol = box_pi(m, m.costs, lo, hi)
     cert = (lo, hi, 0.0, sol.values + 5.0)
-    lower, root_f, how = _exact_lower(m, opt + 5.0, opt - 10.0, (lo, hi, 0.0, sol.values), [(opt + 5.0, cert)], [], 30.0)
+    root = _Rec(opt - 10.0, (lo, hi, 0.0, sol.values))
+    root.kids = [_Rec(opt + 5.0, cert)]  # one leaf covering the whole box, with the inflated claim
+    lower, root_f, how = _exact_lower(m, opt + 5.0, opt - 10.0, root, 30.0)
     assert how == "exact-bnb" and lower <= opt, (lower, opt, how)
     # a kernel OUTSIDE the set (every row its own L1 ball of the whole state budget) gives a "bound" above OPT:
     # this is what the in-set kernel prevents
