@@ -103,7 +103,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from ._mdp import policy_values
-from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_values
+from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_values, worst
 from ._evaluate import check_policy
 from ._model import RCMDP
 from ._reference import _check_model, _Lagrangian, default_lam_max, feasibility_tol
@@ -246,14 +246,34 @@ def _round_up(F: Fraction) -> float:
     return f if Fraction(f) >= F else math.nextafter(f, math.inf)
 
 
+def _warm(m: RCMDP, sol: BoxSolution) -> tuple:
+    """A box solution's warm start for a child box: ``(q, kernel, values)``, compact where it can be.
+
+    Row-wise (``"sa"``) sets on dense rows: the solution's kernel is the worst
+    case against its values, bit for bit (``box_pi``), so only the values are
+    kept (S floats instead of S A S) and :func:`_warm_kernel` rebuilds the
+    kernel when the child is bounded. Open boxes held two kernels each
+    before, most of the search's memory (about 1 GB at 45,000 open boxes on
+    the study's Garnet). Other sets keep the kernel.
+    """
+    if m.ambiguity.rectangularity == "sa" and not m.is_sparse:
+        return sol.q, None, sol.values
+    return sol.q, sol.kernel, None
+
+
+def _warm_kernel(m: RCMDP, w: tuple) -> np.ndarray:
+    q, K, v = w
+    return K if K is not None else worst(m, v)
+
+
 @dataclass
 class _Node:
     lo: np.ndarray
     hi: np.ndarray
     lb: float
     lam: float
-    warm_lag: tuple  # (q, kernel) of the parent's Lagrangian minimiser
-    warm_d: tuple    # (q, kernel) of the parent's uhat-minimiser
+    warm_lag: tuple  # _warm(...) of the parent's Lagrangian minimiser
+    warm_d: tuple    # _warm(...) of the parent's uhat-minimiser
     cert: tuple = ()  # (lo, hi, lam, values) of the box whose Lagrangian bound is ``lb`` (itself or an ancestor)
     rec: "_Rec | None" = None  # this box in the search tree (kept for the exact pass)
 
@@ -871,13 +891,13 @@ def reference_optimum(
             L = _Lagrangian(m, lo_, hi_, warm=(sol_0.policy, sol_0.kernel))
             L.grid_search(lam_max, 25, 40, 1e-10 * (1.0 + lam_max))
         else:
-            qd, Kd = node.warm_d
+            qd, Kd = node.warm_d[0], _warm_kernel(m, node.warm_d)
             sd = box_pi(m, m.constraint_costs, lo_, hi_, policy=greedy_fill(qd, lo_, hi_), kernel=Kd)
             if sd.lower(m) > d0 + ftol:
                 if node.rec is not None:
                     node.rec.prune = (lo_, hi_, sd.values)
                 return math.inf, (), None, None
-            ql, Kl = node.warm_lag
+            ql, Kl = node.warm_lag[0], _warm_kernel(m, node.warm_lag)
             L = _Lagrangian(m, lo_, hi_, warm=(greedy_fill(ql, lo_, hi_), Kl))
             L.local_search(node.lam, lam_max, 4, 6)
         e = L.best()
@@ -939,6 +959,7 @@ def reference_optimum(
             close(lb, cert, rec)
             return
         e = L.best()
+        w_lag, w_d = _warm(m, e.sol), _warm(m, sd)  # shared by the children
         if rec is not None:
             rec.lb, rec.cert, rec.kids = lb, cert, []
         for clo, chi in kids:
@@ -946,7 +967,7 @@ def reference_optimum(
             if rec is not None:
                 crec = _Rec(lb, cert)
                 rec.kids.append(crec)
-            node = _Node(clo, chi, lb, e.lam, (e.sol.q, e.sol.kernel), (sd.q, sd.kernel), cert, crec)
+            node = _Node(clo, chi, lb, e.lam, w_lag, w_d, cert, crec)
             heapq.heappush(heap, (lb, next(counter), node))
 
     def global_lower() -> float:

@@ -338,3 +338,23 @@ def test_inventory_study_bracket_300s():
     assert r.gap / abs(r.upper) <= 0.005, (r.lower, r.upper)
     u = robust_evaluate(m, r.policy, which="constraint").value
     assert u <= m.budget + 1e-9 * abs(m.budget)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_compact_warm_start_rebuilds_the_kernel_bit_for_bit(seed):
+    """Open boxes keep their parent's values, not its kernels (memory); the rebuilt kernel is the same array."""
+    import rcmdp_lp._bnb as bnb
+    from rcmdp_lp import SRectL1Ball
+
+    m = instance(seed, S=5, A=3)
+    rng = np.random.default_rng(seed)
+    lo, hi = random_box(rng, m.S, m.A, 0.3)
+    for c in (m.costs, m.constraint_costs, lagrange_costs(m, 1.7)):
+        sol = box_pi(m, c, lo, hi)
+        w = bnb._warm(m, sol)
+        assert w[1] is None and w[2] is sol.values
+        assert np.array_equal(bnb._warm_kernel(m, w), sol.kernel)
+    ms = m.replace(ambiguity=SRectL1Ball(np.full(m.S, 0.3)))
+    sol = box_pi(ms, ms.costs, lo, hi)
+    w = bnb._warm(ms, sol)
+    assert w[1] is sol.kernel and bnb._warm_kernel(ms, w) is sol.kernel  # s-rectangular: the kernel is kept
