@@ -154,20 +154,19 @@ def exact_root_bound_csr(model: RCMDP, lam: float, v: np.ndarray) -> Fraction:
     (docs/reference.md, "Sparse models"): the same deflation as
     :meth:`ExactBoxChecker.deflated` for the full box, where the minimum
     over ``B_s`` is the minimum over actions, with the exact worst rows
-    computed on the CSR rows (:func:`rcmdp_lp._sparse_cert.l1_exact_rows_csr`:
-    the exact greedy of the L1 ball, the nominal rows divided by their exact
-    sums, as :func:`rcmdp_lp.certify` does): ``p0 . (v - max(r, 0) / (1 -
+    computed on the CSR rows by the set (``AmbiguitySet.exact_rows_csr``;
+    the L1 ball: :func:`rcmdp_lp._sparse_cert.l1_exact_rows_csr`, its exact
+    greedy, the nominal rows divided by their exact sums, as
+    :func:`rcmdp_lp.certify` does): ``p0 . (v - max(r, 0) / (1 -
     gamma)) - lam d0`` with ``r = max_s (v - T v)(s)`` exactly. Work grows
     with ``nnz``, not ``S^2``. The caller checks ``sparse_supported``.
     """
-    from ._sparse_cert import l1_exact_rows_csr
-
     S, A = model.S, model.A
     amb = model.ambiguity
     P = model.transitions
     v = np.asarray(v, dtype=np.float64)
     psi = np.ascontiguousarray(amb.radius_for((S, A)), dtype=np.float64).reshape(-1)
-    K, num = l1_exact_rows_csr(P.indptr, P.indices, P.data, S, v, psi, amb.support_only)
+    K, num = amb.exact_rows_csr(P.indptr, P.indices, P.data, S, v, psi)
     vq = QA.from_float(v)
     Q = _fmpq
     g = Fraction(model.gamma)

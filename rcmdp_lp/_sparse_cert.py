@@ -57,18 +57,21 @@ _DENSE_VIEW_MAX = 2**18
 JOINED = "joined"
 _NOT_DECIMAL = re.compile(r"[^0-9 \-]")
 
-#: The set kinds whose exact CSR rows exist here (and in the verifier).
-_KINDS = ("l1",)
-
-
 def sparse_supported(amb: Any) -> bool:
-    """True when certificates of a sparse model with this ambiguity set are built (and verified)."""
-    return amb.rectangularity == "sa" and amb.kind in _KINDS and not amb.needs_multipliers
+    """True when certificates of a sparse model with this ambiguity set are built (and verified).
+
+    The set declares it (``exact_csr``, with its ``exact_rows_csr``); the
+    verifier checks the kinds it knows itself (``_sparse_verify.SPARSE_KINDS``).
+    """
+    return amb.rectangularity == "sa" and bool(amb.exact_csr) and not amb.needs_multipliers
 
 
 def _refuse(amb: Any, what: str) -> None:
     if not sparse_supported(amb):
-        raise ValueError(f"{what} on a model with sparse transitions supports L1Ball only (support_only or not), "
+        from .sets import registered
+
+        names = " and ".join(c.__name__ for c in registered().values() if sparse_supported(c)) or "no set"
+        raise ValueError(f"{what} on a model with sparse transitions supports {names} only (support_only or not), "
                          f"got {type(amb).__name__}; use model.to_dense() for this set")
 
 
@@ -387,7 +390,7 @@ def certify_sparse(model: Any, pi: np.ndarray, *, which: str, thr: Fraction | No
     if float_values is None:
         float_values = _float_robust_values(model, pi, which)
     v = np.asarray(float_values, dtype=np.float64)
-    K, num = l1_exact_rows_csr(P.indptr, P.indices, P.data, S, v, psi, amb.support_only)
+    K, num = amb.exact_rows_csr(P.indptr, P.indices, P.data, S, v, psi)
     vq = QA.from_float(v)
     cq = QA.from_float(model.stage_costs(which))
     one_minus = 1 - gamma * sigma

@@ -120,6 +120,27 @@ def test_sparse_other_sets_refused():
         certify(ms, pi)
 
 
+def test_sets_declare_their_exact_csr_rows_and_the_verifier_knows_them():
+    """Which sets certify sparse models is the set's own declaration (``exact_csr`` + ``exact_rows_csr``), and
+    every such kind is one the independent verifier checks; the others refuse with a ValueError."""
+    from rcmdp_lp._sparse_verify import SPARSE_KINDS
+    from rcmdp_lp.sets import AmbiguitySet, registered
+
+    declared = [c for c in registered().values() if c.exact_csr]
+    assert [c.kind for c in declared] == ["l1"], declared
+    for c in declared:
+        assert c.kind in SPARSE_KINDS and c.exact_rows_csr is not AmbiguitySet.exact_rows_csr, c
+    m, pi = _model(S=6)
+    P = m.to_sparse().transitions
+    v = np.linspace(0.0, 1.0, m.S)
+    psi = np.full(P.shape[0], 0.2)
+    K, num = L1Ball(0.2).exact_rows_csr(P.indptr, P.indices, P.data, m.S, v, psi)
+    K2, num2 = _sparse_cert.l1_exact_rows_csr(P.indptr, P.indices, P.data, m.S, v, psi, False)
+    assert all(K.row(r) == K2.row(r) for r in range(P.shape[0])) and list(num) == list(num2)
+    with pytest.raises(ValueError, match="no exact worst-case rows on sparse"):
+        LInfBall(0.1).exact_rows_csr(P.indptr, P.indices, P.data, m.S, v, psi)
+
+
 @settings(max_examples=30)
 @given(model_and_policy(kind="l1", max_S=5, max_A=3))
 def test_dense_and_sparse_certify_agree(mp):

@@ -94,6 +94,11 @@ class AmbiguitySet(abc.ABC):
         JSON keys beyond ``kind``, ``radius`` and ``support_only``; all required.
     needs_multipliers : bool
         Certificates carry one exact dual multiplier per row (``evidence.lam``).
+    exact_csr : bool
+        The set gives exact worst-case rows on sparse (CSR) nominal rows
+        (:meth:`exact_rows_csr`): certificates of sparse models and the exact
+        root bound of their reference bracket. The independent verifier must
+        know the kind too (``rcmdp_lp._sparse_verify.SPARSE_KINDS``).
     """
 
     radius: Any
@@ -102,6 +107,7 @@ class AmbiguitySet(abc.ABC):
     rectangularity: ClassVar[str] = "sa"
     extra_fields: ClassVar[tuple[str, ...]] = ()
     needs_multipliers: ClassVar[bool] = False
+    exact_csr: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         r = as_float_array(self.radius, "radius", nonnegative=True)
@@ -405,6 +411,18 @@ class AmbiguitySet(abc.ABC):
         """
         raise ValueError(f"{what} with {type(self).__name__} does not support sparse transitions yet; use "
                          "model.to_dense() (docs/sparse.md lists what supports sparse models)")
+
+    def exact_rows_csr(self, indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, S: int, v: np.ndarray,
+                       psi: np.ndarray) -> tuple[Any, np.ndarray]:
+        """Exact worst-case rows against float ``v`` on CSR nominal rows, and their exact values.
+
+        Sets with ``exact_csr = True`` implement it; the contract is that of
+        :func:`rcmdp_lp._sparse_cert.l1_exact_rows_csr` (a ``RationalCSR``
+        exactly inside the set, and the numerators of ``K_r . v``). This
+        default refuses.
+        """
+        raise ValueError(f"{type(self).__name__} has no exact worst-case rows on sparse (CSR) rows; use "
+                         "model.to_dense() for this set")
 
     def csr_weights(self, P: Any, shape: tuple[int, ...]) -> np.ndarray | None:
         """The set's per-entry data at the stored entries of the CSR rows ``P`` (aligned with ``P.data``).

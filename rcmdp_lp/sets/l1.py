@@ -36,6 +36,7 @@ class L1Ball(AmbiguitySet):
     """
 
     kind: ClassVar[str] = "l1"
+    exact_csr: ClassVar[bool] = True
 
     def norm(self, diff: np.ndarray) -> np.ndarray:
         return np.abs(diff).sum(axis=-1)
@@ -77,6 +78,11 @@ class L1Ball(AmbiguitySet):
     # -- sparse rows --
     def check_sparse(self, what):
         return None
+
+    def exact_rows_csr(self, indptr, indices, data, S, v, psi):
+        from .._sparse_cert import l1_exact_rows_csr
+
+        return l1_exact_rows_csr(indptr, indices, data, S, v, psi, self.support_only)
 
     def worst_rows_csr(self, P, v, psi, W):
         from scipy import sparse
