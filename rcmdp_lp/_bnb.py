@@ -655,8 +655,8 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
         return proven[id(rec)]
 
     root_f = exact(root.cert)
-    if root_f == math.inf:  # the full box is never empty; stay on the safe side
-        root_f = -math.inf
+    if root_f == math.inf:  # the full box is never empty; stay on the safe side (also for boxes that share its cert)
+        root_f = cache[id(root.cert[3])] = -math.inf
     if lower <= root_lb or root.kids is None:
         return root_f, root_f, "exact-root"
     # 1. the leaves alone (about half the work of the replay) when that is projected to fit
