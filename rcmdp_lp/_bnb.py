@@ -81,7 +81,9 @@ LP's accuracy (``AmbiguitySet.exact_box_row_values``; docs/reference.md,
 "s-rectangular sets").
 
 The global lower bound is the smallest bound among open and closed boxes
-(infeasible boxes contribute nothing). At the end the search tree is
+(infeasible boxes contribute nothing). At the end every leaf bound and
+every prune is re-derived exactly when that is projected to fit in
+``exact_time`` (``lower_check = "exact-bnb"``). Otherwise the search tree is
 replayed best first on exact bounds (:func:`_exact_lower`): a frontier of
 boxes that covers the policy space, whose smallest exact bound is proven at
 every moment, is refined from the root towards the leaves. Reaching every
@@ -788,12 +790,13 @@ def reference_optimum(
         Re-derive the lower end in exact rational arithmetic at the end
         (``Reference.lower_check``).
     exact_time : float, optional
-        Seconds for that pass (default ``max(10, 0.25 * time_limit)``). The
-        pass is an any-time replay of the search tree: when the time runs out
+        Seconds for that pass (default ``max(10, 0.25 * time_limit)``). When
+        re-deriving the leaves is projected not to fit, the pass is an
+        any-time replay of the search tree: when the time runs out
         it returns the best bound proven so far (``"exact-partial"``), never
         less than the exact root bound. It costs a few ms per box of the tree
-        at ``S = 20`` (more with ``S * A``), and the tree is kept in memory
-        for it (about twice the open boxes' memory).
+        at ``S = 20`` (more with ``S * A``), and the search keeps its tree
+        in memory for it (about a third more memory than the search alone).
 
     Returns
     -------
