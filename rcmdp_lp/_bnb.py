@@ -214,8 +214,9 @@ class Reference:
         ``"exact-partial"``: the exact pass ran out of ``exact_time`` part-way
         and ``lower`` is the smallest exact bound over a cover of the search
         tree (proven, between the exact root bound and the float lower end);
-        ``"exact-root"``: only the root box's bound (nothing was branched, or
-        the float lower end did not rise above the root's); ``"float"``: not
+        ``"exact-root"``: only the root box's bound (nothing was branched, the
+        float lower end did not rise above the root's, or the time ran out
+        before the root box was replaced); ``"float"``: not
         re-derived (``exact_lower=False`` or no certificate module).
     """
 
