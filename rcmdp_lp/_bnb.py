@@ -98,7 +98,7 @@ import heapq
 import itertools
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Callable, Sequence
 
@@ -218,6 +218,21 @@ class Reference:
         float lower end did not rise above the root's, or the time ran out
         before the root box was replaced); ``"float"``: not
         re-derived (``exact_lower=False`` or no certificate module).
+    root_values : ndarray, shape (S,), or None
+        The root's certificate: the float solution of the box-restricted
+        robust MDP at ``lam`` from which ``lagrangian_lower`` is derived
+        (:meth:`check` re-derives it). None for scenario sets.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rcmdp_lp import RCMDP, L1Ball, reference_optimum
+    >>> P = np.array([[[0.6, 0.4], [0.1, 0.9]], [[0.5, 0.5], [0.2, 0.8]]])
+    >>> m = RCMDP(transitions=P, costs=[[1.0, 0.2], [0.5, 0.1]], constraint_costs=[[0.0, 1.0], [0.0, 1.0]],
+    ...           budget=4.0, gamma=0.8, initial=[1.0, 0.0], ambiguity=L1Ball(0.2))
+    >>> ref = reference_optimum(m, time_limit=20)
+    >>> ref.status, ref.lower <= ref.upper, ref.check(m)
+    ('optimal', True, True)
     """
 
     lower: float
@@ -238,10 +253,68 @@ class Reference:
     upper_source: str = "none"
     epigraph: str = "off"
     lower_check: str = "float"
+    root_values: np.ndarray | None = field(default=None, repr=False)
 
     def contains(self, value: float, tol: float = 0.0) -> bool:
         """True when ``lower - tol <= value <= upper + tol``."""
         return self.lower - tol <= value <= self.upper + tol
+
+    def check(self, model: RCMDP) -> bool:
+        """Re-check the bracket's proofs against ``model``, independently of the search.
+
+        True when every claim below holds (each an exact check):
+
+        - **upper end** (a feasible policy was found): ``certificate`` is valid
+          for ``model`` and ``policy`` (:func:`rcmdp_lp.verify`, policy bit for
+          bit) and proves the model's own budget, ``uhat^policy(p0) <= d0``;
+          ``cost_certificate`` is valid for the same policy, and ``upper`` is at
+          least its upper bound (exactly: ``Fraction(upper) >= upper bound``);
+        - **lower end**: ``lower >= lagrangian_lower``; when the lower end is
+          exact (``lower_check`` not ``"float"``) and the root's certificate
+          is kept (``root_values``), the root's bound is re-derived in exact
+          arithmetic from it and must equal ``lagrangian_lower``. The part of
+          an ``"exact-bnb"`` / ``"exact-partial"`` lower end above the root
+          rests on the search tree, which the result does not keep: it is not
+          re-checked here;
+        - **the bracket**: ``lower <= upper`` and ``gap == upper - lower``
+          (both ``inf`` and ``gap == 0`` when infeasible, where ``certificate``
+          must be a valid ``"violates"`` certificate of ``policy``).
+
+        False for the ``*_uncertified`` statuses: nothing was proven.
+        """
+        from ._verify import verify, verify_report
+
+        if self.status.endswith("_uncertified"):
+            return False
+        if self.status == "infeasible":
+            c = self.certificate
+            return bool(self.lower == self.upper == math.inf and self.gap == 0.0 and c is not None
+                        and c.which == "constraint" and c.verdict == "violates"
+                        and verify(model, c, policy=self.policy))
+        if self.policy is not None:
+            c, cc = self.certificate, self.cost_certificate
+            if c is None or cc is None or c.which != "constraint" or cc.which != "cost":
+                return False
+            if not verify_report(model, c, policy=self.policy).proves_budget:
+                return False
+            if not verify(model, cc, policy=self.policy) or Fraction(self.upper) < Fraction(cc.upper):
+                return False
+        elif self.upper != math.inf:
+            return False
+        if self.root_values is not None and not self.lower >= self.lagrangian_lower:
+            return False
+        if self.lower_check != "float" and self.root_values is not None:
+            from ._bnb_exact import ExactBoxChecker, exact_root_bound_csr, round_down
+
+            v = np.asarray(self.root_values, dtype=np.float64)
+            if model.is_sparse:
+                exact = round_down(exact_root_bound_csr(model, self.lam, v))
+            else:
+                b = ExactBoxChecker(model).lagrangian_bound(*full_box(model.S, model.A), self.lam, v)
+                exact = -math.inf if b is None else round_down(b)
+            if exact != self.lagrangian_lower:
+                return False
+        return bool(self.lower <= self.upper and self.gap == self.upper - self.lower)
 
 
 def _round_up(F: Fraction) -> float:
@@ -345,6 +418,8 @@ class _Search:
             self.add(piI, KI)
             self.box_feasible = piI
             return
+        if uI <= d0:  # on the budget in float (d0 = its uhat): a candidate its certificate decides; a strictly
+            self.add(piI, KI)  # feasible mixture is still searched for below
         F = None
         for e in sorted((e for e in L.evals if e.lam > best.lam), key=lambda e: e.lam)[:3]:
             u, Kd = self.uhat(e.sol.policy, e.sol.kernel)
@@ -881,7 +956,7 @@ def reference_optimum(
     search = _Search(m, tol, branching)
     search.statewise = not m.is_sparse  # the state-by-state search costs up to S robust evaluations
     for pi_c in cand_policies:
-        if search.uhat(pi_c, None)[0] <= d0 - search.margin:
+        if search.uhat(pi_c, None)[0] <= d0:  # its certificate decides at the end
             search.add(pi_c, None, "candidate")
 
     # the search tree, kept only for the exact pass over the lower end (_exact_lower)
@@ -912,6 +987,10 @@ def reference_optimum(
         return lb, cert, L, sd
 
     root_lb, root_cert, L0, sd0 = process(lo, hi, None)
+    if umin <= d0 and not any(np.array_equal(p, sol_d.policy) for _, p, _ in search.cands):
+        # the constraint's minimiser, also when it meets d0 only without the search's float margin (d0 = min
+        # uhat, as choose_budget gives for a budget that does not bind): its exact certificate decides at the end
+        search.add(sol_d.policy, None, "root")
     search.statewise = False
     root_best = L0.best()
     search.lam_ref = root_best.lam
@@ -1065,5 +1144,5 @@ def reference_optimum(
         method="lagrangian" if boxes == 1 else "lagrangian+bnb", certificate=cert, cost_certificate=ccert,
         upper_float=upper_float, lam=root_best.lam, lagrangian_lower=root_lb, min_constraint=umin,
         boxes=boxes, open_boxes=len(heap), seconds=seconds, upper_source=source or "none", epigraph=epi_status,
-        lower_check=lower_check,
+        lower_check=lower_check, root_values=np.array(root_cert[3]),
     )

@@ -266,18 +266,23 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
     cert = ccert = None
     upper = math.inf
     pol = inc[1]
+    if pol is None and umin <= P.d0 + P.margin:
+        # the constraint's minimiser meets d0 without the float margin (d0 = its uhat): its certificate decides
+        pol = pi_d
     if pol is not None:
         cert = certify(m, pol, which="constraint")
         if cert.verdict == "meets":
             ccert = certify(m, cert.policy, which="cost")
             upper = _round_up(ccert.upper)
             pol = cert.policy
-        else:  # pragma: no cover - the float margin keeps incumbents strictly feasible
+        else:  # the float margin keeps incumbents strictly feasible; only pi_d above can fail here
             upper, pol = math.inf, None
     gap = upper - lower_f
     if pol is None:
         status = "no_feasible_policy"
-    elif status == "optimal" and gap > tol:
+    elif gap <= tol:
+        status = "optimal"  # as reference_optimum: the certified bracket closed (also after the time ran out)
+    elif status == "optimal":
         status = "incomplete"
     if progress is not None:
         progress(BnBProgress(lower=lower_f, upper=upper, gap=gap, boxes=boxes, open_boxes=len(open_boxes),
