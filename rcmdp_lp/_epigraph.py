@@ -734,6 +734,12 @@ def epigraph_solve(
     margin = 1e-9 * (1.0 + abs(d0))  # float feasibility margin for the incumbents, so that certify succeeds
     d0_in = d0 - margin
     vd, ud, _, _ = ev.values(pi_d)
+    if d0_in < ud <= d0:
+        # the budget is min uhat itself, within the margin (d0 = min uhat; a constraint cost that is zero with
+        # d0 = 0): the feasible policies are the constraint's minimisers, which may be many (with a zero
+        # constraint cost, every policy). Bisect with the float budget; the certificate decides (finish()
+        # mixes towards pi_d until one is certified)
+        d0_in = d0
 
     def finish(pi, status, trace, lower, source, b_lo_, undecided, iters):
         nonlocal_pi = pi
@@ -786,7 +792,7 @@ def epigraph_solve(
             if v < inc_v:
                 inc_pi, inc_v, inc_u = p, v, u
     if ud > d0_in:
-        # the budget equals min uhat up to the margin: only pi_d (or a policy as good) can be feasible
+        # the float budget is below min uhat (by less than ftol): only pi_d (or a policy as good) can be feasible
         out = finish(pi_d, "converged", [], lower, source, lower, 0, 0)
         return out if out.feasible else dataclasses.replace(out, status="no-certified-feasible")
 

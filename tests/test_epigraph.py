@@ -346,3 +346,26 @@ def test_time_limit_is_not_spent_on_the_kernels_compilation(stall_model, monkeyp
     assert sol.feasible and sol.certified, sol.status
     free = epigraph_solve(stall_model, rng=0)
     assert sol.vhat <= free.vhat + 0.02 * abs(free.vhat), (sol.vhat, free.vhat, sol.status)
+
+
+@pytest.mark.parametrize("sparse_rows", [False, True])
+def test_budget_on_min_uhat_is_bisected_not_returned(sparse_rows):
+    """Regression: with ``d0 = min uhat`` within the float margin the solver returned the constraint
+    minimiser as "converged" (bracket [3.83, 4.82] here), though with a zero constraint cost and d0 = 0
+    every policy is feasible and the optimum is the robust cost optimum (robust policy iteration)."""
+    from scipy import sparse
+
+    from rcmdp_lp import solve_robust_mdp
+
+    rng = np.random.default_rng(11)
+    S, A = 3, 2
+    m = RCMDP(transitions=rng.dirichlet(np.ones(S), size=(S, A)), costs=rng.uniform(0, 1, (S, A)),
+              constraint_costs=np.zeros((S, A)), budget=0.0, gamma=0.9, initial=np.ones(S) / S,
+              ambiguity=L1Ball(0.3))
+    if sparse_rows:
+        m = m.replace(transitions=sparse.csr_array(np.asarray(m.transitions).reshape(S * A, S)))
+    opt = solve_robust_mdp(m, certified=False).value
+    sol = epigraph_solve(m, rng=0, time_limit=30)
+    assert sol.feasible and sol.certified and certify(m, sol.policy).verdict == "meets", sol
+    assert abs(sol.vhat - opt) <= 1e-6 * (1 + abs(opt)) and sol.b_hi - sol.b_lo <= 1e-5 * (1 + abs(opt)), (sol, opt)
+    assert sol.check(m), sol
