@@ -936,6 +936,10 @@ def reference_optimum(
         from ._certify import certify
     except ImportError:
         certify = None
+    from ._sparse_cert import certifiable
+
+    if not certifiable(m):  # sparse rows of a set without sparse certificates: the *_uncertified statuses
+        certify = None
 
     S, A = m.S, m.A
     d0 = m.budget

@@ -649,7 +649,10 @@ def epigraph_solve(
         constraint minimiser, then random policies (Dirichlet(1) rows, from ``rng``).
     certify : bool, default True
         Certify the returned policy (robust only) and back off towards the
-        constraint minimiser until certified.
+        constraint minimiser until certified. A sparse model whose set has no
+        sparse certificates (``LInfBall``, ``WeightedL1Ball``; docs/sparse.md)
+        is solved uncertified: ``certified`` is False and ``feasible`` comes
+        from the float robust evaluation.
     max_iterations : int, optional
         Budget of inner iterations over the whole search (status
         "max-iterations" when it runs out).
@@ -718,6 +721,9 @@ def epigraph_solve(
         warm_pi = check_policy(warm.policy if isinstance(warm, EpigraphSolution) else warm, model, "warm")
     gen = as_rng(rng)
 
+    from ._sparse_cert import certifiable
+
+    certify = bool(certify) and certifiable(model)  # sparse rows of a set without sparse certificates: uncertified
     warm_up()  # the one-time compilation is not charged to time_limit
     t0 = time.perf_counter()
     deadline = math.inf if time_limit is None else t0 + time_limit

@@ -66,6 +66,18 @@ def sparse_supported(amb: Any) -> bool:
     return amb.rectangularity == "sa" and bool(amb.exact_csr) and not amb.needs_multipliers
 
 
+def certifiable(model: Any) -> bool:
+    """True when :func:`rcmdp_lp.certify` can certify policies of ``model`` (dense rows, or a set with sparse
+    certificates: :func:`sparse_supported`)."""
+    return not model.is_sparse or sparse_supported(model.ambiguity)
+
+
+def require_certifiable(model: Any, what: str) -> None:
+    """Raise the ``ValueError`` of :func:`_refuse` (naming ``what``) when ``model``'s policies cannot be certified."""
+    if model.is_sparse:
+        _refuse(model.ambiguity, what)
+
+
 def _refuse(amb: Any, what: str) -> None:
     if not sparse_supported(amb):
         from .sets import registered

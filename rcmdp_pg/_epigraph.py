@@ -135,7 +135,7 @@ def train_epigraph(
                 robust=robust, rtol=config.epigraph_rtol, on_iteration=record,
             )
             pi, cert = sol.policy, sol.certificate
-            if target is not model and robust:
+            if target is not model and robust and sol.certified:
                 from rcmdp_lp import certify
 
                 cert = certify(model, pi)

@@ -602,8 +602,11 @@ def check_optimality(
     t0 = time.perf_counter()
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
-    if model.is_sparse:  # CSR rows: the set must have sparse worst cases (docs/sparse.md)
+    if model.is_sparse:  # CSR rows: the set must have sparse worst cases and certificates (docs/sparse.md)
+        from rcmdp_lp._sparse_cert import require_certifiable
+
         model.ambiguity.check_sparse("rcmdp_pg.check_optimality")
+        require_certifiable(model, "rcmdp_pg.check_optimality (its feasibility test is a certificate)")
     pi = np.array(check_policy(policy, model, "policy"), dtype=np.float64)
     stat_tol = _tol(stat_tol, "stat_tol")
     gap_tol = _tol(gap, "gap")

@@ -172,3 +172,33 @@ def test_sparse_solver_rule_lu_on_a_grid_gmres_on_an_expander(monkeypatch):
     monkeypatch.setattr(_adversary, "SPLU_MAX_BANDED_STATES", m.S - 1)
     assert sparse_solver_for(Ppi) == "gmres"
     assert sparse_policy_values(m.transitions, m.costs, pi, m.gamma).method == "gmres"
+
+
+@pytest.mark.parametrize("kind", ["linf", "weighted"])
+def test_sets_without_sparse_certificates_run_uncertified(kind):
+    """Regression: on CSR rows with a set that has worst cases but no certificates there (LInfBall,
+    WeightedL1Ball support_only), epigraph_solve, train(algorithm="epigraph") and reference_optimum ran to
+    the end and then raised certify's ValueError. They now finish uncertified (said so in the result), and
+    check_optimality, whose feasibility verdict is a certificate, refuses up front."""
+    from rcmdp_lp import LInfBall, WeightedL1Ball, reference_optimum
+    from rcmdp_pg import check_optimality, train
+
+    m = _model(S=6, A=2, seed=1)
+    amb = LInfBall(0.05) if kind == "linf" else WeightedL1Ball(0.3, np.ones((m.S, m.A, m.S)), support_only=True)
+    m = m.replace(ambiguity=amb)
+    ms = m.to_sparse()
+    sol = epigraph_solve(ms, rng=0, max_bisections=6)
+    assert not sol.certified and sol.certificate is None, sol
+    # the dense model (certified) runs the same algorithm: the same value up to the bisections' brackets
+    # (rounding-level differences between LU and dense solves can flip an accept test)
+    sd = epigraph_solve(m, rng=0, max_bisections=6)
+    width = max(sol.b_hi - sol.b_lo, sd.b_hi - sd.b_lo)
+    assert sd.certified and abs(sol.vhat - sd.vhat) <= width < 1e-2 * abs(sd.vhat), (sol, sd)
+    assert sol.feasible == (robust_evaluate(m, sol.policy, which="constraint").value <= m.budget)
+    res = train(ms, variant="robust-constrained", algorithm="epigraph", rng=0, iterations=200)
+    assert res.certificate is None, res
+    ref = reference_optimum(ms, branch=False, time_limit=10)
+    assert ref.status.endswith("_uncertified") and ref.lower_check == "float" and ref.certificate is None, ref
+    assert ref.lower <= robust_evaluate(m, sd.policy, which="cost").value + 1e-9 and not ref.check(ms), ref
+    with pytest.raises(ValueError, match=r"check_optimality .* supports L1Ball only .*got " + type(amb).__name__):
+        check_optimality(ms, sol.policy)
