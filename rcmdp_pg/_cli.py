@@ -44,7 +44,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--adversary", default="separate", choices=ADVERSARIES,
                    help="worst case used by robust-constrained (default: separate)")
     p.add_argument("--algorithm", default="auto", choices=ALGORITHMS,
-                   help="auto (default: epigraph for constrained variants), epigraph or lagrangian")
+                   help="auto (default: epigraph for constrained variants), epigraph, lagrangian or paper "
+                        "(Algorithm 1 as printed)")
     p.add_argument("--iterations", type=int, default=None, help="number of iterations (default: 5000 exact, 1000 MC)")
     p.add_argument("--seed", type=int, default=None, help="integer seed (Monte Carlo; default: fresh, recorded)")
     p.add_argument("--batch-size", type=int, default=None, help="Monte Carlo episodes per iteration")

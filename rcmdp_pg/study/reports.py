@@ -313,12 +313,13 @@ class StudyResult:
         return "\n".join(lines) + "\n\n" + cap + "\n"
 
     def short_table_markdown(self) -> str:
-        """The terminal summary of ``rcmdp demo`` / ``rcmdp study``: six columns and a two-line caption.
+        """The terminal summary of ``rcmdp demo`` / ``rcmdp study``: nine columns and a two-line caption.
 
-        Per variant: the exact return on the true model, the worst-case return,
-        the worst-case constraint value, the certified verdict against ``d0``
+        Per row: the variant, its algorithm, the exact return on the true model,
+        the worst-case return, the worst-case constraint value, the certified
+        verdict against ``d0``, the gap to the reference, the optimality test
         and the fraction of posterior models meeting ``d0``. The full table
-        (:meth:`table_markdown`, 16 columns) is written to the output directory.
+        (:meth:`table_markdown`, 25 columns) is written to the output directory.
         """
         cols = [("variant", lambda r: r.label),
                 ("algorithm", lambda r: r.algorithm),
