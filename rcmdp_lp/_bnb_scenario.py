@@ -140,11 +140,16 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
     S, A = m.S, m.A
     lo, hi = full_box(S, A)
     inc = [math.inf, None, "none"]  # value, policy, source
+    # the best policy on the budget itself (d0 - margin < uhat <= d0, e.g. d0 = min uhat): a candidate whose
+    # exact certificate decides at the end; it prunes like the incumbent (closed boxes keep their bounds)
+    inc_b = [math.inf, None, "none"]
 
     def offer(pi: np.ndarray, source: str) -> None:
         v, u = P.values(pi)
         if u <= P.d0 - P.margin and v < inc[0]:
             inc[:] = [v, np.array(pi), source]
+        elif P.d0 - P.margin < u <= P.d0 and v < inc_b[0]:
+            inc_b[:] = [v, np.array(pi), source]
 
     # the smallest constraint found: each kernel's own minimiser is a candidate
     umins = [box_pi(mk, mk.constraint_costs, lo, hi, robust=False) for mk in P.models]
@@ -202,7 +207,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
     status = "optimal"
     while heap:
         bnd, _, b = heap[0]
-        if inc[0] - bnd <= tol:
+        if min(inc[0], inc_b[0]) - bnd <= tol:
             break
         if not branch:
             status = "incomplete"
@@ -235,7 +240,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
             child = P.box(clo, chi, lam_max)
             child.bound = max(child.bound, b.bound)  # a sub-box's bound is at least its parent's
             improve(child)
-            if inc[0] - child.bound <= tol:
+            if min(inc[0], inc_b[0]) - child.bound <= tol:
                 leaves.append(child)
             else:
                 heapq.heappush(heap, (child.bound, next(counter), child))
@@ -265,18 +270,14 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
         lower_check = "exact-bnb"
     cert = ccert = None
     upper = math.inf
-    pol = inc[1]
-    if pol is None and umin <= P.d0 + P.margin:
-        # the constraint's minimiser meets d0 without the float margin (d0 = its uhat): its certificate decides
-        pol = pi_d
-    if pol is not None:
-        cert = certify(m, pol, which="constraint")
-        if cert.verdict == "meets":
-            ccert = certify(m, cert.policy, which="cost")
-            upper = _round_up(ccert.upper)
-            pol = cert.policy
-        else:  # the float margin keeps incumbents strictly feasible; only pi_d above can fail here
-            upper, pol = math.inf, None
+    pol = None
+    # the strict incumbent and the one on the budget, best first; the first certified one is the upper end
+    for val, cand, src in sorted((x for x in (inc, inc_b) if x[1] is not None), key=lambda x: x[0]):
+        c1 = certify(m, cand, which="constraint")
+        if c1.verdict == "meets":
+            cert, ccert = c1, certify(m, c1.policy, which="cost")
+            upper, pol, inc[:] = _round_up(ccert.upper), c1.policy, [val, cand, src]
+            break
     gap = upper - lower_f
     if pol is None:
         status = "no_feasible_policy"

@@ -92,10 +92,10 @@ def test_zero_constraint_with_zero_budget_is_feasible(kind):
         m = _scenario(m, 11)
     ref = reference_optimum(m, time_limit=5, branch=kind != "sparse")
     assert ref.policy is not None and certify(m, ref.policy).verdict == "meets", ref
-    assert ref.check(m), ref
+    assert ref.check(m) and ref.status == "optimal", ref
     if kind != "scenario":  # the constraint cannot bind: OPT is the robust cost optimum (robust policy iteration)
         opt = solve_robust_mdp(m, certified=False).value
-        assert ref.status == "optimal" and abs(ref.upper - opt) <= 1e-9 * (1 + abs(opt)), (ref, opt)
+        assert abs(ref.upper - opt) <= 1e-9 * (1 + abs(opt)), (ref, opt)
         assert ref.lower <= opt + 1e-12 * (1 + abs(opt)), (ref, opt)
 
 
