@@ -39,7 +39,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from ._exact import QA
+from ._exact import QA, exact_initial
 from ._model import RCMDP
 
 __all__ = ["ExactBoxChecker", "exact_root_bound_csr"]
@@ -65,7 +65,8 @@ class ExactBoxChecker:
         self.c = [[Fraction(x) for x in row] for row in np.asarray(model.costs, dtype=np.float64).tolist()]
         self.d = [[Fraction(x) for x in row] for row in np.asarray(model.constraint_costs, dtype=np.float64).tolist()]
         self.g = Fraction(model.gamma)
-        self.p0 = [Fraction(x) for x in np.asarray(model.initial, dtype=np.float64).tolist()]
+        q0 = exact_initial(model.initial)  # divided by its exact sum, as certify does
+        self.p0 = [Fraction(int(n), q0.D) for n in q0.N.reshape(-1)]
         self.d0 = Fraction(model.budget)
         self.cq = [[_q(x) for x in row] for row in self.c]
         self.dq = [[_q(x) for x in row] for row in self.d]
@@ -184,7 +185,8 @@ def exact_root_bound_csr(model: RCMDP, lam: float, v: np.ndarray) -> Fraction:
         gap = vf[s] - t
         r = gap if r is None or gap > r else r
     k = max(r, Q(0)) / (1 - gq)
-    p0 = [Q(*x.as_integer_ratio()) for x in np.asarray(model.initial, dtype=np.float64).tolist()]
+    q0 = exact_initial(model.initial)  # divided by its exact sum, as certify does
+    p0 = [Q(int(n), q0.D) for n in q0.N.reshape(-1)]
     tot = sum((p * (x - k) for p, x in zip(p0, vf) if p != 0), Q(0))
     w = Fraction(int(tot.p), int(tot.q))
     return w - Fraction(lam) * Fraction(model.budget)

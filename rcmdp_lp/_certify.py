@@ -19,7 +19,7 @@ Exactness conventions (both sides apply them; docs/certificates.md):
   that canonical policy is what the certificate stores and speaks of; a row
   that sums to ``1 - 1e-9`` is never read literally (it would understate the
   value by up to ``1e-9 / (1 - gamma)`` relative);
-- costs, ``gamma`` and ``p0`` are taken literally.
+- ``p0`` is divided by its exact sum, like the rows; costs and ``gamma`` are taken literally.
 
 Verdicts: "meets" means ``value <= threshold`` (proven by ``upper <=
 threshold``), "violates" means ``value > threshold`` (proven by ``lower >
@@ -43,7 +43,7 @@ from ._errors import RcmdpError
 from ._limits import MAX_FILE_BYTES, check_max_bytes, rational_digit_limit
 from ._evaluate import check_policy, model_rows, robust_evaluate
 from ._exact import _flint
-from ._exact import QA, RowQ, ceil_dyadic, matvec, solve
+from ._exact import QA, RowQ, ceil_dyadic, exact_initial, matvec, solve
 from ._model import RCMDP, WHICH
 from ._validation import as_fraction, check_choice, exact_simplex_rows
 
@@ -509,8 +509,8 @@ class _Exact:
     """Exact views of one model's data (builder side).
 
     Exact nominal rows are the float rows divided by their exact sums (see
-    :mod:`rcmdp_lp._exact`); costs, gamma, the policy and ``p0`` are taken
-    literally, ``Fraction(x)``.
+    :mod:`rcmdp_lp._exact`), and ``p0`` likewise (:func:`rcmdp_lp._exact.exact_initial`);
+    costs, gamma and the policy are taken literally, ``Fraction(x)``.
     """
 
     def __init__(self, model: RCMDP, pi: np.ndarray, which: str) -> None:
@@ -528,7 +528,8 @@ class _Exact:
         self.c = _fr(model.stage_costs(which))
         self.cq = QA.from_float(model.stage_costs(which))
         self.gamma = Fraction(model.gamma)
-        self.p0 = _fr(model.initial)
+        p0 = exact_initial(model.initial)  # divided by its exact sum, like the rows
+        self.p0 = [Fraction(int(n), p0.D) for n in p0.N.reshape(-1)]
         self.sigma = max(self.pi.sum(axis=1))  # max_s sum_a pi(a|s), exactly (1 up to rounding)
 
     def exact_rows(self, v: list[Fraction], vq: QA) -> tuple[RowQ, Any]:
@@ -718,7 +719,7 @@ def certify(model: RCMDP, policy: Any, *, which: str = "constraint", threshold: 
             lam_out = np.empty(X.S * X.A, dtype=object)
             lam_out[:] = lam_ex
             lam_out = lam_out.reshape(X.S, X.A)
-        exact = QA.from_fracs(vex).dot_vec(QA.from_float(model.initial))
+        exact = QA.from_fracs(vex).dot_vec(exact_initial(model.initial))
         u = np.empty(X.S, dtype=object)
         u[:] = vex
         w = u

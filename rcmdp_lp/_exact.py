@@ -36,6 +36,19 @@ def _pow2(e: int) -> int:
     return 1 << e
 
 
+def exact_initial(p0: Any) -> "QA":
+    """``p0`` divided by its exact sum, as ``N / D`` (``D = sum N``): the initial distribution of the exact routes.
+
+    The model accepts an initial distribution that sums to 1 only up to
+    rounding (and leaves it untouched when it is within ``8 eps S``); taken
+    literally, a sum of ``1 - 1e-12`` would understate every value by that
+    fraction, which a certificate of a budget that close to the value would
+    turn into a false proof. The nominal rows are normalised the same way.
+    """
+    q = QA.from_float(p0)
+    return QA(q.N, int(sum(int(x) for x in q.N.reshape(-1))))
+
+
 class QA:
     """Rational array ``N / D`` with a common denominator (builder only)."""
 
@@ -54,7 +67,7 @@ class QA:
         M = (m * 9007199254740992.0).astype(np.int64)  # m * 2**53, exact
         k = 53 - e.astype(np.int64)  # x = M / 2**k
         nz = M != 0
-        E = int(k[nz].max()) if nz.any() else 0
+        E = max(int(k[nz].max()), 0) if nz.any() else 0  # k < 0 for |x| >= 2**53: integers, D = 1
         shift = np.where(nz, E - k, 0)
         if (shift < 0).any():  # pragma: no cover - impossible: E >= k on nonzeros
             raise ArithmeticError("negative shift")

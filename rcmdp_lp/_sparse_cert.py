@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from ._errors import RcmdpError
-from ._exact import QA, RowQ, _reduced, ceil_dyadic
+from ._exact import QA, RowQ, _reduced, ceil_dyadic, exact_initial
 
 __all__ = ["RationalCSR", "EXACT_PI_MAX_STATES", "l1_exact_rows_csr", "certify_sparse", "sparse_supported"]
 
@@ -412,11 +412,10 @@ def certify_sparse(model: Any, pi: np.ndarray, *, which: str, thr: Fraction | No
     k_dn = ceil_dyadic(r_dn / one_minus)
     u = _shifted(vq, k_up)
     w = _shifted(vq, -k_dn)
-    p0 = QA.from_float(model.initial)
+    p0 = exact_initial(model.initial)  # divided by its exact sum (mass 1), like the rows
     p0v = Fraction(int(p0.N.dot(vq.N)), p0.D * vq.D)
-    mass0 = Fraction(int(p0.N.sum()), p0.D)
-    upper = p0v + k_up * mass0
-    lower = p0v - k_dn * mass0
+    upper = p0v + k_up
+    lower = p0v - k_dn
     if thr is None:
         thr = upper
     out = dict(threshold=thr, lower=lower, upper=upper, exact=None, u=u, w=w, kernel_csr=K,
@@ -466,7 +465,7 @@ def _exact_dense(model: Any, pi: np.ndarray, which: str, K: RationalCSR, thr: Fr
     for r in range(S * A):
         N[r] = [q.numerator * (D[r] // q.denominator) for q in Kd[r]]
     vex, Kx, iters, backend, _ = _exact_pi(X, RowQ(N, D))
-    exact = QA.from_fracs(vex).dot_vec(QA.from_float(model.initial))
+    exact = QA.from_fracs(vex).dot_vec(exact_initial(model.initial))
     u = np.empty(S, dtype=object)
     u[:] = vex
     return dict(exact=exact, u=u, w=u, lower=exact, upper=exact, kernel_csr=RationalCSR.from_dense(Kx, S),

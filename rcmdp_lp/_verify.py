@@ -655,6 +655,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     Npsi, Dpsi = _floats(np.ascontiguousarray(model.radius).reshape(-1))
     gam = Fraction(model.gamma)
     N0, D0 = _floats(model.initial)
+    D0 = int(sum(int(x) for x in N0))  # p0 divided by its exact sum, like the rows (docs/certificates.md)
     src = d.get("threshold_source")
 
     # ---- policy: a distribution in every state, exactly --------------------

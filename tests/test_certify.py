@@ -701,3 +701,64 @@ def test_verify_with_the_intended_policy():
     assert not rep.ok and rep.failures[0].startswith("policy mismatch: the certificate is for another policy (first difference at [0, 0]")
     with pytest.raises(ValueError, match=r"`policy` must have shape \(2, 2\), got shape \(1, 2\)"):
         verify(m, c, policy=[[1.0, 0.0]])
+
+
+# ---------------------------------------------------------------------------
+# the initial distribution is divided by its exact sum (regression: a false "meets")
+# ---------------------------------------------------------------------------
+def _absorbing_budget_between():
+    """Two absorbing states with one constraint cost c, so ``uhat = V = c / (1 - gamma)`` from every state,
+    p0 = [0.3, 0.7] (exact sum 1 - 2**-54: the model keeps it, being within rounding of 1), and a float
+    budget d0 with ``(0.3 + 0.7) V <= d0 < V``: the literal p0 says "meets", the distribution violates."""
+    g = 0.9
+    for k in range(1, 2000):
+        c = k / 98.0
+        V = Fraction(c) / (1 - Fraction(g))
+        d0 = float(V)
+        while Fraction(d0) >= V:
+            d0 = float(np.nextafter(d0, -np.inf))
+        if Fraction(d0) >= V * (Fraction(0.3) + Fraction(0.7)):
+            m = RCMDP(transitions=np.eye(2)[:, None, :], costs=np.zeros((2, 1)), constraint_costs=[c, c],
+                      budget=d0, gamma=g, initial=[0.3, 0.7], ambiguity=L1Ball(0.0))
+            return m, V
+    raise AssertionError("no such budget found")  # pragma: no cover
+
+
+def test_initial_distribution_is_normalised_exactly():
+    m, V = _absorbing_budget_between()
+    assert sum(Fraction(x) for x in m.initial) != 1 and Fraction(m.budget) < V  # the trap is set
+    pi = np.ones((2, 1))
+    c = certify(m, pi)
+    assert c.verdict == "violates" and c.lower <= V <= c.upper, (c, float(V))
+    assert verify(m, c, policy=pi) and not verify_report(m, c, policy=pi).proves_budget
+    # a resealed certificate claiming the literal p0 . u (what certify produced before) does not verify
+    lit = Fraction(0.3) * V + Fraction(0.7) * V
+    d = json.loads(c.to_json())
+    assert Fraction(d["upper"]) == V, d["upper"]  # u = V in both states: upper is p0 . u with p0 normalised
+    d.update(verdict="meets", upper=f"{lit.numerator}/{lit.denominator}", lower=f"{lit.numerator}/{lit.denominator}",
+             exact=f"{lit.numerator}/{lit.denominator}")
+    rep = verify_report(m, _reseal(d), policy=pi)
+    assert not rep.ok and any("is not p0 . u" in f for f in rep.failures), rep.failures
+
+
+@pytest.mark.parametrize("scale", [2.0 ** 60, 1e16])
+def test_costs_and_radii_of_2_pow_53_and_above_certify(scale):
+    """Regression: every nonzero cost (or radius) >= 2**53 made the exact conversion shift by a negative
+    count ("negative shift count"). Scaling costs by a power of two scales the exact value exactly."""
+    rng = np.random.default_rng(2)
+    S, A = 3, 2
+    P = rng.dirichlet(np.ones(S), (S, A))
+    d = np.round(rng.uniform(1, 4, (S, A)))
+    m = RCMDP(transitions=P, costs=np.zeros((S, A)), constraint_costs=d, budget=100.0, gamma=0.5,
+              initial=np.ones(S) / S, ambiguity=L1Ball(0.3))
+    pi = np.full((S, A), 0.5)
+    base = certify(m, pi, threshold=Fraction(0))
+    big = m.replace(constraint_costs=d * scale, budget=100.0 * scale)
+    cb = certify(big, pi, threshold=Fraction(0))
+    assert verify(big, cb, policy=pi) and cb.verdict == "violates"
+    f = Fraction(scale)
+    if f.denominator == 1 and (f.numerator & (f.numerator - 1)) == 0:  # a power of two: exact scaling
+        assert cb.lower <= f * base.upper and f * base.lower <= cb.upper, (cb, base)
+    whole = m.replace(ambiguity=L1Ball(scale))  # a radius beyond 2 is the whole simplex
+    cw, c2 = certify(whole, pi), certify(m.replace(ambiguity=L1Ball(2.0)), pi)
+    assert verify(whole, cw, policy=pi) and cw.lower <= c2.upper and c2.lower <= cw.upper, (cw, c2)

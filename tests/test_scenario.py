@@ -502,7 +502,8 @@ def _exact_value(m, pi, which: str) -> Fraction:
             for i in range(S):
                 if i != col and M[i][col] != 0:
                     M[i] = [x - M[i][col] * y for x, y in zip(M[i], M[col])]
-        val = sum(Fraction(p) * M[s][S] for s, p in enumerate(m.initial))
+        p0 = [Fraction(p) for p in m.initial]  # the initial distribution over its exact sum, as certify reads it
+        val = sum(p / sum(p0) * M[s][S] for s, p in enumerate(p0))
         best = val if best is None or val > best else best
     return best
 

@@ -376,8 +376,10 @@ def test_tamper_joined_count_refused_before_splitting(signed_lists):
 
 
 def test_old_format_certificate_still_verifies():
-    """A certificate written by the first sparse builder (kernel numerators as lists; tests/data) verifies,
-    and a certificate now written for the same model is the same proof with the kernel re-encoded."""
+    """A certificate in the first sparse layout (kernel numerators as lists; tests/data) verifies, and a
+    certificate now written for the same model is the same proof with the kernel re-encoded. (The data file
+    was re-made in that layout when p0 came to be divided by its exact sum: this model's uniform p0 over 10
+    states sums to 1 - 2**-53, docs/certificates.md.)"""
     from pathlib import Path
 
     text = (Path(__file__).parent / "data" / "sparse_certificate_lists_v1.json").read_text()

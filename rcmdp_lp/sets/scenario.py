@@ -313,7 +313,10 @@ class ScenarioSet(AmbiguitySet):
         one_minus = 1 - g * sigma
         if one_minus <= 0:
             raise ValueError("`policy` rows sum to more than 1/gamma: no contraction, nothing to certify")
-        p0 = _fr(model.initial)
+        from .._exact import exact_initial
+
+        q0 = exact_initial(model.initial)  # divided by its exact sum, like the rows
+        p0 = [Fraction(int(n), q0.D) for n in q0.N.reshape(-1)]
         hi, lo = _residual_bounds(self.kernels, V, pi, c, model.gamma)
 
         def dot0(x: np.ndarray) -> Fraction:
