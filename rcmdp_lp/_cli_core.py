@@ -132,12 +132,17 @@ def _positive_int(text: str) -> int:
 
 
 def _fraction_arg(text: str) -> Fraction:
-    """argparse type: an exact decimal (``0.1`` is 1/10) or ``p/q``."""
+    """argparse type: an exact decimal (``0.1`` is 1/10) or ``p/q`` (``rcmdp_lp._validation.as_fraction``: bounded)."""
+    from ._validation import MAX_NUMBER_DIGITS, as_fraction
+
     try:
-        q = Fraction(text.strip())
-    except (ValueError, ZeroDivisionError):
-        raise argparse.ArgumentTypeError(f"expected a decimal number or p/q, got {text!r}") from None
-    return q
+        return as_fraction(text, "T")
+    except ValueError as e:
+        if "must be a decimal" in str(e):
+            raise argparse.ArgumentTypeError(f"expected a decimal number or p/q, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a decimal number or p/q of at most {MAX_NUMBER_DIGITS} "
+                                         f"characters with an exponent within +-{MAX_NUMBER_DIGITS}, "
+                                         f"got {text[:60]!r}") from None
 
 
 # ---------------------------------------------------------------------------

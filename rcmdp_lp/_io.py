@@ -441,31 +441,10 @@ class _NpzCache:
         info = arc.getinfo(members[key])
         try:
             with arc.open(info) as fh:
-                version = np.lib.format.read_magic(fh)
-                if version == (1, 0):
-                    shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
-                elif version == (2, 0):
-                    shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
-                else:
-                    raise ValueError(f"unsupported .npy format version {version}")
-                if dtype.hasobject or dtype.kind not in "fiub":
-                    raise ValueError(f"dtype {dtype}, expected plain numbers (pickles are refused)")
-                count = math.prod(shape)
-                most = self.max_entries if max_entries is None else max_entries
-                if count > most:
-                    raise ValueError(f"its header declares shape {shape} ({count:,} entries), more than the "
-                                     f"{most:,} this field can have")
-                nbytes = count * dtype.itemsize
-                if info.file_size > nbytes + 65536:
-                    raise ValueError(f"it inflates to {info.file_size:,} bytes, more than its shape {shape} needs")
-                data = fh.read(nbytes)
-                if len(data) != nbytes:
-                    raise ValueError("truncated data")
+                return _read_npy(fh, self.max_entries if max_entries is None else max_entries, info.file_size)
         except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
             raise ValueError(f"{shown}: array {key[:80]!r} is not a readable numeric array ({exc}); "
                              f"referenced by `{field}` in {self.json_path}") from None
-        arr = np.frombuffer(data, dtype=dtype)
-        return arr.reshape(shape, order="F" if fortran else "C").copy()
 
     def close(self) -> None:
         for arc in self.archives.values():
@@ -798,6 +777,39 @@ def save_model(model: RCMDP, path: PathLike, *, npz: bool | None = None, descrip
     return path
 
 
+def _read_npy(fh: Any, most: int, size: int) -> np.ndarray:
+    """One ``.npy`` array from a binary stream of ``size`` bytes, its header checked before any data is read.
+
+    Plain numeric dtypes only (pickles refused), at most ``most`` entries, and
+    a stream no larger than the shape needs (an archive member that inflates
+    beyond it is refused); a header that declares more data than the stream
+    holds is "truncated data", found without allocating the declared size.
+    """
+    version = np.lib.format.read_magic(fh)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f"unsupported .npy format version {version}")
+    if dtype.hasobject or dtype.kind not in "fiub":
+        raise ValueError(f"dtype {dtype}, expected plain numbers (pickles are refused)")
+    count = math.prod(shape)
+    nbytes = count * dtype.itemsize
+    if nbytes > size:
+        raise ValueError(f"truncated data: its header declares shape {shape} ({nbytes:,} bytes), it holds {size:,}")
+    if count > most:
+        raise ValueError(f"its header declares shape {shape} ({count:,} entries), more than the {most:,} "
+                         "this field can have")
+    if size > nbytes + 65536:
+        raise ValueError(f"it inflates to {size:,} bytes, more than its shape {shape} needs")
+    data = fh.read(nbytes)
+    if len(data) != nbytes:
+        raise ValueError("truncated data")
+    arr = np.frombuffer(data, dtype=dtype)
+    return arr.reshape(shape, order="F" if fortran else "C").copy()
+
+
 # ---------------------------------------------------------------------------
 # policies
 # ---------------------------------------------------------------------------
@@ -811,7 +823,9 @@ def load_policy(path: PathLike, model: RCMDP | None = None, *, max_bytes: int | 
     model : RCMDP, optional
         If given, the shape must be ``(model.S, model.A)``.
     max_bytes : int, optional
-        Most bytes read from a ``.json`` or ``.csv`` file (default 256 MiB).
+        Most bytes read from the file (default 256 MiB), whatever its format; a ``.npy``
+        header is checked against the file's size and ``(model.S, model.A)`` before
+        any array is built.
 
     Returns
     -------
@@ -855,12 +869,11 @@ def load_policy(path: PathLike, model: RCMDP | None = None, *, max_bytes: int | 
         _json_numbers(doc, "policy", path)
         raw: Any = doc
     elif ext == ".npy":
-        with open(path, "rb") as fh:  # OSError names the file
-            check_regular(path, fh.fileno())
-            try:
-                raw = np.load(fh, allow_pickle=False)
-            except (ValueError, EOFError, OSError) as exc:
-                raise ValueError(f"{path}: not a readable .npy array ({exc})") from None
+        data = read_regular(path, max_bytes)  # regular files only (a FIFO never blocks), bounded
+        try:  # a header declaring more data than the file holds is refused before any allocation
+            raw = _read_npy(io.BytesIO(data), len(data), len(data))
+        except (ValueError, EOFError, OSError) as exc:
+            raise ValueError(f"{path}: not a readable .npy array ({exc})") from None
         if not isinstance(raw, np.ndarray) or raw.dtype.kind not in "fiub":
             raise ValueError(f"{path}: expected a numeric array, got dtype {getattr(raw, 'dtype', type(raw).__name__)}")
     elif ext == ".csv":

@@ -247,12 +247,15 @@ def as_fraction(x: Any, name: str) -> Fraction:
         if not t or len(t) > MAX_NUMBER_DIGITS:
             raise ValueError(f"`{name}` must be a decimal or p/q of at most {MAX_NUMBER_DIGITS} characters, "
                              f"got {len(t)} characters")
+        # the exponent is bounded BEFORE Fraction builds 10**exponent ("1e100000000" would take minutes)
+        _, sep, expo = t.lower().replace("_", "").partition("e")
+        digits = expo[1:] if expo[:1] in "+-" else expo
+        if sep and digits.isdigit() and (len(digits) > len(str(MAX_NUMBER_DIGITS)) or int(digits) > MAX_NUMBER_DIGITS):
+            raise ValueError(f"`{name}` has an exponent beyond +-{MAX_NUMBER_DIGITS}, got {x!r:.60}")
         try:
             q = Fraction(t)
         except (ValueError, ZeroDivisionError):
             raise ValueError(f"`{name}` must be a decimal number or p/q, got {x!r:.60}") from None
-        if "e" in t.lower() and abs(q.numerator).bit_length() + q.denominator.bit_length() > 4 * MAX_NUMBER_DIGITS:
-            raise ValueError(f"`{name}` has an exponent too large, got {x!r:.60}")
         return q
     try:
         f = float(x)

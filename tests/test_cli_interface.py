@@ -547,3 +547,19 @@ def test_solve_cmdp_names_the_solver_that_answered(capsys, monkeypatch):
                         lambda *a, **k: dataclasses.replace(real(*a, **k), method="occupancy-lp/highs"))
     r = _inproc(capsys, ["solve", str(EX_MODEL), "--method", "cmdp"])
     assert "(occupancy LP, HiGHS)" in r.out and "Clarabel" not in r.out, r.out
+
+
+def test_threshold_exponent_is_bounded_before_arithmetic():
+    """Regression: ``--threshold 1e100000000`` (and ``certify(..., threshold="1e100000000")``) built
+    10**100000000 before any check and ran for minutes; now one line, exit 2, at once."""
+    import time
+
+    from rcmdp_lp._validation import as_fraction
+
+    t = time.perf_counter()
+    for text in ("1e100000000", "1e-100000000", "2E+0000000000000000001"):
+        with pytest.raises(ValueError, match=r"exponent beyond \+-10000"):
+            as_fraction(text, "threshold")
+    assert as_fraction("2.5e3", "threshold") == 2500 and as_fraction("1e-3", "t") == Fraction(1, 1000)
+    assert cli.main(["certify", "--example", "--threshold", "1e100000000"]) == 2
+    assert time.perf_counter() - t < 10.0

@@ -480,3 +480,36 @@ def test_public_names_and_bundled_example():
     assert u_pi < m.budget - 0.1, f"the bundled policy should meet d0={m.budget} with slack, uhat={u_pi}"
     risky = load_policy(mp.with_name("machine_policy_risky.json"), m)
     assert evaluate(m, risky, which="constraint").value <= m.budget < robust_evaluate(m, risky, which="constraint").value
+
+
+# ---------------------------------------------------------------------------
+# .npy policies: regular files only, bounded, header checked first (regressions from the attack review)
+# ---------------------------------------------------------------------------
+def test_npy_policy_fifo_is_refused_without_blocking(tmp_path):
+    fifo = tmp_path / "pi.npy"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match=r"not a regular file \(it is a FIFO\)"):
+        load_policy(fifo)  # before: open() blocked forever on a FIFO named .npy
+
+
+def test_npy_policy_header_larger_than_the_file_is_refused_before_allocating(tmp_path):
+    p = tmp_path / "huge.npy"
+    hdr = np.lib.format.header_data_from_array_1_0(np.zeros((2, 2)))
+    hdr["shape"] = (100000, 100000)
+    buf = __import__("io").BytesIO()
+    np.lib.format.write_array_header_1_0(buf, hdr)
+    p.write_bytes(buf.getvalue() + np.zeros(4).tobytes())  # 80 GB declared, 32 bytes of data
+    with pytest.raises(ValueError, match=r"truncated data: its header declares shape \(100000, 100000\)"):
+        load_policy(p)
+
+
+def test_npy_policy_obeys_max_bytes_like_json_and_csv(tmp_path):
+    p = tmp_path / "pi.npy"
+    np.save(p, np.full((50, 4), 0.25))
+    assert load_policy(p).shape == (50, 4)
+    with pytest.raises(ValueError, match=r"larger than|more than|exceeds"):
+        load_policy(p, max_bytes=1000)  # the file has 1,728 bytes
+    bad = tmp_path / "pickled.npy"
+    np.save(bad, np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(ValueError, match=r"pickles are refused"):
+        load_policy(bad)
