@@ -391,6 +391,10 @@ class Certificate:
             d = json.loads(text)
         except json.JSONDecodeError as exc:
             raise ValueError(f"`text` is not valid JSON: {exc}") from None
+        except RecursionError:
+            raise ValueError("`text` is not valid JSON: nested too deeply") from None
+        except ValueError as exc:  # e.g. an integer literal beyond Python's 4300-digit conversion limit
+            raise ValueError(f"`text` is not valid JSON: {str(exc).split(';')[0]}") from None
         if not isinstance(d, dict):
             raise ValueError(f"certificate JSON must be an object, got {type(d).__name__}")
         need = ("schema", "version", "model_digest", "which", "S", "A", "policy", "threshold", "threshold_source",

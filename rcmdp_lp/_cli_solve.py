@@ -154,6 +154,15 @@ def run(args: argparse.Namespace) -> int:
     from ._io import load_model, save_policy
 
     t0 = time.perf_counter()
+    if args.out is not None:  # before the solve, not after it
+        from ._io import check_policy_path
+
+        try:
+            check_policy_path(args.out, "--out")
+        except ValueError as exc:
+            raise _cli_error(str(exc).replace("`--out`", "--out")) from None
+        if not Path(args.out).resolve().parent.is_dir():
+            raise _cli_error(f"{args.out}: --out: the folder {Path(args.out).parent} does not exist")
     model = load_model(Path(args.model))
     out: dict[str, Any] = {"command": "solve", "model": str(args.model), "digest": model.digest(), "S": model.S, "A": model.A,
                            "gamma": model.gamma, "budget": model.budget, "method": args.method}

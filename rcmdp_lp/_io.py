@@ -959,8 +959,19 @@ def save_policy(policy: Any, path: PathLike) -> Path:
         np.save(buf, np.ascontiguousarray(pi, dtype="<f8"), allow_pickle=False)
         atomic_write_bytes(path, buf.getvalue())
     else:
-        raise ValueError(f"`path` must end in .json, .npy or .csv, got {path.suffix or '(none)'!r} ({path})")
+        check_policy_path(path)
     return path
+
+
+#: The policy file formats, by extension (:func:`load_policy`, :func:`save_policy`).
+POLICY_SUFFIXES = (".json", ".npy", ".csv")
+
+
+def check_policy_path(path: PathLike, name: str = "path") -> None:
+    """``ValueError`` unless ``path`` ends in a policy format's extension (callers check before long work)."""
+    path = Path(path)
+    if path.suffix.lower() not in POLICY_SUFFIXES:
+        raise ValueError(f"`{name}` must end in .json, .npy or .csv, got {path.suffix or '(none)'!r} ({path})")
 
 
 # ---------------------------------------------------------------------------

@@ -309,6 +309,28 @@ def is_sparse(x: Any) -> bool:
     return bool(sparse.issparse(x))
 
 
+def _check_structure(x: Any, name: str) -> None:
+    """``ValueError`` naming ``name`` unless the sparse matrix's own arrays are consistent (O(nnz), before any use).
+
+    scipy accepts, for instance, a CSR ``indptr`` that decreases or column
+    indices out of range at construction; the first operation on such a
+    matrix then fails deep inside scipy (a ``RuntimeError`` from C++) or
+    reads the wrong entries.
+    """
+    fmt = getattr(x, "format", None)
+    try:
+        if fmt in ("csr", "csc", "bsr"):
+            x.check_format(full_check=True)
+        elif fmt == "coo":
+            R, C = (int(n) for n in x.shape)
+            row, col = np.asarray(x.coords[0] if hasattr(x, "coords") else x.row), \
+                np.asarray(x.coords[1] if hasattr(x, "coords") else x.col)
+            if row.size and (row.min() < 0 or row.max() >= R or col.min() < 0 or col.max() >= C):
+                raise ValueError("row or column indices out of range")
+    except (ValueError, TypeError, IndexError) as e:
+        raise ValueError(f"`{name}` is not a valid {fmt} sparse matrix: {e}") from None
+
+
 def sparse_transitions(x: Any, name: str = "transitions", *, rows: bool = False) -> Any:
     """Validate a sparse ``(S*A, S)`` transition matrix and return its canonical CSR form.
 
@@ -336,6 +358,7 @@ def sparse_transitions(x: Any, name: str = "transitions", *, rows: bool = False)
         raise ValueError(f"`{name}` must be real, got a complex sparse matrix (dtype {x.dtype})")
     if kind not in "biuf":
         raise ValueError(f"`{name}` must be a numeric sparse matrix, got dtype {x.dtype}")
+    _check_structure(x, name)
     fast = _canonical_csr(x, shape, S)
     if fast is not None:
         return fast

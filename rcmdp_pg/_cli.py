@@ -130,6 +130,13 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--seed must be a non-negative integer, got {args.seed}")
     from pathlib import Path
 
+    from rcmdp_lp._io import check_policy_path
+
+    if args.policy_out:
+        try:
+            check_policy_path(args.policy_out, "--policy-out")
+        except ValueError as exc:
+            raise CLIError(str(exc).replace("`--policy-out`", "--policy-out")) from None
     for flag, dest in (("--out", args.out), ("--policy-out", args.policy_out)):
         if dest and not Path(dest).resolve().parent.is_dir():  # fail before training, not after
             raise CLIError(f"{dest}: {flag}: the folder {Path(dest).parent} does not exist")

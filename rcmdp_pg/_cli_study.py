@@ -47,6 +47,10 @@ def _cli_error(msg: str) -> Exception:
     return CLIError(msg)
 
 
+#: Most seeds one sweep takes (each is a full training run per variant and domain).
+MAX_SEEDS = 100_000
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"0-4"`` -> [0, 1, 2, 3, 4]; ``"0,3,7"`` -> [0, 3, 7]; ``"5"`` -> [5] (mixtures allowed).
 
@@ -66,6 +70,8 @@ def parse_seeds(text: str) -> list[int]:
                 lo, hi = int(a), int(b)
                 if hi < lo:
                     raise ValueError
+                if hi - lo + 1 + len(out) > MAX_SEEDS:
+                    raise _cli_error(f"--seeds: at most {MAX_SEEDS:,} seeds, got {text[:60]!r}")
                 out.extend(range(lo, hi + 1))
             else:
                 out.append(int(part))

@@ -617,6 +617,8 @@ def check_optimality(
         check_policy(ref[2], model, "reference.policy")
     if towards is not None and (isinstance(towards, np.ndarray) and towards.ndim == 2):
         raise ValueError("`towards` must be a sequence of (S, A) policies, got one (S, A) array: wrap it in a list")
+    if towards is not None and (isinstance(towards, (str, bytes, dict)) or not hasattr(towards, "__iter__")):
+        raise ValueError(f"`towards` must be a sequence of (S, A) policies or None, got {type(towards).__name__}")
     extra = [] if towards is None else [check_policy(q, model, f"towards[{i}]") for i, q in enumerate(towards)]
 
     g, p0, d0 = model.gamma, model.initial, model.budget

@@ -309,6 +309,11 @@ def _mc_kernels(model: RCMDP, pi: np.ndarray, variant: str, adversary: str, warm
 
 
 # ---------------------------------------------------------------------------
+#: Most Monte Carlo steps in one iteration (``batch_size`` episodes of the horizon): a few arrays of this many
+#: entries are held at once (2**27 int64 entries: 1 GiB each).
+MAX_BATCH_STEPS = 1 << 27
+
+
 def train(
     model: RCMDP,
     *,
@@ -506,6 +511,12 @@ def train(
     natural = config.direction == "natural" or (config.direction == "auto" and gradient == "exact")
     if gradient == "monte-carlo" and config.direction == "natural":
         raise ValueError("`config.direction` 'natural' needs gradient='exact', got gradient='monte-carlo'")
+    if gradient == "monte-carlo":
+        steps = config.batch_size * config.resolved_horizon(model.gamma)
+        if steps > MAX_BATCH_STEPS:  # the episodes of one iteration are held as (batch_size, horizon) arrays
+            raise ValueError(f"`config.batch_size` x horizon must be at most {MAX_BATCH_STEPS:,} steps per "
+                             f"iteration, got {config.batch_size:,} x {config.resolved_horizon(model.gamma):,} "
+                             f"= {steps:,}")
     S, A = model.S, model.A
     if config.theta0 is None:
         theta = np.zeros((S, A))

@@ -609,7 +609,7 @@ def check_ambiguity(amb: Any, name: str = "ambiguity") -> AmbiguitySet:
 
 def ambiguity_from_dict(d: dict[str, Any]) -> AmbiguitySet:
     """Inverse of :meth:`AmbiguitySet.to_dict`: the registered class of ``d["kind"]``, strict keys."""
-    if not isinstance(d, dict) or d.get("kind") not in _REGISTRY:
+    if not isinstance(d, dict) or not isinstance(d.get("kind"), str) or d.get("kind") not in _REGISTRY:
         kinds = ", ".join(repr(k) for k in _REGISTRY)
         got = d.get("kind") if isinstance(d, dict) else type(d).__name__
         raise ValueError(f"`ambiguity.kind` must be one of {kinds}, got {got!r}")

@@ -1,0 +1,85 @@
+"""Hostile inputs found by an attack review: each is refused with a ValueError (API) or one line and exit 2
+(CLI), before any long work, never a traceback. Each instance here is the test's own equivalent."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from scipy import sparse
+
+from rcmdp_lp import RCMDP, Certificate, L1Ball, cli
+from rcmdp_lp._io import example_paths
+
+
+def _model() -> RCMDP:
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.1, 0.9]]])
+    return RCMDP(transitions=P, costs=[[1.0, 2.0], [3.0, 0.5]], constraint_costs=[[0.0, 1.0], [1.0, 0.0]],
+                 budget=4.0, gamma=0.9, initial=[1.0, 0.0], ambiguity=L1Ball(0.1))
+
+
+@pytest.mark.parametrize("indptr, indices, match", [
+    ([0, 2, 1, 3, 4], [0, 1, 0, 1], "indptr must be a non-decreasing"),   # scipy builds it; its first use crashed
+    ([0, 1, 2, 3, 4], [0, 5, 0, 1], "indices must be < 2"),
+])
+def test_sparse_transitions_with_inconsistent_arrays(indptr, indices, match):
+    X = sparse.csr_array((np.ones(4), indices, indptr), shape=(4, 2))
+    with pytest.raises(ValueError, match=r"`transitions` is not a valid csr sparse matrix: " + match):
+        RCMDP(transitions=X, costs=np.ones((2, 2)), constraint_costs=np.zeros(2), budget=1.0, gamma=0.9,
+              initial=[1.0, 0.0])
+
+
+def test_certificate_json_nested_too_deeply():
+    with pytest.raises(ValueError, match="nested too deeply"):
+        Certificate.from_json("[" * 100_000 + "]" * 100_000)  # before: RecursionError
+
+
+@pytest.mark.parametrize("kind", [["l1"], {"k": 1}, 3])
+def test_model_ambiguity_kind_of_another_type(tmp_path, kind):
+    import json
+
+    from rcmdp_lp import load_model, save_model
+
+    p = tmp_path / "m.json"
+    save_model(_model(), p)
+    m = json.loads(p.read_text())
+    m["ambiguity"] = {"kind": kind, "radius": 0.1}
+    m.pop("digest", None)
+    p.write_text(json.dumps(m))
+
+    with pytest.raises(ValueError, match=r"`ambiguity.kind` must be one of 'l1'"):
+        load_model(p)  # before: TypeError: unhashable type: 'list'
+
+
+def test_check_optimality_towards_not_a_sequence():
+    from rcmdp_pg import check_optimality
+
+    with pytest.raises(ValueError, match=r"`towards` must be a sequence of \(S, A\) policies or None, got int"):
+        check_optimality(_model(), np.full((2, 2), 0.5), towards=5)
+
+
+def test_monte_carlo_batch_beyond_memory_is_refused_up_front():
+    from rcmdp_pg import PGConfig, train
+
+    cfg = PGConfig(batch_size=10**12)
+    t = time.perf_counter()
+    with pytest.raises(ValueError, match=r"`config.batch_size` x horizon must be at most"):
+        train(_model(), variant="robust-unconstrained", gradient="monte-carlo", iterations=1, config=cfg)
+    assert time.perf_counter() - t < 5.0  # before: a MemoryError after allocating
+
+
+def test_sweep_seed_range_is_bounded():
+    assert cli.main(["sweep", "--seeds", "0-99999999999", "--quick"]) == 2  # before: MemoryError
+
+
+def test_output_paths_are_checked_before_the_work(tmp_path, capsys):
+    model, _ = example_paths()
+    t = time.perf_counter()
+    assert cli.main(["solve", str(model), "--method", "rcmdp", "--out", str(tmp_path / "x.txt")]) == 2
+    assert cli.main(["train", str(model), "--variant", "robust-constrained", "--out", str(tmp_path / "r.json"),
+                     "--policy-out", str(tmp_path / "x.txt")]) == 2
+    assert time.perf_counter() - t < 10.0 and not (tmp_path / "r.json").exists()  # before: trained, then failed
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith("rcmdp: error: --out must end in .json, .npy or .csv") and len(err) == 2, err
+    assert err[1].startswith("rcmdp: error: --policy-out must end in .json, .npy or .csv"), err
