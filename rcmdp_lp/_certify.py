@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ._errors import RcmdpError
-from ._limits import MAX_FILE_BYTES, check_max_bytes, rational_digit_limit
+from ._limits import MAX_FILE_BYTES, check_max_bytes, rational_digit_limit, unique_keys
 from ._evaluate import check_policy, model_rows, robust_evaluate
 from ._exact import _flint
 from ._exact import QA, RowQ, ceil_dyadic, exact_initial, matvec, solve
@@ -388,7 +388,7 @@ class Certificate:
         if len(text) > limit:
             raise ValueError(f"`text` has {len(text):,} bytes, more than the limit of {limit:,}")
         try:
-            d = json.loads(text)
+            d = json.loads(text, object_pairs_hook=unique_keys)
         except json.JSONDecodeError as exc:
             raise ValueError(f"`text` is not valid JSON: {exc}") from None
         except RecursionError:

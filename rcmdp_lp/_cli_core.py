@@ -369,10 +369,11 @@ def run_verify(args: argparse.Namespace) -> int:
             raise
         raise _cli_error(f"certificates are not available: module {exc.name} is not installed") from None
     from ._io import read_text
+    from ._limits import unique_keys
 
     text = read_text(cert_path, args.max_bytes)  # regular file, size limit, UTF-8: errors name the file (exit 2)
     try:
-        doc = json.loads(text)
+        doc = json.loads(text, object_pairs_hook=unique_keys)
     except json.JSONDecodeError as exc:
         raise _cli_error(f"{cert_path}: not a valid certificate file (malformed JSON: {exc.msg} at line "
                          f"{exc.lineno} column {exc.colno})") from None

@@ -102,6 +102,10 @@ def _counts_from(data: Any, S: int | None, A: int | None, as_csr: bool = False) 
         counts = as_float_array(arr, "data", nonnegative=True)
         if counts.shape[0] != counts.shape[2]:
             raise ValueError(f"`data` as counts must have shape (S, A, S), got shape {counts.shape}")
+        for name, val, got in (("S", S, counts.shape[0]), ("A", A, counts.shape[1])):
+            if val is not None and int(val) != got:  # a contradictory S or A is not silently ignored
+                raise ValueError(f"`{name}` is {int(val)}, but `data` as counts has shape {counts.shape} "
+                                 f"({name} = {got})")
         frac = counts != np.round(counts)
         if np.any(frac):
             i = _first_bad(frac)

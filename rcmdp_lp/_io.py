@@ -120,7 +120,7 @@ from typing import Any
 
 import numpy as np
 
-from ._limits import InputTooLarge, check_regular, read_regular
+from ._limits import InputTooLarge, check_regular, read_regular, unique_keys
 from ._model import RCMDP
 from ._sets import ambiguity_from_dict
 from .sets import registered
@@ -327,7 +327,7 @@ def read_text(path: Path, max_bytes: int | None = None) -> str:
 def parse_json(text: str, path: Path | str) -> Any:
     """``json.loads`` whose every failure is a ``ValueError`` naming ``path``."""
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=unique_keys)
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: malformed JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     except RecursionError:
@@ -544,7 +544,7 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
         raise ValueError(f"{path}: expected a JSON object with \"format\": \"{MODEL_FORMAT}\", got a {type(doc).__name__}")
     if doc.get("format") != MODEL_FORMAT:
         raise ValueError(f"{path}: `format` must be {MODEL_FORMAT!r}, got {doc.get('format')!r} (is this a model file?)")
-    if doc.get("version") != MODEL_VERSION:
+    if type(doc.get("version")) is not int or doc.get("version") != MODEL_VERSION:  # not true, not 1.0
         raise ValueError(f"{path}: unsupported `version` {doc.get('version')!r}, this rcmdp reads version {MODEL_VERSION}")
     missing = [k for k in _REQUIRED_KEYS if k not in doc]
     if missing:
@@ -863,8 +863,12 @@ def load_policy(path: PathLike, model: RCMDP | None = None, *, max_bytes: int | 
                                  f"\"policy\" field, got an object with fields {sorted(doc)}")
             if "format" in doc and doc["format"] != POLICY_FORMAT:
                 raise ValueError(f"{path}: `format` must be {POLICY_FORMAT!r}, got {doc['format']!r}")
-            if "version" in doc and doc["version"] != POLICY_VERSION:
+            if "version" in doc and (type(doc["version"]) is not int or doc["version"] != POLICY_VERSION):
                 raise ValueError(f"{path}: unsupported `version` {doc['version']!r}, this rcmdp reads version {POLICY_VERSION}")
+            extra = sorted(set(doc) - {"format", "version", "policy", "description"})
+            if extra:
+                raise ValueError(f"{path}: unknown field(s) {extra[:10]} in a policy file; expected \"policy\" and "
+                                 "optionally \"format\", \"version\", \"description\"")
             doc = doc["policy"]
         _json_numbers(doc, "policy", path)
         raw: Any = doc

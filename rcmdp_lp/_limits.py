@@ -25,10 +25,26 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MAX_FILE_BYTES", "read_regular", "check_regular", "rational_digit_limit", "model_bits", "InputTooLarge"]
+__all__ = ["MAX_FILE_BYTES", "read_regular", "check_regular", "rational_digit_limit", "model_bits", "InputTooLarge",
+           "unique_keys"]
 
 #: Default cap on the bytes read from one file (model JSON, policy, certificate): 256 MiB.
 MAX_FILE_BYTES = 256 * 2**20
+
+
+def unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``json.loads(..., object_pairs_hook=unique_keys)``: an object with a repeated key is a ``ValueError``.
+
+    Python's JSON reader keeps the last of repeated keys silently, so a file
+    with two ``"budget"`` (or two ``"verdict"``) fields would mean whatever
+    its last one says while a reader of the file may see the first.
+    """
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"duplicate key {k[:60]!r} in a JSON object")
+        out[k] = v
+    return out
 
 
 class InputTooLarge(ValueError):

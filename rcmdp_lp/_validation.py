@@ -120,7 +120,8 @@ def check_stochastic(arr: np.ndarray, name: str, *, tol: float = SUM_TOL) -> np.
     """
     if arr.shape[-1] == 0:
         raise ValueError(f"`{name}` has an empty last axis, expected at least one entry")
-    sums = arr @ np.ones(arr.shape[-1])
+    with np.errstate(over="ignore", invalid="ignore"):  # entries near 1e308 overflow the sum: reported below
+        sums = arr @ np.ones(arr.shape[-1])
     mn = float(arr.min()) if arr.size else 0.0
     return check_stochastic_stats(arr, name, sums, mn, tol=tol)
 

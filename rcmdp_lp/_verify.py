@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ._limits import MAX_FILE_BYTES, check_max_bytes, model_bits, rational_digit_limit
+from ._limits import MAX_FILE_BYTES, check_max_bytes, model_bits, rational_digit_limit, unique_keys
 from ._model import RCMDP
 from ._validation import as_float_array, check_stochastic, exact_simplex_rows, normalize_rows
 from . import _sparse_verify as _sv
@@ -577,8 +577,10 @@ def _statement(ok: bool, proves: bool, info: dict[str, Any], d0: _Q, nfail: int)
 
 def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarray | None, info: dict[str, Any]) -> None:
     try:
-        d = json.loads(text)
+        d = json.loads(text, object_pairs_hook=unique_keys)
     except json.JSONDecodeError as exc:
+        raise _Malformed(f"not valid JSON ({exc})") from None
+    except ValueError as exc:  # a repeated key
         raise _Malformed(f"not valid JSON ({exc})") from None
     if not isinstance(d, dict):
         raise _Malformed("the JSON is not an object")

@@ -157,9 +157,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser()
         args = parser.parse_args(None if argv is None else list(argv))
         func = getattr(args, "func", None)
-        if func is None:
-            parser.print_help(sys.stderr)
-            return EXIT_BAD_INPUT
+        if func is None:  # one line, like every other error (`rcmdp --help` lists the commands)
+            return fail("a command is required: " + ", ".join(_commands(parser)) + " (see 'rcmdp --help')",
+                        EXIT_BAD_INPUT)
         return int(func(args))
     except SystemExit as exc:  # --help / --version
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_BAD_INPUT)
@@ -178,6 +178,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail("input nested too deeply", EXIT_BAD_INPUT)
     finally:
         sys.stdout = saved
+
+
+def _commands(parser: argparse.ArgumentParser) -> list[str]:
+    """The sub-command names of ``parser``, in their order."""
+    for act in parser._actions:  # argparse keeps the sub-parsers in its private list; no public accessor
+        if isinstance(act, argparse._SubParsersAction):
+            return list(act.choices)
+    return []
 
 
 class _PipeSafe:

@@ -225,20 +225,24 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     >>> read_config_file(path)
     {'n': 50, 'domain': 'river-swim'}
     """
+    from rcmdp_lp._limits import unique_keys
+
     from .study import StudyConfig
 
     path = Path(path)
     data = path.read_bytes()  # OSError (missing, a directory, no permission) names the file
     try:
-        text = data.decode("utf-8")
+        text = data.decode("utf-8-sig")  # a leading BOM is accepted, as in model and policy files
     except UnicodeDecodeError as exc:
         raise _cli_error(f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})") from None
     try:
-        over = json.loads(text)
+        over = json.loads(text, object_pairs_hook=unique_keys)
     except json.JSONDecodeError as exc:
         raise _cli_error(f"{path}: malformed JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     except RecursionError:
         raise _cli_error(f"{path}: JSON nested too deeply") from None
+    except ValueError as exc:  # a repeated key
+        raise _cli_error(f"{path}: malformed JSON: {exc}") from None
     if not isinstance(over, dict):
         raise _cli_error(f"{path}: expected a JSON object of StudyConfig fields, got {_json_kind(over)}")
     names = sorted(StudyConfig.__dataclass_fields__)

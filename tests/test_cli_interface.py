@@ -408,9 +408,9 @@ def config_files(draw):
     data = text.encode("utf-8")
     if kind == "latin1":
         data = json.dumps({"domain": "caf\xe9"}, ensure_ascii=False).encode("latin-1")
-    elif kind == "bom":
+    elif kind == "bom":  # a leading BOM is read like model and policy files: the same document
         data = b"\xef\xbb\xbf" + data
-    return doc if kind == "object" else None, data
+    return doc if kind in ("object", "bom") else None, data
 
 
 def _expected_config(doc: dict):

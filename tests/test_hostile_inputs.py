@@ -83,3 +83,80 @@ def test_output_paths_are_checked_before_the_work(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[0].startswith("rcmdp: error: --out must end in .json, .npy or .csv") and len(err) == 2, err
     assert err[1].startswith("rcmdp: error: --policy-out must end in .json, .npy or .csv"), err
+
+
+def test_no_command_is_one_line(capsys):
+    assert cli.main([]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rcmdp: error: a command is required: evaluate, certify"), err
+
+
+def test_duplicate_json_keys_are_refused(tmp_path):
+    """Python's JSON reader keeps the last of repeated keys: a file whose first "budget" (or "verdict",
+    or "policy") a reader sees is not the one the program would use."""
+    import json
+
+    from rcmdp_lp import certify, load_model, load_policy, save_model, verify_report
+
+    p = tmp_path / "m.json"
+    save_model(_model(), p)
+    text = p.read_text()
+    p.write_text(text.replace('"budget": 4.0', '"budget": 4.0, "budget": 40.0', 1))
+    with pytest.raises(ValueError, match="duplicate key 'budget'"):
+        load_model(p)
+    q = tmp_path / "p.json"
+    q.write_text('{"policy": [[1, 0], [1, 0]], "policy": [[0, 1], [0, 1]]}')
+    with pytest.raises(ValueError, match="duplicate key 'policy'"):
+        load_policy(q)
+    c = certify(_model(), np.full((2, 2), 0.5)).to_json()
+    dup = c[:-1] + ', "verdict": "meets"}'
+    with pytest.raises(ValueError, match="duplicate key 'verdict'"):
+        Certificate.from_json(dup)
+    rep = verify_report(_model(), dup)
+    assert not rep.ok and "duplicate key" in rep.failures[0], rep.failures
+    assert json.loads(c)["verdict"]  # the genuine one parses
+
+
+def test_policy_and_model_files_are_strict(tmp_path):
+    import json
+
+    from rcmdp_lp import load_model, load_policy, save_model
+
+    q = tmp_path / "p.json"
+    q.write_text('{"policy": [[1, 0], [1, 0]], "polcy_note": 1}')
+    with pytest.raises(ValueError, match=r"unknown field\(s\) \['polcy_note'\] in a policy file"):
+        load_policy(q)
+    q.write_text('{"format": "rcmdp-policy", "version": true, "policy": [[1, 0], [1, 0]]}')
+    with pytest.raises(ValueError, match="unsupported `version` True"):
+        load_policy(q)
+    p = tmp_path / "m.json"
+    save_model(_model(), p)
+    d = json.loads(p.read_text())
+    d["version"] = 1.0
+    d.pop("digest", None)
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="unsupported `version` 1.0"):
+        load_model(p)
+
+
+def test_config_file_with_a_bom_is_read_like_model_files(tmp_path):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_bytes(b"\xef\xbb\xbf" + b'{"n": 50}')
+    assert cli.main(["study", "--domain", "machine_replacement", "--config", str(cfg), "--show-config"]) == 0
+
+
+def test_huge_transition_entries_and_contradictory_estimate_shapes():
+    import warnings
+
+    from rcmdp_lp import estimate
+
+    P = np.full((2, 1, 2), 0.5)
+    P[0, 0, 0] = 1e308
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # before: "overflow encountered in matmul" leaked first
+        with pytest.raises(ValueError, match=r"`transitions\[0, 0\]` sums to 1e\+308"):
+            RCMDP(transitions=P, costs=np.ones((2, 1)), constraint_costs=np.zeros(2), budget=1.0, gamma=0.9,
+                  initial=[1.0, 0.0])
+    with pytest.raises(ValueError, match=r"`S` is 3, but `data` as counts has shape \(2, 2, 2\)"):
+        estimate(np.ones((2, 2, 2)), S=3, A=2, costs=np.ones((2, 2)), constraint_costs=np.zeros(2), budget=1.0,
+                 gamma=0.9, initial=[1.0, 0.0])
