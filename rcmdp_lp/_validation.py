@@ -292,6 +292,10 @@ def as_rng(rng: Any, name: str = "rng") -> np.random.Generator:
     """Turn ``None``, an int seed or a Generator into a Generator."""
     if isinstance(rng, np.random.Generator):
         return rng
+    if isinstance(rng, (bool, np.bool_)):
+        raise ValueError(f"`{name}` must be a numpy Generator, an int seed or None, got {rng!r}")
+    if isinstance(rng, (int, np.integer)) and rng < 0:
+        raise ValueError(f"`{name}` as a seed must be a non-negative integer, got {int(rng)}")
     if rng is None or isinstance(rng, (int, np.integer)):
         return np.random.default_rng(rng)
     raise ValueError(f"`{name}` must be a numpy Generator, an int seed or None, got {type(rng).__name__}")

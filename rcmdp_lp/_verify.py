@@ -134,7 +134,10 @@ def policy_sha256(policy: Any) -> str:
     >>> len(policy_sha256([[0.5, 0.5]]))
     64
     """
-    a = np.ascontiguousarray(np.asarray(policy, dtype=np.float64), dtype="<f8")
+    try:
+        a = np.ascontiguousarray(np.asarray(policy, dtype=np.float64), dtype="<f8")
+    except (TypeError, ValueError):
+        raise ValueError(f"`policy` must be an array of numbers, got {type(policy).__name__}") from None
     return hashlib.sha256(a.tobytes()).hexdigest()
 
 
