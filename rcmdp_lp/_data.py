@@ -91,40 +91,40 @@ def _ndim(data: Any) -> int:
         return -1
 
 
-def _counts_from(data: Any, S: int | None, A: int | None, as_csr: bool = False) -> Any:
+def _counts_from(data: Any, S: int | None, A: int | None, as_csr: bool = False, name: str = "data") -> Any:
     try:
         arr = np.asarray(data, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise ValueError(
-            f"`data` must be an (S, A, S) count array or a sequence of (s, a, s') triples: {exc}"
+            f"`{name}` must be an (S, A, S) count array or a sequence of (s, a, s') triples: {exc}"
         ) from None
     if arr.ndim == 3:
-        counts = as_float_array(arr, "data", nonnegative=True)
+        counts = as_float_array(arr, name, nonnegative=True)
         if counts.shape[0] != counts.shape[2]:
-            raise ValueError(f"`data` as counts must have shape (S, A, S), got shape {counts.shape}")
-        for name, val, got in (("S", S, counts.shape[0]), ("A", A, counts.shape[1])):
+            raise ValueError(f"`{name}` as counts must have shape (S, A, S), got shape {counts.shape}")
+        for dim, val, got in (("S", S, counts.shape[0]), ("A", A, counts.shape[1])):
             if val is not None and int(val) != got:  # a contradictory S or A is not silently ignored
-                raise ValueError(f"`{name}` is {int(val)}, but `data` as counts has shape {counts.shape} "
-                                 f"({name} = {got})")
+                raise ValueError(f"`{dim}` is {int(val)}, but `{name}` as counts has shape {counts.shape} "
+                                 f"({dim} = {got})")
         frac = counts != np.round(counts)
         if np.any(frac):
             i = _first_bad(frac)
-            raise ValueError(f"`data[{i}]` is {float(counts[tuple(np.argwhere(frac)[0])])!r}, expected a whole-number count")
+            raise ValueError(f"`{name}[{i}]` is {float(counts[tuple(np.argwhere(frac)[0])])!r}, expected a whole-number count")
         return counts
     if arr.ndim == 2 and arr.shape[1] == 3 or (arr.ndim == 1 and arr.size == 0):
         if S is None or A is None:
-            raise ValueError("`S` and `A` are required when `data` is a sequence of (s, a, s') transitions")
+            raise ValueError(f"`S` and `A` are required when `{name}` is a sequence of (s, a, s') transitions")
         S, A = _check_count(S, "S"), _check_count(A, "A")
         tr = np.asarray(arr, dtype=np.float64).reshape(-1, 3)
         bad = ~np.isfinite(tr) | (tr != np.round(tr)) | (tr < 0)
         if np.any(bad):
             i, j = (int(x) for x in np.argwhere(bad)[0])
-            raise ValueError(f"`data[{i}, {j}]` is {float(tr[i, j])!r}, expected a non-negative integer index")
+            raise ValueError(f"`{name}[{i}, {j}]` is {float(tr[i, j])!r}, expected a non-negative integer index")
         tr = tr.astype(np.intp)
-        for j, (name, lim) in enumerate((("s", S), ("a", A), ("s'", S))):
+        for j, (col, lim) in enumerate((("s", S), ("a", A), ("s'", S))):
             if tr.size and tr[:, j].max() >= lim:
                 i = int(np.argmax(tr[:, j]))
-                raise ValueError(f"`data[{i}]` has {name} = {tr[i, j]}, expected < {lim}")
+                raise ValueError(f"`{name}[{i}]` has {col} = {tr[i, j]}, expected < {lim}")
         if as_csr:  # never the dense (S, A, S) array: duplicates are summed by the conversion
             from scipy import sparse
 
@@ -135,7 +135,7 @@ def _counts_from(data: Any, S: int | None, A: int | None, as_csr: bool = False) 
         np.add.at(counts, (tr[:, 0], tr[:, 1], tr[:, 2]), 1.0)
         return counts
     raise ValueError(
-        f"`data` must be an (S, A, S) count array or a sequence of (s, a, s') triples, got shape {arr.shape}"
+        f"`{name}` must be an (S, A, S) count array or a sequence of (s, a, s') triples, got shape {arr.shape}"
     )
 
 

@@ -273,7 +273,8 @@ def from_gymnasium(
         psi = np.zeros((S, A)) if radius is None else np.broadcast_to(
             as_float_array(radius, "radius", nonnegative=True), (S, A)).copy()
     else:
-        n3 = _counts_from(counts, S, A)
+        n3 = _counts_from(counts, None, None, name="counts") if np.ndim(counts) == 3 else \
+            _counts_from(counts, S, A, name="counts")
         if n3.shape != (S, A, S):
             raise ValueError(f"`counts` must have shape ({S}, {A}, {S}) for this environment, got {n3.shape}")
         n3 = n3.copy()
