@@ -301,19 +301,20 @@ class Reference:
                 return False
         elif self.upper != math.inf:
             return False
-        if self.root_values is not None and not self.lower >= self.lagrangian_lower:
-            return False
-        if self.lower_check != "float" and self.root_values is not None:
-            from ._bnb_exact import ExactBoxChecker, exact_root_bound_csr, round_down
-
-            v = np.asarray(self.root_values, dtype=np.float64)
-            if model.is_sparse:
-                exact = round_down(exact_root_bound_csr(model, self.lam, v))
-            else:
-                b = ExactBoxChecker(model).lagrangian_bound(*full_box(model.S, model.A), self.lam, v)
-                exact = -math.inf if b is None else round_down(b)
-            if exact != self.lagrangian_lower:
+        if self.root_values is not None:
+            if not self.lower >= self.lagrangian_lower:
                 return False
+            if self.lower_check != "float":
+                from ._bnb_exact import ExactBoxChecker, exact_root_bound_csr, round_down
+
+                v = np.asarray(self.root_values, dtype=np.float64)
+                if model.is_sparse:
+                    exact = round_down(exact_root_bound_csr(model, self.lam, v))
+                else:
+                    b = ExactBoxChecker(model).lagrangian_bound(*full_box(model.S, model.A), self.lam, v)
+                    exact = -math.inf if b is None else round_down(b)
+                if exact != self.lagrangian_lower:
+                    return False
         return bool(self.lower <= self.upper and self.gap == self.upper - self.lower)
 
 
@@ -991,7 +992,7 @@ def reference_optimum(
         return lb, cert, L, sd
 
     root_lb, root_cert, L0, sd0 = process(lo, hi, None)
-    if umin <= d0 and not any(np.array_equal(p, sol_d.policy) for _, p, _ in search.cands):
+    if umin <= d0:
         # the constraint's minimiser, also when it meets d0 only without the search's float margin (d0 = min
         # uhat, as choose_budget gives for a budget that does not bind): its exact certificate decides at the end
         search.add(sol_d.policy, None, "root")
