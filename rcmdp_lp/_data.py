@@ -252,6 +252,10 @@ def estimate(
     )
 
 
+#: Most entries of the uniform rows that a sparse :func:`estimate` gives unvisited pairs (2**27: 1.5 GiB as CSR).
+MAX_UNIFORM_ENTRIES = 1 << 27
+
+
 def _estimate_csr(C: Any, n: np.ndarray, *, costs: Any, constraint_costs: Any, budget: float, gamma: float,
                   initial: Any, delta: float, support_only: bool) -> RCMDP:
     """:func:`estimate` with a sparse nominal from CSR counts ``C`` ``(S*A, S)`` and ``n`` ``(S, A)``."""
@@ -264,6 +268,12 @@ def _estimate_csr(C: Any, n: np.ndarray, *, costs: Any, constraint_costs: Any, b
     P = sp.csr_array((C.data / np.repeat(scale, np.diff(C.indptr)), C.indices, C.indptr), shape=C.shape)
     if unvisited.any():
         s0, a0 = (int(i) for i in np.argwhere(unvisited)[0])
+        dense = int(unvisited.sum()) * S  # a uniform row is dense: refuse before building a matrix beyond memory
+        if dense > MAX_UNIFORM_ENTRIES:
+            raise ValueError(f"`data` leaves {int(unvisited.sum()):,} of {S * A:,} (s, a) pairs without samples "
+                             f"(first: ({s0}, {a0})); their uniform rows would hold {dense:,} entries, more than "
+                             f"{MAX_UNIFORM_ENTRIES:,}: give samples for every pair, or build the model with "
+                             "RCMDP(transitions=...) and the rows you mean")
         warnings.warn(
             f"{int(unvisited.sum())} of {S * A} (s, a) pairs have no samples (first: ({s0}, {a0})); "
             "they get a uniform nominal and radius 2 (the whole simplex)",

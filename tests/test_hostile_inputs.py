@@ -160,3 +160,15 @@ def test_huge_transition_entries_and_contradictory_estimate_shapes():
     with pytest.raises(ValueError, match=r"`S` is 3, but `data` as counts has shape \(2, 2, 2\)"):
         estimate(np.ones((2, 2, 2)), S=3, A=2, costs=np.ones((2, 2)), constraint_costs=np.zeros(2), budget=1.0,
                  gamma=0.9, initial=[1.0, 0.0])
+
+
+def test_sparse_estimate_with_mostly_unvisited_pairs_is_refused_before_allocating():
+    """Regression: 10**6 states with one sample asked for 10**12 uniform entries (a MemoryError, 7 TiB)."""
+    from rcmdp_lp import estimate
+
+    S = 10**6
+    t = time.perf_counter()
+    with pytest.raises(ValueError, match=r"their uniform rows would hold 999,999,000,000 entries"):
+        estimate([(0, 0, 0)], S=S, A=1, sparse=True, costs=np.zeros((S, 1)), constraint_costs=np.zeros(S),
+                 budget=1.0, gamma=0.9, initial=np.r_[1.0, np.zeros(S - 1)])
+    assert time.perf_counter() - t < 10.0
