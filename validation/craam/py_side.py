@@ -16,7 +16,6 @@ Value vectors are written to DIR/py_<inst>[_so]_<op>.f64 (float64, cost conventi
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +25,7 @@ import bench_scale as bs  # noqa: E402
 import rcmdp_lp as r  # noqa: E402
 
 
-def best(fn, reps):
-    t_best, out = np.inf, None
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        out = fn()
-        t_best = min(t_best, time.perf_counter() - t0)
-    return t_best, out
+best = bs._best  # best of n runs: (seconds, last result), the bench's own timer
 
 
 def main():
