@@ -402,9 +402,14 @@ class Certificate:
         for k in need:
             if k not in d:
                 raise ValueError(f"certificate field `{k}` is missing")
+        extra = sorted(set(d) - set(need))
+        if extra:  # a field no reader looks at could still mislead a person reading the file
+            raise ValueError(f"unknown certificate field(s) {extra[:10]}")
+        if isinstance(d["evidence"], dict) and set(d["evidence"]) - set(EVIDENCE_KEYS):
+            raise ValueError(f"unknown `evidence` field(s) {sorted(set(d['evidence']) - set(EVIDENCE_KEYS))[:10]}")
         if d["schema"] != SCHEMA:
             raise ValueError(f"`schema` must be {SCHEMA!r}, got {d['schema']!r}")
-        if d["version"] != VERSION:
+        if type(d["version"]) is not int or d["version"] != VERSION:
             raise ValueError(f"`version` must be {VERSION}, got {d['version']!r}")
         for k in ("model_digest", "seal"):
             if not isinstance(d[k], str) or not _HEX64.match(d[k]):
@@ -486,6 +491,10 @@ class Certificate:
         from ._verify import verify
 
         return verify(model, self)
+
+
+#: The fields a certificate's ``evidence`` object may hold (:meth:`Certificate._build_content`).
+EVIDENCE_KEYS = ("u", "lam", "kernel", "w", "per_kernel_u", "witness", "kernel_sha256", "kernel_csr")
 
 
 def seal_of(content: dict[str, Any]) -> str:

@@ -80,7 +80,15 @@ def _numeric(x: Any, name: str) -> np.ndarray:
     real numbers are errors; integers too large for a float are errors, not
     ``OverflowError`` tracebacks. Booleans are accepted (a mask is a 0/1 cost).
     """
-    if isinstance(x, np.ndarray) and x.dtype == np.float64:
+    if isinstance(x, np.ma.MaskedArray):
+        n_masked = int(np.ma.count_masked(x))
+        if n_masked:  # numpy would compute on the hidden values, or fail deep inside with an axis message
+            raise ValueError(f"`{name}` is a masked array with {n_masked} masked entries: fill them first "
+                             f"(`{name}.filled(value)`)")
+        x = np.asarray(x.data)
+    elif isinstance(x, np.ndarray) and type(x) is not np.ndarray:
+        x = np.asarray(x)  # np.matrix and other subclasses: the plain array of the same data
+    if type(x) is np.ndarray and x.dtype == np.float64:
         return x
     try:
         raw = x if isinstance(x, np.ndarray) else np.asarray(x)

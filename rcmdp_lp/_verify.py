@@ -44,6 +44,11 @@ __all__ = ["VerifyReport", "verify", "verify_report", "policy_sha256"]
 
 _SCHEMA = "rcmdp-certificate"
 _VERSION = 1
+#: Every field a certificate may hold, top level and evidence (the verifier's own list, docs/file_formats.md).
+_FIELDS = frozenset({"schema", "version", "model_digest", "which", "S", "A", "policy", "threshold",
+                     "threshold_source", "verdict", "lower", "upper", "exact", "evidence", "method", "iterations",
+                     "seal"})
+_EVIDENCE_FIELDS = frozenset({"u", "lam", "kernel", "w", "per_kernel_u", "witness", "kernel_sha256", "kernel_csr"})
 _TAG = b"rcmdp-certificate-seal-v1\n"
 _MAX_LISTED = 3
 
@@ -587,8 +592,11 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         raise _Malformed(f"not valid JSON ({exc})") from None
     if not isinstance(d, dict):
         raise _Malformed("the JSON is not an object")
-    if d.get("schema") != _SCHEMA or d.get("version") != _VERSION:
+    if d.get("schema") != _SCHEMA or type(d.get("version")) is not int or d.get("version") != _VERSION:
         raise _Malformed(f"schema/version must be {_SCHEMA!r}/{_VERSION}, got {d.get('schema')!r}/{d.get('version')!r}")
+    extra = sorted(set(d) - _FIELDS)
+    if extra:  # the verifier's own list: a field nothing checks could still mislead a reader of the file
+        raise _Malformed(f"unknown certificate field(s) {extra[:10]}")
     S, A = model.S, model.A
     if d.get("S") != S or d.get("A") != A:
         raise _Malformed(f"certificate is for S={d.get('S')!r}, A={d.get('A')!r}, the model has S={S}, A={A}")
@@ -609,6 +617,8 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     ev = d.get("evidence")
     if not isinstance(ev, dict):
         raise _Malformed("`evidence` must be an object")
+    if set(ev) - _EVIDENCE_FIELDS:
+        raise _Malformed(f"unknown `evidence` field(s) {sorted(set(ev) - _EVIDENCE_FIELDS)[:10]}")
     pol = d.get("policy")
     if not isinstance(pol, list) or len(pol) != S or any(not isinstance(r, list) or len(r) != A for r in pol):
         raise _Malformed(f"`policy` must be {S} x {A}")

@@ -312,6 +312,8 @@ def _mc_kernels(model: RCMDP, pi: np.ndarray, variant: str, adversary: str, warm
 #: Most Monte Carlo steps in one iteration (``batch_size`` episodes of the horizon): a few arrays of this many
 #: entries are held at once (2**27 int64 entries: 1 GiB each).
 MAX_BATCH_STEPS = 1 << 27
+#: Most iterations of one run: its history is six float64 arrays of this length (480 MB at the limit).
+MAX_ITERATIONS = 10**7
 
 
 def train(
@@ -479,6 +481,9 @@ def train(
         iterations = config.iterations if config.iterations is not None else DEFAULT_ITERATIONS[gradient]
     if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
         raise ValueError(f"`iterations` must be a positive integer, got {iterations!r}")
+    if iterations > MAX_ITERATIONS:  # the history holds six float64 arrays of this length
+        raise ValueError(f"`iterations` must be at most {MAX_ITERATIONS:,} (the history of each iteration is kept), "
+                         f"got {int(iterations):,}")
     iterations = int(iterations)
     if callback is not None and not callable(callback):
         raise ValueError(f"`callback` must be callable or None, got {type(callback).__name__}")

@@ -172,3 +172,56 @@ def test_sparse_estimate_with_mostly_unvisited_pairs_is_refused_before_allocatin
         estimate([(0, 0, 0)], S=S, A=1, sparse=True, costs=np.zeros((S, 1)), constraint_costs=np.zeros(S),
                  budget=1.0, gamma=0.9, initial=np.r_[1.0, np.zeros(S - 1)])
     assert time.perf_counter() - t < 10.0
+
+
+def test_certificates_with_fields_nothing_checks_are_refused():
+    """A resealed certificate with an extra field ("note": "verified by ...") or evidence entry was accepted,
+    and so was "version": true (True == 1 in Python)."""
+    import json
+
+    from rcmdp_lp import certify, verify_report
+    from rcmdp_lp._certify import seal_of
+
+    m = _model()
+    c = json.loads(certify(m, np.full((2, 2), 0.5)).to_json())
+
+    def resealed(**edit):
+        d = json.loads(json.dumps(c))
+        for k, v in edit.items():
+            if k == "evidence_extra":
+                d["evidence"]["extra"] = v
+            else:
+                d[k] = v
+        d.pop("seal")
+        d["seal"] = seal_of(d)
+        return json.dumps(d)
+
+    assert verify_report(m, json.dumps(c)).ok
+    for edit, match in ((dict(note="verified by a reviewer"), r"unknown certificate field\(s\) \['note'\]"),
+                        (dict(evidence_extra=1), r"unknown `evidence` field\(s\) \['extra'\]"),
+                        (dict(version=True), r"version")):
+        text = resealed(**edit)
+        rep = verify_report(m, text)
+        assert not rep.ok and any(re_search(match, f) for f in rep.failures), (edit, rep.failures)
+        with pytest.raises(ValueError, match=match):
+            Certificate.from_json(text)
+
+
+def re_search(pattern: str, text: str) -> bool:
+    import re
+
+    return re.search(pattern, text) is not None
+
+
+def test_masked_arrays_and_iteration_counts_beyond_memory():
+    from rcmdp_pg import train
+
+    P = np.ma.masked_array(np.full((2, 1, 2), 0.5), mask=[[[0, 1]], [[0, 0]]])
+    with pytest.raises(ValueError, match=r"`transitions` is a masked array with 1 masked entries"):
+        RCMDP(transitions=P, costs=np.ones((2, 1)), constraint_costs=np.zeros(2), budget=1.0, gamma=0.9,
+              initial=[1.0, 0.0])
+    m = RCMDP(transitions=np.ma.masked_array(np.full((2, 1, 2), 0.5)), costs=np.ma.masked_array(np.ones((2, 1))),
+              constraint_costs=np.zeros(2), budget=1.0, gamma=0.9, initial=[1.0, 0.0])
+    assert type(m.costs) is np.ndarray and type(m.transitions) is np.ndarray  # plain arrays, not the subclasses
+    with pytest.raises(ValueError, match=r"`iterations` must be at most 10,000,000"):
+        train(_model(), variant="robust-unconstrained", iterations=10**12)
