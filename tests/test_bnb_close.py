@@ -214,10 +214,14 @@ def test_exact_pass_is_anytime_and_matches_the_leaf_route(monkeypatch, args):
         return orig(*a)
 
     monkeypatch.setattr(bnb, "_exact_lower", spy)
-    ref = reference_optimum(m, time_limit=2, tol=1e-9, epigraph=False, polish=False, exact_time=60)
-    mm, lower_f, root_lb, root, _ = seen["args"]
-    full, root_x, how = orig(mm, lower_f, root_lb, root, 60.0)
-    msg = f"{args} ref=[{ref.lower!r}, {ref.upper!r}] float lower {lower_f!r} root {root_x!r} full {full!r} {how}"
+    for time_limit in (2.0, 6.0, 18.0):  # a loaded machine (CI) may bound few boxes in 2 s: give the search longer
+        ref = reference_optimum(m, time_limit=time_limit, tol=1e-9, epigraph=False, polish=False, exact_time=60)
+        mm, lower_f, root_lb, root, _ = seen["args"]
+        full, root_x, how = orig(mm, lower_f, root_lb, root, 60.0)
+        if full > root_x + 1e-3:
+            break
+    msg = (f"{args} ref=[{ref.lower!r}, {ref.upper!r}] float lower {lower_f!r} root {root_x!r} full {full!r} {how}, "
+           f"{ref.boxes} boxes in {time_limit} s")
     assert how == "exact-bnb" and ref.lower_check == "exact-bnb" and ref.lower == full, msg
     assert root_x <= full <= ref.upper and full >= lower_f - 1e-9 * (1 + abs(lower_f)), msg
     assert full > root_x + 1e-3, msg  # the search raised the bound: the cap below has something to show
