@@ -99,6 +99,58 @@ def test_frozenlake_values_match_monte_carlo_of_the_environment():
         assert abs(np.mean(sample) - model_val) < 4 * se + 3e-5, (np.mean(sample), model_val, se)
 
 
+def _make_latest(name: str, versions: tuple[str, ...]):
+    """The newest registered version of a toy-text environment (Gymnasium 1.x: Taxi-v4, CliffWalking-v1)."""
+    for v in versions:
+        if f"{name}-{v}" in gym.registry:
+            return gym.make(f"{name}-{v}")
+    pytest.skip(f"no {name} among {versions} in this Gymnasium")
+
+
+def _monte_carlo(env, g, hazard, episodes, steps, seed):
+    rng = np.random.default_rng(seed)
+    A = env.action_space.n
+    rets, hazs = [], []
+    env.reset(seed=seed)
+    for _ in range(episodes):
+        s, _ = env.reset()
+        ret, haz = 0.0, 0.0
+        for t in range(steps):
+            s2, rew, term, trunc, _ = env.step(int(rng.integers(A)))
+            ret += g**t * rew
+            haz += g**t * hazard(rew)
+            if term or trunc:
+                break
+        rets.append(ret)
+        hazs.append(haz)
+    return np.array(rets), np.array(hazs)
+
+
+@pytest.mark.parametrize("name, versions, hazard_reward", [("CliffWalking", ("v1", "v0"), -100.0),
+                                                           ("Taxi", ("v4", "v3"), -10.0)])
+def test_cliffwalking_and_taxi_values_match_monte_carlo_of_the_environment(name, versions, hazard_reward):
+    """The other two toy-text tables: the model's value of the uniform policy against the environment's own runs.
+
+    The hazard is an outcome cost (stepping off the cliff; an illegal pick-up or drop-off of Taxi, both
+    reward -100 / -10), so the callable route of ``constraint_costs`` is exercised on real tables.
+    """
+    env, g = _make_latest(name, versions), 0.9
+    S, A = env.observation_space.n, env.action_space.n
+    m = r.from_gymnasium(env, constraint_costs=lambda s, a, s2, rew, term: float(rew == hazard_reward), gamma=g)
+    assert (m.S, m.A) == (S, A)
+    pi = np.full((S, A), 1.0 / A)
+    ret_model = -r.evaluate(m, pi).value
+    haz_model = r.evaluate(m, pi, which="constraint").value
+    assert haz_model > 0.01                    # the hazard is reachable: the comparison can fail
+    steps = 100
+    rets, hazs = _monte_carlo(env, g, lambda rew: float(rew == hazard_reward), 1000, steps, seed=3)
+    # each run stops after `steps`; what the model counts beyond is at most max|reward| gamma^steps / (1 - gamma)
+    tail = g**steps / (1 - g)
+    for model_val, sample, scale in ((ret_model, rets, 100.0), (haz_model, hazs, 1.0)):
+        se = np.std(sample) / np.sqrt(len(sample))
+        assert abs(np.mean(sample) - model_val) < 4 * se + scale * tail, (name, np.mean(sample), model_val, se)
+
+
 def test_transition_costs_are_the_state_costs_one_step_earlier():
     """A callable cost of the outcome (1 on stepping into a hole) is the state cost without the step's discount."""
     env, g = _frozen(), 0.9
