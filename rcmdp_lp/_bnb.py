@@ -753,12 +753,13 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
     n = len(prunes) + len(leaf_certs)
     if _EXACT_MAX_CHECKS is None or n <= _EXACT_MAX_CHECKS - checks:
         t1, done, complete = time.perf_counter(), 0, True
-        for item in itertools.chain(prunes, leaf_certs.values()):
+        work = itertools.chain((("prune", x) for x in prunes), (("leaf", c) for c in leaf_certs.values()))
+        for kind, item in work:
             now = time.perf_counter()
             if now > t_end or (done >= 8 and (now - t1) / done * (n - done) > t_end - now):
                 complete = False  # projected past the budget: the replay below, reusing what was checked
                 break
-            if isinstance(item, _Rec):
+            if kind == "prune":
                 if not prune_holds(item):
                     complete = False  # not re-proven: the replay gives that box its parent's bound
                     break
