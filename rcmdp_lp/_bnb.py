@@ -267,15 +267,21 @@ class Reference:
         - **upper end** (a feasible policy was found): ``certificate`` is valid
           for ``model`` and ``policy`` (:func:`rcmdp_lp.verify`, policy bit for
           bit) and proves the model's own budget, ``uhat^policy(p0) <= d0``;
-          ``cost_certificate`` is valid for the same policy, and ``upper`` is at
-          least its upper bound (exactly: ``Fraction(upper) >= upper bound``);
-        - **lower end**: ``lower >= lagrangian_lower``; when the lower end is
-          exact (``lower_check`` not ``"float"``) and the root's certificate
-          is kept (``root_values``), the root's bound is re-derived in exact
-          arithmetic from it and must equal ``lagrangian_lower``. The part of
+          ``cost_certificate`` is valid for the same policy, and ``upper`` is
+          its upper bound rounded up to a float (the same float, bit for bit);
+          without a policy, ``upper`` is ``inf``;
+        - **lower end**: ``lower_check`` is one of the documented values and
+          ``lower >= lagrangian_lower``, with equality for ``"exact-root"``.
+          For row-wise and s-rectangular sets the root's certificate
+          (``root_values``) must be kept: the root's bound is re-derived from
+          it in exact arithmetic and must equal ``lagrangian_lower`` when the
+          lower end is exact, and be at least it for ``"float"`` (the float
+          bound of the same values, less its rounding allowance). The part of
           an ``"exact-bnb"`` / ``"exact-partial"`` lower end above the root
           rests on the search tree, which the result does not keep: it is not
-          re-checked here;
+          re-checked here, beyond ``lower <= upper`` and ``lower <= max c / (1 -
+          gamma)`` (no policy costs more; a larger lower end would claim
+          infeasibility, which only the ``"infeasible"`` status proves);
         - **the bracket**: ``lower <= upper`` and ``gap == upper - lower``
           (both ``inf`` and ``gap == 0`` when infeasible, where ``certificate``
           must be a valid ``"violates"`` certificate of ``policy``).
@@ -297,25 +303,42 @@ class Reference:
                 return False
             if not verify_report(model, c, policy=self.policy).proves_budget:
                 return False
-            if not verify(model, cc, policy=self.policy) or Fraction(self.upper) < Fraction(cc.upper):
+            if not verify(model, cc, policy=self.policy) or self.upper != _round_up(Fraction(cc.upper)):
                 return False
         elif self.upper != math.inf:
             return False
-        if self.root_values is not None:
-            if not self.lower >= self.lagrangian_lower:
+        if self.lower_check not in _LOWER_CHECKS or not self.lower >= self.lagrangian_lower:
+            return False
+        if self.lower_check == "exact-root" and self.lower != self.lagrangian_lower:
+            return False
+        # no policy has a robust cost above max c / (1 - gamma): a larger lower end claims infeasibility,
+        # which only the "infeasible" status proves
+        cmax = max(Fraction(float(x)) for x in np.asarray(model.costs, dtype=np.float64).ravel())
+        if math.isfinite(self.lower) and Fraction(self.lower) > cmax / (1 - Fraction(model.gamma)):
+            return False
+        if math.isnan(self.lower) or self.lower == math.inf:
+            return False
+        if model.ambiguity.rectangularity != "none":  # scenario sets keep no root certificate (_bnb_scenario)
+            if self.root_values is None or not math.isfinite(self.lam) or self.lam < 0:
                 return False
-            if self.lower_check != "float":
-                from ._bnb_exact import ExactBoxChecker, exact_root_bound_csr, round_down
+            from ._bnb_exact import ExactBoxChecker, exact_root_bound_csr, round_down
 
-                v = np.asarray(self.root_values, dtype=np.float64)
-                if model.is_sparse:
-                    exact = round_down(exact_root_bound_csr(model, self.lam, v))
-                else:
-                    b = ExactBoxChecker(model).lagrangian_bound(*full_box(model.S, model.A), self.lam, v)
-                    exact = -math.inf if b is None else round_down(b)
-                if exact != self.lagrangian_lower:
-                    return False
+            v = np.asarray(self.root_values, dtype=np.float64)
+            if v.shape != (model.S,) or not np.all(np.isfinite(v)):
+                return False
+            if model.is_sparse:
+                exact = round_down(exact_root_bound_csr(model, self.lam, v))
+            else:
+                b = ExactBoxChecker(model).lagrangian_bound(*full_box(model.S, model.A), self.lam, v)
+                exact = -math.inf if b is None else round_down(b)
+            if self.lower_check == "float" and not exact >= self.lagrangian_lower:
+                return False
+            if self.lower_check != "float" and exact != self.lagrangian_lower:
+                return False
         return bool(self.lower <= self.upper and self.gap == self.upper - self.lower)
+
+
+_LOWER_CHECKS = ("exact-bnb", "exact-partial", "exact-root", "float")
 
 
 def _round_up(F: Fraction) -> float:

@@ -248,6 +248,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
     active = open_boxes + leaves
     lower_f = min([b.bound for b in active], default=inc[0])
     lower_check = "float"
+    root_exact = root.bound
     if exact_lower:
         # every leaf's bound (from its own data: a valid bound even where the float one was the parent's)
         # and every prune, in exact rational arithmetic, with the nominal checker of the bound's kernel
@@ -267,6 +268,11 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
             if e is not None:  # None: the box is empty in exact arithmetic
                 exact_bounds.append(e)
         lower_f = round_down(min(exact_bounds)) if exact_bounds else inc[0]
+        # the root's own bound, exact, is valid for every box: it is the proven lagrangian_lower, and the
+        # lower end never falls below it (a leaf's bound from its own data can, by rounding)
+        e_root = chk(root.k).lagrangian_bound(lo, hi, root.lam, root.v)
+        root_exact = round_down(e_root) if e_root is not None else -math.inf
+        lower_f = max(lower_f, root_exact)
         lower_check = "exact-bnb"
     cert = ccert = None
     upper = math.inf
@@ -290,7 +296,8 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
                              seconds=time.perf_counter() - t0))
     return Reference(
         lower=lower_f, upper=upper, policy=pol, gap=gap, status=status, method="scenario-lagrangian+bnb",
-        certificate=cert, cost_certificate=ccert, upper_float=inc[0], lam=root.lam, lagrangian_lower=root.bound,
+        certificate=cert, cost_certificate=ccert, upper_float=inc[0], lam=root.lam,
+        lagrangian_lower=root_exact if lower_check != "float" else root.bound,
         min_constraint=umin, boxes=boxes, open_boxes=len(open_boxes), seconds=time.perf_counter() - t0,
         upper_source=inc[2], epigraph=epi_status, lower_check=lower_check,
     )

@@ -77,6 +77,39 @@ def test_check_fails_on_tampered_results():
     assert not ref.check(m.replace(budget=ref.certificate.lower * 0.5)), "another d0"
 
 
+def test_check_fails_on_tampering_that_keeps_the_bracket_consistent():
+    """Regression (differential review): tampered results whose lower <= upper and gap still held passed.
+
+    Each copy below keeps ``gap == upper - lower``; before the fix ``check`` accepted all of them, although
+    their lower ends are far above the optimum (at most the genuine ``upper``).
+    """
+    m = instance(1)
+    ref = reference_optimum(m, time_limit=10)
+    assert ref.check(m) and ref.policy is not None, ref
+    big = ref.upper + 10.0
+    bad = {
+        "upper and lower raised together": dataclasses.replace(ref, upper=big, lower=big, gap=0.0),
+        "root certificate dropped (dense L1)": dataclasses.replace(
+            ref, root_values=None, lagrangian_lower=ref.upper, lower=ref.upper, gap=0.0),
+        "relabelled exact-root, lower above the root bound": dataclasses.replace(
+            ref, lower_check="exact-root", lower=ref.upper, gap=0.0),
+        "relabelled float, root bound raised": dataclasses.replace(
+            ref, lower_check="float", lagrangian_lower=ref.upper, lower=ref.upper, gap=0.0),
+        "unknown lower_check": dataclasses.replace(ref, lower_check="proven"),
+        "no policy, a lower end no policy can reach": dataclasses.replace(
+            ref, policy=None, certificate=None, cost_certificate=None, upper=math.inf, lower=1e300,
+            gap=math.inf, status="no_feasible_policy"),
+        "no policy, lower end inf without the infeasible status": dataclasses.replace(
+            ref, policy=None, certificate=None, cost_certificate=None, upper=math.inf, lower=math.inf,
+            gap=math.nan, status="no_feasible_policy"),
+    }
+    for name, r in bad.items():
+        assert not r.check(m), name
+    # a genuine no-policy result keeps its finite lower end: dropping the policy alone still checks
+    assert dataclasses.replace(ref, policy=None, certificate=None, cost_certificate=None, upper=math.inf,
+                               gap=math.inf, status="no_feasible_policy").check(m)
+
+
 @pytest.mark.parametrize("kind", ["dense", "sparse", "scenario"])
 def test_zero_constraint_with_zero_budget_is_feasible(kind):
     """Regression: with ``uhat = 0 = d0`` for every policy, the search's float margin found no incumbent and
