@@ -17,7 +17,7 @@ Branch and bound
 A box ``B = prod_s {pi_s in simplex : lo_s <= pi_s <= hi_s}``. For each
 box (best first, by its lower bound):
 
-1. **Prune** if ``min_{pi in B} uhat^pi(p0) > d0 + 1e-10 (1 + |d0|)`` (box
+1. **Prune** if ``min_{pi in B} uhat^pi(p0) > d0 + 1e-10 s_d`` (box
    policy iteration on the constraint cost, deflated to a lower bound).
 2. **Lower bound** ``max_lam [min_{pi in B} max_K v^pi_K(c + lam d) - lam d0]``:
    a local search in ``lam`` started at the parent's multiplier (the root
@@ -28,7 +28,7 @@ box (best first, by its lower bound):
    is feasible; otherwise regula falsi (Illinois) along the mixtures
    ``(1 - t) pi_F + t pi_lam`` between a feasible policy ``pi_F`` and the
    Lagrangian minimiser ``pi_lam``, for the largest ``t`` whose ``uhat`` is
-   at most ``d0 - 1e-9 (1 + |d0|)``. At the root also a state-by-state
+   at most ``d0 - 1e-9 s_d``. At the root also a state-by-state
    search (:meth:`_Search.state_search`). The feasible policy found is the
    box's *feasible reference* ``F``.
 4. **Close** the box if its lower bound is within ``tol / 2`` of the
@@ -108,7 +108,7 @@ from ._mdp import policy_values
 from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_values, worst
 from ._evaluate import check_policy
 from ._model import RCMDP
-from ._reference import _check_model, _Lagrangian, default_lam_max, feasibility_tol
+from ._reference import _check_model, _Lagrangian, budget_margin, default_lam_max, feasibility_tol
 from ._validation import as_float_array, check_choice
 
 __all__ = ["Reference", "BnBProgress", "reference_optimum"]
@@ -172,7 +172,7 @@ class Reference:
         ``"optimal"`` (``gap <= tol``), ``"time_limit"`` (the time ran out
         first), ``"incomplete"`` (``branch=False``, or the boxes ran out
         with a gap above ``tol``, e.g. from the certificate's rounding),
-        ``"infeasible"`` (``min_pi uhat^pi(p0) > d0 + 1e-10 (1 + |d0|)``,
+        ``"infeasible"`` (``min_pi uhat^pi(p0) > d0 + 1e-10 s_d``, with ``s_d = |d0| + max|d| / (1 - gamma)``,
         float robust policy iteration deflated by its residual), or
         ``"no_feasible_policy"`` (feasibility could not be established).
         ``"optimal_uncertified"`` / ``"time_limit_uncertified"`` when the
@@ -404,7 +404,7 @@ class _Search:
     def __init__(self, model: RCMDP, tol: float, branching: str = "disagreement"):
         self.m = model
         self.tol = tol
-        self.margin = 1e-9 * (1.0 + abs(model.budget))
+        self.margin = budget_margin(model)
         self.cands: list[tuple[float, np.ndarray, str]] = []  # (float vhat, policy, source), sorted
         self.source = "root"  # where add() calls come from: "root", "bnb", "polish", "epigraph", "candidate"
         self.statewise = True  # state_search at the root only
@@ -985,7 +985,7 @@ def reference_optimum(
     search = _Search(m, tol, branching)
     search.statewise = not m.is_sparse  # the state-by-state search costs up to S robust evaluations
     for pi_c in cand_policies:
-        if search.uhat(pi_c, None)[0] <= d0:  # its certificate decides at the end
+        if search.uhat(pi_c, None)[0] <= d0 + ftol:  # on the budget within float rounding: its certificate decides
             search.add(pi_c, None, "candidate")
 
     # the search tree, kept only for the exact pass over the lower end (_exact_lower)
@@ -1016,9 +1016,10 @@ def reference_optimum(
         return lb, cert, L, sd
 
     root_lb, root_cert, L0, sd0 = process(lo, hi, None)
-    if umin <= d0:
+    if umin <= d0 + ftol:
         # the constraint's minimiser, also when it meets d0 only without the search's float margin (d0 = min
-        # uhat, as choose_budget gives for a budget that does not bind): its exact certificate decides at the end
+        # uhat, as choose_budget gives for a budget that does not bind) or its float uhat is a rounding above
+        # d0: its exact certificate decides at the end
         search.add(sol_d.policy, None, "root")
     search.statewise = False
     root_best = L0.best()

@@ -76,8 +76,10 @@ class _Scenario:
         amb = model.ambiguity
         self.models = [model.replace(transitions=amb.kernels[k], ambiguity=L1Ball(0.0)) for k in range(amb.K)]
         self.d0 = model.budget
-        self.ftol = 1e-10 * (1.0 + abs(self.d0))
-        self.margin = 1e-9 * (1.0 + abs(self.d0))
+        from ._reference import budget_margin, feasibility_tol
+
+        self.ftol = feasibility_tol(model)
+        self.margin = budget_margin(model)
         self.scale = 1.0 + float(np.max(np.abs(model.costs))) / (1.0 - model.gamma)
 
     def values(self, pi: np.ndarray) -> tuple[float, float]:
@@ -140,7 +142,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
     S, A = m.S, m.A
     lo, hi = full_box(S, A)
     inc = [math.inf, None, "none"]  # value, policy, source
-    # the best policy on the budget itself (d0 - margin < uhat <= d0, e.g. d0 = min uhat): a candidate whose
+    # the best policy on the budget itself (d0 - margin < uhat <= d0 + ftol, e.g. d0 = min uhat): a candidate whose
     # exact certificate decides at the end; it prunes like the incumbent (closed boxes keep their bounds)
     inc_b = [math.inf, None, "none"]
 
@@ -148,7 +150,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
         v, u = P.values(pi)
         if u <= P.d0 - P.margin and v < inc[0]:
             inc[:] = [v, np.array(pi), source]
-        elif P.d0 - P.margin < u <= P.d0 and v < inc_b[0]:
+        elif P.d0 - P.margin < u <= P.d0 + P.ftol and v < inc_b[0]:  # a rounding above d0 too: certify decides
             inc_b[:] = [v, np.array(pi), source]
 
     # the smallest constraint found: each kernel's own minimiser is a candidate

@@ -736,8 +736,10 @@ def epigraph_solve(
     # --- the constraint minimiser: feasibility and a safe policy --------------
     sol_d = box_pi(work, work.constraint_costs, lo_box, hi_box)
     pi_d = sol_d.policy
-    ftol = 1e-10 * (1.0 + abs(d0))
-    margin = 1e-9 * (1.0 + abs(d0))  # float feasibility margin for the incumbents, so that certify succeeds
+    from ._reference import budget_margin, feasibility_tol
+
+    ftol = feasibility_tol(model)
+    margin = budget_margin(model)  # float feasibility margin for the incumbents, so that certify succeeds
     d0_in = d0 - margin
     vd, ud, _, _ = ev.values(pi_d)
     if d0_in < ud <= d0:

@@ -42,6 +42,16 @@ __all__ = ["greedy_fill", "robust_values", "box_pi", "BoxSolution", "occupancy",
 IMPROVE_TOL = 1e-11
 
 
+def _floor(c: np.ndarray) -> float:
+    """The absolute part of the improvement threshold: ``max |c|``, the stage costs' own scale.
+
+    ``IMPROVE_TOL * (max|c| + max|v|)`` is relative to the data, so the same problem in other units (costs
+    of order 1e-9 or 1e9) takes the same steps; a fixed floor of 1 stopped policy iteration on costs of
+    order 1e-9 at a non-minimiser (every improvement looked like noise).
+    """
+    return float(np.max(np.abs(c))) if np.size(c) else 0.0
+
+
 def worst(model: RCMDP, v: np.ndarray) -> np.ndarray:
     """Worst-case kernel against ``v`` for the many calls of policy iteration.
 
@@ -100,7 +110,7 @@ def robust_values(
     if not robust:
         K = model.transitions if model.is_sparse else np.array(model.transitions)
         return policy_values(K, c, pi, model.gamma), K
-    v, K, _ = best_response(model, pi, c, K, max_iter=max_iter, rtol=IMPROVE_TOL, floor=1.0)
+    v, K, _ = best_response(model, pi, c, K, max_iter=max_iter, rtol=IMPROVE_TOL, floor=_floor(c))
     return v, K
 
 
@@ -183,6 +193,7 @@ def box_pi(
     if robust and model.ambiguity.rectangularity == "none":  # no robust Bellman operator: the set's own answer
         return model.ambiguity.box_solution(model, c, lo, hi, policy=policy, max_iter=max_iter)
     g = model.gamma
+    floor = _floor(c)
     pi = greedy_fill(c, lo, hi) if policy is None else np.array(policy, dtype=np.float64)
     K = kernel
     for it in range(max_iter + 1):
@@ -191,7 +202,7 @@ def box_pi(
             # an earlier step of this loop made (not the caller's warm start, not the model's rows) is
             # replaced in place: no fresh array of the kernel's size per step (their page faults cost as
             # much as the kernel pass at S = 200)
-            v, K, _, Kv = best_response_values(model, pi, c, K, max_iter=1000, rtol=IMPROVE_TOL, floor=1.0,
+            v, K, _, Kv = best_response_values(model, pi, c, K, max_iter=1000, rtol=IMPROVE_TOL, floor=floor,
                                                k0_owned=_made_here(K, kernel, model))
             if Kv is None:  # a set that answered the adversary itself
                 Kv = np.reshape(worst(model, v) @ v, c.shape)
@@ -202,7 +213,7 @@ def box_pi(
         new = greedy_fill(q, lo, hi)
         cur = (pi * q).sum(axis=1)
         best = (new * q).sum(axis=1)
-        imp = cur - best > IMPROVE_TOL * (1.0 + np.max(np.abs(v)))
+        imp = cur - best > IMPROVE_TOL * (floor + np.max(np.abs(v)))
         if not imp.any():
             break
         if it == max_iter:

@@ -843,14 +843,30 @@ def rounding_allowance(model: RCMDP, values: np.ndarray, lam: float) -> float:
     return 16.0 * (model.S + 10) * np.finfo(float).eps * (1.0 + g) / (1.0 - g) * scale
 
 
+def constraint_scale(model: RCMDP) -> float:
+    """The scale of the constraint's values, ``s_d = |d0| + max|d| / (1 - gamma)`` (internal).
+
+    Every ``uhat^pi(p0)`` lies in ``[-max|d|, max|d|] / (1 - gamma)``, so float
+    margins on the budget are taken relative to ``s_d``: the same problem in
+    other units (``d`` and ``d0`` scaled together) gets the same answer. Zero
+    only when ``d = 0`` and ``d0 = 0``, where every comparison is exact.
+    """
+    return abs(float(model.budget)) + float(np.max(np.abs(model.constraint_costs))) / (1.0 - model.gamma)
+
+
 def feasibility_tol(model: RCMDP) -> float:
-    """Float slack ``1e-10 (1 + |d0|)`` before ``min uhat > d0`` counts as proven (internal).
+    """Float slack ``1e-10 s_d`` before ``min uhat > d0`` counts as proven (internal; :func:`constraint_scale`).
 
     The deflated lower bounds are exact only up to float rounding of the
     Bellman operator; a budget equal to ``min_pi uhat^pi(p0)`` must not be
     declared infeasible by one unit in the last place.
     """
-    return 1e-10 * (1.0 + abs(model.budget))
+    return 1e-10 * constraint_scale(model)
+
+
+def budget_margin(model: RCMDP) -> float:
+    """Float margin ``1e-9 s_d`` below ``d0`` for incumbents, so that their certificates succeed (internal)."""
+    return 1e-9 * constraint_scale(model)
 
 
 def default_lam_max(model: RCMDP, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> tuple[float, BoxSolution, BoxSolution]:
@@ -897,7 +913,7 @@ def best_lagrangian_bound(
     Default ``lam_max``: with ``pi_d`` the ``uhat``-minimiser (``u_d < d0``),
     ``LB(lam) <= vhat^{pi_d} + lam (u_d - d0)`` falls below ``LB(0)`` once
     ``lam > (vhat^{pi_d} - LB(0)) / (d0 - u_d)``; 1.05 times that (capped at
-    ``1e8 (1 + |LB(0)|)``). If ``min_pi uhat^pi(p0) > d0 + 1e-10 (1 + |d0|)``
+    ``1e8 (1 + |LB(0)|)``). If ``min_pi uhat^pi(p0) > d0 + 1e-10 s_d``
     (with the deflated lower bound) the RCMDP is infeasible and ``LB -> inf``: the
     result has status ``"infeasible"``, ``value = lam = inf``.
 

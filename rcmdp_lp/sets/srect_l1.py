@@ -377,7 +377,11 @@ def _minmax_lp(model: Any, c: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.
     gamma pi_a v*_sa - 2 lam)``, so the min-max is one LP in ``(pi_s,
     lam_s, y_s)`` per state; all states go into one sparse HiGHS program
     (they are independent). ``v`` is shifted by its midpoint first (the
-    objective moves by ``gamma`` times the shift).
+    objective moves by ``gamma`` times the shift), and the costs and the
+    shifted values are divided by their largest magnitude (``pi`` and the
+    adversary's moves do not change; ``lam`` and ``y`` scale back): costs of
+    order 1e8 under a Lagrange multiplier of 1e16 gave coefficients above
+    HiGHS's infinity (1e20) and a "Model error".
 
     With ``moves=True`` also returns the adversary's max-min choice read
     from the LP's dual: ``z`` ``(S*A, S)``, the mass row ``(s, a)`` moves
@@ -395,6 +399,9 @@ def _minmax_lp(model: Any, c: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.
     amb = model.ambiguity
     mid = 0.5 * (float(v.max()) + float(v.min()))
     vs = v - mid
+    k = max(float(np.max(np.abs(c))), float(np.max(np.abs(vs))))
+    k = k if np.isfinite(k) and k > 0.0 else 1.0
+    c, vs = c / k, vs / k
     R = S * A
     Pr = model.transitions.reshape(R, S)
     rad = np.minimum(np.asarray(amb.state_radius(S), dtype=float), 2.0 * A)
@@ -447,8 +454,8 @@ def _minmax_lp(model: Any, c: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.
     pi = np.clip(x[:R].reshape(S, A), lo, hi)
     pi = pi / pi.sum(axis=1, keepdims=True)
     per = c.reshape(R) * x[:R]
-    Tv = (per.reshape(S, A).sum(axis=1) + rad * x[R:R + S]
-          + np.bincount(state, weights=Pr[rows, cols] * x[iy], minlength=S)) + g * mid
+    Tv = k * (per.reshape(S, A).sum(axis=1) + rad * x[R:R + S]
+              + np.bincount(state, weights=Pr[rows, cols] * x[iy], minlength=S)) + g * mid
     if not moves:
         return pi, Tv
     z = np.zeros((R, S))

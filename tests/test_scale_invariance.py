@@ -1,0 +1,109 @@
+"""The same problem in other units gets the same answer (regressions from a differential review).
+
+Three defects, each rebuilt here on instances of this file's own:
+
+- policy iteration and the budget margins had absolute floors (``1e-11 (1 + max|v|)``,
+  ``1e-9 (1 + |d0|)``): with constraint costs of order 1e-9 the constraint's minimiser was missed and
+  ``reference_optimum`` found no feasible policy, while the same model with ``d`` and ``d0`` scaled by
+  1e9 closed its bracket;
+- a candidate whose float ``uhat`` is a rounding above ``d0`` but whose certificate meets ``d0`` was
+  dropped ("upper is never worse than the best certified-feasible candidate");
+- s-rectangular sets with costs of order 1e8 and the budget at ``min uhat`` (an unbounded multiplier
+  range, ``lam`` up to 1e16) crashed HiGHS with coefficients above its infinity.
+
+Independent routes: the scaled model (the answers must scale with it), ``certify``.
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from rcmdp_lp import RCMDP, L1Ball, SRectL1Ball, WeightedL1Ball, certify, reference_optimum, solve_robust_mdp
+
+from test_bnb import instance
+
+
+def _scaled(m: RCMDP, k: float) -> RCMDP:
+    return m.replace(constraint_costs=np.asarray(m.constraint_costs) * k, budget=m.budget * k)
+
+
+@pytest.mark.parametrize("k", [1e-9, 1e-12, 1e9])
+@pytest.mark.parametrize("seed", [0, 4])
+def test_constraint_units_do_not_change_the_answer(seed, k):
+    """d and d0 times k: the constraint's minimum scales by k and the reference bracket does not move."""
+    base = instance(seed, gamma=0.5)
+    small = _scaled(base, k)
+    u_base = solve_robust_mdp(base, which="constraint", certified=False).value
+    u_small = solve_robust_mdp(small, which="constraint", certified=False).value
+    assert abs(u_small / k - u_base) <= 1e-9 * abs(u_base), (seed, k, u_small / k, u_base)
+    a = reference_optimum(base, time_limit=20)
+    b = reference_optimum(small, time_limit=20)
+    assert a.status == b.status == "optimal", (a, b)
+    assert b.check(small) and a.check(base)
+    # both brackets hold OPT (the same number): they overlap, and each closed to tol = 1e-4
+    assert max(a.lower, b.lower) <= min(a.upper, b.upper) + 1e-12, (a.lower, a.upper, b.lower, b.upper)
+
+
+def test_tiny_constraint_costs_with_a_weighted_set():
+    """Constraint costs near 1e-9 and a weighted L1 ball: the minimiser is found and the bracket closes."""
+    rng = np.random.default_rng(5)
+    S, A = 2, 2
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    d = np.repeat(rng.uniform(4e-9, 5e-9, (S, 1)), A, axis=1) + rng.uniform(0, 1e-12, (S, A))
+    m = RCMDP(transitions=P, costs=rng.uniform(-4, 2, (S, A)), constraint_costs=d, budget=0.0, gamma=0.05,
+              initial=rng.dirichlet(np.ones(S)), ambiguity=WeightedL1Ball(0.3, rng.uniform(0.8, 2.4, (S, A, S))))
+    umin = solve_robust_mdp(m, which="constraint", certified=False).value
+    m = m.replace(budget=umin * (1 + 2e-4))
+    big = _scaled(m, 1e8)
+    assert abs(solve_robust_mdp(big, which="constraint", certified=False).value / 1e8 - umin) <= 1e-9 * umin
+    a, b = reference_optimum(m, time_limit=20), reference_optimum(big, time_limit=20)
+    assert a.policy is not None and certify(m, a.policy).verdict == "meets", a
+    assert a.status == b.status == "optimal" and a.check(m) and b.check(big), (a, b)
+    assert max(a.lower, b.lower) <= min(a.upper, b.upper) + 1e-12, (a.lower, a.upper, b.lower, b.upper)
+
+
+def _on_the_budget_by_rounding():
+    """A model and a deterministic policy whose float uhat exceeds d0 while its exact uhat meets it."""
+    for seed in range(300):
+        rng = np.random.default_rng(seed)
+        S, A = 2, 2
+        m = RCMDP(transitions=rng.dirichlet(np.ones(S), size=(S, A)), costs=rng.uniform(0, 1, (S, A)),
+                  constraint_costs=rng.uniform(1e7, 9e7, (S, A)), budget=1.0, gamma=0.01,
+                  initial=rng.dirichlet(np.ones(S)), ambiguity=L1Ball(0.05))
+        sol = solve_robust_mdp(m, which="constraint", certified=False)
+        pi, u = sol.policy, sol.value
+        up = certify(m.replace(budget=u), pi).upper  # an exact upper bound on uhat^pi(p0)
+        d0 = float(up)
+        if Fraction(d0) < up:
+            d0 = math.nextafter(d0, math.inf)
+        if d0 < u:  # the float value is above a budget that the exact value meets
+            m = m.replace(budget=d0)
+            if certify(m, pi).verdict == "meets":
+                return m, pi
+    pytest.skip("no instance with a float uhat a rounding above its exact value in 300 seeds")
+
+
+def test_a_certified_candidate_a_rounding_over_the_budget_is_kept():
+    m, pi = _on_the_budget_by_rounding()
+    ref = reference_optimum(m, time_limit=10, candidates=[pi])
+    assert ref.policy is not None and math.isfinite(ref.upper), ref
+    assert certify(m, ref.policy).verdict == "meets" and ref.check(m), ref
+
+
+def test_s_rectangular_large_costs_at_the_minimum_budget_do_not_crash_the_lp():
+    rng = np.random.default_rng(8)
+    S, A = 2, 2
+    for scale in (1e6, 1e8):
+        m = RCMDP(transitions=rng.dirichlet(np.ones(S), size=(S, A)), costs=rng.uniform(0, 1, (S, A)) * scale,
+                  constraint_costs=rng.uniform(0, 1, (S, A)) * scale, budget=0.0, gamma=0.9,
+                  initial=rng.dirichlet(np.ones(S)), ambiguity=SRectL1Ball(2.0))
+        m = m.replace(budget=solve_robust_mdp(m, which="constraint", certified=False).value)
+        ref = reference_optimum(m, time_limit=5)  # raised SolverError ("Model error") before
+        assert ref.status in ("optimal", "time_limit", "no_feasible_policy"), ref
+        assert ref.check(m), ref
+        if ref.policy is not None:
+            assert certify(m, ref.policy).verdict == "meets"
