@@ -313,10 +313,10 @@ class Reference:
             return False
         # no policy has a robust cost above max c / (1 - gamma): a larger lower end claims infeasibility,
         # which only the "infeasible" status proves
-        cmax = max(Fraction(float(x)) for x in np.asarray(model.costs, dtype=np.float64).ravel())
-        if math.isfinite(self.lower) and Fraction(self.lower) > cmax / (1 - Fraction(model.gamma)):
-            return False
         if math.isnan(self.lower) or self.lower == math.inf:
+            return False
+        cmax = Fraction(float(np.max(np.asarray(model.costs, dtype=np.float64))))  # a float: exact
+        if math.isfinite(self.lower) and Fraction(self.lower) > cmax / (1 - Fraction(model.gamma)):
             return False
         if model.ambiguity.rectangularity != "none":  # scenario sets keep no root certificate (_bnb_scenario)
             if self.root_values is None or not math.isfinite(self.lam) or self.lam < 0:
