@@ -84,7 +84,9 @@ def _on_the_budget_by_rounding():
             m = m.replace(budget=d0)
             if certify(m, pi).verdict == "meets":
                 return m, pi
-    pytest.skip("no instance with a float uhat a rounding above its exact value in 300 seeds")
+    # the search is deterministic and finds one today: if it stops finding any, the regression test must not
+    # switch itself off silently
+    pytest.fail("no instance with a float uhat a rounding above its exact value in 300 seeds")
 
 
 def test_a_certified_candidate_a_rounding_over_the_budget_is_kept():
