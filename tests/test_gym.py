@@ -100,11 +100,15 @@ def test_frozenlake_values_match_monte_carlo_of_the_environment():
 
 
 def _make_latest(name: str, versions: tuple[str, ...]):
-    """The newest registered version of a toy-text environment (Gymnasium 1.x: Taxi-v4, CliffWalking-v1)."""
-    for v in versions:
-        if f"{name}-{v}" in gym.registry:
-            return gym.make(f"{name}-{v}")
-    pytest.skip(f"no {name} among {versions} in this Gymnasium")
+    """The newest registered version of a toy-text environment (Gymnasium 1.x: Taxi-v4, CliffWalking-v1).
+
+    ``versions`` are the ones known to work; a newer registered ``name-vN`` is taken first. An environment
+    with none registered fails the test rather than skipping it.
+    """
+    found = sorted((int(k.rsplit("-v", 1)[1]), k) for k in gym.registry
+                   if k.rsplit("-v", 1)[0] == name and k.rsplit("-v", 1)[-1].isdigit())
+    assert found, f"no {name} registered in this Gymnasium (known: {versions})"
+    return gym.make(found[-1][1])
 
 
 def _monte_carlo(env, g, hazard, episodes, steps, seed):
