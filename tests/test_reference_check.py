@@ -63,7 +63,9 @@ def test_check_fails_on_tampered_results():
         "lower above upper": dataclasses.replace(ref, lower=up, gap=ref.upper - up),
         "root bound not the exact one": dataclasses.replace(
             ref, lagrangian_lower=math.nextafter(ref.lagrangian_lower, math.inf)),
-        "root certificate edited": dataclasses.replace(ref, root_values=ref.root_values + 1e-3),
+        # scaled, so that the values prove a different bound (a uniform shift need not: below)
+        "root certificate edited": dataclasses.replace(ref, root_values=ref.root_values * 0.999),
+        "root certificate zeroed": dataclasses.replace(ref, root_values=0.0 * ref.root_values),
         "upper below the cost certificate": dataclasses.replace(
             ref, upper=math.nextafter(float(ref.cost_certificate.upper), -math.inf)),
         "another policy": dataclasses.replace(ref, policy=np.full((m.S, m.A), 1.0 / m.A)),
@@ -75,6 +77,17 @@ def test_check_fails_on_tampered_results():
         assert not r.check(m), name
     # the model's own budget: a certificate for d0 does not prove a smaller one
     assert not ref.check(m.replace(budget=ref.certificate.lower * 0.5)), "another d0"
+    # The check is about what the values prove, not their bits: with a positive residual r = max(v - T v),
+    # the deflated bound v(p0) - r / (1 - gamma) is unchanged by v + k (T(v + k) = T v + gamma k), so a
+    # shifted certificate proves the same root bound and must still check when it does. (This instance's
+    # residual is positive in some environments and not in others: the shift's verdict must follow the
+    # exact re-derivation either way.)
+    from rcmdp_lp._bnb import full_box
+    from rcmdp_lp._bnb_exact import ExactBoxChecker, round_down
+
+    shifted = ref.root_values + 1e-3
+    same = round_down(ExactBoxChecker(m).lagrangian_bound(*full_box(m.S, m.A), ref.lam, shifted)) == ref.lagrangian_lower
+    assert dataclasses.replace(ref, root_values=shifted).check(m) == same
 
 
 def test_check_fails_on_tampering_that_keeps_the_bracket_consistent():

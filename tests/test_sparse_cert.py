@@ -379,7 +379,12 @@ def test_old_format_certificate_still_verifies():
     """A certificate in the first sparse layout (kernel numerators as lists; tests/data) verifies, and a
     certificate now written for the same model is the same proof with the kernel re-encoded. (The data file
     was re-made in that layout when p0 came to be divided by its exact sum: this model's uniform p0 over 10
-    states sums to 1 - 2**-53, docs/certificates.md.)"""
+    states sums to 1 - 2**-53, docs/certificates.md.)
+
+    The exact parts (kernel rows, verdict, threshold, multiplier, model and policy digests) must be equal.
+    The float evidence (the values ``u``, ``w`` of a float solve) and the bounds derived from it depend on
+    the linear-algebra library's rounding (a fresh environment's scipy gave bounds 1.8e-15 apart), so they
+    must agree to 1e-12 relative, and the new certificate must verify on its own."""
     from pathlib import Path
 
     text = (Path(__file__).parent / "data" / "sparse_certificate_lists_v1.json").read_text()
@@ -392,9 +397,18 @@ def test_old_format_certificate_still_verifies():
     c_old = Certificate.from_json(text)
     new = json.loads(certify(ms, pi).to_json())
     assert _to_lists(new["evidence"]["kernel_csr"]) == old["evidence"]["kernel_csr"]
-    for k in ("lower", "upper", "threshold", "verdict", "model_digest", "policy"):
+    for k in ("threshold", "verdict", "model_digest", "policy", "which"):
         assert new[k] == old[k], k
-    assert new["evidence"]["u"] == old["evidence"]["u"] and new["evidence"]["w"] == old["evidence"]["w"]
+    assert new["evidence"]["lam"] == old["evidence"]["lam"]
+    for k in ("lower", "upper"):
+        a, b = Fraction(new[k]), Fraction(old[k])
+        assert abs(a - b) <= Fraction(1, 10**12) * max(abs(a), abs(b)), (k, float(a), float(b))
+    for k in ("u", "w"):
+        a = np.array([float(Fraction(x)) for x in new["evidence"][k]])
+        b = np.array([float(Fraction(x)) for x in old["evidence"][k]])
+        assert np.allclose(a, b, rtol=1e-12, atol=0.0), (k, np.max(np.abs(a - b)))
+    rep_new = verify_report(ms, json.dumps(new), policy=pi)
+    assert rep_new.ok and rep_new.proves_budget == rep.proves_budget, rep_new.failures
     assert all(c_old.kernel_csr.row(r) == Certificate.from_json(json.dumps(new)).kernel_csr.row(r)
                for r in range(ms.S * ms.A))
 
