@@ -35,8 +35,8 @@ would ask, and keeps apart what is *proven* from what is *tested in floats*:
    decrease into a complementary-slackness residual ``mu sigma`` and a
    Lagrangian-stationarity residual, both reported;
 4. **gap** (proof relative to the bracket): with a reference bracket
-   ``[lo, hi]`` of the optimum, ``relative_gap(U, lo)`` with ``U`` the certified
-   upper bound of ``vhat^pi(p0)``;
+   ``[lo, hi]`` of the optimum, ``relative_gap(U, lo, scale=1e-3 V_c)`` with ``U``
+   the certified upper bound of ``vhat^pi(p0)``;
 5. **certified improvement** (proof): steps along the improving direction
    (and towards the reference's policy) are certified; a certified-feasible
    step whose certified cost is below the certified lower bound of
@@ -58,7 +58,7 @@ from rcmdp_lp._adversary import policy_values
 from rcmdp_lp._mdp import occupancy, robust_values
 from rcmdp_lp._validation import as_float_array
 
-__all__ = ["OptimalityReport", "Improvement", "check_optimality", "reference_bounds"]
+__all__ = ["OptimalityReport", "Improvement", "check_optimality", "reference_bounds", "relative_gap"]
 
 #: Steps tried along an improving direction: 1, 1/2, ..., 2**-(_STEPS - 1).
 _STEPS = 40
@@ -68,6 +68,11 @@ _MAX_CERTIFIED = 3
 _BUNDLE_ROUNDS = 12
 #: Steps ``eps`` along the LP direction at which the worst-case kernels are probed.
 _PROBE_STEPS = (1e-7, 1e-5, 1e-3)
+#: The value scale is never below this fraction of the data's (:func:`_value_scale`).
+_SCALE_FLOOR = 1e-6
+#: The relative gap's denominator ``max(|lower|, GAP_FLOOR V_c)``: near a lower end of 0 (a rounding error
+#: such as -8e-10 for an optimum of 0) ``|lower|`` no longer measures the answer's size.
+_GAP_FLOOR = 1e-3
 
 
 def _certify(model: RCMDP, policy: np.ndarray, which: str):
@@ -124,18 +129,86 @@ def reference_bounds(reference: Any) -> tuple[float, float, np.ndarray | None]:
     return lo, up, (None if policy is None else np.asarray(policy, dtype=np.float64))
 
 
-def _relative_gap(value: float, reference: float) -> float:
-    if reference == 0.0:
+def _check_reference_model(reference: Any, model: RCMDP) -> None:
+    """``ValueError`` when ``reference`` carries a certificate of another model (its ``model_digest``)."""
+    digests = {getattr(getattr(reference, name, None), "model_digest", None)
+               for name in ("certificate", "cost_certificate")} - {None}
+    if not digests:
+        return
+    own = {model.digest()}
+    # the same model in the other form (dense <-> sparse digests differ); densify only what is small
+    if not model.is_sparse:
+        own.add(model.to_sparse().digest())
+    elif model.S * model.A * model.S <= 10**7:
+        own.add(model.to_dense().digest())
+    if not digests <= own:
+        raise ValueError(
+            f"`reference` was computed for another model: its certificate's model digest {sorted(digests)[0][:12]}... "
+            f"is not `model`'s ({model.digest()[:12]}...)"
+        )
+
+
+def relative_gap(value: float, reference: float, *, scale: float = 0.0) -> float:
+    """Relative gap ``(value - reference) / max(|reference|, scale)`` (costs are minimised).
+
+    The denominator is ``|reference|`` so that the gap has the sign of
+    ``value - reference`` also for negative costs (a reward problem entered
+    as negative costs: reference -100, value -99 gives +1 percent, i.e.
+    worse). ``scale >= 0`` is a floor for it: near a reference of 0 (a
+    certified lower end such as -8e-10 for an optimum of 0) ``|reference|``
+    no longer measures the answer's size, and :func:`rcmdp_pg.check_optimality`
+    passes ``1e-3`` of its value scale. When the denominator is 0 the
+    absolute difference is returned.
+
+    Examples
+    --------
+    >>> from rcmdp_pg import relative_gap
+    >>> relative_gap(-99.0, -100.0), relative_gap(10.5, 10.0)
+    (0.01, 0.05)
+    >>> relative_gap(3e-8, -8e-10, scale=0.01) < 1e-5
+    True
+    """
+    value, reference = float(value), float(reference)
+    scale = float(as_float_array(scale, "scale", shape=(), nonnegative=True))
+    den = max(abs(reference), scale)
+    if den == 0.0:
         return value - reference
-    return (value - reference) / abs(reference)
+    return (value - reference) / den
 
 
-def _value_scale(c: np.ndarray, gamma: float) -> float:
-    """``(max c - min c) / (1 - gamma)``: the largest difference between two policies' values (1 if c is constant)."""
+def _data_scale(c: np.ndarray, gamma: float) -> float:
+    """``(max c - min c) / (1 - gamma)`` over every pair: the largest difference between two policies' values.
+
+    ``max |c| / (1 - gamma)`` when ``c`` is constant, ``1 / (1 - gamma)`` when it is 0.
+    """
     span = float(np.max(c) - np.min(c)) if c.size else 0.0
     if not span > 0:
         span = float(np.max(np.abs(c))) if c.size else 0.0
     return (span if span > 0 else 1.0) / (1.0 - gamma)
+
+
+def _value_scale(c: np.ndarray, gamma: float, pi: np.ndarray, reached: np.ndarray) -> float:
+    """The tolerances' scale for the cost ``c``: the spread of the costs the policy pays where it goes.
+
+    ``V = max(V_pi, SCALE_FLOOR * V_data)`` with ``c_pi(s) = sum_a pi(s, a) c(s, a)`` and, over the
+    ``reached`` states,
+
+    ``V_pi = [max_s c_pi(s) - min_s c_pi(s) + max_s sum_a pi(s, a) |c(s, a) - c_pi(s)|] / (1 - gamma)``
+
+    (between states, and within a state between the actions the policy mixes), and ``V_data`` the
+    span over every pair (:func:`_data_scale`). ``V_pi`` does not change when the costs are shifted, nor
+    when an action the policy does not use is added, however expensive (a "forbidden" action with cost
+    ``1e6`` would make ``V_data`` and every tolerance a million times looser); the floor keeps the
+    tolerances above the floats' resolution of the whole data (about ``1e-12 V_data``).
+    """
+    floor = _SCALE_FLOOR * _data_scale(c, gamma)
+    if not np.any(reached):
+        return floor
+    cr, pr = c[reached], pi[reached]
+    cpi = np.sum(pr * cr, axis=1)
+    mix = np.sum(pr * np.abs(cr - cpi[:, None]), axis=1)
+    v_pi = (float(np.max(cpi) - np.min(cpi)) + float(np.max(mix))) / (1.0 - gamma)
+    return max(v_pi, floor)
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,11 +307,12 @@ class OptimalityReport:
     improvement : Improvement or None
         A certified better feasible policy (a proof of non-optimality), if found.
     gap, gap_upper : float or None
-        ``relative_gap(vhat_bracket[1], reference_lower)`` and
-        ``relative_gap(vhat, reference_upper)``; None without a reference.
+        ``relative_gap(vhat_bracket[1], reference_lower, scale=1e-3 V_c)`` and
+        ``relative_gap(vhat, reference_upper, scale=1e-3 V_c)``; None without a reference.
     reference_lower, reference_upper : float or None
     scales : dict
-        ``V_c`` and ``V_u``: ``(max - min of the stage costs) / (1 - gamma)``.
+        ``V_c`` and ``V_u``: the spread of the stage costs the policy pays at the
+        states it reaches (:func:`check_optimality`; docs/optimality.md).
     tolerances : dict
         ``stat_tol``, ``gap`` (None without a reference).
     failures : tuple of str
@@ -540,11 +614,21 @@ def check_optimality(
       by more than ``stat_tol V_c`` proves non-optimality;
     - **gap** (proof relative to the bracket; with ``reference``):
       ``relative_gap(U, lo) <= gap`` with ``U`` the certified upper bound of
-      ``vhat(p0)`` and ``relative_gap(v, r) = (v - r) / |r|``.
+      ``vhat(p0)`` and ``relative_gap(v, r) = (v - r) / max(|r|, 1e-3 V_c)``
+      (the floor keeps the gap meaningful near an optimum of 0).
 
-    Tolerances are relative to the value scales ``V_c = (max c - min c) /
-    (1 - gamma)`` and ``V_u`` (the same for ``d``): the largest difference
-    between two policies' values.
+    Tolerances are relative to the value scales ``V_c`` and ``V_u``: the
+    spread of the costs the policy pays at the states it reaches,
+    ``V_c = [max_s c_pi(s) - min_s c_pi(s) + max_s sum_a pi(s, a) |c(s, a) -
+    c_pi(s)|] / (1 - gamma)`` with ``c_pi(s) = sum_a pi(s, a) c(s, a)`` (and
+    ``V_u`` the same for ``d``), never below ``1e-6`` of ``(max c - min c) /
+    (1 - gamma)`` over every pair. They do not change when the costs are
+    shifted or when an action the policy does not use is added, however
+    expensive.
+
+    A ``reference`` with a certificate must be about ``model`` (the
+    certificate's model digest, dense or sparse form): a bracket of another
+    model raises ``ValueError``.
 
     Parameters
     ----------
@@ -615,6 +699,8 @@ def check_optimality(
     ref = None if reference is None else reference_bounds(reference)
     if ref is not None and ref[2] is not None:
         check_policy(ref[2], model, "reference.policy")
+    if reference is not None:
+        _check_reference_model(reference, model)
     if towards is not None and (isinstance(towards, np.ndarray) and towards.ndim == 2):
         raise ValueError("`towards` must be a sequence of (S, A) policies, got one (S, A) array: wrap it in a list")
     if towards is not None and (isinstance(towards, (str, bytes, dict)) or not hasattr(towards, "__iter__")):
@@ -623,9 +709,13 @@ def check_optimality(
 
     g, p0, d0 = model.gamma, model.initial, model.budget
     c, d = model.costs, model.constraint_costs
-    Vc, Vu = _value_scale(c, g), _value_scale(d, g)
     ev_c = robust_evaluate(model, pi, which="cost", method="pi")
     ev_u = robust_evaluate(model, pi, which="constraint", method="pi")
+    occ0 = [occupancy(model, ev.kernel, pi) for ev in (ev_c, ev_u)]
+    reached0 = np.zeros(model.S, dtype=bool)
+    for o in occ0:
+        reached0 |= o > 1e-12 * max(float(np.max(o)), np.finfo(float).tiny)
+    Vc, Vu = _value_scale(c, g, pi, reached0), _value_scale(d, g, pi, reached0)
     vhat, uhat = ev_c.value, ev_u.value
     cert_u = _certify(model, pi, "constraint")
     cert_c = _certify(model, pi, "cost")
@@ -697,8 +787,8 @@ def check_optimality(
     gp = gpu = r_lo = r_up = None
     if ref is not None:
         r_lo, r_up = ref[0], ref[1]
-        gp = _relative_gap(c_hi, r_lo)
-        gpu = _relative_gap(vhat, r_up) if math.isfinite(r_up) else -math.inf
+        gp = relative_gap(c_hi, r_lo, scale=_GAP_FLOOR * Vc)
+        gpu = relative_gap(vhat, r_up, scale=_GAP_FLOOR * Vc) if math.isfinite(r_up) else -math.inf
         if gp > gap_tol:
             failures.append(
                 f"gap to reference {100 * gp:.3g}% > {100 * gap_tol:.3g}% "

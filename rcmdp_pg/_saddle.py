@@ -11,7 +11,7 @@ from rcmdp_lp import RCMDP
 from rcmdp_lp._evaluate import check_policy
 from rcmdp_lp._validation import as_float_array
 
-from ._optimality import OptimalityReport, check_optimality, reference_bounds
+from ._optimality import _GAP_FLOOR, OptimalityReport, check_optimality, reference_bounds, relative_gap
 from ._policy import _softmax
 from ._result import PGResult
 from ._train import _flags, _scales, lagrangian_gradient
@@ -23,26 +23,6 @@ def _certify(model: RCMDP, policy: np.ndarray, which: str):
     from rcmdp_lp._certify import certify  # lazy: written in parallel (certificate issue)
 
     return certify(model, policy, which=which)
-
-
-def relative_gap(value: float, reference: float) -> float:
-    """Relative gap ``(value - reference) / |reference|`` (costs are minimised).
-
-    The denominator is ``|reference|`` so that the gap has the sign of
-    ``value - reference`` also for negative costs (a reward problem entered
-    as negative costs: reference -100, value -99 gives +1 percent, i.e.
-    worse). For ``reference == 0`` the absolute difference is returned.
-
-    Examples
-    --------
-    >>> from rcmdp_pg import relative_gap
-    >>> relative_gap(-99.0, -100.0), relative_gap(10.5, 10.0)
-    (0.01, 0.05)
-    """
-    value, reference = float(value), float(reference)
-    if reference == 0.0:
-        return value - reference
-    return (value - reference) / abs(reference)
 
 
 def _ref_bounds(reference: Any) -> tuple[float, float]:
@@ -201,7 +181,8 @@ def check_saddle(
       ``algorithm="epigraph"`` (no multiplier) is judged by the policy-space
       test, feasibility and the gap only (its ``grad_norm`` is still reported);
     - **optimality** (with ``reference``): ``relative_gap(vhat, reference.lower) <= gap_tol``,
-      ``relative_gap(v, r) = (v - r) / |r|`` (:func:`relative_gap`).
+      ``relative_gap(v, r) = (v - r) / max(|r|, 1e-3 V_c)`` (:func:`relative_gap`, with the floor of
+      :func:`rcmdp_pg.check_optimality`: a thousandth of its value scale ``V_c``).
 
     The policy-space test is always about the RCMDP of ``model`` (robust
     cost, robust constraint), whatever the run's variant. A point that
@@ -295,8 +276,9 @@ def check_saddle(
     gap = gap_up = ref_lo = ref_up = None
     if reference is not None:
         ref_lo, ref_up = _ref_bounds(reference)
-        gap = relative_gap(vhat, ref_lo)
-        gap_up = relative_gap(vhat, ref_up) if np.isfinite(ref_up) else float("-inf")
+        gs = _GAP_FLOOR * opt.scales["V_c"]  # the floor of check_optimality's gap (near a reference of 0)
+        gap = relative_gap(vhat, ref_lo, scale=gs)
+        gap_up = relative_gap(vhat, ref_up, scale=gs) if np.isfinite(ref_up) else float("-inf")
         if gap > tols["gap_tol"]:
             failures.append(
                 f"gap to reference {100 * gap:.3g}% > {100 * tols['gap_tol']:.3g}% "
@@ -344,9 +326,11 @@ def regression_check(
       d0 = 5.0 (by 0.21) under the witness kernel" (the number is the
       certified lower bound of ``uhat``: the value under the certificate's
       witness kernel, a concrete plausible model breaking the budget);
-    - ``relative_gap(vhat, reference.lower) > gap``: "gap to reference 3.2% >
-      1% ...", with ``relative_gap(v, r) = (v - r) / |r|`` (``|r|`` keeps the
-      sign right for negative costs; ``r = 0`` uses the absolute gap).
+    - ``relative_gap(vhat, reference.lower, scale=1e-3 V_c) > gap``: "gap to
+      reference 3.2% > 1% ...", with ``relative_gap(v, r) = (v - r) / max(|r|,
+      1e-3 V_c)`` (``|r|`` keeps the sign right for negative costs; the floor,
+      a thousandth of :func:`rcmdp_pg.check_optimality`'s value scale ``V_c``,
+      keeps it meaningful near a reference of 0).
       ``vhat`` is the certified upper bound of the policy's robust cost;
     - the policy is not stationary on the policy simplex (a direction lowers
       the active terms at first order by more than ``stat_tol`` of the value
@@ -410,9 +394,12 @@ def regression_check(
             f"worst-case constraint {lo:.6g} > d0 = {d0:.6g} (by {lo - d0:.2g}) under the witness kernel"
         )
     vhat = rep.vhat_bracket[1]
-    rel = relative_gap(vhat, ref_lo)
+    rel = rep.gap  # relative_gap(vhat, reference.lower, scale=1e-3 V_c), as check_optimality reports it
     if rel > g:
-        what = f"{100 * rel:.2g}% > {100 * g:.2g}%" if ref_lo != 0 else f"{rel:.3g} > {g:.3g} (absolute: reference is 0)"
+        floor = _GAP_FLOOR * rep.scales["V_c"]
+        what = f"{100 * rel:.2g}% > {100 * g:.2g}%"
+        if abs(ref_lo) < floor:
+            what += f" (of 1e-3 V_c = {floor:.3g}: the reference is near 0)"
         raise AssertionError(f"gap to reference {what} (certified vhat <= {vhat:.6g}, reference lower bound {ref_lo:.6g})")
     if not rep.ok:
         raise AssertionError("not optimal: " + "; ".join(rep.failures) + f"\n{rep}")

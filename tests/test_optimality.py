@@ -418,7 +418,7 @@ def test_tied_worst_cases_pass_at_the_certified_min_max_optimum():
     # regression: with one worst kernel the stationarity LP predicted a decrease of 1.7e-3 at the certified
     # optimum of a scenario set whose maximum is attained by two kernels (Danskin: the derivative is the max)
     from rcmdp_lp._evaluate import robust_evaluate
-    from rcmdp_pg._optimality import _stat_lp, _value_scale
+    from rcmdp_pg._optimality import _stat_lp
 
     m = _tied_scenario_instance()
     ref = reference_optimum(m, time_limit=30, tol=1e-7)
@@ -430,7 +430,7 @@ def test_tied_worst_cases_pass_at_the_certified_min_max_optimum():
     assert rep.ok, str(rep)
     assert rep.kernels["cost"] >= 2, rep.kernels
     # the single-kernel LP at the same point predicts a decrease the kinked value does not have
-    Vc = _value_scale(m.costs, m.gamma)
+    Vc = rep.scales["V_c"]
     from rcmdp_lp._mdp import occupancy
 
     K, v = ev.kernel, ev.values
@@ -441,3 +441,91 @@ def test_tied_worst_cases_pass_at_the_certified_min_max_optimum():
     q = 0.7 * ref.policy + 0.3 * np.full((3, 2), 0.5)
     bad = check_optimality(m, q, reference=ref)
     assert not bad.ok and not bad.stationary, str(bad)
+
+
+def _zero_optimum() -> RCMDP:
+    """State 0 loops on itself under both actions (L1 radius 0.2 lets the adversary leak mass to the
+    cost-free absorbing state 1); c(0) = [-3, 3], d(0) = [1, 0], d0 = 2.5, gamma 0.8. With p = pi(0, a0):
+    uhat = 5 p (the adversary keeps the mass at 0), so p <= 1/2, and vhat = max(0, (3 - 6 p) / 0.2):
+    the optimum is 0 at p = 1/2, on the budget."""
+    P = np.array([[[1.0, 0.0], [1.0, 0.0]], [[0.0, 1.0], [0.0, 1.0]]])
+    return RCMDP(transitions=P, costs=[[-3.0, 3.0], [0.0, 0.0]], constraint_costs=[[1.0, 0.0], [0.0, 0.0]],
+                 budget=2.5, gamma=0.8, initial=[1.0, 0.0], ambiguity=L1Ball(0.2))
+
+
+def test_gap_near_an_optimum_of_zero_is_relative_to_the_value_scale():
+    """Review defect: a lower end that is a rounding error near 0 (-8e-10) made the relative gap 3,900% and
+    failed the package's own certified optimum. The denominator is now max(|lower|, 1e-3 V_c)."""
+    from rcmdp_pg import relative_gap
+
+    m = _zero_optimum()
+    ref = reference_optimum(m, time_limit=20, tol=1e-7)
+    assert ref.status == "optimal" and ref.check(m) and abs(ref.lower) < 1e-6 and abs(ref.upper) < 1e-6, ref
+    rep = check_optimality(m, ref.policy, reference=ref)
+    assert rep.ok and rep.gap <= 1e-4, str(rep)
+    assert rep.gap == relative_gap(rep.vhat_bracket[1], ref.lower, scale=1e-3 * rep.scales["V_c"])
+    assert regression_check(m, ref.policy, ref).ok
+    # a policy that is worse by 0.3 / 0.2 = 1.5 (of a value scale 6 / 0.2 = 30) still fails, by its gap
+    q = np.array([[0.45, 0.55], [1.0, 0.0]])
+    bad = check_optimality(m, q, reference=ref, improve=False, stat_tol=1.0)
+    assert bad.feasible and bad.gap > 1.0 and not bad.ok, str(bad)
+    with pytest.raises(AssertionError, match=r"gap to reference .*the reference is near 0"):
+        regression_check(m, q, ref, stat_tol=1.0)
+    # relative_gap itself: the floor only matters below it, and a zero denominator gives the difference
+    assert relative_gap(10.5, 10.0, scale=1.0) == 0.05 and relative_gap(3.0, 0.0, scale=0.5) == 6.0
+    assert relative_gap(3.0, 0.0) == 3.0
+    with pytest.raises(ValueError, match="scale"):
+        relative_gap(1.0, 1.0, scale=-1.0)
+
+
+def _with_forbidden_action(m: RCMDP, cost: float, shift: float = 0.0) -> RCMDP:
+    """A third action at every state: action 0's transitions, stage cost ``cost``, constraint cost 0."""
+    P = np.asarray(m.transitions)
+    P3 = np.concatenate([P, P[:, :1]], axis=1)
+    c = np.concatenate([m.costs, np.full((m.S, 1), cost)], axis=1) + shift
+    d = np.concatenate([m.constraint_costs, np.zeros((m.S, 1))], axis=1)
+    return RCMDP(transitions=P3, costs=c, constraint_costs=d, budget=m.budget, gamma=m.gamma, initial=m.initial,
+                 ambiguity=L1Ball(0.3))
+
+
+def test_an_unused_expensive_action_or_a_cost_shift_does_not_loosen_the_tolerances():
+    """Review defect: V_c = (max c - min c) / (1 - gamma) over every pair, so one "forbidden" action of cost 1e6
+    made every tolerance 1e6 times looser and a feasible policy 4% above the certified optimum passed. The
+    scale is now the spread of the costs the policy pays: the verdicts agree with the model without it."""
+    base = case(2, 3).replace(ambiguity=L1Ball(0.3))
+    pad = lambda pi: np.concatenate([pi, np.zeros((base.S, 1))], axis=1)  # noqa: E731
+    ref0 = reference_optimum(base, time_limit=20, tol=1e-7)
+    assert ref0.status == "optimal", ref0
+    # a feasible deterministic policy that is clearly worse than the optimum (brute force over them)
+    worst = None
+    for pi in deterministic(base):
+        ev_u = robust_evaluate(base, pi, which="constraint")
+        v = robust_evaluate(base, pi, which="cost").value
+        if ev_u.value < base.budget - 1e-6 and v > ref0.upper + 0.02 * abs(ref0.upper) and (worst is None or v < worst[0]):
+            worst = (v, pi)
+    assert worst is not None
+    bad = worst[1]
+    assert not check_optimality(base, bad).ok
+    for cost, shift in ((1e6, 0.0), (1e6, 100.0), (2e4, -50.0)):
+        m = _with_forbidden_action(base, cost, shift)
+        rep = check_optimality(m, pad(bad))
+        assert rep.feasible and not rep.ok and rep.scales["V_c"] < 1e3, (cost, shift, str(rep))
+        ref = reference_optimum(m, time_limit=20, tol=1e-7)
+        assert ref.status == "optimal" and abs(ref.upper - (ref0.upper + shift / (1 - m.gamma))) < 1e-5, (ref, ref0)
+        assert np.max(ref.policy[:, 2]) < 1e-9, ref.policy
+        good = check_optimality(m, ref.policy, reference=ref)
+        assert good.ok, (cost, shift, str(good))
+        with pytest.raises(AssertionError, match="not optimal|gap to reference"):
+            regression_check(m, pad(bad), ref)
+
+
+def test_a_reference_of_another_model_is_refused():
+    m = two_state()
+    ref = reference_optimum(m, time_limit=10, tol=1e-7)
+    other = m.replace(budget=m.budget + 0.5)
+    with pytest.raises(ValueError, match="`reference` was computed for another model"):
+        check_optimality(other, ref.policy, reference=ref)
+    with pytest.raises(ValueError, match="`reference` was computed for another model"):
+        regression_check(other, ref.policy, ref)
+    # the same model in sparse form is the same model
+    assert check_optimality(m.to_sparse(), ref.policy, reference=ref).ok
