@@ -222,6 +222,15 @@ class Reference:
         The root's certificate: the float solution of the box-restricted
         robust MDP at ``lam`` from which ``lagrangian_lower`` is derived
         (:meth:`check` re-derives it). None for scenario sets.
+    lower_proof : LowerProof or None
+        The search tree behind an ``"exact-bnb"`` / ``"exact-partial"`` lower
+        end: every box with its certificate, the splits that make the boxes
+        cover the policy space, the prunes (:mod:`rcmdp_lp._bnb_proof`).
+        :meth:`check` re-derives the lower end from it alone. None for the
+        other lower ends.
+    tol : float
+        The ``tol`` of the search (``status`` is ``"optimal"`` exactly when
+        ``gap <= tol``); NaN when not recorded.
 
     Examples
     --------
@@ -254,12 +263,14 @@ class Reference:
     epigraph: str = "off"
     lower_check: str = "float"
     root_values: np.ndarray | None = field(default=None, repr=False)
+    lower_proof: Any = field(default=None, repr=False)
+    tol: float = math.nan
 
     def contains(self, value: float, tol: float = 0.0) -> bool:
         """True when ``lower - tol <= value <= upper + tol``."""
         return self.lower - tol <= value <= self.upper + tol
 
-    def check(self, model: RCMDP) -> bool:
+    def check(self, model: RCMDP, *, tree: bool = True) -> bool:
         """Re-check the bracket's proofs against ``model``, independently of the search.
 
         True when every claim below holds (each an exact check):
@@ -276,12 +287,18 @@ class Reference:
           (``root_values``) must be kept: the root's bound is re-derived from
           it in exact arithmetic and must equal ``lagrangian_lower`` when the
           lower end is exact, and be at least it for ``"float"`` (the float
-          bound of the same values, less its rounding allowance). The part of
-          an ``"exact-bnb"`` / ``"exact-partial"`` lower end above the root
-          rests on the search tree, which the result does not keep: it is not
-          re-checked here, beyond ``lower <= upper`` and ``lower <= max c / (1 -
-          gamma)`` (no policy costs more; a larger lower end would claim
+          bound of the same values, less its rounding allowance). An
+          ``"exact-bnb"`` / ``"exact-partial"`` lower end rests on the search
+          tree: with ``tree=True`` (default) ``lower_proof`` must be kept and
+          re-derive at least ``lower`` on its own (the boxes cover the policy
+          space, every certificate and prune re-derived exactly;
+          :mod:`rcmdp_lp._bnb_proof`; this costs about as much as the search's
+          exact pass). ``tree=False`` skips that, and only
+          ``lower <= upper`` and ``lower <= max c / (1 - gamma)`` are checked
+          above the root (no policy costs more; a larger lower end would claim
           infeasibility, which only the ``"infeasible"`` status proves);
+        - **the status**: with ``tol`` recorded, ``"optimal"`` exactly when
+          ``gap <= tol``;
         - **the bracket**: ``lower <= upper`` and ``gap == upper - lower``
           (both ``inf`` and ``gap == 0`` when infeasible, where ``certificate``
           must be a valid ``"violates"`` certificate of ``policy``).
@@ -311,6 +328,9 @@ class Reference:
             return False
         if self.lower_check == "exact-root" and self.lower != self.lagrangian_lower:
             return False
+        if not math.isnan(self.tol) and self.status in ("optimal", "time_limit", "incomplete"):
+            if (self.status == "optimal") != (self.gap <= self.tol):
+                return False
         # no policy has a robust cost above max c / (1 - gamma): a larger lower end claims infeasibility,
         # which only the "infeasible" status proves
         if math.isnan(self.lower) or self.lower == math.inf:
@@ -335,10 +355,40 @@ class Reference:
                 return False
             if self.lower_check != "float" and exact != self.lagrangian_lower:
                 return False
-        return bool(self.lower <= self.upper and self.gap == self.upper - self.lower)
+        if not bool(self.lower <= self.upper and self.gap == self.upper - self.lower):
+            return False
+        if tree and self.lower_check in ("exact-bnb", "exact-partial") and self.lower > self.lagrangian_lower:
+            from ._bnb_proof import LowerProof, verify_lower_proof
+
+            if not isinstance(self.lower_proof, LowerProof):
+                return False
+            if not verify_lower_proof(model, self.lower_proof, _proof_checkers(model)) >= self.lower:
+                return False
+        return True
 
 
 _LOWER_CHECKS = ("exact-bnb", "exact-partial", "exact-root", "float")
+
+
+def _proof_checkers(model: RCMDP) -> Callable[[int], Any]:
+    """The exact checkers of a kept proof's certificates: ``-1`` the model's own set, ``k >= 0`` the nominal
+    model of scenario ``k`` (:mod:`rcmdp_lp._bnb_scenario`)."""
+    from ._bnb_exact import ExactBoxChecker
+
+    cache: dict[int, Any] = {}
+
+    def get(k: int) -> Any:
+        if k not in cache:
+            if k == -1:
+                cache[k] = ExactBoxChecker(model) if model.ambiguity.rectangularity != "none" else None
+            else:
+                from ._bnb_scenario import kernel_model
+
+                mk = kernel_model(model, k)
+                cache[k] = None if mk is None else ExactBoxChecker(mk)
+        return cache[k]
+
+    return get
 
 
 def _round_up(F: Fraction) -> float:
@@ -384,16 +434,21 @@ class _Rec:
     ``lb`` and ``cert`` as in :class:`_Node` (after the box was bounded:
     its own bound if better than its parent's); ``kids`` the records of its
     children once it was split (None for a leaf); ``prune`` the ``(lo, hi,
-    uhat values)`` of a box pruned as infeasible.
+    uhat values)`` of a box pruned as infeasible; ``lo``, ``hi`` the box
+    itself, ``side`` which side of its parent's split it holds and ``cut``
+    the ``(s, a, mid)`` of its own split (for the kept proof,
+    :mod:`rcmdp_lp._bnb_proof`).
     """
 
-    __slots__ = ("lb", "cert", "kids", "prune")
+    __slots__ = ("lb", "cert", "kids", "prune", "lo", "hi", "side", "cut")
 
-    def __init__(self, lb: float, cert: tuple) -> None:
+    def __init__(self, lb: float, cert: tuple, lo: np.ndarray, hi: np.ndarray, side: int = -1) -> None:
         self.lb = lb
         self.cert = cert
         self.kids: list[_Rec] | None = None
         self.prune: tuple | None = None
+        self.lo, self.hi, self.side = lo, hi, side
+        self.cut: tuple | None = None
 
 
 class _Search:
@@ -626,8 +681,12 @@ class _Search:
                 rad *= 0.5
         return pi
 
-    def split(self, L: _Lagrangian, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Step 4 of the module docstring: two child boxes (empty ones dropped)."""
+    def split(self, L: _Lagrangian, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, int]]:
+        """Step 4 of the module docstring: two child boxes ``(lo, hi, side)`` (empty ones dropped).
+
+        Side 0 holds the policies with ``pi_sa <= mid``, side 1 those with ``pi_sa >= mid``; the cut
+        ``(s, a, mid)`` is left in ``self.last_cut`` (for the kept proof).
+        """
         m = self.m
         e = L.best()
         K, pi, g = e.sol.kernel, e.sol.policy, m.gamma
@@ -657,6 +716,7 @@ class _Search:
             if score[s, a] < 0:
                 return []
             mid = 0.5 * (lo[s, a] + hi[s, a])
+        self.last_cut = (int(s), int(a), float(mid))
         out = []
         for side in (0, 1):
             clo, chi = lo.copy(), hi.copy()
@@ -674,7 +734,7 @@ class _Search:
             chi[s] = np.minimum(chi[s], np.minimum(1.0 - (ls - clo[s]) + sl, 1.0))
             clo[s] = np.maximum(clo[s], np.maximum(1.0 - (hs - chi[s]) - sl, 0.0))
             clo[s] = np.minimum(clo[s], chi[s])
-            out.append((clo, chi))
+            out.append((clo, chi, side))
         return out
 
 
@@ -698,6 +758,33 @@ def _epigraph_incumbent(search: _Search, m: RCMDP, lower: float, seconds: float)
         return f"{sol.status}, not float-feasible"
     search.add(pi, None, "epigraph")
     return f"{sol.status}, vhat {sol.vhat:.10g}"
+
+
+def _tree_proof(m: RCMDP, root: _Rec) -> Any:
+    """The search tree as a :class:`rcmdp_lp._bnb_proof.LowerProof` (parents before children); None if a
+    certificate names a box that is not on the tree (it cannot then be re-checked)."""
+    from ._bnb_proof import ProofBuilder
+
+    B = ProofBuilder(m.S, m.A)
+    box_of: dict[int, int] = {}  # id(box lo array) -> node
+    queue = [(root, -1)]
+    head = 0
+    while head < len(queue):
+        rec, par = queue[head]
+        head += 1
+        i = B.node(rec.lo, rec.hi, par, rec.side)
+        box_of[id(rec.lo)] = i
+        if rec.prune is not None:
+            B.certificate(i, i, -1, math.nan, rec.prune[2], prune=True)
+        elif rec.cert:
+            j = box_of.get(id(rec.cert[0]))
+            if j is None:
+                return None
+            B.certificate(i, j, -1, rec.cert[2], rec.cert[3], key=id(rec.cert[3]))
+        if rec.kids is not None and rec.cut is not None:
+            B.set_split(i, *rec.cut)
+            queue.extend((kid, i) for kid in rec.kids)
+    return B.build()
 
 
 #: Cap on the exact checks of :func:`_exact_lower` (None: only ``exact_time`` limits them); tests set it to
@@ -978,7 +1065,7 @@ def reference_optimum(
             lower=math.inf, upper=math.inf, policy=sol_d.policy, gap=0.0, status="infeasible", method="robust-pi",
             certificate=cert, cost_certificate=None, upper_float=math.inf, lam=math.inf,
             lagrangian_lower=math.inf, min_constraint=umin, boxes=0, open_boxes=0,
-            seconds=time.perf_counter() - t0,
+            seconds=time.perf_counter() - t0, tol=tol,
         )
     if not math.isfinite(lam_max):
         lam_max = 1e8 * (1.0 + abs(sol_0.value(m)))
@@ -1074,11 +1161,11 @@ def reference_optimum(
         e = L.best()
         w_lag, w_d = _warm(m, e.sol), _warm(m, sd)  # shared by the children
         if rec is not None:
-            rec.lb, rec.cert, rec.kids = lb, cert, []
-        for clo, chi in kids:
+            rec.lb, rec.cert, rec.kids, rec.cut = lb, cert, [], search.last_cut
+        for clo, chi, side in kids:
             crec = None
             if rec is not None:
-                crec = _Rec(lb, cert)
+                crec = _Rec(lb, cert, clo, chi, side)
                 rec.kids.append(crec)
             node = _Node(clo, chi, lb, e.lam, w_lag, w_d, cert, crec)
             heapq.heappush(heap, (lb, next(counter), node))
@@ -1092,7 +1179,7 @@ def reference_optimum(
         epi_status = _epigraph_incumbent(search, m, root_lb, epigraph_time if epigraph_time is not None
                                          else 0.5 * time_limit)
         search.source = "bnb"
-    root_rec = _Rec(root_lb, root_cert)
+    root_rec = _Rec(root_lb, root_cert, lo, hi)
     if root_lb >= search.incumbent - 0.5 * tol or not branch:
         close(root_lb, root_cert, root_rec)
     else:
@@ -1128,6 +1215,7 @@ def reference_optimum(
     if not math.isfinite(lower):  # every box pruned as infeasible after the root
         lower = root_lb
     lower_check = "float"
+    lower_proof = None
     if m.is_sparse:
         from ._sparse_cert import sparse_supported
 
@@ -1139,6 +1227,10 @@ def reference_optimum(
     elif keep_tree:
         lower, root_lb, lower_check = _exact_lower(m, lower, root_lb, root_rec,
                                                    exact_time if exact_time is not None else max(10.0, 0.25 * time_limit))
+        if lower_check in ("exact-bnb", "exact-partial"):
+            lower_proof = _tree_proof(m, root_rec)
+            if lower_proof is None:  # not expected: then the lower end is only what check() can re-prove
+                lower, lower_check = root_lb, "exact-root"
 
     # certification of the best float candidates
     policy = None
@@ -1174,5 +1266,5 @@ def reference_optimum(
         method="lagrangian" if boxes == 1 else "lagrangian+bnb", certificate=cert, cost_certificate=ccert,
         upper_float=upper_float, lam=root_best.lam, lagrangian_lower=root_lb, min_constraint=umin,
         boxes=boxes, open_boxes=len(heap), seconds=seconds, upper_source=source or "none", epigraph=epi_status,
-        lower_check=lower_check, root_values=np.array(root_cert[3]),
+        lower_check=lower_check, root_values=np.array(root_cert[3]), lower_proof=lower_proof, tol=tol,
     )

@@ -55,26 +55,42 @@ class _Box:
     k: int
     v: np.ndarray  # the float values behind the bound (re-derived exactly at the end)
     pi: np.ndarray  # the bound's minimiser
+    node: int = -1  # its node in the kept proof (rcmdp_lp._bnb_proof)
 
 
 def _tighten(lo: np.ndarray, hi: np.ndarray) -> bool:
-    """Shrink each state's interval to what the simplex allows; False when the box is empty."""
+    """Shrink each state's interval to what the simplex allows; False when the box is empty.
+
+    Relaxed outward by a few ulps, as :meth:`rcmdp_lp._bnb._Search.split` does: rounding must never cut a
+    policy out of both children (the kept proof checks that the children cover their parent exactly,
+    :mod:`rcmdp_lp._bnb_proof`).
+    """
     slo, shi = lo.sum(axis=1, keepdims=True), hi.sum(axis=1, keepdims=True)
     if (slo > 1 + _EMPTY).any() or (shi < 1 - _EMPTY).any():
         return False
-    np.minimum(hi, 1.0 - (slo - lo), out=hi)
-    np.maximum(lo, 1.0 - (shi - hi), out=lo)
-    np.maximum(hi, lo, out=hi)
+    sl = 4.0 * (lo.shape[1] + 2) * np.finfo(float).eps
+    np.minimum(hi, np.minimum(1.0 - (slo - lo) + sl, 1.0), out=hi)
+    np.maximum(lo, np.maximum(1.0 - (shi - hi) - sl, 0.0), out=lo)
+    np.minimum(lo, hi, out=lo)
     return True
+
+
+def kernel_model(model: RCMDP, k: int) -> RCMDP | None:
+    """The nominal model of scenario ``k`` (its bounds are the per-kernel bounds above); None when the set
+    has no kernel ``k``."""
+    from .sets.l1 import L1Ball
+
+    kernels = getattr(model.ambiguity, "kernels", None)
+    if model.ambiguity.rectangularity != "none" or kernels is None or not 0 <= k < len(kernels):
+        return None
+    return model.replace(transitions=kernels[k], ambiguity=L1Ball(0.0))
 
 
 class _Scenario:
     def __init__(self, model: RCMDP) -> None:
-        from .sets.l1 import L1Ball
-
         self.m = model
         amb = model.ambiguity
-        self.models = [model.replace(transitions=amb.kernels[k], ambiguity=L1Ball(0.0)) for k in range(amb.K)]
+        self.models = [kernel_model(model, k) for k in range(amb.K)]
         self.d0 = model.budget
         from ._reference import budget_margin, feasibility_tol
 
@@ -134,6 +150,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
     """:func:`rcmdp_lp.reference_optimum` for a :class:`ScenarioSet` (module docstring). Validated by the caller."""
     from ._bnb import BnBProgress, Reference, _round_up
     from ._bnb_exact import ExactBoxChecker, round_down
+    from ._bnb_proof import ProofBuilder
     from ._certify import certify
 
     t0 = time.perf_counter()
@@ -163,7 +180,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
         return Reference(lower=math.inf, upper=math.inf, policy=pi_d, gap=0.0, status="infeasible",
                          method="scenario-lagrangian", certificate=cert, cost_certificate=None,
                          upper_float=math.inf, lam=math.inf, lagrangian_lower=math.inf, min_constraint=umin,
-                         boxes=0, open_boxes=0, seconds=time.perf_counter() - t0, lower_check="float")
+                         boxes=0, open_boxes=0, seconds=time.perf_counter() - t0, lower_check="float", tol=tol)
     offer(pi_d, "root")
     for c in candidates:
         offer(c, "candidate")
@@ -201,10 +218,15 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
                 offer((1 - lo_t) * F + lo_t * b.pi, "bnb")
 
     improve(root)
+    # the tree, kept as the proof of the lower end (rcmdp_lp._bnb_proof; Reference.check re-derives it)
+    tree = ProofBuilder(S, A) if exact_lower else None
+    if tree is not None:
+        root.node = tree.node(lo, hi)
+        tree.certificate(root.node, root.node, root.k, root.lam, root.v)
     counter = itertools.count()
     heap: list[tuple[float, int, _Box]] = [(root.bound, next(counter), root)]
     leaves: list[_Box] = []  # closed boxes (their bounds count)
-    pruned: list[tuple[np.ndarray, np.ndarray, int, np.ndarray]] = []
+    pruned: list[tuple[np.ndarray, np.ndarray, int, np.ndarray, int]] = []
     boxes = 1
     status = "optimal"
     while heap:
@@ -226,20 +248,28 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
             leaves.append(b)
             continue
         mid = 0.5 * (b.lo[s, a] + b.hi[s, a])
+        if tree is not None:
+            tree.set_split(b.node, int(s), int(a), float(mid))
         for side in (0, 1):
             clo, chi = b.lo.copy(), b.hi.copy()
             if side == 0:
                 chi[s, a] = mid
             else:
                 clo[s, a] = mid
-            if not _tighten(clo, chi):
+            if not _tighten(clo[s:s + 1], chi[s:s + 1]):  # the split's state (the others are as the parent's)
                 continue
             boxes += 1
+            c = -1 if tree is None else tree.node(clo, chi, b.node, side)
             bad, kbad, vbad = P.infeasible(clo, chi)
             if bad:
-                pruned.append((clo, chi, kbad, vbad))
+                pruned.append((clo, chi, kbad, vbad, c))
+                if tree is not None:
+                    tree.certificate(c, c, kbad, math.nan, vbad, prune=True)
                 continue
             child = P.box(clo, chi, lam_max)
+            child.node = c
+            if tree is not None:
+                tree.certificate(c, c, child.k, child.lam, child.v)
             child.bound = max(child.bound, b.bound)  # a sub-box's bound is at least its parent's
             improve(child)
             if min(inc[0], inc_b[0]) - child.bound <= tol:
@@ -262,9 +292,12 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
             return checkers[k]
 
         exact_bounds = []
-        for clo, chi, k, v in pruned:
+        for clo, chi, k, v, c in pruned:
             if not chk(k).infeasible(clo, chi, v):  # not proven infeasible: its own bound counts instead
-                active.append(P.box(clo, chi, lam_max))
+                b = P.box(clo, chi, lam_max)
+                active.append(b)
+                if tree is not None:
+                    tree.certificate(c, c, b.k, b.lam, b.v)
         for b in active:
             e = chk(b.k).lagrangian_bound(b.lo, b.hi, b.lam, b.v)
             if e is not None:  # None: the box is empty in exact arithmetic
@@ -302,4 +335,5 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
         lagrangian_lower=root_exact if lower_check != "float" else root.bound,
         min_constraint=umin, boxes=boxes, open_boxes=len(open_boxes), seconds=time.perf_counter() - t0,
         upper_source=inc[2], epigraph=epi_status, lower_check=lower_check,
+        lower_proof=tree.build() if (tree is not None and lower_check == "exact-bnb") else None, tol=tol,
     )

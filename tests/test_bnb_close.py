@@ -116,10 +116,14 @@ def test_split_children_cover_the_parent_exactly(branching, seed):
     pis = policies_in_box(rng, lo, hi, 40)
     for pi in pis:
         if _member(pi, lo, hi):
-            assert any(_member(pi, clo, chi) for clo, chi in kids), (pi, lo, hi, kids)
+            assert any(_member(pi, clo, chi) for clo, chi, _ in kids), (pi, lo, hi, kids)
     # and each child lies inside the parent
-    for clo, chi in kids:
+    for clo, chi, side in kids:
         assert np.all(clo >= lo) and np.all(chi <= hi) and np.all(clo <= chi)
+    # the cut the kept proof records: side 0 holds pi_sa <= mid, side 1 pi_sa >= mid
+    s_, a_, mid = search.last_cut
+    for clo, chi, side in kids:
+        assert (chi[s_, a_] >= mid) if side == 0 else (clo[s_, a_] <= mid), (side, clo[s_, a_], chi[s_, a_], mid)
 
 
 def test_disagreement_branching_needs_fewer_boxes():
@@ -178,13 +182,13 @@ def test_exact_pass_keeps_the_parents_bound_for_a_prune_it_cannot_prove():
     m = instance(0)
     lo, hi = full_box(m.S, m.A)
     lam = 0.0
-    root = bnb._Rec(0.0, (lo, hi, lam, box_pi(m, lagrange_costs(m, lam), lo, hi).values))
+    root = bnb._Rec(0.0, (lo, hi, lam, box_pi(m, lagrange_costs(m, lam), lo, hi).values), lo, hi)
     lo_a, hi_a = lo.copy(), hi.copy()
     hi_a[0, 0] = 0.5
     lo_b, hi_b = lo.copy(), hi.copy()
     lo_b[0, 0] = 0.5
-    a = bnb._Rec(0.0, (lo_a, hi_a, lam, box_pi(m, lagrange_costs(m, lam), lo_a, hi_a).values))
-    b = bnb._Rec(0.0, root.cert)
+    a = bnb._Rec(0.0, (lo_a, hi_a, lam, box_pi(m, lagrange_costs(m, lam), lo_a, hi_a).values), lo_a, hi_a, 0)
+    b = bnb._Rec(0.0, root.cert, lo_b, hi_b, 1)
     b.prune = (lo_b, hi_b, box_pi(m, m.constraint_costs, lo_b, hi_b).values)  # a false claim: B holds feasible policies
     root.kids = [a, b]
     X = ExactBoxChecker(m)

@@ -160,3 +160,160 @@ def test_budget_at_min_uhat_uses_the_certified_minimiser():
         assert ref.policy is not None and ref.status != "no_feasible_policy", (seed, ref)
         assert certify(m, ref.policy).verdict == "meets" and ref.check(m), (seed, ref)
     assert met >= 1, "no seed had a certified-feasible constraint minimiser: the test checked nothing"
+
+
+# --- the kept proof of a branch-and-bound lower end (rcmdp_lp._bnb_proof) -----------------------------------
+
+BRANCHING_ROUTES = {
+    "dense": (lambda: instance(1), {}),
+    "s-rectangular": (lambda: instance(5).replace(ambiguity=SRectL1Ball(0.3)), {}),
+    "scenario": (lambda: _scenario(instance(2), 2), {"tol": 1e-6}),
+}
+
+
+@pytest.fixture(scope="module", params=sorted(BRANCHING_ROUTES))
+def branched(request):
+    make, kw = BRANCHING_ROUTES[request.param]
+    m = make()
+    ref = reference_optimum(m, time_limit=10, **kw)
+    return request.param, m, ref
+
+
+def _proven(m, proof):
+    from rcmdp_lp._bnb import _proof_checkers
+    from rcmdp_lp._bnb_proof import verify_lower_proof
+
+    return verify_lower_proof(m, proof, _proof_checkers(m))
+
+
+def test_kept_proof_re_derives_the_raised_lower_end(branched):
+    """The tree kept with the result re-derives the lower end on its own, exactly (not the search's cache)."""
+    name, m, ref = branched
+    assert ref.lower_check == "exact-bnb" and ref.lower > ref.lagrangian_lower, (name, ref)
+    p = ref.lower_proof
+    assert p is not None and p.nodes > 1 and np.any(np.isfinite(p.split[:, 2])), (name, p)
+    assert _proven(m, p) >= ref.lower, name
+    assert ref.check(m) and ref.check(m, tree=False), name
+    # the proof re-derives for this model: the same tree under a higher budget proves no more than the
+    # search on that model could, and the result of another model fails its own upper-end checks anyway
+    assert _proven(m.replace(budget=m.budget + 1.0), p) <= _proven(m, p) + 1e-12, name
+
+
+def _tampered(p, **changes):
+    import dataclasses
+
+    return dataclasses.replace(p, **{k: np.array(v) for k, v in changes.items()})
+
+
+def test_a_relabelled_or_forged_lower_end_fails_the_check(branched):
+    """Review finding: an "exact-root" result relabelled "exact-bnb" with lower = upper passed check(); and
+    every way of breaking the kept tree must be caught (each fails on the verifier, not on luck)."""
+    name, m, ref = branched
+    p = ref.lower_proof
+    # the lower end raised to the upper end without a proof, or with this proof (which proves less)
+    forged = dataclasses.replace(ref, lower=ref.upper, gap=0.0)
+    assert not forged.check(m), name
+    assert not dataclasses.replace(forged, lower_proof=None).check(m), name
+    assert forged.check(m, tree=False), name  # tree=False does not look: the documented limit
+    # a child dropped: its side of the split is neither held nor empty
+    internal = int(np.nonzero(np.isfinite(p.split[:, 2]))[0][0])
+    kid = int(np.nonzero(p.parent == internal)[0][0])
+    keep = np.ones(p.nodes, dtype=bool)
+    keep[kid] = False
+    # renumber: drop the node and its subtree (a subtree hanging from a removed node is removed too)
+    for i in range(p.nodes):
+        if p.parent[i] >= 0 and not keep[p.parent[i]]:
+            keep[i] = False
+    new_index = np.cumsum(keep) - 1
+    parent = np.where(p.parent[keep] >= 0, new_index[np.maximum(p.parent[keep], 0)], -1)
+    cert_node = np.where(keep[p.cert_node], new_index[p.cert_node], 0)
+    dropped = _tampered(p, lo=p.lo[keep], hi=p.hi[keep], parent=parent, side=p.side[keep], split=p.split[keep],
+                        cert=p.cert[keep], pruned=p.pruned[keep], cert_node=cert_node)
+    assert _proven(m, dropped) == -math.inf, name
+    # a child narrowed at the split state: it no longer holds its side
+    s, a = int(p.split[internal, 0]), int(p.split[internal, 1])
+    lo = p.lo.copy()
+    other = (a + 1) % m.A
+    lo[kid, s, other] = min(p.hi[kid, s, other], lo[kid, s, other] + 0.25 * (p.hi[kid, s, other] - lo[kid, s, other]) + 1e-3)
+    assert _proven(m, _tampered(p, lo=lo)) == -math.inf, name
+    # the split moved (the children no longer meet at the cut)
+    split = p.split.copy()
+    split[internal, 2] = split[internal, 2] + (0.1 if p.side[kid] == 0 else -0.1)
+    assert _proven(m, _tampered(p, split=split)) == -math.inf, name
+    # the root not the box of all policies
+    hi = p.hi.copy()
+    hi[0, 0, 0] = 0.5
+    assert _proven(m, _tampered(p, hi=hi)) == -math.inf, name
+    # a certificate about a box that is not an ancestor's
+    leaf = int(np.nonzero(~np.isin(np.arange(p.nodes), p.parent))[0][-1])
+    sib = [i for i in range(p.nodes) if i != leaf and p.parent[i] == p.parent[leaf]]
+    if sib:
+        cert_node = p.cert_node.copy()
+        cert_node[p.cert[leaf]] = sib[0]
+        cert = p.cert.copy()
+        if np.sum(p.cert == p.cert[leaf]) == 1:
+            assert _proven(m, _tampered(p, cert_node=cert_node, cert=cert)) == -math.inf, name
+    # a negative multiplier
+    lam = p.cert_lam.copy()
+    j = int(np.nonzero(np.isfinite(lam))[0][0])
+    lam[j] = -1.0
+    assert _proven(m, _tampered(p, cert_lam=lam)) == -math.inf, name
+    # values that prove less: the claimed lower end is no longer re-derived
+    vals = p.cert_values - 1.0
+    assert _proven(m, _tampered(p, cert_values=vals)) < ref.lower, name
+    assert not dataclasses.replace(ref, lower_proof=_tampered(p, cert_values=vals)).check(m), name
+
+
+def test_status_must_agree_with_the_gap_and_tol():
+    m = instance(1)
+    ref = reference_optimum(m, time_limit=0.05, epigraph=False, polish=False, tol=1e-9)
+    assert ref.check(m) and ref.tol == 1e-9, ref
+    if ref.status != "optimal":
+        assert not dataclasses.replace(ref, status="optimal").check(m)
+    closed = reference_optimum(m, time_limit=10)
+    assert closed.status == "optimal" and closed.check(m)
+    assert not dataclasses.replace(closed, status="time_limit").check(m)
+    assert not dataclasses.replace(closed, tol=closed.gap / 2).check(m) or closed.gap == 0
+
+
+def test_kept_proof_counts_a_false_prune_with_its_parents_bound():
+    """A box marked pruned that holds feasible policies keeps its parent's bound in the re-derivation, and a
+    box that the split leaves uncovered is not allowed (hand-built trees, ProofBuilder)."""
+    from rcmdp_lp._bnb_exact import ExactBoxChecker, round_down
+    from rcmdp_lp._bnb_proof import ProofBuilder
+    from rcmdp_lp._mdp import box_pi, full_box
+    from rcmdp_lp._reference import lagrange_costs
+
+    m = instance(0)
+    lo, hi = full_box(m.S, m.A)
+    lam = 0.0
+    lo_a, hi_a, lo_b, hi_b = lo.copy(), hi.copy(), lo.copy(), hi.copy()
+    hi_a[0, 0], lo_b[0, 0] = 0.5, 0.5
+    lo_a[0, 1] = 0.5 - 1e-15  # tightened: pi_01 = 1 - pi_00 >= 1/2 on side 0 (relaxed by ulps, as the search does)
+    hi_b[0, 1] = 0.5 + 1e-15
+    X = ExactBoxChecker(m)
+    v_root = box_pi(m, lagrange_costs(m, lam), lo, hi).values
+    v_a = box_pi(m, lagrange_costs(m, lam), lo_a, hi_a).values
+    v_b = box_pi(m, m.constraint_costs, lo_b, hi_b).values
+    assert not X.infeasible(lo_b, hi_b, v_b)  # the prune below is a false claim
+    root_x = round_down(X.lagrangian_bound(lo, hi, lam, v_root))
+    a_x = round_down(X.lagrangian_bound(lo_a, hi_a, lam, v_a))
+    assert a_x > root_x + 1e-6, (a_x, root_x)
+
+    def tree(prune_b: bool, b_lo=lo_b):
+        B = ProofBuilder(m.S, m.A)
+        r = B.node(lo, hi)
+        B.certificate(r, r, -1, lam, v_root)
+        B.set_split(r, 0, 0, 0.5)
+        a = B.node(lo_a, hi_a, r, 0)
+        B.certificate(a, a, -1, lam, v_a)
+        b = B.node(b_lo, hi_b, r, 1)
+        if prune_b:
+            B.certificate(b, b, -1, float("nan"), v_b, prune=True)
+        return B.build()
+
+    assert _proven(m, tree(True)) == root_x  # the false prune keeps the root's bound: a_x is not claimed
+    assert _proven(m, tree(False)) == root_x  # b inherits the root's bound
+    narrowed = lo_b.copy()
+    narrowed[0, 0] = 0.6  # side 1 is pi_00 >= 0.5: policies with pi_00 in [0.5, 0.6) are in no child
+    assert _proven(m, tree(False, narrowed)) == -math.inf

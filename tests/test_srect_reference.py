@@ -172,8 +172,8 @@ def test_exact_check_rejects_too_high_bounds():
     # a leaf whose float claim is far too high: the exact pass re-derives it from its values
     sol = box_pi(m, m.costs, lo, hi)
     cert = (lo, hi, 0.0, sol.values + 5.0)
-    root = _Rec(opt - 10.0, (lo, hi, 0.0, sol.values))
-    root.kids = [_Rec(opt + 5.0, cert)]  # one leaf covering the whole box, with the inflated claim
+    root = _Rec(opt - 10.0, (lo, hi, 0.0, sol.values), lo, hi)
+    root.kids = [_Rec(opt + 5.0, cert, lo, hi, 0)]  # one leaf covering the whole box, with the inflated claim
     lower, root_f, how = _exact_lower(m, opt + 5.0, opt - 10.0, root, 30.0)
     assert how == "exact-bnb" and lower <= opt, (lower, opt, how)
     # a kernel OUTSIDE the set (every row its own L1 ball of the whole state budget) gives a "bound" above OPT:

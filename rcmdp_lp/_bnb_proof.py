@@ -1,0 +1,284 @@
+"""The proof of a branch-and-bound lower end: the search tree, kept with the result and re-checked exactly.
+
+A lower end raised by branch and bound (``Reference.lower_check`` ``"exact-bnb"`` or ``"exact-partial"``)
+rests on the search tree: boxes of policies that cover the policy space, each with a certificate of a
+lower bound on the RCMDP's objective over the feasible policies in it, or of holding no feasible policy.
+:class:`LowerProof` keeps that tree; :func:`verify_lower_proof` re-derives the bound from it alone, in
+exact rational arithmetic (python-flint), so that :meth:`rcmdp_lp.Reference.check` can re-prove the whole
+lower end without trusting the search:
+
+1. **the cover**: node 0 is the box of all policies (``lo = 0``, ``hi = 1``); every other node's parent
+   comes before it; an internal node's split ``(s, a, mid)`` has the two sides ``pi_sa <= mid`` (side 0)
+   and ``pi_sa >= mid`` (side 1), which together hold every policy of the parent. For each side the child
+   box must contain every policy of the parent's box on that side, ``B_parent ∩ simplex ∩ side``: at each
+   state where the child differs from its parent, ``lo_child <= max(L_b, 1 - sum_{c != b} H_c)`` and
+   ``hi_child >= min(H_b, 1 - sum_{c != b} L_c)``, with ``L``, ``H`` the parent's bounds and the side's
+   cut (valid bounds of ``pi_sb`` on the simplex, computed exactly). A side without a child must be
+   empty: ``sum_b L_b > 1`` or ``sum_b H_b < 1`` exactly at the split state;
+2. **the bounds**: a certificate ``(lam >= 0, v)`` bounds the box of the node it names, which must be the
+   node itself or one of its ancestors (so that its box holds every policy the node stands for); its
+   exact bound is :meth:`rcmdp_lp._bnb_exact.ExactBoxChecker.lagrangian_bound` (the deflated value of the
+   box-restricted robust MDP at ``v`` for ``c + lam d``, minus ``lam d0``), with the model's own set
+   (``kernel = -1``) or, for a scenario set, the nominal model of one kernel (``kernel = k``). A node's
+   bound is the larger of its parent's and its own certificate's;
+3. **the prunes**: a node marked pruned holds no feasible policy when
+   :meth:`~rcmdp_lp._bnb_exact.ExactBoxChecker.infeasible` proves ``min_{pi in B} uhat^pi(p0) > d0`` at its
+   values; one that is not re-proven counts with its parent's bound.
+
+The proven lower end is the smallest bound over the leaves (nodes without children that are not proven
+infeasible), rounded down to a float.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["LowerProof", "ProofBuilder", "verify_lower_proof"]
+
+
+@dataclass(frozen=True, eq=False)
+class LowerProof:
+    """The search tree behind a branch-and-bound lower end (docs/reference.md, "The lower end is proven").
+
+    Attributes
+    ----------
+    lo, hi : ndarray, shape (N, S, A)
+        The box of every node; node 0 is the root (the box of all policies).
+    parent : ndarray of int, shape (N,)
+        The parent's index (``-1`` for the root; otherwise smaller than the node's own).
+    side : ndarray of int, shape (N,)
+        0 when the node holds the parent's policies with ``pi_sa <= mid``, 1 for ``pi_sa >= mid``
+        (``-1`` for the root).
+    split : ndarray, shape (N, 3)
+        ``(s, a, mid)`` of an internal node's split; NaN for the others.
+    cert : ndarray of int, shape (N,)
+        Index of the node's certificate (``-1``: none, the node counts with its parent's bound).
+    pruned : ndarray of bool, shape (N,)
+        The node is claimed to hold no feasible policy; its certificate is then a prune certificate.
+    cert_node : ndarray of int, shape (M,)
+        The node whose box each certificate is about (the node using it, or one of its ancestors).
+    cert_kernel : ndarray of int, shape (M,)
+        ``-1``: the model's own ambiguity set; ``k >= 0``: the nominal model of scenario ``k``.
+    cert_lam : ndarray, shape (M,)
+        The multiplier (``>= 0``; NaN for a prune certificate).
+    cert_values : ndarray, shape (M, S)
+        The float values the exact bound is derived from.
+    """
+
+    lo: np.ndarray
+    hi: np.ndarray
+    parent: np.ndarray
+    side: np.ndarray
+    split: np.ndarray
+    cert: np.ndarray
+    pruned: np.ndarray
+    cert_node: np.ndarray
+    cert_kernel: np.ndarray
+    cert_lam: np.ndarray
+    cert_values: np.ndarray
+
+    @property
+    def nodes(self) -> int:
+        return int(self.parent.shape[0])
+
+    def __repr__(self) -> str:
+        return f"LowerProof(nodes={self.nodes}, certificates={int(self.cert_node.shape[0])})"
+
+
+class ProofBuilder:
+    """Collects a search tree into a :class:`LowerProof` (internal; the search routes call it)."""
+
+    def __init__(self, S: int, A: int) -> None:
+        self.S, self.A = S, A
+        self.lo: list[np.ndarray] = []
+        self.hi: list[np.ndarray] = []
+        self.parent: list[int] = []
+        self.side: list[int] = []
+        self.split: list[tuple[float, float, float]] = []
+        self.cert: list[int] = []
+        self.pruned: list[bool] = []
+        self.cert_node: list[int] = []
+        self.cert_kernel: list[int] = []
+        self.cert_lam: list[float] = []
+        self.cert_values: list[np.ndarray] = []
+        self._keys: dict[Any, int] = {}
+
+    def node(self, lo: np.ndarray, hi: np.ndarray, parent: int = -1, side: int = -1) -> int:
+        self.lo.append(np.asarray(lo, dtype=np.float64))
+        self.hi.append(np.asarray(hi, dtype=np.float64))
+        self.parent.append(int(parent))
+        self.side.append(int(side))
+        self.split.append((math.nan, math.nan, math.nan))
+        self.cert.append(-1)
+        self.pruned.append(False)
+        return len(self.parent) - 1
+
+    def set_split(self, i: int, s: int, a: int, mid: float) -> None:
+        self.split[i] = (float(s), float(a), float(mid))
+
+    def certificate(self, i: int, box_node: int, kernel: int, lam: float, values: np.ndarray, key: Any = None,
+                    prune: bool = False) -> None:
+        """Node ``i`` is bounded (or, with ``prune``, proven infeasible) by ``(lam, values)`` on ``box_node``'s box."""
+        key = (key, prune) if key is not None else None
+        j = self._keys.get(key) if key is not None else None
+        if j is None:
+            j = len(self.cert_node)
+            self.cert_node.append(int(box_node))
+            self.cert_kernel.append(int(kernel))
+            self.cert_lam.append(math.nan if prune else float(lam))
+            self.cert_values.append(np.asarray(values, dtype=np.float64))
+            if key is not None:
+                self._keys[key] = j
+        self.cert[i] = j
+        self.pruned[i] = bool(prune)
+
+    def build(self) -> LowerProof:
+        S, A = self.S, self.A
+        n = len(self.parent)
+        return LowerProof(
+            lo=np.array(self.lo, dtype=np.float64).reshape(n, S, A),
+            hi=np.array(self.hi, dtype=np.float64).reshape(n, S, A),
+            parent=np.array(self.parent, dtype=np.int64), side=np.array(self.side, dtype=np.int64),
+            split=np.array(self.split, dtype=np.float64).reshape(n, 3), cert=np.array(self.cert, dtype=np.int64),
+            pruned=np.array(self.pruned, dtype=bool), cert_node=np.array(self.cert_node, dtype=np.int64),
+            cert_kernel=np.array(self.cert_kernel, dtype=np.int64),
+            cert_lam=np.array(self.cert_lam, dtype=np.float64),
+            cert_values=np.array(self.cert_values, dtype=np.float64).reshape(len(self.cert_node), S),
+        )
+
+
+def _fq(x: float):
+    from ._bnb_exact import _fmpq
+
+    return _fmpq(*float(x).as_integer_ratio())
+
+
+def _side_holds(plo: np.ndarray, phi: np.ndarray, a: int, mid: float, side: int,
+                clo: np.ndarray | None, chi: np.ndarray | None) -> bool:
+    """Exact: the child's row ``(clo, chi)`` holds every simplex point of the parent's row on the side.
+
+    ``clo is None``: the side must be empty.
+    """
+    A = plo.shape[0]
+    L = [_fq(x) for x in plo.tolist()]
+    H = [_fq(x) for x in phi.tolist()]
+    m = _fq(mid)
+    if side == 0:
+        H[a] = min(H[a], m)
+    else:
+        L[a] = max(L[a], m)
+    sL, sH = sum(L, _fq(0.0)), sum(H, _fq(0.0))
+    empty = sL > 1 or sH < 1 or any(L[b] > H[b] for b in range(A))
+    if clo is None:
+        return bool(empty)
+    if empty:
+        return True  # nothing to hold
+    for b in range(A):
+        lb = max(L[b], 1 - (sH - H[b]))  # pi_b >= L_b and pi_b = 1 - sum_{c != b} pi_c >= 1 - sum_{c != b} H_c
+        ub = min(H[b], 1 - (sL - L[b]))
+        if _fq(clo[b]) > lb or _fq(chi[b]) < ub:
+            return False
+    return True
+
+
+def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any) -> float:
+    """Re-derive the lower end of ``proof`` for ``model`` exactly; ``-inf`` when the proof is not valid.
+
+    ``checkers(k)`` returns the :class:`rcmdp_lp._bnb_exact.ExactBoxChecker` of certificate kernel ``k``
+    (``-1``: the model's own set). Returns the proven lower end rounded down to a float (``inf`` when every
+    leaf is proven infeasible).
+    """
+    from ._bnb_exact import round_down
+
+    S, A = model.S, model.A
+    p = proof
+    try:
+        n = p.nodes
+        m_c = int(p.cert_node.shape[0])
+        shapes_ok = (p.lo.shape == p.hi.shape == (n, S, A) and p.parent.shape == p.side.shape == p.cert.shape
+                     == p.pruned.shape == (n,) and p.split.shape == (n, 3) and p.cert_kernel.shape == (m_c,)
+                     and p.cert_lam.shape == (m_c,) and p.cert_values.shape == (m_c, S))
+    except (AttributeError, TypeError):
+        return -math.inf
+    if n < 1 or not shapes_ok:
+        return -math.inf
+    if not (np.all(np.isfinite(p.lo)) and np.all(np.isfinite(p.hi)) and np.all(np.isfinite(p.cert_values))):
+        return -math.inf
+    # 1. the cover
+    if p.parent[0] != -1 or not (np.all(p.lo[0] == 0.0) and np.all(p.hi[0] == 1.0)):
+        return -math.inf
+    kids: dict[int, dict[int, int]] = {}
+    for i in range(1, n):
+        par, sd = int(p.parent[i]), int(p.side[i])
+        if not 0 <= par < i or sd not in (0, 1) or sd in kids.setdefault(par, {}):
+            return -math.inf
+        kids[par][sd] = i
+    for par, sides in kids.items():
+        s_f, a_f, mid = p.split[par]
+        if not (math.isfinite(s_f) and math.isfinite(a_f) and math.isfinite(mid)):
+            return -math.inf
+        s, a = int(s_f), int(a_f)
+        if s != s_f or a != a_f or not (0 <= s < S and 0 <= a < A) or p.pruned[par]:
+            return -math.inf
+        for sd in (0, 1):
+            c = sides.get(sd)
+            if c is not None:
+                # every other state: the child's box at least the parent's (its policies need not be re-derived)
+                other = np.ones(S, dtype=bool)
+                other[s] = False
+                if np.any(p.lo[c][other] > p.lo[par][other]) or np.any(p.hi[c][other] < p.hi[par][other]):
+                    return -math.inf
+                if not _side_holds(p.lo[par][s], p.hi[par][s], a, mid, sd, p.lo[c][s], p.hi[c][s]):
+                    return -math.inf
+            elif not _side_holds(p.lo[par][s], p.hi[par][s], a, mid, sd, None, None):
+                return -math.inf
+    # 2. and 3. the bounds, the prunes
+    exact: dict[int, float] = {}
+
+    def ancestor_or_self(anc: int, i: int) -> bool:
+        while i >= 0:
+            if i == anc:
+                return True
+            i = int(p.parent[i])
+        return False
+
+    bound = np.full(n, -math.inf)
+    proven_lower = math.inf
+    for i in range(n):
+        par = int(p.parent[i])
+        b = bound[par] if par >= 0 else -math.inf
+        j = int(p.cert[i])
+        infeasible = False
+        if j >= m_c:
+            return -math.inf
+        if j >= 0:
+            box = int(p.cert_node[j])
+            k = int(p.cert_kernel[j])
+            chk = checkers(k)
+            if chk is None or not 0 <= box < n or not ancestor_or_self(box, i):
+                return -math.inf
+            if p.pruned[i]:
+                if box != i or not math.isnan(p.cert_lam[j]):
+                    return -math.inf
+                key = ("prune", j)
+                if key not in exact:
+                    exact[key] = bool(chk.infeasible(p.lo[box], p.hi[box], p.cert_values[j]))
+                infeasible = exact[key]
+            else:
+                lam = float(p.cert_lam[j])
+                if not (math.isfinite(lam) and lam >= 0):
+                    return -math.inf
+                if j not in exact:
+                    e = chk.lagrangian_bound(p.lo[box], p.hi[box], lam, p.cert_values[j])
+                    exact[j] = math.inf if e is None else round_down(e)  # None: the box holds no policy
+                b = max(b, exact[j])
+        elif p.pruned[i]:
+            return -math.inf
+        bound[i] = b
+        if i not in kids and not infeasible:
+            proven_lower = min(proven_lower, b)
+    return proven_lower
