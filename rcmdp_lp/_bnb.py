@@ -291,9 +291,9 @@ class Reference:
           ``"exact-bnb"`` / ``"exact-partial"`` lower end rests on the search
           tree: with ``tree=True`` (default) ``lower_proof`` must be kept and
           re-derive at least ``lower`` on its own (the boxes cover the policy
-          space, every certificate and prune re-derived exactly;
-          :mod:`rcmdp_lp._bnb_proof`; this costs about as much as the search's
-          exact pass). ``tree=False`` skips that, and only
+          space, every certificate and prune re-derived exactly, best first
+          until ``lower`` is reached; :mod:`rcmdp_lp._bnb_proof`; this costs
+          about as much as the search's exact pass). ``tree=False`` skips that, and only
           ``lower <= upper`` and ``lower <= max c / (1 - gamma)`` are checked
           above the root (no policy costs more; a larger lower end would claim
           infeasibility, which only the ``"infeasible"`` status proves);
@@ -362,7 +362,7 @@ class Reference:
 
             if not isinstance(self.lower_proof, LowerProof):
                 return False
-            if not verify_lower_proof(model, self.lower_proof, _proof_checkers(model)) >= self.lower:
+            if not verify_lower_proof(model, self.lower_proof, _proof_checkers(model), self.lower) >= self.lower:
                 return False
         return True
 

@@ -185,13 +185,21 @@ def _side_holds(plo: np.ndarray, phi: np.ndarray, a: int, mid: float, side: int,
     return True
 
 
-def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any) -> float:
+def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: float | None = None) -> float:
     """Re-derive the lower end of ``proof`` for ``model`` exactly; ``-inf`` when the proof is not valid.
 
     ``checkers(k)`` returns the :class:`rcmdp_lp._bnb_exact.ExactBoxChecker` of certificate kernel ``k``
-    (``-1``: the model's own set). Returns the proven lower end rounded down to a float (``inf`` when every
-    leaf is proven infeasible).
+    (``-1``: the model's own set). The tree is replayed best first from the root: a *frontier* of nodes
+    that covers the policy space, whose smallest bound is a proven lower end at every moment. The node
+    with the smallest bound is replaced by its children once its split is checked (step 1 of the module
+    docstring), each child bounded by the larger of its parent's bound and its own certificate's, a
+    pruned child dropped when its prune is re-proven. With a ``target`` the replay stops as soon as the
+    frontier's minimum reaches it (only the part of the tree that the claim needs is checked); without
+    one, or when the leaves are reached first, it runs to the leaves. Returns the frontier's minimum
+    rounded down to a float (``inf`` when every box is proven infeasible).
     """
+    import heapq
+
     from ._bnb_exact import round_down
 
     S, A = model.S, model.A
@@ -208,7 +216,7 @@ def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any) -> float:
         return -math.inf
     if not (np.all(np.isfinite(p.lo)) and np.all(np.isfinite(p.hi)) and np.all(np.isfinite(p.cert_values))):
         return -math.inf
-    # 1. the cover
+    # the tree's shape: node 0 the box of all policies, parents first, one child per side at most
     if p.parent[0] != -1 or not (np.all(p.lo[0] == 0.0) and np.all(p.hi[0] == 1.0)):
         return -math.inf
     kids: dict[int, dict[int, int]] = {}
@@ -217,27 +225,31 @@ def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any) -> float:
         if not 0 <= par < i or sd not in (0, 1) or sd in kids.setdefault(par, {}):
             return -math.inf
         kids[par][sd] = i
-    for par, sides in kids.items():
+    if np.any(p.pruned[list(kids)]) if kids else False:  # a pruned box is not split
+        return -math.inf
+
+    def split_holds(par: int) -> bool:
+        """Step 1: the children of ``par`` cover its policies on both sides of its split (exact)."""
         s_f, a_f, mid = p.split[par]
         if not (math.isfinite(s_f) and math.isfinite(a_f) and math.isfinite(mid)):
-            return -math.inf
+            return False
         s, a = int(s_f), int(a_f)
-        if s != s_f or a != a_f or not (0 <= s < S and 0 <= a < A) or p.pruned[par]:
-            return -math.inf
+        if s != s_f or a != a_f or not (0 <= s < S and 0 <= a < A):
+            return False
+        other = np.ones(S, dtype=bool)
+        other[s] = False
         for sd in (0, 1):
-            c = sides.get(sd)
-            if c is not None:
-                # every other state: the child's box at least the parent's (its policies need not be re-derived)
-                other = np.ones(S, dtype=bool)
-                other[s] = False
-                if np.any(p.lo[c][other] > p.lo[par][other]) or np.any(p.hi[c][other] < p.hi[par][other]):
-                    return -math.inf
-                if not _side_holds(p.lo[par][s], p.hi[par][s], a, mid, sd, p.lo[c][s], p.hi[c][s]):
-                    return -math.inf
-            elif not _side_holds(p.lo[par][s], p.hi[par][s], a, mid, sd, None, None):
-                return -math.inf
-    # 2. and 3. the bounds, the prunes
-    exact: dict[int, float] = {}
+            c = kids[par].get(sd)
+            if c is None:
+                if not _side_holds(p.lo[par][s], p.hi[par][s], a, mid, sd, None, None):
+                    return False
+                continue
+            # every other state: the child's box at least the parent's
+            if np.any(p.lo[c][other] > p.lo[par][other]) or np.any(p.hi[c][other] < p.hi[par][other]):
+                return False
+            if not _side_holds(p.lo[par][s], p.hi[par][s], a, mid, sd, p.lo[c][s], p.hi[c][s]):
+                return False
+        return True
 
     def ancestor_or_self(anc: int, i: int) -> bool:
         while i >= 0:
@@ -246,39 +258,65 @@ def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any) -> float:
             i = int(p.parent[i])
         return False
 
-    bound = np.full(n, -math.inf)
-    proven_lower = math.inf
-    for i in range(n):
-        par = int(p.parent[i])
-        b = bound[par] if par >= 0 else -math.inf
+    exact: dict[Any, Any] = {}
+
+    def own_bound(i: int) -> float | None:
+        """Step 2: the node's own certificate's exact bound (-inf without one); None when it is not valid."""
         j = int(p.cert[i])
-        infeasible = False
+        if j < 0:
+            return -math.inf
         if j >= m_c:
+            return None
+        box, k, lam = int(p.cert_node[j]), int(p.cert_kernel[j]), float(p.cert_lam[j])
+        chk = checkers(k)
+        if chk is None or not 0 <= box < n or not ancestor_or_self(box, i) or not (math.isfinite(lam) and lam >= 0):
+            return None
+        if j not in exact:
+            e = chk.lagrangian_bound(p.lo[box], p.hi[box], lam, p.cert_values[j])
+            exact[j] = math.inf if e is None else round_down(e)  # None: the box holds no policy
+        return exact[j]
+
+    def prune_holds(i: int) -> bool | None:
+        """Step 3: the prune of node ``i`` re-proven; None when its certificate is not a valid prune."""
+        j = int(p.cert[i])
+        if not 0 <= j < m_c:
+            return None
+        box, k = int(p.cert_node[j]), int(p.cert_kernel[j])
+        chk = checkers(k)
+        if chk is None or box != i or not math.isnan(p.cert_lam[j]):
+            return None
+        key = ("prune", j)
+        if key not in exact:
+            exact[key] = bool(chk.infeasible(p.lo[box], p.hi[box], p.cert_values[j]))
+        return exact[key]
+
+    if p.pruned[0]:
+        return -math.inf
+    b0 = own_bound(0)
+    if b0 is None:
+        return -math.inf
+    frontier: list[tuple[float, int]] = [(b0, 0)]
+    reached = math.inf  # the smallest bound among the leaves reached
+    while frontier and (target is None or frontier[0][0] < target):
+        b, i = heapq.heappop(frontier)
+        if i not in kids:
+            reached = min(reached, b)
+            if target is not None and reached < target:
+                return reached  # a leaf below the claim: the claim is not proven
+            continue
+        if not split_holds(i):
             return -math.inf
-        if j >= 0:
-            box = int(p.cert_node[j])
-            k = int(p.cert_kernel[j])
-            chk = checkers(k)
-            if chk is None or not 0 <= box < n or not ancestor_or_self(box, i):
+        for c in kids[i].values():
+            if p.pruned[c]:
+                held = prune_holds(c)
+                if held is None:
+                    return -math.inf
+                if held:
+                    continue
+                heapq.heappush(frontier, (b, c))  # not re-proven: the parent's bound covers it
+                continue
+            own = own_bound(c)
+            if own is None:
                 return -math.inf
-            if p.pruned[i]:
-                if box != i or not math.isnan(p.cert_lam[j]):
-                    return -math.inf
-                key = ("prune", j)
-                if key not in exact:
-                    exact[key] = bool(chk.infeasible(p.lo[box], p.hi[box], p.cert_values[j]))
-                infeasible = exact[key]
-            else:
-                lam = float(p.cert_lam[j])
-                if not (math.isfinite(lam) and lam >= 0):
-                    return -math.inf
-                if j not in exact:
-                    e = chk.lagrangian_bound(p.lo[box], p.hi[box], lam, p.cert_values[j])
-                    exact[j] = math.inf if e is None else round_down(e)  # None: the box holds no policy
-                b = max(b, exact[j])
-        elif p.pruned[i]:
-            return -math.inf
-        bound[i] = b
-        if i not in kids and not infeasible:
-            proven_lower = min(proven_lower, b)
-    return proven_lower
+            heapq.heappush(frontier, (max(b, own), c))
+    return min(reached, frontier[0][0]) if frontier else reached

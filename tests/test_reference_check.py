@@ -192,8 +192,17 @@ def test_kept_proof_re_derives_the_raised_lower_end(branched):
     assert ref.lower_check == "exact-bnb" and ref.lower > ref.lagrangian_lower, (name, ref)
     p = ref.lower_proof
     assert p is not None and p.nodes > 1 and np.any(np.isfinite(p.split[:, 2])), (name, p)
-    assert _proven(m, p) >= ref.lower, name
+    full = _proven(m, p)
+    assert full >= ref.lower, name
     assert ref.check(m) and ref.check(m, tree=False), name
+    # with a target the replay stops once the frontier reaches it; above what the tree proves it fails
+    from rcmdp_lp._bnb import _proof_checkers
+    from rcmdp_lp._bnb_proof import verify_lower_proof
+
+    assert ref.lower <= verify_lower_proof(m, p, _proof_checkers(m), ref.lower) <= full, name
+    assert verify_lower_proof(m, p, _proof_checkers(m), math.nextafter(full, math.inf)) <= full, name
+    assert not dataclasses.replace(ref, lower=math.nextafter(full, math.inf), gap=ref.upper - math.nextafter(
+        full, math.inf)).check(m) or full >= ref.upper, name
     # the proof re-derives for this model: the same tree under a higher budget proves no more than the
     # search on that model could, and the result of another model fails its own upper-end checks anyway
     assert _proven(m.replace(budget=m.budget + 1.0), p) <= _proven(m, p) + 1e-12, name
