@@ -223,11 +223,13 @@ class Reference:
         robust MDP at ``lam`` from which ``lagrangian_lower`` is derived
         (:meth:`check` re-derives it). None for scenario sets.
     lower_proof : LowerProof or None
-        The search tree behind an ``"exact-bnb"`` / ``"exact-partial"`` lower
-        end: every box with its certificate, the splits that make the boxes
-        cover the policy space, the prunes (:mod:`rcmdp_lp._bnb_proof`).
-        :meth:`check` re-derives the lower end from it alone. None for the
-        other lower ends.
+        The search tree behind a lower end raised above the root (and, for
+        scenario sets, always: its root is the root's certificate): every box
+        with its certificate, the splits that make the boxes cover the policy
+        space, the prunes (:mod:`rcmdp_lp._bnb_proof`). :meth:`check`
+        re-derives the lower end from it alone. None when the lower end is
+        the root's bound of a row-wise or s-rectangular set (``root_values``
+        proves it).
     tol : float
         The ``tol`` of the search (``status`` is ``"optimal"`` exactly when
         ``gap <= tol``); NaN when not recorded.
@@ -287,9 +289,11 @@ class Reference:
           (``root_values``) must be kept: the root's bound is re-derived from
           it in exact arithmetic and must equal ``lagrangian_lower`` when the
           lower end is exact, and be at least it for ``"float"`` (the float
-          bound of the same values, less its rounding allowance). An
-          ``"exact-bnb"`` / ``"exact-partial"`` lower end rests on the search
-          tree: with ``tree=True`` (default) ``lower_proof`` must be kept and
+          bound of the same values, less its rounding allowance). A lower end
+          above the root (any ``lower_check``) rests on the search tree, and
+          for scenario sets the root's certificate is the tree's root (its exact
+          bound must equal ``lagrangian_lower``, or be at least it for
+          ``"float"``): with ``tree=True`` (default) ``lower_proof`` must be kept and
           re-derive at least ``lower`` on its own (the boxes cover the policy
           space, every certificate and prune re-derived exactly, best first
           until ``lower`` is reached; :mod:`rcmdp_lp._bnb_proof`; this costs
@@ -357,12 +361,20 @@ class Reference:
                 return False
         if not bool(self.lower <= self.upper and self.gap == self.upper - self.lower):
             return False
-        if tree and self.lower_check in ("exact-bnb", "exact-partial") and self.lower > self.lagrangian_lower:
-            from ._bnb_proof import LowerProof, verify_lower_proof
+        # the lower end above the root rests on the search tree; for scenario sets the root's own certificate
+        # is the tree's root
+        scenario = model.ambiguity.rectangularity == "none"
+        if tree and (scenario or self.lower > self.lagrangian_lower):
+            from ._bnb_proof import LowerProof, root_bound, verify_lower_proof
 
             if not isinstance(self.lower_proof, LowerProof):
                 return False
-            if not verify_lower_proof(model, self.lower_proof, _proof_checkers(model), self.lower) >= self.lower:
+            checkers = _proof_checkers(model)
+            if scenario:
+                r = root_bound(model, self.lower_proof, checkers)
+                if not (r >= self.lagrangian_lower if self.lower_check == "float" else r == self.lagrangian_lower):
+                    return False
+            if not verify_lower_proof(model, self.lower_proof, checkers, self.lower) >= self.lower:
                 return False
         return True
 
@@ -1076,7 +1088,8 @@ def reference_optimum(
             search.add(pi_c, None, "candidate")
 
     # the search tree, kept only for the exact pass over the lower end (_exact_lower)
-    keep_tree = certify is not None and exact_lower and not m.is_sparse
+    # (and as the proof a result keeps: Reference.lower_proof, also for a float lower end)
+    keep_tree = certify is not None and not m.is_sparse
 
     def process(lo_: np.ndarray, hi_: np.ndarray, node: _Node | None
                 ) -> tuple[float, tuple, _Lagrangian | None, BoxSolution | None]:
@@ -1224,13 +1237,17 @@ def reference_optimum(
 
             lower = root_lb = round_down(exact_root_bound_csr(m, root_cert[2], root_cert[3]))
             lower_check = "exact-root"
-    elif keep_tree:
+    elif keep_tree and exact_lower:
         lower, root_lb, lower_check = _exact_lower(m, lower, root_lb, root_rec,
                                                    exact_time if exact_time is not None else max(10.0, 0.25 * time_limit))
         if lower_check in ("exact-bnb", "exact-partial"):
             lower_proof = _tree_proof(m, root_rec)
             if lower_proof is None:  # not expected: then the lower end is only what check() can re-prove
                 lower, lower_check = root_lb, "exact-root"
+    elif keep_tree and lower > root_lb:  # a float lower end raised by the search: the tree is its proof too
+        lower_proof = _tree_proof(m, root_rec)
+        if lower_proof is None:
+            lower = root_lb
 
     # certification of the best float candidates
     policy = None

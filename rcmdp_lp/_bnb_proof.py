@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LowerProof", "ProofBuilder", "verify_lower_proof"]
+__all__ = ["LowerProof", "ProofBuilder", "verify_lower_proof", "root_bound"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -320,3 +320,27 @@ def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: flo
                 return -math.inf
             heapq.heappush(frontier, (max(b, own), c))
     return min(reached, frontier[0][0]) if frontier else reached
+
+
+def root_bound(model: Any, proof: LowerProof, checkers: Any) -> float:
+    """The exact bound of the root's certificate, rounded down (``-inf`` if it has none or it is not valid).
+
+    For scenario sets this is the root certificate that ``Reference.lagrangian_lower`` reports.
+    """
+    from ._bnb_exact import round_down
+
+    try:
+        j = int(proof.cert[0])
+        if proof.parent[0] != -1 or proof.pruned[0] or not 0 <= j < proof.cert_node.shape[0]:
+            return -math.inf
+        box, k, lam = int(proof.cert_node[j]), int(proof.cert_kernel[j]), float(proof.cert_lam[j])
+        v = proof.cert_values[j]
+        lo, hi = proof.lo[0], proof.hi[0]
+    except (AttributeError, TypeError, IndexError):
+        return -math.inf
+    chk = checkers(k)
+    if (chk is None or box != 0 or not (math.isfinite(lam) and lam >= 0) or v.shape != (model.S,)
+            or not np.all(np.isfinite(v)) or lo.shape != (model.S, model.A) or not (np.all(lo == 0.0) and np.all(hi == 1.0))):
+        return -math.inf
+    e = chk.lagrangian_bound(lo, hi, lam, v)
+    return math.inf if e is None else round_down(e)

@@ -219,7 +219,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
 
     improve(root)
     # the tree, kept as the proof of the lower end (rcmdp_lp._bnb_proof; Reference.check re-derives it)
-    tree = ProofBuilder(S, A) if exact_lower else None
+    tree = ProofBuilder(S, A)
     if tree is not None:
         root.node = tree.node(lo, hi)
         tree.certificate(root.node, root.node, root.k, root.lam, root.v)
@@ -335,5 +335,5 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
         lagrangian_lower=root_exact if lower_check != "float" else root.bound,
         min_constraint=umin, boxes=boxes, open_boxes=len(open_boxes), seconds=time.perf_counter() - t0,
         upper_source=inc[2], epigraph=epi_status, lower_check=lower_check,
-        lower_proof=tree.build() if (tree is not None and lower_check == "exact-bnb") else None, tol=tol,
+        lower_proof=tree.build(), tol=tol,
     )

@@ -72,9 +72,17 @@ def full_box(S: int, A: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _made_here(K: Any, kernel: Any, model: RCMDP) -> bool:
-    """Whether ``K`` is a dense kernel :func:`box_pi` made itself (not the caller's ``kernel``, not the model's rows)."""
-    return (isinstance(K, np.ndarray) and K is not kernel and K is not model.transitions and K.flags.c_contiguous
-            and K.flags.writeable)
+    """Whether ``K`` is a dense kernel :func:`box_pi` made itself (not the caller's ``kernel``, not the model's rows).
+
+    Memory, not identity, decides: a view of the model's rows (or of the caller's kernel) is never written
+    over, whatever its flags say (a model's arrays lose their read-only flag through pickle in older code).
+    """
+    if not (isinstance(K, np.ndarray) and K.flags.c_contiguous and K.flags.writeable):
+        return False
+    for other in (kernel, model.transitions):
+        if isinstance(other, np.ndarray) and np.may_share_memory(K, other):
+            return False
+    return True
 
 
 def greedy_fill(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -11,7 +11,8 @@ import numpy as np
 from .sets import AmbiguitySet, L1Ball
 from .sets.base import check_ambiguity
 from ._validation import (
-    as_float_array, check_choice, check_gamma, check_stochastic, is_sparse, normalize_rows, sparse_transitions,
+    as_float_array, check_choice, check_gamma, check_stochastic, is_sparse, normalize_rows, restore_frozen,
+    sparse_transitions,
 )
 
 __all__ = ["RCMDP", "require_dense", "DENSE_LIMIT"]
@@ -147,6 +148,10 @@ class RCMDP:
             object.__setattr__(self, name, _ro(val))
         object.__setattr__(self, "budget", float(b))
         object.__setattr__(self, "gamma", g)
+
+    def __setstate__(self, state: dict) -> None:
+        """Unpickling (and ``copy.deepcopy``) keeps the arrays read-only (:func:`restore_frozen`)."""
+        restore_frozen(self, state)
 
     # ------------------------------------------------------------------
     @property

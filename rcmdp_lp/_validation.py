@@ -25,6 +25,7 @@ __all__ = [
     "as_rng",
     "is_sparse",
     "sparse_transitions",
+    "restore_frozen",
 ]
 
 #: Tolerance for "sums to one" checks on probability rows (issue 2).
@@ -436,3 +437,29 @@ def _canonical_csr(x: Any, shape: tuple[int, int], S: int) -> Any:
 def tol_sum(S: int) -> float:
     """The rounding allowance ``8 eps S`` under which :func:`normalize_rows` leaves a row alone."""
     return 8.0 * np.finfo(float).eps * S
+
+
+def restore_frozen(obj: Any, state: dict) -> None:
+    """``__setstate__`` of the package's frozen objects: restore ``state`` with every array read-only again.
+
+    Pickle (and ``copy.deepcopy``, and the process pools of joblib and multiprocessing) recreate numpy
+    arrays writeable, whatever their flag was; a model whose nominal rows could be written over would let
+    a solver's in-place work change the model it certifies. Arrays, the arrays of scipy sparse matrices and
+    arrays one level down in tuples and lists are frozen.
+    """
+    def freeze(v: Any) -> None:
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+        elif hasattr(v, "tocsr") and hasattr(v, "data"):  # a scipy sparse matrix or array
+            for name in ("data", "indices", "indptr", "row", "col", "offsets"):
+                a = getattr(v, name, None)
+                if isinstance(a, np.ndarray):
+                    a.setflags(write=False)
+        elif isinstance(v, (tuple, list)):
+            for x in v:
+                if isinstance(x, np.ndarray):
+                    x.setflags(write=False)
+
+    for k, v in state.items():
+        freeze(v)
+        object.__setattr__(obj, k, v)

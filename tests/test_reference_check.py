@@ -326,3 +326,65 @@ def test_kept_proof_counts_a_false_prune_with_its_parents_bound():
     narrowed = lo_b.copy()
     narrowed[0, 0] = 0.6  # side 1 is pi_00 >= 0.5: policies with pi_00 in [0.5, 0.6) are in no child
     assert _proven(m, tree(False, narrowed)) == -math.inf
+
+
+def test_scenario_and_float_lower_ends_cannot_be_forged():
+    """Review defects: a scenario result's lagrangian_lower was trusted as given (no root certificate kept),
+    and a "float" lower end above the root was not checked at all. Both now rest on the kept tree."""
+    # scenario: the root's certificate is the tree's root; raising lower and lagrangian_lower together fails
+    m = _scenario(instance(2), 2)
+    ref = reference_optimum(m, time_limit=10, tol=1e-6)
+    assert ref.check(m) and ref.lower_proof is not None
+    for how in ("exact-root", "exact-bnb", "float"):
+        forged = dataclasses.replace(ref, lower=ref.upper, lagrangian_lower=ref.upper, gap=0.0, lower_check=how)
+        assert not forged.check(m), how
+    assert not dataclasses.replace(ref, lower_proof=None).check(m)
+    assert dataclasses.replace(ref, lower_proof=None).check(m, tree=False)  # the documented limit of tree=False
+    # float: the same raised lower end, relabelled "float", and a policy-less claim of infeasibility-like size
+    m = instance(1)
+    ref = reference_optimum(m, time_limit=10)
+    assert ref.check(m) and ref.lower > ref.lagrangian_lower
+    forged = dataclasses.replace(ref, lower=ref.upper, gap=0.0, lower_check="float")
+    assert not forged.check(m)
+    top = float(np.max(m.costs)) / (1 - m.gamma)
+    none = dataclasses.replace(ref, policy=None, certificate=None, cost_certificate=None, upper=math.inf,
+                               gap=math.inf, status="time_limit", lower=top, lower_check="float")
+    assert not none.check(m)
+    # a genuine float lower end (exact_lower=False) keeps its tree and checks
+    flt = reference_optimum(m, time_limit=10, exact_lower=False)
+    assert flt.lower_check == "float" and flt.lower > flt.lagrangian_lower and flt.lower_proof is not None
+    assert flt.check(m)
+
+
+def _zero_min_constraint(seed: int) -> RCMDP:
+    """Action 0 has constraint cost 0 everywhere, so the constraint's minimiser has constant values and the
+    adversary returns the nominal rows themselves (the path that wrote over them)."""
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.ones(3), size=(3, 2))
+    return RCMDP(transitions=P, costs=rng.uniform(0, 1, (3, 2)), constraint_costs=[[0.0, 1.0]] * 3, budget=3.0,
+                 gamma=0.8, initial=[1.0, 0.0, 0.0], ambiguity=L1Ball(0.3))
+
+
+def test_an_unpickled_model_is_read_only_and_not_changed_by_a_solve():
+    """Review defect: pickle (and joblib workers) gave the model writeable arrays, and reference_optimum wrote
+    worst-case rows over its nominal transitions: the result certified the drifted model. Unpickling now
+    re-freezes every array, and box_pi never writes into memory the model's rows share."""
+    import copy
+    import pickle
+
+    m0 = _zero_min_constraint(3)
+    for m in (pickle.loads(pickle.dumps(m0)), copy.deepcopy(m0)):
+        ref = reference_optimum(m, time_limit=10)
+        assert np.array_equal(m.transitions, m0.transitions) and m.digest() == m0.digest()  # (failed when pickled)
+        assert ref.check(m0) and ref.status == "optimal", ref
+        for a in (m.transitions, m.costs, m.constraint_costs, m.initial, m.ambiguity.radius):
+            assert not a.flags.writeable
+    sc = pickle.loads(pickle.dumps(_scenario(instance(2), 2)))
+    assert not sc.ambiguity.kernels.flags.writeable
+    # the second line of defence: an unpickled model whose rows are made writeable again (as they came out of
+    # pickle before) is not written over either (box_pi tests memory, not identity)
+    m = pickle.loads(pickle.dumps(_zero_min_constraint(4)))
+    m.transitions.setflags(write=True)
+    before = m.transitions.copy()
+    ref = reference_optimum(m, time_limit=10)
+    assert np.array_equal(m.transitions, before), np.max(np.abs(m.transitions - before))

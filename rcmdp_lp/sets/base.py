@@ -48,7 +48,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .._validation import as_float_array
+from .._validation import as_float_array, restore_frozen
 
 __all__ = ["AmbiguitySet", "RECTANGULARITIES", "WORST_METHODS", "register", "unregister", "registered",
            "ambiguity_from_dict", "check_ambiguity", "expected_sets"]
@@ -144,6 +144,10 @@ class AmbiguitySet(abc.ABC):
         ``None`` for sets without per-entry parameters (L1, L-infinity).
         """
         return None
+
+    def __setstate__(self, state: dict) -> None:
+        """Unpickling (and ``copy.deepcopy``) keeps the set's arrays read-only (``restore_frozen``)."""
+        restore_frozen(self, state)
 
     def validate(self, S: int, A: int) -> None:
         """Check the set's parameters against a model with ``S`` states and ``A`` actions (``ValueError``)."""
