@@ -108,6 +108,7 @@ from ._mdp import policy_values
 from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_values, worst
 from ._evaluate import check_policy
 from ._model import RCMDP
+from ._bnb_proof import infeasibility_proof
 from ._reference import _check_model, _Lagrangian, budget_margin, default_lam_max, feasibility_tol
 from ._validation import as_float_array, check_choice
 
@@ -229,10 +230,12 @@ class Reference:
         space, the prunes (:mod:`rcmdp_lp._bnb_proof`). :meth:`check`
         re-derives the lower end from it alone. None when the lower end is
         the root's bound of a row-wise or s-rectangular set (``root_values``
-        proves it).
+        proves it). For ``"infeasible"``: one box, all policies, pruned by the
+        ``uhat``-minimiser's values (the proof that no policy meets ``d0``).
     tol : float
         The ``tol`` of the search (``status`` is ``"optimal"`` exactly when
-        ``gap <= tol``); NaN when not recorded.
+        ``gap <= tol``). :meth:`check` needs it (NaN, the default of a
+        hand-made result, fails).
 
     Examples
     --------
@@ -301,11 +304,13 @@ class Reference:
           ``lower <= upper`` and ``lower <= max c / (1 - gamma)`` are checked
           above the root (no policy costs more; a larger lower end would claim
           infeasibility, which only the ``"infeasible"`` status proves);
-        - **the status**: with ``tol`` recorded, ``"optimal"`` exactly when
-          ``gap <= tol``;
+        - **the status**: one of the documented values, ``tol`` finite and
+          positive, ``"optimal"`` exactly when ``gap <= tol``;
         - **the bracket**: ``lower <= upper`` and ``gap == upper - lower``
           (both ``inf`` and ``gap == 0`` when infeasible, where ``certificate``
-          must be a valid ``"violates"`` certificate of ``policy``).
+          must be a valid ``"violates"`` certificate of ``policy`` about the
+          model's own ``d0``, and, with ``tree``, ``lower_proof`` must re-prove
+          ``min_pi uhat^pi(p0) > d0`` exactly).
 
         False for the ``*_uncertified`` statuses: nothing was proven.
         """
@@ -313,11 +318,25 @@ class Reference:
 
         if self.status.endswith("_uncertified"):
             return False
+        if self.status not in _STATUSES:
+            return False
+        if not (isinstance(self.tol, float) and math.isfinite(self.tol) and self.tol > 0):
+            return False
         if self.status == "infeasible":
+            # the "violates" certificate of the uhat-minimiser, about the model's own d0, and the proof that
+            # no policy meets d0 (the minimiser's values bound min_pi uhat above d0, exactly)
             c = self.certificate
-            return bool(self.lower == self.upper == math.inf and self.gap == 0.0 and c is not None
-                        and c.which == "constraint" and c.verdict == "violates"
-                        and verify(model, c, policy=self.policy))
+            if not (self.lower == self.upper == math.inf and self.gap == 0.0 and c is not None
+                    and c.which == "constraint" and c.verdict == "violates"):
+                return False
+            rep = verify_report(model, c, policy=self.policy)
+            if not (rep.ok and rep.threshold is not None and Fraction(rep.threshold) == Fraction(model.budget)):
+                return False
+            if tree:
+                from ._bnb_proof import infeasibility_holds
+
+                return infeasibility_holds(model, self.lower_proof, _proof_checkers(model))
+            return True
         if self.policy is not None:
             c, cc = self.certificate, self.cost_certificate
             if c is None or cc is None or c.which != "constraint" or cc.which != "cost":
@@ -332,9 +351,8 @@ class Reference:
             return False
         if self.lower_check == "exact-root" and self.lower != self.lagrangian_lower:
             return False
-        if not math.isnan(self.tol) and self.status in ("optimal", "time_limit", "incomplete"):
-            if (self.status == "optimal") != (self.gap <= self.tol):
-                return False
+        if self.status in ("optimal", "time_limit", "incomplete") and (self.status == "optimal") != (self.gap <= self.tol):
+            return False
         # no policy has a robust cost above max c / (1 - gamma): a larger lower end claims infeasibility,
         # which only the "infeasible" status proves
         if math.isnan(self.lower) or self.lower == math.inf:
@@ -380,6 +398,42 @@ class Reference:
 
 
 _LOWER_CHECKS = ("exact-bnb", "exact-partial", "exact-root", "float")
+#: The statuses of a certified result (``*_uncertified`` ones never check).
+_STATUSES = ("optimal", "time_limit", "incomplete", "infeasible", "no_feasible_policy")
+
+
+class _SparseRootChecker:
+    """The exact checker of a sparse model's proofs: the box of all policies only (sparse models do not branch).
+
+    ``lagrangian_bound`` is :func:`rcmdp_lp._bnb_exact.exact_root_bound_csr`; ``infeasible`` the same bound
+    with the constraint cost as the cost at ``lam = 0`` (a lower bound on ``min_pi uhat^pi(p0)``), above
+    ``d0``. Another box raises ValueError (the proof is then not valid).
+    """
+
+    def __init__(self, model: RCMDP) -> None:
+        from ._sparse_cert import sparse_supported
+
+        if not sparse_supported(model.ambiguity):
+            raise ValueError("no exact sparse rows for this set")
+        self.m = model
+
+    @staticmethod
+    def _full(lo: np.ndarray, hi: np.ndarray) -> None:
+        if not (np.all(np.asarray(lo) == 0.0) and np.all(np.asarray(hi) == 1.0)):
+            raise ValueError("a sparse model's proof holds the box of all policies only")
+
+    def lagrangian_bound(self, lo: np.ndarray, hi: np.ndarray, lam: float, v: np.ndarray) -> Fraction:
+        from ._bnb_exact import exact_root_bound_csr
+
+        self._full(lo, hi)
+        return exact_root_bound_csr(self.m, lam, v)
+
+    def infeasible(self, lo: np.ndarray, hi: np.ndarray, v_d: np.ndarray) -> bool:
+        from ._bnb_exact import exact_root_bound_csr
+
+        self._full(lo, hi)
+        md = self.m.replace(costs=self.m.constraint_costs)
+        return exact_root_bound_csr(md, 0.0, v_d) > Fraction(self.m.budget)
 
 
 def _proof_checkers(model: RCMDP) -> Callable[[int], Any]:
@@ -391,7 +445,9 @@ def _proof_checkers(model: RCMDP) -> Callable[[int], Any]:
 
     def get(k: int) -> Any:
         if k not in cache:
-            if k == -1:
+            if k == -1 and model.is_sparse:
+                cache[k] = _SparseRootChecker(model)
+            elif k == -1:
                 cache[k] = ExactBoxChecker(model) if model.ambiguity.rectangularity != "none" else None
             else:
                 from ._bnb_scenario import kernel_model
@@ -1077,7 +1133,7 @@ def reference_optimum(
             lower=math.inf, upper=math.inf, policy=sol_d.policy, gap=0.0, status="infeasible", method="robust-pi",
             certificate=cert, cost_certificate=None, upper_float=math.inf, lam=math.inf,
             lagrangian_lower=math.inf, min_constraint=umin, boxes=0, open_boxes=0,
-            seconds=time.perf_counter() - t0, tol=tol,
+            seconds=time.perf_counter() - t0, tol=tol, lower_proof=infeasibility_proof(S, A, sol_d.values),
         )
     if not math.isfinite(lam_max):
         lam_max = 1e8 * (1.0 + abs(sol_0.value(m)))

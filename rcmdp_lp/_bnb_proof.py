@@ -37,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LowerProof", "ProofBuilder", "verify_lower_proof", "root_bound"]
+__all__ = ["LowerProof", "ProofBuilder", "verify_lower_proof", "root_bound", "infeasibility_proof",
+           "infeasibility_holds"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,6 +199,13 @@ def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: flo
     one, or when the leaves are reached first, it runs to the leaves. Returns the frontier's minimum
     rounded down to a float (``inf`` when every box is proven infeasible).
     """
+    try:
+        return _verify(model, proof, checkers, target)
+    except (TypeError, ValueError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
+        return -math.inf  # a proof that cannot be read proves nothing
+
+
+def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None) -> float:
     import heapq
 
     from ._bnb_exact import round_down
@@ -344,3 +352,35 @@ def root_bound(model: Any, proof: LowerProof, checkers: Any) -> float:
         return -math.inf
     e = chk.lagrangian_bound(lo, hi, lam, v)
     return math.inf if e is None else round_down(e)
+
+
+def infeasibility_proof(S: int, A: int, values: np.ndarray, kernel: int = -1) -> LowerProof:
+    """The proof of an ``"infeasible"`` status: one node, the box of all policies, pruned by ``values``.
+
+    ``values`` are the float constraint values of the ``uhat``-minimiser (for a scenario set, of kernel
+    ``kernel``'s nominal model); :func:`infeasibility_holds` re-proves ``min_pi uhat^pi(p0) > d0`` from them.
+    """
+    B = ProofBuilder(S, A)
+    r = B.node(np.zeros((S, A)), np.ones((S, A)))
+    B.certificate(r, r, kernel, math.nan, values, prune=True)
+    return B.build()
+
+
+def infeasibility_holds(model: Any, proof: Any, checkers: Any) -> bool:
+    """Exact: ``proof``'s root is the box of all policies and its prune holds, so no policy meets ``d0``."""
+    try:
+        if not isinstance(proof, LowerProof) or proof.parent.shape[0] < 1 or not bool(proof.pruned[0]):
+            return False
+        lo, hi = proof.lo[0], proof.hi[0]
+        j = int(proof.cert[0])
+        if lo.shape != (model.S, model.A) or not (np.all(lo == 0.0) and np.all(hi == 1.0)):
+            return False
+        if not 0 <= j < proof.cert_node.shape[0] or int(proof.cert_node[j]) != 0 or not math.isnan(proof.cert_lam[j]):
+            return False
+        v = proof.cert_values[j]
+        if v.shape != (model.S,) or not np.all(np.isfinite(v)):
+            return False
+        chk = checkers(int(proof.cert_kernel[j]))
+        return chk is not None and bool(chk.infeasible(lo, hi, v))
+    except (TypeError, ValueError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
+        return False

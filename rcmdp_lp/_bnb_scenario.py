@@ -150,7 +150,7 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
     """:func:`rcmdp_lp.reference_optimum` for a :class:`ScenarioSet` (module docstring). Validated by the caller."""
     from ._bnb import BnBProgress, Reference, _round_up
     from ._bnb_exact import ExactBoxChecker, round_down
-    from ._bnb_proof import ProofBuilder
+    from ._bnb_proof import ProofBuilder, infeasibility_proof
     from ._certify import certify
 
     t0 = time.perf_counter()
@@ -180,7 +180,8 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
         return Reference(lower=math.inf, upper=math.inf, policy=pi_d, gap=0.0, status="infeasible",
                          method="scenario-lagrangian", certificate=cert, cost_certificate=None,
                          upper_float=math.inf, lam=math.inf, lagrangian_lower=math.inf, min_constraint=umin,
-                         boxes=0, open_boxes=0, seconds=time.perf_counter() - t0, lower_check="float", tol=tol)
+                         boxes=0, open_boxes=0, seconds=time.perf_counter() - t0, lower_check="float", tol=tol,
+                         lower_proof=infeasibility_proof(S, A, vbad, kbad))
     offer(pi_d, "root")
     for c in candidates:
         offer(c, "candidate")

@@ -9,6 +9,7 @@ real results for the checks that must fail.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -388,3 +389,45 @@ def test_an_unpickled_model_is_read_only_and_not_changed_by_a_solve():
     before = m.transitions.copy()
     ref = reference_optimum(m, time_limit=10)
     assert np.array_equal(m.transitions, before), np.max(np.abs(m.transitions - before))
+
+
+def test_an_infeasible_status_needs_a_proof_that_no_policy_meets_d0():
+    """Review defect: status "infeasible" passed check() with any "violates" certificate (of any policy, or
+    of a feasible one at a lower threshold). It now needs the certificate about the model's own d0 and the
+    kept proof that min_pi uhat > d0 (the uhat-minimiser's values, re-derived exactly)."""
+    m = instance(1)
+    ref = reference_optimum(m, time_limit=10)
+    assert ref.status == "optimal" and ref.check(m)
+    bad_pi = np.array(next(pi for pi in itertools.product(*[np.eye(m.A)] * m.S)))
+    cb = certify(m, bad_pi, which="constraint", threshold=str(float(m.budget) * 0.0 - 1.0))
+    # a policy that really violates the model's own d0 (its certificate is valid and about d0)
+    viol = next(c for c in (certify(m, np.array(pi), which="constraint")
+                            for pi in itertools.product(*[np.eye(m.A)] * m.S)) if c.verdict == "violates")
+    for policy, cert in ((cb.policy, cb), (None, cb), (viol.policy, viol)):
+        forged = dataclasses.replace(ref, status="infeasible", lower=math.inf, upper=math.inf, gap=0.0,
+                                     policy=policy, certificate=cert, cost_certificate=None)
+        assert not forged.check(m)
+    # genuine infeasible results, every route: the proof re-derives, and weaker values do not
+    cases = {
+        "dense": instance(6).replace(budget=-1.0),
+        "s-rectangular": instance(5).replace(ambiguity=SRectL1Ball(0.3), budget=-1.0),
+        "scenario": _scenario(instance(4), 4).replace(budget=-1.0),
+        "sparse": _sparse(instance(3)).replace(budget=-1.0),
+    }
+    for name, mi in cases.items():
+        r = reference_optimum(mi, time_limit=10, branch=False)
+        assert r.status == "infeasible" and r.lower_proof is not None and r.check(mi), (name, r)
+        weak = dataclasses.replace(r.lower_proof, cert_values=r.lower_proof.cert_values - 1e6)
+        assert not dataclasses.replace(r, lower_proof=weak).check(mi), name
+        assert not dataclasses.replace(r, lower_proof=None).check(mi), name
+        # the same "infeasible" claim for a budget that some policy meets
+        assert not r.check(mi.replace(budget=1e6)), name
+
+
+def test_status_and_tol_must_be_documented_values():
+    m = instance(1)
+    ref = reference_optimum(m, time_limit=10)
+    assert ref.check(m)
+    assert not dataclasses.replace(ref, status="certainly-optimal").check(m)
+    for t in (math.nan, math.inf, -1.0, 0.0):
+        assert not dataclasses.replace(ref, tol=t).check(m), t
