@@ -1,20 +1,20 @@
 """The proof of a branch-and-bound lower end: the search tree, kept with the result and re-checked exactly.
 
-A lower end raised by branch and bound (``Reference.lower_check`` ``"exact-bnb"`` or ``"exact-partial"``)
-rests on the search tree: boxes of policies that cover the policy space, each with a certificate of a
-lower bound on the RCMDP's objective over the feasible policies in it, or of holding no feasible policy.
-:class:`LowerProof` keeps that tree; :func:`verify_lower_proof` re-derives the bound from it alone, in
-exact rational arithmetic (python-flint), so that :meth:`rcmdp_lp.Reference.check` can re-prove the whole
-lower end without trusting the search:
+A lower end raised by branch and bound above the root (any ``Reference.lower_check``), and a scenario
+set's root bound, rest on the search tree: boxes of policies that cover the policy space, each with a
+certificate of a lower bound on the RCMDP's objective over the feasible policies in it, or of holding no
+feasible policy. :class:`LowerProof` keeps that tree; :func:`verify_lower_proof` re-derives the bound from
+it alone, in exact rational arithmetic (python-flint), so that :meth:`rcmdp_lp.Reference.check` can re-prove
+the lower end without trusting the search:
 
 1. **the cover**: node 0 is the box of all policies (``lo = 0``, ``hi = 1``); every other node's parent
    comes before it; an internal node's split ``(s, a, mid)`` has the two sides ``pi_sa <= mid`` (side 0)
    and ``pi_sa >= mid`` (side 1), which together hold every policy of the parent. For each side the child
-   box must contain every policy of the parent's box on that side, ``B_parent ∩ simplex ∩ side``: at each
-   state where the child differs from its parent, ``lo_child <= max(L_b, 1 - sum_{c != b} H_c)`` and
-   ``hi_child >= min(H_b, 1 - sum_{c != b} L_c)``, with ``L``, ``H`` the parent's bounds and the side's
-   cut (valid bounds of ``pi_sb`` on the simplex, computed exactly). A side without a child must be
-   empty: ``sum_b L_b > 1`` or ``sum_b H_b < 1`` exactly at the split state;
+   box must contain every policy of the parent's box on that side, ``B_parent ∩ simplex ∩ side``: at the
+   split state, ``lo_child <= max(L_b, 1 - sum_{c != b} H_c)`` and ``hi_child >= min(H_b, 1 - sum_{c != b}
+   L_c)`` for every action ``b``, with ``L``, ``H`` the parent's bounds and the side's cut (valid bounds of
+   ``pi_sb`` on the simplex, computed exactly); at every other state the child's box is at least the
+   parent's. A side without a child must be empty: ``sum_b L_b > 1`` or ``sum_b H_b < 1`` exactly;
 2. **the bounds**: a certificate ``(lam >= 0, v)`` bounds the box of the node it names, which must be the
    node itself or one of its ancestors (so that its box holds every policy the node stands for); its
    exact bound is :meth:`rcmdp_lp._bnb_exact.ExactBoxChecker.lagrangian_bound` (the deflated value of the
@@ -25,8 +25,11 @@ lower end without trusting the search:
    :meth:`~rcmdp_lp._bnb_exact.ExactBoxChecker.infeasible` proves ``min_{pi in B} uhat^pi(p0) > d0`` at its
    values; one that is not re-proven counts with its parent's bound.
 
-The proven lower end is the smallest bound over the leaves (nodes without children that are not proven
-infeasible), rounded down to a float.
+The tree is replayed best first from the root (a frontier that covers the policy space, whose smallest
+bound is proven at every moment), optionally only until a target is reached; without one it runs to the
+leaves and gives the smallest bound over them, rounded down to a float. An ``"infeasible"`` result keeps a
+one-box proof, the box of all policies pruned by the ``uhat``-minimiser's values
+(:func:`infeasibility_proof`, :func:`infeasibility_holds`). Sparse models hold the root box only.
 """
 
 from __future__ import annotations
