@@ -360,7 +360,7 @@ class Reference:
         cmax = Fraction(float(np.max(np.asarray(model.costs, dtype=np.float64))))  # a float: exact
         if math.isfinite(self.lower) and Fraction(self.lower) > cmax / (1 - Fraction(model.gamma)):
             return False
-        if model.ambiguity.rectangularity != "none":  # scenario sets keep no root certificate (_bnb_scenario)
+        if model.ambiguity.rectangularity != "none":  # scenario sets: the root certificate is the kept tree's root
             if self.root_values is None or not math.isfinite(self.lam) or self.lam < 0:
                 return False
             from ._bnb_exact import ExactBoxChecker, exact_root_bound_csr, round_down
