@@ -20,6 +20,7 @@ from ._reference import (
     lagrangian_bound, solve_cmdp, solve_mdp, solve_robust_mdp,
 )
 from ._bnb import BnBProgress, Reference, reference_optimum
+from ._reference_io import load_reference, save_reference
 from ._gym import from_gymnasium
 from . import domains
 
@@ -63,6 +64,8 @@ __all__ = [
     "save_model",
     "load_policy",
     "save_policy",
+    "save_reference",
+    "load_reference",
     "domains",
     "certify",
     "Certificate",

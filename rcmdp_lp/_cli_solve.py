@@ -1,6 +1,7 @@
 """The ``rcmdp solve`` command: reference optima from the command line (issue 4, item 6).
 
-``rcmdp solve MODEL --method mdp|cmdp|robust|rcmdp [--out POLICY] [--json] [--time-limit T]``
+``rcmdp solve MODEL --method mdp|cmdp|robust|rcmdp [--out POLICY] [--json] [--time-limit T]
+[--save-reference REF.npz]``
 
 * ``mdp``: nominal MDP optimum (Howard policy iteration), :func:`rcmdp_lp.solve_mdp`;
 * ``cmdp``: nominal CMDP optimum (occupancy LP), :func:`rcmdp_lp.solve_cmdp`;
@@ -8,7 +9,8 @@
 * ``rcmdp`` (default): the certified bracket of the RCMDP optimum,
   :func:`rcmdp_lp.reference_optimum`, with a progress line on stderr
   (overwritten in place on a terminal, one plain line every few seconds
-  otherwise; ``--quiet`` turns it off).
+  otherwise; ``--quiet`` turns it off). ``--save-reference`` writes the result
+  with its proofs (:func:`rcmdp_lp.save_reference`) for ``rcmdp check-reference``.
 
 Exit codes: 0 solved (``rcmdp``: the bracket closed to ``--tol``), 1 the
 budget is infeasible, or the bracket did not close within the time limit,
@@ -75,6 +77,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--time-limit", type=_positive_float, default=60.0, metavar="T",
                    help="seconds for the rcmdp branch and bound (default: 60)")
     p.add_argument("--tol", type=_positive_float, default=1e-4, help="absolute gap at which rcmdp stops (default: 1e-4)")
+    p.add_argument("--save-reference", metavar="REF.npz", type=Path, default=None,
+                   help="rcmdp only: write the bracket with all its proofs (certificates, the search tree) to this "
+                   "file, atomically, for 'rcmdp check-reference'")
     p.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     p.set_defaults(func=run)
 
@@ -163,6 +168,14 @@ def run(args: argparse.Namespace) -> int:
             raise _cli_error(str(exc).replace("`--out`", "--out")) from None
         if not Path(args.out).resolve().parent.is_dir():
             raise _cli_error(f"{args.out}: --out: the folder {Path(args.out).parent} does not exist")
+    save_ref = getattr(args, "save_reference", None)
+    if save_ref is not None:
+        if args.method != "rcmdp":
+            raise _cli_error(f"--save-reference needs --method rcmdp, got --method {args.method}")
+        if Path(save_ref).is_dir():
+            raise _cli_error(f"{save_ref}: --save-reference: a folder, give a file name")
+        if not Path(save_ref).resolve().parent.is_dir():
+            raise _cli_error(f"{save_ref}: --save-reference: the folder {Path(save_ref).parent} does not exist")
     model = load_model(Path(args.model))
     out: dict[str, Any] = {"command": "solve", "model": str(args.model), "digest": model.digest(), "S": model.S, "A": model.A,
                            "gamma": model.gamma, "budget": model.budget, "method": args.method}
@@ -218,6 +231,14 @@ def run(args: argparse.Namespace) -> int:
             if prog is not None:
                 prog.close()
         policy = r.policy if r.status != "infeasible" else None
+        if save_ref is not None:
+            from ._reference_io import save_reference
+
+            save_reference(r, save_ref)
+            out["reference"] = str(save_ref)
+            lines_after = [f"reference  written to {save_ref} (check it with: rcmdp check-reference MODEL {save_ref})"]
+        else:
+            lines_after = []
         out.update(status=r.status, lower=_f(r.lower), upper=_f(r.upper), gap=_f(r.gap), tol=args.tol,
                    solver=r.method, lam=_f(r.lam), lagrangian_lower=_f(r.lagrangian_lower),
                    min_constraint=r.min_constraint, boxes=r.boxes, open_boxes=r.open_boxes,
@@ -239,6 +260,7 @@ def run(args: argparse.Namespace) -> int:
                              f"<= d0 = {model.budget!r}) and its vhat(p0) <= upper, exactly")
             elif r.policy is not None:
                 lines.append("NOT certified: the certificate module is unavailable; upper is a float value")
+        lines.extend(lines_after)
     if policy is not None:
         out["policy"] = np.asarray(policy).tolist()
         if args.out is not None:

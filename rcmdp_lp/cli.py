@@ -42,7 +42,7 @@ from typing import Any, Callable, Sequence
 __all__ = ["CLIError", "main", "build_parser", "CORE_COMMAND_MODULES", "ENTRY_POINT_GROUP", "EXIT_BAD_INPUT"]
 
 #: Core command modules, imported in this order; a missing one is skipped.
-CORE_COMMAND_MODULES: tuple[str, ...] = ("rcmdp_lp._cli_core", "rcmdp_lp._cli_solve")
+CORE_COMMAND_MODULES: tuple[str, ...] = ("rcmdp_lp._cli_core", "rcmdp_lp._cli_solve", "rcmdp_lp._cli_reference")
 #: Entry-point group through which plugin packages add commands.
 ENTRY_POINT_GROUP = "rcmdp.commands"
 

@@ -169,7 +169,7 @@ def test_help_lists_commands(runs):
 def test_no_command_and_usage_errors(capsys):
     r = _inproc(capsys, [])
     assert r.rc == 2 and r.out == ""
-    _one_error_line(r, "a command is required: evaluate, certify, verify, solve, train, demo, study, sweep")
+    _one_error_line(r, "a command is required: evaluate, certify, verify, solve, check-reference, train, demo, study, sweep")
     r = _inproc(capsys, ["certify", "--bogus"])
     assert r.rc == 2 and r.out == ""
     _one_error_line(r, "unrecognized arguments: --bogus")

@@ -1,0 +1,99 @@
+"""The ``rcmdp check-reference`` command: re-check a saved bracket of the RCMDP optimum against a model.
+
+``rcmdp check-reference MODEL REF.npz [--no-tree] [--json] [--max-bytes N]``
+
+Reads a reference file (:func:`rcmdp_lp.load_reference`, written by ``rcmdp solve --save-reference`` or
+:func:`rcmdp_lp.save_reference`) and runs :meth:`rcmdp_lp.Reference.check` against MODEL: the upper
+end's two certificates, the root's certificate and, unless ``--no-tree``, the kept search tree behind a
+lower end raised above the root, all in exact arithmetic, trusting nothing in the file.
+
+Exit codes: 0 the bracket is proven for MODEL (whatever its status: an open bracket can be a true
+one); 1 it is not (the file is about another model, or a proof fails); 2 bad input (an unreadable,
+oversized or malformed file).
+
+References
+----------
+docs/reference.md ("Reference files").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "run"]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r:.40}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``check-reference`` subcommand (see :mod:`rcmdp_lp.cli`)."""
+    p = subparsers.add_parser(
+        "check-reference",
+        help="re-check a saved bracket lower <= OPT <= upper (rcmdp solve --save-reference) against a model",
+        description="Re-derive every proof of the reference file REF against MODEL in exact arithmetic: the "
+        "certificates of the upper end (the policy meets the model's own budget, its worst-case cost is "
+        "'upper'), the root's Lagrangian certificate and, unless --no-tree, the kept branch-and-bound tree "
+        "behind a lower end above the root. Exit 0 only if the bracket is proven for MODEL, 1 if it is not, "
+        "2 on bad input.",
+    )
+    p.add_argument("model", metavar="MODEL", help="model file (.json)")
+    p.add_argument("reference", metavar="REF", help="reference file written by 'rcmdp solve --save-reference'")
+    p.add_argument("--no-tree", action="store_true",
+                   help="skip the search tree (fast; a lower end above the root is then not re-proven)")
+    p.add_argument("--max-bytes", metavar="N", type=_positive_int, default=None,
+                   help="refuse a reference file that is, or inflates to, more than N bytes (default 1 GiB)")
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON on stdout instead of text")
+    p.set_defaults(func=run)
+
+
+def _f(x: float) -> Any:
+    x = float(x)
+    return x if math.isfinite(x) else str(x)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``rcmdp check-reference``; returns the exit code."""
+    from ._io import load_model
+    from ._reference_io import load_reference
+
+    t0 = time.perf_counter()
+    model = load_model(Path(args.model))
+    ref = load_reference(Path(args.reference), max_bytes=args.max_bytes)
+    digests = {c.model_digest for c in (ref.certificate, ref.cost_certificate) if c is not None}
+    other = bool(digests) and model.digest() not in digests
+    ok = (not other) and ref.check(model, tree=not args.no_tree)
+    code = 0 if ok else 1
+    secs = time.perf_counter() - t0
+    if args.json:
+        out = {"command": "check-reference", "model": str(args.model), "reference": str(args.reference),
+               "digest": model.digest(), "ok": ok, "tree": not args.no_tree, "status": ref.status,
+               "lower": _f(ref.lower), "upper": _f(ref.upper), "gap": _f(ref.gap), "lower_check": ref.lower_check,
+               "other_model": other, "boxes": None if ref.lower_proof is None else ref.lower_proof.nodes,
+               "seconds": secs, "exit_code": code}
+        print(json.dumps(out, indent=2, sort_keys=True))
+        return code
+    up = "inf" if not math.isfinite(ref.upper) else f"{ref.upper:.12g}"
+    if ok:
+        scope = "" if not args.no_tree else " (--no-tree: a lower end above the root is not re-proven)"
+        print(f"PASS: the bracket {ref.lower:.12g} <= OPT <= {up} (status {ref.status}, lower end "
+              f"{ref.lower_check}) is proven for {args.model} (digest {model.digest()[:16]}){scope}, in {secs:.1f}s")
+    elif other:
+        print(f"FAIL: {args.reference} is about another model (certificates for {sorted(digests)[0][:16]}, "
+              f"{args.model} has digest {model.digest()[:16]})")
+    else:
+        print(f"FAIL: the bracket {ref.lower:.12g} <= OPT <= {up} of {args.reference} is NOT proven for "
+              f"{args.model}: a certificate, the root's bound or the kept tree does not re-derive it")
+    return code

@@ -1,0 +1,231 @@
+"""Reference files (rcmdp_lp.save_reference / load_reference, rcmdp check-reference).
+
+A saved bracket must come back bit for bit and check exactly when the original does (every route of
+reference_optimum), a changed file must fail the check (the loader proves nothing, the check trusts
+nothing), and hostile files are refused before arithmetic with a message naming the member.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+
+from rcmdp_lp import load_reference, reference_optimum, save_model, save_reference
+from rcmdp_lp._reference_io import _npy, _text_member
+
+from test_reference_check import ROUTES, _scenario
+from test_bnb import instance
+
+
+@pytest.fixture(scope="module")
+def results():
+    out = {}
+    for name, (make, kw) in ROUTES.items():
+        m = make()
+        out[name] = (m, reference_optimum(m, time_limit=10, **kw))
+    return out
+
+
+def _same(a, b) -> bool:
+    if a is None or b is None:
+        return a is b
+    return np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True) and np.asarray(a).shape == np.asarray(b).shape
+
+
+def test_round_trip_is_exact_and_checks_on_every_route(results, tmp_path):
+    for name, (m, ref) in results.items():
+        assert ref.check(m), name
+        f = save_reference(ref, tmp_path / f"{name}.npz")
+        back = load_reference(f)
+        for fld in dataclasses.fields(ref):
+            x, y = getattr(ref, fld.name), getattr(back, fld.name)
+            if fld.name in ("certificate", "cost_certificate"):
+                assert (x is None and y is None) or x.to_json() == y.to_json(), (name, fld.name)
+            elif fld.name == "lower_proof":
+                assert (x is None) == (y is None), name
+                if x is not None:
+                    for k in ("lo", "hi", "parent", "side", "split", "cert", "pruned", "cert_node", "cert_kernel",
+                              "cert_lam", "cert_values"):
+                        assert _same(getattr(x, k), getattr(y, k)), (name, k)
+            elif isinstance(x, float):
+                assert (math.isnan(x) and math.isnan(y)) or (x == y and math.copysign(1, x) == math.copysign(1, y)), \
+                    (name, fld.name, x, y)
+            elif isinstance(x, np.ndarray) or x is None:
+                assert _same(x, y), (name, fld.name)
+            else:
+                assert x == y, (name, fld.name)
+        assert back.check(m), name
+        # the file is about this model: another budget or other costs fail (the upper end's certificates
+        # name the model; an infeasible result's proof is about its d0)
+        assert not back.check(m.replace(budget=m.budget + 0.5 if name != "infeasible" else 1e6)), name
+
+
+def _rewrite(src, dst, **members):
+    """Copy the archive ``src`` to ``dst`` with members replaced (bytes), added, or removed (None)."""
+    with zipfile.ZipFile(src) as z:
+        old = {n: z.read(n) for n in z.namelist()}
+    for k, v in members.items():
+        key = k + ".npy"
+        if v is None:
+            old.pop(key)
+        else:
+            old[key] = v if isinstance(v, bytes) else _npy(v)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for n, b in old.items():
+            z.writestr(n, b)
+    dst.write_bytes(buf.getvalue())
+    return dst
+
+
+def _meta(path):
+    with zipfile.ZipFile(path) as z:
+        arr = np.load(io.BytesIO(z.read("meta.npy")), allow_pickle=False)
+    return json.loads(arr.tobytes().decode())
+
+
+def _with_meta(src, dst, meta):
+    return _rewrite(src, dst, meta=_text_member(json.dumps(meta)))
+
+
+def test_a_changed_file_fails_the_check(results, tmp_path):
+    """Loading proves nothing: a raised lower end, weaker tree values, another policy each fail check()."""
+    m, ref = results["dense"]
+    assert ref.lower > ref.lagrangian_lower and ref.lower_proof is not None
+    f = save_reference(ref, tmp_path / "r.npz")
+    meta = _meta(f)
+    # the lower end raised to the upper end (bracket still consistent, status "optimal")
+    meta2 = json.loads(json.dumps(meta))
+    meta2["fields"].update(lower=ref.upper.hex(), gap=(0.0).hex(), status="optimal")
+    g = load_reference(_with_meta(f, tmp_path / "raised.npz", meta2))
+    assert g.lower == ref.upper and not g.check(m)
+    # every certificate of the tree proving less
+    weak = _rewrite(f, tmp_path / "weak.npz", proof_cert_values=ref.lower_proof.cert_values - 10.0)
+    assert not load_reference(weak).check(m)
+    # another policy under the same certificates
+    pol = ref.policy[:, ::-1].copy()
+    assert not load_reference(_rewrite(f, tmp_path / "pol.npz", policy=pol)).check(m)
+    # a tree with its root box narrowed (it no longer covers the policy space)
+    lo = ref.lower_proof.lo.copy()
+    lo[0, 0, 0] = 0.5
+    assert not load_reference(_rewrite(f, tmp_path / "lo.npz", proof_lo=lo)).check(m)
+    # the unchanged file still checks (the tamperings above are what failed)
+    assert load_reference(f).check(m)
+
+
+def test_hostile_files_are_refused_naming_the_member(results, tmp_path):
+    m, ref = results["dense"]
+    f = save_reference(ref, tmp_path / "r.npz")
+    meta = _meta(f)
+    (tmp_path / "text.npz").write_text("not an archive")
+    with pytest.raises(ValueError, match="not a reference file"):
+        load_reference(tmp_path / "text.npz")
+    with pytest.raises(ValueError, match=r"unknown member\(s\) \['extra.npy'\]"):
+        load_reference(_rewrite(f, tmp_path / "extra.npz", extra=np.zeros(3)))
+    with pytest.raises(ValueError, match=r"member\(s\) \['root_values.npy'\] missing"):
+        load_reference(_rewrite(f, tmp_path / "missing.npz", root_values=None))
+    # a pickled object array is refused at its header
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, np.array([{"x": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(ValueError, match="member `policy`.*pickles are refused"):
+        load_reference(_rewrite(f, tmp_path / "pickle.npz", policy=buf.getvalue()))
+    # a header that declares a huge array is refused before its data is read
+    hdr = io.BytesIO()
+    np.lib.format.write_array_header_1_0(hdr, {"descr": "<f8", "fortran_order": False, "shape": (10**6, 10**6)})
+    with pytest.raises(ValueError, match="member `policy`"):
+        load_reference(_rewrite(f, tmp_path / "huge.npz", policy=hdr.getvalue()))
+    S, A = m.S, m.A
+    with pytest.raises(ValueError, match=rf"member `policy`.*shape \({S + 1}, {A}\)"):
+        load_reference(_rewrite(f, tmp_path / "shape.npz", policy=np.full((S + 1, A), 1.0 / A)))
+    with pytest.raises(ValueError, match="member `proof_pruned` has dtype float64, expected bool"):
+        load_reference(_rewrite(f, tmp_path / "dtype.npz", proof_pruned=ref.lower_proof.pruned.astype(float)))
+    with pytest.raises(ValueError, match=r"member `proof_lo` has shape"):
+        load_reference(_rewrite(f, tmp_path / "lo.npz", proof_lo=ref.lower_proof.lo[:-1]))
+    with pytest.raises(ValueError, match="more than the limit|larger than"):
+        load_reference(f, max_bytes=100)
+    bad = {
+        "schema": ({**meta, "schema": "rcmdp-certificate"}, "not a reference file"),
+        "version": ({**meta, "version": 2}, "`version` must be 1"),
+        "unknown key": ({**meta, "note": "x"}, r"unknown keys \['note'\]"),
+        "float field": ({**meta, "fields": {**meta["fields"], "lower": 1.5}}, "field `lower` must be a float in "
+                        "float.hex form"),
+        "status": ({**meta, "fields": {**meta["fields"], "status": "proven"}}, "field `status` must be one of"),
+        "lower_check": ({**meta, "fields": {**meta["fields"], "lower_check": "exact"}}, "field `lower_check`"),
+        "boxes": ({**meta, "fields": {**meta["fields"], "boxes": -1}}, "field `boxes` must be a non-negative"),
+        "missing field": ({**meta, "fields": {k: v for k, v in meta["fields"].items() if k != "tol"}},
+                          "`fields` must hold exactly"),
+        "digest": ({**meta, "model_digest": "0" * 64}, "member `certificate` is about model"),
+        "S": ({**meta, "S": S + 1}, rf"member `policy` has shape \({S}, {A}\), expected \({S + 1}, {A}\)"),
+        "members": ({**meta, "members": meta["members"] + ["notes"]}, "`members` must list distinct names"),
+    }
+    for what, (mt, msg) in bad.items():
+        with pytest.raises(ValueError, match=msg):
+            load_reference(_with_meta(f, tmp_path / "meta.npz", mt))
+    with pytest.raises(ValueError, match="member `certificate`: "):
+        load_reference(_rewrite(f, tmp_path / "cert.npz", certificate=_text_member('{"schema": "x"}')))
+    with pytest.raises(ValueError, match="must be a rcmdp_lp.Reference"):
+        save_reference({"lower": 1.0}, tmp_path / "x.npz")
+
+
+def test_regression_check_accepts_a_loaded_reference(results, tmp_path):
+    """A reference computed once and loaded later serves rcmdp_pg.regression_check like the original."""
+    from rcmdp_pg import regression_check
+
+    m, ref = results["dense"]
+    back = load_reference(save_reference(ref, tmp_path / "r.npz"))
+    a = regression_check(m, ref.policy, reference=ref)
+    b = regression_check(m, ref.policy, reference=back)
+    assert a.ok and b.ok and a.gap == b.gap
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "rcmdp_lp", *map(str, args)], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_cli_solve_saves_and_check_reference_gates(tmp_path):
+    m = instance(1)
+    mf = save_model(m, tmp_path / "m.json")
+    other = save_model(m.replace(budget=m.budget + 0.5), tmp_path / "other.json")
+    rf = tmp_path / "ref.npz"
+    r = _cli("solve", mf, "--save-reference", rf, "--quiet", "--time-limit", "10")
+    assert r.returncode == 0 and rf.is_file() and "reference  written to" in r.stdout, r.stderr
+    r = _cli("check-reference", mf, rf)
+    assert r.returncode == 0 and r.stdout.startswith("PASS"), (r.stdout, r.stderr)
+    r = _cli("check-reference", other, rf)
+    assert r.returncode == 1 and "another model" in r.stdout, r.stdout
+    r = _cli("check-reference", mf, rf, "--json", "--no-tree")
+    assert r.returncode == 0 and json.loads(r.stdout)["ok"] is True and json.loads(r.stdout)["tree"] is False
+    # a tampered lower end: exit 1
+    meta = _meta(rf)
+    up = float.fromhex(meta["fields"]["upper"])
+    meta["fields"].update(lower=up.hex(), gap=(0.0).hex(), status="optimal")
+    bad = _with_meta(rf, tmp_path / "bad.npz", meta)
+    r = _cli("check-reference", mf, bad)
+    assert r.returncode == 1 and r.stdout.startswith("FAIL") and "NOT proven" in r.stdout, r.stdout
+    # bad input: one line on stderr, exit 2
+    for args, msg in (((mf, mf), "not a reference file"),
+                      (("solve", mf, "--method", "mdp", "--save-reference", rf), "--save-reference needs"),
+                      (("solve", mf, "--save-reference", tmp_path / "no" / "r.npz"), "does not exist")):
+        r = _cli(*args) if args[0] == "solve" else _cli("check-reference", *args)
+        assert r.returncode == 2 and msg in r.stderr and len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+
+
+def test_a_result_without_a_policy_round_trips(tmp_path):
+    """No feasible policy, no tree: only the root's values (S entries) are stored, and still check."""
+    m = instance(1)
+    r = reference_optimum(m, time_limit=5, branch=False)
+    nf = dataclasses.replace(r, policy=None, certificate=None, cost_certificate=None, upper=math.inf, gap=math.inf,
+                             status="no_feasible_policy", upper_float=math.inf)
+    assert nf.check(m)
+    back = load_reference(save_reference(nf, tmp_path / "nf.npz"))
+    assert back.check(m) and back.policy is None and np.array_equal(back.root_values, r.root_values)
+    assert not dataclasses.replace(back, root_values=back.root_values * 0.5).check(m)
