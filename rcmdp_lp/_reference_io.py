@@ -45,7 +45,7 @@ __all__ = ["save_reference", "load_reference", "SCHEMA", "VERSION", "MAX_REFEREN
 SCHEMA = "rcmdp-reference"
 VERSION = 1
 #: Default bound on the bytes of a reference file and on all its members inflated: 1 GiB (a 300 s search
-#: on the study's inventory keeps a tree of about 150 MB).
+#: on the study's inventory keeps a tree of 37,947 boxes, 248 MB of arrays, a 6.6 MB file).
 MAX_REFERENCE_BYTES = 2**30
 #: Most bytes of the ``meta`` member (scalars only).
 _MAX_META = 2**20
