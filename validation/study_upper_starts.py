@@ -1,0 +1,53 @@
+"""Is the reference's upper end a local optimum? The epigraph solver from random starting policies.
+
+On the study's models (``rcmdp_pg.study.study_data``, seed 0, the study's binding budget), runs
+``rcmdp_lp._epigraph.epigraph_solve`` warm-started at random policies (rows Dirichlet(alpha) with
+alpha cycling through 0.1, 0.3, 1; ``numpy.random.default_rng(123)``) and prints each run's robust
+cost, feasibility and time. The warm start is where the first inner solve starts; the bisection's
+first upper end is still the solver's own incumbent (the uhat-minimiser mixed towards the Lagrangian
+minimiser up to the budget), so the runs differ in their path, not in their first threshold. If every start lands on the same value as the search's upper end, the
+open bracket is the lower end's doing (docs/reference.md, "Where the lower end loses").
+
+Run: ``python validation/study_upper_starts.py [--domain inventory] [--starts 8] [--seconds 45]``
+(results: validation/results/study_upper_starts.txt).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from rcmdp_lp._epigraph import epigraph_solve
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--domain", default="inventory")
+    ap.add_argument("--starts", type=int, default=8)
+    ap.add_argument("--seconds", type=float, default=45.0)
+    args = ap.parse_args()
+    from rcmdp_pg.study import StudyConfig, study_data
+
+    _, _, m, _, _ = study_data(StudyConfig(domain=args.domain))
+    print(f"study_upper_starts.py: {args.domain} (S={m.S}, A={m.A}, gamma={m.gamma}, d0={m.budget:.6f}), "
+          f"{args.starts} starts, {args.seconds:g} s each; load {os.getloadavg()[0]:.2f}")
+    rng = np.random.default_rng(123)
+    vals = []
+    for i in range(args.starts):
+        alpha = (0.1, 0.3, 1.0)[i % 3]
+        warm = rng.dirichlet(np.full(m.A, alpha), size=m.S)
+        t = time.perf_counter()
+        s = epigraph_solve(m, rng=i, time_limit=args.seconds, certify=True, warm=warm)
+        vals.append(s.vhat)
+        print(f"  start {i} (Dirichlet({alpha:g})): vhat {s.vhat:.6f}, uhat {s.uhat:.6f} (d0 {m.budget:.6f}), "
+              f"{s.status}, certified {s.certified and s.certificate is not None and s.certificate.verdict}, "
+              f"{time.perf_counter() - t:.1f} s")
+    print(f"best {min(vals):.6f}, median {float(np.median(vals)):.6f}, worst {max(vals):.6f}; "
+          f"load after {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
