@@ -97,6 +97,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -300,20 +301,37 @@ class Reference:
           re-derive at least ``lower`` on its own (the boxes cover the policy
           space, every certificate and prune re-derived exactly, best first
           until ``lower`` is reached; :mod:`rcmdp_lp._bnb_proof`; this costs
-          about as much as the search's exact pass). ``tree=False`` skips that, and only
+          about as much as the search's exact pass). ``tree=False`` skips only
+          that replay: a lower end above the root is then not re-proven (only
           ``lower <= upper`` and ``lower <= max c / (1 - gamma)`` are checked
-          above the root (no policy costs more; a larger lower end would claim
-          infeasibility, which only the ``"infeasible"`` status proves);
+          above the root: no policy costs more, and a larger lower end would
+          claim infeasibility, which only the ``"infeasible"`` status proves),
+          while the root's certificate, also a scenario set's (the tree's
+          root), is re-derived either way;
         - **the status**: one of the documented values, ``tol`` finite and
-          positive, ``"optimal"`` exactly when ``gap <= tol``;
+          positive, ``"optimal"`` exactly when ``gap <= tol``,
+          ``"no_feasible_policy"`` only without a policy (``upper = inf``).
+          ``tol`` is the search's own: a result with a large ``tol`` is
+          "optimal" by its own measure, so read ``gap`` for what is proven;
         - **the bracket**: ``lower <= upper`` and ``gap == upper - lower``
           (both ``inf`` and ``gap == 0`` when infeasible, where ``certificate``
           must be a valid ``"violates"`` certificate of ``policy`` about the
-          model's own ``d0``, and, with ``tree``, ``lower_proof`` must re-prove
-          ``min_pi uhat^pi(p0) > d0`` exactly).
+          model's own ``d0``, and ``lower_proof`` must re-prove
+          ``min_pi uhat^pi(p0) > d0`` exactly, with ``tree`` or without: it is
+          one box).
 
-        False for the ``*_uncertified`` statuses: nothing was proven.
+        False for the ``*_uncertified`` statuses: nothing was proven. A result whose fields cannot be
+        re-derived at all (a policy that is not one, values beyond the floats' range) gives False too,
+        never an exception: a result read from a file may be anything (:func:`rcmdp_lp.load_reference`).
         """
+        if not isinstance(model, RCMDP):
+            raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
+        try:
+            return self._check(model, bool(tree))
+        except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
+            return False
+
+    def _check(self, model: RCMDP, tree: bool) -> bool:
         from ._verify import verify, verify_report
 
         if self.status.endswith("_uncertified"):
@@ -332,11 +350,12 @@ class Reference:
             rep = verify_report(model, c, policy=self.policy)
             if not (rep.ok and rep.threshold is not None and Fraction(rep.threshold) == Fraction(model.budget)):
                 return False
-            if tree:
-                from ._bnb_proof import infeasibility_holds
+            # one box: checked also with tree=False (a "violates" certificate says only that one policy breaks d0)
+            from ._bnb_proof import infeasibility_holds
 
-                return infeasibility_holds(model, self.lower_proof, _proof_checkers(model))
-            return True
+            return infeasibility_holds(model, self.lower_proof, _proof_checkers(model))
+        if self.status == "no_feasible_policy" and (self.policy is not None or self.upper != math.inf):
+            return False  # a certified feasible policy contradicts the status
         if self.policy is not None:
             c, cc = self.certificate, self.cost_certificate
             if c is None or cc is None or c.which != "constraint" or cc.which != "cost":
@@ -380,9 +399,9 @@ class Reference:
         if not bool(self.lower <= self.upper and self.gap == self.upper - self.lower):
             return False
         # the lower end above the root rests on the search tree; for scenario sets the root's own certificate
-        # is the tree's root
+        # is the tree's root, re-derived also with tree=False (one certificate)
         scenario = model.ambiguity.rectangularity == "none"
-        if tree and (scenario or self.lower > self.lagrangian_lower):
+        if scenario or (tree and self.lower > self.lagrangian_lower):
             from ._bnb_proof import LowerProof, root_bound, verify_lower_proof
 
             if not isinstance(self.lower_proof, LowerProof):
@@ -392,8 +411,11 @@ class Reference:
                 r = root_bound(model, self.lower_proof, checkers)
                 if not (r >= self.lagrangian_lower if self.lower_check == "float" else r == self.lagrangian_lower):
                     return False
-            if not verify_lower_proof(model, self.lower_proof, checkers, self.lower) >= self.lower:
-                return False
+                if self.lam != float(self.lower_proof.cert_lam[int(self.lower_proof.cert[0])]):
+                    return False  # lam reports the root certificate's multiplier
+            if tree and self.lower > self.lagrangian_lower:
+                if not verify_lower_proof(model, self.lower_proof, checkers, self.lower) >= self.lower:
+                    return False
         return True
 
 
@@ -460,7 +482,11 @@ def _proof_checkers(model: RCMDP) -> Callable[[int], Any]:
 
 
 def _round_up(F: Fraction) -> float:
-    f = float(F)
+    """The smallest float ``>= F`` (``inf`` above the floats' range, minus the largest float below it)."""
+    try:
+        f = float(F)
+    except OverflowError:
+        return math.inf if F > 0 else -sys.float_info.max
     return f if Fraction(f) >= F else math.nextafter(f, math.inf)
 
 

@@ -35,6 +35,7 @@ A box pruned as infeasible is re-checked the same way with ``c' = d``:
 from __future__ import annotations
 
 import math
+import sys
 from fractions import Fraction
 
 import numpy as np
@@ -143,8 +144,11 @@ class ExactBoxChecker:
 
 
 def round_down(F: Fraction) -> float:
-    """The largest float ``<= F``."""
-    f = float(F)
+    """The largest float ``<= F`` (``-inf`` below the floats' range, the largest float above it)."""
+    try:
+        f = float(F)
+    except OverflowError:  # |F| beyond the largest float
+        return sys.float_info.max if F > 0 else -math.inf
     return f if Fraction(f) <= F else math.nextafter(f, -math.inf)
 
 

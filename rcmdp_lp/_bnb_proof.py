@@ -262,12 +262,25 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None) 
                 return False
         return True
 
+    # entry and exit times of a depth-first walk: ``anc`` is an ancestor of ``i`` (or ``i`` itself) exactly
+    # when its interval holds ``i``'s, an O(1) test (walking up the parents costs the depth, quadratic on a
+    # deep tree)
+    t_in = np.zeros(n, dtype=np.int64)
+    t_out = np.zeros(n, dtype=np.int64)
+    clock, stack = 0, [(0, False)]
+    while stack:
+        node, done = stack.pop()
+        if done:
+            t_out[node] = clock
+            clock += 1
+            continue
+        t_in[node] = clock
+        clock += 1
+        stack.append((node, True))
+        stack.extend((c, False) for c in kids.get(node, {}).values())
+
     def ancestor_or_self(anc: int, i: int) -> bool:
-        while i >= 0:
-            if i == anc:
-                return True
-            i = int(p.parent[i])
-        return False
+        return bool(t_in[anc] <= t_in[i] and t_out[i] <= t_out[anc])
 
     exact: dict[Any, Any] = {}
 
@@ -349,12 +362,16 @@ def root_bound(model: Any, proof: LowerProof, checkers: Any) -> float:
         lo, hi = proof.lo[0], proof.hi[0]
     except (AttributeError, TypeError, IndexError):
         return -math.inf
-    chk = checkers(k)
-    if (chk is None or box != 0 or not (math.isfinite(lam) and lam >= 0) or v.shape != (model.S,)
-            or not np.all(np.isfinite(v)) or lo.shape != (model.S, model.A) or not (np.all(lo == 0.0) and np.all(hi == 1.0))):
-        return -math.inf
-    e = chk.lagrangian_bound(lo, hi, lam, v)
-    return math.inf if e is None else round_down(e)
+    try:
+        chk = checkers(k)
+        if (chk is None or box != 0 or not (math.isfinite(lam) and lam >= 0) or v.shape != (model.S,)
+                or not np.all(np.isfinite(v)) or lo.shape != (model.S, model.A)
+                or not (np.all(lo == 0.0) and np.all(hi == 1.0))):
+            return -math.inf
+        e = chk.lagrangian_bound(lo, hi, lam, v)
+        return math.inf if e is None else round_down(e)
+    except (TypeError, ValueError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
+        return -math.inf  # values that cannot be re-derived prove nothing
 
 
 def infeasibility_proof(S: int, A: int, values: np.ndarray, kernel: int = -1) -> LowerProof:

@@ -80,16 +80,21 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         out = {"command": "check-reference", "model": str(args.model), "reference": str(args.reference),
                "digest": model.digest(), "ok": ok, "tree": not args.no_tree, "status": ref.status,
-               "lower": _f(ref.lower), "upper": _f(ref.upper), "gap": _f(ref.gap), "lower_check": ref.lower_check,
+               "lower": _f(ref.lower), "upper": _f(ref.upper), "gap": _f(ref.gap), "tol": _f(ref.tol),
+               "lower_check": ref.lower_check,
                "other_model": other, "boxes": None if ref.lower_proof is None else ref.lower_proof.nodes,
                "seconds": secs, "exit_code": code}
         print(json.dumps(out, indent=2, sort_keys=True))
         return code
     up = "inf" if not math.isfinite(ref.upper) else f"{ref.upper:.12g}"
     if ok:
-        scope = "" if not args.no_tree else " (--no-tree: a lower end above the root is not re-proven)"
-        print(f"PASS: the bracket {ref.lower:.12g} <= OPT <= {up} (status {ref.status}, lower end "
-              f"{ref.lower_check}) is proven for {args.model} (digest {model.digest()[:16]}){scope}, in {secs:.1f}s")
+        above = ref.lower > ref.lagrangian_lower and ref.status != "infeasible"
+        scope = ("" if not args.no_tree or not above else
+                 f" (--no-tree: the lower end is proven only down to the root's bound {ref.lagrangian_lower:.12g}; "
+                 "the part above it rests on the tree, not re-checked)")
+        print(f"PASS: the bracket {ref.lower:.12g} <= OPT <= {up} (gap {ref.gap:.3g}; status {ref.status} at its "
+              f"tol {ref.tol:.3g}; lower end {ref.lower_check}) is proven for {args.model} (digest "
+              f"{model.digest()[:16]}){scope}, in {secs:.1f}s")
     elif other:
         print(f"FAIL: {args.reference} is about another model (certificates for {sorted(digests)[0][:16]}, "
               f"{args.model} has digest {model.digest()[:16]})")

@@ -31,8 +31,10 @@ from __future__ import annotations
 
 import io
 import json
+import lzma
 import math
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +61,8 @@ _PROOF = ("lo", "hi", "parent", "side", "split", "cert", "pruned", "cert_node", 
           "cert_values")
 _META_KEYS = ("schema", "version", "S", "A", "model_digest", "fields", "members")
 _OPTIONAL = ("policy", "root_values", "certificate", "cost_certificate", "proof")
+#: The member dtypes, exactly as :func:`save_reference` writes them.
+_DTYPES = {"f": np.dtype(np.float64), "iu": np.dtype(np.int64), "b": np.dtype(np.bool_), "u": np.dtype(np.uint8)}
 
 
 def _hex(x: float) -> str:
@@ -186,11 +190,16 @@ class _Reader:
         self.path, self.budget = path, budget
         try:
             self.z = zipfile.ZipFile(io.BytesIO(raw))
-            names = self.z.namelist()
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+            infos = self.z.infolist()
+        except (zipfile.BadZipFile, ValueError, OSError, EOFError, RuntimeError) as exc:  # NotImplementedError too
             raise ValueError(f"{path}: not a reference file (not a readable .npz archive: {exc})") from None
+        names = [i.filename for i in infos]
         if len(names) != len(set(names)):
             raise ValueError(f"{path}: the archive names a member twice")
+        for i in infos:  # the writer stores or deflates; nothing else is decompressed
+            if i.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+                raise ValueError(f"{path}: member {i.filename[:80]!r} uses compression method {i.compress_type}; "
+                                 "a reference file is stored or deflated")
         self.names = set(names)
 
     def read(self, name: str, most: int, dtype_kind: str) -> np.ndarray:
@@ -206,12 +215,12 @@ class _Reader:
         try:
             with self.z.open(info) as fh:
                 arr = _read_npy(fh, most, info.file_size)
-        except (zipfile.BadZipFile, OSError, EOFError, ValueError, RuntimeError) as exc:
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError, RuntimeError, zlib.error, lzma.LZMAError) as exc:
             raise ValueError(f"{self.path}: member `{name}` is not a readable numeric array ({exc})") from None
         self.budget -= info.file_size
-        if arr.dtype.kind not in dtype_kind:
-            raise ValueError(f"{self.path}: member `{name}` has dtype {arr.dtype}, expected "
-                             f"{ {'f': 'float', 'iu': 'integer', 'b': 'bool', 'u': 'uint8 text'}[dtype_kind]}")
+        want = _DTYPES[dtype_kind]
+        if arr.dtype != want:  # exactly the writer's dtypes (native float64, int64, bool, uint8)
+            raise ValueError(f"{self.path}: member `{name}` has dtype {arr.dtype.str}, expected {want}")
         return arr
 
     def text(self, name: str, most: int) -> str:
@@ -222,6 +231,21 @@ class _Reader:
             return arr.tobytes().decode("utf-8")
         except UnicodeDecodeError as exc:
             raise ValueError(f"{self.path}: member `{name}` is not UTF-8 text ({exc.reason})") from None
+
+
+def _bounded_json(path: Path, name: str, text: str, S: int, A: int) -> None:
+    """Refuse a certificate text with more JSON arrays and objects than a certificate of ``(S, A)`` has.
+
+    ``json.loads`` costs about 28 bytes of memory per byte of ``[[],[],...]``, so the count is bounded
+    before parsing: a certificate's arrays are the policy and ``lam`` (``S + 1`` each), ``u``, ``w``, the
+    kernel (``S A + S + 1``) and a scenario set's ``per_kernel_u`` (``K + 1``, each of ``K`` rows holding
+    ``S`` rationals of at least 6 characters, so ``K <= len / (6 S)``), plus a few objects.
+    """
+    most = S * A + 4 * S + 64 + len(text) // (6 * max(S, 1))
+    count = text.count("[") + text.count("{")
+    if count > most:
+        raise ValueError(f"{path}: member `{name}` holds {count:,} JSON arrays and objects, more than the {most:,} "
+                         f"a certificate with S = {S}, A = {A} has")
 
 
 def _shape(path: Path, name: str, arr: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -334,11 +358,17 @@ def load_reference(path: Any, *, max_bytes: int | None = None) -> Any:
     budget = limit  # entries: at most what the inflated bytes can hold
     kw["policy"] = (_shape(p, "policy", rd.read("policy", S * A, "f"), (S, A)).astype(np.float64)
                     if "policy" in present else None)
+    if kw["policy"] is not None:
+        pol = kw["policy"]
+        if not (np.all(np.isfinite(pol)) and np.all(pol >= 0.0)
+                and np.all(np.abs(pol.sum(axis=1) - 1.0) <= 1e-9 * max(A, 1))):
+            raise ValueError(f"{p}: member `policy` must hold finite non-negative rows summing to 1")
     kw["root_values"] = (_shape(p, "root_values", rd.read("root_values", S, "f"), (S,)).astype(np.float64)
                          if "root_values" in present else None)
     for name in ("certificate", "cost_certificate"):
         if name in present:
             text = rd.text(name, budget)
+            _bounded_json(p, name, text, S, A)
             try:
                 c = Certificate.from_json(text, max_bytes=limit)
             except ValueError as exc:
@@ -351,8 +381,10 @@ def load_reference(path: Any, *, max_bytes: int | None = None) -> Any:
             kw[name] = c
         else:
             kw[name] = None
-    if digest is None and (kw["certificate"] is not None or kw["cost_certificate"] is not None):
-        raise ValueError(f"{p}: `model_digest` is null but the file holds certificates")
+    if (digest is None) != (kw["certificate"] is None and kw["cost_certificate"] is None):
+        raise ValueError(f"{p}: `model_digest` must be the certificates' model digest, and null without "
+                         f"certificates; got {digest!r:.20} with{'out' if 'certificate' not in present else ''} "
+                         "certificates")
 
     proof = None
     if "proof" in present:

@@ -340,7 +340,10 @@ def test_scenario_and_float_lower_ends_cannot_be_forged():
         forged = dataclasses.replace(ref, lower=ref.upper, lagrangian_lower=ref.upper, gap=0.0, lower_check=how)
         assert not forged.check(m), how
     assert not dataclasses.replace(ref, lower_proof=None).check(m)
-    assert dataclasses.replace(ref, lower_proof=None).check(m, tree=False)  # the documented limit of tree=False
+    # tree=False skips only the replay above the root: a scenario set's root certificate (the tree's root)
+    # is re-derived either way (attack review of reference files: a forged root passed with tree=False)
+    assert not dataclasses.replace(ref, lower_proof=None).check(m, tree=False)
+    assert ref.check(m, tree=False)
     # float: the same raised lower end, relabelled "float", and a policy-less claim of infeasibility-like size
     m = instance(1)
     ref = reference_optimum(m, time_limit=10)

@@ -145,7 +145,7 @@ def test_hostile_files_are_refused_naming_the_member(results, tmp_path):
     S, A = m.S, m.A
     with pytest.raises(ValueError, match=rf"member `policy`.*shape \({S + 1}, {A}\)"):
         load_reference(_rewrite(f, tmp_path / "shape.npz", policy=np.full((S + 1, A), 1.0 / A)))
-    with pytest.raises(ValueError, match="member `proof_pruned` has dtype float64, expected bool"):
+    with pytest.raises(ValueError, match="member `proof_pruned` has dtype <f8, expected bool"):
         load_reference(_rewrite(f, tmp_path / "dtype.npz", proof_pruned=ref.lower_proof.pruned.astype(float)))
     with pytest.raises(ValueError, match=r"member `proof_lo` has shape"):
         load_reference(_rewrite(f, tmp_path / "lo.npz", proof_lo=ref.lower_proof.lo[:-1]))
@@ -229,3 +229,165 @@ def test_a_result_without_a_policy_round_trips(tmp_path):
     back = load_reference(save_reference(nf, tmp_path / "nf.npz"))
     assert back.check(m) and back.policy is None and np.array_equal(back.root_values, r.root_values)
     assert not dataclasses.replace(back, root_values=back.root_values * 0.5).check(m)
+
+
+# --- the attack review of reference files (each a defect found, kept as a regression test) ----------------
+
+
+def _forged_at_a_poor_policy(m, ref):
+    """The result re-labelled at the costliest certified-feasible deterministic policy: lower = upper = its
+    certified cost, a claim that is false whenever a better policy exists."""
+    import itertools
+    from fractions import Fraction
+
+    from rcmdp_lp import certify
+    from rcmdp_lp._bnb import _round_up
+
+    best = None
+    for acts in itertools.product(range(m.A), repeat=m.S):
+        pi = np.eye(m.A)[list(acts)]
+        c = certify(m, pi, which="constraint")
+        if c.verdict == "meets":
+            cc = certify(m, pi, which="cost")
+            if best is None or Fraction(cc.upper) > Fraction(best[2].upper):
+                best = (pi, c, cc)
+    pi, c, cc = best
+    up = _round_up(Fraction(cc.upper))
+    assert up > ref.upper + 1e-6, "the instance has no poor feasible policy: the test would check nothing"
+    return dataclasses.replace(ref, policy=pi, certificate=c, cost_certificate=cc, upper=up, lower=up,
+                               lagrangian_lower=up, gap=0.0, status="optimal", lower_check="exact-root")
+
+
+def test_tree_false_still_checks_a_scenario_root_and_an_infeasibility_proof(results):
+    """Review defect: with tree=False a scenario set's root bound (the tree's root) was not re-derived, and
+    an "infeasible" claim needed only one policy's "violates" certificate: both passed false claims."""
+    from rcmdp_lp import certify
+
+    m, ref = results["scenario"]
+    forged = _forged_at_a_poor_policy(m, ref)
+    assert not forged.check(m) and not forged.check(m, tree=False)
+    assert ref.check(m, tree=False)
+    m, ref = results["dense"]
+    viol = next(c for c in (certify(m, np.eye(m.A)[[a] * m.S]) for a in range(m.A)) if c.verdict == "violates")
+    claim = dataclasses.replace(ref, status="infeasible", lower=math.inf, upper=math.inf, gap=0.0,
+                                policy=viol.policy, certificate=viol, cost_certificate=None, lower_proof=None)
+    assert not claim.check(m, tree=False) and not claim.check(m)
+    mi, ri = results["infeasible"]
+    assert ri.check(mi, tree=False)
+
+
+def test_no_feasible_policy_status_needs_no_policy(results):
+    m, ref = results["dense"]
+    assert not dataclasses.replace(ref, status="no_feasible_policy").check(m)
+
+
+def test_check_returns_false_on_values_beyond_the_float_range(results):
+    """Review defect: lam = 1e308 or root values of 1e308 made check() raise OverflowError (a traceback in
+    the CLI) instead of returning False."""
+    for name in ("dense", "sparse", "s-rectangular", "scenario"):
+        m, ref = results[name]
+        assert ref.check(m), name
+        bad = [dataclasses.replace(ref, lam=1e308)]  # (a scenario set's lam must be its root certificate's)
+        if ref.root_values is not None:
+            rv = ref.root_values.copy()
+            rv[0], rv[-1] = 1e308, -1e308
+            bad.append(dataclasses.replace(ref, root_values=rv))
+        if ref.lower_proof is not None:
+            lam = ref.lower_proof.cert_lam.copy()
+            lam[np.isfinite(lam)] = 1e308
+            bad.append(dataclasses.replace(ref, lower_proof=dataclasses.replace(ref.lower_proof, cert_lam=lam)))
+        for b in bad:
+            assert b.check(m) is False, name
+    with pytest.raises(ValueError, match="`model` must be an RCMDP"):
+        ref.check("model.json")
+
+
+def test_corrupt_or_unsupported_archives_are_value_errors(results, tmp_path):
+    """Review defects: a corrupted deflate stream raised zlib.error, and a zip entry claiming a newer
+    format version raised NotImplementedError, out of load_reference (tracebacks in the CLI)."""
+    m, ref = results["dense"]
+    f = save_reference(ref, tmp_path / "r.npz")
+    raw = bytearray(f.read_bytes())
+    with zipfile.ZipFile(f) as z:
+        info = z.getinfo("proof_lo.npy")
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+    for k in range(start + 8, start + 40):  # garble the deflate stream, keep sizes and names
+        raw[k] ^= 0x5A
+    g = tmp_path / "garbled.npz"
+    g.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="member `proof_lo`"):
+        load_reference(g)
+    # a central directory entry that needs "version 9.9" to extract
+    raw = bytearray(f.read_bytes())
+    cd = raw.rfind(b"PK\x01\x02")
+    raw[cd + 6:cd + 8] = (99).to_bytes(2, "little")
+    h = tmp_path / "version.npz"
+    h.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="not a reference file|not a readable"):
+        load_reference(h)
+    # a member compressed with another method than the writer's
+    buf = io.BytesIO()
+    with zipfile.ZipFile(f) as z, zipfile.ZipFile(buf, "w") as out:
+        for n in z.namelist():
+            out.writestr(n, z.read(n), compress_type=zipfile.ZIP_LZMA if n == "policy.npy" else zipfile.ZIP_DEFLATED)
+    (tmp_path / "lzma.npz").write_bytes(buf.getvalue())
+    with pytest.raises(ValueError, match="compression method 14"):
+        load_reference(tmp_path / "lzma.npz")
+
+
+def test_loader_refuses_other_dtypes_bad_policies_stray_digests_and_json_bombs(results, tmp_path):
+    m, ref = results["dense"]
+    f = save_reference(ref, tmp_path / "r.npz")
+    for k, arr in (("proof_lo", ref.lower_proof.lo.astype(np.float32)), ("proof_lo", ref.lower_proof.lo.astype(">f8")),
+                   ("proof_parent", ref.lower_proof.parent.astype(np.int8)),
+                   ("proof_parent", ref.lower_proof.parent.astype(np.uint64))):
+        with pytest.raises(ValueError, match=f"member `{k}` has dtype"):
+            load_reference(_rewrite(f, tmp_path / "dt.npz", **{k: arr}))
+    for pol in (np.full(ref.policy.shape, np.nan), -ref.policy, 2 * ref.policy):
+        with pytest.raises(ValueError, match="member `policy` must hold finite non-negative rows summing to 1"):
+            load_reference(_rewrite(f, tmp_path / "pol.npz", policy=pol))
+    # a digest without certificates
+    nf = dataclasses.replace(ref, policy=None, certificate=None, cost_certificate=None, upper=math.inf,
+                             gap=math.inf, status="no_feasible_policy")
+    g = save_reference(nf, tmp_path / "nf.npz")
+    meta = _meta(g)
+    assert meta["model_digest"] is None
+    with pytest.raises(ValueError, match="`model_digest` must be the certificates' model digest"):
+        load_reference(_with_meta(g, tmp_path / "dg.npz", {**meta, "model_digest": "a" * 64}))
+    # 1 MB of nested empty arrays in a certificate member is refused before it is parsed
+    bomb = "[" + ",".join(["[]"] * 300_000) + "]"
+    with pytest.raises(ValueError, match="member `certificate` holds 300,001 JSON arrays and objects"):
+        load_reference(_rewrite(f, tmp_path / "bomb.npz", certificate=_text_member(bomb)))
+
+
+def test_a_deep_tree_checks_in_linear_time(results):
+    """Review defect: the ancestor test walked up the parents, so a "caterpillar" tree (a chain of splits
+    with one leaf off each, every certificate about the root) cost time quadratic in its depth."""
+    import time
+
+    from rcmdp_lp._bnb import _proof_checkers
+    from rcmdp_lp._bnb_proof import LowerProof, verify_lower_proof
+
+    m, ref = results["dense"]
+    P0 = ref.lower_proof
+    j0 = int(P0.cert[0])
+
+    def caterpillar(K):
+        N = 2 * K - 1
+        parent = np.concatenate([[-1], np.arange(0, K - 1), np.arange(0, K - 1)])
+        side = np.concatenate([[-1], np.zeros(K - 1, np.int64), np.ones(K - 1, np.int64)])
+        split = np.full((N, 3), np.nan)
+        split[:K - 1] = (0.0, 0.0, 0.5)
+        return LowerProof(lo=np.zeros((N, m.S, m.A)), hi=np.ones((N, m.S, m.A)), parent=parent, side=side,
+                          split=split, cert=np.zeros(N, np.int64), pruned=np.zeros(N, bool),
+                          cert_node=np.zeros(1, np.int64), cert_kernel=P0.cert_kernel[j0:j0 + 1].copy(),
+                          cert_lam=P0.cert_lam[j0:j0 + 1].copy(), cert_values=P0.cert_values[j0:j0 + 1].copy())
+
+    times = {}
+    for K in (1000, 4000):
+        t = time.perf_counter()
+        b = verify_lower_proof(m, caterpillar(K), _proof_checkers(m))
+        times[K] = time.perf_counter() - t
+        assert b == ref.lagrangian_lower or b >= ref.lagrangian_lower - 1e-12, (K, b)  # the root's bound, valid
+    # quadratic: 16x for 4x the nodes (measured 2.4 s -> 8.1 s -> 28.8 s for 2000, 4000, 8000 before the fix)
+    assert times[4000] < 8 * times[1000] + 0.5, times
