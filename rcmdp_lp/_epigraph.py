@@ -812,6 +812,10 @@ def epigraph_solve(
     # constraint over budget, so F_b's constraint term has an informative gradient) unless warm-started;
     # the incumbent (a mixture with the constraint minimiser) may sit on a plateau vhat ~ 1 / (1 - gamma)
     cur = starts[0] if warm_pi is not None else lag_pi
+    # the known points a stall is compared with: a stall with F_b above one of theirs is no local minimum
+    # worth a refutation (a start on a plateau, e.g. a warm start that never heads for the goal), so the
+    # solve is retried from that point first
+    vl, ul = (ev.values(lag_pi)[:2]) if lag_pi is not None else (math.inf, math.inf)
     n_undec = 0
     undec_at = -math.inf  # the largest undecided threshold: later thresholds stay above it
     local_at: list[float] = []  # thresholds declared infeasible (proven or local), and undecided ones
@@ -843,11 +847,17 @@ def epigraph_solve(
             decision, res, nrest, its = "infeasible-proven", None, 0, 0
         else:
             tries = [cur, inc_pi, pi_d] + [gen.dirichlet(np.ones(A), size=S) for _ in range(max(restarts - 2, 0))]
+            tries = tries[: 1 + restarts]
+            known = [(lag_pi, vl, ul), (inc_pi, inc_v, inc_u), (pi_d, vd, ud)]
+            retried: list[int] = []
             res = None
             nrest = 0
             its = 0
             decision = "undecided"
-            for j, start in enumerate(tries[: 1 + restarts]):
+            j = -1
+            while j + 1 < len(tries):
+                j += 1
+                start = tries[j]
                 n_it = inner_iters * (1 if j == 0 else 2)
                 if max_iterations is not None:
                     n_it = min(n_it, max_iterations - total_it - its)
@@ -869,6 +879,14 @@ def epigraph_solve(
                 if stopped:
                     break
                 if r.stalled and r.F > 0.0:
+                    # a stall counts as local evidence only if no known point has a smaller F_b
+                    better = [k for k, (pk, vk, uk) in enumerate(known) if pk is not None and k not in retried
+                              and max(vk - b, uk - d0_in) < r.F - 1e-12 * (1.0 + abs(r.F))]
+                    if better and time.perf_counter() < deadline:
+                        k = min(better, key=lambda k: max(known[k][1] - b, known[k][2] - d0_in))
+                        retried.append(k)
+                        tries.insert(j + 1, known[k][0])
+                        continue
                     decision = "infeasible-local"
                     break
                 if time.perf_counter() >= deadline:

@@ -369,3 +369,45 @@ def test_budget_on_min_uhat_is_bisected_not_returned(sparse_rows):
     assert sol.feasible and sol.certified and certify(m, sol.policy).verdict == "meets", sol
     assert abs(sol.vhat - opt) <= 1e-6 * (1 + abs(opt)) and sol.b_hi - sol.b_lo <= 1e-5 * (1 + abs(opt)), (sol, opt)
     assert sol.check(m), sol
+
+
+def _corridor(L: int = 40, d0: float = 3.0, gamma: float = 0.99) -> RCMDP:
+    """A corridor to an absorbing goal: walk right (p 0.5), dash right (p 0.95, constraint cost 1), or two
+    ways back (p 0.9). The uniform policy drifts back: its vhat is on the plateau near 1 / (1 - gamma)."""
+    S, A = L, 4
+    P = np.zeros((S, A, S))
+    c, d = np.ones((S, A)), np.zeros((S, A))
+    for s in range(S):
+        if s == S - 1:
+            P[s, :, s], c[s] = 1.0, 0.0
+            continue
+        r, back = s + 1, max(s - 1, 0)
+        P[s, 0, r] += 0.5
+        P[s, 0, s] += 0.5
+        P[s, 1, r] += 0.95
+        P[s, 1, s] += 0.05
+        d[s, 1] = 1.0
+        for a in (2, 3):
+            P[s, a, back] += 0.9
+            P[s, a, s] += 0.1
+    p0 = np.zeros(S)
+    p0[0] = 1.0
+    return RCMDP(transitions=P, costs=c, constraint_costs=d, budget=d0, gamma=gamma, initial=p0,
+                 ambiguity=L1Ball(0.1, support_only=True))
+
+
+def test_a_warm_start_on_a_plateau_is_not_taken_as_local_evidence():
+    """Defect (50 x 50 gridworld, a random warm start): every inner solve stalled on the plateau where the
+    warm start sat, each threshold was refuted "infeasible-local", and the solver returned vhat = 100 as
+    "converged". A stall now refutes a threshold only if no known point (the Lagrangian minimiser, the
+    incumbent, pi_d) has a smaller F_b; otherwise the solve is retried from that point. On this corridor
+    the old code ended 0.09% above the default run from every random start (55.49375 against 55.44253)."""
+    m = _corridor()
+    ref = epigraph_solve(m, rng=0, time_limit=60, certify=False)
+    assert ref.status == "converged"
+    for seed in range(3):
+        warm = np.random.default_rng(seed).dirichlet(np.ones(m.A), size=m.S)
+        assert robust_evaluate(m, warm, which="cost").value > 0.99 / (1 - m.gamma)  # the start is on the plateau
+        s = epigraph_solve(m, rng=0, time_limit=60, certify=False, warm=warm)
+        assert s.feasible and s.vhat <= ref.vhat * (1 + 2e-4), (seed, s.vhat, ref.vhat, [t.decision for t in s.trace])
+        assert any(t.restarts > 0 for t in s.trace), seed  # the retry is what found it
