@@ -320,6 +320,9 @@ class Reference:
           ``min_pi uhat^pi(p0) > d0`` exactly, with ``tree`` or without: it is
           one box).
 
+        ``model`` may be given in the other form (sparse or dense transitions) than the one the result
+        was computed for: the check then runs on that form (:func:`matching_form`), the same numbers.
+
         False for the ``*_uncertified`` statuses: nothing was proven. A result whose fields cannot be
         re-derived at all (a policy that is not one, values beyond the floats' range) gives False too,
         never an exception: a result read from a file may be anything (:func:`rcmdp_lp.load_reference`).
@@ -327,7 +330,7 @@ class Reference:
         if not isinstance(model, RCMDP):
             raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
         try:
-            return self._check(model, bool(tree))
+            return self._check(matching_form(model, self), bool(tree))
         except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
             return False
 
@@ -417,6 +420,26 @@ class Reference:
                 if not verify_lower_proof(model, self.lower_proof, checkers, self.lower) >= self.lower:
                     return False
         return True
+
+
+def matching_form(model: RCMDP, reference: Any) -> RCMDP:
+    """``model`` in the form (dense or sparse transitions) its certificates in ``reference`` were made for.
+
+    The two forms of one model have different digests, and a certificate names one. When the
+    certificates name the other form's digest, that form is returned (the same numbers: the conversion
+    is exact); otherwise ``model`` itself. The dense form is built only up to ``S * A * S = 10^7``.
+    """
+    digests = {getattr(getattr(reference, k, None), "model_digest", None)
+               for k in ("certificate", "cost_certificate")} - {None}
+    if not digests or model.digest() in digests:
+        return model
+    if not model.is_sparse:
+        other = model.to_sparse()
+    elif model.S * model.A * model.S <= 10**7:
+        other = model.to_dense()
+    else:
+        return model
+    return other if other.digest() in digests else model
 
 
 _LOWER_CHECKS = ("exact-bnb", "exact-partial", "exact-root", "float")

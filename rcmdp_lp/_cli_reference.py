@@ -72,8 +72,10 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     model = load_model(Path(args.model))
     ref = load_reference(Path(args.reference), max_bytes=args.max_bytes)
+    from ._bnb import matching_form
+
     digests = {c.model_digest for c in (ref.certificate, ref.cost_certificate) if c is not None}
-    other = bool(digests) and model.digest() not in digests
+    other = bool(digests) and matching_form(model, ref).digest() not in digests  # (either form of MODEL)
     ok = (not other) and ref.check(model, tree=not args.no_tree)
     code = 0 if ok else 1
     secs = time.perf_counter() - t0

@@ -391,3 +391,19 @@ def test_a_deep_tree_checks_in_linear_time(results):
         assert b == ref.lagrangian_lower or b >= ref.lagrangian_lower - 1e-12, (K, b)  # the root's bound, valid
     # quadratic: 16x for 4x the nodes (measured 2.4 s -> 8.1 s -> 28.8 s for 2000, 4000, 8000 before the fix)
     assert times[4000] < 8 * times[1000] + 0.5, times
+
+
+def test_the_other_form_of_the_same_model_checks(results, tmp_path):
+    """A result made on the sparse form checks on the dense form and the reverse (the same numbers; the
+    certificates name one form's digest), from a file and by the CLI; another model still fails."""
+    for name in ("sparse", "root-only", "dense"):
+        m, ref = results[name]
+        other = m.to_dense() if m.is_sparse else m.to_sparse()
+        assert other.digest() != m.digest()
+        back = load_reference(save_reference(ref, tmp_path / f"{name}.npz"))
+        assert back.check(other) and back.check(m), name
+        assert not back.check(other.replace(budget=m.budget + 0.5)), name
+    m, ref = results["sparse"]
+    mf = save_model(m.to_dense(), tmp_path / "dense_form.json")
+    r = _cli("check-reference", mf, tmp_path / "sparse.npz")
+    assert r.returncode == 0 and r.stdout.startswith("PASS"), (r.stdout, r.stderr)
