@@ -8,8 +8,12 @@ first upper end is still the solver's own incumbent (the uhat-minimiser mixed to
 minimiser up to the budget), so the runs differ in their path, not in their first threshold. If every start lands on the same value as the search's upper end, the
 open bracket is the lower end's doing (docs/reference.md, "Where the lower end loses").
 
-Run: ``python validation/study_upper_starts.py [--domain inventory] [--starts 8] [--seconds 45]``
-(results: validation/results/study_upper_starts.txt).
+``--domain gridworld50`` takes the 50 x 50 gridworld of ``bench_gridworld_epigraph.py`` (gamma 0.99,
+``L1Ball(0.3, support_only=True)``, the midpoint budget), where the default run's policy is not the best.
+
+Run: ``python validation/study_upper_starts.py [--domain inventory|...|gridworld50] [--starts 8]
+[--seconds 45]`` (results: validation/results/study_upper_starts.txt and
+validation/results/scale/study_upper_starts_gridworld50.txt).
 """
 
 from __future__ import annotations
@@ -31,7 +35,16 @@ def main() -> None:
     args = ap.parse_args()
     from rcmdp_pg.study import StudyConfig, study_data
 
-    _, _, m, _, _ = study_data(StudyConfig(domain=args.domain))
+    if args.domain == "gridworld50":  # the 50 x 50 gridworld of bench_gridworld_epigraph (gamma 0.99, radius 0.3)
+        import sys
+        from pathlib import Path
+
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_gridworld_epigraph import instance
+
+        m = instance(50, 0.3, 0.99, support_only=True)[0]
+    else:
+        _, _, m, _, _ = study_data(StudyConfig(domain=args.domain))
     print(f"study_upper_starts.py: {args.domain} (S={m.S}, A={m.A}, gamma={m.gamma}, d0={m.budget:.6f}), "
           f"{args.starts} starts, {args.seconds:g} s each; load {os.getloadavg()[0]:.2f}")
     rng = np.random.default_rng(123)
