@@ -28,18 +28,10 @@ from typing import Any
 __all__ = ["register", "run"]
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r:.40}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
-
-
 def register(subparsers: Any) -> None:
     """Add the ``check-reference`` subcommand (see :mod:`rcmdp_lp.cli`)."""
+    from ._cli_core import _positive_int
+
     p = subparsers.add_parser(
         "check-reference",
         help="re-check a saved bracket lower <= OPT <= upper (rcmdp solve --save-reference) against a model",
