@@ -276,7 +276,7 @@ class Reference:
         """True when ``lower - tol <= value <= upper + tol``."""
         return self.lower - tol <= value <= self.upper + tol
 
-    def check(self, model: RCMDP, *, tree: bool = True) -> bool:
+    def check(self, model: RCMDP, *, tree: bool = True, time_limit: float | None = None) -> bool:
         """Re-check the bracket's proofs against ``model``, independently of the search.
 
         True when every claim below holds (each an exact check):
@@ -321,7 +321,10 @@ class Reference:
           one box).
 
         ``model`` may be given in the other form (sparse or dense transitions) than the one the result
-        was computed for: the check then runs on that form (:func:`matching_form`), the same numbers.
+        was computed for: the check then runs on that form (:func:`matching_form`) when its rows are the
+        same floats, bit for bit. ``time_limit`` (seconds, default none) bounds the tree's replay: past it
+        the lower end above the root counts as not proven (False), since a tree's size is not bounded by
+        its file's.
 
         False for the ``*_uncertified`` statuses: nothing was proven. A result whose fields cannot be
         re-derived at all (a policy that is not one, values beyond the floats' range) gives False too,
@@ -329,12 +332,18 @@ class Reference:
         """
         if not isinstance(model, RCMDP):
             raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
-        try:
-            return self._check(matching_form(model, self), bool(tree))
-        except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
-            return False
+        if time_limit is not None:
+            time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
+        deadline = None if time_limit is None else time.perf_counter() + time_limit
+        for form in model_forms(model, self):
+            try:
+                if self._check(form, bool(tree), deadline):
+                    return True
+            except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
+                pass
+        return False
 
-    def _check(self, model: RCMDP, tree: bool) -> bool:
+    def _check(self, model: RCMDP, tree: bool, deadline: float | None) -> bool:
         from ._verify import verify, verify_report
 
         if self.status.endswith("_uncertified"):
@@ -349,6 +358,9 @@ class Reference:
             c = self.certificate
             if not (self.lower == self.upper == math.inf and self.gap == 0.0 and c is not None
                     and c.which == "constraint" and c.verdict == "violates"):
+                return False
+            # the other fields as the search writes them: no multiplier, no root bound, min uhat above d0
+            if not (self.lam == self.lagrangian_lower == math.inf and self.min_constraint > float(model.budget)):
                 return False
             rep = verify_report(model, c, policy=self.policy)
             if not (rep.ok and rep.threshold is not None and Fraction(rep.threshold) == Fraction(model.budget)):
@@ -417,29 +429,61 @@ class Reference:
                 if self.lam != float(self.lower_proof.cert_lam[int(self.lower_proof.cert[0])]):
                     return False  # lam reports the root certificate's multiplier
             if tree and self.lower > self.lagrangian_lower:
-                if not verify_lower_proof(model, self.lower_proof, checkers, self.lower) >= self.lower:
+                if not verify_lower_proof(model, self.lower_proof, checkers, self.lower, deadline) >= self.lower:
                     return False
         return True
+
+
+def _same_rows(a: RCMDP, b: RCMDP) -> bool:
+    """The two models' nominal rows are the same floats (canonical CSR arrays, bit for bit)."""
+    x, y = a.rows_csr(), b.rows_csr()
+    return (x.shape == y.shape and np.array_equal(x.indptr, y.indptr) and np.array_equal(x.indices, y.indices)
+            and np.array_equal(x.data.view(np.uint64), y.data.view(np.uint64)))
+
+
+def _other_form(model: RCMDP) -> RCMDP | None:
+    """``model`` with the other kind of transitions, when its rows come out the same floats; else None.
+
+    The conversion re-validates the rows, and a row's sum is taken in another order in each form, so a
+    row at the edge of the normalisation rule could be divided by its sum in one form and not in the
+    other: such a model has no exact other form. The dense form is built only up to ``S * A * S = 10^7``.
+    """
+    try:
+        if not model.is_sparse:
+            other = model.to_sparse()
+        elif model.S * model.A * model.S <= 10**7:
+            other = model.to_dense()
+        else:
+            return None
+    except (ValueError, MemoryError):
+        return None
+    return other if _same_rows(model, other) else None
 
 
 def matching_form(model: RCMDP, reference: Any) -> RCMDP:
     """``model`` in the form (dense or sparse transitions) its certificates in ``reference`` were made for.
 
     The two forms of one model have different digests, and a certificate names one. When the
-    certificates name the other form's digest, that form is returned (the same numbers: the conversion
-    is exact); otherwise ``model`` itself. The dense form is built only up to ``S * A * S = 10^7``.
+    certificates name the other form's digest and that form holds the same floats (:func:`_other_form`),
+    that form is returned; otherwise ``model`` itself.
     """
     digests = {getattr(getattr(reference, k, None), "model_digest", None)
                for k in ("certificate", "cost_certificate")} - {None}
     if not digests or model.digest() in digests:
         return model
-    if not model.is_sparse:
-        other = model.to_sparse()
-    elif model.S * model.A * model.S <= 10**7:
-        other = model.to_dense()
-    else:
-        return model
-    return other if other.digest() in digests else model
+    other = _other_form(model)
+    return other if other is not None and other.digest() in digests else model
+
+
+def model_forms(model: RCMDP, reference: Any) -> list[RCMDP]:
+    """The forms of ``model`` a check of ``reference`` may run on: the one its certificates name, or,
+    without certificates (nothing names a form), ``model`` and then its exact other form."""
+    digests = {getattr(getattr(reference, k, None), "model_digest", None)
+               for k in ("certificate", "cost_certificate")} - {None}
+    if digests:
+        return [matching_form(model, reference)]
+    other = _other_form(model)
+    return [model] if other is None else [model, other]
 
 
 _LOWER_CHECKS = ("exact-bnb", "exact-partial", "exact-root", "float")

@@ -189,7 +189,8 @@ def _side_holds(plo: np.ndarray, phi: np.ndarray, a: int, mid: float, side: int,
     return True
 
 
-def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: float | None = None) -> float:
+def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: float | None = None,
+                       deadline: float | None = None) -> float:
     """Re-derive the lower end of ``proof`` for ``model`` exactly; ``-inf`` when the proof is not valid.
 
     ``checkers(k)`` returns the :class:`rcmdp_lp._bnb_exact.ExactBoxChecker` of certificate kernel ``k``
@@ -200,16 +201,19 @@ def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: flo
     pruned child dropped when its prune is re-proven. With a ``target`` the replay stops as soon as the
     frontier's minimum reaches it (only the part of the tree that the claim needs is checked); without
     one, or when the leaves are reached first, it runs to the leaves. Returns the frontier's minimum
-    rounded down to a float (``inf`` when every box is proven infeasible).
+    rounded down to a float (``inf`` when every box is proven infeasible). Past ``deadline`` (a
+    :func:`time.perf_counter` time) the replay stops and proves nothing (``-inf``): a tree's size is not
+    bounded by its file's (a million identical boxes compress to a few hundred kB).
     """
     try:
-        return _verify(model, proof, checkers, target)
+        return _verify(model, proof, checkers, target, deadline)
     except (TypeError, ValueError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
         return -math.inf  # a proof that cannot be read proves nothing
 
 
-def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None) -> float:
+def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, deadline: float | None) -> float:
     import heapq
+    import time
 
     from ._bnb_exact import round_down
 
@@ -322,6 +326,8 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None) 
     frontier: list[tuple[float, int]] = [(b0, 0)]
     reached = math.inf  # the smallest bound among the leaves reached
     while frontier and (target is None or frontier[0][0] < target):
+        if deadline is not None and time.perf_counter() > deadline:
+            return -math.inf  # out of time: not proven
         b, i = heapq.heappop(frontier)
         if i not in kids:
             reached = min(reached, b)

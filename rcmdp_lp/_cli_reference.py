@@ -1,6 +1,6 @@
 """The ``rcmdp check-reference`` command: re-check a saved bracket of the RCMDP optimum against a model.
 
-``rcmdp check-reference MODEL REF.npz [--no-tree] [--json] [--max-bytes N]``
+``rcmdp check-reference MODEL REF.npz [--no-tree] [--time-limit T] [--json] [--max-bytes N]``
 
 Reads a reference file (:func:`rcmdp_lp.load_reference`, written by ``rcmdp solve --save-reference`` or
 :func:`rcmdp_lp.save_reference`) and runs :meth:`rcmdp_lp.Reference.check` against MODEL: the upper
@@ -31,6 +31,7 @@ __all__ = ["register", "run"]
 def register(subparsers: Any) -> None:
     """Add the ``check-reference`` subcommand (see :mod:`rcmdp_lp.cli`)."""
     from ._cli_core import _positive_int
+    from ._cli_solve import _positive_float
 
     p = subparsers.add_parser(
         "check-reference",
@@ -45,6 +46,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("reference", metavar="REF", help="reference file written by 'rcmdp solve --save-reference'")
     p.add_argument("--no-tree", action="store_true",
                    help="skip the search tree (fast; a lower end above the root is then not re-proven)")
+    p.add_argument("--time-limit", metavar="T", type=_positive_float, default=None,
+                   help="seconds for the tree's replay (default: none); past it the lower end above the root "
+                   "counts as not proven (exit 1)")
     p.add_argument("--max-bytes", metavar="N", type=_positive_int, default=None,
                    help="refuse a reference file that is, or inflates to, more than N bytes (default 1 GiB)")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON on stdout instead of text")
@@ -68,7 +72,10 @@ def run(args: argparse.Namespace) -> int:
 
     digests = {c.model_digest for c in (ref.certificate, ref.cost_certificate) if c is not None}
     other = bool(digests) and matching_form(model, ref).digest() not in digests  # (either form of MODEL)
-    ok = (not other) and ref.check(model, tree=not args.no_tree)
+    t1 = time.perf_counter()
+    ok = (not other) and ref.check(model, tree=not args.no_tree, time_limit=args.time_limit)
+    timed_out = (not ok and not other and args.time_limit is not None
+                 and time.perf_counter() - t1 >= args.time_limit)
     code = 0 if ok else 1
     secs = time.perf_counter() - t0
     if args.json:
@@ -76,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
                "digest": model.digest(), "ok": ok, "tree": not args.no_tree, "status": ref.status,
                "lower": _f(ref.lower), "upper": _f(ref.upper), "gap": _f(ref.gap), "tol": _f(ref.tol),
                "lower_check": ref.lower_check,
-               "other_model": other, "boxes": None if ref.lower_proof is None else ref.lower_proof.nodes,
+               "other_model": other, "timed_out": timed_out, "boxes": None if ref.lower_proof is None else ref.lower_proof.nodes,
                "seconds": secs, "exit_code": code}
         print(json.dumps(out, indent=2, sort_keys=True))
         return code
@@ -90,8 +97,13 @@ def run(args: argparse.Namespace) -> int:
               f"tol {ref.tol:.3g}; lower end {ref.lower_check}) is proven for {args.model} (digest "
               f"{model.digest()[:16]}){scope}, in {secs:.1f}s")
     elif other:
-        print(f"FAIL: {args.reference} is about another model (certificates for {sorted(digests)[0][:16]}, "
+        big = model.is_sparse and model.S * model.A * model.S > 10**7
+        why = (" or about its dense form, which is too large to build here" if big else "")
+        print(f"FAIL: {args.reference} is about another model{why} (certificates for {sorted(digests)[0][:16]}, "
               f"{args.model} has digest {model.digest()[:16]})")
+    elif timed_out:
+        print(f"FAIL: the bracket of {args.reference} is NOT proven for {args.model} within --time-limit "
+              f"{args.time_limit:g} s (the tree's replay was cut short)")
     else:
         print(f"FAIL: the bracket {ref.lower:.12g} <= OPT <= {up} of {args.reference} is NOT proven for "
               f"{args.model}: a certificate, the root's bound or the kept tree does not re-derive it")

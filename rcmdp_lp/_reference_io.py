@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from ._limits import check_max_bytes, read_regular
+from ._limits import MAX_FILE_BYTES, check_max_bytes, read_regular
 
 __all__ = ["save_reference", "load_reference", "SCHEMA", "VERSION", "MAX_REFERENCE_BYTES"]
 
@@ -369,8 +369,8 @@ def load_reference(path: Any, *, max_bytes: int | None = None) -> Any:
         if name in present:
             text = rd.text(name, budget)
             _bounded_json(p, name, text, S, A)
-            try:
-                c = Certificate.from_json(text, max_bytes=limit)
+            try:  # the bound of any certificate file (rcmdp verify's), whatever max_bytes allows the archive
+                c = Certificate.from_json(text, max_bytes=min(limit, MAX_FILE_BYTES))
             except ValueError as exc:
                 raise ValueError(f"{p}: member `{name}`: {exc}") from None
             if digest is not None and c.model_digest != digest:

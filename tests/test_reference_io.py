@@ -407,3 +407,71 @@ def test_the_other_form_of_the_same_model_checks(results, tmp_path):
     mf = save_model(m.to_dense(), tmp_path / "dense_form.json")
     r = _cli("check-reference", mf, tmp_path / "sparse.npz")
     assert r.returncode == 0 and r.stdout.startswith("PASS"), (r.stdout, r.stderr)
+
+
+def _edge_row_model():
+    """A model whose dense row 0 sums to 1 within the dense rule but not within the sparse one (each form
+    sums a row in another order), so its other form divides that row by its sum: other floats."""
+    from scipy import sparse as sp
+
+    from rcmdp_lp import RCMDP, L1Ball
+    from rcmdp_lp._validation import tol_sum
+    from rcmdp_lp.sets._kernels import csr_rows_ok
+
+    S = 16
+    rng = np.random.default_rng(1)
+    for _ in range(100_000):
+        w = rng.random(S)
+        w /= w.sum()
+        w *= 1 + tol_sum(S) * (1 + rng.normal() * 1e-3)
+        dsum = (w[None, :] @ np.ones(S))[0]
+        M = sp.csr_array(w[None, :])
+        ssum = csr_rows_ok(M.indptr, M.indices, M.data, S)[0]
+        if abs(dsum - 1) <= tol_sum(S) < abs(ssum - 1):
+            break
+    else:
+        pytest.skip("no row at the edge of the two sums found")
+    P = np.tile(np.eye(S)[:, None, :], (1, 1, 1))
+    P[0, 0] = w
+    c = np.arange(S, dtype=float)[:, None]
+    return RCMDP(transitions=P, costs=c, constraint_costs=np.zeros((S, 1)), budget=1.0, gamma=0.99,
+                 initial=np.eye(S)[0], ambiguity=L1Ball(0.0))
+
+
+def test_the_other_form_is_used_only_when_its_floats_are_the_same():
+    """Re-attack finding: to_sparse() re-normalised a row that the dense form kept, so a reference of the
+    sparse form passed check() on the dense model, another model by a few ulps."""
+    X = _edge_row_model()
+    Z = X.to_sparse()
+    assert not np.array_equal(Z.to_dense().transitions, X.transitions)  # the instance shows the effect
+    rz = reference_optimum(Z, time_limit=20, branch=False)
+    assert rz.check(Z) and not rz.check(X)
+
+
+def test_infeasible_results_carry_the_fields_the_search_writes(results):
+    """Re-attack finding: an "infeasible" result with lam = NaN, lagrangian_lower = -inf or a min_constraint
+    below d0 passed check()."""
+    m, ref = results["infeasible"]
+    assert ref.check(m)
+    for change in ({"lam": math.nan}, {"lam": 1.0}, {"lagrangian_lower": -math.inf},
+                   {"min_constraint": float(m.budget) - 5.0}):
+        assert not dataclasses.replace(ref, **change).check(m), change
+
+
+def test_check_time_limit_and_a_tree_without_certificates_on_the_other_form(results, tmp_path):
+    m, ref = results["dense"]
+    assert ref.lower > ref.lagrangian_lower  # the tree is needed
+    assert ref.check(m, time_limit=60) and not ref.check(m, time_limit=1e-9)
+    assert ref.check(m, tree=False, time_limit=1e-9)  # no replay, nothing to cut short
+    with pytest.raises(ValueError, match="time_limit"):
+        ref.check(m, time_limit=-1.0)
+    # no policy, no certificate: nothing names a form, so both are tried (the tree is the dense form's)
+    bare = dataclasses.replace(ref, policy=None, certificate=None, cost_certificate=None, upper=math.inf,
+                               gap=math.inf, status="no_feasible_policy", upper_float=math.inf)
+    assert bare.check(m) and bare.check(m.to_sparse())
+    mf = save_model(m, tmp_path / "m.json")
+    rf = save_reference(ref, tmp_path / "r.npz")
+    r = _cli("check-reference", mf, rf, "--time-limit", "1e-9", "--json")
+    assert r.returncode == 1 and json.loads(r.stdout)["timed_out"] is True, r.stdout
+    r = _cli("check-reference", mf, rf, "--time-limit", "1e-9")
+    assert r.returncode == 1 and "within --time-limit" in r.stdout, r.stdout
