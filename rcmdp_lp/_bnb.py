@@ -101,7 +101,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -340,7 +340,7 @@ class Reference:
                 if self._check(form, bool(tree), deadline):
                     return True
             except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
-                pass
+                continue  # fields that cannot be re-derived prove nothing (a file may hold anything)
         return False
 
     def _check(self, model: RCMDP, tree: bool, deadline: float | None) -> bool:
@@ -460,6 +460,12 @@ def _other_form(model: RCMDP) -> RCMDP | None:
     return other if _same_rows(model, other) else None
 
 
+def _cert_digests(reference: Any) -> set[str]:
+    """The model digests the certificates of ``reference`` name."""
+    return {getattr(getattr(reference, k, None), "model_digest", None)
+            for k in ("certificate", "cost_certificate")} - {None}
+
+
 def matching_form(model: RCMDP, reference: Any) -> RCMDP:
     """``model`` in the form (dense or sparse transitions) its certificates in ``reference`` were made for.
 
@@ -467,23 +473,23 @@ def matching_form(model: RCMDP, reference: Any) -> RCMDP:
     certificates name the other form's digest and that form holds the same floats (:func:`_other_form`),
     that form is returned; otherwise ``model`` itself.
     """
-    digests = {getattr(getattr(reference, k, None), "model_digest", None)
-               for k in ("certificate", "cost_certificate")} - {None}
+    digests = _cert_digests(reference)
     if not digests or model.digest() in digests:
         return model
     other = _other_form(model)
     return other if other is not None and other.digest() in digests else model
 
 
-def model_forms(model: RCMDP, reference: Any) -> list[RCMDP]:
-    """The forms of ``model`` a check of ``reference`` may run on: the one its certificates name, or,
-    without certificates (nothing names a form), ``model`` and then its exact other form."""
-    digests = {getattr(getattr(reference, k, None), "model_digest", None)
-               for k in ("certificate", "cost_certificate")} - {None}
-    if digests:
-        return [matching_form(model, reference)]
+def model_forms(model: RCMDP, reference: Any) -> Iterator[RCMDP]:
+    """The forms of ``model`` a check of ``reference`` may run on, lazily: the one its certificates name,
+    or, without certificates (nothing names a form), ``model`` and then its exact other form."""
+    if _cert_digests(reference):
+        yield matching_form(model, reference)
+        return
+    yield model
     other = _other_form(model)
-    return [model] if other is None else [model, other]
+    if other is not None:
+        yield other
 
 
 _LOWER_CHECKS = ("exact-bnb", "exact-partial", "exact-root", "float")

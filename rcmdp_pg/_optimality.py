@@ -135,13 +135,10 @@ def _check_reference_model(reference: Any, model: RCMDP) -> None:
                for name in ("certificate", "cost_certificate")} - {None}
     if not digests:
         return
-    own = {model.digest()}
-    # the same model in the other form (dense <-> sparse digests differ); densify only what is small
-    if not model.is_sparse:
-        own.add(model.to_sparse().digest())
-    elif model.S * model.A * model.S <= 10**7:
-        own.add(model.to_dense().digest())
-    if not digests <= own:
+    # the same model in the other form (dense <-> sparse digests differ), when its rows are the same floats
+    from rcmdp_lp._bnb import matching_form
+
+    if not digests <= {matching_form(model, reference).digest()}:
         raise ValueError(
             f"`reference` was computed for another model: its certificate's model digest {sorted(digests)[0][:12]}... "
             f"is not `model`'s ({model.digest()[:12]}...)"

@@ -430,7 +430,7 @@ def _edge_row_model():
         if abs(dsum - 1) <= tol_sum(S) < abs(ssum - 1):
             break
     else:
-        pytest.skip("no row at the edge of the two sums found")
+        pytest.fail("no row at the edge of the two sums found: the instance is what the test needs")
     P = np.tile(np.eye(S)[:, None, :], (1, 1, 1))
     P[0, 0] = w
     c = np.arange(S, dtype=float)[:, None]

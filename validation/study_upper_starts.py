@@ -2,7 +2,7 @@
 
 On the study's models (``rcmdp_pg.study.study_data``, seed 0, the study's binding budget), runs
 ``rcmdp_lp._epigraph.epigraph_solve`` warm-started at random policies (rows Dirichlet(alpha) with
-alpha cycling through 0.1, 0.3, 1; ``numpy.random.default_rng(123)``) and prints each run's robust
+alpha cycling through ``--alphas``, default 0.1, 0.3, 1; ``numpy.random.default_rng(--seed)``, default 123) and prints each run's robust
 cost, feasibility and time. The warm start is where the first inner solve starts; the bisection's
 first upper end is still the solver's own incumbent (the uhat-minimiser mixed towards the Lagrangian
 minimiser up to the budget), so the runs differ in their path, not in their first threshold. If every start lands on the same value as the search's upper end, the
@@ -32,6 +32,9 @@ def main() -> None:
     ap.add_argument("--domain", default="inventory")
     ap.add_argument("--starts", type=int, default=8)
     ap.add_argument("--seconds", type=float, default=45.0)
+    ap.add_argument("--seed", type=int, default=123, help="seed of the starting policies (default 123)")
+    ap.add_argument("--alphas", type=float, nargs="+", default=[0.1, 0.3, 1.0],
+                    help="Dirichlet parameters, cycled over the starts (default 0.1 0.3 1)")
     args = ap.parse_args()
     from rcmdp_pg.study import StudyConfig, study_data
 
@@ -46,11 +49,11 @@ def main() -> None:
     else:
         _, _, m, _, _ = study_data(StudyConfig(domain=args.domain))
     print(f"study_upper_starts.py: {args.domain} (S={m.S}, A={m.A}, gamma={m.gamma}, d0={m.budget:.6f}), "
-          f"{args.starts} starts, {args.seconds:g} s each; load {os.getloadavg()[0]:.2f}")
-    rng = np.random.default_rng(123)
+          f"{args.starts} starts, {args.seconds:g} s each, seed {args.seed}, alphas {args.alphas}; load {os.getloadavg()[0]:.2f}")
+    rng = np.random.default_rng(args.seed)
     vals = []
     for i in range(args.starts):
-        alpha = (0.1, 0.3, 1.0)[i % 3]
+        alpha = args.alphas[i % len(args.alphas)]
         warm = rng.dirichlet(np.full(m.A, alpha), size=m.S)
         t = time.perf_counter()
         s = epigraph_solve(m, rng=i, time_limit=args.seconds, certify=True, warm=warm)
