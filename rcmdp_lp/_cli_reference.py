@@ -55,22 +55,17 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _f(x: float) -> Any:
-    x = float(x)
-    return x if math.isfinite(x) else str(x)
-
-
 def run(args: argparse.Namespace) -> int:
     """Run ``rcmdp check-reference``; returns the exit code."""
+    from ._bnb import _cert_digests, matching_form
+    from ._cli_solve import _f
     from ._io import load_model
     from ._reference_io import load_reference
 
     t0 = time.perf_counter()
     model = load_model(Path(args.model))
     ref = load_reference(Path(args.reference), max_bytes=args.max_bytes)
-    from ._bnb import matching_form
-
-    digests = {c.model_digest for c in (ref.certificate, ref.cost_certificate) if c is not None}
+    digests = _cert_digests(ref)
     other = bool(digests) and matching_form(model, ref).digest() not in digests  # (either form of MODEL)
     t1 = time.perf_counter()
     ok = (not other) and ref.check(model, tree=not args.no_tree, time_limit=args.time_limit)
