@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["MAX_FILE_BYTES", "read_regular", "check_regular", "rational_digit_limit", "model_bits", "InputTooLarge",
-           "unique_keys"]
+           "unique_keys", "certificate_count_error"]
 
 #: Default cap on the bytes read from one file (model JSON, policy, certificate): 256 MiB.
 MAX_FILE_BYTES = 256 * 2**20
@@ -142,3 +142,40 @@ def rational_digit_limit(S: int, A: int, bits: int) -> int:
     """
     per_state = 16 * bits + 16 * math.log2(max(S * A, 2)) + 1024
     return int((S + 8) * per_state * math.log10(2)) + 1
+
+
+def certificate_count_error(text: str | bytes, S: int, A: int, value_rows: int | None = None) -> str | None:
+    """Why ``text`` cannot be a certificate of an ``(S, A)`` model, judged before it is parsed; ``None`` if it can.
+
+    ``json.loads`` costs up to about 50 bytes of memory per byte of input (``[[],[],...]``: 2.7 GB for
+    50 MiB; ``[0.0,0.0,...]`` 1.2 GB), so the size limit alone lets a small file cost gigabytes. A
+    certificate of an ``(S, A)`` model has a known most of each kind of JSON value, counted here with
+    ``str.count`` (no parsing): arrays and objects (the kernel's ``1 + S + S A``, the policy's and
+    ``lam``'s ``1 + S`` each, ``u``, ``w``, a few objects), strings (every rational, hex float and key:
+    the dense kernel's ``S^2 A``, the policy, ``lam``, ``u``, ``w``, the old list form of ``kernel_csr``),
+    and numbers and literals (``kernel_csr``'s ``indptr`` and ``indices``, at most ``S^2 A + S A + 1``,
+    and a few fields). ``value_rows`` is the number of extra value vectors the model's set puts in its
+    certificates (:meth:`rcmdp_lp.sets.AmbiguitySet.verify_value_rows`, a scenario set's ``K``); unknown (``None``),
+    it is bounded by the text's length (each such row holds ``S`` rationals of at least 6 characters).
+    Escaped quotes count as no string, so they cannot raise the allowance for numbers.
+    """
+    b = isinstance(text, bytes)
+
+    def cnt(ch: str) -> int:
+        return text.count(ch.encode()) if b else text.count(ch)  # type: ignore[arg-type]
+
+    K = len(text) // (6 * max(S, 1)) if value_rows is None else int(value_rows)
+    containers = cnt("[") + cnt("{")
+    strings = (cnt('"') - cnt('\\"')) // 2
+    others = cnt(",") - strings - containers
+    what = f"a certificate with S = {S}, A = {A} has"
+    most = S * A + 4 * S + K + 64
+    if containers > most:
+        return f"{containers:,} JSON arrays and objects, more than the {most:,} {what}"
+    most = 2 * S * A * S + 4 * S * A + (K + 4) * S + K + 256
+    if strings > most:
+        return f"{strings:,} JSON strings, more than the {most:,} {what}"
+    most = S * A * S + S * A + 128
+    if others > most:
+        return f"about {others:,} JSON numbers and literals, more than the {most:,} {what}"
+    return None

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from ._limits import MAX_FILE_BYTES, check_max_bytes, read_regular
+from ._limits import MAX_FILE_BYTES, certificate_count_error, check_max_bytes, read_regular
 
 __all__ = ["save_reference", "load_reference", "SCHEMA", "VERSION", "MAX_REFERENCE_BYTES"]
 
@@ -233,21 +233,6 @@ class _Reader:
             raise ValueError(f"{self.path}: member `{name}` is not UTF-8 text ({exc.reason})") from None
 
 
-def _bounded_json(path: Path, name: str, text: str, S: int, A: int) -> None:
-    """Refuse a certificate text with more JSON arrays and objects than a certificate of ``(S, A)`` has.
-
-    ``json.loads`` costs about 28 bytes of memory per byte of ``[[],[],...]``, so the count is bounded
-    before parsing: a certificate's arrays are the policy and ``lam`` (``S + 1`` each), ``u``, ``w``, the
-    kernel (``S A + S + 1``) and a scenario set's ``per_kernel_u`` (``K + 1``, each of ``K`` rows holding
-    ``S`` rationals of at least 6 characters, so ``K <= len / (6 S)``), plus a few objects.
-    """
-    most = S * A + 4 * S + 64 + len(text) // (6 * max(S, 1))
-    count = text.count("[") + text.count("{")
-    if count > most:
-        raise ValueError(f"{path}: member `{name}` holds {count:,} JSON arrays and objects, more than the {most:,} "
-                         f"a certificate with S = {S}, A = {A} has")
-
-
 def _shape(path: Path, name: str, arr: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     if arr.shape != shape:
         raise ValueError(f"{path}: member `{name}` has shape {arr.shape}, expected {shape}")
@@ -368,7 +353,8 @@ def load_reference(path: Any, *, max_bytes: int | None = None) -> Any:
     for name in ("certificate", "cost_certificate"):
         if name in present:
             text = rd.text(name, budget)
-            _bounded_json(p, name, text, S, A)
+            if why := certificate_count_error(text, S, A):  # refused before parsing (json.loads could cost GBs)
+                raise ValueError(f"{p}: member `{name}` holds {why}")
             try:  # the bound of any certificate file (rcmdp verify's), whatever max_bytes allows the archive
                 c = Certificate.from_json(text, max_bytes=min(limit, MAX_FILE_BYTES))
             except ValueError as exc:

@@ -7,6 +7,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import sparse
 
 from rcmdp_lp import RCMDP, Certificate, L1Ball, cli
@@ -225,3 +227,70 @@ def test_masked_arrays_and_iteration_counts_beyond_memory():
     assert type(m.costs) is np.ndarray and type(m.transitions) is np.ndarray  # plain arrays, not the subclasses
     with pytest.raises(ValueError, match=r"`iterations` must be at most 10,000,000"):
         train(_model(), variant="robust-unconstrained", iterations=10**12)
+
+
+# -- certificate text bounded before it is parsed (review: 256 MiB of "[[],[],...]" cost about 7 GB) ----------------
+
+def _bombs() -> dict[str, str]:
+    head = '{"schema":"rcmdp-certificate","version":1,"evidence":['
+    n = 200_000
+    return {"arrays": head + "[]," * n + "[]]}", "numbers": head + "0.0," * n + "0.0]}",
+            "strings": head + '"0",' * n + '"0"]}',
+            # escaped quotes must not buy an allowance for numbers
+            "escaped": head + '"' + '\\"' * n + '",' + "0," * (n // 2) + "0]}"}
+
+
+@pytest.mark.parametrize("kind, match", [("arrays", "JSON arrays and objects"), ("numbers", "JSON numbers"),
+                                         ("strings", "JSON strings"), ("escaped", "JSON numbers")])
+def test_certificate_bombs_are_refused_before_parsing(tmp_path, monkeypatch, capsys, kind, match):
+    import json
+
+    from rcmdp_lp import save_model, verify_report
+
+    text = _bombs()[kind]
+    real = json.loads
+
+    def loads(s, *a, **k):  # parsing the bomb is what must not happen; any other text parses as usual
+        if len(s) > 100_000:
+            raise AssertionError("the certificate text was parsed")
+        return real(s, *a, **k)
+
+    monkeypatch.setattr(json, "loads", loads)
+    rep = verify_report(_model(), text)
+    assert not rep.ok and any(match in f for f in rep.failures), rep.failures
+    m = tmp_path / "m.json"
+    save_model(_model(), m)
+    (tmp_path / "c.json").write_text(text)
+    assert cli.main(["verify", str(m), str(tmp_path / "c.json")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "not a valid certificate file" in err and match in err, err
+    # the bytes form of the text is judged the same way
+    from rcmdp_lp._limits import certificate_count_error
+
+    assert match in certificate_count_error(text.encode(), 2, 2, 0)
+
+
+@settings(max_examples=25)
+@given(data=st.data())
+def test_genuine_certificates_are_within_the_counts(data):
+    """Every set's certificates (dense, sparse, scenario, s-rectangular), both sides, pass the pre-parse
+    counts, with the set's own value rows and with them estimated from the length."""
+    from rcmdp_lp import certify, verify_report
+    from rcmdp_lp._limits import certificate_count_error
+    from strategies import policies, rcmdps, scenario_models, srect_instances
+
+    route = data.draw(st.sampled_from(["dense", "sparse", "scenario", "srect"]), label="route")
+    if route in ("dense", "sparse"):
+        m = data.draw(rcmdps(max_S=5, max_A=3, kind="l1" if route == "sparse" else None), label="model")
+        if route == "sparse":  # sparse certificates: L1 balls (kernel_csr)
+            m = m.to_sparse()
+        pi = data.draw(policies(m.S, m.A), label="policy")
+    elif route == "scenario":
+        m, pi = data.draw(scenario_models(max_K=6), label="model")
+    else:
+        m, pi = data.draw(srect_instances(), label="model")
+    for which in ("constraint", "cost"):
+        text = certify(m, pi, which=which).to_json()
+        for rows in (m.ambiguity.verify_value_rows(), None):
+            assert certificate_count_error(text, m.S, m.A, rows) is None, (route, which, rows, m)
+        assert verify_report(m, text).ok, (route, which, m)

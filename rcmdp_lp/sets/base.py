@@ -472,6 +472,15 @@ class AmbiguitySet(abc.ABC):
         """The :meth:`to_dict` keys that hold arrays (model files may store them in the ``.npz`` sibling)."""
         return ("radius", *cls.extra_fields)
 
+    def verify_value_rows(self) -> int:
+        """Vectors of ``S`` values a certificate of this set holds besides ``u`` and ``w`` (default 0).
+
+        Bounds the size of a genuine certificate before its JSON is parsed
+        (:func:`rcmdp_lp._certify.certificate_count_error`); a scenario set's
+        certificates hold one per kernel.
+        """
+        return 0
+
     def exact_arrays(self) -> list[np.ndarray]:
         """The set's float data whose exact size bounds a certificate's numbers (:func:`rcmdp_lp._limits.model_bits`)."""
         return [np.asarray(getattr(self, name)) for name in self.json_array_fields()]

@@ -171,6 +171,9 @@ class ScenarioSet(AmbiguitySet):
     def json_array_fields(cls) -> tuple[str, ...]:
         return ("kernels",)
 
+    def verify_value_rows(self) -> int:
+        return self.K  # evidence.per_kernel_u: one value vector per kernel
+
     @classmethod
     def _field_doc(cls, name: str) -> str:
         return "an array of K transition models, shape (K, S, A, S)"
