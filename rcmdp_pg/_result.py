@@ -162,50 +162,28 @@ class PGResult:
         io_mod.atomic_write_bytes(p, buf.getvalue())
 
     @classmethod
-    def load(cls, path: Any) -> "PGResult":
-        """Read a result written by :meth:`save` (``.json`` or ``.npz``)."""
+    def load(cls, path: Any, *, max_bytes: int | None = None) -> "PGResult":
+        """Read a result written by :meth:`save` (``.json`` or ``.npz``), bounded and validated.
+
+        The file may come from someone else, so it is read as the toolkit reads
+        every untrusted file (docs/file_formats.md): a regular file only, at most
+        ``max_bytes`` (default 256 MiB) read and, for ``.npz``, at most that much
+        inflated in all (each member's ``.npy`` header checked before its data,
+        no pickles, only stored or deflated members, no member the writer does
+        not write); a JSON object with a repeated key is refused. Every field is
+        then checked against what :func:`rcmdp_pg.train` writes: ``theta`` and
+        ``policy`` finite ``(S, A)`` arrays, the policy's rows non-negative and
+        summing to 1, one history array per field of the algorithm, each of
+        length ``iterations``, the strings among their documented values, the
+        certificate (if any) parsed with the bounds of ``rcmdp verify`` for
+        ``(S, A)``. A ``ValueError`` names the file and the field.
+        """
         p, suf = _suffix(path)
         try:
-            if suf == ".json":
-                d = json.loads(p.read_text())
-                meta = d
-                theta = np.array(d["theta"], dtype=np.float64)
-                policy = np.array(d["policy"], dtype=np.float64)
-                history = {k: np.array(v, dtype=np.float64) for k, v in d["history"].items()}
-            else:
-                with np.load(p, allow_pickle=False) as z:
-                    meta = json.loads(str(z["meta"]))
-                    theta = np.array(z["theta"])
-                    policy = np.array(z["policy"])
-                    history = {k[len("history_"):]: np.array(z[k]) for k in z.files if k.startswith("history_")}
-            if meta.get("format") != _FORMAT:
-                raise ValueError(f"expected format {_FORMAT!r}, got {meta.get('format')!r}")
-            algorithm = meta.get("algorithm", "lagrangian")  # files written before the epigraph solver
-            cert = meta.get("certificate")
-            if cert is not None:
-                from rcmdp_lp import Certificate
-
-                cert = Certificate.from_json(cert)
-            return cls(
-                theta=theta,
-                lam=float(meta["lam"]),
-                policy=policy,
-                history={k: history[k] for k in _fields(algorithm)},
-                config=PGConfig.from_dict(meta["config"]),
-                seed=meta["seed"],
-                variant=meta["variant"],
-                gradient=meta["gradient"],
-                status=meta["status"],
-                iterations=int(meta["iterations"]),
-                model_digest=meta["model_digest"],
-                seconds=float(meta["seconds"]),
-                algorithm=algorithm,
-                epigraph=meta.get("epigraph"),
-                certificate=cert,
-            )
-        except (KeyError, TypeError, json.JSONDecodeError, OSError, ValueError) as exc:
-            if isinstance(exc, FileNotFoundError):
-                raise ValueError(f"`path` {str(p)!r} does not exist") from None
+            return _load(cls, p, suf, max_bytes)
+        except FileNotFoundError:
+            raise ValueError(f"`path` {str(p)!r} does not exist") from None
+        except (KeyError, TypeError, json.JSONDecodeError, OSError, ValueError, RecursionError) as exc:
             raise ValueError(f"`path` {str(p)!r} is not a PGResult file: {exc}") from None
 
     def save_policy(self, path: Any) -> None:
@@ -229,3 +207,166 @@ class PGResult:
             f"PGResult(algorithm={self.algorithm!r}, variant={self.variant!r}, gradient={self.gradient!r}, status={self.status!r}, "
             f"iterations={self.iterations}, lam={self.lam:.6g}, seed={self.seed})"
         )
+
+
+# ---------------------------------------------------------------------------
+# reading, bounded (PGResult.load)
+# ---------------------------------------------------------------------------
+_META_KEYS = {"format", "lam", "config", "seed", "variant", "gradient", "status", "iterations", "model_digest",
+              "seconds", "algorithm", "epigraph", "certificate"}
+_STATUSES = ("completed", "stopped", "interrupted")
+_MAX_META = 64 * 2**20  # the meta JSON: config, epigraph summary and certificate text
+
+
+def _finite_array(x: Any, name: str, ndim: int) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)  # a list of strings or nested ragged lists fails here (ValueError)
+    if a.ndim != ndim or not np.all(np.isfinite(a)):
+        raise ValueError(f"`{name}` must be a finite {ndim}-d array, got shape {a.shape}")
+    return a
+
+
+def _npz_members(p: Path, raw: bytes, budget: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """``meta`` (parsed) and the numeric members of a :meth:`PGResult.save` archive, bounded."""
+    import zipfile
+    import zlib
+
+    from rcmdp_lp._io import _read_npy
+
+    try:
+        z = zipfile.ZipFile(io.BytesIO(raw))
+        infos = z.infolist()
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, RuntimeError) as exc:
+        raise ValueError(f"not a readable .npz archive ({exc})") from None
+    names = [i.filename for i in infos]
+    if len(names) != len(set(names)):
+        raise ValueError("the archive names a member twice")
+    allowed = {"meta.npy", "theta.npy", "policy.npy"} | {f"history_{k}.npy" for k in
+                                                          set(HISTORY_FIELDS) | set(EPIGRAPH_HISTORY_FIELDS)}
+    meta, arrays = None, {}
+    for info in infos:
+        if info.filename not in allowed:
+            raise ValueError(f"member {info.filename[:80]!r} is not one PGResult.save writes")
+        if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+            raise ValueError(f"member {info.filename!r} uses compression method {info.compress_type}")
+        if info.file_size > budget:
+            raise ValueError(f"member {info.filename!r} inflates to {info.file_size:,} bytes, more than the "
+                             f"{budget:,} left of max_bytes")
+        budget -= info.file_size
+        name = info.filename[:-4]
+        try:
+            with z.open(info) as fh:
+                if name == "meta":  # a 0-d unicode array (np.savez of a str)
+                    version = np.lib.format.read_magic(fh)
+                    read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                            else np.lib.format.read_array_header_2_0)
+                    shape, _, dtype = read(fh)
+                    if shape != () or dtype.kind != "U" or dtype.itemsize > 4 * _MAX_META:
+                        raise ValueError(f"member `meta` must be one string of at most {_MAX_META:,} characters")
+                    data = fh.read(dtype.itemsize)
+                    if len(data) != dtype.itemsize:
+                        raise ValueError("member `meta` is truncated")
+                    text = str(np.frombuffer(data, dtype=dtype)[0])
+                    meta = json.loads(text, object_pairs_hook=_unique_keys())
+                else:
+                    arrays[name] = _read_npy(fh, max(info.file_size // 8, 1), info.file_size)
+        except (zipfile.BadZipFile, EOFError, RuntimeError, zlib.error, NotImplementedError) as exc:
+            raise ValueError(f"member {info.filename!r} is not readable ({exc})") from None
+    if meta is None:
+        raise ValueError("member `meta` is missing")
+    return meta, arrays
+
+
+def _unique_keys():
+    from rcmdp_lp._limits import unique_keys
+
+    return unique_keys
+
+
+def _load(cls: type, p: Path, suf: str, max_bytes: int | None) -> "PGResult":
+    from rcmdp_lp._limits import MAX_FILE_BYTES, certificate_count_error, check_max_bytes, read_regular
+
+    limit = MAX_FILE_BYTES if max_bytes is None else check_max_bytes(max_bytes)
+    raw = read_regular(p, limit)  # regular files only, at most `limit` bytes
+    if suf == ".json":
+        text = raw.decode("utf-8-sig")
+        meta = json.loads(text, object_pairs_hook=_unique_keys())
+        if not isinstance(meta, dict):
+            raise ValueError("the JSON is not an object")
+        extra = set(meta) - _META_KEYS - {"theta", "policy", "history"}
+        for k in ("theta", "policy", "history"):
+            if k not in meta:
+                raise ValueError(f"field `{k}` is missing")
+        hist = meta["history"]
+        if not isinstance(hist, dict):
+            raise ValueError("`history` must be an object of arrays")
+        arrays = {"theta": meta["theta"], "policy": meta["policy"], **{f"history_{k}": v for k, v in hist.items()}}
+    else:
+        meta, arrays = _npz_members(p, raw, limit)
+        if not isinstance(meta, dict):
+            raise ValueError("member `meta` is not a JSON object")
+        extra = set(meta) - _META_KEYS
+    if meta.get("format") != _FORMAT:
+        raise ValueError(f"expected format {_FORMAT!r}, got {str(meta.get('format'))[:60]!r}")
+    if extra:
+        raise ValueError(f"unknown field(s) {sorted(extra)[:10]}")
+    missing = sorted(_META_KEYS - set(meta) - {"algorithm", "epigraph", "certificate"})  # older files lack these
+    if missing:
+        raise ValueError(f"field(s) {missing} missing")
+    from ._config import GRADIENTS, VARIANTS
+
+    algorithm = meta.get("algorithm", "lagrangian")  # files written before the epigraph solver
+    for k, allowed in (("algorithm", ("lagrangian", "epigraph", "paper")), ("variant", VARIANTS),
+                       ("gradient", GRADIENTS), ("status", _STATUSES)):
+        v = algorithm if k == "algorithm" else meta[k]
+        if v not in allowed:
+            raise ValueError(f"`{k}` must be one of {allowed}, got {str(v)[:60]!r}")
+    theta = _finite_array(arrays.get("theta"), "theta", 2)
+    policy = _finite_array(arrays.get("policy"), "policy", 2)
+    S, A = policy.shape
+    if theta.shape != (S, A) or S < 1 or A < 1:
+        raise ValueError(f"`theta` has shape {theta.shape}, `policy` {policy.shape}: expected one (S, A) shape")
+    if np.any(policy < 0) or np.any(np.abs(policy.sum(axis=1) - 1.0) > 1e-9 * max(A, 1)):
+        raise ValueError("`policy` must hold non-negative rows summing to 1")
+    iters = meta["iterations"]
+    if isinstance(iters, bool) or not isinstance(iters, int) or iters < 0:
+        raise ValueError(f"`iterations` must be a non-negative integer, got {str(iters)[:40]!r}")
+    want = _fields(algorithm)
+    got = {k[len("history_"):] for k in arrays if k.startswith("history_")}
+    if got != set(want):
+        raise ValueError(f"`history` must have the fields {list(want)} of algorithm {algorithm!r}, got {sorted(got)}")
+    history = {}
+    for k in want:
+        h = np.asarray(arrays[f"history_{k}"], dtype=np.float64)
+        if h.shape != (iters,):
+            raise ValueError(f"`history.{k}` must have shape ({iters},), got {h.shape}")
+        history[k] = h
+    seed = meta["seed"]
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise ValueError(f"`seed` must be an integer or null, got {str(seed)[:40]!r}")
+    lam, secs = meta["lam"], meta["seconds"]
+    for k, v in (("lam", lam), ("seconds", secs)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+            raise ValueError(f"`{k}` must be a finite non-negative number, got {str(v)[:40]!r}")
+    dig = meta["model_digest"]
+    if not isinstance(dig, str) or len(dig) != 64 or any(ch not in "0123456789abcdef" for ch in dig):
+        raise ValueError(f"`model_digest` must be a 64-character lowercase hex string, got {str(dig)[:70]!r}")
+    if not isinstance(meta["config"], dict):
+        raise ValueError("`config` must be an object")
+    epi = meta.get("epigraph")
+    if epi is not None and not isinstance(epi, dict):
+        raise ValueError("`epigraph` must be an object or null")
+    cert = meta.get("certificate")
+    if cert is not None:
+        if not isinstance(cert, str):
+            raise ValueError("`certificate` must be a certificate's JSON text or null")
+        if why := certificate_count_error(cert, S, A):  # refused before parsing, as rcmdp verify does
+            raise ValueError(f"`certificate` holds {why}")
+        from rcmdp_lp import Certificate
+
+        cert = Certificate.from_json(cert, max_bytes=limit)
+        if (cert.S, cert.A) != (S, A) or cert.model_digest != dig:
+            raise ValueError("`certificate` is about another model or another (S, A) than the result")
+    return cls(theta=theta, lam=float(lam), policy=policy, history=history, config=PGConfig.from_dict(meta["config"]),
+               seed=seed, variant=meta["variant"], gradient=meta["gradient"], status=meta["status"],
+               iterations=iters, model_digest=dig, seconds=float(secs), algorithm=algorithm, epigraph=epi,
+               certificate=cert)

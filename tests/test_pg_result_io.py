@@ -1,0 +1,149 @@
+"""PGResult.load reads untrusted files as the toolkit reads every file: bounded, strict, validated field by
+field (docs/file_formats.md). Each hostile file here is the test's own; every refusal is a ValueError that
+names the file."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+
+import numpy as np
+import pytest
+
+from rcmdp_lp import L1Ball, RCMDP
+from rcmdp_pg import PGResult, train
+
+
+@pytest.fixture(scope="module")
+def model() -> RCMDP:
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.1, 0.9]]])
+    return RCMDP(transitions=P, costs=[[1.0, 2.0], [3.0, 0.5]], constraint_costs=[[0.0, 1.0], [1.0, 0.0]],
+                 budget=6.0, gamma=0.9, initial=[1.0, 0.0], ambiguity=L1Ball(0.1))
+
+
+@pytest.fixture(scope="module")
+def results(model):
+    lag = train(model, variant="robust-constrained", algorithm="lagrangian", iterations=5, rng=0)
+    epi = train(model, variant="robust-constrained", algorithm="epigraph", rng=0)
+    assert epi.certificate is not None  # the epigraph result carries its certificate
+    return {"lagrangian": lag, "epigraph": epi}
+
+
+def _doc(r: PGResult) -> dict:
+    return json.loads(json.dumps(r.to_dict()))
+
+
+@pytest.mark.parametrize("algo", ["lagrangian", "epigraph"])
+@pytest.mark.parametrize("suffix", [".json", ".npz"])
+def test_round_trip(tmp_path, results, algo, suffix):
+    r = results[algo]
+    r.save(tmp_path / f"r{suffix}")
+    back = PGResult.load(tmp_path / f"r{suffix}")
+    assert back.same_as(r) and back.algorithm == algo, back
+    if r.certificate is not None:
+        assert back.certificate.to_json() == r.certificate.to_json()
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda d: d["policy"][0].__setitem__(0, float("nan")), r"`policy` must be a finite 2-d array"),
+    (lambda d: d["policy"][0].__setitem__(0, -0.5), r"`policy` must hold non-negative rows summing to 1"),
+    (lambda d: d["policy"][0].__setitem__(0, 0.75), r"`policy` must hold non-negative rows summing to 1"),
+    (lambda d: d.__setitem__("theta", [[0.0]]), r"`theta` has shape \(1, 1\), `policy` \(2, 2\)"),
+    (lambda d: d["history"]["vhat"].append(1.0), r"`history.vhat` must have shape"),
+    (lambda d: d["history"].pop("vhat"), r"`history` must have the fields"),
+    (lambda d: d.__setitem__("status", "certified"), r"`status` must be one of"),
+    (lambda d: d.__setitem__("variant", "magic"), r"`variant` must be one of"),
+    (lambda d: d.__setitem__("iterations", -1), r"`iterations` must be a non-negative integer"),
+    (lambda d: d.__setitem__("iterations", True), r"`iterations` must be a non-negative integer"),
+    (lambda d: d.__setitem__("lam", -1.0), r"`lam` must be a finite non-negative number"),
+    (lambda d: d.__setitem__("seed", "7"), r"`seed` must be an integer or null"),
+    (lambda d: d.__setitem__("model_digest", "x"), r"`model_digest` must be a 64-character"),
+    (lambda d: d.__setitem__("surprise", 1), r"unknown field\(s\) \['surprise'\]"),
+    (lambda d: d.pop("seconds"), r"field\(s\) \['seconds'\] missing"),
+    (lambda d: d["config"].__setitem__("magic", 1), r"`config` has unknown field"),
+])
+def test_hostile_json_fields_are_refused(tmp_path, results, edit, match):
+    d = _doc(results["lagrangian"])
+    edit(d)
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=r"`path` '.*bad.json' is not a PGResult file: .*" + match):
+        PGResult.load(p)
+
+
+def test_certificate_is_checked(tmp_path, results):
+    d = _doc(results["epigraph"])
+    cert = json.loads(d["certificate"])
+    other = dict(cert, model_digest="0" * 64)
+    d2 = dict(d, model_digest="1" * 64)
+    (tmp_path / "other.json").write_text(json.dumps(d2))
+    with pytest.raises(ValueError, match="`certificate` is about another model"):
+        PGResult.load(tmp_path / "other.json")
+    d3 = dict(d, certificate="[" + "[]," * 100_000 + "[]]")  # refused from its counts, before parsing
+    (tmp_path / "bomb.json").write_text(json.dumps(d3))
+    with pytest.raises(ValueError, match="`certificate` holds 100,002 JSON arrays and objects"):
+        PGResult.load(tmp_path / "bomb.json")
+    d4 = dict(d, certificate=json.dumps(other))  # the seal no longer matches
+    (tmp_path / "seal.json").write_text(json.dumps(d4))
+    with pytest.raises(ValueError, match="not a PGResult file"):
+        PGResult.load(tmp_path / "seal.json")
+
+
+def test_duplicate_keys_size_and_file_kind(tmp_path, results):
+    text = json.dumps(_doc(results["lagrangian"]))
+    (tmp_path / "dup.json").write_text(text[:-1] + ', "status": "completed"}')
+    with pytest.raises(ValueError, match="duplicate key 'status'"):
+        PGResult.load(tmp_path / "dup.json")
+    (tmp_path / "ok.json").write_text(text)
+    with pytest.raises(ValueError, match="more than"):
+        PGResult.load(tmp_path / "ok.json", max_bytes=100)
+    assert PGResult.load(tmp_path / "ok.json", max_bytes=len(text) + 10).same_as(results["lagrangian"])
+    if hasattr(os, "mkfifo"):
+        os.mkfifo(tmp_path / "fifo.json")
+        with pytest.raises(ValueError, match="not a regular file"):  # never blocks on it
+            PGResult.load(tmp_path / "fifo.json")
+    with pytest.raises(ValueError, match="does not exist"):
+        PGResult.load(tmp_path / "missing.json")
+
+
+def _rewrite_npz(src, dst, **members):
+    with zipfile.ZipFile(src) as z:
+        items = {n: z.read(n) for n in z.namelist()}
+    for k, v in members.items():
+        if v is None:
+            items.pop(k, None)
+        else:
+            items[k] = v
+    with zipfile.ZipFile(dst, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for n, b in items.items():
+            z.writestr(n, b)
+    return dst
+
+
+def _npy(a) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, a, allow_pickle=True)
+    return buf.getvalue()
+
+
+def test_hostile_npz_members_are_refused(tmp_path, results):
+    src = tmp_path / "r.npz"
+    results["lagrangian"].save(src)
+    cases = [
+        ({"extra.npy": _npy(np.zeros(3))}, "member 'extra.npy' is not one PGResult.save writes"),
+        ({"meta.npy": None}, "member `meta` is missing"),
+        ({"policy.npy": _npy(np.array([{"x": 1}], dtype=object))}, "pickles are refused"),
+        ({"meta.npy": _npy(np.zeros(3))}, "member `meta` must be one string"),
+        # 4 MB of zeros deflate to a few kB: refused from the declared size, before inflating
+        ({"history_vhat.npy": _npy(np.zeros(500_000))}, "inflates to 4,000,128 bytes, more than the"),
+    ]
+    for members, match in cases:
+        dst = _rewrite_npz(src, tmp_path / "bad.npz", **members)
+        mb = 200_000 if "inflates" in match else None
+        with pytest.raises(ValueError, match=match):
+            PGResult.load(dst, max_bytes=mb)
+    (tmp_path / "junk.npz").write_bytes(b"PK\x03\x04 not a zip")
+    with pytest.raises(ValueError, match="not a readable .npz archive"):
+        PGResult.load(tmp_path / "junk.npz")
