@@ -177,6 +177,19 @@ class PGResult:
         length ``iterations``, the strings among their documented values, the
         certificate (if any) parsed with the bounds of ``rcmdp verify`` for
         ``(S, A)``. A ``ValueError`` names the file and the field.
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> from rcmdp_lp import RCMDP
+        >>> from rcmdp_pg import PGResult, train
+        >>> m = RCMDP(transitions=[[[1.0]]], costs=[[1.0]], constraint_costs=[[0.0]], budget=1.0, gamma=0.5,
+        ...           initial=[1.0])
+        >>> r = train(m, variant="robust-constrained", algorithm="lagrangian", iterations=3, rng=0)
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "run.npz"
+        >>> r.save(path)
+        >>> PGResult.load(path).same_as(r)
+        True
         """
         p, suf = _suffix(path)
         try:
