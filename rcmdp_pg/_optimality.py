@@ -67,7 +67,7 @@ _MAX_CERTIFIED = 3
 #: Rounds of the stationarity LP, each adding the maximising kernels that break its prediction (ties, Danskin).
 _BUNDLE_ROUNDS = 12
 #: Steps ``eps`` along the LP direction at which the worst-case kernels are probed.
-_PROBE_STEPS = (1e-7, 1e-5, 1e-3)
+_PROBE_STEPS = (1e-7, 1e-5, 1e-3, 1e-2, 1e-1, 1.0)
 #: The value scale is never below this fraction of the data's (:func:`_value_scale`).
 _SCALE_FLOOR = 1e-6
 #: The relative gap's denominator ``max(|lower|, GAP_FLOOR V_c)``: near a lower end of 0 (a rounding error
@@ -424,27 +424,29 @@ class OptimalityReport:
         return "\n".join(lines)
 
 
-def _stat_lp(cost_rows: list[np.ndarray], con_rows: list[np.ndarray], sigma: float | None, pi: np.ndarray
+def _stat_lp(cost: "_Term", con: "_Term", sigma: float | None, pi: np.ndarray
              ) -> tuple[np.ndarray, float, float, float]:
-    """The stationarity LP over the simplex with one row per worst-case kernel found.
+    """The stationarity LP over the simplex with one row per kernel piece found.
 
     ``sigma`` given (a feasible policy): ``min_{pi', t} t`` s.t.
-    ``g . (pi' - pi) <= t`` for every cost row and ``g . (pi' - pi) <= sigma``
-    for every constraint row. ``sigma=None`` (infeasible): the Fritz John form,
-    every row ``<= t``. Returns ``(pi', t, w_c, w_u)``: the policy, the LP
-    value (``<= 0``: ``pi' = pi`` is feasible) and the summed duals of the
+    ``g . (pi' - pi) - delta <= t`` for every cost piece and ``g . (pi' - pi)
+    - delta <= sigma`` for every constraint piece (``delta`` its value gap,
+    0 for a maximising kernel). ``sigma=None`` (infeasible): the Fritz John
+    form, every piece ``<= t``. Returns ``(pi', t, w_c, w_u)``: the policy, the
+    LP value (``<= 0``: ``pi' = pi`` is feasible) and the summed duals of the
     cost and the constraint rows (``w_c = 1`` when feasible and normal).
     """
     S, A = pi.shape
     if A == 1:
         return pi.copy(), 0.0, 1.0, 0.0
     n = S * A
-    nc, nu = len(cost_rows), len(con_rows)
+    rows, offs = cost.rows + con.rows, cost.offsets + con.offsets
+    nc, nu = len(cost.rows), len(con.rows)
     cobj = np.zeros(n + 1)
     cobj[-1] = 1.0
-    G = np.stack([g.reshape(-1) for g in cost_rows + con_rows])
+    G = np.stack([g.reshape(-1) for g in rows])
     tcol = -np.ones((nc + nu, 1))
-    b_ub = np.array([float(np.sum(g * pi)) for g in cost_rows + con_rows])
+    b_ub = np.array([float(np.sum(g * pi)) + o for g, o in zip(rows, offs)])
     if sigma is not None:
         tcol[nc:] = 0.0
         b_ub[nc:] += sigma
@@ -458,15 +460,19 @@ def _stat_lp(cost_rows: list[np.ndarray], con_rows: list[np.ndarray], sigma: flo
 
 
 class _Term:
-    """One robust term (cost or constraint) of the first-order test: the rows ``g_K / V`` of its maximising kernels.
+    """One robust term (cost or constraint) of the first-order test: the linear pieces of its kernels.
 
     ``g_K(s, a) = d_K(s) (c + gamma K v_K - v_K)(s, a)`` is the policy gradient
-    of ``v_K^pi(p0)`` for the fixed kernel ``K`` (the policy-gradient theorem);
-    Danskin's theorem makes the one-sided derivative of the robust value the
-    maximum of ``g_K . E`` over the kernels that attain it. A kernel counts as
-    attaining it when ``v_K^pi(p0) >= value - stat_tol * V`` (the test's own
-    resolution: a kernel below that can only stop a decrease smaller than
-    the tolerance).
+    of ``v_K^pi(p0)`` for the fixed kernel ``K`` (the policy-gradient theorem).
+    The robust value is ``max_K v_K^pi(p0)``, so to first order
+    ``vhat(pi + E) ~ vhat(pi) + max_K [g_K . E - delta_K]`` with
+    ``delta_K = vhat(pi) - v_K^pi(p0) >= 0`` over the kernels found: a piece
+    with ``delta_K = 0`` is a maximising kernel (Danskin: the one-sided
+    derivative is the maximum of ``g_K . E`` over them), one with ``delta_K >
+    0`` a kernel that becomes worst after a step, whose own linear model bounds
+    how far the step can go. A kernel counts as maximising when ``v_K^pi(p0)
+    >= value - stat_tol * V`` (the test's own resolution). Rows and offsets
+    are in units of the scale ``V``.
     """
 
     def __init__(self, model: RCMDP, pi: np.ndarray, c: np.ndarray, scale: float, value: float, K: np.ndarray,
@@ -474,44 +480,53 @@ class _Term:
         self.model, self.pi, self.c, self.scale, self.value = model, pi, c, scale, value
         self.tie = stat_tol * scale
         self.rows: list[np.ndarray] = []
+        self.offsets: list[float] = []
         self.occ: list[np.ndarray] = []
         self.add(K, v)
 
-    def add(self, K: np.ndarray, v: np.ndarray) -> None:
-        """Add the row of kernel ``K`` with ``v = v_K^pi``."""
+    def add(self, K: np.ndarray, v: np.ndarray, offset: float = 0.0) -> None:
+        """Add the piece of kernel ``K`` with ``v = v_K^pi`` and value gap ``offset`` (relative)."""
         occ = occupancy(self.model, K, self.pi)
         A = self.c + self.model.gamma * np.reshape(K @ v, self.c.shape) - v[:, None]  # CSR K: (S*A,)
         self.rows.append(occ[:, None] * A / self.scale)
+        self.offsets.append(offset)
         self.occ.append(occ)
 
     def slope(self, D: np.ndarray) -> float:
-        """``max_K g_K . D`` in value units over the kernels found."""
-        return max(float(np.sum(r * D)) for r in self.rows) * self.scale
+        """``max_K [g_K . D - delta_K]`` in value units over the pieces found: the first-order change along ``D``."""
+        return max(float(np.sum(r * D)) - o for r, o in zip(self.rows, self.offsets)) * self.scale
 
     def offer(self, K: np.ndarray, D: np.ndarray, bar: float) -> bool:
-        """Add ``K`` if it attains the robust value at ``pi`` and its slope along ``D`` exceeds ``bar`` (relative)."""
+        """Add the piece of ``K`` if its linear model along ``D`` exceeds ``bar`` (relative): it breaks the prediction.
+
+        A maximising kernel (within the tie tolerance) joins with offset 0,
+        any other with its value gap: it then limits the step only where its
+        own first-order model passes the bar.
+        """
         v = policy_values(K, self.c, self.pi, self.model.gamma)
-        if not float(self.model.initial @ v) >= self.value - self.tie:
-            return False
+        gap = self.value - float(self.model.initial @ v)
+        offset = 0.0 if gap <= self.tie else gap / self.scale
         occ = occupancy(self.model, K, self.pi)
         A = self.c + self.model.gamma * np.reshape(K @ v, self.c.shape) - v[:, None]  # CSR K: (S*A,)
         row = occ[:, None] * A / self.scale
-        if not float(np.sum(row * D)) > bar:
+        if not float(np.sum(row * D)) - offset > bar:
             return False
         self.rows.append(row)
+        self.offsets.append(offset)
         self.occ.append(occ)
         return True
 
 
 def _probe(model: RCMDP, pi: np.ndarray, D: np.ndarray, terms: dict, t: float, sigma: float | None) -> bool:
-    """Look for maximising kernels that are worse along ``D`` than the rows so far; True if one was added.
+    """Look for kernels whose pieces break the LP's prediction along ``D``; True if one was added.
 
     The worst-case kernel of ``pi + eps D`` (``eps`` = 1e-7, 1e-5, 1e-3 of
     the full step) is, for small ``eps``, a kernel attaining the robust value
-    at ``pi`` that is worst in the direction ``D``. It is added when it
-    attains the value at ``pi`` (within the tie tolerance) and breaks the LP's
-    prediction: a cost slope above ``t``, or a constraint slope above
-    ``sigma`` (feasible) or ``t`` (Fritz John), by more than 1e-3 of ``|t|``.
+    at ``pi`` that is worst in the direction ``D``, and for larger ``eps`` one
+    that becomes worst on the way. It is added when its piece (slope along
+    ``D`` minus its value gap) breaks the LP's prediction: above ``t`` for the
+    cost, above ``sigma`` (feasible) or ``t`` (Fritz John) for the constraint,
+    by more than 1e-3 of ``|t|``.
     """
     margin = 1e-3 * abs(t)
     added = False
@@ -589,11 +604,16 @@ def check_optimality(
       ``decrease > stat_tol``. Where worst cases tie (a scenario set with
       two kernels at the maximum, equal values in a ball), Danskin's theorem
       makes the one-sided derivative the maximum of ``g_K . E`` over the
-      maximising kernels: the LP gets one row per maximising kernel found,
-      and the worst-case kernels of ``pi + eps D`` (``eps`` = 1e-7, 1e-5,
-      1e-3 along the LP's direction ``D``) are added while they attain the
-      robust value within ``stat_tol V`` and break the LP's prediction (a
-      bundle of at most 12 rounds; ``report.kernels`` counts the rows). It
+      maximising kernels: the LP gets one row per maximising kernel found.
+      The worst-case kernels of ``pi + eps D`` (``eps`` = 1e-7, 1e-5, 1e-3,
+      1e-2, 0.1, 1 along the LP's direction ``D``) join while their linear
+      pieces break the LP's prediction (a bundle of at most 12 rounds;
+      ``report.kernels`` counts the rows): a kernel attaining the robust value
+      within ``stat_tol V`` as a maximising one, any other as the piece
+      ``g_K . E - delta_K`` offset by its value gap ``delta_K = value - v_K``,
+      which limits the step to where that kernel becomes the worst case (a
+      worst case that switches a small step away no longer makes a kinked
+      point look like a full-step decrease). It
       is still a float test, so a failure of it alone is evidence, not
       proof; the certified improvement below turns it into one;
     - **complementary slackness**: by LP duality
@@ -730,7 +750,7 @@ def check_optimality(
         reached = np.zeros(model.S, dtype=bool)
         for o in terms["cost"].occ + terms["constraint"].occ:
             reached |= o > 1e-12 * max(float(np.max(o)), np.finfo(float).tiny)
-        target, t, w_c, w_u = _stat_lp(terms["cost"].rows, terms["constraint"].rows, sigma, pi)
+        target, t, w_c, w_u = _stat_lp(terms["cost"], terms["constraint"], sigma, pi)
         target = np.where(reached[:, None], target, pi)
         D = target - pi
         decrease = max(-t, 0.0) + 0.0  # + 0.0: no negative zero

@@ -435,7 +435,10 @@ def test_tied_worst_cases_pass_at_the_certified_min_max_optimum():
 
     K, v = ev.kernel, ev.values
     row = occupancy(m, K, ref.policy)[:, None] * (m.costs + m.gamma * (K @ v) - v[:, None]) / Vc
-    _, t, _, _ = _stat_lp([row], [np.zeros_like(row)], 1.0, ref.policy)
+    from types import SimpleNamespace
+
+    one = SimpleNamespace(rows=[row], offsets=[0.0])
+    _, t, _, _ = _stat_lp(one, SimpleNamespace(rows=[np.zeros_like(row)], offsets=[0.0]), 1.0, ref.policy)
     assert -t > 1e-4, t
     # and a policy a certified step away from the optimum still fails, with a certified improvement
     q = 0.7 * ref.policy + 0.3 * np.full((3, 2), 0.5)
@@ -529,3 +532,27 @@ def test_a_reference_of_another_model_is_refused():
         regression_check(other, ref.policy, ref)
     # the same model in sparse form is the same model
     assert check_optimality(m.to_sparse(), ref.policy, reference=ref).ok
+
+
+def test_a_kink_on_the_way_limits_the_step_and_the_improvement_is_certified():
+    """Regression (found on the study's Garnet model, S = 20, A = 4; the files are that model and the epigraph
+    solver's policy on it, vhat 5.648920 on the budget). The constraint's worst case switches a small step
+    along the first LP direction (uhat rises 1e-9 at step 1e-4, 9e-5 at 1e-3): with only the maximising
+    kernels in the LP that direction looked like a full-step decrease of 4.9e-4 of the scale, its steps
+    broke the budget, and no improvement was found. Each kernel met on the way now joins the LP as a
+    linear piece offset by its value gap, and the LP's full step is a certified better feasible policy."""
+    from pathlib import Path
+
+    from rcmdp_lp import load_model, load_policy, verify
+
+    here = Path(__file__).parent / "data"
+    m = load_model(here / "garnet_near_kink.json")
+    pi = load_policy(here / "garnet_near_kink_policy.json", m)
+    rep = check_optimality(m, pi)
+    assert rep.feasible and not rep.ok and not rep.stationary, str(rep)
+    assert rep.kernels["constraint"] > 5, rep.kernels  # pieces beyond the maximising kernels
+    imp = rep.improvement
+    assert imp is not None, str(rep)
+    assert imp.vhat_upper < rep.vhat_bracket[0] - 1e-3, (imp.vhat_upper, rep.vhat_bracket)  # 5.64705 < 5.64892
+    assert verify(m, imp.certificate) and verify(m, imp.cost_certificate)
+    assert imp.certificate.verdict == "meets" and float(imp.certificate.threshold) == m.budget
