@@ -289,6 +289,13 @@ def run_certify(args: argparse.Namespace) -> int:
     ``"p/q"`` strings and ``*_float`` decimals).
     """
     model_path, policy_path, example = _resolve_pair(args, "policy")
+    if args.out is not None:  # before the certificate is computed, not after
+        from ._io import check_output_paths
+
+        try:
+            check_output_paths({"--out": args.out}, {"MODEL": model_path, "POLICY": policy_path})
+        except ValueError as exc:
+            raise _cli_error(str(exc)) from None
     model, policy = _load(model_path, policy_path)
     certify = _import_certify()
     kw = {} if args.threshold is None else {"threshold": args.threshold}

@@ -166,16 +166,15 @@ def run(args: argparse.Namespace) -> int:
             check_policy_path(args.out, "--out")
         except ValueError as exc:
             raise _cli_error(str(exc).replace("`--out`", "--out")) from None
-        if not Path(args.out).resolve().parent.is_dir():
-            raise _cli_error(f"{args.out}: --out: the folder {Path(args.out).parent} does not exist")
     save_ref = getattr(args, "save_reference", None)
-    if save_ref is not None:
-        if args.method != "rcmdp":
-            raise _cli_error(f"--save-reference needs --method rcmdp, got --method {args.method}")
-        if Path(save_ref).is_dir():
-            raise _cli_error(f"{save_ref}: --save-reference: a folder, give a file name")
-        if not Path(save_ref).resolve().parent.is_dir():
-            raise _cli_error(f"{save_ref}: --save-reference: the folder {Path(save_ref).parent} does not exist")
+    if save_ref is not None and args.method != "rcmdp":
+        raise _cli_error(f"--save-reference needs --method rcmdp, got --method {args.method}")
+    from ._io import check_output_paths
+
+    try:  # folders exist, no output replaces the model or the other output
+        check_output_paths({"--out": args.out, "--save-reference": save_ref}, {"MODEL": args.model})
+    except ValueError as exc:
+        raise _cli_error(str(exc)) from None
     model = load_model(Path(args.model))
     out: dict[str, Any] = {"command": "solve", "model": str(args.model), "digest": model.digest(), "S": model.S, "A": model.A,
                            "gamma": model.gamma, "budget": model.budget, "method": args.method}

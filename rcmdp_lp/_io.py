@@ -978,6 +978,42 @@ def check_policy_path(path: PathLike, name: str = "path") -> None:
         raise ValueError(f"`{name}` must end in .json, .npy or .csv, got {path.suffix or '(none)'!r} ({path})")
 
 
+def check_output_paths(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:
+    """``ValueError`` unless every output path can be written without losing a file the command needs.
+
+    Callers check before any long work. ``outputs`` and ``inputs`` map a flag
+    (``"--out"``) to a path or ``None`` (not given). Each output must not be a
+    folder, its folder must exist, it must not be one of the inputs (the
+    same file: equal resolved paths, or ``os.path.samefile`` for hard links),
+    and no two outputs may be the same file: the second write would replace
+    the first.
+    """
+    import os
+
+    given_out = [(f, Path(p)) for f, p in outputs.items() if p is not None]
+    given_in = [(f, Path(p)) for f, p in inputs.items() if p is not None]
+
+    def same(a: Path, b: Path) -> bool:
+        if a.resolve() == b.resolve():
+            return True
+        try:
+            return a.exists() and b.exists() and os.path.samefile(a, b)
+        except OSError:
+            return False
+
+    for i, (flag, path) in enumerate(given_out):
+        if path.is_dir():
+            raise ValueError(f"{path}: {flag}: a folder, give a file name")
+        if not path.resolve().parent.is_dir():
+            raise ValueError(f"{path}: {flag}: the folder {path.parent} does not exist")
+        for iflag, ipath in given_in:
+            if same(path, ipath):
+                raise ValueError(f"{path}: {flag} is the {iflag} file: writing it would replace the input")
+        for oflag, opath in given_out[:i]:
+            if same(path, opath):
+                raise ValueError(f"{path}: {flag} and {oflag} name the same file: give two file names")
+
+
 # ---------------------------------------------------------------------------
 # bundled example
 # ---------------------------------------------------------------------------

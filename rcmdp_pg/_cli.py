@@ -128,8 +128,6 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--iterations must be a positive integer, got {args.iterations}")
     if args.seed is not None and args.seed < 0:
         raise CLIError(f"--seed must be a non-negative integer, got {args.seed}")
-    from pathlib import Path
-
     from rcmdp_lp._io import check_policy_path
 
     if args.policy_out:
@@ -137,9 +135,12 @@ def run(args: argparse.Namespace) -> int:
             check_policy_path(args.policy_out, "--policy-out")
         except ValueError as exc:
             raise CLIError(str(exc).replace("`--policy-out`", "--policy-out")) from None
-    for flag, dest in (("--out", args.out), ("--policy-out", args.policy_out)):
-        if dest and not Path(dest).resolve().parent.is_dir():  # fail before training, not after
-            raise CLIError(f"{dest}: {flag}: the folder {Path(dest).parent} does not exist")
+    from rcmdp_lp._io import check_output_paths
+
+    try:  # before training, not after: folders exist, no output replaces the model or the other output
+        check_output_paths({"--out": args.out, "--policy-out": args.policy_out or None}, {"MODEL": args.model})
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
     model = load_model(args.model)
     kw: dict[str, Any] = {"adversary": args.adversary}
     if args.batch_size is not None:

@@ -96,7 +96,10 @@ def reference_bounds(reference: Any) -> tuple[float, float, np.ndarray | None]:
     if isinstance(reference, (bool, np.bool_)):
         raise ValueError(f"`reference` must be a Reference, a (lower, upper) pair or a number, got {reference!r}")
     if isinstance(reference, (int, float, np.integer, np.floating)):
-        x = float(reference)
+        try:
+            x = float(reference)
+        except OverflowError:  # an int beyond the float range
+            raise ValueError(f"`reference` must be finite, got an integer of {len(str(reference))} digits") from None
         if not np.isfinite(x):
             raise ValueError(f"`reference` must be finite, got {x!r}")
         return x, x, None
@@ -105,14 +108,14 @@ def reference_bounds(reference: Any) -> tuple[float, float, np.ndarray | None]:
             raise ValueError(f"`reference` as a pair must be (lower, upper), got length {len(reference)}")
         try:
             lo, up = float(reference[0]), float(reference[1])
-        except (TypeError, ValueError):
-            raise ValueError(f"`reference` as a pair must hold two numbers, got {reference!r}") from None
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"`reference` as a pair must hold two numbers, got {reference!r:.80}") from None
         policy = None
     elif not isinstance(reference, (str, bytes)) and hasattr(reference, "lower"):
         try:
             lo = float(reference.lower)
             up = float(getattr(reference, "upper", np.inf))
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ValueError(f"`reference.lower` must be a number, got {reference.lower!r}") from None
         policy = getattr(reference, "policy", None)
         if not (math.isfinite(up) and policy is not None):

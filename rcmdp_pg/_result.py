@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -131,7 +132,7 @@ class PGResult:
             "model_digest": self.model_digest,
             "seconds": self.seconds,
             "algorithm": self.algorithm,
-            "epigraph": self.epigraph,
+            "epigraph": _encode_nonfinite(self.epigraph),
             "certificate": None if self.certificate is None else self.certificate.to_json(),
         }
 
@@ -140,7 +141,7 @@ class PGResult:
         d = self._meta()
         d["theta"] = np.asarray(self.theta).tolist()
         d["policy"] = np.asarray(self.policy).tolist()
-        d["history"] = {k: np.asarray(v).tolist() for k, v in self.history.items()}
+        d["history"] = {k: _encode_nonfinite(np.asarray(v).tolist()) for k, v in self.history.items()}
         return d
 
     def save(self, path: Any) -> None:
@@ -229,6 +230,32 @@ _META_KEYS = {"format", "lam", "config", "seed", "variant", "gradient", "status"
               "seconds", "algorithm", "epigraph", "certificate"}
 _STATUSES = ("completed", "stopped", "interrupted")
 _MAX_META = 64 * 2**20  # the meta JSON: config, epigraph summary and certificate text
+
+
+#: How JSON holds the floats it has no literal for (an infeasible model's ``b_lo = inf``, say).
+_NONFINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def _encode_nonfinite(x: Any) -> Any:
+    """``x`` with every non-finite float replaced by ``"inf"``, ``"-inf"`` or ``"nan"`` (strict JSON has none)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    if isinstance(x, dict):
+        return {k: _encode_nonfinite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_encode_nonfinite(v) for v in x]
+    return x
+
+
+def _decode_nonfinite(x: Any) -> Any:
+    """Inverse of :func:`_encode_nonfinite` (only the three exact strings are numbers)."""
+    if isinstance(x, str) and x in _NONFINITE:
+        return _NONFINITE[x]
+    if isinstance(x, dict):
+        return {k: _decode_nonfinite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_decode_nonfinite(v) for v in x]
+    return x
 
 
 def _finite_array(x: Any, name: str, ndim: int) -> np.ndarray:
@@ -349,7 +376,8 @@ def _load(cls: type, p: Path, suf: str, max_bytes: int | None) -> "PGResult":
         raise ValueError(f"`history` must have the fields {list(want)} of algorithm {algorithm!r}, got {sorted(got)}")
     history = {}
     for k in want:
-        h = np.asarray(arrays[f"history_{k}"], dtype=np.float64)
+        h = arrays[f"history_{k}"]
+        h = np.asarray(_decode_nonfinite(h) if isinstance(h, list) else h, dtype=np.float64)
         if h.shape != (iters,):
             raise ValueError(f"`history.{k}` must have shape ({iters},), got {h.shape}")
         history[k] = h
@@ -368,6 +396,7 @@ def _load(cls: type, p: Path, suf: str, max_bytes: int | None) -> "PGResult":
     epi = meta.get("epigraph")
     if epi is not None and not isinstance(epi, dict):
         raise ValueError("`epigraph` must be an object or null")
+    epi = _decode_nonfinite(epi)
     cert = meta.get("certificate")
     if cert is not None:
         if not isinstance(cert, str):

@@ -190,10 +190,12 @@ class _CSRSampler:
     """Next-state sampling from CSR kernel rows ``(S*A, S)``: the same draws as the dense cumulative rows.
 
     Each row's cumulative sums run over its stored entries in column order
-    (adding the dense row's zeros changes no partial sum), padded with
-    ``+inf`` to the longest row; a uniform ``u`` picks the first entry whose
-    cumulative sum is ``>= u`` (the row's last entry if rounding leaves
-    ``u`` above the row's total). Memory: ``S*A`` times the longest row.
+    (adding the dense row's zeros changes no partial sum); a uniform ``u``
+    picks the first entry whose cumulative sum is ``>= u`` (the row's last
+    entry if rounding leaves ``u`` above the row's total), found by a
+    bisection within the row, vectorised over the batch. Memory: ``O(nnz)``
+    (a row of ``S`` entries, an unvisited pair's uniform row, no longer costs
+    ``S*A`` times ``S``).
     """
 
     def __init__(self, K, A: int) -> None:
@@ -204,23 +206,29 @@ class _CSRSampler:
         ptr = np.asarray(K.indptr, dtype=np.int64)
         lens = np.diff(ptr)
         n = int(lens.max()) if lens.size else 1
-        R = lens.size
-        rows = np.repeat(np.arange(R), lens)
+        rows = np.repeat(np.arange(lens.size), lens)
         pos = np.arange(ptr[-1]) - ptr[rows]
-        C = np.full((R, n), np.inf)
-        I = np.zeros((R, n), dtype=np.int64)
         cum = np.asarray(K.data, dtype=np.float64).copy()
+        order = np.argsort(pos, kind="stable")  # entries by position in their row: one pass per position
+        bounds = np.searchsorted(pos[order], np.arange(n + 1))
         for j in range(1, n):  # sequential partial sums within each row, as np.cumsum along a dense row
-            at = np.nonzero(pos == j)[0]
+            at = order[bounds[j]:bounds[j + 1]]
             cum[at] = cum[at - 1] + cum[at]
-        C[rows, pos] = cum
-        I[rows, pos] = K.indices
-        self.C, self.I, self.last = C, I, np.maximum(lens - 1, 0)
+        self.cum, self.ptr, self.idx = cum, ptr, np.asarray(K.indices, dtype=np.int64)
+        self.last = np.maximum(lens - 1, 0)
+        self.rounds = max(1, int(n).bit_length())
 
     def __call__(self, s: np.ndarray, a: np.ndarray, u: np.ndarray) -> np.ndarray:
         r = s * self.A + a
-        k = np.minimum((self.C[r] < u[:, None]).sum(axis=1), self.last[r])
-        return self.I[r, k]
+        lo, hi = self.ptr[r].copy(), self.ptr[r + 1].copy()
+        for _ in range(self.rounds):  # first entry of the row with cum >= u (the count of entries below u)
+            go = lo < hi
+            mid = (lo + hi) // 2
+            below = go & (self.cum[np.minimum(mid, self.cum.size - 1)] < u)
+            lo = np.where(below, mid + 1, lo)
+            hi = np.where(go & ~below, mid, hi)
+        k = np.minimum(lo - self.ptr[r], self.last[r])
+        return self.idx[self.ptr[r] + k]
 
 
 def _rollout(kcdf: Any, pcdf: np.ndarray, p0cdf: np.ndarray, B: int, T: int, rng: np.random.Generator):
@@ -314,6 +322,22 @@ def _mc_kernels(model: RCMDP, pi: np.ndarray, variant: str, adversary: str, warm
 MAX_BATCH_STEPS = 1 << 27
 #: Most iterations of one run: its history is six float64 arrays of this length (480 MB at the limit).
 MAX_ITERATIONS = 10**7
+#: Longest Monte Carlo episode: the batch advances one step at a time, so an iteration costs time linear in
+#: the horizon (``gamma = 1 - 1e-6`` resolves to 6.9 million steps, hours per run).
+MAX_HORIZON = 10**6
+
+
+def _check_monte_carlo_size(config: PGConfig, gamma: float) -> None:
+    """Refuse a Monte Carlo configuration whose episodes would not fit in memory or take hours, before any work."""
+    T = config.resolved_horizon(gamma)
+    if T > MAX_HORIZON:
+        raise ValueError(f"the Monte Carlo horizon must be at most {MAX_HORIZON:,} steps, got {T:,} "
+                         f"(`config.horizon`, or gamma = {gamma!r} with `config.horizon_tol` = {config.horizon_tol!r}); "
+                         "set `config.horizon` or use gradient='exact'")
+    steps = config.batch_size * T
+    if steps > MAX_BATCH_STEPS:  # the episodes of one iteration are held as (batch_size, horizon) arrays
+        raise ValueError(f"`config.batch_size` x horizon must be at most {MAX_BATCH_STEPS:,} steps per "
+                         f"iteration, got {config.batch_size:,} x {T:,} = {steps:,}")
 
 
 def train(
@@ -488,6 +512,10 @@ def train(
     if callback is not None and not callable(callback):
         raise ValueError(f"`callback` must be callable or None, got {type(callback).__name__}")
     alg = config.algorithm if algorithm is None else check_choice(algorithm, "algorithm", ALGORITHMS)
+    d_scale = abs(model.budget) + float(np.max(np.abs(model.constraint_costs))) / (1.0 - model.gamma)
+    if config.budget_margin > d_scale:  # d0 - margin below every policy's worst-case constraint value
+        raise ValueError(f"`config.budget_margin` must be at most |d0| + max|d| / (1 - gamma) = {d_scale:.6g} (a larger "
+                         f"margin asks for a budget below every policy's constraint value), got {config.budget_margin!r}")
     if alg == "auto":
         alg = "epigraph" if variant.endswith("-constrained") else "lagrangian"
     if model.is_sparse and alg != "lagrangian" and not (alg == "epigraph" and gradient == "exact"):
@@ -496,6 +524,8 @@ def train(
     if alg == "epigraph":
         if not variant.endswith("-constrained"):
             raise ValueError(f"`algorithm` 'epigraph' needs a constrained variant, got variant={variant!r}")
+        if gradient == "monte-carlo":
+            _check_monte_carlo_size(config, model.gamma)
         return _train_epigraph(model, variant, gradient, iterations, config, rng, callback)
     if alg == "paper":
         if gradient != "monte-carlo":
@@ -509,6 +539,7 @@ def train(
             config = PGConfig.paper_algorithm1(
                 adversary=config.adversary, lam0=config.lam0, theta0=config.theta0, budget_margin=config.budget_margin,
                 horizon=config.horizon, horizon_tol=config.horizon_tol)
+        _check_monte_carlo_size(config, model.gamma)
         seed, gen = _seed_of(rng)
         return train_paper(model, variant, iterations, config, gen, seed, callback)
     if config.b is None:
@@ -517,11 +548,7 @@ def train(
     if gradient == "monte-carlo" and config.direction == "natural":
         raise ValueError("`config.direction` 'natural' needs gradient='exact', got gradient='monte-carlo'")
     if gradient == "monte-carlo":
-        steps = config.batch_size * config.resolved_horizon(model.gamma)
-        if steps > MAX_BATCH_STEPS:  # the episodes of one iteration are held as (batch_size, horizon) arrays
-            raise ValueError(f"`config.batch_size` x horizon must be at most {MAX_BATCH_STEPS:,} steps per "
-                             f"iteration, got {config.batch_size:,} x {config.resolved_horizon(model.gamma):,} "
-                             f"= {steps:,}")
+        _check_monte_carlo_size(config, model.gamma)
     S, A = model.S, model.A
     if config.theta0 is None:
         theta = np.zeros((S, A))

@@ -294,3 +294,96 @@ def test_genuine_certificates_are_within_the_counts(data):
         for rows in (m.ambiguity.verify_value_rows(), None):
             assert certificate_count_error(text, m.S, m.A, rows) is None, (route, which, rows, m)
         assert verify_report(m, text).ok, (route, which, m)
+
+
+# -- second attack review (training and solving): each defect on the review's own equivalent instance ----------------
+
+def test_outputs_never_replace_an_input_or_each_other(tmp_path, capsys):
+    from rcmdp_lp import save_model
+
+    m = tmp_path / "m.json"
+    save_model(_model(), m)
+    before = m.read_bytes()
+    pol = tmp_path / "pi.json"
+    pol.write_text('{"format": "rcmdp-policy", "version": 1, "policy": [[0.5, 0.5], [0.5, 0.5]]}')
+    cases = [
+        (["train", str(m), "--variant", "robust-constrained", "--iterations", "2", "--out", str(m)],
+         "--out is the MODEL file"),
+        (["train", str(m), "--variant", "robust-constrained", "--iterations", "2", "--out", str(tmp_path / "r.json"),
+          "--policy-out", str(m)], "--policy-out is the MODEL file"),
+        (["train", str(m), "--variant", "robust-constrained", "--iterations", "2", "--out", str(tmp_path / "r.json"),
+          "--policy-out", str(tmp_path / "r.json")], "--policy-out and --out name the same file"),
+        (["certify", str(m), str(pol), "--out", str(pol)], "--out is the POLICY file"),
+        (["certify", str(m), str(pol), "--out", str(tmp_path / "no" / "c.json")], "the folder .* does not exist"),
+        (["solve", str(m), "--method", "rcmdp", "--out", str(tmp_path / "x.json"), "--save-reference", str(m)],
+         "--save-reference is the MODEL file"),
+    ]
+    for argv, match in cases:
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and __import__("re").search(match, err), (argv, err)
+    assert m.read_bytes() == before and not (tmp_path / "r.json").exists()
+
+
+def test_an_infeasible_models_result_saves_and_loads(tmp_path):
+    from rcmdp_pg import PGResult, train
+
+    m = _model().replace(constraint_costs=np.ones((2, 2)), budget=1.0)  # uhat = 10 for every policy > 1
+    r = train(m, variant="robust-constrained", iterations=5, rng=0)
+    assert r.epigraph["status"] == "infeasible" and r.epigraph["b_lo"] == np.inf, r.epigraph
+    for suffix in (".json", ".npz"):  # before: "Out of range float values are not JSON compliant" after the work
+        r.save(tmp_path / f"r{suffix}")
+        back = PGResult.load(tmp_path / f"r{suffix}")
+        assert back.same_as(r) and back.epigraph["lower_bound"] == np.inf, back.epigraph
+
+
+@pytest.mark.parametrize("algorithm", ["epigraph", "paper", "lagrangian"])
+def test_monte_carlo_sizes_are_refused_up_front_on_every_algorithm(algorithm):
+    from rcmdp_pg import PGConfig, train
+
+    m = _model()
+    if algorithm != "paper":  # the printed Algorithm 1 samples one episode per iteration, whatever batch_size says
+        with pytest.raises(ValueError, match=r"`config.batch_size` x horizon must be at most"):
+            train(m, variant="robust-constrained", gradient="monte-carlo", iterations=1, algorithm=algorithm,
+                  config=PGConfig(horizon=10**5, batch_size=10**4))
+    with pytest.raises(ValueError, match=r"the Monte Carlo horizon must be at most 1,000,000 steps, got 6,907,752"):
+        train(m.replace(gamma=1 - 1e-6), variant="robust-constrained", gradient="monte-carlo", iterations=1,
+              algorithm=algorithm)
+
+
+def test_csr_sampler_memory_grows_with_nnz_and_draws_as_dense():
+    from scipy import sparse as sp
+
+    from rcmdp_pg._train import _CSRSampler
+
+    rng = np.random.default_rng(0)
+    S, A = 3000, 2
+    K = sp.lil_array((S * A, S))
+    for r_ in range(S * A):
+        K[r_, (r_ // A + 1) % S] = 1.0
+    K[5, :] = 1.0 / S  # one dense row (an unvisited pair's uniform row): before, S*A x S entries were allocated
+    K = K.tocsr()
+    smp = _CSRSampler(K, A)
+    assert smp.cum.size == K.nnz and smp.idx.size == K.nnz
+    s, a, u = rng.integers(0, S, 4000), rng.integers(0, A, 4000), rng.random(4000)
+    s[:1000], a[:1000] = 2, 1  # row 5
+    dense_cdf = np.cumsum(K.toarray(), axis=1)
+    want = np.minimum((dense_cdf[s * A + a] < u[:, None]).sum(axis=1), S - 1)
+    rows = K.toarray()[s * A + a]
+    want = np.where(rows[np.arange(4000), want] > 0, want, [np.flatnonzero(rw)[-1] for rw in rows])
+    assert np.array_equal(smp(s, a, u), want)
+
+
+def test_a_margin_beyond_the_constraints_range_and_huge_references():
+    from rcmdp_pg import PGConfig, check_optimality, regression_check, train
+
+    m = _model()
+    with pytest.raises(ValueError, match=r"`config.budget_margin` must be at most \|d0\| \+ max\|d\| / \(1 - gamma\)"):
+        train(m, variant="robust-constrained", algorithm="lagrangian", iterations=2,
+              config=PGConfig(budget_margin=1e308))  # before: FloatingPointError
+    pi = np.full((2, 2), 0.5)
+    for ref in (10**400, (0.0, 10**400)):
+        with pytest.raises(ValueError, match=r"`reference`"):
+            check_optimality(m, pi, reference=ref)  # before: OverflowError
+    with pytest.raises(ValueError, match=r"`reference` must be finite"):
+        regression_check(m, pi, 10**400)
