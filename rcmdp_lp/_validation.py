@@ -211,8 +211,9 @@ def exact_simplex_rows(pi: np.ndarray) -> np.ndarray:
     --------
     >>> import numpy as np
     >>> from fractions import Fraction
+    >>> from rcmdp_lp._validation import exact_simplex_rows
     >>> row = exact_simplex_rows(np.array([[0.3, 0.7]]))[0]
-    >>> sum(Fraction(x) for x in row) == 1, abs(row[0] - 0.3) <= 2**-53
+    >>> sum(Fraction(x) for x in row) == 1, bool(abs(row[0] - 0.3) <= 2**-53)
     (True, True)
     """
     pi = np.asarray(pi, dtype=np.float64)

@@ -137,6 +137,7 @@ def policy_sha256(policy: Any) -> str:
 
     Examples
     --------
+    >>> from rcmdp_lp import policy_sha256
     >>> len(policy_sha256([[0.5, 0.5]]))
     64
     """
