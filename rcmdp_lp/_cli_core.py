@@ -402,7 +402,7 @@ def run_verify(args: argparse.Namespace) -> int:
     code = 0 if report.proves_budget else 1
     lines: list[str] = []
     if args.json:
-        out = report.to_dict()
+        out = {"command": "verify", **report.to_dict()}
         out.update(model=str(model_path), certificate=str(cert_path), example=example,
                    policy_checked=policy is not None, exit_code=code)
         lines.append(json.dumps(out, indent=2, sort_keys=True))

@@ -636,7 +636,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     if expected is not None and not np.array_equal(pif, expected):
         s_, a_ = (int(x) for x in np.argwhere(pif != expected)[0])
         fails.append(f"policy mismatch: the certificate is for another policy (first difference at [{s_}, {a_}]: "
-                     f"{pif[s_, a_]!r} in the certificate, {expected[s_, a_]!r} given)")
+                     f"{float(pif[s_, a_])!r} in the certificate, {float(expected[s_, a_])!r} given)")
     thr = _frac(d.get("threshold"), "threshold")
     lower = _frac(d.get("lower"), "lower")
     upper = _frac(d.get("upper"), "upper")

@@ -37,7 +37,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("model", metavar="MODEL", help="model file (.json, see 'rcmdp evaluate --help')")
     p.add_argument("--variant", required=True, choices=VARIANTS,
-                   help="robust or nominal worst case x constrained (Lagrangian) or unconstrained")
+                   help="robust or nominal worst case x constrained (solved by --algorithm: the epigraph form by default) or unconstrained")
     p.add_argument("--gradient", default="exact", choices=GRADIENTS,
                    help="exact policy gradient (deterministic) or the paper's Monte Carlo estimate "
                    "(uses --seed) (default: exact)")
