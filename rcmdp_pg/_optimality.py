@@ -54,8 +54,8 @@ import numpy as np
 
 from rcmdp_lp import RCMDP
 from rcmdp_lp._evaluate import check_policy, robust_evaluate
-from rcmdp_lp._adversary import policy_values
 from rcmdp_lp._mdp import occupancy, robust_values
+from rcmdp_lp._firstorder import _stat_lp, _value_scale, first_order  # noqa: F401 (_stat_lp: tests)
 from rcmdp_lp._validation import as_float_array
 
 __all__ = ["OptimalityReport", "Improvement", "check_optimality", "reference_bounds", "relative_gap"]
@@ -64,12 +64,6 @@ __all__ = ["OptimalityReport", "Improvement", "check_optimality", "reference_bou
 _STEPS = 40
 #: At most this many candidate steps are certified per segment (each costs up to two exact certificates).
 _MAX_CERTIFIED = 3
-#: Rounds of the stationarity LP, each adding the maximising kernels that break its prediction (ties, Danskin).
-_BUNDLE_ROUNDS = 12
-#: Steps ``eps`` along the LP direction at which the worst-case kernels are probed.
-_PROBE_STEPS = (1e-7, 1e-5, 1e-3, 1e-2, 1e-1, 1.0)
-#: The value scale is never below this fraction of the data's (:func:`_value_scale`).
-_SCALE_FLOOR = 1e-6
 #: The relative gap's denominator ``max(|lower|, GAP_FLOOR V_c)``: near a lower end of 0 (a rounding error
 #: such as -8e-10 for an optimum of 0) ``|lower|`` no longer measures the answer's size.
 _GAP_FLOOR = 1e-3
@@ -174,41 +168,6 @@ def relative_gap(value: float, reference: float, *, scale: float = 0.0) -> float
     if den == 0.0:
         return value - reference
     return (value - reference) / den
-
-
-def _data_scale(c: np.ndarray, gamma: float) -> float:
-    """``(max c - min c) / (1 - gamma)`` over every pair: the largest difference between two policies' values.
-
-    ``max |c| / (1 - gamma)`` when ``c`` is constant, ``1 / (1 - gamma)`` when it is 0.
-    """
-    span = float(np.max(c) - np.min(c)) if c.size else 0.0
-    if not span > 0:
-        span = float(np.max(np.abs(c))) if c.size else 0.0
-    return (span if span > 0 else 1.0) / (1.0 - gamma)
-
-
-def _value_scale(c: np.ndarray, gamma: float, pi: np.ndarray, reached: np.ndarray) -> float:
-    """The tolerances' scale for the cost ``c``: the spread of the costs the policy pays where it goes.
-
-    ``V = max(V_pi, SCALE_FLOOR * V_data)`` with ``c_pi(s) = sum_a pi(s, a) c(s, a)`` and, over the
-    ``reached`` states,
-
-    ``V_pi = [max_s c_pi(s) - min_s c_pi(s) + max_s sum_a pi(s, a) |c(s, a) - c_pi(s)|] / (1 - gamma)``
-
-    (between states, and within a state between the actions the policy mixes), and ``V_data`` the
-    span over every pair (:func:`_data_scale`). ``V_pi`` does not change when the costs are shifted, nor
-    when an action the policy does not use is added, however expensive (a "forbidden" action with cost
-    ``1e6`` would make ``V_data`` and every tolerance a million times looser); the floor keeps the
-    tolerances above the floats' resolution of the whole data (about ``1e-12 V_data``).
-    """
-    floor = _SCALE_FLOOR * _data_scale(c, gamma)
-    if not np.any(reached):
-        return floor
-    cr, pr = c[reached], pi[reached]
-    cpi = np.sum(pr * cr, axis=1)
-    mix = np.sum(pr * np.abs(cr - cpi[:, None]), axis=1)
-    v_pi = (float(np.max(cpi) - np.min(cpi)) + float(np.max(mix))) / (1.0 - gamma)
-    return max(v_pi, floor)
 
 
 @dataclass(frozen=True, eq=False)
@@ -427,149 +386,6 @@ class OptimalityReport:
         return "\n".join(lines)
 
 
-def _stat_lp(cost: "_Term", con: "_Term", sigma: float | None, pi: np.ndarray
-             ) -> tuple[np.ndarray, float, float, float]:
-    """The stationarity LP over the simplex with one row per kernel piece found.
-
-    ``sigma`` given (a feasible policy): ``min_{pi', t} t`` s.t.
-    ``g . (pi' - pi) - delta <= t`` for every cost piece and ``g . (pi' - pi)
-    - delta <= sigma`` for every constraint piece (``delta`` its value gap,
-    0 for a maximising kernel). ``sigma=None`` (infeasible): the Fritz John
-    form, every piece ``<= t``. Returns ``(pi', t, w_c, w_u)``: the policy, the
-    LP value (``<= 0``: ``pi' = pi`` is feasible) and the summed duals of the
-    cost and the constraint rows (``w_c = 1`` when feasible and normal).
-    """
-    S, A = pi.shape
-    if A == 1:
-        return pi.copy(), 0.0, 1.0, 0.0
-    n = S * A
-    rows, offs = cost.rows + con.rows, cost.offsets + con.offsets
-    nc, nu = len(cost.rows), len(con.rows)
-    cobj = np.zeros(n + 1)
-    cobj[-1] = 1.0
-    G = np.stack([g.reshape(-1) for g in rows])
-    tcol = -np.ones((nc + nu, 1))
-    b_ub = np.array([float(np.sum(g * pi)) + o for g, o in zip(rows, offs)])
-    if sigma is not None:
-        tcol[nc:] = 0.0
-        b_ub[nc:] += sigma
-    res = _highs(cobj, np.hstack([G, tcol]), b_ub, S, A, extra_free=1)
-    duals = np.clip(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0, None)
-    w_c, w_u = float(duals[:nc].sum()), float(duals[nc:].sum())
-    if sigma is None:
-        tot = w_c + w_u
-        w_c, w_u = (w_c / tot, w_u / tot) if tot > 0 else (0.5, 0.5)
-    return _clean(res.x[:n].reshape(S, A)), min(float(res.x[-1]), 0.0), w_c, w_u
-
-
-class _Term:
-    """One robust term (cost or constraint) of the first-order test: the linear pieces of its kernels.
-
-    ``g_K(s, a) = d_K(s) (c + gamma K v_K - v_K)(s, a)`` is the policy gradient
-    of ``v_K^pi(p0)`` for the fixed kernel ``K`` (the policy-gradient theorem).
-    The robust value is ``max_K v_K^pi(p0)``, so to first order
-    ``vhat(pi + E) ~ vhat(pi) + max_K [g_K . E - delta_K]`` with
-    ``delta_K = vhat(pi) - v_K^pi(p0) >= 0`` over the kernels found: a piece
-    with ``delta_K = 0`` is a maximising kernel (Danskin: the one-sided
-    derivative is the maximum of ``g_K . E`` over them), one with ``delta_K >
-    0`` a kernel that becomes worst after a step, whose own linear model bounds
-    how far the step can go. A kernel counts as maximising when ``v_K^pi(p0)
-    >= value - stat_tol * V`` (the test's own resolution). Rows and offsets
-    are in units of the scale ``V``.
-    """
-
-    def __init__(self, model: RCMDP, pi: np.ndarray, c: np.ndarray, scale: float, value: float, K: np.ndarray,
-                 v: np.ndarray, stat_tol: float):
-        self.model, self.pi, self.c, self.scale, self.value = model, pi, c, scale, value
-        self.tie = stat_tol * scale
-        self.rows: list[np.ndarray] = []
-        self.offsets: list[float] = []
-        self.occ: list[np.ndarray] = []
-        self.add(K, v)
-
-    def add(self, K: np.ndarray, v: np.ndarray, offset: float = 0.0) -> None:
-        """Add the piece of kernel ``K`` with ``v = v_K^pi`` and value gap ``offset`` (relative)."""
-        occ = occupancy(self.model, K, self.pi)
-        A = self.c + self.model.gamma * np.reshape(K @ v, self.c.shape) - v[:, None]  # CSR K: (S*A,)
-        self.rows.append(occ[:, None] * A / self.scale)
-        self.offsets.append(offset)
-        self.occ.append(occ)
-
-    def slope(self, D: np.ndarray) -> float:
-        """``max_K [g_K . D - delta_K]`` in value units over the pieces found: the first-order change along ``D``."""
-        return max(float(np.sum(r * D)) - o for r, o in zip(self.rows, self.offsets)) * self.scale
-
-    def offer(self, K: np.ndarray, D: np.ndarray, bar: float) -> bool:
-        """Add the piece of ``K`` if its linear model along ``D`` exceeds ``bar`` (relative): it breaks the prediction.
-
-        A maximising kernel (within the tie tolerance) joins with offset 0,
-        any other with its value gap: it then limits the step only where its
-        own first-order model passes the bar.
-        """
-        v = policy_values(K, self.c, self.pi, self.model.gamma)
-        gap = self.value - float(self.model.initial @ v)
-        offset = 0.0 if gap <= self.tie else gap / self.scale
-        occ = occupancy(self.model, K, self.pi)
-        A = self.c + self.model.gamma * np.reshape(K @ v, self.c.shape) - v[:, None]  # CSR K: (S*A,)
-        row = occ[:, None] * A / self.scale
-        if not float(np.sum(row * D)) - offset > bar:
-            return False
-        self.rows.append(row)
-        self.offsets.append(offset)
-        self.occ.append(occ)
-        return True
-
-
-def _probe(model: RCMDP, pi: np.ndarray, D: np.ndarray, terms: dict, t: float, sigma: float | None) -> bool:
-    """Look for kernels whose pieces break the LP's prediction along ``D``; True if one was added.
-
-    The worst-case kernel of ``pi + eps D`` (``eps`` = 1e-7, 1e-5, 1e-3 of
-    the full step) is, for small ``eps``, a kernel attaining the robust value
-    at ``pi`` that is worst in the direction ``D``, and for larger ``eps`` one
-    that becomes worst on the way. It is added when its piece (slope along
-    ``D`` minus its value gap) breaks the LP's prediction: above ``t`` for the
-    cost, above ``sigma`` (feasible) or ``t`` (Fritz John) for the constraint,
-    by more than 1e-3 of ``|t|``.
-    """
-    margin = 1e-3 * abs(t)
-    added = False
-    for eps in _PROBE_STEPS:
-        q = np.clip(pi + eps * D, 0.0, None)
-        q /= q.sum(axis=1, keepdims=True)
-        for name, term in terms.items():
-            bar = (t if (name == "cost" or sigma is None) else sigma) + margin
-            _, K = robust_values(model, term.c, q, None)
-            added |= term.offer(K, D, bar)
-        if added:
-            return True
-    return False
-
-
-def _highs(cobj, A_ub, b_ub, S, A, extra_free):
-    from scipy.optimize import linprog
-    from scipy.sparse import csr_matrix, eye, hstack, kron
-
-    blocks = [kron(eye(S), np.ones((1, A)))]
-    if extra_free:
-        blocks.append(csr_matrix((S, extra_free)))
-    A_eq = hstack(blocks).tocsr()
-    bounds = [(0.0, 1.0)] * (S * A) + [(None, None)] * extra_free
-    res = linprog(
-        cobj, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=np.ones(S), bounds=bounds, method="highs",
-        options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10},
-    )
-    if res.status != 0:  # pragma: no cover - both LPs are feasible (pi itself) and bounded (a simplex)
-        from rcmdp_lp import SolverError
-
-        raise SolverError(f"the stationarity LP failed (HiGHS status {res.status}): {res.message}")
-    return res
-
-
-def _clean(target: np.ndarray) -> np.ndarray:
-    target = np.clip(target, 0.0, None)
-    return target / target.sum(axis=1, keepdims=True)
-
-
 def _tol(value: Any, name: str) -> float:
     return float(as_float_array(value, name, shape=(), nonnegative=True))
 
@@ -745,23 +561,9 @@ def check_optimality(
     # --- first-order test on the simplex -------------------------------------------------------------
     slack = (d0 - uhat) / Vu
     sigma = max(slack, 0.0) if feasible else None
-    terms = {
-        "cost": _Term(model, pi, c, Vc, vhat, ev_c.kernel, ev_c.values, stat_tol),
-        "constraint": _Term(model, pi, d, Vu, uhat, ev_u.kernel, ev_u.values, stat_tol),
-    }
-    for k in range(_BUNDLE_ROUNDS):
-        reached = np.zeros(model.S, dtype=bool)
-        for o in terms["cost"].occ + terms["constraint"].occ:
-            reached |= o > 1e-12 * max(float(np.max(o)), np.finfo(float).tiny)
-        target, t, w_c, w_u = _stat_lp(terms["cost"], terms["constraint"], sigma, pi)
-        target = np.where(reached[:, None], target, pi)
-        D = target - pi
-        decrease = max(-t, 0.0) + 0.0  # + 0.0: no negative zero
-        # Danskin: where worst cases tie, the one-sided derivative is the max over the maximising kernels;
-        # probe pi + eps D for the kernels that are worst in the direction D and add their rows (a bundle);
-        # the loop always ends on a solve with every row found
-        if decrease <= stat_tol or k == _BUNDLE_ROUNDS - 1 or not _probe(model, pi, D, terms, t, sigma):
-            break
+    fo = first_order(model, pi, (vhat, ev_c.kernel, ev_c.values, Vc), (uhat, ev_u.kernel, ev_u.values, Vu), sigma,
+                     stat_tol)
+    terms, target, D, decrease, w_c, w_u, reached = fo.terms, fo.target, fo.direction, fo.decrease, fo.w_c, fo.w_u, fo.reached
     pred = {"cost": terms["cost"].slope(D), "constraint": terms["constraint"].slope(D)}
     mu_rel = w_u / w_c if w_c > 0 else math.inf
     compl = mu_rel * sigma if (feasible and math.isfinite(mu_rel)) else 0.0
