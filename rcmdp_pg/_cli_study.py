@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -47,8 +48,11 @@ def _cli_error(msg: str) -> Exception:
     return CLIError(msg)
 
 
-#: Most seeds one sweep takes (each is a full training run per variant and domain).
-MAX_SEEDS = 100_000
+from ._sweep import MAX_JOBS, MAX_SEEDS  # noqa: E402  (re-exported: the limits of rcmdp sweep)
+from .study.budget import MAX_POSITIONS  # noqa: E402
+
+#: Largest ``--config`` file read (a StudyConfig is a few hundred bytes; a ``pg.theta0`` of a large domain more).
+MAX_CONFIG_BYTES = 16 * 2**20
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -74,6 +78,8 @@ def parse_seeds(text: str) -> list[int]:
                     raise _cli_error(f"--seeds: at most {MAX_SEEDS:,} seeds, got {text[:60]!r}")
                 out.extend(range(lo, hi + 1))
             else:
+                if len(out) + 1 > MAX_SEEDS:
+                    raise _cli_error(f"--seeds: at most {MAX_SEEDS:,} seeds, got {text[:60]!r}...")
                 out.append(int(part))
     except ValueError:
         raise _cli_error(f"--seeds: expected integers or ranges like '0-4,7', got {text!r}") from None
@@ -175,12 +181,16 @@ def register(subparsers: Any) -> None:
     w.add_argument("--out", default=None, metavar="DIR",
                    help=f"results directory, also the resume state (default: {_default_out('sweep')} in the "
                    "current directory, ignored by git)")
-    w.add_argument("--jobs", type=int, default=None, help="joblib worker processes (default: all cores; 1: serial)")
+    w.add_argument("--jobs", type=int, default=None,
+                   help=f"joblib worker processes, at most {MAX_JOBS} (default: all cores; 1: serial; never more "
+                   "than the runs to compute)")
     w.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="Dask scheduler address (tcp://host:port); needs dask.distributed")
     w.add_argument("--quick", action="store_true", help="the quick study settings (smaller domains)")
     w.add_argument("--iterations", type=int, default=None,
-                   help="policy-gradient iterations per run (default: the study's, 3000; 1500 with --quick)")
+                   help="policy-gradient iterations per run (default: the study's, 3000; 1500 with --quick; "
+                   "with --budget: 300 for the unconstrained, Lagrangian and paper rows, while the epigraph rows "
+                   "always take at most 600)")
     w.add_argument("--no-progress", action="store_true", help="no progress bar or progress lines")
     w.add_argument("--json", action="store_true",
                    help="print a JSON object (summary rows, claims, computed and reused runs, files) on stdout")
@@ -188,7 +198,8 @@ def register(subparsers: Any) -> None:
                    help="the budget sweep (docs/study.md): every study row at --positions budget positions from "
                    "min uhat to the robust-unconstrained value, t and Wilson 95%% intervals over the seeds, one "
                    "figure per domain; uses the quick domain sizes")
-    w.add_argument("--positions", type=int, default=9, help="budget positions of --budget (default 9)")
+    w.add_argument("--positions", type=int, default=9,
+                   help=f"budget positions of --budget, 2 to {MAX_POSITIONS} (default 9)")
     w.add_argument("--compare-seeds", default=None, metavar="SEEDS",
                    help="seeds for the comparison algorithms of --budget (default: all of --seeds)")
     w.add_argument("--reference-time", type=float, default=5.0, metavar="SECONDS",
@@ -225,12 +236,17 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
     >>> read_config_file(path)
     {'n': 50, 'domain': 'river-swim'}
     """
-    from rcmdp_lp._limits import unique_keys
+    from rcmdp_lp._limits import InputTooLarge, read_regular, unique_keys
 
     from .study import StudyConfig
 
     path = Path(path)
-    data = path.read_bytes()  # OSError (missing, a directory, no permission) names the file
+    try:  # regular files only (a FIFO or /dev/zero is refused, not read), at most MAX_CONFIG_BYTES
+        data = read_regular(path, MAX_CONFIG_BYTES)  # OSError (missing, no permission) names the file
+    except InputTooLarge:
+        raise _cli_error(f"{path}: larger than the limit of {MAX_CONFIG_BYTES:,} bytes of a --config file") from None
+    except ValueError as exc:  # not a regular file: the message names the file
+        raise _cli_error(str(exc)) from None
     try:
         text = data.decode("utf-8-sig")  # a leading BOM is accepted, as in model and policy files
     except UnicodeDecodeError as exc:
@@ -253,9 +269,8 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
 
 
 def _config_from_args(args: argparse.Namespace, domain: str):
-    from rcmdp_lp import domains as _domains
-
     from .study import default_config
+    from .study.config import build_domain
 
     over: dict[str, Any] = {}
     if args.config:
@@ -263,7 +278,7 @@ def _config_from_args(args: argparse.Namespace, domain: str):
         domain = over.pop("domain", domain)
         try:
             cfg = default_config(domain, quick=args.quick, **over)
-            _domains.make(cfg.domain, **cfg.domain_kwargs)  # the builder checks the values of domain_kwargs
+            build_domain(cfg.domain, cfg.domain_kwargs)  # the builder checks the values of domain_kwargs
         except (TypeError, ValueError) as exc:
             raise _cli_error(f"{args.config}: {exc}") from None
     else:
@@ -339,11 +354,12 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
     over: dict[str, Any] = {}
     if args.iterations is not None:
         over["iterations"] = args.iterations
-    if args.jobs is not None and args.jobs < 1:
-        raise _cli_error(f"--jobs must be >= 1, got {args.jobs}")
-    out = _out_dir(args, "sweep")
+    if args.jobs is not None and not 1 <= args.jobs <= MAX_JOBS:
+        raise _cli_error(f"--jobs must be from 1 to {MAX_JOBS}, got {args.jobs}")
     if getattr(args, "budget", False):
-        return _run_budget_sweep(args, seeds, out)
+        _check_budget_args(args)  # before the output folder is created
+        return _run_budget_sweep(args, seeds, _out_dir(args, "sweep"))
+    out = _out_dir(args, "sweep")
     try:
         res = sweep(args.domains, seeds, variants, out_dir=out, jobs=args.jobs, scheduler=args.scheduler,
                     quick=args.quick, progress=False if args.no_progress else None, **over)
@@ -370,16 +386,21 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_budget_args(args: argparse.Namespace) -> None:
+    """``--positions`` and ``--reference-time`` of ``rcmdp sweep --budget`` (one-line errors)."""
+    if not 2 <= args.positions <= MAX_POSITIONS:
+        raise _cli_error(f"--positions must be from 2 to {MAX_POSITIONS}, got {args.positions}")
+    if not (math.isfinite(args.reference_time) and args.reference_time >= 0):
+        raise _cli_error(f"--reference-time must be a finite number of seconds >= 0, got {args.reference_time}")
+
+
 def _run_budget_sweep(args: argparse.Namespace, seeds: list[int], out: Path) -> int:
     """``rcmdp sweep --budget``: :func:`rcmdp_pg.study.budget_sweep`, prints the per-domain tables and claims."""
     from .study import budget_sweep
     from .study._common import _norm_domain
     from .study.budget import budget_grid
 
-    if args.positions < 2:
-        raise _cli_error(f"--positions must be >= 2, got {args.positions}")
-    if args.reference_time < 0:
-        raise _cli_error(f"--reference-time must be >= 0, got {args.reference_time}")
+    _check_budget_args(args)
     try:
         doms = [_norm_domain(d) for d in args.domains]
     except ValueError as exc:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from rcmdp_lp._validation import check_choice
+from rcmdp_lp._validation import as_float_array, check_choice
 
 __all__ = ["PGConfig", "VARIANTS", "GRADIENTS", "ADVERSARIES", "DIRECTIONS", "ALGORITHMS"]
 
@@ -32,9 +32,12 @@ DEFAULT_A = {"natural": 30.0, "gradient": 3.0}
 def _num(value: Any, name: str, *, lo: float | None = None, strict: bool = False, allow_none: bool = False) -> Any:
     if value is None and allow_none:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"`config.{name}` must be a number, got {value!r}")
-    v = float(value)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"`config.{name}` must be a number, got {_show(value)}")
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond the float range (10**400)
+        raise ValueError(f"`config.{name}` must be a finite number, got {_show(value)}") from None
     if not math.isfinite(v):
         raise ValueError(f"`config.{name}` must be finite, got {v!r}")
     if lo is not None and (v <= lo if strict else v < lo):
@@ -45,9 +48,42 @@ def _num(value: Any, name: str, *, lo: float | None = None, strict: bool = False
 def _int(value: Any, name: str, *, allow_none: bool = False) -> Any:
     if value is None and allow_none:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"`config.{name}` must be a positive integer, got {value!r}")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 1 <= value <= _MAX_INT:
+        raise ValueError(f"`config.{name}` must be a positive integer below 2**63, got {_show(value)}")
     return int(value)
+
+
+#: Upper end of the integer settings (numpy's int64 range).
+_MAX_INT = 2**63 - 1
+
+
+def _show(v: Any) -> str:
+    """``repr(v)``, shortened; the size of integers too long to print."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**30:
+        return f"an integer of {len(str(abs(v))) if abs(v) < 10**4000 else 'more than 4000'} digits"
+    try:
+        text = repr(v)
+    except Exception:  # pragma: no cover - a broken __repr__
+        text = f"<{type(v).__name__}>"
+    return text if len(text) <= 200 else text[:200] + "..."
+
+
+def check_fields(cls: type, args: tuple, kwargs: dict, label: str) -> None:
+    """Refuse unknown, surplus or repeated arguments of a dataclass with a ``ValueError`` (before ``__init__``).
+
+    Used by the ``__new__`` of :class:`PGConfig` and :class:`rcmdp_pg.study.StudyConfig`, so a misspelt
+    keyword is the project's ``ValueError`` naming the field, not Python's ``TypeError``.
+    """
+    names = [f.name for f in fields(cls)]
+    if len(args) > len(names):
+        raise ValueError(f"`{label}` takes at most {len(names)} positional fields ({', '.join(names)}), "
+                         f"got {len(args)}")
+    unknown = sorted(str(k) for k in kwargs if k not in names)
+    if unknown:
+        raise ValueError(f"`{label}` has unknown field(s) {unknown}; expected a subset of {names}")
+    twice = sorted(k for k in kwargs if k in names[:len(args)])
+    if twice:
+        raise ValueError(f"`{label}` got field(s) {twice} both by position and by keyword")
 
 
 def resolve_horizon(horizon: int | None, horizon_tol: float, gamma: float) -> int:
@@ -148,7 +184,8 @@ class PGConfig:
     lam_max : float or None, default None
         Upper end of the projection of lambda (None: ``[0, inf)``).
     theta0 : array_like (S, A) or None, default None
-        Initial logits (None: zeros, the uniform policy).
+        Initial logits (None: zeros, the uniform policy). Real numbers only:
+        strings, complex numbers and other objects are a ``ValueError``.
     budget_margin : float, default 0.0
         Train against the budget ``d0 - budget_margin`` (>= 0): a small
         margin lets the last iterate end strictly feasible.
@@ -205,6 +242,12 @@ class PGConfig:
         Epigraph, Monte Carlo: every action keeps probability at least
         ``epigraph_explore / A`` (the estimator divides by ``pi(a|s)``).
 
+    Every field is checked on construction: a bad value, and also an
+    unknown or misspelt field name (``PGConfig(batchsize=8)``), is a
+    ``ValueError`` naming the field. Integers are below ``2**63``; numbers
+    are finite (an integer beyond the float range is refused, not an
+    ``OverflowError``).
+
     Examples
     --------
     >>> from rcmdp_pg import PGConfig
@@ -239,7 +282,14 @@ class PGConfig:
     epigraph_step: float = 0.5
     epigraph_explore: float = 1e-3
 
+    def __new__(cls, *args: Any, **kwargs: Any) -> "PGConfig":
+        check_fields(cls, args, kwargs, "config")  # a misspelt keyword: ValueError, not TypeError
+        return super().__new__(cls)
+
     def __post_init__(self) -> None:
+        for name in ("adversary", "direction", "algorithm"):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f"`config.{name}` must be a string, got {_show(getattr(self, name))}")
         check_choice(self.adversary, "config.adversary", ADVERSARIES)
         check_choice(self.direction, "config.direction", DIRECTIONS)
         object.__setattr__(self, "a", _num(self.a, "a", lo=0.0, strict=True, allow_none=True))
@@ -290,9 +340,12 @@ class PGConfig:
             raise ValueError(f"`config.epigraph_explore` must be in [0, 1), got {ex!r}")
         object.__setattr__(self, "epigraph_explore", ex)
         if self.theta0 is not None:
-            th = np.array(self.theta0, dtype=np.float64)  # shape checked against the model in train()
+            # real numbers only (no strings, complex numbers, objects or ints beyond float64); the shape is
+            # checked against the model in train()
+            th = np.array(as_float_array(self.theta0, "config.theta0", finite=False), dtype=np.float64)
             if th.ndim != 2 or not np.all(np.isfinite(th)):
-                raise ValueError(f"`config.theta0` must be a finite (S, A) array, got shape {th.shape}")
+                raise ValueError(f"`config.theta0` must be a finite (S, A) array, got shape {th.shape}"
+                                 + ("" if th.ndim != 2 else " with a non-finite entry"))
             th.setflags(write=False)
             object.__setattr__(self, "theta0", th)
 

@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 import math
 import os
 import time
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
@@ -40,7 +41,13 @@ from rcmdp_lp._validation import check_choice
 from ._config import VARIANTS
 from ._train import train
 
-__all__ = ["RunSpec", "SweepResult", "run_one", "sweep", "execute", "make_specs", "comparable", "RUN_FORMAT"]
+__all__ = ["RunSpec", "SweepResult", "run_one", "sweep", "execute", "make_specs", "comparable", "RUN_FORMAT",
+           "MAX_SEEDS", "MAX_JOBS"]
+
+#: Most seeds one sweep takes (each is a full training run per variant and domain); also ``rcmdp sweep --seeds``.
+MAX_SEEDS = 100_000
+#: Most worker processes (``jobs``, ``--jobs``); a sweep never starts more workers than it has runs to compute.
+MAX_JOBS = 256
 
 RUN_FORMAT = "rcmdp-sweep-run-v1"
 #: Fields of a run record that depend on timing or the machine, excluded by :func:`comparable`.
@@ -103,6 +110,18 @@ class RunSpec:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "RunSpec":
+        """Inverse of :meth:`to_dict`; a missing or unknown key is a ``ValueError`` (the values are checked by
+        :func:`run_one` through :class:`rcmdp_pg.study.StudyConfig`)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"`spec` must be a dict of RunSpec fields, got {type(d).__name__}")
+        names = [f.name for f in fields(cls)]
+        required = [f.name for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING]
+        unknown = sorted(str(k) for k in d if k not in names)
+        missing = [k for k in required if k not in d]
+        if unknown or missing:
+            what = "; ".join(([f"unknown field(s) {unknown}"] if unknown else [])
+                             + ([f"missing field(s) {missing}"] if missing else []))
+            raise ValueError(f"`spec` has {what}; expected the fields {names}")
         return cls(**d)
 
     def __eq__(self, other: object) -> bool:
@@ -150,10 +169,12 @@ def make_specs(
 
     Parameters
     ----------
-    domains : iterable of str
+    domains : str or iterable of str
         Names of :data:`rcmdp_pg.study.DOMAIN_NAMES` (hyphens accepted).
-    seeds : iterable of int
-    variants : iterable of str
+    seeds : int or iterable of int
+        Non-negative, at most :data:`MAX_SEEDS` (100,000) of them; a
+        ``range`` is counted without being listed.
+    variants : str or iterable of str
     quick : bool, default False
         Use the quick study settings (smaller domains).
     **overrides
@@ -168,9 +189,9 @@ def make_specs(
     """
     from .study import default_config
 
-    doms = [domains] if isinstance(domains, str) else list(domains)
-    seeds = [seeds] if isinstance(seeds, (int, np.integer)) else list(seeds)
-    variants = [variants] if isinstance(variants, str) else list(variants)
+    doms = _names(domains, "domains")
+    seeds = seed_list(seeds)
+    variants = _names(variants, "variants")
     if not doms or not seeds or not variants:
         raise ValueError(f"`domains`, `seeds` and `variants` must be non-empty, got {doms!r}, {seeds!r}, {variants!r}")
     for v in variants:
@@ -189,6 +210,64 @@ def make_specs(
         dup = sorted({k for k in keys if keys.count(k) > 1})
         raise ValueError(f"`seeds`/`variants`/`domains` contain duplicates: {dup}")
     return specs
+
+
+def _items(x: Any, name: str, limit: int, expected: str = "an iterable") -> list:
+    """The items of an iterable argument, at most ``limit`` of them (a generator is not exhausted beyond that)."""
+    try:
+        it = iter(x)
+    except TypeError:
+        raise ValueError(f"`{name}` must be {expected}, got {type(x).__name__}") from None
+    out = list(itertools.islice(it, limit + 1))
+    if len(out) > limit:
+        raise ValueError(f"`{name}` must hold at most {limit:,} entries, got more")
+    return out
+
+
+def _names(x: Any, name: str) -> list:
+    """A name or an iterable of names (str) as a list."""
+    vals = [x] if isinstance(x, str) else _items(x, name, 1000, "a name (str) or an iterable of names")
+    bad = next((v for v in vals if not isinstance(v, str)), None)
+    if bad is not None:
+        raise ValueError(f"`{name}` must be a name or an iterable of names (str), got an entry {bad!r:.60}")
+    return vals
+
+
+def seed_list(seeds: Any, name: str = "seeds") -> list[int]:
+    """An int or an iterable of at most :data:`MAX_SEEDS` non-negative ints, as a list (``ValueError`` otherwise)."""
+    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, (bool, np.bool_)):
+        seeds = [seeds]
+    if isinstance(seeds, (str, bytes)):
+        raise ValueError(f"`{name}` must be an int or an iterable of ints, got {seeds!r:.60}")
+    n = len(seeds) if isinstance(seeds, range) else None  # a range is counted, not listed
+    if n is not None and n > MAX_SEEDS:
+        raise ValueError(f"`{name}` must hold at most {MAX_SEEDS:,} seeds, got {n:,}")
+    try:
+        vals = _items(seeds, name, MAX_SEEDS, "an int or an iterable of ints")
+    except ValueError as exc:
+        raise ValueError(str(exc).replace("entries", "seeds")) from None
+    for v in vals:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not 0 <= v <= 2**63 - 1:
+            raise ValueError(f"`{name}` must be non-negative integers below 2**63, got an entry {v!r:.60}")
+    return [int(v) for v in vals]
+
+
+def check_jobs(jobs: Any) -> None:
+    """``jobs`` must be None or an integer from 1 to :data:`MAX_JOBS`."""
+    if jobs is not None and (isinstance(jobs, (bool, np.bool_)) or not isinstance(jobs, (int, np.integer))
+                             or not 1 <= jobs <= MAX_JOBS):
+        raise ValueError(f"`jobs` must be a positive integer (at most {MAX_JOBS}) or None, got {jobs!r:.60}")
+
+
+def check_out_dir(out_dir: Any, name: str = "out_dir") -> Path:
+    """``out_dir`` (str or os.PathLike) as a Path; ``ValueError`` for anything else (None, numbers, bytes)."""
+    if isinstance(out_dir, str) and out_dir:
+        return Path(out_dir)
+    if not isinstance(out_dir, (str, bytes)) and isinstance(out_dir, os.PathLike):
+        p = os.fspath(out_dir)
+        if isinstance(p, str) and p:
+            return Path(p)
+    raise ValueError(f"`{name}` must be a directory path (str or os.PathLike), got {out_dir!r:.60}")
 
 
 #: Per-process cache of the data of the last few (domain, seed, ...) of :func:`run_one` (the budget sweep
@@ -469,8 +548,10 @@ def execute(specs: list[RunSpec], out: Path, *, jobs: int | None = None, schedul
 
     from .study import _jsonable, _Progress
 
-    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1):
-        raise ValueError(f"`jobs` must be a positive integer or None, got {jobs!r}")
+    check_jobs(jobs)
+    if not isinstance(specs, (list, tuple)) or not all(isinstance(s, RunSpec) for s in specs):
+        raise ValueError(f"`specs` must be a list of RunSpec, got {type(specs).__name__}")
+    out = check_out_dir(out, "out")
     runs = out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     done: dict[str, dict] = {}
@@ -488,6 +569,7 @@ def execute(specs: list[RunSpec], out: Path, *, jobs: int | None = None, schedul
         backend = f"dask({_address(client)})"
     else:
         n_jobs = (os.cpu_count() or 1) if jobs is None else int(jobs)
+        n_jobs = max(1, min(n_jobs, len(todo), MAX_JOBS))  # never more workers than runs to compute
         backend = "serial" if n_jobs == 1 or len(todo) <= 1 else f"joblib(n_jobs={n_jobs})"
     prog = _Progress(len(todo), progress, desc)
     prog.begin(f"{len(todo)} run(s) on {backend}")
@@ -537,13 +619,14 @@ def sweep(
     Parameters
     ----------
     domains, seeds, variants
-        As :func:`make_specs`.
-    out_dir : path
+        As :func:`make_specs` (at most :data:`MAX_SEEDS` seeds, 100,000).
+    out_dir : str or os.PathLike
         Results directory (created): ``runs/<key>.json`` per run,
         ``sweep.log``, ``sweep_summary.csv`` / ``.md`` and ``sweep.json``.
     jobs : int, optional
-        Worker processes for joblib (loky backend). None: ``os.cpu_count()``;
-        1: serial, in this process.
+        Worker processes for joblib (loky backend), at most :data:`MAX_JOBS`
+        (256). None: ``os.cpu_count()``; 1: serial, in this process. Never
+        more workers than runs to compute (2 runs: 2 processes at most).
     scheduler : str or dask.distributed.Client, optional
         Run on this Dask cluster instead (address ``tcp://host:port``);
         needs ``dask.distributed`` (ImportError with the install hint
@@ -575,8 +658,9 @@ def sweep(
     from .study import _jsonable
 
     t0 = time.perf_counter()
+    out = check_out_dir(out_dir)
+    check_jobs(jobs)  # before the specs: a bad value costs nothing
     specs = make_specs(domains, seeds, variants, quick=quick, **overrides)
-    out = Path(out_dir)
     done, computed, skipped, backend = execute(specs, out, jobs=jobs, scheduler=scheduler, progress=progress)
     result = SweepResult(records=tuple(done[k] for k in sorted(done)), computed=tuple(computed), skipped=skipped,
                          backend=backend, out_dir=str(out), seconds=time.perf_counter() - t0)

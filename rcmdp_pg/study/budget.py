@@ -11,7 +11,11 @@ from rcmdp_lp import RCMDP, evaluate, robust_evaluate
 
 from ._common import _real
 
-__all__ = ["BudgetChoice", "choose_budget", "nominal_range", "budget_grid"]
+__all__ = ["BudgetChoice", "choose_budget", "nominal_range", "budget_grid", "MAX_POSITIONS"]
+
+#: Most budget positions of a budget sweep (:func:`budget_grid`, ``rcmdp sweep --budget --positions``): every
+#: position is several training runs per seed and domain.
+MAX_POSITIONS = 1000
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,8 @@ def nominal_range(model: RCMDP) -> tuple[float, float]:
 def budget_grid(positions: int = 9) -> tuple[float, ...]:
     """Budget positions of a sweep: ``j / (positions - 1)`` for ``j = 1..positions-1``, and 0.02 in place of 0.
 
+    ``2 <= positions <=`` :data:`MAX_POSITIONS` (1000).
+
     Position 0 (``d0 = min_pi uhat``) admits only the constraint's minimisers,
     a target of measure zero that no float policy meets with a certificate;
     0.02 is the closest position kept. Position 1 is the robust-unconstrained
@@ -121,7 +127,8 @@ def budget_grid(positions: int = 9) -> tuple[float, ...]:
     >>> budget_grid(9)
     (0.02, 0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)
     """
-    if isinstance(positions, bool) or not isinstance(positions, (int, np.integer)) or positions < 2:
-        raise ValueError(f"`positions` must be an integer >= 2, got {positions!r}")
+    if isinstance(positions, (bool, np.bool_)) or not isinstance(positions, (int, np.integer)) \
+            or not 2 <= positions <= MAX_POSITIONS:
+        raise ValueError(f"`positions` must be an integer >= 2 and <= {MAX_POSITIONS:,}, got {positions!r:.60}")
     n = int(positions)
     return (0.02,) + tuple(float(j / (n - 1)) for j in range(1, n))

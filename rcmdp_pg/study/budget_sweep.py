@@ -31,8 +31,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from ._common import COLORS, PAPER_DOMAINS, _norm_domain
-from .budget import budget_grid
+from .._train import MAX_ITERATIONS
+from ._common import COLORS, PAPER_DOMAINS, _norm_domain, _posint, _real
+from .budget import MAX_POSITIONS, budget_grid
 from .config import ALGORITHM_LABELS, COMPARE_ALGORITHMS, default_config
 from .stats import mean_ci, wilson_ci
 
@@ -53,6 +54,23 @@ ROW_COLORS = {**COLORS, "robust-constrained@lagrangian": "#d62728", "robust-cons
 #: Robust-constrained rows (the claims are evaluated for each).
 RC_ROWS = ("robust-constrained", "robust-constrained@lagrangian", "robust-constrained@paper",
            "robust-constrained@paper-separate")
+
+
+def _positions(positions: Any) -> list[float]:
+    """Budget positions: at most :data:`MAX_POSITIONS` distinct finite numbers in ``(0, 1]``.
+
+    None: ``budget_grid(9)``.
+    """
+    from .._sweep import _items
+
+    if positions is None:
+        return list(budget_grid(9))
+    if isinstance(positions, (str, bytes)):
+        raise ValueError(f"`positions` must be an iterable of numbers in (0, 1], got {positions!r:.60}")
+    vals = [_real(p, "positions", 0.0, 1.0, open_lo=True) for p in _items(positions, "positions", MAX_POSITIONS)]
+    if len(set(vals)) != len(vals):
+        raise ValueError(f"`positions` must not repeat a position, got {vals[:20]}")
+    return vals
 
 
 def _row_of(spec: dict) -> str:
@@ -88,17 +106,23 @@ def budget_sweep_specs(
     >>> len(specs), specs[0].key
     (16, 'river_swim__seed0__nonrobust-unconstrained')
     """
-    from .._sweep import RunSpec
+    from .._sweep import RunSpec, _names, seed_list
 
-    doms = [_norm_domain(d) for d in ([domains] if isinstance(domains, str) else list(domains))]
-    seeds = [int(s) for s in seeds]
-    pos = list(budget_grid(9) if positions is None else positions)
-    algs = list(algorithms)
+    doms = [_norm_domain(d) for d in _names(domains, "domains")]
+    seeds = seed_list(seeds)
+    pos = _positions(positions)
+    algs = _names(algorithms, "algorithms")
     for a in algs:
         if a not in COMPARE_ALGORITHMS:
-            raise ValueError(f"`algorithms` must be a subset of {COMPARE_ALGORITHMS}, got {a!r}")
-    ref_seeds = set(int(s) for s in reference_seeds)
-    cmp_seeds = set(seeds) if compare_seeds is None else set(int(s) for s in compare_seeds)
+            raise ValueError(f"`algorithms` must be a subset of {COMPARE_ALGORITHMS}, got {a!r:.60}")
+    ref_seeds = set(seed_list(reference_seeds, "reference_seeds"))
+    cmp_seeds = set(seeds) if compare_seeds is None else set(seed_list(compare_seeds, "compare_seeds"))
+    reference_time = _real(reference_time, "reference_time", 0.0)  # finite: nan would skip the bracket silently
+    if not isinstance(quick, (bool, np.bool_)):
+        raise ValueError(f"`quick` must be a bool, got {quick!r:.60}")
+    for name, v in (("iterations", iterations), ("epigraph_iterations", epigraph_iterations)):
+        if v is not None and _posint(v, name) > MAX_ITERATIONS:
+            raise ValueError(f"`{name}` must be at most {MAX_ITERATIONS:,} (rcmdp_pg.train's limit), got {v:,}")
     if not doms or not seeds or not pos:
         raise ValueError(f"`domains`, `seeds` and `positions` must be non-empty, got {doms}, {seeds}, {pos}")
     specs = []
@@ -393,7 +417,9 @@ def budget_sweep(
     domains, seeds : iterables
         Default: the four domains, seeds 0-19.
     positions : iterable of float, optional
-        Budget positions (default :func:`rcmdp_pg.study.budget.budget_grid` ``(9)``).
+        Budget positions in ``(0, 1]``, distinct, at most
+        :data:`rcmdp_pg.study.budget.MAX_POSITIONS` (1000) (default
+        :func:`rcmdp_pg.study.budget.budget_grid` ``(9)``).
     out_dir : path
         ``runs/<key>.json`` per run (the resume state), ``budget_sweep.json``,
         ``budget_sweep.csv``, ``budget_sweep.md`` and one figure
@@ -403,7 +429,7 @@ def budget_sweep(
     reference_seeds : iterable of int, default (0,)
         Seeds for which the reference bracket is computed at every position.
     reference_time : float, default 5
-        Seconds per reference bracket.
+        Seconds per reference bracket (finite, >= 0; 0 skips it).
     quick : bool, default True
         The quick study's domain sizes (inventory S = 8, Garnet S = 8).
     iterations, epigraph_iterations, compare_seeds
@@ -425,15 +451,16 @@ def budget_sweep(
     """
     from rcmdp_lp._io import atomic_write_text
 
-    from .._sweep import execute
+    from .._sweep import check_jobs, check_out_dir, execute
     from .outputs import _jsonable
 
     t0 = time.perf_counter()
-    pos = tuple(float(p) for p in (budget_grid(9) if positions is None else positions))
+    out = check_out_dir(out_dir)
+    check_jobs(jobs)
+    pos = tuple(_positions(positions))
     specs = budget_sweep_specs(domains, seeds, pos, algorithms=algorithms, reference_seeds=reference_seeds,
                                reference_time=reference_time, quick=quick, iterations=iterations,
                                epigraph_iterations=epigraph_iterations, compare_seeds=compare_seeds)
-    out = Path(out_dir)
     done, computed, skipped, backend = execute(specs, out, jobs=jobs, scheduler=scheduler, progress=progress,
                                                desc="rcmdp budget sweep")
     keys = {s.key for s in specs}

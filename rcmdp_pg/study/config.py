@@ -10,12 +10,93 @@ import numpy as np
 
 from rcmdp_lp._validation import check_choice
 
-from .._config import GRADIENTS, VARIANTS, PGConfig, resolve_horizon
+from rcmdp_lp._validation import check_gamma
+
+from .._config import GRADIENTS, VARIANTS, PGConfig, check_fields, resolve_horizon
+from .._train import MAX_BATCH_STEPS, MAX_ITERATIONS
 from ._common import (DEFAULT_PG, DOMAIN_DEFAULTS, DOMAIN_PG, DOMAIN_QUICK, _MAX_INT, _check_domain_kwargs,
                       _norm_domain, _posint, _real, _show)
 
 __all__ = ["StudyConfig", "DEFAULT_CONFIG", "QUICK_CONFIG", "default_config", "COMPARE_ALGORITHMS", "ALGORITHM_LABELS",
-           "TrainSpec", "train_specs"]
+           "TrainSpec", "train_specs", "build_domain", "domain_shape", "MAX_DOMAIN_ENTRIES", "MAX_HORIZON",
+           "MAX_SIMULATED_STEPS", "MAX_STEP_ENTRIES", "MAX_MODEL_STACK_ENTRIES"]
+
+# ---------------------------------------------------------------------------
+# size limits of a study run (docs/study.md, "Limits"), checked by StudyConfig before any work
+#: Most entries ``S x A x S`` of the study's (dense) domain: 2**24, 128 MiB as float64 (inventory ``S <= 256``).
+MAX_DOMAIN_ENTRIES = 1 << 24
+#: Longest simulated episode ``T`` (``horizon``, or the one ``horizon_tol`` and the domain's ``gamma`` give):
+#: the simulation loops over the ``T`` steps.
+MAX_HORIZON = 10**6
+#: Most simulated steps per policy, ``episodes x T``.
+MAX_SIMULATED_STEPS = 10**8
+#: Most entries of the arrays of one simulated step, ``episodes x max(S, A)`` (2**27: 1 GiB as float64).
+MAX_STEP_ENTRIES = 1 << 27
+#: Most entries of a stack of models (the posterior draws, the edge of the set), ``models x S x A x S``
+#: (2**28: 2 GiB as float64).
+MAX_MODEL_STACK_ENTRIES = 1 << 28
+
+#: Per domain: its size arguments with their smallest values, and ``(S, A)`` from them.
+_SHAPES = {
+    "inventory": ({"S": 2}, lambda k: (k["S"], k["S"])),
+    "river_swim": ({"S": 2}, lambda k: (k["S"], 2)),
+    "machine_replacement": ({"ages": 2}, lambda k: (k["ages"] + 2, 2)),
+    "garnet": ({"S": 1, "A": 1, "branching": 1}, lambda k: (k["S"], k["A"])),
+    "gridworld": ({"side": 2}, lambda k: (k["side"] ** 2, 4)),
+}
+
+
+def _builder_default(domain: str, name: str) -> Any:
+    import inspect
+
+    from rcmdp_lp import domains as _domains
+
+    p = inspect.signature(_domains.BUILDERS[domain]).parameters.get(name)
+    return None if p is None or p.default is p.empty else p.default
+
+
+def domain_shape(domain: str, kwargs: dict) -> tuple[int, int, float]:
+    """``(S, A, gamma)`` of ``domains.make(domain, **kwargs)``, from the arguments alone (nothing is built).
+
+    The size arguments (``S``, ``A``, ``branching``, ``ages``, ``side``) must be
+    integers at least the builder's minimum and the dense kernel at most
+    :data:`MAX_DOMAIN_ENTRIES` entries ``S x A x S``; ``gamma`` must be in
+    ``[0, 1)``. Every problem is a ``ValueError`` naming ``domain_kwargs``.
+
+    Examples
+    --------
+    >>> domain_shape("inventory", {"S": 8})
+    (8, 8, 0.99)
+    """
+    mins, shape = _SHAPES[domain]
+    vals: dict[str, int] = {}
+    for name, lo in mins.items():
+        v = kwargs.get(name, _builder_default(domain, name))
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or not lo <= v <= MAX_DOMAIN_ENTRIES:
+            raise ValueError(f"`domain_kwargs.{name}` of domain {domain} must be an integer from {lo} to "
+                             f"{MAX_DOMAIN_ENTRIES:,}, got {_show(v)}")
+        vals[name] = int(v)
+    S, A = shape(vals)
+    if S * A * S > MAX_DOMAIN_ENTRIES:
+        raise ValueError(f"`domain_kwargs` {_show(dict(kwargs))} give domain {domain} S = {S:,} states and A = {A:,} "
+                         f"actions: S x A x S = {S * A * S:,} transition entries, more than the study's limit of "
+                         f"{MAX_DOMAIN_ENTRIES:,}")
+    gamma = check_gamma(kwargs.get("gamma", _builder_default(domain, "gamma")), "domain_kwargs.gamma")
+    return S, A, gamma
+
+
+def build_domain(domain: str, kwargs: dict) -> Any:
+    """``rcmdp_lp.domains.make(domain, **kwargs)``; a problem with the arguments is a ``ValueError`` naming them.
+
+    The builder's own errors (``TypeError``, ``OverflowError``, ``MemoryError`` as well as ``ValueError``)
+    become one ``ValueError`` starting with ``domain_kwargs``.
+    """
+    from rcmdp_lp import domains as _domains
+
+    try:
+        return _domains.make(domain, **kwargs)
+    except (TypeError, ValueError, OverflowError, MemoryError) as exc:
+        raise ValueError(f"`domain_kwargs` {_show(dict(kwargs))} of domain {domain}: {exc}") from None
 
 #: Algorithms of the comparison rows of the robust-constrained variant (``StudyConfig.compare``).
 COMPARE_ALGORITHMS = ("epigraph", "lagrangian", "paper", "paper-separate")
@@ -89,6 +170,25 @@ class StudyConfig:
         Random extreme points of the ambiguity set for the edge-of-the-set
         test (:func:`rcmdp_pg.study.edge_transitions`), besides the worst
         cases of every trained policy.
+
+    Limits
+    ------
+    Checked on construction, so ``rcmdp study --show-config`` already
+    refuses a run that would not fit (docs/study.md, "Limits"); each is a
+    ``ValueError`` naming the field:
+
+    - the domain: its size arguments are integers and ``S x A x S <=``
+      :data:`MAX_DOMAIN_ENTRIES` (2**24); ``domain_kwargs.gamma`` in ``[0, 1)``;
+    - ``iterations <=`` :data:`rcmdp_pg._train.MAX_ITERATIONS` (10**7);
+    - the simulation: ``T <=`` :data:`MAX_HORIZON` (10**6) with ``T`` the
+      resolved horizon, ``episodes x T <=`` :data:`MAX_SIMULATED_STEPS`
+      (10**8) and ``episodes x max(S, A) <=`` :data:`MAX_STEP_ENTRIES` (2**27);
+    - the model stacks: ``posterior_models x S A S`` and
+      ``(edge_models + 2 x rows) x S A S <=`` :data:`MAX_MODEL_STACK_ENTRIES`
+      (2**28);
+    - Monte Carlo training (``gradient="monte-carlo"``, the paper's rows):
+      ``batch_size x horizon <=`` :data:`rcmdp_pg._train.MAX_BATCH_STEPS`;
+    - an unknown field name is a ``ValueError`` too (not Python's ``TypeError``).
     """
 
     domain: str = "inventory"
@@ -112,6 +212,10 @@ class StudyConfig:
     reference_tol: float = 1e-4
     compare: tuple = ("lagrangian", "paper", "paper-separate")
     edge_models: int = 50
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> "StudyConfig":
+        check_fields(cls, args, kwargs, "config")  # a misspelt keyword: ValueError, not TypeError
+        return super().__new__(cls)
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -138,6 +242,9 @@ class StudyConfig:
         set_("variants", vs)
         check_choice(self.gradient, "gradient", GRADIENTS)
         set_("iterations", _posint(self.iterations, "iterations"))
+        if self.iterations > MAX_ITERATIONS:
+            raise ValueError(f"`iterations` must be at most {MAX_ITERATIONS:,} (rcmdp_pg.train's limit), "
+                             f"got {self.iterations:,}")
         if not isinstance(self.pg, dict):
             raise ValueError(f"`pg` must be a dict of PGConfig fields, got {type(self.pg).__name__}")
         set_("pg", dict(self.pg))
@@ -145,7 +252,10 @@ class StudyConfig:
         unknown = sorted(str(k) for k in self.pg if k not in pg_names)
         if unknown:
             raise ValueError(f"`pg` has unknown PGConfig field(s) {unknown}; expected a subset of {pg_names}")
-        PGConfig(**self.pg)  # validates the values
+        try:
+            pgc = PGConfig(**self.pg)  # validates the values
+        except ValueError as exc:
+            raise ValueError(f"`pg`: {exc}") from None
         set_("budget_position", _real(self.budget_position, "budget_position", 0.0, 1.0, open_lo=True))
         set_("budget_margin", _real(self.budget_margin, "budget_margin", 0.0, 1.0))
         set_("episodes", _posint(self.episodes, "episodes"))
@@ -172,6 +282,38 @@ class StudyConfig:
                 or not 0 <= self.edge_models <= 100000:
             raise ValueError(f"`edge_models` must be an integer in [0, 100000], got {_show(self.edge_models)}")
         set_("edge_models", int(self.edge_models))
+        self._check_sizes(pgc)
+
+    def _check_sizes(self, pgc: PGConfig) -> None:
+        """The limits of docs/study.md ("Limits"): domain size, simulated steps, model stacks, Monte Carlo batches."""
+        S, A, gamma = domain_shape(self.domain, self.domain_kwargs)
+        T = resolve_horizon(self.horizon, self.horizon_tol, gamma)
+        how = "`horizon`" if self.horizon is not None else f"`horizon_tol` = {self.horizon_tol:g} at gamma = {gamma!r}"
+        if T > MAX_HORIZON:
+            raise ValueError(f"`horizon` (the simulated episode length T) must be at most {MAX_HORIZON:,} steps, "
+                             f"got T = {T:,} (from {how})")
+        if self.episodes * T > MAX_SIMULATED_STEPS:
+            raise ValueError(f"`episodes` x horizon must be at most {MAX_SIMULATED_STEPS:,} simulated steps per "
+                             f"policy, got {self.episodes:,} x {T:,} = {self.episodes * T:,}")
+        if self.episodes * max(S, A) > MAX_STEP_ENTRIES:
+            raise ValueError(f"`episodes` x max(S, A) must be at most {MAX_STEP_ENTRIES:,} (the arrays of one "
+                             f"simulated step), got {self.episodes:,} x {max(S, A):,}")
+        size = S * A * S
+        if self.posterior_models * size > MAX_MODEL_STACK_ENTRIES:
+            raise ValueError(f"`posterior_models` x S x A x S must be at most {MAX_MODEL_STACK_ENTRIES:,} entries "
+                             f"(the posterior draws are held at once), got {self.posterior_models:,} x {size:,}")
+        rows = len(self.variants) + len(self.compare)
+        if (self.edge_models + 2 * rows) * size > MAX_MODEL_STACK_ENTRIES:
+            raise ValueError(f"(`edge_models` + 2 x rows) x S x A x S must be at most {MAX_MODEL_STACK_ENTRIES:,} "
+                             f"entries (the edge-of-the-set models are held at once), got "
+                             f"({self.edge_models:,} + 2 x {rows}) x {size:,}")
+        mc = [("`pg`", pgc.batch_size, pgc.resolved_horizon(gamma))] if self.gradient == "monte-carlo" else []
+        if any(a.startswith("paper") for a in self.compare):
+            mc.append(("the paper's rows", 1, resolve_horizon(None, PGConfig().horizon_tol, gamma)))
+        for what, batch, t in mc:
+            if batch * t > MAX_BATCH_STEPS:
+                raise ValueError(f"Monte Carlo training ({what}): batch_size x horizon must be at most "
+                                 f"{MAX_BATCH_STEPS:,} steps per iteration, got {batch:,} x {t:,} at gamma = {gamma!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (``variants`` as a list)."""

@@ -23,7 +23,8 @@ def posterior_transitions(counts: Any, *, prior: float, models: int, rng: Any = 
     prior : float
         Pseudo-count added to every entry (> 0).
     models : int
-        Number of models drawn.
+        Number of models drawn; ``models x S x A x S <=``
+        :data:`rcmdp_pg.study.config.MAX_MODEL_STACK_ENTRIES` (2**28).
     rng : Generator, int or None
 
     Returns
@@ -46,6 +47,11 @@ def posterior_transitions(counts: Any, *, prior: float, models: int, rng: Any = 
         raise ValueError(f"`counts` must have shape (S, A, S), got {cnt.shape}")
     prior = _real(prior, "prior", 0.0, open_lo=True)
     M = _posint(models, "models")
+    from .config import MAX_MODEL_STACK_ENTRIES
+
+    if M * cnt.size > MAX_MODEL_STACK_ENTRIES:
+        raise ValueError(f"`models` x S x A x S must be at most {MAX_MODEL_STACK_ENTRIES:,} entries, got "
+                         f"{M:,} x {cnt.size:,}")
     gen = as_rng(rng)
     X = gen.standard_gamma(np.broadcast_to(cnt + prior, (M,) + cnt.shape))
     X /= X.sum(axis=-1, keepdims=True)
@@ -99,8 +105,13 @@ def edge_transitions(model: Any, policies: Any = (), *, random: int = 50, rng: A
     pols = [check_policy(p, model) for p in policies]
     M = 0 if isinstance(random, (int, np.integer)) and not isinstance(random, bool) and random == 0 \
         else _posint(random, "random")
-    gen = as_rng(rng)
     S, A = model.S, model.A
+    from .config import MAX_MODEL_STACK_ENTRIES
+
+    if (M + 2 * len(pols)) * S * A * S > MAX_MODEL_STACK_ENTRIES:
+        raise ValueError(f"(`random` + 2 x policies) x S x A x S must be at most {MAX_MODEL_STACK_ENTRIES:,} "
+                         f"entries, got ({M:,} + 2 x {len(pols)}) x {S * A * S:,}")
+    gen = as_rng(rng)
     others = [np.asarray(robust_evaluate(model, pi, which=w, method="pi").kernel)
               for pi in pols for w in ("cost", "constraint")]
     rand = [worst_kernel(model, gen.standard_normal(S)) for _ in range(M)]

@@ -16,7 +16,7 @@ from rcmdp_lp import domains as _domains
 from .._sweep import policy_evaluations
 from .._train import train
 from .budget import BudgetChoice, choose_budget
-from .config import DEFAULT_CONFIG, StudyConfig, train_specs
+from .config import DEFAULT_CONFIG, StudyConfig, build_domain, train_specs
 from .figures import _write_figures
 from .outputs import _write_json, _write_outputs
 from .posterior import edge_transitions, posterior_transitions
@@ -54,7 +54,7 @@ def run_study(
     config : StudyConfig, optional
         Default :data:`DEFAULT_CONFIG` (inventory, S = 20, n = 100,
         delta = 0.9, gamma = 0.99, 1000 episodes, 200 posterior models).
-    out_dir : path, optional
+    out_dir : str or os.PathLike, optional
         Directory for the outputs (created); None writes nothing.
     progress : None, bool or callable
         None / True: a tqdm bar when stderr is a terminal, plain lines
@@ -84,7 +84,9 @@ def run_study(
         raise ValueError(f"`progress` must be None, a bool or a callable, got {type(progress).__name__}")
     out = None
     if out_dir is not None:
-        out = Path(out_dir)
+        from .._sweep import check_out_dir
+
+        out = check_out_dir(out_dir)
         out.mkdir(parents=True, exist_ok=True)
     cfg = config
     shifts_on = cfg.shifts and cfg.domain == "inventory"
@@ -117,7 +119,9 @@ def study_data(cfg: StudyConfig) -> tuple[Any, np.ndarray, RCMDP, RCMDP, BudgetC
     :func:`choose_budget` on both the estimated and the true model. Shared
     by :func:`run_study` and the sweep, so their numbers agree.
     """
-    dom = _domains.make(cfg.domain, **cfg.domain_kwargs)
+    if not isinstance(cfg, StudyConfig):
+        raise ValueError(f"`cfg` must be a StudyConfig, got {type(cfg).__name__}")
+    dom = build_domain(cfg.domain, cfg.domain_kwargs)  # the builder's errors as ValueErrors naming domain_kwargs
     true = dom.model
     counts = dom.sample_counts(cfg.n, rng=cfg.seed)
     est0 = estimate(counts, costs=true.costs, constraint_costs=true.constraint_costs, budget=true.budget,

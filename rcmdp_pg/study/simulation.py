@@ -37,6 +37,10 @@ def simulate_returns(
         Simulated under ``model.transitions`` (pass the TRUE model).
     policy : array_like, shape (S, A)
     episodes, horizon : int
+        ``horizon <=`` :data:`rcmdp_pg.study.config.MAX_HORIZON` (10**6),
+        ``episodes x horizon <=`` :data:`~rcmdp_pg.study.config.MAX_SIMULATED_STEPS`
+        (10**8) and ``episodes x max(S, A) <=``
+        :data:`~rcmdp_pg.study.config.MAX_STEP_ENTRIES` (2**27).
     rng : Generator, int or None
 
     Returns
@@ -62,6 +66,16 @@ def simulate_returns(
     pi = check_policy(policy, model)
     B = _posint(episodes, "episodes")
     T = _posint(horizon, "horizon")
+    from .config import MAX_HORIZON, MAX_SIMULATED_STEPS, MAX_STEP_ENTRIES
+
+    if T > MAX_HORIZON:
+        raise ValueError(f"`horizon` must be at most {MAX_HORIZON:,} steps, got {T:,}")
+    if B * T > MAX_SIMULATED_STEPS:
+        raise ValueError(f"`episodes` x `horizon` must be at most {MAX_SIMULATED_STEPS:,} simulated steps, got "
+                         f"{B:,} x {T:,} = {B * T:,}")
+    if B * max(model.S, model.A) > MAX_STEP_ENTRIES:
+        raise ValueError(f"`episodes` x max(S, A) must be at most {MAX_STEP_ENTRIES:,} (the arrays of one step), "
+                         f"got {B:,} x {max(model.S, model.A):,}")
     gen = as_rng(rng)
     S = model.S
     Pcdf = np.cumsum(np.asarray(model.transitions), axis=2)
