@@ -583,6 +583,41 @@ def _certify_feasible(model: RCMDP, pi: np.ndarray, pi_safe: np.ndarray, robust:
     return np.array(cert.policy, dtype=np.float64), cert, cert.verdict == "meets"
 
 
+def _polish_step(work: RCMDP, ev: "_Evaluator", pi: np.ndarray, v: float, d0_in: float,
+                 tol: float = 1e-6) -> tuple[np.ndarray, float, float] | None:
+    """One first-order step from the incumbent ``pi`` (floats): ``(policy, vhat, uhat)`` or ``None``.
+
+    The stationarity LP of :func:`rcmdp_lp._firstorder.first_order` at ``pi`` (each term's kernel pieces,
+    the budget ``d0_in``); if it predicts a decrease above ``tol`` (relative to the value scale), the steps
+    ``pi + s D``, ``s = 1, 1/2, ..., 2**-39``, are screened and the largest one that meets ``d0_in`` and
+    lowers ``vhat`` by more than ``tol`` times the scale is returned.
+    """
+    from ._firstorder import first_order, value_scale
+
+    g = work.gamma
+    vc, Kc = robust_values(work, work.costs, pi, None)
+    vd, Kd = robust_values(work, work.constraint_costs, pi, None)
+    V, U = float(work.initial @ vc), float(work.initial @ vd)
+    if U > d0_in:
+        return None
+    reached = np.zeros(work.S, dtype=bool)
+    for K in (Kc, Kd):
+        o = occupancy(work, K, pi)
+        reached |= o > 1e-12 * max(float(np.max(o)), np.finfo(float).tiny)
+    Vc = value_scale(work.costs, g, pi, reached)
+    Vu = value_scale(work.constraint_costs, g, pi, reached)
+    fo = first_order(work, pi, (V, Kc, vc, Vc), (U, Kd, vd, Vu), max((d0_in - U) / Vu, 0.0), tol)
+    if fo.decrease <= tol:
+        return None
+    for k in range(40):
+        q = np.clip(pi + 2.0**-k * fo.direction, 0.0, None)
+        q /= q.sum(axis=1, keepdims=True)
+        vq, uq, _, _ = ev.values(q)
+        if uq <= d0_in and vq < v - tol * Vc:
+            return q, float(vq), float(uq)
+    return None
+
+
 def epigraph_solve(
     model: RCMDP,
     *,
@@ -601,6 +636,7 @@ def epigraph_solve(
     max_iterations: int | None = None,
     kappa: float = 1.0,
     on_iteration: Callable[[dict], Any] | None = None,
+    polish: int = 3,
 ) -> EpigraphSolution:
     """Robust constrained optimum by the epigraph form: bisection on ``b`` with exact-gradient inner solves.
 
@@ -664,6 +700,14 @@ def epigraph_solve(
         ``on_iteration(record)`` after every inner iteration, with ``record`` a
         dict (``b``, ``F``, ``vhat``, ``uhat``, ``gap``, ``accepted``,
         ``policy``); a truthy return stops the search (status "stopped").
+    polish : int, default 3
+        First-order polish rounds (>= 0) once the bisection has converged:
+        the stationarity LP of :func:`rcmdp_pg.check_optimality` at the
+        incumbent (each term's kernel pieces, :mod:`rcmdp_lp._firstorder`)
+        and a backtracking line search along its direction; a feasible step
+        that lowers ``vhat`` by more than ``1e-6`` of the value scale becomes
+        the incumbent, refutes the thresholds refuted on local evidence above
+        it, and the bisection resumes from it (docs/epigraph.md, "Polish").
 
     Returns
     -------
@@ -716,6 +760,8 @@ def epigraph_solve(
                                        or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1):
         raise ValueError(f"`max_iterations` must be a positive integer or None, got {max_iterations!r}")
     kappa = float(as_float_array(kappa, "kappa", shape=(), positive=True))
+    if isinstance(polish, (bool, np.bool_)) or not isinstance(polish, (int, np.integer)) or polish < 0:
+        raise ValueError(f"`polish` must be a non-negative integer, got {polish!r}")
     warm_pi = None
     if warm is not None:
         warm_pi = check_policy(warm.policy if isinstance(warm, EpigraphSolution) else warm, model, "warm")
@@ -825,103 +871,119 @@ def epigraph_solve(
     eta = None
     first = True
     stopped = False
-    for step in range(int(max_bisections)):
-        if bhi - blo <= rtol * max(1.0, abs(bhi)):
-            status = "converged" if n_undec == 0 else "undecided"
-            break
-        if time.perf_counter() >= deadline:
-            status = "time-limit"
-            break
-        if max_iterations is not None and total_it >= max_iterations:
-            status = "max-iterations"
-            break
-        lo_eff = max(blo, undec_at)
-        b = 0.5 * (lo_eff + bhi)
-        if first and given_hi is not None and lo_eff < given_hi < bhi:
-            b = given_hi
-        first = False
-        if bhi - lo_eff <= rtol * max(1.0, abs(bhi)):
-            status = "undecided"
-            break
-        if b < lower:
-            decision, res, nrest, its = "infeasible-proven", None, 0, 0
-        else:
-            tries = [cur, inc_pi, pi_d] + [gen.dirichlet(np.ones(A), size=S) for _ in range(max(restarts - 2, 0))]
-            tries = tries[: 1 + restarts]
-            known = [(lag_pi, vl, ul), (inc_pi, inc_v, inc_u), (pi_d, vd, ud)]
-            retried: list[int] = []
-            res = None
-            nrest = 0
-            its = 0
-            decision = "undecided"
-            j = -1
-            while j + 1 < len(tries):
-                j += 1
-                start = tries[j]
-                n_it = inner_iters * (1 if j == 0 else 2)
-                if max_iterations is not None:
-                    n_it = min(n_it, max_iterations - total_it - its)
-                if n_it < 1:
-                    break
-                r = inner_solve(work, b, start, iters=n_it, d0=d0_in, kappa=kappa,
-                                deadline=deadline, eta0=eta, evaluator=ev, on_iteration=on_iteration)
-                its += r.iterations
-                if r.interrupted:
-                    stopped = True
-                nrest = j
-                if res is None or r.F < res.F:
-                    res = r
-                if r.best_feasible is not None and r.best_feasible_values[0] < inc_v:
-                    inc_pi, (inc_v, inc_u) = r.best_feasible.copy(), r.best_feasible_values
-                if r.F <= 0.0:
-                    decision = "feasible"
-                    break
-                if stopped:
-                    break
-                if r.stalled and r.F > 0.0:
-                    # a stall counts as local evidence only if no known point has a smaller F_b
-                    better = [k for k, (pk, vk, uk) in enumerate(known) if pk is not None and k not in retried
-                              and max(vk - b, uk - d0_in) < r.F - 1e-12 * (1.0 + abs(r.F))]
-                    if better and time.perf_counter() < deadline:
-                        k = min(better, key=lambda k: max(known[k][1] - b, known[k][2] - d0_in))
-                        retried.append(k)
-                        tries.insert(j + 1, known[k][0])
-                        continue
-                    decision = "infeasible-local"
-                    break
-                if time.perf_counter() >= deadline:
-                    break
-            if res is not None:
-                eta = res.eta
-                cur = res.policy
-        total_it += its
-        if decision == "feasible":
+    polish_left, n_steps = int(polish), 0
+    while True:
+        for step in range(int(max_bisections) - n_steps):
+            n_steps += 1
+            if bhi - blo <= rtol * max(1.0, abs(bhi)):
+                status = "converged" if n_undec == 0 else "undecided"
+                break
+            if time.perf_counter() >= deadline:
+                status = "time-limit"
+                break
+            if max_iterations is not None and total_it >= max_iterations:
+                status = "max-iterations"
+                break
+            lo_eff = max(blo, undec_at)
+            b = 0.5 * (lo_eff + bhi)
+            if first and given_hi is not None and lo_eff < given_hi < bhi:
+                b = given_hi
+            first = False
+            if bhi - lo_eff <= rtol * max(1.0, abs(bhi)):
+                status = "undecided"
+                break
+            if b < lower:
+                decision, res, nrest, its = "infeasible-proven", None, 0, 0
+            else:
+                tries = [cur, inc_pi, pi_d] + [gen.dirichlet(np.ones(A), size=S) for _ in range(max(restarts - 2, 0))]
+                tries = tries[: 1 + restarts]
+                known = [(lag_pi, vl, ul), (inc_pi, inc_v, inc_u), (pi_d, vd, ud)]
+                retried: list[int] = []
+                res = None
+                nrest = 0
+                its = 0
+                decision = "undecided"
+                j = -1
+                while j + 1 < len(tries):
+                    j += 1
+                    start = tries[j]
+                    n_it = inner_iters * (1 if j == 0 else 2)
+                    if max_iterations is not None:
+                        n_it = min(n_it, max_iterations - total_it - its)
+                    if n_it < 1:
+                        break
+                    r = inner_solve(work, b, start, iters=n_it, d0=d0_in, kappa=kappa,
+                                    deadline=deadline, eta0=eta, evaluator=ev, on_iteration=on_iteration)
+                    its += r.iterations
+                    if r.interrupted:
+                        stopped = True
+                    nrest = j
+                    if res is None or r.F < res.F:
+                        res = r
+                    if r.best_feasible is not None and r.best_feasible_values[0] < inc_v:
+                        inc_pi, (inc_v, inc_u) = r.best_feasible.copy(), r.best_feasible_values
+                    if r.F <= 0.0:
+                        decision = "feasible"
+                        break
+                    if stopped:
+                        break
+                    if r.stalled and r.F > 0.0:
+                        # a stall counts as local evidence only if no known point has a smaller F_b
+                        better = [k for k, (pk, vk, uk) in enumerate(known) if pk is not None and k not in retried
+                                  and max(vk - b, uk - d0_in) < r.F - 1e-12 * (1.0 + abs(r.F))]
+                        if better and time.perf_counter() < deadline:
+                            k = min(better, key=lambda k: max(known[k][1] - b, known[k][2] - d0_in))
+                            retried.append(k)
+                            tries.insert(j + 1, known[k][0])
+                            continue
+                        decision = "infeasible-local"
+                        break
+                    if time.perf_counter() >= deadline:
+                        break
+                if res is not None:
+                    eta = res.eta
+                    cur = res.policy
+            total_it += its
+            if decision == "feasible":
+                bhi = min(bhi, inc_v)
+            elif decision in ("infeasible-local", "infeasible-proven"):
+                blo = max(blo, b)
+                local_at.append(b)
+            else:
+                n_undec += 1
+                undec_at = max(undec_at, b)
+                undec_list.append(b)
             bhi = min(bhi, inc_v)
-        elif decision in ("infeasible-local", "infeasible-proven"):
-            blo = max(blo, b)
-            local_at.append(b)
+            if blo > bhi or undec_at >= bhi:
+                # a feasible policy with vhat below thresholds declared infeasible on local evidence (a stall
+                # on a plateau) refutes them: the bracket keeps only the thresholds below the new upper end
+                blo = max([lower] + [t for t in local_at if t < bhi])
+                undec_at = max([-math.inf] + [t for t in undec_list if t < bhi])
+            rec = EpigraphStep(
+                b=float(b), decision=decision, F=float(res.F) if res else math.nan,
+                gap=float(res.gap) if res else math.nan, vhat=float(res.vhat) if res else math.nan,
+                uhat=float(res.uhat) if res else math.nan, iterations=int(its), restarts=int(nrest),
+                b_lo=float(blo), b_hi=float(bhi), seconds=time.perf_counter() - t0,
+            )
+            trace.append(rec)
+            if stopped or (progress is not None and progress(rec)):
+                status = "stopped"
+                break
         else:
-            n_undec += 1
-            undec_at = max(undec_at, b)
-            undec_list.append(b)
-        bhi = min(bhi, inc_v)
-        if blo > bhi or undec_at >= bhi:
-            # a feasible policy with vhat below thresholds declared infeasible on local evidence (a stall
-            # on a plateau) refutes them: the bracket keeps only the thresholds below the new upper end
-            blo = max([lower] + [t for t in local_at if t < bhi])
-            undec_at = max([-math.inf] + [t for t in undec_list if t < bhi])
-        rec = EpigraphStep(
-            b=float(b), decision=decision, F=float(res.F) if res else math.nan,
-            gap=float(res.gap) if res else math.nan, vhat=float(res.vhat) if res else math.nan,
-            uhat=float(res.uhat) if res else math.nan, iterations=int(its), restarts=int(nrest),
-            b_lo=float(blo), b_hi=float(bhi), seconds=time.perf_counter() - t0,
-        )
-        trace.append(rec)
-        if stopped or (progress is not None and progress(rec)):
-            status = "stopped"
+            if bhi - blo <= rtol * max(1.0, abs(bhi)):
+                status = "converged" if n_undec == 0 else "undecided"
+        if (polish_left <= 0 or stopped or status not in ("converged", "undecided", "max-bisections")
+                or time.perf_counter() >= deadline):
             break
-    else:
-        if bhi - blo <= rtol * max(1.0, abs(bhi)):
-            status = "converged" if n_undec == 0 else "undecided"
+        polish_left -= 1
+        step_ = _polish_step(work, ev, inc_pi, inc_v, d0_in)
+        if step_ is None:
+            break
+        # a feasible policy below the incumbent: it refutes the thresholds refuted on local evidence above it
+        inc_pi, inc_v, inc_u = step_
+        cur, bhi = inc_pi, inc_v
+        blo = max([lower] + [t for t in local_at if t < bhi])
+        undec_at = max([-math.inf] + [t for t in undec_list if t < bhi])
+        status = "max-bisections"
     out = finish(inc_pi, status, trace, lower, source, blo, n_undec, total_it)
     return out if out.feasible else dataclasses.replace(out, status="no-certified-feasible")

@@ -411,3 +411,26 @@ def test_a_warm_start_on_a_plateau_is_not_taken_as_local_evidence():
         s = epigraph_solve(m, rng=0, time_limit=60, certify=False, warm=warm)
         assert s.feasible and s.vhat <= ref.vhat * (1 + 2e-4), (seed, s.vhat, ref.vhat, [t.decision for t in s.trace])
         assert any(t.restarts > 0 for t in s.trace), seed  # the retry is what found it
+
+
+def test_the_polish_takes_a_first_order_step_the_bisection_missed():
+    """Regression (the study's Garnet model, S = 20, A = 4, tests/data): the bisection alone converges at vhat
+    5.648920, where the inner solves stall near a kink of the constraint and refute feasible thresholds on
+    local evidence; check_optimality certifies a better policy there. The polish (the stationarity LP at the
+    incumbent, a line search, the bisection resumed) ends at 5.645463, a point the same check passes."""
+    from pathlib import Path
+
+    from rcmdp_lp import load_model
+    from rcmdp_pg import check_optimality
+
+    m = load_model(Path(__file__).parent / "data" / "garnet_near_kink.json")
+    raw = epigraph_solve(m, rng=0, polish=0)
+    sol = epigraph_solve(m, rng=0)
+    assert raw.certified and sol.certified and sol.feasible, (raw, sol)
+    assert sol.vhat < raw.vhat - 1e-3, (sol.vhat, raw.vhat)  # 5.645463 against 5.648920
+    bad, good = check_optimality(m, raw.policy), check_optimality(m, sol.policy)
+    assert not bad.ok and bad.improvement is not None, str(bad)
+    assert good.ok and good.stationary and good.improvement is None, str(good)
+    assert sol.b_lo <= sol.vhat and sol.lower_bound <= sol.vhat
+    with pytest.raises(ValueError, match=r"`polish` must be a non-negative integer, got -1"):
+        epigraph_solve(m, polish=-1)
