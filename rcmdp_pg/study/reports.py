@@ -327,7 +327,8 @@ class StudyResult:
                 ("return, worst case", lambda r: _fmt(-r.robust_cost)),
                 ("constraint, worst case", lambda r: _fmt(r.robust_constraint)),
                 ("certified vs d0", lambda r: r.verdict),
-                ("gap to reference", lambda r: _fmt(_gap(r.optimality))),
+                ("gap to reference", lambda r: "n/a" if math.isnan(_gap(r.optimality))
+                 else f"{100 * _gap(r.optimality):.3g}%"),
                 ("optimality test", lambda r: _opt_word(r.optimality)),
                 ("posterior meeting d0", lambda r: f"{100 * r.posterior_meets:.0f}%")]
         lines = ["| " + " | ".join(h for h, _ in cols) + " |", "|" + "---|" * len(cols)]
