@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Any
 
@@ -11,12 +12,20 @@ from ._model import RCMDP
 from ._sets import L1Ball
 from ._validation import as_float_array
 
-__all__ = ["hoeffding_radius", "estimate", "UnvisitedPairWarning", "SPARSE_MIN_STATES", "SPARSE_MAX_DENSITY"]
+__all__ = ["hoeffding_radius", "estimate", "UnvisitedPairWarning", "SPARSE_MIN_STATES", "SPARSE_MAX_DENSITY",
+           "MAX_DIM", "MAX_DENSE_ENTRIES"]
 
 #: :func:`estimate` makes the nominal sparse (``sparse=None``) when ``S`` is at least this ...
 SPARSE_MIN_STATES = 200
 #: ... and at most this fraction of the nominal's ``S*A*S`` entries is nonzero (docs/sparse.md).
 SPARSE_MAX_DENSITY = 0.1
+#: Most entries of the uniform rows that a sparse :func:`estimate` gives unvisited pairs (2**27: 1.5 GiB as CSR).
+MAX_UNIFORM_ENTRIES = 1 << 27
+#: Largest ``S`` or ``A`` of :func:`estimate` and :func:`hoeffding_radius` (as for model files, ``rcmdp_lp._io``).
+MAX_DIM = 10**7
+#: Most entries of a dense ``(S, A, S)`` array built from user input (counts, nominal, a Gymnasium table,
+#: a domain's transitions): 2**25 = 33,554,432 float64 entries, 256 MiB per array. Checked before allocating.
+MAX_DENSE_ENTRIES = 1 << 25
 
 
 class UnvisitedPairWarning(UserWarning):
@@ -31,7 +40,7 @@ def hoeffding_radius(n: Any, S: int, A: int, delta: float) -> np.ndarray:
     n : array_like of int
         Sample counts ``n_sa`` (any shape; elementwise).
     S, A : int
-        Numbers of states and actions.
+        Numbers of states and actions, each from 1 to :data:`MAX_DIM` (10**7).
     delta : float
         The paper's confidence parameter in ``(0, 1]`` (its experiments use
         0.9; the usual Hoeffding reading would take the failure probability,
@@ -59,24 +68,46 @@ def hoeffding_radius(n: Any, S: int, A: int, delta: float) -> np.ndarray:
     0.209036
     """
     n = as_float_array(n, "n", nonnegative=True)
-    for name, val in (("S", S), ("A", A)):
-        _check_count(val, name)
-    try:
-        delta = float(delta)
-    except (TypeError, ValueError):
-        raise ValueError(f"`delta` must be a number in (0, 1], got {delta!r}") from None
-    if not (0.0 < delta <= 1.0):
-        raise ValueError(f"`delta` must be in (0, 1], got {delta!r}")
-    log_term = np.log(S) + np.log(A) + S * np.log(2.0) - np.log(delta)
+    S, A = _check_count(S, "S"), _check_count(A, "A")
+    delta = _check_delta(delta)
+    log_term = math.log(S) + math.log(A) + S * math.log(2.0) - math.log(delta)
     with np.errstate(divide="ignore"):
         psi = np.sqrt(2.0 / n * log_term)
     return np.where(n > 0, psi, 2.0)
 
 
 def _check_count(val: Any, name: str) -> int:
+    """``S`` or ``A``: an integer from 1 to :data:`MAX_DIM` (never a bool)."""
     if isinstance(val, (bool, np.bool_)) or not isinstance(val, (int, np.integer)) or val < 1:
-        raise ValueError(f"`{name}` must be a positive integer, got {val!r}")
+        raise ValueError(f"`{name}` must be a positive integer, got {val!r:.60}")
+    if val > MAX_DIM:
+        shown = f"an integer of {len(str(int(val)))} digits" if val > 10**15 else f"{int(val):,}"
+        raise ValueError(f"`{name}` must be an integer from 1 to {MAX_DIM:,} (rcmdp_lp._data.MAX_DIM), got {shown}")
     return int(val)
+
+
+def _check_delta(delta: Any) -> float:
+    """The confidence parameter: a real number in ``(0, 1]``."""
+    if isinstance(delta, (bool, np.bool_, str, bytes, complex)) or (
+            isinstance(delta, np.ndarray) and delta.ndim != 0):
+        raise ValueError(f"`delta` must be a number in (0, 1], got {delta!r:.60}")
+    try:
+        d = float(delta)
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"`delta` must be a number in (0, 1], got {delta!r:.60}") from None
+    if not (0.0 < d <= 1.0):
+        raise ValueError(f"`delta` must be in (0, 1], got {delta!r:.60}")
+    return d
+
+
+def _dense_error(name: str, S: int, A: int, what: str) -> str | None:
+    """Why a dense ``(S, A, S)`` array for ``what`` is refused (more than :data:`MAX_DENSE_ENTRIES`), or None."""
+    entries = S * A * S
+    if entries <= MAX_DENSE_ENTRIES:
+        return None
+    return (f"{what}: a dense (S, A, S) array with S = {S:,}, A = {A:,} would hold {entries:,} float64 entries "
+            f"({entries * 8 / 2**30:,.1f} GiB), more than the limit of {MAX_DENSE_ENTRIES:,} "
+            f"(rcmdp_lp._data.MAX_DENSE_ENTRIES, 256 MiB)")
 
 
 def _first_bad(mask: np.ndarray) -> str:
@@ -86,15 +117,15 @@ def _first_bad(mask: np.ndarray) -> str:
 def _ndim(data: Any) -> int:
     """``np.ndim(data)``, or -1 when ``data`` is not an array (:func:`_counts_from` then names the problem)."""
     try:
-        return int(np.asarray(data, dtype=np.float64).ndim)
-    except (TypeError, ValueError):
+        return int(as_float_array(data, "data", finite=False).ndim)
+    except ValueError:
         return -1
 
 
 def _counts_from(data: Any, S: int | None, A: int | None, as_csr: bool = False, name: str = "data") -> Any:
-    try:
-        arr = np.asarray(data, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
+    try:  # refuses complex (numpy would drop the imaginary part), text, objects and ragged lists
+        arr = as_float_array(data, name, finite=False)
+    except ValueError as exc:
         raise ValueError(
             f"`{name}` must be an (S, A, S) count array or a sequence of (s, a, s') triples: {exc}"
         ) from None
@@ -120,23 +151,40 @@ def _counts_from(data: Any, S: int | None, A: int | None, as_csr: bool = False, 
         if np.any(bad):
             i, j = (int(x) for x in np.argwhere(bad)[0])
             raise ValueError(f"`{name}[{i}, {j}]` is {float(tr[i, j])!r}, expected a non-negative integer index")
-        tr = tr.astype(np.intp)
         for j, (col, lim) in enumerate((("s", S), ("a", A), ("s'", S))):
-            if tr.size and tr[:, j].max() >= lim:
+            if tr.size and tr[:, j].max() >= lim:  # on the floats: 1e20 must not wrap in the integer cast
                 i = int(np.argmax(tr[:, j]))
-                raise ValueError(f"`{name}[{i}]` has {col} = {tr[i, j]}, expected < {lim}")
+                raise ValueError(f"`{name}[{i}]` has {col} = {float(tr[i, j]):.17g}, expected < {lim}")
+        tr = tr.astype(np.intp)
         if as_csr:  # never the dense (S, A, S) array: duplicates are summed by the conversion
+            least = S * A - tr.shape[0]  # pairs without samples, at least (each triple visits one pair)
+            if least * S > MAX_UNIFORM_ENTRIES:  # refused before any array of S*A or S entries is allocated
+                raise ValueError(f"`{name}` has {tr.shape[0]:,} (s, a, s') triples for {S * A:,} (s, a) pairs: "
+                                 f"at least {least:,} pairs have no samples, and their uniform rows would hold "
+                                 f"{least * S:,} entries (or more), more than {MAX_UNIFORM_ENTRIES:,} "
+                                 "(rcmdp_lp._data.MAX_UNIFORM_ENTRIES): give samples for every pair, or build the "
+                                 "model with RCMDP(transitions=...) and the rows you mean")
             from scipy import sparse
 
             C = sparse.csr_array((np.ones(tr.shape[0]), (tr[:, 0] * A + tr[:, 1], tr[:, 2])), shape=(S * A, S))
             C.sum_duplicates()
             return C
+        err = _dense_error(name, S, A, f"`{name}` as (s, a, s') triples")
+        if err:
+            raise ValueError(err)
         counts = np.zeros((S, A, S))
         np.add.at(counts, (tr[:, 0], tr[:, 1], tr[:, 2]), 1.0)
         return counts
     raise ValueError(
         f"`{name}` must be an (S, A, S) count array or a sequence of (s, a, s') triples, got shape {arr.shape}"
     )
+
+
+def _refuse_dense(S: int, A: int) -> None:
+    """``sparse=False``: refuse a dense nominal beyond :data:`MAX_DENSE_ENTRIES`, before allocating it."""
+    err = _dense_error("data", S, A, "`data` with sparse=False")
+    if err:
+        raise ValueError(err + "; use sparse=None or True")
 
 
 def estimate(
@@ -158,14 +206,17 @@ def estimate(
     Parameters
     ----------
     data : array_like
-        Either counts ``n[s, a, s']`` of shape ``(S, A, S)``, or a sequence of
-        ``(s, a, s')`` integer triples (then ``S`` and ``A`` are required).
+        Either counts ``n[s, a, s']`` of shape ``(S, A, S)`` (real, finite,
+        whole numbers >= 0; complex or text entries are refused), or a
+        sequence of ``(s, a, s')`` integer triples (then ``S`` and ``A`` are
+        required).
     costs, constraint_costs, budget, gamma, initial
         As in :class:`RCMDP`.
     delta : float, default 0.9
         The paper's confidence parameter in :func:`hoeffding_radius`.
     S, A : int, optional
-        Numbers of states and actions (for transition triples).
+        Numbers of states and actions (for transition triples), each from 1
+        to :data:`MAX_DIM` (10**7).
     support_only : bool, default False
         Passed to the :class:`L1Ball`.
     sparse : bool or None, default None
@@ -173,9 +224,14 @@ def estimate(
         rows, ``False`` a dense ``(S, A, S)`` array, ``None`` sparse when
         ``S >= 200`` (:data:`SPARSE_MIN_STATES`) and at most 10 percent
         (:data:`SPARSE_MAX_DENSITY`) of the nominal's ``S*A*S`` entries are
-        nonzero (each unvisited pair counts ``S``), dense otherwise. With
-        ``(s, a, s')`` triples and a sparse result, no dense ``(S, A, S)``
-        array is ever formed.
+        nonzero (each unvisited pair counts ``S``), or when ``S*A*S`` exceeds
+        :data:`MAX_DENSE_ENTRIES` (2**25), dense otherwise. ``False`` with
+        ``S*A*S > MAX_DENSE_ENTRIES`` is refused before anything is
+        allocated. With ``(s, a, s')`` triples and a sparse result, no dense
+        ``(S, A, S)`` array is ever formed; a sparse estimate whose unvisited
+        pairs would need more than :data:`MAX_UNIFORM_ENTRIES` (2**27)
+        entries of uniform rows is refused (from triples: before any array
+        is allocated).
 
     Returns
     -------
@@ -208,24 +264,30 @@ def estimate(
         if val is not None:
             _check_count(val, name)
     if sparse is not None and not isinstance(sparse, (bool, np.bool_)):
-        raise ValueError(f"`sparse` must be True, False or None, got {sparse!r}")
+        raise ValueError(f"`sparse` must be True, False or None, got {sparse!r:.60}")
     triples = S is not None and A is not None and _ndim(data) in (1, 2)
+    if triples and sparse is False:
+        _refuse_dense(S, A)
     if triples and sparse is not False:
         C = _counts_from(data, S, A, as_csr=True)
         n = (C @ np.ones(S)).reshape(S, A)
         nnz = C.nnz + int((n == 0).sum()) * S
-        if sparse or (S >= SPARSE_MIN_STATES and nnz <= SPARSE_MAX_DENSITY * S * A * S):
+        too_big = S * A * S > MAX_DENSE_ENTRIES  # the dense form is refused: the sparse one is the only one
+        if sparse or too_big or (S >= SPARSE_MIN_STATES and nnz <= SPARSE_MAX_DENSITY * S * A * S):
             return _estimate_csr(C, n, costs=costs, constraint_costs=constraint_costs, budget=budget, gamma=gamma,
                                  initial=initial, delta=delta, support_only=support_only)
     counts = _counts_from(data, S, A)
     S_, A_ = counts.shape[0], counts.shape[1]
-    if sparse or (sparse is None and S_ >= SPARSE_MIN_STATES):
+    too_big = S_ * A_ * S_ > MAX_DENSE_ENTRIES
+    if sparse is False:
+        _refuse_dense(S_, A_)
+    if sparse or (sparse is None and (S_ >= SPARSE_MIN_STATES or too_big)):
         from scipy import sparse as sp
 
         C = sp.csr_array(counts.reshape(S_ * A_, S_))
         n = counts.sum(axis=2)
         nnz = C.nnz + int((n == 0).sum()) * S_
-        if sparse or nnz <= SPARSE_MAX_DENSITY * S_ * A_ * S_:
+        if sparse or too_big or nnz <= SPARSE_MAX_DENSITY * S_ * A_ * S_:
             return _estimate_csr(C, n, costs=costs, constraint_costs=constraint_costs, budget=budget, gamma=gamma,
                                  initial=initial, delta=delta, support_only=support_only)
     n = counts.sum(axis=2)
@@ -250,10 +312,6 @@ def estimate(
         initial=initial,
         ambiguity=L1Ball(psi, support_only=support_only),
     )
-
-
-#: Most entries of the uniform rows that a sparse :func:`estimate` gives unvisited pairs (2**27: 1.5 GiB as CSR).
-MAX_UNIFORM_ENTRIES = 1 << 27
 
 
 def _estimate_csr(C: Any, n: np.ndarray, *, costs: Any, constraint_costs: Any, budget: float, gamma: float,

@@ -16,16 +16,17 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ._data import _counts_from, hoeffding_radius
+from ._data import MAX_DENSE_ENTRIES, _check_delta, _counts_from, _dense_error, _ndim, hoeffding_radius
 from ._model import RCMDP
-from ._validation import as_float_array
+from ._validation import as_float_array, check_gamma
 from .sets import AmbiguitySet, L1Ball
 from .sets.base import check_ambiguity
 
-__all__ = ["from_gymnasium", "gym_table", "GymTable"]
+__all__ = ["from_gymnasium", "gym_table", "GymTable", "MAX_TABLE_ENTRIES", "MAX_DENSE_ENTRIES"]
 
 #: Largest table read (states * actions * outcomes): bounds the work before any arithmetic.
 MAX_TABLE_ENTRIES = 50_000_000
+# MAX_DENSE_ENTRIES (rcmdp_lp._data, 2**25): most entries S*A*S of the dense arrays the table is read into.
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,58 @@ def _table_of(env: Any) -> dict:
     return P
 
 
+def _is_index(v: Any) -> bool:
+    """A Python or numpy integer, not a bool (``True`` would silently be state 1)."""
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _real(v: Any, *, bools: bool = False) -> float | None:
+    """``v`` as a float if it is a real number (int, float, numpy real, 0-d real array), else None.
+
+    Text (``'1.0'``), complex numbers, None and, unless ``bools``, booleans are not real numbers here;
+    an integer beyond the float range (``10**400``) gives None instead of an ``OverflowError``.
+    """
+    if isinstance(v, np.ndarray) and v.ndim == 0 and v.dtype.kind in "biuf":
+        v = v[()]
+    if isinstance(v, (bool, np.bool_)):
+        return float(v) if bools else None
+    if not isinstance(v, (int, float, np.integer, np.floating)):
+        return None
+    try:
+        return float(v)
+    except OverflowError:
+        return None
+
+
+def _check_keys(d: dict, n: int, where: str, what: str) -> None:
+    """The keys of ``d`` are exactly the integers ``0..n-1`` (no sorting: keys of mixed types cannot be sorted)."""
+    bad = next((k for k in d if not _is_index(k) or not 0 <= k < n), None)
+    if bad is not None or len(d) != n:
+        got = f"the key {bad!r:.40} ({type(bad).__name__})" if bad is not None else f"{len(d)} keys"
+        raise ValueError(f"`{where}` must have the {what} 0..{n - 1} as keys (integers), got {got}")
+
+
+def _outcome(out: Any, where: str, S: int) -> tuple[float, int, float, bool]:
+    """One ``(prob, next_state, reward, terminated)`` outcome, checked; ``where`` names it."""
+    if not isinstance(out, (tuple, list)) or len(out) != 4:
+        raise ValueError(f"`{where}` must be (prob, next_state, reward, terminated), got {out!r:.80}")
+    prob, nxt, rew, term = out
+    p, r = _real(prob), _real(rew)
+    if p is None or not np.isfinite(p) or p < 0:
+        field = f"the probability is {prob!r:.40}"
+    elif not _is_index(nxt) or not 0 <= nxt < S:
+        field = f"the next state is {nxt!r:.40} ({type(nxt).__name__})"
+    elif r is None or not np.isfinite(r):
+        field = f"the reward is {rew!r:.40}"
+    elif not (isinstance(term, (bool, np.bool_)) or (_is_index(term) and term in (0, 1))):
+        field = f"terminated is {term!r:.40} ({type(term).__name__})"
+    else:
+        return p, int(nxt), r, bool(term)
+    raise ValueError(f"`{where}` = {out!r:.80}: expected a probability >= 0, a next state in 0..{S - 1}, a finite "
+                     f"reward and a bool terminated (real numbers, an integer state; not text, bools or complex); "
+                     f"{field}")
+
+
 def gym_table(env: Any) -> GymTable:
     """Read ``env.unwrapped.P`` into arrays, terminal states made absorbing (docs/gymnasium.md).
 
@@ -84,12 +137,19 @@ def gym_table(env: Any) -> GymTable:
     Raises
     ------
     ValueError
-        Not that layout: missing states or actions, indices out of range,
-        negative or non-finite probabilities, rows not summing to 1 within
-        1e-9, or more than :data:`MAX_TABLE_ENTRIES` entries.
+        Not that layout: states or actions that are not the integer keys
+        ``0..S-1`` and ``0..A-1``, an outcome that is not a 4-tuple, a next
+        state that is not an integer (Python or numpy, not a bool) in
+        ``0..S-1``, a probability or reward that is not a finite real number
+        (text, bools and complex numbers are refused), a probability < 0, a
+        ``terminated`` that is not a bool, rows not summing to 1 within 1e-9,
+        more than :data:`MAX_TABLE_ENTRIES` outcomes, or ``S*A*S`` more than
+        :data:`rcmdp_lp._data.MAX_DENSE_ENTRIES` (2**25: the dense arrays
+        are refused before they are allocated).
 
     Examples
     --------
+    >>> from rcmdp_lp._gym import gym_table
     >>> class Two:                      # a two-state chain that ends in state 1
     ...     P = {0: {0: [(1.0, 1, 1.0, True)]}, 1: {0: [(1.0, 1, 0.0, True)]}}
     >>> t = gym_table(Two())
@@ -98,19 +158,26 @@ def gym_table(env: Any) -> GymTable:
     """
     P = _table_of(env)
     S = len(P)
-    if sorted(P) != list(range(S)):
-        raise ValueError(f"`env.unwrapped.P` must have the states 0..{S - 1} as keys, got {sorted(P)[:5]}...")
+    _check_keys(P, S, "env.unwrapped.P", "states")
     first = P[0]
     if not isinstance(first, dict) or not first:
-        raise ValueError("`env.unwrapped.P[0]` must be a non-empty dict {action: outcomes}")
+        raise ValueError(f"`env.unwrapped.P[0]` must be a non-empty dict {{action: outcomes}}, got {first!r:.60}")
     A = len(first)
+    err = _dense_error("env.unwrapped.P", S, A, f"`env.unwrapped.P` has {S:,} states and {A:,} actions")
+    if err:  # before the loop over the states and before any (S, A, S) array
+        raise ValueError(err)
     entries = 0
     for s in range(S):
         row = P[s]
-        if not isinstance(row, dict) or sorted(row) != list(range(A)):
-            raise ValueError(f"`env.unwrapped.P[{s}]` must have the actions 0..{A - 1} as keys")
+        if not isinstance(row, dict):
+            raise ValueError(f"`env.unwrapped.P[{s}]` must be a dict {{action: outcomes}}, got {type(row).__name__}")
+        _check_keys(row, A, f"env.unwrapped.P[{s}]", "actions")
         for a in range(A):
-            entries += len(row[a])
+            outs = row[a]
+            if not isinstance(outs, (list, tuple)):
+                raise ValueError(f"`env.unwrapped.P[{s}][{a}]` must be a list of (prob, next_state, reward, "
+                                 f"terminated) outcomes, got {outs!r:.60}")
+            entries += len(outs)
         if entries > MAX_TABLE_ENTRIES:
             raise ValueError(f"`env.unwrapped.P` has more than {MAX_TABLE_ENTRIES} outcomes; too large to read")
     T = np.zeros((S, A, S))
@@ -119,26 +186,22 @@ def gym_table(env: Any) -> GymTable:
     for s in range(S):
         for a in range(A):
             for k, out in enumerate(P[s][a]):
-                try:
-                    prob, nxt, rew, term = out[0], out[1], out[2], out[3]
-                    prob, rew, nxt = float(prob), float(rew), int(nxt)
-                except (TypeError, ValueError, IndexError):
-                    raise ValueError(f"`env.unwrapped.P[{s}][{a}][{k}]` must be (prob, next_state, reward, "
-                                     f"terminated), got {out!r}") from None
-                if not (np.isfinite(prob) and prob >= 0 and np.isfinite(rew)) or not 0 <= nxt < S:
-                    raise ValueError(f"`env.unwrapped.P[{s}][{a}][{k}]` = {out!r}: expected a probability >= 0, "
-                                     f"a next state in 0..{S - 1} and a finite reward")
+                prob, nxt, rew, term = _outcome(out, f"env.unwrapped.P[{s}][{a}][{k}]", S)
                 T[s, a, nxt] += prob
                 R[s, a, nxt] += prob * rew
-                if bool(term) and prob > 0:
+                if term and prob > 0:
                     terminal[nxt] = True
     sums = T.sum(axis=2)
-    bad = np.abs(sums - 1.0) > 1e-9
+    bad = ~(np.abs(sums - 1.0) <= 1e-9)  # also a sum that overflowed
     if bad.any():
         s, a = (int(i) for i in np.argwhere(bad)[0])
         raise ValueError(f"`env.unwrapped.P[{s}][{a}]` has probabilities summing to {float(sums[s, a])!r}, expected 1")
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         R = np.where(T > 0, R / np.where(T > 0, T, 1.0), 0.0)
+    if not np.isfinite(R).all():
+        s, a, s2 = (int(i) for i in np.argwhere(~np.isfinite(R))[0])
+        raise ValueError(f"`env.unwrapped.P[{s}][{a}]`: the expected reward of next state {s2} is not a finite "
+                         f"float64 (rewards near the float range)")
     T /= sums[:, :, None]
     T[terminal] = 0.0
     T[terminal, :, np.flatnonzero(terminal)] = 1.0
@@ -160,20 +223,38 @@ def _stage_costs(x: Any, table: GymTable, nominal: np.ndarray, gamma: float, nam
         for s in np.flatnonzero(~table.terminal):
             for a in range(A):
                 for s2 in np.flatnonzero(nominal[s, a] > 0):
-                    val = float(f(int(s), int(a), int(s2), float(table.rewards[s, a, s2]), bool(table.terminal[s2])))
-                    if not np.isfinite(val):
-                        raise ValueError(f"`{name}` returned {val!r} for (s, a, s') = ({s}, {a}, {s2}), expected a "
-                                         f"finite number")
+                    args = (int(s), int(a), int(s2), float(table.rewards[s, a, s2]), bool(table.terminal[s2]))
+                    try:
+                        got = f(*args)
+                    except TypeError as exc:  # the wrong arity, or a type error inside the callable
+                        raise ValueError(f"`{name}` must be callable as f(s, a, next_state, reward, terminated); "
+                                         f"f{args} raised TypeError: {exc}") from None
+                    val = _real(got, bools=True)
+                    if val is None or not np.isfinite(val):
+                        raise ValueError(f"`{name}` returned {got!r:.60} for (s, a, s') = ({s}, {a}, {s2}), expected "
+                                         f"a finite real number")
                     out[s, a] += nominal[s, a, s2] * val
         return out
-    arr = np.asarray(x, dtype=np.float64) if not isinstance(x, np.ndarray) else x
+    arr = as_float_array(x, name)
     if arr.shape == (S,):
-        arr = np.repeat(as_float_array(x, name, shape=(S,))[:, None], A, axis=1)
+        arr = np.repeat(arr[:, None], A, axis=1)
+    elif arr.shape == (S, A):
+        arr = arr.copy()
     else:
-        arr = as_float_array(x, name, shape=(S, A)).copy()
+        raise ValueError(f"`{name}` must be None, a callable, a state cost of shape ({S},) or a pair cost of shape "
+                         f"({S}, {A}), got shape {arr.shape}")
     # a terminal state is absorbing: its cost is paid once, at the entry, so it carries (1 - gamma) per step
     arr[table.terminal] *= 1.0 - gamma
     return arr
+
+
+def _radius(radius: Any, S: int, A: int) -> np.ndarray:
+    """``radius``: a number or an ``(S, A)`` array, finite and >= 0, as an ``(S, A)`` array."""
+    arr = as_float_array(radius, "radius", nonnegative=True)
+    if arr.shape not in ((), (S, A)):
+        raise ValueError(f"`radius` must be a number or an array of shape ({S}, {A}) (states, actions), got shape "
+                         f"{arr.shape}")
+    return np.broadcast_to(arr, (S, A)).copy()
 
 
 def from_gymnasium(
@@ -200,7 +281,9 @@ def from_gymnasium(
     ----------
     env : gymnasium.Env
         A discrete environment with ``env.unwrapped.P`` (FrozenLake,
-        CliffWalking, Taxi, ...); see :func:`gym_table`.
+        CliffWalking, Taxi, ...); see :func:`gym_table` for what the table
+        must hold and its size limits (``S*A*S`` at most
+        :data:`rcmdp_lp._data.MAX_DENSE_ENTRIES`, 2**25).
     constraint_costs : None, array_like or callable, optional
         ``None``: zero. An ``(S,)`` array: a state cost, paid at every visit
         of a non-terminal state and once at the entry of a terminal state
@@ -210,7 +293,9 @@ def from_gymnasium(
         state costs). A callable ``f(s, a, next_state, reward, terminated)``:
         a cost of the outcome, averaged over the nominal row (it does not
         move with the adversary's transitions; prefer a state cost for
-        hazards).
+        hazards); it must take these five arguments and return a finite
+        real number (a bool counts as 0/1; None, text and complex numbers
+        are refused).
     budget : float, default 0.0
         ``d0``.
     gamma : float, default 0.95
@@ -221,11 +306,12 @@ def from_gymnasium(
         paper's Hoeffding L1 ball, ``psi_sa = hoeffding_radius(n_sa, S, A, delta)``.
         Counts out of terminal states are ignored (their rows are known).
     radius : float or array_like (S, A), optional
-        Without ``counts``: an L1 ball of this radius around the true table
+        A number or an ``(S, A)`` array (any other shape is refused), finite
+        and >= 0. Without ``counts``: an L1 ball of this radius around the true table
         (default 0: the table itself). With ``counts`` it replaces the
         Hoeffding radius. Terminal rows get radius 0 either way.
     delta : float, default 0.9
-        The paper's confidence parameter of the Hoeffding radius (docs/sets.md).
+        The paper's confidence parameter of the Hoeffding radius, in ``(0, 1]`` (docs/sets.md).
     support_only : bool, default False
         Passed to the L1 ball.
     ambiguity : AmbiguitySet, optional
@@ -249,8 +335,8 @@ def from_gymnasium(
     ...     P = {0: {0: [(0.9, 1, 1.0, True), (0.1, 2, 0.0, True)]},
     ...          1: {0: [(1.0, 1, 0.0, True)]}, 2: {0: [(1.0, 2, 0.0, True)]}}
     ...     initial_state_distrib = [1.0, 0.0, 0.0]
+    >>> from rcmdp_lp import from_gymnasium, evaluate, robust_evaluate
     >>> m = from_gymnasium(Chain(), constraint_costs=[0.0, 0.0, 1.0], budget=0.1, gamma=0.9, radius=0.2)
-    >>> from rcmdp_lp import evaluate, robust_evaluate
     >>> round(evaluate(m, [[1.0]] * 3, which="constraint").value, 12)     # gamma * 0.1
     0.09
     >>> round(robust_evaluate(m, [[1.0]] * 3, which="constraint").value, 12)   # gamma * (0.1 + 0.2 / 2)
@@ -258,22 +344,22 @@ def from_gymnasium(
     """
     table = gym_table(env)
     S, A = table.S, table.A
-    g = float(as_float_array(gamma, "gamma", shape=()))
-    if not 0.0 <= g < 1.0:
-        raise ValueError(f"`gamma` must be in [0, 1), got {gamma!r}")
+    g = check_gamma(gamma)
+    d_conf = _check_delta(delta)
+    if not isinstance(support_only, (bool, np.bool_)):
+        raise ValueError(f"`support_only` must be a bool, got {support_only!r:.60}")
     known = np.zeros((S, A), dtype=bool)
     known[table.terminal] = True
     if ambiguity is not None:
         check_ambiguity(ambiguity)
-        if radius is not None or support_only or delta != 0.9:
+        if radius is not None or support_only or d_conf != 0.9:
             raise ValueError("`ambiguity` is used as given: leave `radius`, `delta` and `support_only` at their "
                              "defaults")
     if counts is None:
         nominal = table.transitions
-        psi = np.zeros((S, A)) if radius is None else np.broadcast_to(
-            as_float_array(radius, "radius", nonnegative=True), (S, A)).copy()
+        psi = np.zeros((S, A)) if radius is None else _radius(radius, S, A)
     else:
-        n3 = _counts_from(counts, None, None, name="counts") if np.ndim(counts) == 3 else \
+        n3 = _counts_from(counts, None, None, name="counts") if _ndim(counts) == 3 else \
             _counts_from(counts, S, A, name="counts")
         if n3.shape != (S, A, S):
             raise ValueError(f"`counts` must have shape ({S}, {A}, {S}) for this environment, got {n3.shape}")
@@ -283,8 +369,8 @@ def from_gymnasium(
         with np.errstate(invalid="ignore", divide="ignore"):
             nominal = np.where((n == 0)[:, :, None], 1.0 / S, n3 / np.where(n == 0, 1.0, n)[:, :, None])
         nominal[table.terminal] = table.transitions[table.terminal]
-        psi = (np.asarray(hoeffding_radius(n, S, A, delta), dtype=np.float64) if radius is None else
-               np.broadcast_to(as_float_array(radius, "radius", nonnegative=True), (S, A)).copy())
+        psi = (np.asarray(hoeffding_radius(n, S, A, d_conf), dtype=np.float64) if radius is None else
+               _radius(radius, S, A))
     psi = np.where(known, 0.0, psi)
     amb = ambiguity if ambiguity is not None else L1Ball(psi, support_only=support_only)
     costs = -(nominal * table.rewards).sum(axis=2)

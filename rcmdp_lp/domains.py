@@ -29,6 +29,7 @@ docs/domains.md (inventory), docs/sets.md (the Hoeffding ball), docs/conventions
 from __future__ import annotations
 
 import copy
+import inspect
 import json
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -37,7 +38,7 @@ import numpy as np
 from numba import njit as _njit
 from scipy.special import ndtr
 
-from ._data import estimate
+from ._data import MAX_DENSE_ENTRIES, estimate
 from ._errors import ConvergenceError
 from ._model import RCMDP, require_dense
 from ._sets import L1Ball
@@ -54,6 +55,8 @@ __all__ = [
     "GRIDWORLD_MAX_DENSE_SIDE",
     "GRIDWORLD_MAX_SIDE",
     "GRIDWORLD_MAX_RULE_SIDE",
+    "MAX_DENSE_ENTRIES",
+    "MAX_SAMPLES",
     "midpoint_budget",
     "BUILDERS",
     "make",
@@ -69,8 +72,30 @@ def _check_int(value: Any, name: str, minimum: int, maximum: int | None = None) 
     v = int(value)
     if v < minimum or (maximum is not None and v > maximum):
         rng = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
-        raise ValueError(f"`{name}` must be an integer {rng}, got {v}")
+        raise ValueError(f"`{name}` must be an integer {rng}, got {v if abs(v) < 10**18 else _short(v)}")
     return v
+
+
+#: Most samples per ``(s, a)`` of :meth:`Domain.sample_counts` (2**53: counts stay exact as float64).
+MAX_SAMPLES = 2**53
+
+
+def _short(v: int) -> str:
+    """An integer for a message: with thousands separators, or its number of digits when it is huge."""
+    return f"{v:,}" if abs(v) < 10**18 else f"an integer of {len(str(abs(v)))} digits"
+
+
+def _check_dense(names: str, S: int, A: int, builder: str) -> None:
+    """Refuse, before allocating, a dense model of more than :data:`MAX_DENSE_ENTRIES` ``S*A*S`` entries.
+
+    ``names`` is the argument(s) to blame (``"`S`"``), ``builder`` the builder's name and how it sizes S and A.
+    """
+    entries = S * A * S  # Python ints: no overflow for any size
+    if entries > MAX_DENSE_ENTRIES:
+        size = f" ({entries * 8 / 2**30:,.1f} GiB)" if entries < 10**18 else ""
+        raise ValueError(f"{names} too large for {builder}: S = {_short(S)}, A = {_short(A)} give a dense model of "
+                         f"S*A*S = {_short(entries)} float64 entries{size}, more than the limit of "
+                         f"{MAX_DENSE_ENTRIES:,} (domains.MAX_DENSE_ENTRIES, 256 MiB per array; docs/domains.md)")
 
 
 def _check_float(value: Any, name: str, *, positive: bool = False, nonnegative: bool = False) -> float:
@@ -150,7 +175,7 @@ class Domain:
         Parameters
         ----------
         n : int
-            Samples per state-action pair, ``n >= 1``.
+            Samples per state-action pair, ``1 <= n <=`` :data:`MAX_SAMPLES` (2**53).
         rng : numpy.random.Generator, int or None
             Random source (a seed gives a reproducible draw).
 
@@ -173,7 +198,7 @@ class Domain:
         ((6, 2, 6), 50, 50)
         """
         require_dense(self.model, "Domain.sample_counts")
-        n = _check_int(n, "n", 1)
+        n = _check_int(n, "n", 1, MAX_SAMPLES)
         gen = as_rng(rng)
         m = self.model
         P = np.asarray(m.transitions, dtype=np.float64).reshape(m.S * m.A, m.S)
@@ -367,7 +392,8 @@ def inventory(
     ----------
     S : int, default 20
         Number of inventory levels ``s in {0..S-1}`` and of orders
-        ``a in {0..S-1}`` (``S >= 2``).
+        ``a in {0..S-1}`` (``2 <= S <= 322``: the dense model's ``S**3``
+        entries are at most :data:`MAX_DENSE_ENTRIES`).
     demand_mean, demand_std : float, optional
         Mean and standard deviation of the normal demand before rounding;
         default ``S/4`` and ``S/6`` (the demand-shift test of docs/domains.md
@@ -424,6 +450,7 @@ def inventory(
     True
     """
     S = _check_int(S, "S", 2)
+    _check_dense("`S` is", S, S, "inventory (A = S, so S <= 322)")
     mean = S / 4.0 if demand_mean is None else _check_float(demand_mean, "demand_mean")
     std = S / 6.0 if demand_std is None else _check_float(demand_std, "demand_std", positive=True)
     gamma = check_gamma(gamma)
@@ -486,7 +513,8 @@ def river_swim(
     Parameters
     ----------
     S : int, default 6
-        Number of states (``S >= 2``; the original has 6).
+        Number of states (``2 <= S <= 4096``, the dense model's ``2 S**2``
+        entries at most :data:`MAX_DENSE_ENTRIES`; the original has 6).
     p_right, p_stay : float, default 0.3 and 0.6
         Swim probabilities in a middle state: move right ``p_right``, stay
         ``p_stay``, swept left ``1 - p_right - p_stay`` (0.1). At the left
@@ -542,6 +570,7 @@ def river_swim(
     (-3000.0, -5.0)
     """
     S = _check_int(S, "S", 2)
+    _check_dense("`S` is", S, 2, "river_swim (A = 2, so S <= 4096)")
     p_right = _check_prob(p_right, "p_right", open_low=True, open_high=True)
     p_stay = _check_prob(p_stay, "p_stay")
     if p_right + p_stay > 1.0 + 1e-12:
@@ -611,7 +640,9 @@ def machine_replacement(
     Parameters
     ----------
     ages : int, default 8
-        Number of operating states (the original has 8, so 10 states).
+        Number of operating states (the original has 8, so 10 states);
+        ``2 <= ages <= 4094``, the dense model's ``2 (ages + 2)**2``
+        entries at most :data:`MAX_DENSE_ENTRIES`.
     worn_cost, repair_cost, hard_repair_cost : float, default 20, 2, 10
         Cost of entering the worn-out age ``ages-1``, ``R1`` and ``R2``.
     gamma : float, default 0.8
@@ -664,6 +695,7 @@ def machine_replacement(
     2.2
     """
     ages = _check_int(ages, "ages", 2)
+    _check_dense("`ages` is", ages + 2, 2, "machine_replacement (S = ages + 2, A = 2, so ages <= 4094)")
     worn_cost = _check_float(worn_cost, "worn_cost")
     repair_cost = _check_float(repair_cost, "repair_cost")
     hard_repair_cost = _check_float(hard_repair_cost, "hard_repair_cost")
@@ -728,7 +760,8 @@ def garnet(
     Parameters
     ----------
     S, A : int
-        Numbers of states and actions (``S >= 1``, ``A >= 1``).
+        Numbers of states and actions (``S >= 1``, ``A >= 1``, and
+        ``S*A*S <=`` :data:`MAX_DENSE_ENTRIES`, 2**25: the model is dense).
     branching : int
         Number of distinct next states of every ``(s, a)``, ``1 <= branching <= S``.
     rng : numpy.random.Generator, int or None
@@ -776,6 +809,7 @@ def garnet(
     """
     S = _check_int(S, "S", 1)
     A = _check_int(A, "A", 1)
+    _check_dense("`S` and `A` are", S, A, "garnet")
     branching = _check_int(branching, "branching", 1, S)
     gamma = check_gamma(gamma)
     budget = _check_budget(budget)
@@ -1147,9 +1181,16 @@ def make(name: str, *args: Any, **kwargs: Any) -> Domain:
     >>> domains.make("river-swim").name
     'river_swim'
     """
-    key = name.replace("-", "_") if isinstance(name, str) else name
+    opts = ", ".join(repr(k) for k in BUILDERS)
+    if not isinstance(name, str):
+        raise ValueError(f"`name` must be one of {opts} (a str), got {type(name).__name__} {name!r:.60}")
+    key = name.replace("-", "_")
     if key not in BUILDERS:
-        opts = ", ".join(repr(k) for k in BUILDERS)
-        raise ValueError(f"`name` must be one of {opts}, got {name!r}")
-    return BUILDERS[key](*args, **kwargs)
-
+        raise ValueError(f"`name` must be one of {opts}, got {name!r:.60}")
+    builder = BUILDERS[key]
+    try:  # the arguments are matched before the call: a wrong keyword is a ValueError naming it
+        inspect.signature(builder).bind(*args, **kwargs)
+    except TypeError as exc:
+        raise ValueError(f"bad arguments for domains.make({key!r}, ...): {exc}; the builder's parameters are "
+                         f"{key}{inspect.signature(builder)}") from None
+    return builder(*args, **kwargs)
