@@ -391,7 +391,7 @@ def test_out_onto_a_directory_names_the_destination(tmp_path, capsys):
     d = tmp_path / "adir"
     d.mkdir()
     rc, _, err = _run(capsys, ["certify", "--example", "--out", d])
-    _one_line_error(rc, err, str(d), "Is a directory")
+    _one_line_error(rc, err, str(d), "--out: a folder, give a file name")  # refused before the certificate is computed
     assert ".tmp" not in err and list(d.iterdir()) == []
 
 
