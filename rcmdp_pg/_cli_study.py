@@ -359,6 +359,12 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
     if getattr(args, "budget", False):
         _check_budget_args(args)  # before the output folder is created
         return _run_budget_sweep(args, seeds, _out_dir(args, "sweep"))
+    from ._sweep import make_specs
+
+    try:  # domains, variants and settings checked before the output folder is created
+        make_specs(args.domains, seeds, variants, quick=args.quick, **over)
+    except ValueError as exc:
+        raise _cli_error(str(exc)) from None
     out = _out_dir(args, "sweep")
     try:
         res = sweep(args.domains, seeds, variants, out_dir=out, jobs=args.jobs, scheduler=args.scheduler,

@@ -346,3 +346,13 @@ def test_run_spec_from_dict_refuses_unknown_and_missing_fields():
         RunSpec.from_dict(5)
     with pytest.raises(ValueError, match=r"`spec` must be a RunSpec or dict, got int"):
         _sweep.run_one(5)
+
+
+def test_sweep_bad_domain_creates_no_output_folder(tmp_path, monkeypatch, capsys):
+    from rcmdp_lp import cli
+
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["sweep", "--domains", "bogus", "--seeds", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "`domain` must be one of" in err, err
+    assert not (tmp_path / "rcmdp_results").exists()  # before: the default folder was made first
