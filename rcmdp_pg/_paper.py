@@ -168,17 +168,25 @@ def _backward(cs, ds, gamma, lam, zeta1, d0):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _draw(c, u):  # pragma: no cover - compiled
+    """The first index whose cumulative sum exceeds ``u``, else the last positive entry (as ``_train._sample_rows``)."""
+    j = np.searchsorted(c, u, side="right")
+    if j >= c.shape[0]:
+        j = np.searchsorted(c, c[-1], side="left")
+    return j
+
+
+@njit(cache=True, nogil=True)
 def _walk(kcdf, pcdf, p0cdf, U):  # pragma: no cover - compiled
     T = (U.shape[0] - 1) // 2
-    S, A = pcdf.shape
     states = np.empty(T, dtype=np.intp)
     actions = np.empty(T, dtype=np.intp)
-    s = min(np.searchsorted(p0cdf, U[0]), S - 1)
+    s = _draw(p0cdf, U[0])
     for t in range(T):
-        a = min(np.searchsorted(pcdf[s], U[2 * t + 1]), A - 1)
+        a = _draw(pcdf[s], U[2 * t + 1])
         states[t] = s
         actions[t] = a
-        s = min(np.searchsorted(kcdf[s, a], U[2 * t + 2]), S - 1)
+        s = _draw(kcdf[s, a], U[2 * t + 2])
     return states, actions
 
 

@@ -180,10 +180,19 @@ def lagrangian_gradient(
 # Monte Carlo rollouts (batched: no Python loop over episodes)
 # ---------------------------------------------------------------------------
 def _sample_rows(cdf_rows: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Index of the first cdf entry >= u, row by row (vectorised searchsorted); clipped to the last index."""
+    """Inverse-CDF draws, row by row: the first index whose cumulative sum exceeds ``u`` (``u`` in [0, 1)).
+
+    A zero-probability index repeats the previous sum, so it is never the first to exceed ``u`` (``u = 0``
+    picks the first positive entry). When rounding leaves ``u`` at or above the row's total, the draw is
+    the row's last positive entry (the first index that reaches the total), never a zero-probability one.
+    """
     n = cdf_rows.shape[-1]
-    idx = (cdf_rows < u[:, None]).sum(axis=1)
-    return np.minimum(idx, n - 1)
+    idx = (cdf_rows <= u[:, None]).sum(axis=1)
+    over = idx >= n
+    if np.any(over):
+        rows = cdf_rows[over]
+        idx[over] = np.argmax(rows >= rows[:, -1:], axis=1)
+    return idx
 
 
 class _CSRSampler:
@@ -191,9 +200,10 @@ class _CSRSampler:
 
     Each row's cumulative sums run over its stored entries in column order
     (adding the dense row's zeros changes no partial sum); a uniform ``u``
-    picks the first entry whose cumulative sum is ``>= u`` (the row's last
-    entry if rounding leaves ``u`` above the row's total), found by a
-    bisection within the row, vectorised over the batch. Memory: ``O(nnz)``
+    picks the first entry whose cumulative sum exceeds ``u`` (the row's last
+    positive entry if rounding leaves ``u`` at or above the row's total), as
+    :func:`_sample_rows` does on dense rows, found by a bisection within the
+    row, vectorised over the batch. Memory: ``O(nnz)``
     (a row of ``S`` entries, an unvisited pair's uniform row, no longer costs
     ``S*A`` times ``S``).
     """
@@ -215,16 +225,20 @@ class _CSRSampler:
             at = order[bounds[j]:bounds[j + 1]]
             cum[at] = cum[at - 1] + cum[at]
         self.cum, self.ptr, self.idx = cum, ptr, np.asarray(K.indices, dtype=np.int64)
-        self.last = np.maximum(lens - 1, 0)
+        # the last stored entry with positive probability, per row (position within the row)
+        pos_at = np.where(np.asarray(K.data) > 0, pos, -1)
+        last = np.full(lens.size, -1, dtype=np.int64)
+        np.maximum.at(last, rows, pos_at)
+        self.last = np.maximum(last, 0)
         self.rounds = max(1, int(n).bit_length())
 
     def __call__(self, s: np.ndarray, a: np.ndarray, u: np.ndarray) -> np.ndarray:
         r = s * self.A + a
         lo, hi = self.ptr[r].copy(), self.ptr[r + 1].copy()
-        for _ in range(self.rounds):  # first entry of the row with cum >= u (the count of entries below u)
+        for _ in range(self.rounds):  # first entry of the row with cum > u (the count of entries at or below u)
             go = lo < hi
             mid = (lo + hi) // 2
-            below = go & (self.cum[np.minimum(mid, self.cum.size - 1)] < u)
+            below = go & (self.cum[np.minimum(mid, self.cum.size - 1)] <= u)
             lo = np.where(below, mid + 1, lo)
             hi = np.where(go & ~below, mid, hi)
         k = np.minimum(lo - self.ptr[r], self.last[r])
@@ -239,7 +253,7 @@ def _rollout(kcdf: Any, pcdf: np.ndarray, p0cdf: np.ndarray, B: int, T: int, rng
     a seed fixes the result bit for bit.
     """
     U = rng.random((2 * T + 1, B))
-    s = np.minimum(np.searchsorted(p0cdf, U[0], side="left"), p0cdf.shape[0] - 1)
+    s = _sample_rows(np.broadcast_to(p0cdf, (B, p0cdf.shape[0])), U[0])
     states = np.empty((T, B), dtype=np.intp)
     actions = np.empty((T, B), dtype=np.intp)
     for t in range(T):

@@ -354,7 +354,8 @@ def test_monte_carlo_sizes_are_refused_up_front_on_every_algorithm(algorithm):
 def test_csr_sampler_memory_grows_with_nnz_and_draws_as_dense():
     from scipy import sparse as sp
 
-    from rcmdp_pg._train import _CSRSampler
+    from rcmdp_pg._paper import _draw
+    from rcmdp_pg._train import _CSRSampler, _sample_rows
 
     rng = np.random.default_rng(0)
     S, A = 3000, 2
@@ -362,16 +363,24 @@ def test_csr_sampler_memory_grows_with_nnz_and_draws_as_dense():
     for r_ in range(S * A):
         K[r_, (r_ // A + 1) % S] = 1.0
     K[5, :] = 1.0 / S  # one dense row (an unvisited pair's uniform row): before, S*A x S entries were allocated
+    K[7, :] = 0.0
+    K[7, 3], K[7, 9] = 0.5, 0.5 - 2**-53  # a row whose float total is below 1: u can land above it
     K = K.tocsr()
     smp = _CSRSampler(K, A)
     assert smp.cum.size == K.nnz and smp.idx.size == K.nnz
     s, a, u = rng.integers(0, S, 4000), rng.integers(0, A, 4000), rng.random(4000)
     s[:1000], a[:1000] = 2, 1  # row 5
-    dense_cdf = np.cumsum(K.toarray(), axis=1)
-    want = np.minimum((dense_cdf[s * A + a] < u[:, None]).sum(axis=1), S - 1)
-    rows = K.toarray()[s * A + a]
-    want = np.where(rows[np.arange(4000), want] > 0, want, [np.flatnonzero(rw)[-1] for rw in rows])
-    assert np.array_equal(smp(s, a, u), want)
+    s[1000:1100], a[1000:1100] = 3, 1  # row 7
+    u[1000:1010] = 1 - 2**-54  # above row 7's total: the draw is its last positive entry, not column S - 1
+    u[1010:1020] = 0.0  # the first positive entry, not a leading zero-probability column
+    dense = K.toarray()
+    cdf = np.cumsum(dense, axis=1)
+    got = smp(s, a, u)
+    want = _sample_rows(cdf[s * A + a], u)
+    assert np.array_equal(got, want)
+    assert np.array_equal(want, [_draw(cdf[r_], x) for r_, x in zip(s * A + a, u)])  # the paper's walker too
+    assert np.all(dense[s * A + a, got] > 0), "a zero-probability next state was drawn"
+    assert set(got[1000:1010]) == {9} and set(got[1010:1020]) == {3}
 
 
 def test_a_margin_beyond_the_constraints_range_and_huge_references():
