@@ -290,10 +290,10 @@ def run_certify(args: argparse.Namespace) -> int:
     """
     model_path, policy_path, example = _resolve_pair(args, "policy")
     if args.out is not None:  # before the certificate is computed, not after
-        from ._io import check_output_paths
+        from ._io import check_output_paths, model_inputs
 
         try:
-            check_output_paths({"--out": args.out}, {"MODEL": model_path, "POLICY": policy_path})
+            check_output_paths({"--out": args.out}, {**model_inputs(model_path), "POLICY": policy_path})
         except ValueError as exc:
             raise _cli_error(str(exc)) from None
     model, policy = _load(model_path, policy_path)

@@ -169,10 +169,10 @@ def run(args: argparse.Namespace) -> int:
     save_ref = getattr(args, "save_reference", None)
     if save_ref is not None and args.method != "rcmdp":
         raise _cli_error(f"--save-reference needs --method rcmdp, got --method {args.method}")
-    from ._io import check_output_paths
+    from ._io import check_output_paths, model_inputs
 
-    try:  # folders exist, no output replaces the model or the other output
-        check_output_paths({"--out": args.out, "--save-reference": save_ref}, {"MODEL": args.model})
+    try:  # folders exist, no output replaces the model (or its .npz) or the other output
+        check_output_paths({"--out": args.out, "--save-reference": save_ref}, model_inputs(args.model))
     except ValueError as exc:
         raise _cli_error(str(exc)) from None
     model = load_model(Path(args.model))

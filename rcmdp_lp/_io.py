@@ -698,10 +698,10 @@ def _model_document(model: RCMDP, npz: bool | None, npz_name: str, description: 
 
 
 def _previous_npz(path: Path) -> set[str]:
-    """Archive names referenced by the JSON currently at ``path`` (best effort)."""
+    """Archive names referenced by the JSON currently at ``path`` (best effort; a bounded read)."""
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        doc = json.loads(read_regular(path).decode("utf-8-sig"))
+    except (OSError, ValueError, RecursionError):
         return set()
     if not isinstance(doc, dict):
         return set()
@@ -976,6 +976,18 @@ def check_policy_path(path: PathLike, name: str = "path") -> None:
     path = Path(path)
     if path.suffix.lower() not in POLICY_SUFFIXES:
         raise ValueError(f"`{name}` must end in .json, .npy or .csv, got {path.suffix or '(none)'!r} ({path})")
+
+
+def model_inputs(path: Any, flag: str = "MODEL") -> dict[str, Any]:
+    """``{flag: path}`` and the ``.npz`` archives the model file at ``path`` references (for
+    :func:`check_output_paths`): writing over a model's sibling archive destroys the model as surely as
+    writing over its JSON. Best effort: an unreadable file contributes itself only (loading it reports why)."""
+    out: dict[str, Any] = {flag: path}
+    if path is not None and Path(path).suffix.lower() == ".json":
+        for name in sorted(_previous_npz(Path(path))):
+            if "/" not in name and "\\" not in name:
+                out[f"{flag}'s .npz archive {name}"] = Path(path).parent / name
+    return out
 
 
 def check_output_paths(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:

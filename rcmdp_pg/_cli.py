@@ -135,10 +135,10 @@ def run(args: argparse.Namespace) -> int:
             check_policy_path(args.policy_out, "--policy-out")
         except ValueError as exc:
             raise CLIError(str(exc).replace("`--policy-out`", "--policy-out")) from None
-    from rcmdp_lp._io import check_output_paths
+    from rcmdp_lp._io import check_output_paths, model_inputs
 
-    try:  # before training, not after: folders exist, no output replaces the model or the other output
-        check_output_paths({"--out": args.out, "--policy-out": args.policy_out or None}, {"MODEL": args.model})
+    try:  # before training, not after: folders exist, no output replaces the model (or its .npz) or the other output
+        check_output_paths({"--out": args.out, "--policy-out": args.policy_out or None}, model_inputs(args.model))
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     model = load_model(args.model)

@@ -323,6 +323,18 @@ def test_outputs_never_replace_an_input_or_each_other(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and __import__("re").search(match, err), (argv, err)
     assert m.read_bytes() == before and not (tmp_path / "r.json").exists()
+    # a model whose arrays live in its .npz sibling: the sibling is an input too (re-review: it was overwritten)
+    from rcmdp_lp import load_model
+
+    save_model(_model(), tmp_path / "big.json", npz=True)
+    (sib,) = tmp_path.glob("big.*.npz")
+    for argv in (["train", str(tmp_path / "big.json"), "--variant", "robust-constrained", "--iterations", "2",
+                  "--out", str(sib)], ["certify", str(tmp_path / "big.json"), str(pol), "--out", str(sib)],
+                 ["solve", str(tmp_path / "big.json"), "--method", "rcmdp", "--save-reference", str(sib)]):
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert "is the MODEL's .npz archive" in err and "\n" not in err, (argv, err)
+    assert load_model(tmp_path / "big.json").digest() == _model().digest()
 
 
 def test_an_infeasible_models_result_saves_and_loads(tmp_path):
