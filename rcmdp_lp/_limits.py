@@ -157,9 +157,16 @@ def certificate_count_error(text: str | bytes, S: int, A: int, value_rows: int |
     and a few fields). ``value_rows`` is the number of extra value vectors the model's set puts in its
     certificates (:meth:`rcmdp_lp.sets.AmbiguitySet.verify_value_rows`, a scenario set's ``K``); unknown (``None``),
     it is bounded by the text's length (each such row holds ``S`` rationals of at least 6 characters).
-    Escaped quotes count as no string, so they cannot raise the allowance for numbers.
+    Escaped quotes count as no string, so they cannot raise the allowance for numbers. The text must be
+    ASCII without backslash escapes (as :meth:`Certificate.to_json` writes it): otherwise one long string
+    with a single non-ASCII character is held at four bytes per character once parsed.
     """
     b = isinstance(text, bytes)
+    if not text.isascii():
+        return "characters outside ASCII; a certificate is ASCII JSON"
+    if (text.count(b"\\") if b else text.count("\\")):  # type: ignore[arg-type]
+        # an escape such as \ud83d\ude00 makes the parsed string four bytes per character
+        return "backslash escapes; a certificate's strings (rationals, hex floats, digests, names) need none"
 
     def cnt(ch: str) -> int:
         return text.count(ch.encode()) if b else text.count(ch)  # type: ignore[arg-type]

@@ -597,13 +597,13 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     if not isinstance(d, dict):
         raise _Malformed("the JSON is not an object")
     if d.get("schema") != _SCHEMA or type(d.get("version")) is not int or d.get("version") != _VERSION:
-        raise _Malformed(f"schema/version must be {_SCHEMA!r}/{_VERSION}, got {d.get('schema')!r}/{d.get('version')!r}")
+        raise _Malformed(f"schema/version must be {_SCHEMA!r}/{_VERSION}, got {d.get('schema')!r:.60}/{d.get('version')!r:.60}")
     extra = sorted(set(d) - _FIELDS)
     if extra:  # the verifier's own list: a field nothing checks could still mislead a reader of the file
-        raise _Malformed(f"unknown certificate field(s) {extra[:10]}")
+        raise _Malformed(f"unknown certificate field(s) {[k[:60] for k in extra[:10]]}")
     S, A = model.S, model.A
     if d.get("S") != S or d.get("A") != A:
-        raise _Malformed(f"certificate is for S={d.get('S')!r}, A={d.get('A')!r}, the model has S={S}, A={A}")
+        raise _Malformed(f"certificate is for S={d.get('S')!r:.40}, A={d.get('A')!r:.40}, the model has S={S}, A={A}")
     digest = model.digest()
     if d.get("model_digest") != digest:
         fails.append(
@@ -612,17 +612,20 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         )
     if d.get("seal") != _seal(d):
         fails.append("seal mismatch: the certificate content was changed after it was built")
+    method = d.get("method")
+    if not isinstance(method, str) or len(method) > 200:  # a description, but one a reader sees: short text
+        raise _Malformed(f"`method` must be a string of at most 200 characters, got {method!r:.60}")
     which = d.get("which")
     if which not in ("cost", "constraint"):
-        raise _Malformed(f"`which` must be 'cost' or 'constraint', got {which!r}")
+        raise _Malformed(f"`which` must be 'cost' or 'constraint', got {which!r:.60}")
     verdict = d.get("verdict")
     if verdict not in ("meets", "violates"):
-        raise _Malformed(f"`verdict` must be 'meets' or 'violates', got {verdict!r}")
+        raise _Malformed(f"`verdict` must be 'meets' or 'violates', got {verdict!r:.60}")
     ev = d.get("evidence")
     if not isinstance(ev, dict):
         raise _Malformed("`evidence` must be an object")
     if set(ev) - _EVIDENCE_FIELDS:
-        raise _Malformed(f"unknown `evidence` field(s) {sorted(set(ev) - _EVIDENCE_FIELDS)[:10]}")
+        raise _Malformed(f"unknown `evidence` field(s) {[k[:60] for k in sorted(set(ev) - _EVIDENCE_FIELDS)[:10]]}")
     pol = d.get("policy")
     if not isinstance(pol, list) or len(pol) != S or any(not isinstance(r, list) or len(r) != A for r in pol):
         raise _Malformed(f"`policy` must be {S} x {A}")
@@ -696,7 +699,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         if thr != upper:
             fails.append("threshold: source 'upper' but threshold != upper")
     elif src != "given":
-        raise _Malformed(f"`threshold_source` must be 'budget', 'given' or 'upper', got {src!r}")
+        raise _Malformed(f"`threshold_source` must be 'budget', 'given' or 'upper', got {src!r:.60}")
 
     Nc, Dc = _floats(model.stage_costs(which))
     gn, gd = gam.numerator, gam.denominator

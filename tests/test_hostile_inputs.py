@@ -236,12 +236,12 @@ def _bombs() -> dict[str, str]:
     n = 200_000
     return {"arrays": head + "[]," * n + "[]]}", "numbers": head + "0.0," * n + "0.0]}",
             "strings": head + '"0",' * n + '"0"]}',
-            # escaped quotes must not buy an allowance for numbers
+            # escaped quotes must not buy an allowance for numbers (no certificate needs a backslash at all)
             "escaped": head + '"' + '\\"' * n + '",' + "0," * (n // 2) + "0]}"}
 
 
 @pytest.mark.parametrize("kind, match", [("arrays", "JSON arrays and objects"), ("numbers", "JSON numbers"),
-                                         ("strings", "JSON strings"), ("escaped", "JSON numbers")])
+                                         ("strings", "JSON strings"), ("escaped", "backslash escapes")])
 def test_certificate_bombs_are_refused_before_parsing(tmp_path, monkeypatch, capsys, kind, match):
     import json
 
@@ -408,3 +408,37 @@ def test_a_margin_beyond_the_constraints_range_and_huge_references():
             check_optimality(m, pi, reference=ref)  # before: OverflowError
     with pytest.raises(ValueError, match=r"`reference` must be finite"):
         regression_check(m, pi, 10**400)
+
+
+def test_certificate_strings_cannot_cost_four_bytes_a_character_or_flood_the_output(tmp_path, capsys):
+    """Re-review: one 50 MB string with a single non-ASCII character (or its \\u escape) passed the counts and
+    cost about 1 GB; its whole repr went into the failure line; a 50 MB `method` verified as ok."""
+    import json
+
+    from rcmdp_lp import certify, save_model, verify_report
+    from rcmdp_lp._limits import certificate_count_error
+    from rcmdp_lp._verify import _seal
+
+    m = _model()
+    base = json.loads(certify(m, np.full((2, 2), 0.5)).to_json())
+    assert certificate_count_error(json.dumps(base), 2, 2, 0) is None  # a genuine one: ASCII, no escapes
+    n = 2_000_000
+    raw = dict(base, which="a" * n + "\U0001F600")
+    raw["seal"] = _seal(raw)
+    for text, match in ((json.dumps(raw), "backslash escapes"), (json.dumps(raw, ensure_ascii=False), "outside ASCII")):
+        assert match in certificate_count_error(text, 2, 2, 0)
+        rep = verify_report(m, text)
+        assert not rep.ok and any(match in f for f in rep.failures), rep.failures
+    long_method = dict(base, method="a" * n)
+    long_method["seal"] = _seal(long_method)
+    rep = verify_report(m, json.dumps(long_method))
+    assert not rep.ok and any("`method` must be a string of at most 200 characters" in f for f in rep.failures)
+    assert max(len(f) for f in rep.failures) < 300, "the failure line repeats the hostile field"
+    odd = dict(base, which="a" * n)
+    odd["seal"] = _seal(odd)
+    mp = tmp_path / "m.json"
+    save_model(m, mp)
+    (tmp_path / "c.json").write_text(json.dumps(odd))
+    assert cli.main(["verify", str(mp), str(tmp_path / "c.json")]) == 1
+    out = capsys.readouterr().out
+    assert "`which` must be 'cost' or 'constraint'" in out and len(out) < 2000, len(out)

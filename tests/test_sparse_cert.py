@@ -353,9 +353,12 @@ def test_tamper_joined_text(signed_lists, numer, what):
     d = _encode(d0, "joined")
     K = d["evidence"]["kernel_csr"]
     K["numer"] = numer(K["numer"])
-    rep = verify_report(ms, _reseal(d))
+    text = _reseal(d)
+    rep = verify_report(ms, text)
+    if "\\" in text:  # a tab or a non-ASCII digit is escaped in JSON: refused before parsing, by the counts' gate
+        what = "backslash escapes"
     assert not rep.ok and what in rep.failures[-1] and "malformed certificate" in rep.failures[-1], rep.failures
-    with pytest.raises(ValueError, match="kernel_csr"):
+    with pytest.raises(ValueError, match="kernel_csr"):  # the parser's own check, without the gate
         Certificate.from_json(_reseal(d))
 
 
