@@ -157,15 +157,15 @@ def certificate_count_error(text: str | bytes, S: int, A: int, value_rows: int |
     and a few fields). ``value_rows`` is the number of extra value vectors the model's set puts in its
     certificates (:meth:`rcmdp_lp.sets.AmbiguitySet.verify_value_rows`, a scenario set's ``K``); unknown (``None``),
     it is bounded by the text's length (each such row holds ``S`` rationals of at least 6 characters).
-    Escaped quotes count as no string, so they cannot raise the allowance for numbers. The text must be
-    ASCII without backslash escapes (as :meth:`Certificate.to_json` writes it): otherwise one long string
+    The text must be ASCII without backslash escapes (as :meth:`Certificate.to_json` writes it): otherwise one long string
     with a single non-ASCII character is held at four bytes per character once parsed.
     """
     b = isinstance(text, bytes)
     if not text.isascii():
         return "characters outside ASCII; a certificate is ASCII JSON"
     if (text.count(b"\\") if b else text.count("\\")):  # type: ignore[arg-type]
-        # an escape such as \ud83d\ude00 makes the parsed string four bytes per character
+        # an escape such as \ud83d\ude00 makes the parsed string four bytes per character (and, with none,
+        # every quote delimits a string: the count below needs no escape handling)
         return "backslash escapes; a certificate's strings (rationals, hex floats, digests, names) need none"
 
     def cnt(ch: str) -> int:
@@ -173,7 +173,7 @@ def certificate_count_error(text: str | bytes, S: int, A: int, value_rows: int |
 
     K = len(text) // (6 * max(S, 1)) if value_rows is None else int(value_rows)
     containers = cnt("[") + cnt("{")
-    strings = (cnt('"') - cnt('\\"')) // 2
+    strings = cnt('"') // 2
     others = cnt(",") - strings - containers
     what = f"a certificate with S = {S}, A = {A} has"
     most = S * A + 4 * S + K + 64

@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from rcmdp_lp._limits import unique_keys
+
 from ._config import PGConfig
 
 __all__ = ["PGResult", "HISTORY_FIELDS", "EPIGRAPH_HISTORY_FIELDS"]
@@ -306,7 +308,7 @@ def _npz_members(p: Path, raw: bytes, budget: int) -> tuple[dict[str, Any], dict
                     if len(data) != dtype.itemsize:
                         raise ValueError("member `meta` is truncated")
                     text = str(np.frombuffer(data, dtype=dtype)[0])
-                    meta = json.loads(text, object_pairs_hook=_unique_keys())
+                    meta = json.loads(text, object_pairs_hook=unique_keys)
                 else:
                     arrays[name] = _read_npy(fh, max(info.file_size // 8, 1), info.file_size)
         except (zipfile.BadZipFile, EOFError, RuntimeError, zlib.error, NotImplementedError) as exc:
@@ -316,12 +318,6 @@ def _npz_members(p: Path, raw: bytes, budget: int) -> tuple[dict[str, Any], dict
     return meta, arrays
 
 
-def _unique_keys():
-    from rcmdp_lp._limits import unique_keys
-
-    return unique_keys
-
-
 def _load(cls: type, p: Path, suf: str, max_bytes: int | None) -> "PGResult":
     from rcmdp_lp._limits import MAX_FILE_BYTES, certificate_count_error, check_max_bytes, read_regular
 
@@ -329,7 +325,7 @@ def _load(cls: type, p: Path, suf: str, max_bytes: int | None) -> "PGResult":
     raw = read_regular(p, limit)  # regular files only, at most `limit` bytes
     if suf == ".json":
         text = raw.decode("utf-8-sig")
-        meta = json.loads(text, object_pairs_hook=_unique_keys())
+        meta = json.loads(text, object_pairs_hook=unique_keys)
         if not isinstance(meta, dict):
             raise ValueError("the JSON is not an object")
         extra = set(meta) - _META_KEYS - {"theta", "policy", "history"}
