@@ -452,7 +452,8 @@ def sparse_occupancy(Ppi: Any, p0: np.ndarray, gamma: float, *, x0: np.ndarray |
     """Solve ``(I - gamma P^pi^T) d = p0`` (the unnormalised discounted occupancy) for a CSR ``Ppi`` ``(S, S)``.
 
     The transposed system of :func:`sparse_policy_values`, by the same rule
-    (:func:`sparse_solver_for`): sparse LU, else GMRES from ``x0``
+    (:func:`sparse_solver_for`): sparse LU of ``I - gamma P^pi`` solved with
+    its transpose (``trans="T"``), else GMRES from ``x0``
     to the float floor (``max |r| <= 64 eps (max|d| + max|p0|)``) on the
     transposed matrix (a CSC view, no copy); ``residual`` is
     ``max |p0 + gamma P^T d - d|`` recomputed.
@@ -463,10 +464,14 @@ def sparse_occupancy(Ppi: Any, p0: np.ndarray, gamma: float, *, x0: np.ndarray |
     its = 0
     PT = Ppi.T
     if use == "splu":
-        M = sparse.csr_array(sparse.identity(S, format="csr") - gamma * sparse.csr_array(PT))
+        # factor I - gamma P^pi itself and solve with its transpose: a worst-case kernel sends mass to one
+        # state from every row (a dense column of P^pi, which COLAMD orders last), and P^pi^T's dense row
+        # made SuperLU's column ordering and pivoting fill in (29 million entries, 3.6 s at S = 10^4,
+        # against 75 thousand and 0.01 s this way)
+        M = sparse.csr_array(sparse.identity(S, format="csr") - gamma * sparse.csr_array(Ppi))
         lu = splinalg.splu(M.tocsc(), permc_spec="COLAMD")
-        d = lu.solve(b)
-        d = d + lu.solve(b - M @ d)
+        d = lu.solve(b, trans="T")
+        d = d + lu.solve(b - M.T @ d, trans="T")
     else:
         d, its, _ = _krylov(_int32_csr(sparse.csr_array(Ppi)).T, gamma, b, x0)
     res = float(np.max(np.abs(b + gamma * (PT @ d) - d))) if S else 0.0

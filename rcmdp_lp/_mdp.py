@@ -125,13 +125,15 @@ def robust_values(
 def occupancy(model: RCMDP, K: np.ndarray, pi: np.ndarray) -> np.ndarray:
     """Unnormalised discounted state occupancy ``p0^T (I - gamma P^pi_K)^{-1}``, shape ``(S,)``.
 
-    A CSR ``K`` ``(S*A, S)``: one sparse LU of the transposed system.
+    A CSR ``K`` ``(S*A, S)``: one sparse LU of ``I - gamma P^pi_K``, solved with its transpose.
     """
     if sparse.issparse(K):
         from scipy.sparse import linalg as splinalg
 
-        Mt = (sparse.identity(model.S, format="csr") - model.gamma * policy_matrix(K, pi)).T.tocsc()
-        return splinalg.splu(Mt, permc_spec="COLAMD").solve(np.asarray(model.initial, dtype=np.float64))
+        # the LU of I - gamma P^pi, solved with its transpose (rcmdp_lp._adversary.sparse_occupancy: a worst-case
+        # kernel's dense column is cheap for COLAMD, the transpose's dense row fills in)
+        M = (sparse.identity(model.S, format="csr") - model.gamma * policy_matrix(K, pi)).tocsc()
+        return splinalg.splu(M, permc_spec="COLAMD").solve(np.asarray(model.initial, dtype=np.float64), trans="T")
     M = np.eye(model.S) - model.gamma * policy_matrix(K, pi)
     return np.linalg.solve(M.T, model.initial)
 

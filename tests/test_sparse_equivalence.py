@@ -283,3 +283,42 @@ def test_replace_rows_csr_full_and_compact_equal_the_dense_selection():
             assert np.array_equal(out.toarray(), ref), (R, S, mask)
             assert out.has_canonical_format and all(
                 (np.diff(out.indices[out.indptr[i]:out.indptr[i + 1]]) > 0).all() for i in range(R))
+
+
+def test_occupancy_lu_of_a_worst_case_kernel_does_not_fill_in(monkeypatch):
+    """A worst-case kernel sends mass from every row to the state of largest value: a dense column of
+    ``P^pi``, a dense row of its transpose. The occupancy solves factored the transpose, and SuperLU's column
+    ordering and pivoting filled in (2 million entries at S = 2,000 here; 29 million and 3.6 s per
+    factorisation at S = 10^4, where one exact-gradient PG iteration took 1.6 s against the 1 s goal). Now
+    they factor ``I - gamma P^pi`` and solve with its transpose: the factors stay within a few times nnz,
+    and the solution equals the dense solve."""
+    from scipy.sparse import linalg as splinalg
+
+    from rcmdp_lp import _adversary, _mdp
+    from rcmdp_lp._adversary import policy_matrix_csr, sparse_occupancy
+
+    S, A, k = 2000, 4, 5
+    rng = np.random.default_rng(0)
+    cols = (np.repeat(np.arange(S), A)[:, None] + np.arange(-2, 3)[None, :]) % S  # a cyclic band, as a grid
+    P = sparse.csr_array((rng.dirichlet(np.ones(k), size=S * A).reshape(-1),
+                          (np.repeat(np.arange(S * A), k), cols.reshape(-1))), shape=(S * A, S))
+    m = r.RCMDP(transitions=P, costs=rng.random((S, A)), constraint_costs=rng.random((S, A)), budget=9.0,
+                gamma=0.95, initial=np.full(S, 1.0 / S), ambiguity=r.L1Ball(0.2))
+    pi = np.random.default_rng(1).dirichlet(np.ones(A), size=S)
+    K = sparse.csr_array(r.robust_evaluate(m, pi, which="cost", method="pi").kernel)
+    Ppi = policy_matrix_csr(K, pi)
+    assert np.bincount(Ppi.indices, minlength=S).max() == S  # the worst case's dense column
+    fills = []
+    real = splinalg.splu
+
+    def counting(M, *args, **kw):
+        lu = real(M, *args, **kw)
+        fills.append((lu.L.nnz + lu.U.nnz, M.nnz))
+        return lu
+
+    monkeypatch.setattr(splinalg, "splu", counting)
+    ref = np.linalg.solve(np.eye(S) - m.gamma * Ppi.toarray().T, m.initial)
+    for d in (sparse_occupancy(Ppi, m.initial, m.gamma, method="splu").values, _mdp.occupancy(m, K, pi)):
+        assert np.max(np.abs(d - ref)) <= 1e-12 * np.max(np.abs(ref))
+    assert len(fills) == 2 and all(f <= 5 * n for f, n in fills), fills
+    assert _adversary.sparse_solver_for(Ppi) == "splu"
