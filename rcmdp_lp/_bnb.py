@@ -118,6 +118,26 @@ __all__ = ["Reference", "BnBProgress", "reference_optimum"]
 #: Branching rules of :func:`reference_optimum` (module docstring, step 4).
 BRANCHING = ("disagreement", "width")
 
+#: The default relative gap of :func:`reference_optimum` (:func:`default_tol`).
+DEFAULT_RTOL = 1e-5
+
+
+def default_tol(model: RCMDP, *values: float) -> float:
+    """``reference_optimum``'s default absolute gap: ``DEFAULT_RTOL max(|values|, 1e-3 V_c)`` (internal).
+
+    ``values`` are the root bracket's ends (the non-finite ones are ignored) and ``V_c = (max c - min c) /
+    (1 - gamma)`` (:func:`rcmdp_lp._firstorder._data_scale`), whose thousandth is the floor when the optimum
+    is near 0. Every term scales with the costs, so the same model in other units stops at the same point
+    (an absolute default of 1e-4 closed every box at the root with costs of order 1e-9).
+    """
+    from ._firstorder import _data_scale
+
+    scale = 1e-3 * _data_scale(np.asarray(model.costs), model.gamma)
+    for v in values:
+        if math.isfinite(v):
+            scale = max(scale, abs(float(v)))
+    return DEFAULT_RTOL * scale
+
 
 @dataclass(frozen=True)
 class BnBProgress:
@@ -1087,7 +1107,7 @@ def reference_optimum(
     model: RCMDP,
     *,
     time_limit: float = 60.0,
-    tol: float = 1e-4,
+    tol: float | None = None,
     branch: bool = True,
     progress: Callable[[BnBProgress], None] | None = None,
     progress_every: float = 0.5,
@@ -1123,8 +1143,15 @@ def reference_optimum(
         (``exact_time``) and the final certification may overrun the limit,
         and so does compiling the numba kernels on their first use after
         installing (about 20 s, once: later runs load them from numba's cache).
-    tol : float, default 1e-4
-        Absolute gap at which the bracket counts as closed.
+    tol : float, optional
+        Absolute gap at which the bracket counts as closed. Default
+        (None): ``DEFAULT_RTOL = 1e-5`` relative, resolved once after the
+        root as ``1e-5 max(|LB_root|, |v_inc|, 1e-3 V_c)`` with ``LB_root``
+        the root's Lagrangian bound, ``v_inc`` the root's best feasible
+        value (when there is one) and ``V_c = (max c - min c) / (1 - gamma)``
+        the largest difference between two policies' costs, so that the same
+        model in other units stops at the same point
+        (:func:`default_tol`). The resolved value is ``Reference.tol``.
     branch : bool, default True
         False: stop after the root (Lagrangian bound and the mixture search).
         Sparse models (CSR rows) need ``branch=False``: the root bracket,
@@ -1195,7 +1222,8 @@ def reference_optimum(
     t0 = time.perf_counter()
     m = _check_model(model)
     time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
-    tol = float(as_float_array(tol, "tol", shape=(), positive=True))
+    if tol is not None:
+        tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     progress_every = float(as_float_array(progress_every, "progress_every", shape=(), positive=True))
     for name, flag in (("branch", branch), ("epigraph", epigraph), ("polish", polish), ("exact_lower", exact_lower)):
         if not isinstance(flag, (bool, np.bool_)):
@@ -1245,7 +1273,8 @@ def reference_optimum(
             lower=math.inf, upper=math.inf, policy=sol_d.policy, gap=0.0, status="infeasible", method="robust-pi",
             certificate=cert, cost_certificate=None, upper_float=math.inf, lam=math.inf,
             lagrangian_lower=math.inf, min_constraint=umin, boxes=0, open_boxes=0,
-            seconds=time.perf_counter() - t0, tol=tol, lower_proof=infeasibility_proof(S, A, sol_d.values),
+            seconds=time.perf_counter() - t0, tol=default_tol(m) if tol is None else tol,
+            lower_proof=infeasibility_proof(S, A, sol_d.values),
         )
     if not math.isfinite(lam_max):
         lam_max = 1e8 * lam_unit(m, sol_0.value(m))
@@ -1289,6 +1318,9 @@ def reference_optimum(
         # uhat, as choose_budget gives for a budget that does not bind) or its float uhat is a rounding above
         # d0: its exact certificate decides at the end
         search.add(sol_d.policy, None, "root")
+    if tol is None:  # relative to the root bracket's size (and the data's), once: the same steps in any units
+        tol = default_tol(m, root_lb, search.incumbent)
+        search.tol = tol
     search.statewise = False
     root_best = L0.best()
     search.lam_ref = root_best.lam

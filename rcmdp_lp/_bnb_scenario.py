@@ -144,11 +144,11 @@ class _Scenario:
         return best
 
 
-def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: bool = True,
+def scenario_reference(model: RCMDP, *, time_limit: float, tol: float | None, branch: bool = True,
                        progress: Callable[[Any], None] | None = None, candidates=(), epigraph: bool = True,
                        exact_lower: bool = True):
     """:func:`rcmdp_lp.reference_optimum` for a :class:`ScenarioSet` (module docstring). Validated by the caller."""
-    from ._bnb import BnBProgress, Reference, _round_up
+    from ._bnb import BnBProgress, Reference, _round_up, default_tol
     from ._bnb_exact import ExactBoxChecker, round_down
     from ._bnb_proof import ProofBuilder, infeasibility_proof
     from ._certify import certify
@@ -180,8 +180,8 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
         return Reference(lower=math.inf, upper=math.inf, policy=pi_d, gap=0.0, status="infeasible",
                          method="scenario-lagrangian", certificate=cert, cost_certificate=None,
                          upper_float=math.inf, lam=math.inf, lagrangian_lower=math.inf, min_constraint=umin,
-                         boxes=0, open_boxes=0, seconds=time.perf_counter() - t0, lower_check="float", tol=tol,
-                         lower_proof=infeasibility_proof(S, A, vbad, kbad))
+                         boxes=0, open_boxes=0, seconds=time.perf_counter() - t0, lower_check="float",
+                         tol=default_tol(m) if tol is None else tol, lower_proof=infeasibility_proof(S, A, vbad, kbad))
     offer(pi_d, "root")
     for c in candidates:
         offer(c, "candidate")
@@ -219,6 +219,8 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float, branch: b
                 offer((1 - lo_t) * F + lo_t * b.pi, "bnb")
 
     improve(root)
+    if tol is None:  # reference_optimum's default: relative to the root bracket (rcmdp_lp._bnb.default_tol)
+        tol = default_tol(m, root.bound, min(inc[0], inc_b[0]))
     # the tree, kept as the proof of the lower end (rcmdp_lp._bnb_proof; Reference.check re-derives it)
     tree = ProofBuilder(S, A)
     if tree is not None:

@@ -76,7 +76,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true", help="print machine-readable JSON on stdout instead of text")
     p.add_argument("--time-limit", type=_positive_float, default=60.0, metavar="T",
                    help="seconds for the rcmdp branch and bound (default: 60)")
-    p.add_argument("--tol", type=_positive_float, default=1e-4, help="absolute gap at which rcmdp stops (default: 1e-4)")
+    p.add_argument("--tol", type=_positive_float, default=None,
+                   help="absolute gap at which rcmdp stops (default: 1e-5 relative to the root bracket's ends, "
+                   "the value the JSON's 'tol' reports)")
     p.add_argument("--save-reference", metavar="REF.npz", type=Path, default=None,
                    help="rcmdp only: write the bracket with all its proofs (certificates, the search tree) to this "
                    "file, atomically, for 'rcmdp check-reference'")
@@ -238,7 +240,7 @@ def run(args: argparse.Namespace) -> int:
             lines_after = [f"reference  written to {save_ref} (check it with: rcmdp check-reference MODEL {save_ref})"]
         else:
             lines_after = []
-        out.update(status=r.status, lower=_f(r.lower), upper=_f(r.upper), gap=_f(r.gap), tol=args.tol,
+        out.update(status=r.status, lower=_f(r.lower), upper=_f(r.upper), gap=_f(r.gap), tol=_f(r.tol),
                    solver=r.method, lam=_f(r.lam), lagrangian_lower=_f(r.lagrangian_lower),
                    min_constraint=r.min_constraint, boxes=r.boxes, open_boxes=r.open_boxes,
                    certified=r.certificate is not None and r.status != "infeasible",
@@ -251,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             code = 0 if r.status.startswith("optimal") else 1
             up = "inf" if not math.isfinite(r.upper) else f"{r.upper:.12g}"
-            lines.append(f"bracket    {r.lower:.12g} <= OPT <= {up}   (gap {r.gap:.3g}, tol {args.tol:g})")
+            lines.append(f"bracket    {r.lower:.12g} <= OPT <= {up}   (gap {r.gap:.3g}, tol {r.tol:.3g})")
             lines.append(f"status     {r.status} after {r.boxes} boxes in {r.seconds:.1f}s "
                          f"(Lagrangian bound {r.lagrangian_lower:.12g} at lam = {r.lam:.6g})")
             if r.certificate is not None:

@@ -224,3 +224,24 @@ def test_powers_of_two_take_bit_for_bit_the_same_steps(k, kd):
         r1 = reference_optimum(scaled(base), time_limit=60, tol=1e-4 * k)
         assert r0.boxes == r1.boxes and r0.status == r1.status == "optimal", (seed, r0.boxes, r1.boxes)
         assert (r1.lower / k, r1.upper / k, r1.lagrangian_lower / k) == (r0.lower, r0.upper, r0.lagrangian_lower)
+
+
+@pytest.mark.parametrize("k", [2.0 ** -40, 2.0 ** 30])
+def test_reference_default_tol_is_relative(k):
+    """``reference_optimum``'s default gap is relative (rcmdp_lp._bnb.default_tol): with costs times 2^-40
+    an absolute default of 1e-4 declared the root's bracket "optimal" without a box. Now the scaled model
+    takes the same steps as the original, its ``tol`` is the original's times k, and the default is
+    1e-5 of the root bracket's larger end (independent route: the root's own bound and incumbent)."""
+    from rcmdp_lp._bnb import DEFAULT_RTOL
+
+    base = instance(1)
+    m = base.replace(costs=np.asarray(base.costs) * k)
+    a, b = reference_optimum(base, time_limit=60), reference_optimum(m, time_limit=60)
+    assert a.boxes > 1, a  # the instance branches: a default that closed at the root would show here
+    assert a.status == b.status == "optimal" and a.boxes == b.boxes, (k, a.boxes, b.boxes, b.status)
+    assert b.tol / k == a.tol and (b.lower / k, b.upper / k) == (a.lower, a.upper), (k, a, b)
+    root = reference_optimum(base, branch=False, epigraph=False, polish=False)
+    assert a.tol >= DEFAULT_RTOL * abs(root.lagrangian_lower) and a.tol <= DEFAULT_RTOL * max(
+        abs(root.lagrangian_lower), abs(root.upper_float), 1e-3 * float(np.ptp(base.costs)) / (1 - base.gamma)
+    ) * (1 + 1e-12), (a.tol, root.lagrangian_lower, root.upper_float)
+    assert a.gap <= a.tol and a.check(base) and b.check(m)

@@ -157,7 +157,9 @@ class StudyConfig:
         Run the demand-shift test (inventory only; ignored otherwise).
     reference_time_limit : float, default 60
         Seconds for :func:`rcmdp_lp.reference_optimum` (0 skips it).
-    reference_tol : float, default 1e-4
+    reference_tol : float, optional
+        Absolute gap of :func:`rcmdp_lp.reference_optimum` (default None: its
+        own default, ``1e-5`` relative to the root bracket's ends).
     compare : tuple of str, default ("lagrangian", "paper", "paper-separate")
         Further rows of the robust-constrained variant, one per algorithm of
         :data:`COMPARE_ALGORITHMS` (the default row uses ``pg``'s algorithm,
@@ -209,7 +211,7 @@ class StudyConfig:
     prior: float | None = None
     shifts: bool = True
     reference_time_limit: float = 60.0
-    reference_tol: float = 1e-4
+    reference_tol: float | None = None
     compare: tuple = ("lagrangian", "paper", "paper-separate")
     edge_models: int = 50
 
@@ -269,7 +271,8 @@ class StudyConfig:
             raise ValueError(f"`shifts` must be a bool, got {self.shifts!r}")
         set_("shifts", bool(self.shifts))
         set_("reference_time_limit", _real(self.reference_time_limit, "reference_time_limit", 0.0))
-        set_("reference_tol", _real(self.reference_tol, "reference_tol", 0.0, open_lo=True))
+        if self.reference_tol is not None:
+            set_("reference_tol", _real(self.reference_tol, "reference_tol", 0.0, open_lo=True))
         if not isinstance(self.compare, (str, list, tuple)):
             raise ValueError(f"`compare` must be an algorithm name or a list of them, got {self.compare!r}")
         cmp_ = (self.compare,) if isinstance(self.compare, str) else tuple(self.compare)
