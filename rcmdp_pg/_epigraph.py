@@ -199,6 +199,7 @@ def _train_mc(model: RCMDP, robust: bool, iterations: int, config: PGConfig, gen
     eps = config.epigraph_explore
     c_scale = float(np.max(np.abs(model.costs))) or 1.0
     d_scale = float(np.max(np.abs(model.constraint_costs))) or 1.0
+    kappa = c_scale / d_scale  # F_b = max{vhat - b, kappa (uhat - d0)}: both terms in cost units
     pi = _project_eps(np.full((S, A), 1.0 / A), eps)
     incumbent = sol_d.policy
     block = config.epigraph_inner
@@ -213,16 +214,16 @@ def _train_mc(model: RCMDP, robust: bool, iterations: int, config: PGConfig, gen
         kc_kd = _kernels_now(work, pi, ev)
         est_c = mc_direct_gradient(work, pi, kc_kd[0], work.costs, B, T, gen)
         est_d = mc_direct_gradient(work, pi, kc_kd[1], work.constraint_costs, B, T, gen)
-        f1, f2 = est_c["value"] - b, est_d["value"] - d0
+        f1, f2 = est_c["value"] - b, kappa * (est_d["value"] - d0)
         Fhat = max(f1, f2)
         Fs.append(Fhat)
         m = np.maximum(np.maximum(est_c["occ"], est_d["occ"]), 1e-12)
         g1 = est_c["grad"] / m[:, None]
-        g2 = est_d["grad"] / m[:, None] * (c_scale / d_scale)
+        g2 = est_d["grad"] / m[:, None] * kappa
         # mixture weight: the active term, or the min-norm point of the two (tangent-projected) directions near a tie
         t1 = g1 - g1.mean(axis=1, keepdims=True)
         t2 = g2 - g2.mean(axis=1, keepdims=True)
-        tie = abs(f1 - f2) <= 0.05 * (abs(f1) + abs(f2) + 1e-12 * (1.0 + abs(b)))
+        tie = abs(f1 - f2) <= 0.05 * (abs(f1) + abs(f2)) + 1e-12 * abs(b)
         if tie:
             diff = t1 - t2
             den = float(np.sum(diff * diff))

@@ -245,3 +245,20 @@ def test_reference_default_tol_is_relative(k):
         abs(root.lagrangian_lower), abs(root.upper_float), 1e-3 * float(np.ptp(base.costs)) / (1 - base.gamma)
     ) * (1 + 1e-12), (a.tol, root.lagrangian_lower, root.upper_float)
     assert a.gap <= a.tol and a.check(base) and b.check(m)
+
+
+def test_monte_carlo_epigraph_takes_the_same_steps_in_other_constraint_units():
+    """The Monte Carlo epigraph compared ``vhat - b`` with ``uhat - d0`` in their own units to choose the
+    active term (and near-ties): the constraint times 2^20 changed the path. Both terms are now in cost
+    units (``kappa' = max|c| / max|d|``), so the same seed takes the same steps: the same policies, and the
+    history's ``uhat`` times 2^20 (independent route: the unscaled run)."""
+    from rcmdp_pg import PGConfig, train
+
+    k = 2.0 ** 20
+    base = instance(4)
+    m = _scaled(base, k)
+    kw = dict(variant="robust-constrained", gradient="monte-carlo", iterations=60, rng=3, algorithm="epigraph",
+              config=PGConfig(batch_size=16, epigraph_inner=20))
+    a, b = train(base, **kw), train(m, **kw)
+    assert np.array_equal(a.policy, b.policy), np.max(np.abs(a.policy - b.policy))
+    assert np.array_equal(a.history["uhat"] * k, b.history["uhat"]) and np.array_equal(a.history["F"], b.history["F"])

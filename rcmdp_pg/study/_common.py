@@ -102,6 +102,15 @@ def _posint(v: Any, name: str) -> int:
     return int(v)
 
 
+def _meets_rounding(value: float, budget: float) -> bool:
+    """``value <= budget`` up to rounding: ``value - budget <= 1e-9 (|value| + |budget|)`` (relative to both).
+
+    The earlier ``budget (1 + 1e-9) + 1e-9`` had an absolute floor and, for a negative budget, moved the
+    threshold the wrong way.
+    """
+    return bool(float(value) - float(budget) <= 1e-9 * (abs(float(value)) + abs(float(budget))))
+
+
 def _real(v: Any, name: str, lo: float | None = None, hi: float | None = None, *, open_lo: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise ValueError(f"`{name}` must be a finite number, got {v!r}")

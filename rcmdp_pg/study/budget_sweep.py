@@ -32,7 +32,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from .._train import MAX_ITERATIONS
-from ._common import COLORS, PAPER_DOMAINS, _norm_domain, _posint, _real
+from ._common import COLORS, PAPER_DOMAINS, _meets_rounding, _norm_domain, _posint, _real
 from .budget import MAX_POSITIONS, budget_grid
 from .config import ALGORITHM_LABELS, COMPARE_ALGORITHMS, default_config
 from .stats import mean_ci, wilson_ci
@@ -211,8 +211,7 @@ class BudgetSweepResult:
                     "constraint_position": (r["constraint_upper"] - b["u_lo"]) / span if span > 0 else math.nan,
                     "certified_meets": bool(r["constraint_upper"] <= b["d0"]),
                     "true_meets": bool(r["true_constraint"] <= b["d0"]),
-                    "nominal_meets_own": bool(r["nominal_constraint"] <= _num(r.get("train_budget"), b["d0"])
-                                              * (1 + 1e-9) + 1e-9),
+                    "nominal_meets_own": _meets_rounding(r["nominal_constraint"], _num(r.get("train_budget"), b["d0"])),
                 })
         return out
 

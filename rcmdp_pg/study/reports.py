@@ -13,7 +13,7 @@ import numpy as np
 
 from rcmdp_lp import evaluate, robust_evaluate
 
-from ._common import LABELS
+from ._common import LABELS, _meets_rounding
 from .budget import BudgetChoice
 from .config import StudyConfig
 
@@ -185,7 +185,7 @@ _COLUMNS: list[tuple[str, str, Callable[[VariantReport], Any]]] = [
     ("true_meets", "true model meets d0", lambda r: bool(r.true_constraint <= r.d0)),
     ("train_budget", "budget trained against", lambda r: r.train_budget),
     ("nominal_meets_train_budget", "nominal value meets it", lambda r: "n/a" if not math.isfinite(r.train_budget)
-     else bool(r.nominal_constraint <= r.train_budget * (1 + 1e-9) + 1e-9)),
+     else _meets_rounding(r.nominal_constraint, r.train_budget)),
     ("posterior_constraint_mean", "posterior mean constraint", lambda r: r.posterior_constraint_mean),
     ("shifts_meeting", "demand shifts meeting d0", lambda r: r.shifts_meeting),
     ("shifts_mean_return", "mean return over shifts", lambda r: r.shifts_mean_return),
@@ -376,7 +376,8 @@ class StudyResult:
         nominal, true and worst-case values with :func:`rcmdp_lp.evaluate` /
         :func:`rcmdp_lp.robust_evaluate`, re-reads the CSV, and verifies the
         saved constraint certificates with :func:`rcmdp_lp.verify`
-        (relative tolerance ``tol``).
+        (tolerance ``tol`` relative to the larger of ``|value|`` and a
+        thousandth of the value scale ``(max - min) / (1 - gamma)`` of its cost).
         """
         from rcmdp_lp import load_model, load_policy
 
@@ -388,6 +389,10 @@ class StudyResult:
         rows = {r["variant"]: r for r in csv.DictReader(io.StringIO(Path(self.files["table_csv"]).read_text()))}
         verify = _verify_fn()
         from rcmdp_lp._certify import Certificate
+        from rcmdp_lp._firstorder import _data_scale
+
+        floor = {"c": 1e-3 * _data_scale(np.asarray(est.costs), est.gamma),
+                 "d": 1e-3 * _data_scale(np.asarray(est.constraint_costs), est.gamma)}
 
         for rep in self.variants:
             pi = load_policy(self.files[f"policy:{rep.row}"], est)
@@ -405,7 +410,7 @@ class StudyResult:
             }
             for k, v in checks.items():
                 got = float(row[k])
-                if not abs(got - v) <= tol * max(1.0, abs(v)):
+                if not abs(got - v) <= tol * max(abs(v), floor["d" if k.endswith("constraint") else "c"]):
                     fails.append(f"{rep.row}: {k} table {got!r} vs recomputed {v!r}")
             key = f"certificate:{rep.row}"
             if key in self.files and verify is not None:

@@ -241,7 +241,8 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
         reference = {"lower": float(ref.lower), "upper": float(ref.upper), "gap": float(ref.gap),
                      "status": ref.status, "method": ref.method, "boxes": int(ref.boxes),
                      "seconds": float(ref.seconds), "lam": float(ref.lam),
-                     "lagrangian_lower": float(ref.lagrangian_lower),
+                     "lagrangian_lower": float(ref.lagrangian_lower), "tol": float(ref.tol),
+                     "lower_check": ref.lower_check,
                      "candidates": "the trained robust-constrained policies"}
         if ref.policy is not None and math.isfinite(ref.upper):
             rp_pi = np.asarray(ref.policy)
@@ -292,7 +293,8 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
         reference["pg_robust_cost"] = rc.robust_cost
         reference["pg_gap_to_lower"] = rc.robust_cost - bracket[0]
         reference["pg_gap_to_upper"] = rc.robust_cost - bracket[1]
-        reference["pg_within_bracket"] = bool(bracket[0] - 1e-9 <= rc.robust_cost <= bracket[1] + 1e-9)
+        slack = 1e-9 * max(abs(bracket[0]), abs(bracket[1]))  # rounding of the two evaluations, relative
+        reference["pg_within_bracket"] = bool(bracket[0] - slack <= rc.robust_cost <= bracket[1] + slack)
 
     simulation = {"episodes": cfg.episodes, "horizon": horizon, "truncation_bound": trunc, "seed": sim_seed,
                   "max_abs_cost": cmax, "common_random_numbers": True, "posterior_prior": prior,
