@@ -136,7 +136,7 @@ def default_tol(model: RCMDP, *values: float) -> float:
     for v in values:
         if math.isfinite(v):
             scale = max(scale, abs(float(v)))
-    return DEFAULT_RTOL * scale
+    return max(DEFAULT_RTOL * scale, math.ulp(0.0))  # positive (Reference.check), also for subnormal costs
 
 
 @dataclass(frozen=True)
