@@ -762,3 +762,32 @@ def test_costs_and_radii_of_2_pow_53_and_above_certify(scale):
     whole = m.replace(ambiguity=L1Ball(scale))  # a radius beyond 2 is the whole simplex
     cw, c2 = certify(whole, pi), certify(m.replace(ambiguity=L1Ball(2.0)), pi)
     assert verify(whole, cw, policy=pi) and cw.lower <= c2.upper and c2.lower <= cw.upper, (cw, c2)
+
+
+@pytest.mark.parametrize("support_only", [False, True])
+def test_weighted_radius_zero_rows_give_tight_certificates(support_only):
+    """Review (differential cross-check): a WeightedL1Ball row of radius 0 took the compiled kernel's multiplier
+    0, whose dual bound is the whole simplex's max v, so one such row made the certificate loose (upper end
+    12.33 for a value of 5.55) and reference_optimum could not close ([7.579, 30.79], "incomplete"). Radius-0
+    rows now get the multiplier that makes the nominal dual-optimal. Independent routes: the same model with
+    L1Ball(0) (the same set: the nominal kernel) and robust_evaluate."""
+    from rcmdp_lp import certify, reference_optimum
+
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.0, 1.0]]])
+    m = RCMDP(transitions=P, costs=[[1.0, 2.0], [0.0, 0.5]], constraint_costs=[0.0, 1.0], budget=5.0, gamma=0.9,
+              initial=[1.0, 0.0], ambiguity=WeightedL1Ball(0.0, np.ones((2, 2, 2)), support_only=support_only))
+    pi = np.full((2, 2), 0.5)
+    for which in ("cost", "constraint"):
+        c = certify(m.replace(budget=100.0), pi, which=which)
+        v = robust_evaluate(m.replace(ambiguity=L1Ball(0.0)), pi, which=which).value
+        assert float(c.lower) <= v + 1e-12 and float(c.upper) - float(c.lower) <= 1e-12 * abs(v), (which, c, v)
+    ref = reference_optimum(m, time_limit=20, tol=1e-6)
+    ref0 = reference_optimum(m.replace(ambiguity=L1Ball(0.0)), time_limit=20, tol=1e-6)
+    assert ref.status == ref0.status == "optimal" and abs(ref.upper - ref0.upper) <= 1e-6, (ref, ref0)
+    # one row of radius 0 among rows of radius 0.2: still tight (against the L1 ball of the same radii)
+    rad = np.full((2, 2), 0.2)
+    rad[1, 0] = 0.0
+    mw = m.replace(ambiguity=WeightedL1Ball(rad, np.ones((2, 2, 2)), support_only=support_only), budget=100.0)
+    c = certify(mw, pi, which="cost")
+    v = robust_evaluate(mw.replace(ambiguity=L1Ball(rad, support_only=support_only)), pi).value
+    assert abs(float(c.upper) - v) <= 1e-9 * abs(v) and float(c.lower) <= v + 1e-12, (c, v)

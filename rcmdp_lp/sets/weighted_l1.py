@@ -183,6 +183,11 @@ def _weighted_float_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.nd
 
     The values are scaled to ``max |v| = 1`` first: the maximiser does not
     change under a positive scaling of ``v``, the multiplier scales with it.
+    Rows of radius 0 get the multiplier of :func:`_radius_zero_lam` from
+    either route: the compiled kernel returns ``lam = 0`` there (any
+    ``lam`` is optimal for its primal), and the dual bound at ``lam = 0``
+    is the whole simplex's ``max v``, so one such row made a certificate
+    loose (an upper end of 10.58 for a value of 5.99).
     """
     s = float(np.max(np.abs(v))) if v.size else 0.0
     s = s if s > 0 else 1.0
@@ -190,6 +195,10 @@ def _weighted_float_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.nd
         p_rows, lam = weighted_l1_worst(P, v / s, psi, W, support_only)
     else:
         p_rows, _, lam = _kernels.weighted_l1_rows(P, v / s, psi, W, support_only)
+        zero = np.asarray(psi) <= 0
+        if zero.any():
+            lam = np.array(lam, copy=True)
+            lam[zero] = _radius_zero_lam(P[zero], v / s, W[zero], support_only)
     return p_rows, lam * s
 
 
