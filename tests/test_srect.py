@@ -479,3 +479,25 @@ def test_epigraph_solver_on_srect_is_certified_and_near_the_best_policy():
     assert res.certificate.verdict == "meets"
     vhat = r.robust_evaluate(m, res.policy).value
     assert vhat <= min(feas) + 1e-3 * abs(min(feas)), (vhat, min(feas))
+
+
+def test_a_duplicated_action_weakens_the_s_rectangular_adversary():
+    """docs/sets.md: the state's budget is shared by the listed actions, so listing one twice lets a policy that
+    splits between the copies face a weaker worst case (2.5 -> 1.842 on this instance); an (s, a)-rectangular
+    ball does not change. Independent route: robust_evaluate of the split policy on the duplicated model."""
+    from rcmdp_lp import RCMDP, L1Ball, SRectL1Ball, robust_evaluate, solve_robust_mdp
+
+    P = np.array([[[0.8, 0.2], [0.3, 0.7]], [[0.5, 0.5], [0.1, 0.9]]])
+    c = np.array([[0.0, 0.3], [1.0, 0.8]])
+    m = RCMDP(transitions=P, costs=c, constraint_costs=np.zeros((2, 2)), budget=1.0, gamma=0.8,
+              initial=[1.0, 0.0], ambiguity=SRectL1Ball(0.6))
+    md = m.replace(transitions=np.concatenate([P, P[:, [0]]], 1), costs=np.concatenate([c, c[:, [0]]], 1),
+                   constraint_costs=np.zeros((2, 3)))
+    v, vd = solve_robust_mdp(m, certified=False).value, solve_robust_mdp(md, certified=False).value
+    assert abs(v - 2.5) <= 1e-9 and abs(vd - 1.8421052631578947) <= 1e-9, (v, vd)
+    split = robust_evaluate(md, np.array([[0.5, 0.0, 0.5]] * 2)).value
+    assert abs(split - vd) <= 1e-9 and robust_evaluate(md, np.array([[1.0, 0.0, 0.0]] * 2)).value > v - 1e-9
+    for mm in (m, md):  # the (s, a)-rectangular ball of the same per-row radius: no change
+        mm_l1 = mm.replace(ambiguity=L1Ball(0.6))
+        assert abs(solve_robust_mdp(mm_l1, certified=False).value
+                   - solve_robust_mdp(m.replace(ambiguity=L1Ball(0.6)), certified=False).value) <= 1e-9
