@@ -49,7 +49,7 @@ MAX_SEEDS = 100_000
 #: Most worker processes (``jobs``, ``--jobs``); a sweep never starts more workers than it has runs to compute.
 MAX_JOBS = 256
 
-RUN_FORMAT = "rcmdp-sweep-run-v1"
+RUN_FORMAT = "rcmdp-sweep-run-v2"  # v2: the reference runs use the relative default tol and keep it
 #: Fields of a run record that depend on timing or the machine, excluded by :func:`comparable`.
 VOLATILE = ("seconds", "cpu_seconds", "train_seconds", "pid")
 
@@ -330,7 +330,7 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
 
         ref = reference_optimum(est, time_limit=spec.reference_time)
         rec.update({"reference_lower": float(ref.lower), "reference_upper": float(ref.upper),
-                    "reference_status": ref.status, "policy": None})
+                    "reference_status": ref.status, "reference_tol": float(ref.tol), "policy": None})
         if ref.policy is not None and math.isfinite(ref.upper):
             pi = np.asarray(ref.policy)
             rec.update({"true_cost": evaluate(true_b, pi).value,

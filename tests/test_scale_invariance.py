@@ -193,8 +193,10 @@ def test_reference_search_is_the_same_in_other_units(k, kd):
     base = instance(1)
     m = base.replace(costs=np.asarray(base.costs) * k, constraint_costs=np.asarray(base.constraint_costs) * kd,
                      budget=base.budget * kd)
-    a = reference_optimum(base, time_limit=30, tol=1e-4)
-    b = reference_optimum(m, time_limit=30, tol=1e-4 * k)
+    # the heuristics start on wall time (after min(3 s, 5% of the limit)): off, so that a loaded machine
+    # cannot change the box count
+    a = reference_optimum(base, time_limit=30, tol=1e-4, epigraph=False, polish=False)
+    b = reference_optimum(m, time_limit=30, tol=1e-4 * k, epigraph=False, polish=False)
     assert a.status == b.status == "optimal" and a.boxes == b.boxes, (a.boxes, b.boxes)
     for x, y in ((a.lower, b.lower / k), (a.upper, b.upper / k)):
         assert abs(x - y) <= 1e-9 * abs(x), (k, kd, a.lower, a.upper, b.lower / k, b.upper / k)
@@ -220,8 +222,9 @@ def test_powers_of_two_take_bit_for_bit_the_same_steps(k, kd):
     assert b.vhat / k == a.vhat and b.lower_bound / k == a.lower_bound and b.uhat / kd == a.uhat
     for seed in (1, 5):
         base = instance(seed)
-        r0 = reference_optimum(base, time_limit=60, tol=1e-4)
-        r1 = reference_optimum(scaled(base), time_limit=60, tol=1e-4 * k)
+        # the heuristics start on wall time: off, as above (the epigraph solver's own steps are checked above)
+        r0 = reference_optimum(base, time_limit=60, tol=1e-4, epigraph=False, polish=False)
+        r1 = reference_optimum(scaled(base), time_limit=60, tol=1e-4 * k, epigraph=False, polish=False)
         assert r0.boxes == r1.boxes and r0.status == r1.status == "optimal", (seed, r0.boxes, r1.boxes)
         assert (r1.lower / k, r1.upper / k, r1.lagrangian_lower / k) == (r0.lower, r0.upper, r0.lagrangian_lower)
 
@@ -236,7 +239,8 @@ def test_reference_default_tol_is_relative(k):
 
     base = instance(1)
     m = base.replace(costs=np.asarray(base.costs) * k)
-    a, b = reference_optimum(base, time_limit=60), reference_optimum(m, time_limit=60)
+    kw = dict(time_limit=60, epigraph=False, polish=False)  # the heuristics start on wall time: off
+    a, b = reference_optimum(base, **kw), reference_optimum(m, **kw)
     assert a.boxes > 1, a  # the instance branches: a default that closed at the root would show here
     assert a.status == b.status == "optimal" and a.boxes == b.boxes, (k, a.boxes, b.boxes, b.status)
     assert b.tol / k == a.tol and (b.lower / k, b.upper / k) == (a.lower, a.upper), (k, a, b)

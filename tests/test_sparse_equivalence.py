@@ -288,7 +288,7 @@ def test_replace_rows_csr_full_and_compact_equal_the_dense_selection():
 def test_occupancy_lu_of_a_worst_case_kernel_does_not_fill_in(monkeypatch):
     """A worst-case kernel sends mass from every row to the state of largest value: a dense column of
     ``P^pi``, a dense row of its transpose. The occupancy solves factored the transpose, and SuperLU's column
-    ordering and pivoting filled in (2 million entries at S = 2,000 here; 29 million and 3.6 s per
+    ordering and pivoting filled in (634 thousand entries for 12 thousand nonzeros here; 29 million and 3.6 s per
     factorisation at S = 10^4, where one exact-gradient PG iteration took 1.6 s against the 1 s goal). Now
     they factor ``I - gamma P^pi`` and solve with its transpose: the factors stay within a few times nnz,
     and the solution equals the dense solve."""

@@ -187,7 +187,7 @@ def _weighted_float_rows(P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.nd
     either route: the compiled kernel returns ``lam = 0`` there (any
     ``lam`` is optimal for its primal), and the dual bound at ``lam = 0``
     is the whole simplex's ``max v``, so one such row made a certificate
-    loose (an upper end of 10.58 for a value of 5.99).
+    loose (an upper end of 12.33 for a value of 5.55).
     """
     s = float(np.max(np.abs(v))) if v.size else 0.0
     s = s if s > 0 else 1.0

@@ -102,13 +102,19 @@ def _posint(v: Any, name: str) -> int:
     return int(v)
 
 
-def _meets_rounding(value: float, budget: float) -> bool:
-    """``value <= budget`` up to rounding: ``value - budget <= 1e-9 (|value| + |budget|)`` (relative to both).
+def _meets_rounding(value: float, budget: float, *scales: float) -> bool:
+    """``value <= budget`` up to rounding: ``value - budget <= 1e-9 (|value| + |budget| + sum |scales|)``.
 
-    The earlier ``budget (1 + 1e-9) + 1e-9`` had an absolute floor and, for a negative budget, moved the
-    threshold the wrong way.
+    ``scales`` are other values of the same constraint (its range over policies, the policy's robust value),
+    so that a budget at 0 still allows a rounding error of the data's size; non-finite ones are ignored. A
+    budget of ``+inf`` is met by every finite value. The earlier ``budget (1 + 1e-9) + 1e-9`` had an absolute
+    floor and, for a negative budget, moved the threshold the wrong way.
     """
-    return bool(float(value) - float(budget) <= 1e-9 * (abs(float(value)) + abs(float(budget))))
+    value, budget = float(value), float(budget)
+    if budget == math.inf:
+        return not math.isnan(value)
+    s = sum(abs(float(x)) for x in scales if math.isfinite(float(x)))
+    return bool(value - budget <= 1e-9 * (abs(value) + abs(budget) + s))
 
 
 def _real(v: Any, name: str, lo: float | None = None, hi: float | None = None, *, open_lo: bool = False) -> float:

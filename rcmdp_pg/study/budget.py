@@ -57,10 +57,10 @@ class BudgetChoice:
     nominal_hi: float = math.nan
 
 
-
 def _d_scale(model: RCMDP) -> float:
     """``max|d| / (1 - gamma)``: the constraint values' scale (a budget "binds" when its range exceeds rounding)."""
     return float(np.max(np.abs(model.constraint_costs))) / (1.0 - model.gamma)
+
 
 def choose_budget(model: RCMDP, position: float = 0.5) -> BudgetChoice:
     """A budget that binds for the robust problem: between ``min_pi uhat`` and the robust cost optimum's ``uhat``.
@@ -95,7 +95,8 @@ def choose_budget(model: RCMDP, position: float = 0.5) -> BudgetChoice:
     u_hi = max(float(u_hi), u_lo)
     n_lo, n_hi = nominal_range(model)
     return BudgetChoice(d0=u_lo + position * (u_hi - u_lo), u_lo=u_lo, u_hi=u_hi, position=position,
-                        binds=bool(u_hi - u_lo > 1e-12 * (abs(u_lo) + abs(u_hi) + _d_scale(model))), nominal_d0=n_lo + position * (n_hi - n_lo),
+                        binds=bool(u_hi - u_lo > 1e-12 * (abs(u_lo) + abs(u_hi) + _d_scale(model))),
+                        nominal_d0=n_lo + position * (n_hi - n_lo),
                         nominal_lo=n_lo, nominal_hi=n_hi)
 
 

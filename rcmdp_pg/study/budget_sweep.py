@@ -211,7 +211,8 @@ class BudgetSweepResult:
                     "constraint_position": (r["constraint_upper"] - b["u_lo"]) / span if span > 0 else math.nan,
                     "certified_meets": bool(r["constraint_upper"] <= b["d0"]),
                     "true_meets": bool(r["true_constraint"] <= b["d0"]),
-                    "nominal_meets_own": _meets_rounding(r["nominal_constraint"], _num(r.get("train_budget"), b["d0"])),
+                    "nominal_meets_own": _meets_rounding(r["nominal_constraint"], _num(r.get("train_budget"), b["d0"]),
+                                                        b["u_lo"], b["u_hi"]),
                 })
         return out
 

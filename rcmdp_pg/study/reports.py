@@ -185,7 +185,7 @@ _COLUMNS: list[tuple[str, str, Callable[[VariantReport], Any]]] = [
     ("true_meets", "true model meets d0", lambda r: bool(r.true_constraint <= r.d0)),
     ("train_budget", "budget trained against", lambda r: r.train_budget),
     ("nominal_meets_train_budget", "nominal value meets it", lambda r: "n/a" if not math.isfinite(r.train_budget)
-     else _meets_rounding(r.nominal_constraint, r.train_budget)),
+     else _meets_rounding(r.nominal_constraint, r.train_budget, r.robust_constraint, r.true_constraint)),
     ("posterior_constraint_mean", "posterior mean constraint", lambda r: r.posterior_constraint_mean),
     ("shifts_meeting", "demand shifts meeting d0", lambda r: r.shifts_meeting),
     ("shifts_mean_return", "mean return over shifts", lambda r: r.shifts_mean_return),

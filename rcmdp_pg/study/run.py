@@ -31,6 +31,17 @@ _SHIFT_FRACTIONS = ((1 / 6, 1 / 8), (1 / 6, 1 / 6), (1 / 6, 1 / 4), (1 / 4, 1 / 
                     (1 / 3, 1 / 8), (1 / 3, 1 / 6), (1 / 3, 1 / 4))
 
 
+
+def _within_bracket(x: float, bracket: tuple[float, float], model: Any) -> bool:
+    """``lower <= x <= upper`` up to the rounding of the evaluations: ``1e-9`` of the finite ends' magnitude
+    (an infinite upper end, no feasible policy found, must not make the slack infinite) or of a thousandth of
+    the data's value scale (:func:`rcmdp_lp._firstorder._data_scale`), whichever is larger."""
+    from rcmdp_lp._firstorder import _data_scale
+
+    ends = [abs(float(e)) for e in bracket if math.isfinite(float(e))]
+    slack = 1e-9 * max(ends + [1e-3 * _data_scale(np.asarray(model.costs), model.gamma)])
+    return bool(bracket[0] - slack <= x <= bracket[1] + slack)
+
 def _shift_models(cfg: StudyConfig, d0: float) -> list[tuple[float, float, RCMDP]]:
     S = int(cfg.domain_kwargs.get("S", 20))
     rest = {k: v for k, v in cfg.domain_kwargs.items() if k not in ("S", "demand_mean", "demand_std", "budget")}
@@ -293,8 +304,7 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
         reference["pg_robust_cost"] = rc.robust_cost
         reference["pg_gap_to_lower"] = rc.robust_cost - bracket[0]
         reference["pg_gap_to_upper"] = rc.robust_cost - bracket[1]
-        slack = 1e-9 * max(abs(bracket[0]), abs(bracket[1]))  # rounding of the two evaluations, relative
-        reference["pg_within_bracket"] = bool(bracket[0] - slack <= rc.robust_cost <= bracket[1] + slack)
+        reference["pg_within_bracket"] = _within_bracket(rc.robust_cost, bracket, est)
 
     simulation = {"episodes": cfg.episodes, "horizon": horizon, "truncation_bound": trunc, "seed": sim_seed,
                   "max_abs_cost": cmax, "common_random_numbers": True, "posterior_prior": prior,
