@@ -226,7 +226,9 @@ class Reference:
         Where the certified policy came from: ``"root"`` (the root's mixture
         search), ``"bnb"`` (a box), ``"epigraph"``, ``"polish"`` (sequential
         linear programming from an incumbent), ``"candidate"`` (the
-        caller's), ``"none"``.
+        caller's), ``"repair"`` (the largest strictly feasible mixture of
+        the certified policy with a better candidate whose certificate
+        refuted it, on the budget within rounding), ``"none"``.
     epigraph : str
         The epigraph solver's outcome: ``"disabled"``, ``"not run"`` (the
         bracket closed first), its status and objective, or
@@ -938,6 +940,27 @@ class _Search:
         return child_boxes(lo, hi, int(s), int(a), float(mid))
 
 
+def _mixture_repair(search: _Search, base: np.ndarray, pi_b: np.ndarray, steps: int = 60) -> np.ndarray | None:
+    """The mixture ``(1 - t) base + t pi_b`` with the largest ``t`` whose float ``uhat`` is at most ``d0 - margin``.
+
+    Bisection on ``t`` (``base`` must meet that target itself; None otherwise, or when ``t = 0`` is the best).
+    """
+    target = search.m.budget - search.margin
+    if search.uhat(base, None)[0] > target:
+        return None
+    t_lo, t_hi = 0.0, 1.0
+    for _ in range(steps):
+        t = 0.5 * (t_lo + t_hi)
+        if search.uhat((1.0 - t) * base + t * pi_b, None)[0] <= target:
+            t_lo = t
+        else:
+            t_hi = t
+    if t_lo <= 0.0:
+        return None
+    mix = (1.0 - t_lo) * base + t_lo * pi_b
+    return mix / mix.sum(axis=1, keepdims=True)
+
+
 def _epigraph_incumbent(search: _Search, m: RCMDP, lower: float, seconds: float) -> str:
     """Run :func:`rcmdp_lp._epigraph.epigraph_solve` for ``seconds`` and add its policy as an incumbent.
 
@@ -1455,17 +1478,39 @@ def reference_optimum(
     upper = upper_float = math.inf
     uncertified = certify is None
     source = None
+    failed: list[tuple[float, np.ndarray]] = []  # better float candidates whose constraint certificate failed
     for val, pi, src in search.cands:
         if certify is None:
             policy, upper, upper_float, source = pi, val, val, src
             break
         c1 = certify(m, pi, which="constraint")
         if c1.verdict != "meets":
+            failed.append((val, pi))
             continue
         c2 = certify(m, pi, which="cost")
         policy, cert, ccert, upper_float, source = pi, c1, c2, val, src
         upper = _round_up(Fraction(c2.upper))
         break
+    if certify is not None and failed and upper - lower > tol:
+        # The best candidates were on the budget (within float rounding) and their exact certificates refuted
+        # them, e.g. a mixture exactly at d0 = min uhat + t (u_hi - u_lo): the search stopped on their float
+        # values before a strictly feasible mixture beside them became the incumbent. Repair: the largest
+        # mixture (1 - t) F + t pi_b with F the certified (or the uhat-minimising) policy and uhat at most
+        # d0 - margin, then its certificates (docs/reference.md, "The search", step 5).
+        base = policy if policy is not None else sol_d.policy
+        for val, pi_b in failed[:3]:
+            rep = _mixture_repair(search, base, pi_b)
+            if rep is None:
+                continue
+            c1 = certify(m, rep, which="constraint")
+            if c1.verdict != "meets":
+                continue
+            c2 = certify(m, rep, which="cost")
+            up = _round_up(Fraction(c2.upper))
+            if up < upper:
+                policy, cert, ccert, upper, source = rep, c1, c2, up, "repair"
+                upper_float = float(m.initial @ robust_values(m, m.costs, rep, None)[0])
+                break
     gap = upper - lower
     if policy is None:
         status = "no_feasible_policy"

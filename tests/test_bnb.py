@@ -318,3 +318,25 @@ def test_candidates_tighten_upper_and_infeasible_ones_are_ignored():
         reference_optimum(m, candidates=[np.full((2, 2), 0.5)])
     with pytest.raises(ValueError, match=r"`candidates` must be a sequence of \(S, A\) policies"):
         reference_optimum(m, candidates=best_pi)
+
+
+def test_a_refuted_on_budget_candidate_is_repaired_by_a_strictly_feasible_mixture():
+    """Re-review: one state, two actions, d0 exactly at the 50/50 mixture (choose_budget's midpoint). The
+    mixture on the budget is a candidate whose exact certificate refutes it (d0 is a rounding below its uhat);
+    the search stopped on its float value and certified only the pure cheap-constraint action: [0.2875,
+    0.4097], "incomplete". The repair certifies the largest strictly feasible mixture beside it. Independent
+    route: the closed form, vhat = (1 - t) c0 + t c1 over (1 - gamma) at the largest feasible t."""
+    from rcmdp_lp import certify
+    from rcmdp_pg.study.budget import choose_budget
+
+    m = RCMDP(transitions=np.ones((1, 2, 1)), costs=[[0.04097352, 0.01652764]],
+              constraint_costs=[[0.81327024, 0.91275558]], budget=1e9, gamma=0.9, initial=[1.0],
+              ambiguity=L1Ball(0.3))
+    m = m.replace(budget=choose_budget(m, 0.5).d0)
+    c, d = np.asarray(m.costs)[0], np.asarray(m.constraint_costs)[0]
+    t = (m.budget * (1 - m.gamma) - d[0]) / (d[1] - d[0])  # the mixture on the budget, about 0.5
+    opt = ((1 - t) * c[0] + t * c[1]) / (1 - m.gamma)
+    r = reference_optimum(m, time_limit=10)
+    assert r.status == "optimal" and r.check(m), r
+    assert r.lower <= opt + 1e-12 and r.upper - opt <= 1e-6 * opt, (r.lower, r.upper, opt)
+    assert certify(m, r.policy).verdict == "meets"

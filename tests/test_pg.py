@@ -123,12 +123,14 @@ def test_monte_carlo_gradient_is_unbiased(variant, adversary):
 
 @pytest.mark.slow
 def test_monte_carlo_training_agrees_with_exact(model0):
-    """Monte Carlo training (plain gradient, 1000 iterations of 2 x 64 episodes) ends near the
-    exact run. Stated tolerance: robust cost within 5% and robust constraint within 3% of d0;
-    in 5 seeds tried the MC iterate was within 4% / 1.5% (it is not converged: the plain
-    REINFORCE gradient at batch 64 is noisy and slow), the exact run is within 0.01%."""
+    """Monte Carlo training (plain gradient, 3000 iterations of 2 x 64 episodes) ends near the
+    exact run. Stated tolerance: robust cost within 5% and robust constraint within 3% of d0.
+    Measured on 8 seeds (2026-12-17): within 3.9% / 2.4% at 3000 iterations; at 1000 iterations
+    (this test's earlier setting) the constraint was 3.2% over d0 on 2 of the 8 seeds, seed 3 among
+    them, and the test failed (the iterate is not converged: the plain REINFORCE gradient at batch
+    64 is noisy and slow). The exact run is within 0.01%."""
     ex = train(model0, variant="robust-constrained", iterations=1500)
-    mc = train(model0, variant="robust-constrained", gradient="monte-carlo", rng=3)
+    mc = train(model0, variant="robust-constrained", gradient="monte-carlo", rng=3, iterations=3000)
     v_ex = robust_evaluate(model0, ex.policy).value
     v_mc = robust_evaluate(model0, mc.policy).value
     u_mc = robust_evaluate(model0, mc.policy, which="constraint").value

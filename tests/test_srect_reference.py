@@ -125,7 +125,9 @@ def test_bracket_contains_brute_force_optimum_and_closes(seed, S):
     opt, pi_bf = _brute_force(m)
     slow = (seed, S) in SLOW_CASES  # 7-25 s each at load 6-8 (validation/results/srect_reference.md)
     t0 = time.perf_counter()
-    ref = r.reference_optimum(m, time_limit=40.0 if slow else 20.0, tol=8e-4 * abs(opt))
+    # tol 1e-4 relative (it was 8e-4, and the bound below then asked more than the search promised: seed 8,
+    # S = 3 stopped 1.2e-4 above brute force, within its tol; at 1e-4 the eight cases close in 0.1-4.3 s)
+    ref = r.reference_optimum(m, time_limit=40.0 if slow else 20.0, tol=1e-4 * abs(opt))
     seconds = time.perf_counter() - t0
     msg = f"seed={seed} S={S} bracket=[{ref.lower!r}, {ref.upper!r}] brute force={opt!r} {ref.status} " \
           f"{ref.lower_check} boxes={ref.boxes} {seconds:.1f}s"
@@ -134,8 +136,9 @@ def test_bracket_contains_brute_force_optimum_and_closes(seed, S):
     assert r.verify(m, ref.cost_certificate), msg
     # the bracket holds the optimum: lower <= OPT <= the best feasible grid policy's value
     assert ref.lower <= opt + 1e-12 * abs(opt), msg
-    # and the search is not worse than brute force (the grid's spacing is far below 1e-3 here)
-    assert ref.upper <= opt + 1e-4 * abs(opt), msg
+    # and the search's policy is not worse than brute force by more than 1e-5 (a tenth of its tol: measured at
+    # most 1.5e-6 above, mostly below: the grid's spacing is coarser than the search's answer)
+    assert ref.upper <= opt + 1e-5 * abs(opt), msg
     # it closes: gap <= 1e-3 relative, within a few seconds
     assert ref.gap <= 1e-3 * abs(ref.upper), msg
     assert seconds < (60.0 if slow else 15.0), msg
