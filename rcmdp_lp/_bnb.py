@@ -130,9 +130,9 @@ def default_tol(model: RCMDP, *values: float) -> float:
     is near 0. Every term scales with the costs, so the same model in other units stops at the same point
     (an absolute default of 1e-4 closed every box at the root with costs of order 1e-9).
     """
-    from ._firstorder import _data_scale
+    from ._firstorder import value_floor
 
-    scale = 1e-3 * _data_scale(np.asarray(model.costs), model.gamma)
+    scale = value_floor(model)
     for v in values:
         if math.isfinite(v):
             scale = max(scale, abs(float(v)))
@@ -940,27 +940,6 @@ class _Search:
         return child_boxes(lo, hi, int(s), int(a), float(mid))
 
 
-def _mixture_repair(search: _Search, base: np.ndarray, pi_b: np.ndarray, steps: int = 60) -> np.ndarray | None:
-    """The mixture ``(1 - t) base + t pi_b`` with the largest ``t`` whose float ``uhat`` is at most ``d0 - margin``.
-
-    Bisection on ``t`` (``base`` must meet that target itself; None otherwise, or when ``t = 0`` is the best).
-    """
-    target = search.m.budget - search.margin
-    if search.uhat(base, None)[0] > target:
-        return None
-    t_lo, t_hi = 0.0, 1.0
-    for _ in range(steps):
-        t = 0.5 * (t_lo + t_hi)
-        if search.uhat((1.0 - t) * base + t * pi_b, None)[0] <= target:
-            t_lo = t
-        else:
-            t_hi = t
-    if t_lo <= 0.0:
-        return None
-    mix = (1.0 - t_lo) * base + t_lo * pi_b
-    return mix / mix.sum(axis=1, keepdims=True)
-
-
 def _epigraph_incumbent(search: _Search, m: RCMDP, lower: float, seconds: float) -> str:
     """Run :func:`rcmdp_lp._epigraph.epigraph_solve` for ``seconds`` and add its policy as an incumbent.
 
@@ -1498,8 +1477,13 @@ def reference_optimum(
         # mixture (1 - t) F + t pi_b with F the certified (or the uhat-minimising) policy and uhat at most
         # d0 - margin, then its certificates (docs/reference.md, "The search", step 5).
         base = policy if policy is not None else sol_d.policy
-        for val, pi_b in failed[:3]:
-            rep = _mixture_repair(search, base, pi_b)
+        target = m.budget - search.margin
+        u_base, K_base = search.uhat(base, None)
+        for val, pi_b in failed[:3] if u_base <= target else ():
+            u_b = search.uhat(pi_b, None)[0]
+            if u_b <= target:  # strictly feasible in floats yet refuted: no mixture to move along
+                continue
+            rep = search.falsi(base, u_base, K_base, pi_b, u_b)[0]  # the mixtures' regula falsi (step 2)
             if rep is None:
                 continue
             c1 = certify(m, rep, which="constraint")

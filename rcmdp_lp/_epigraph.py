@@ -64,6 +64,7 @@ from scipy.sparse import linalg as splinalg
 
 from ._adversary import policy_matrix_csr
 from ._epigraph_kernels import _prox_dual_nb, warm_up
+from ._firstorder import value_floor
 from ._mdp import box_pi, full_box, occupancy, robust_values
 from ._model import RCMDP
 from ._validation import as_float_array, as_rng
@@ -255,14 +256,6 @@ def _equal(K: Any, J: Any) -> bool:
 
 def _same(K: Any, Ks: list) -> bool:
     return any(_equal(K, J) for J in Ks)
-
-
-def value_floor(model: RCMDP) -> float:
-    """A thousandth of the costs' value scale ``(max c - min c) / (1 - gamma)``: where a relative test
-    would divide by a value near 0, this is the smallest scale it uses (so it is the same in any units)."""
-    from ._firstorder import _data_scale
-
-    return 1e-3 * _data_scale(np.asarray(model.costs), model.gamma)
 
 
 def inner_solve(

@@ -41,6 +41,17 @@ def _data_scale(c: np.ndarray, gamma: float) -> float:
     return (span if span > 0 else 1.0) / (1.0 - gamma)
 
 
+def value_floor(model: RCMDP, costs: np.ndarray | None = None) -> float:
+    """A thousandth of a cost's value scale :func:`_data_scale` (default: ``model.costs``; internal).
+
+    Where a relative test would divide by a value near 0, this is the smallest scale it uses, so that the
+    same model in other units takes the same steps (the epigraph solver's floors and stopping rule, the
+    reference search's default ``tol``, the study's rounding slacks).
+    """
+    c = model.costs if costs is None else costs
+    return 1e-3 * _data_scale(np.asarray(c), model.gamma)
+
+
 def _value_scale(c: np.ndarray, gamma: float, pi: np.ndarray, reached: np.ndarray) -> float:
     """The tolerances' scale for the cost ``c``: the spread of the costs the policy pays where it goes.
 

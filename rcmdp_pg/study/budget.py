@@ -57,11 +57,6 @@ class BudgetChoice:
     nominal_hi: float = math.nan
 
 
-def _d_scale(model: RCMDP) -> float:
-    """``max|d| / (1 - gamma)``: the constraint values' scale (a budget "binds" when its range exceeds rounding)."""
-    return float(np.max(np.abs(model.constraint_costs))) / (1.0 - model.gamma)
-
-
 def choose_budget(model: RCMDP, position: float = 0.5) -> BudgetChoice:
     """A budget that binds for the robust problem: between ``min_pi uhat`` and the robust cost optimum's ``uhat``.
 
@@ -86,6 +81,7 @@ def choose_budget(model: RCMDP, position: float = 0.5) -> BudgetChoice:
     if not isinstance(model, RCMDP):
         raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
     position = _real(position, "position", 0.0, 1.0, open_lo=True)
+    from rcmdp_lp._firstorder import _data_scale
     from rcmdp_lp._reference import solve_robust_mdp
 
     lo = solve_robust_mdp(model, which="constraint", certified=False)
@@ -94,8 +90,9 @@ def choose_budget(model: RCMDP, position: float = 0.5) -> BudgetChoice:
     u_lo = float(lo.value)
     u_hi = max(float(u_hi), u_lo)
     n_lo, n_hi = nominal_range(model)
+    v_d = _data_scale(np.asarray(model.constraint_costs), model.gamma)  # the constraint's value scale
     return BudgetChoice(d0=u_lo + position * (u_hi - u_lo), u_lo=u_lo, u_hi=u_hi, position=position,
-                        binds=bool(u_hi - u_lo > 1e-12 * (abs(u_lo) + abs(u_hi) + _d_scale(model))),
+                        binds=bool(u_hi - u_lo > 1e-12 * (abs(u_lo) + abs(u_hi) + v_d)),
                         nominal_d0=n_lo + position * (n_hi - n_lo),
                         nominal_lo=n_lo, nominal_hi=n_hi)
 

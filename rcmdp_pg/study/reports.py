@@ -389,10 +389,9 @@ class StudyResult:
         rows = {r["variant"]: r for r in csv.DictReader(io.StringIO(Path(self.files["table_csv"]).read_text()))}
         verify = _verify_fn()
         from rcmdp_lp._certify import Certificate
-        from rcmdp_lp._firstorder import _data_scale
+        from rcmdp_lp._firstorder import value_floor
 
-        floor = {"c": 1e-3 * _data_scale(np.asarray(est.costs), est.gamma),
-                 "d": 1e-3 * _data_scale(np.asarray(est.constraint_costs), est.gamma)}
+        floor = {"c": value_floor(est), "d": value_floor(est, est.constraint_costs)}
 
         for rep in self.variants:
             pi = load_policy(self.files[f"policy:{rep.row}"], est)

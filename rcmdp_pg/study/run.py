@@ -35,11 +35,11 @@ _SHIFT_FRACTIONS = ((1 / 6, 1 / 8), (1 / 6, 1 / 6), (1 / 6, 1 / 4), (1 / 4, 1 / 
 def _within_bracket(x: float, bracket: tuple[float, float], model: Any) -> bool:
     """``lower <= x <= upper`` up to the rounding of the evaluations: ``1e-9`` of the finite ends' magnitude
     (an infinite upper end, no feasible policy found, must not make the slack infinite) or of a thousandth of
-    the data's value scale (:func:`rcmdp_lp._firstorder._data_scale`), whichever is larger."""
-    from rcmdp_lp._firstorder import _data_scale
+    the data's value scale (:func:`rcmdp_lp._firstorder.value_floor`), whichever is larger."""
+    from rcmdp_lp._firstorder import value_floor
 
     ends = [abs(float(e)) for e in bracket if math.isfinite(float(e))]
-    slack = 1e-9 * max(ends + [1e-3 * _data_scale(np.asarray(model.costs), model.gamma)])
+    slack = 1e-9 * max(ends + [value_floor(model)])
     return bool(bracket[0] - slack <= x <= bracket[1] + slack)
 
 def _shift_models(cfg: StudyConfig, d0: float) -> list[tuple[float, float, RCMDP]]:
