@@ -105,6 +105,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+from ._errors import RcmdpError
 from ._mdp import policy_values
 from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_values, worst
 from ._evaluate import check_policy
@@ -361,8 +362,11 @@ class Reference:
             try:
                 if self._check(form, bool(tree), deadline):
                     return True
-            except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
-                continue  # fields that cannot be re-derived prove nothing (a file may hold anything)
+            except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError,
+                    RcmdpError):
+                # fields that cannot be re-derived prove nothing (a file may hold anything); a solver that
+                # fails on a box the file holds (the s-rectangular row LP) proves nothing either
+                continue
         return False
 
     def _check(self, model: RCMDP, tree: bool, deadline: float | None) -> bool:

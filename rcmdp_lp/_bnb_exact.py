@@ -90,6 +90,17 @@ class ExactBoxChecker:
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
         m = self.m
+        # an empty box first, in exact arithmetic: a set's own row values (an LP for s-rectangular sets) need
+        # not exist on it, and a tree read from a file may hold any box (a child on an empty side of its split)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ValueError("a box's bounds must be finite")  # proves nothing (callers give False)
+        if np.any(lo > hi):
+            return None
+        los_all = [[_fmpq(*x.as_integer_ratio()) for x in row] for row in lo.tolist()]
+        his_all = [[_fmpq(*x.as_integer_ratio()) for x in row] for row in hi.tolist()]
+        for los, his in zip(los_all, his_all):
+            if sum(los, Q(0)) > 1 or sum(his, Q(0)) < 1:
+                return None
         cost_f = m.constraint_costs if constraint else m.costs + lam * m.constraint_costs
         # one kernel exactly inside the set (row-wise sets: the exact worst rows; s-rectangular: docs/reference.md)
         num, den = m.ambiguity.exact_box_row_values(self.X, m, np.asarray(cost_f, dtype=np.float64), lo, hi,
@@ -106,11 +117,7 @@ class ExactBoxChecker:
             qf[s] = [int(x.p) / int(x.q) for x in row]
         r = None
         for s in range(S):
-            los = [_fmpq(*x.as_integer_ratio()) for x in lo[s].tolist()]
-            his = [_fmpq(*x.as_integer_ratio()) for x in hi[s].tolist()]
-            tot_lo = sum(los, Q(0))
-            if tot_lo > 1 or sum(his, Q(0)) < 1:
-                return None
+            los, his = los_all[s], his_all[s]
             # mu: q of the action where the float greedy fill stops
             rest = 1.0 - float(lo[s].sum())
             mu_a = int(np.argmin(qf[s]))

@@ -234,13 +234,26 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
     # the tree's shape: node 0 the box of all policies, parents first, one child per side at most
     if p.parent[0] != -1 or not (np.all(p.lo[0] == 0.0) and np.all(p.hi[0] == 1.0)):
         return -math.inf
-    kids: dict[int, dict[int, int]] = {}
-    for i in range(1, n):
-        par, sd = int(p.parent[i]), int(p.side[i])
-        if not 0 <= par < i or sd not in (0, 1) or sd in kids.setdefault(par, {}):
-            return -math.inf
-        kids[par][sd] = i
-    if np.any(p.pruned[list(kids)]) if kids else False:  # a pruned box is not split
+
+    def late() -> bool:
+        return deadline is not None and time.perf_counter() > deadline
+
+    # the children of each node, at most one per side (vectorised: a file may declare millions of nodes)
+    idx = np.arange(1, n)
+    par_a = np.asarray(p.parent[1:])
+    side_a = np.asarray(p.side[1:])
+    if par_a.dtype.kind not in "iu" or side_a.dtype.kind not in "iu":
+        return -math.inf
+    if not (np.all((par_a >= 0) & (par_a < idx)) and np.all((side_a == 0) | (side_a == 1))):
+        return -math.inf
+    child = np.full((n, 2), -1, dtype=np.int64)
+    child[par_a, side_a] = idx
+    if int(np.count_nonzero(child >= 0)) != n - 1:  # two children on one side of a split
+        return -math.inf
+    split_nodes = np.nonzero(np.any(child >= 0, axis=1))[0]
+    if np.any(np.asarray(p.pruned)[split_nodes]):  # a pruned box is not split
+        return -math.inf
+    if late():
         return -math.inf
 
     def split_holds(par: int) -> bool:
@@ -254,8 +267,8 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         other = np.ones(S, dtype=bool)
         other[s] = False
         for sd in (0, 1):
-            c = kids[par].get(sd)
-            if c is None:
+            c = int(child[par, sd])
+            if c < 0:
                 if not _side_holds(p.lo[par][s], p.hi[par][s], a, mid, sd, None, None):
                     return False
                 continue
@@ -273,6 +286,8 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
     t_out = np.zeros(n, dtype=np.int64)
     clock, stack = 0, [(0, False)]
     while stack:
+        if not clock & 0xFFFF and late():
+            return -math.inf  # out of time: not proven (the walk is O(nodes), a file may declare millions)
         node, done = stack.pop()
         if done:
             t_out[node] = clock
@@ -281,7 +296,7 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         t_in[node] = clock
         clock += 1
         stack.append((node, True))
-        stack.extend((c, False) for c in kids.get(node, {}).values())
+        stack.extend((int(c), False) for c in child[node] if c >= 0)
 
     def ancestor_or_self(anc: int, i: int) -> bool:
         return bool(t_in[anc] <= t_in[i] and t_out[i] <= t_out[anc])
@@ -329,14 +344,14 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         if deadline is not None and time.perf_counter() > deadline:
             return -math.inf  # out of time: not proven
         b, i = heapq.heappop(frontier)
-        if i not in kids:
+        if child[i, 0] < 0 and child[i, 1] < 0:
             reached = min(reached, b)
             if target is not None and reached < target:
                 return reached  # a leaf below the claim: the claim is not proven
             continue
         if not split_holds(i):
             return -math.inf
-        for c in kids[i].values():
+        for c in sorted(int(x) for x in child[i] if x >= 0):
             if p.pruned[c]:
                 held = prune_holds(c)
                 if held is None:
