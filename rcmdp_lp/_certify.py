@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ._errors import RcmdpError
-from ._limits import MAX_FILE_BYTES, check_max_bytes, rational_digit_limit, unique_keys
+from ._limits import MAX_FILE_BYTES, check_max_bytes, json_cost_error, rational_digit_limit, unique_keys
 from ._evaluate import check_policy, model_rows, robust_evaluate
 from ._exact import _flint
 from ._exact import QA, RowQ, ceil_dyadic, exact_initial, matvec, solve
@@ -382,19 +382,23 @@ class Certificate:
         :func:`rcmdp_lp.verify_report` applies the tighter limit of the model
         it verifies against.
 
-        Memory: without a model the JSON cannot be counted before it is
-        parsed, and ``json.loads`` can hold up to about 50 bytes per byte of
-        hostile text (a 256 MiB file of empty arrays: more than 10 GB). For text
-        from an untrusted source, check it with
-        :func:`rcmdp_lp.verify_report` (or ``rcmdp verify``), which counts
-        the arrays, strings and numbers an ``(S, A)`` model's certificate can
-        hold before parsing, or pass a ``max_bytes`` sized to the model.
+        Memory: ``json.loads`` can take 30-50 bytes per byte of hostile text
+        (a file of empty arrays), so the text is refused before it is parsed
+        when its counted values would cost more than 20 bytes per byte
+        (:func:`rcmdp_lp._limits.json_cost_error`; a certificate needs 2-5).
+        That still allows about 20 times ``max_bytes``: for text from
+        an untrusted source, check it with :func:`rcmdp_lp.verify_report`
+        (or ``rcmdp verify``), which counts the arrays, strings and numbers
+        an ``(S, A)`` model's certificate can hold before parsing, or pass a
+        ``max_bytes`` sized to the model.
         """
         if not isinstance(text, (str, bytes)):
             raise ValueError(f"`text` must be a JSON string, got {type(text).__name__}")
         limit = MAX_FILE_BYTES if max_bytes is None else check_max_bytes(max_bytes)
         if len(text) > limit:
             raise ValueError(f"`text` has {len(text):,} bytes, more than the limit of {limit:,}")
+        if why := json_cost_error(text):  # json.loads could cost gigabytes (a file of empty arrays)
+            raise ValueError(f"`text` refused before parsing: {why}")
         try:
             d = json.loads(text, object_pairs_hook=unique_keys)
         except json.JSONDecodeError as exc:

@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     model = load_model(Path(args.model))
-    ref = load_reference(Path(args.reference), max_bytes=args.max_bytes)
+    ref = load_reference(Path(args.reference), max_bytes=args.max_bytes, model=model)  # certificates counted for MODEL
     digests = _cert_digests(ref)
     other = bool(digests) and matching_form(model, ref).digest() not in digests  # (either form of MODEL)
     t1 = time.perf_counter()

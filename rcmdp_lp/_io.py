@@ -120,7 +120,8 @@ from typing import Any
 
 import numpy as np
 
-from ._limits import InputTooLarge, check_regular, read_regular, unique_keys
+from ._limits import (MAX_FILE_BYTES, InputTooLarge, check_max_bytes, check_regular, json_cost_error, read_regular,
+                      unique_keys)
 from ._model import RCMDP
 from ._sets import ambiguity_from_dict
 from .sets import registered
@@ -325,7 +326,13 @@ def read_text(path: Path, max_bytes: int | None = None) -> str:
 
 
 def parse_json(text: str, path: Path | str) -> Any:
-    """``json.loads`` whose every failure is a ``ValueError`` naming ``path``."""
+    """``json.loads`` whose every failure is a ``ValueError`` naming ``path``.
+
+    The text is refused before it is parsed when parsing would cost more memory than such a file can
+    need (:func:`rcmdp_lp._limits.json_cost_error`: a file of empty arrays costs 24 bytes per byte).
+    """
+    if why := json_cost_error(text):
+        raise InputTooLarge(f"{path}: refused before parsing: {why}")
     try:
         return json.loads(text, object_pairs_hook=unique_keys)
     except json.JSONDecodeError as exc:
@@ -387,10 +394,12 @@ class _NpzCache:
     at its header.
     """
 
-    def __init__(self, json_path: Path, max_entries: int) -> None:
+    def __init__(self, json_path: Path, max_entries: int, max_bytes: int = MAX_FILE_BYTES) -> None:
         self.json_path = json_path
         self.base = json_path.parent
         self.max_entries = max_entries
+        self.max_bytes = max_bytes
+        self.left = max_bytes  # bytes the model's arrays may still inflate to, in all
         self.archives: dict[str, zipfile.ZipFile] = {}
 
     def _target(self, name: str, field: str) -> Path:
@@ -441,7 +450,10 @@ class _NpzCache:
         info = arc.getinfo(members[key])
         try:
             with arc.open(info) as fh:
-                return _read_npy(fh, self.max_entries if max_entries is None else max_entries, info.file_size)
+                arr = _read_npy(fh, self.max_entries if max_entries is None else max_entries, info.file_size,
+                                self.left, self.max_bytes)
+            self.left -= arr.nbytes
+            return arr
         except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
             raise ValueError(f"{shown}: array {key[:80]!r} is not a readable numeric array ({exc}); "
                              f"referenced by `{field}` in {self.json_path}") from None
@@ -504,9 +516,11 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
         directory (absolute paths, ``..`` and symlinks that lead outside it
         are refused).
     max_bytes : int, optional
-        Most bytes read from the JSON file (default
-        :data:`rcmdp_lp._limits.MAX_FILE_BYTES`, 256 MiB). Arrays in a
-        ``.npz`` are bounded by the shapes that ``S`` and ``A`` allow.
+        Most bytes read from the JSON file, and most bytes the arrays of its
+        ``.npz`` sibling may inflate to in all (default
+        :data:`rcmdp_lp._limits.MAX_FILE_BYTES`, 256 MiB, each). Each array
+        is also bounded by the shape that ``S`` and ``A`` allow, checked at
+        its header before it is decompressed.
 
     Returns
     -------
@@ -561,7 +575,8 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
     if not isinstance(amb_doc, dict):
         raise ValueError(f"{path}: `ambiguity` must be an object like "
                          f'{{"kind": "l1", "radius": 0.1, "support_only": false}}, got {amb_doc!r}')
-    cache = _NpzCache(path, max_entries=min(S * A * S, MAX_NPZ_ENTRIES))
+    cache = _NpzCache(path, max_entries=min(S * A * S, MAX_NPZ_ENTRIES),
+                      max_bytes=MAX_FILE_BYTES if max_bytes is None else check_max_bytes(max_bytes))
     try:
         arrays: dict[str, Any] = {}
         for key in _ARRAY_FIELDS:
@@ -777,13 +792,16 @@ def save_model(model: RCMDP, path: PathLike, *, npz: bool | None = None, descrip
     return path
 
 
-def _read_npy(fh: Any, most: int, size: int) -> np.ndarray:
+def _read_npy(fh: Any, most: int, size: int, left: int | None = None, total: int | None = None) -> np.ndarray:
     """One ``.npy`` array from a binary stream of ``size`` bytes, its header checked before any data is read.
 
-    Plain numeric dtypes only (pickles refused), at most ``most`` entries, and
-    a stream no larger than the shape needs (an archive member that inflates
-    beyond it is refused); a header that declares more data than the stream
-    holds is "truncated data", found without allocating the declared size.
+    Plain numeric dtypes only (pickles refused), at most ``most`` entries, at
+    most ``left`` bytes of data (what is left of the ``total`` that all the
+    model's arrays may inflate to), and a stream no larger than the shape
+    needs (an archive member that inflates beyond it is refused); a header
+    that declares more data than the stream holds is "truncated data", found
+    without allocating the declared size. The data is read once into the
+    array's own buffer (no second copy).
     """
     version = np.lib.format.read_magic(fh)
     if version == (1, 0):
@@ -803,11 +821,19 @@ def _read_npy(fh: Any, most: int, size: int) -> np.ndarray:
                          "this field can have")
     if size > nbytes + 65536:
         raise ValueError(f"it inflates to {size:,} bytes, more than its shape {shape} needs")
-    data = fh.read(nbytes)
-    if len(data) != nbytes:
-        raise ValueError("truncated data")
-    arr = np.frombuffer(data, dtype=dtype)
-    return arr.reshape(shape, order="F" if fortran else "C").copy()
+    if left is not None and nbytes > left:
+        raise InputTooLarge(f"its header declares {nbytes:,} bytes of data, more than the {max(left, 0):,} left of "
+                            f"the {total:,} bytes a model's .npz arrays may inflate to in all (raise it with "
+                            f"load_model(path, max_bytes=...) if the file is trusted)")
+    buf = bytearray(nbytes)
+    view, got = memoryview(buf), 0
+    while got < nbytes:
+        n = fh.readinto(view[got:])
+        if not n:
+            raise ValueError("truncated data")
+        got += n
+    arr = np.frombuffer(buf, dtype=dtype)  # writeable: it owns the bytearray
+    return arr.reshape(shape, order="F" if fortran else "C")
 
 
 # ---------------------------------------------------------------------------

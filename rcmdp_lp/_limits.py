@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["MAX_FILE_BYTES", "read_regular", "check_regular", "rational_digit_limit", "model_bits", "InputTooLarge",
-           "unique_keys", "certificate_count_error"]
+           "unique_keys", "certificate_count_error", "json_cost_error", "JSON_BYTES_PER_BYTE"]
 
 #: Default cap on the bytes read from one file (model JSON, policy, certificate): 256 MiB.
 MAX_FILE_BYTES = 256 * 2**20
@@ -45,6 +45,41 @@ def unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
             raise ValueError(f"duplicate key {k[:60]!r} in a JSON object")
         out[k] = v
     return out
+
+
+#: Most memory ``json.loads`` may be expected to take per byte of text (:func:`json_cost_error`).
+JSON_BYTES_PER_BYTE = 20
+
+
+def json_cost_error(text: str | bytes) -> str | None:
+    """Why parsing ``text`` would cost too much memory, judged before it is parsed; ``None`` if it would not.
+
+    ``json.loads`` builds a Python object per value: about 100 bytes for an array or object, about 60 for
+    a short string, up to 36 for a number. A file of empty arrays (``[],[],...``) costs 30-50 bytes per
+    byte of text (measured: 925 MB for 30 MB), while the files the toolkit writes (model and policy JSON,
+    certificates, configurations, results) cost 1-5 by this count. The values are counted with
+    ``str.count`` (brackets, quotes, commas, colons; no parsing), their cost estimated as ``72 containers
+    + 60 strings + 12 others``, and the text refused when that exceeds :data:`JSON_BYTES_PER_BYTE` bytes
+    per byte plus 1 MiB. This is a coarse guard, not a bound tied to the model: the densest text it lets
+    through (compact two-entry integer rows, ``[0,1],[1,0],...``) still costs about 20 bytes per byte,
+    so memory stays within about 20 times the size limit (``max_bytes``). Certificates checked against
+    a model are counted exactly (:func:`certificate_count_error`).
+    """
+    b = isinstance(text, bytes)
+
+    def cnt(ch: str) -> int:
+        return text.count(ch.encode()) if b else text.count(ch)  # type: ignore[arg-type]
+
+    containers = cnt("[") + cnt("{")
+    strings = cnt('"') // 2
+    values = cnt(",") + containers - cnt("[]") - cnt("{}") + 1 + cnt(":")
+    others = max(values - containers - strings, 0)
+    cost = 72 * containers + 60 * strings + 12 * others
+    if cost > JSON_BYTES_PER_BYTE * len(text) + 2**20:
+        return (f"about {containers:,} JSON arrays and objects, {strings:,} strings and {others:,} other values, "
+                f"which would take about {cost / 2**20:,.0f} MiB to parse ({cost / max(len(text), 1):.0f} bytes per "
+                f"byte of text; the toolkit's files need at most {JSON_BYTES_PER_BYTE})")
+    return None
 
 
 class InputTooLarge(ValueError):

@@ -239,7 +239,7 @@ def _shape(path: Path, name: str, arr: np.ndarray, shape: tuple[int, ...]) -> np
     return arr
 
 
-def load_reference(path: Any, *, max_bytes: int | None = None) -> Any:
+def load_reference(path: Any, *, max_bytes: int | None = None, model: Any = None) -> Any:
     """Read a reference file written by :func:`save_reference`; ``ValueError`` names what is wrong.
 
     Parameters
@@ -249,6 +249,11 @@ def load_reference(path: Any, *, max_bytes: int | None = None) -> Any:
     max_bytes : int, optional
         Most bytes read from the file, and most bytes its members may inflate to in all (default
         :data:`MAX_REFERENCE_BYTES`, 1 GiB).
+    model : RCMDP, optional
+        The model the reference is about. Given, the file's ``(S, A)`` must be the model's, checked
+        before any member is read, so that its certificates are counted before parsing against the
+        real model's size (without it, against the ``(S, A)`` the file declares, which a hostile
+        file may set to ``10^7``; ``rcmdp check-reference`` passes its MODEL).
 
     Returns
     -------
@@ -291,6 +296,14 @@ def load_reference(path: Any, *, max_bytes: int | None = None) -> Any:
     for k, v in (("S", S), ("A", A)):
         if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_DIM:
             raise ValueError(f"{p}: `{k}` must be an integer from 0 to {MAX_DIM:,}, got {v!r:.60}")
+    if model is not None:
+        from ._model import RCMDP
+
+        if not isinstance(model, RCMDP):
+            raise ValueError(f"`model` must be an RCMDP or None, got {type(model).__name__}")
+        if S and (S, A) != (model.S, model.A):
+            raise ValueError(f"{p}: the reference is about a model with (S, A) = ({S}, {A}), the model given has "
+                             f"({model.S}, {model.A})")
     digest = meta["model_digest"]
     if digest is not None and not (isinstance(digest, str) and len(digest) == 64
                                    and all(ch in "0123456789abcdef" for ch in digest)):

@@ -26,8 +26,9 @@ or ``OSError``, e.g. from :func:`rcmdp_lp.load_model`); :func:`main` then
 prints one line ``rcmdp: error: <file>: <problem>`` on stderr and returns 2,
 never a traceback. Usage errors (unknown option, missing argument) are also
 one line and exit 2. A failure of a numerical backend
-(:class:`rcmdp_lp.RcmdpError`) is one line and exit 3; Ctrl-C is one line and
-exit 130. Otherwise the command's own code is returned (``certify``: 0 meets,
+(:class:`rcmdp_lp.RcmdpError`) is one line and exit 3, and so are running out
+of memory and any other exception (a defect of rcmdp): exit 3 means that no
+verdict was reached, never a traceback; Ctrl-C is one line and exit 130. Otherwise the command's own code is returned (``certify``: 0 meets,
 1 violates; ``verify``: 0 valid, 1 invalid).
 """
 
@@ -176,6 +177,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(f"{type(exc).__name__}: {exc}", EXIT_BACKEND)
     except RecursionError:
         return fail("input nested too deeply", EXIT_BAD_INPUT)
+    except MemoryError:
+        # not a verdict: nothing was decided (exit 3, as when a solver fails), and never a traceback
+        return fail("out of memory (the input needs more memory than this machine has; no verdict)", EXIT_BACKEND)
+    except Exception as exc:  # a defect of rcmdp itself: one line, exit 3, never mistaken for a verdict
+        return fail(f"internal error, please report it: {type(exc).__name__}: {exc}", EXIT_BACKEND)
     finally:
         sys.stdout = saved
 
