@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from decimal import ROUND_CEILING, ROUND_FLOOR, ROUND_HALF_EVEN, Context, Decimal
 from fractions import Fraction
@@ -352,7 +353,12 @@ def run_certify(args: argparse.Namespace) -> int:
               f"threshold source {source}; model digest {cert.model_digest}")
     if args.out is not None:
         again = f"--example {args.out}" if example else f"{model_path} {args.out}"
-        print(f"certificate written to {args.out} (check it with: rcmdp verify {again})")
+        from ._limits import MAX_FILE_BYTES
+
+        size = os.path.getsize(args.out)
+        if size > MAX_FILE_BYTES:  # verify's default limit would refuse the file the hint names
+            again += f" --max-bytes {size}"
+        print(f"certificate written to {args.out} ({size:,} bytes; check it with: rcmdp verify {again})")
     return code
 
 
