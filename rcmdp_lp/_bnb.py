@@ -1114,7 +1114,7 @@ def reference_optimum(
     *,
     time_limit: float = 60.0,
     tol: float | None = None,
-    branch: bool = True,
+    branch: bool | None = None,
     progress: Callable[[BnBProgress], None] | None = None,
     progress_every: float = 0.5,
     candidates: Sequence[Any] | None = None,
@@ -1158,12 +1158,13 @@ def reference_optimum(
         the largest difference between two policies' costs, so that the same
         model in other units stops at the same point
         (:func:`default_tol`). The resolved value is ``Reference.tol``.
-    branch : bool, default True
+    branch : bool, optional
         False: stop after the root (Lagrangian bound and the mixture search).
-        Sparse models (CSR rows) need ``branch=False``: the root bracket,
-        with the epigraph solver as its upper end and the root bound
-        re-derived exactly on the CSR rows (docs/reference.md, "Sparse
-        models").
+        Sparse models (CSR rows) do not branch: the root bracket, with the
+        epigraph solver as its upper end and the root bound re-derived
+        exactly on the CSR rows (docs/reference.md, "Sparse models"). The
+        default (None) is True for dense transitions and False for sparse
+        ones; ``branch=True`` on a sparse model is an error.
     progress : callable, optional
         Called with a :class:`BnBProgress` about every ``progress_every``
         seconds during the branch and bound, and once at the end.
@@ -1231,6 +1232,8 @@ def reference_optimum(
     if tol is not None:
         tol = float(as_float_array(tol, "tol", shape=(), positive=True))
     progress_every = float(as_float_array(progress_every, "progress_every", shape=(), positive=True))
+    if branch is None:
+        branch = not m.is_sparse
     for name, flag in (("branch", branch), ("epigraph", epigraph), ("polish", polish), ("exact_lower", exact_lower)):
         if not isinstance(flag, (bool, np.bool_)):
             raise ValueError(f"`{name}` must be a bool, got {flag!r}")

@@ -119,7 +119,11 @@ def test_sparse_reference_root_bracket_equals_dense_root():
     m = _model(S=6, A=2, seed=2)
     ms = m.to_sparse()
     with pytest.raises(ValueError, match=r"`branch` must be False for a model with sparse transitions"):
-        reference_optimum(ms)
+        reference_optimum(ms, branch=True)
+    # the default does not branch on CSR rows: the same root bracket as branch=False (a user review found the
+    # default call failing)
+    d = reference_optimum(ms, epigraph=False)
+    assert d.boxes == 1 and d.check(ms), d
     a = reference_optimum(m, branch=False, epigraph=False)
     # the dense root also searches state by state (skipped on CSR rows): its policy joins as a candidate
     b = reference_optimum(ms, branch=False, epigraph=False, candidates=[a.policy])

@@ -147,4 +147,4 @@ def test_functions_without_sparse_support_refuse_clearly():
     # certify/verify, solve_cmdp, the Lagrangian bounds and the epigraph solver support sparse models
     # (tests/test_sparse_cert.py, tests/test_sparse_epigraph.py); branch and bound still refuses:
     with pytest.raises(ValueError, match=r"`branch` must be False for a model with sparse transitions"):
-        r.reference_optimum(m)
+        r.reference_optimum(m, branch=True)
