@@ -68,6 +68,10 @@ def hoeffding_radius(n: Any, S: int, A: int, delta: float) -> np.ndarray:
     0.209036
     """
     n = as_float_array(n, "n", nonnegative=True)
+    if np.any(n != np.floor(n)):  # counts, as estimate requires (100.5 samples is a mistake, not a radius)
+        idx = np.unravel_index(int(np.argmax(n != np.floor(n))), n.shape)
+        where = "[" + ", ".join(str(int(i)) for i in idx) + "]" if n.ndim else ""
+        raise ValueError(f"`n{where}` is {float(n[idx])!r}, expected a whole number of samples")
     S, A = _check_count(S, "S"), _check_count(A, "A")
     delta = _check_delta(delta)
     log_term = math.log(S) + math.log(A) + S * math.log(2.0) - math.log(delta)

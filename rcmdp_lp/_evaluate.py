@@ -286,8 +286,11 @@ class RobustEvaluation:
         ``"lp"`` (the solvers' feasibility tolerance is ``1e-10`` per
         constraint, and a row's norm adds ``S`` entries).
         """
+        rtol = float(as_float_array(rtol, "rtol", shape=(), nonnegative=True))
+        atol = float(as_float_array(atol, "atol", shape=(), nonnegative=True))
         if ktol is None:
             ktol = _LP_KTOL if self.method == "lp" else _EXACT_KTOL
+        ktol = float(as_float_array(ktol, "ktol", shape=(), nonnegative=True))
         scale = float(np.max(np.abs(self.values))) if self.values.size else 0.0
         return bool(self.error_bound <= rtol * scale + atol and self.kernel_violation <= ktol)
 

@@ -130,6 +130,8 @@ class RCMDP:
             d = np.repeat(d[:, None], A, axis=1)
         elif d.shape != (S, A):
             raise ValueError(f"`constraint_costs` must have shape ({S},) or ({S}, {A}), got shape {d.shape}")
+        if isinstance(self.budget, (bool, np.bool_)):  # True would read as d0 = 1 (certify's threshold refuses it too)
+            raise ValueError(f"`budget` must be a number, got {self.budget!r}")
         b = as_float_array(self.budget, "budget", shape=())
         g = check_gamma(self.gamma)
         p0 = as_float_array(self.initial, "initial", shape=(S,))

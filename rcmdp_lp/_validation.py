@@ -98,10 +98,14 @@ def _numeric(x: Any, name: str) -> np.ndarray:
     kind = raw.dtype.kind
     if kind == "c":
         raise ValueError(f"`{name}` must be real, got a complex array (dtype {raw.dtype})")
+    if x is None:
+        raise ValueError(f"`{name}` must be a number or a numeric array, got None")
     if kind == "O":
+        none = object()  # a sentinel: the bad entry may itself be None (it used to pass, and read as NaN)
         bad = next((v for v in raw.reshape(-1).tolist()
-                    if isinstance(v, (str, bytes, complex)) or not isinstance(v, (int, float, np.number))), None)
-        if bad is not None or raw.size == 0 and raw.ndim == 0:
+                    if isinstance(v, (str, bytes, complex)) or not isinstance(v, (int, float, np.number))), none)
+        if bad is not none or raw.size == 0 and raw.ndim == 0:
+            bad = None if bad is none else bad
             raise ValueError(f"`{name}` must be a numeric array, got an entry {bad!r:.40} of type {type(bad).__name__}")
     elif kind not in "biuf":
         raise ValueError(f"`{name}` must be a numeric array, got dtype {raw.dtype}")

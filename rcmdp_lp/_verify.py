@@ -136,7 +136,9 @@ def policy_sha256(policy: Any) -> str:
 
     For the digest of the policy a certificate speaks of, pass its
     ``Certificate.policy`` (the canonical rows); a raw policy is hashed as
-    given.
+    given (rows are not normalised). ``policy`` must be a finite 2-d array
+    ``(S, A)``; the digest covers its bytes, not its shape (compare ``S``
+    and ``A`` beside it, as :class:`VerifyReport` does).
 
     Examples
     --------
@@ -144,10 +146,7 @@ def policy_sha256(policy: Any) -> str:
     >>> len(policy_sha256([[0.5, 0.5]]))
     64
     """
-    try:
-        a = np.ascontiguousarray(np.asarray(policy, dtype=np.float64), dtype="<f8")
-    except (TypeError, ValueError):
-        raise ValueError(f"`policy` must be an array of numbers, got {type(policy).__name__}") from None
+    a = np.ascontiguousarray(as_float_array(policy, "policy", ndim=2), dtype="<f8")
     return hashlib.sha256(a.tobytes()).hexdigest()
 
 

@@ -162,7 +162,8 @@ def relative_gap(value: float, reference: float, *, scale: float = 0.0) -> float
     >>> relative_gap(3e-8, -8e-10, scale=0.01) < 1e-5
     True
     """
-    value, reference = float(value), float(reference)
+    value = float(as_float_array(value, "value", shape=()))
+    reference = float(as_float_array(reference, "reference", shape=()))
     scale = float(as_float_array(scale, "scale", shape=(), nonnegative=True))
     den = max(abs(reference), scale)
     if den == 0.0:

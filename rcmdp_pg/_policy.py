@@ -51,7 +51,8 @@ def softmax_policy(theta: Any) -> np.ndarray:
 
 
 def _softmax(theta: np.ndarray) -> np.ndarray:
-    z = theta - theta.max(axis=1, keepdims=True)
+    with np.errstate(over="ignore"):  # logits 1e308 apart: z = -inf, whose exp 0 is the right answer
+        z = theta - theta.max(axis=1, keepdims=True)
     e = np.exp(z)
     return e / e.sum(axis=1, keepdims=True)
 
