@@ -95,7 +95,12 @@ class PGResult:
         steps, ``feasible``, ``trace`` of the bisection steps).
     certificate : rcmdp_lp.Certificate or None
         Epigraph, robust variant: the constraint certificate of ``policy``
-        (``rcmdp_lp.certify``); saved with the result.
+        (``rcmdp_lp.certify``); saved with the result. None for the other
+        algorithms and variants, and when no policy meets ``d0`` at all
+        (``epigraph["status"] == "infeasible"``: the budget is below ``min_pi
+        uhat``; ``status`` is still ``"completed"``, since the solver ran to
+        its end), so test ``certificate is not None`` before reading its
+        verdict (``rcmdp train`` prints "no policy meets d0" then).
     """
 
     theta: np.ndarray

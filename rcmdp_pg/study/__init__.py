@@ -22,7 +22,8 @@ strengthens it with the exact tools of :mod:`rcmdp_lp`:
    constraint value of the robust-unconstrained optimum (robust policy
    iteration on the cost); ``position = 0.5`` (the midpoint) by default.
 3. **Training.** The four variants of :func:`rcmdp_pg.train`
-   (non-robust / robust x unconstrained / constrained) with the *exact*
+   (non-robust / robust x unconstrained / constrained), and the comparison
+   rows of the robust-constrained one (``StudyConfig.compare``), with the *exact*
    gradient (deterministic and much faster than Monte Carlo at
    ``gamma = 0.99``; docs/policy_gradient.md) and the default hyper-parameters of
    :class:`rcmdp_pg.PGConfig` (``StudyConfig.pg = {}``), whose direction

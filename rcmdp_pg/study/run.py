@@ -58,7 +58,11 @@ def run_study(
     out_dir: Any = None,
     progress: Any = None,
 ) -> StudyResult:
-    """Run the study (module docstring): data, budget, four trained variants, evaluations, outputs.
+    """Run the study (module docstring): data, budget, trained variants, evaluations, outputs.
+
+    By default seven trained rows: the four variants (non-robust / robust x unconstrained / constrained)
+    and three comparison rows of the robust-constrained variant (``StudyConfig.compare``: the Lagrangian,
+    the paper's Algorithm 1, and Algorithm 1 with separate worst cases).
 
     Parameters
     ----------
