@@ -316,6 +316,11 @@ def atomic_write_text(path: PathLike, text: str, *, encoding: str = "utf-8") -> 
 # ---------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------
+#: A JSON string literal without escapes, for counting what lies outside strings (linear: each match
+#: consumes its text, and only the last, unmatched quote scans to the end).
+_STRINGS = re.compile(r'"[^"]*"')
+
+
 def read_text(path: Path, max_bytes: int | None = None) -> str:
     """UTF-8 text of a regular file of at most ``max_bytes``; errors name the file."""
     raw = read_regular(path, max_bytes)  # FileNotFoundError etc. propagate (OSError names the file)
@@ -882,7 +887,20 @@ def load_policy(path: PathLike, model: RCMDP | None = None, *, max_bytes: int | 
     path = Path(path)
     ext = path.suffix.lower()
     if ext == ".json":
-        doc = _read_json(path, max_bytes)
+        text = read_text(path, max_bytes)
+        if model is not None:  # counted before parsing: what a policy of this model can hold, no more
+            S, A = model.S, model.A
+            # brackets and commas inside strings (a description) do not count; with a backslash anywhere (an
+            # escape-aware scan restarts at each escaped quote: quadratic on hostile text) or more strings than
+            # a policy file's few keys and description, every one counts
+            few = "\\" not in text and text.count('"') <= 64
+            bare = _STRINGS.sub('""', text) if few else text
+            containers, commas = bare.count("[") + bare.count("{"), bare.count(",")
+            if containers > S + 4 or commas > S * A + S + 16:
+                raise InputTooLarge(f"{path}: refused before parsing: {containers:,} JSON arrays and objects and "
+                                    f"{commas:,} commas, more than a policy of an (S, A) = ({S}, {A}) model holds "
+                                    f"({S + 4:,} and {S * A + S + 16:,})")
+        doc = parse_json(text, path)
         if isinstance(doc, dict):
             if "policy" not in doc:
                 raise ValueError(f"{path}: expected a list of S lists of A numbers or an object with a "

@@ -233,3 +233,22 @@ def test_model_and_policy_json_bombs_are_refused_before_parsing(tmp_path):
     assert json_cost_error(path.read_text()) is None
     assert R.load_model(path).digest() == m.digest()
     assert json_cost_error(R.certify(m, np.full((m.S, m.A), 1.0 / m.A)).to_json()) is None
+
+
+def test_a_policy_json_is_counted_against_its_model_before_parsing(tmp_path):
+    m = _small(6)  # S = 3, A = 2
+    pi = np.full((3, 2), 0.5)
+    doc = {"description": "tuned, [by hand], {twice}, " * 5, "policy": pi.tolist()}  # brackets and commas in a string
+    (tmp_path / "ok.json").write_text(json.dumps(doc))
+    assert np.array_equal(R.load_policy(tmp_path / "ok.json", m), pi)
+    path = R.save_policy(pi, tmp_path / "saved.json") if hasattr(R, "save_policy") else None
+    if path is not None:
+        assert np.array_equal(R.load_policy(path, m), pi)
+    (tmp_path / "bomb.json").write_text(json.dumps(pi.tolist() + [[]] * 5000))  # 20 kB: below the coarse guard
+    assert json_cost_error((tmp_path / "bomb.json").read_text()) is None
+    with pytest.raises(ValueError, match=r"bomb\.json: refused before parsing: 5,004 JSON arrays and objects and "
+                                         r"5,005 commas, more than a policy of an \(S, A\) = \(3, 2\) model holds"):
+        R.load_policy(tmp_path / "bomb.json", m)
+    # without the model the file parses, and its shape is what is wrong
+    with pytest.raises(ValueError, match="policy"):
+        R.load_policy(tmp_path / "bomb.json")
