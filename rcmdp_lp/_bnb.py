@@ -105,7 +105,6 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
-from ._errors import RcmdpError
 from ._mdp import policy_values
 from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_values, worst
 from ._evaluate import check_policy
@@ -350,8 +349,10 @@ class Reference:
         its file's.
 
         False for the ``*_uncertified`` statuses: nothing was proven. A result whose fields cannot be
-        re-derived at all (a policy that is not one, values beyond the floats' range) gives False too,
-        never an exception: a result read from a file may be anything (:func:`rcmdp_lp.load_reference`).
+        re-derived at all (a policy that is not one, values beyond the floats' range, an empty box) gives
+        False too, never an exception: a result read from a file may be anything
+        (:func:`rcmdp_lp.load_reference`). A numerical backend that fails on a box
+        (:class:`rcmdp_lp.SolverError`, e.g. the s-rectangular row LP) is no verdict and is raised.
         """
         if not isinstance(model, RCMDP):
             raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
@@ -362,10 +363,9 @@ class Reference:
             try:
                 if self._check(form, bool(tree), deadline):
                     return True
-            except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError,
-                    RcmdpError):
-                # fields that cannot be re-derived prove nothing (a file may hold anything); a solver that
-                # fails on a box the file holds (the s-rectangular row LP) proves nothing either
+            except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
+                # fields that cannot be re-derived prove nothing (a file may hold anything); a backend's failure
+                # (RcmdpError) is no verdict and propagates (rcmdp check-reference: exit 3)
                 continue
         return False
 
