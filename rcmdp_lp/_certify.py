@@ -384,9 +384,9 @@ class Certificate:
 
         Memory: ``json.loads`` can take 30-50 bytes per byte of hostile text
         (a file of empty arrays), so the text is refused before it is parsed
-        when its counted values would cost more than 20 bytes per byte
-        (:func:`rcmdp_lp._limits.json_cost_error`; a certificate needs 2-5).
-        That still allows about 20 times ``max_bytes``: for text from
+        when its counted values would cost more than 20 bytes per byte and
+        64 MiB (:func:`rcmdp_lp._limits.json_cost_error`; a certificate needs
+        2-5). That still allows about 25 times ``max_bytes``: for text from
         an untrusted source, check it with :func:`rcmdp_lp.verify_report`
         (or ``rcmdp verify``), which counts the arrays, strings and numbers
         an ``(S, A)`` model's certificate can hold before parsing, or pass a

@@ -355,10 +355,14 @@ def run_certify(args: argparse.Namespace) -> int:
         again = f"--example {args.out}" if example else f"{model_path} {args.out}"
         from ._limits import MAX_FILE_BYTES
 
-        size = os.path.getsize(args.out)
-        if size > MAX_FILE_BYTES:  # verify's default limit would refuse the file the hint names
+        try:
+            size = os.path.getsize(args.out)
+        except OSError:  # the file was written (atomically) above; a failing stat must not turn the verdict into 3
+            size = None
+        if size is not None and size > MAX_FILE_BYTES:  # verify's default limit would refuse the file the hint names
             again += f" --max-bytes {size}"
-        print(f"certificate written to {args.out} ({size:,} bytes; check it with: rcmdp verify {again})")
+        shown = "" if size is None else f"{size:,} bytes; "
+        print(f"certificate written to {args.out} ({shown}check it with: rcmdp verify {again})")
     return code
 
 

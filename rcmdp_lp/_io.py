@@ -330,13 +330,14 @@ def read_text(path: Path, max_bytes: int | None = None) -> str:
         raise ValueError(f"{path}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
 
 
-def parse_json(text: str, path: Path | str) -> Any:
+def parse_json(text: str, path: Path | str, *, counted: bool = False) -> Any:
     """``json.loads`` whose every failure is a ``ValueError`` naming ``path``.
 
     The text is refused before it is parsed when parsing would cost more memory than such a file can
-    need (:func:`rcmdp_lp._limits.json_cost_error`: a file of empty arrays costs 24 bytes per byte).
+    need (:func:`rcmdp_lp._limits.json_cost_error`: a file of empty arrays costs 30-50 bytes per byte),
+    unless the caller has ``counted`` it exactly against its model.
     """
-    if why := json_cost_error(text):
+    if not counted and (why := json_cost_error(text)):
         raise InputTooLarge(f"{path}: refused before parsing: {why}")
     try:
         return json.loads(text, object_pairs_hook=unique_keys)
@@ -459,6 +460,8 @@ class _NpzCache:
                                 self.left, self.max_bytes)
             self.left -= arr.nbytes
             return arr
+        except InputTooLarge as exc:
+            raise InputTooLarge(f"{shown}: array {key[:80]!r} (`{field}` in {self.json_path}): {exc}") from None
         except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
             raise ValueError(f"{shown}: array {key[:80]!r} is not a readable numeric array ({exc}); "
                              f"referenced by `{field}` in {self.json_path}") from None
@@ -473,6 +476,17 @@ class _NpzCache:
 
 #: Most entries one ``.npz`` member may declare (8 GiB of float64), whatever S and A say.
 MAX_NPZ_ENTRIES = 2**30
+
+
+def model_array_bytes(S: int, A: int) -> int:
+    """Default bound on the bytes a model's ``.npz`` arrays may inflate to in all (:func:`load_model`).
+
+    Room for what a model of this size holds, twice: dense transitions ``(S, A, S)``, the costs, the
+    initial distribution and a set's radii, and one more ``(S, A, S)`` array (a weighted ball's weights,
+    a second scenario kernel), in float64; at least :data:`rcmdp_lp._limits.MAX_FILE_BYTES` (256 MiB).
+    A scenario set with more kernels of a large model needs ``max_bytes``.
+    """
+    return max(MAX_FILE_BYTES, 2 * 8 * (2 * S * A * S + 4 * S * A + S))
 #: Largest S or A a model file may declare (dense arrays of that size could not be stored anyway).
 MAX_DIM = 10**7
 
@@ -521,11 +535,13 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
         directory (absolute paths, ``..`` and symlinks that lead outside it
         are refused).
     max_bytes : int, optional
-        Most bytes read from the JSON file, and most bytes the arrays of its
-        ``.npz`` sibling may inflate to in all (default
-        :data:`rcmdp_lp._limits.MAX_FILE_BYTES`, 256 MiB, each). Each array
-        is also bounded by the shape that ``S`` and ``A`` allow, checked at
-        its header before it is decompressed.
+        Most bytes read from the JSON file (default
+        :data:`rcmdp_lp._limits.MAX_FILE_BYTES`, 256 MiB), and most bytes the
+        arrays of its ``.npz`` sibling may inflate to in all (default
+        :func:`model_array_bytes`: twice what a dense model of this ``S`` and
+        ``A`` holds, at least 256 MiB). Each array is also bounded by the
+        shape that ``S`` and ``A`` allow; both are checked at its header,
+        before it is decompressed.
 
     Returns
     -------
@@ -581,7 +597,7 @@ def load_model(path: PathLike, *, max_bytes: int | None = None) -> RCMDP:
         raise ValueError(f"{path}: `ambiguity` must be an object like "
                          f'{{"kind": "l1", "radius": 0.1, "support_only": false}}, got {amb_doc!r}')
     cache = _NpzCache(path, max_entries=min(S * A * S, MAX_NPZ_ENTRIES),
-                      max_bytes=MAX_FILE_BYTES if max_bytes is None else check_max_bytes(max_bytes))
+                      max_bytes=model_array_bytes(S, A) if max_bytes is None else check_max_bytes(max_bytes))
     try:
         arrays: dict[str, Any] = {}
         for key in _ARRAY_FIELDS:
@@ -828,7 +844,7 @@ def _read_npy(fh: Any, most: int, size: int, left: int | None = None, total: int
         raise ValueError(f"it inflates to {size:,} bytes, more than its shape {shape} needs")
     if left is not None and nbytes > left:
         raise InputTooLarge(f"its header declares {nbytes:,} bytes of data, more than the {max(left, 0):,} left of "
-                            f"the {total:,} bytes a model's .npz arrays may inflate to in all (raise it with "
+                            f"the {total:,} bytes the model's .npz arrays may inflate to in all (raise it with "
                             f"load_model(path, max_bytes=...) if the file is trusted)")
     buf = bytearray(nbytes)
     view, got = memoryview(buf), 0
@@ -838,7 +854,9 @@ def _read_npy(fh: Any, most: int, size: int, left: int | None = None, total: int
             raise ValueError("truncated data")
         got += n
     arr = np.frombuffer(buf, dtype=dtype)  # writeable: it owns the bytearray
-    return arr.reshape(shape, order="F" if fortran else "C")
+    if fortran:  # C order, as before (a copy only for the rare Fortran-order member)
+        return np.ascontiguousarray(arr.reshape(shape, order="F"))
+    return arr.reshape(shape)
 
 
 # ---------------------------------------------------------------------------
@@ -900,7 +918,7 @@ def load_policy(path: PathLike, model: RCMDP | None = None, *, max_bytes: int | 
                 raise InputTooLarge(f"{path}: refused before parsing: {containers:,} JSON arrays and objects and "
                                     f"{commas:,} commas, more than a policy of an (S, A) = ({S}, {A}) model holds "
                                     f"({S + 4:,} and {S * A + S + 16:,})")
-        doc = parse_json(text, path)
+        doc = parse_json(text, path, counted=model is not None)
         if isinstance(doc, dict):
             if "policy" not in doc:
                 raise ValueError(f"{path}: expected a list of S lists of A numbers or an object with a "

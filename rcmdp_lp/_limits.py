@@ -51,7 +51,7 @@ def unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 JSON_BYTES_PER_BYTE = 20
 
 
-def json_cost_error(text: str | bytes) -> str | None:
+def json_cost_error(text: str | bytes, *, slack: int = 64 * 2**20) -> str | None:
     """Why parsing ``text`` would cost too much memory, judged before it is parsed; ``None`` if it would not.
 
     ``json.loads`` builds a Python object per value: about 100 bytes for an array or object, about 60 for
@@ -60,10 +60,13 @@ def json_cost_error(text: str | bytes) -> str | None:
     certificates, configurations, results) cost 1-5 by this count. The values are counted with
     ``str.count`` (brackets, quotes, commas, colons; no parsing), their cost estimated as ``72 containers
     + 60 strings + 12 others``, and the text refused when that exceeds :data:`JSON_BYTES_PER_BYTE` bytes
-    per byte plus 1 MiB. This is a coarse guard, not a bound tied to the model: the densest text it lets
-    through (compact two-entry integer rows, ``[0,1],[1,0],...``) still costs about 20 bytes per byte,
-    so memory stays within about 20 times the size limit (``max_bytes``). Certificates checked against
-    a model are counted exactly (:func:`certificate_count_error`).
+    per byte plus ``slack`` (64 MiB: a small file is never refused; a compact 1.2 MB policy of 300,000 one-action
+    rows costs 24 MB). This is a coarse guard, not a bound tied to the model: the densest text it lets
+    through (objects of one short key, ``[{"a":0},...]``, compact rows such as ``[0,1],[1,0],...``)
+    still costs about 20-25 bytes per byte (measured with ``tracemalloc``), so memory stays within about
+    25 times the size limit (``max_bytes``), and brackets inside strings count as well. Certificates and
+    policies checked against a model are counted exactly instead (:func:`certificate_count_error`,
+    :func:`rcmdp_lp.load_policy`).
     """
     b = isinstance(text, bytes)
 
@@ -75,7 +78,7 @@ def json_cost_error(text: str | bytes) -> str | None:
     values = cnt(",") + containers - cnt("[]") - cnt("{}") + 1 + cnt(":")
     others = max(values - containers - strings, 0)
     cost = 72 * containers + 60 * strings + 12 * others
-    if cost > JSON_BYTES_PER_BYTE * len(text) + 2**20:
+    if cost > JSON_BYTES_PER_BYTE * len(text) + slack:
         return (f"about {containers:,} JSON arrays and objects, {strings:,} strings and {others:,} other values, "
                 f"which would take about {cost / 2**20:,.0f} MiB to parse ({cost / max(len(text), 1):.0f} bytes per "
                 f"byte of text; the toolkit's files need at most {JSON_BYTES_PER_BYTE})")

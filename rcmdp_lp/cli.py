@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from typing import Any, Callable, Sequence
 
@@ -181,7 +182,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # not a verdict: nothing was decided (exit 3, as when a solver fails), and never a traceback
         return fail("out of memory (the input needs more memory than this machine has; no verdict)", EXIT_BACKEND)
     except Exception as exc:  # a defect of rcmdp itself: one line, exit 3, never mistaken for a verdict
-        return fail(f"internal error, please report it: {type(exc).__name__}: {exc}", EXIT_BACKEND)
+        if os.environ.get("RCMDP_DEBUG"):  # RCMDP_DEBUG=1 rcmdp ...: the traceback, for a bug report
+            raise
+        return fail(f"internal error, please report it (RCMDP_DEBUG=1 shows the traceback): "
+                    f"{type(exc).__name__}: {exc}", EXIT_BACKEND)
     finally:
         sys.stdout = saved
 

@@ -40,10 +40,14 @@ def _small(seed: int = 0, S: int = 3, A: int = 2) -> RCMDP:
 
 
 def _chain_proof(ref, S: int, A: int, n: int) -> LowerProof:
-    """A tree of ``n`` nodes, each the only child (side 0) of the previous one, all boxes the full box."""
+    """A valid tree of ``n`` nodes, each the only child of the previous one, all boxes the full box.
+
+    Every split is ``pi_00 <= 2`` (side 0: every policy, the child) against ``pi_00 >= 2`` (side 1: none, no
+    child), so the chain covers the policy space and proves the root's bound.
+    """
     lo, hi = np.zeros((n, S, A)), np.ones((n, S, A))
     split = np.zeros((n, 3))
-    split[:, 2] = 0.5
+    split[:, 2] = 2.0
     split[-1] = np.nan
     return LowerProof(lo=lo, hi=hi, parent=np.arange(-1, n - 1), side=np.r_[-1, np.zeros(n - 1, dtype=np.int64)],
                       split=split, cert=np.zeros(n, dtype=np.int64), pruned=np.zeros(n, dtype=bool),
@@ -62,6 +66,49 @@ def _empty_side_proof(ref, S: int, A: int) -> LowerProof:
                       cert=np.array([0, 1, 0]), pruned=np.zeros(3, dtype=bool), cert_node=np.array([0, 1]),
                       cert_kernel=np.array([-1, -1]), cert_lam=np.full(2, ref.lam),
                       cert_values=np.repeat(np.asarray(ref.root_values)[None, :], 2, axis=0))
+
+
+def test_an_empty_box_is_found_before_the_srect_row_lp():
+    """Directly: the row LP of an s-rectangular set is infeasible on an empty box (SolverError before)."""
+    from rcmdp_lp._bnb_exact import ExactBoxChecker
+
+    m = _small(0).replace(ambiguity=SRectL1Ball(0.3), gamma=0.9)
+    chk = ExactBoxChecker(m)
+    lo, hi = np.zeros((m.S, m.A)), np.ones((m.S, m.A))
+    v = np.zeros(m.S)
+    assert chk.deflated(lo, hi, 0.0, v) is not None  # the full box: a bound
+    for bad in ("sum lo", "sum hi", "lo > hi"):
+        lo2, hi2 = lo.copy(), hi.copy()
+        if bad == "sum lo":
+            lo2[0, :] = 1.0
+        elif bad == "sum hi":
+            hi2[1, :] = 0.4
+        else:
+            lo2[2, 0], hi2[2, 0] = 0.6, 0.5
+        assert chk.deflated(lo2, hi2, 0.0, v) is None, bad
+        assert chk.infeasible(lo2, hi2, v) is True, bad
+    with pytest.raises(ValueError, match="a box's bounds must be finite"):
+        chk.deflated(np.full((m.S, m.A), np.nan), hi, 0.0, v)
+
+
+def test_a_backend_failure_in_check_is_no_verdict(tmp_path, monkeypatch):
+    """A solver that fails on a legitimate reference raises (exit 3), it does not make a "not proven" (exit 1)."""
+    from rcmdp_lp import SolverError
+
+    m = _small(0).replace(ambiguity=SRectL1Ball(0.3), gamma=0.9)
+    m = m.replace(budget=float(m.constraint_costs.mean()) / (1 - m.gamma))
+    ref = R.reference_optimum(m, time_limit=10, epigraph=False, polish=False)
+    model_path = R.save_model(m, tmp_path / "m.json")
+    R.save_reference(ref, tmp_path / "r.npz")
+    assert cli.main(["check-reference", str(model_path), str(tmp_path / "r.npz")]) == 0
+
+    def fails(*args, **kw):
+        raise SolverError("HiGHS failed (a test)")
+
+    monkeypatch.setattr(SRectL1Ball, "exact_box_row_values", fails)
+    with pytest.raises(SolverError, match="a test"):
+        ref.check(m)
+    assert cli.main(["check-reference", str(model_path), str(tmp_path / "r.npz")]) == 3
 
 
 def test_an_empty_child_box_of_an_srect_tree_gives_false_not_a_solver_error(tmp_path):
@@ -93,7 +140,7 @@ def test_a_model_npz_shares_one_budget_of_inflated_bytes(tmp_path):
     assert R.load_model(path, max_bytes=64 * 1024).digest() == m.digest()
     # the transitions (64 B) and the costs come first; the kernels' 8,192 bytes no longer fit in 8,000
     with pytest.raises(ValueError, match=r"8,192 bytes of data, more than the [0-9,]+ left of the 8,000 bytes "
-                                         r"a model's \.npz arrays may inflate to in all"):
+                                         r"the model's \.npz arrays may inflate to in all"):
         R.load_model(path, max_bytes=8000)
 
 
@@ -155,6 +202,8 @@ def test_the_trees_pre_pass_stops_at_the_deadline():
     from rcmdp_lp._bnb_exact import ExactBoxChecker
 
     chk = ExactBoxChecker(m)
+    small = _chain_proof(ref, m.S, m.A, 1000)  # valid: without a deadline it proves the root's bound
+    assert verify_lower_proof(m, small, lambda k: chk, target=None) >= ref.lagrangian_lower - 1e-9 * abs(ref.upper)
     n = 400_000
     proof = _chain_proof(ref, m.S, m.A, n)
     t = time.perf_counter()
@@ -174,7 +223,7 @@ def test_the_trees_pre_pass_stops_at_the_deadline():
 
 @pytest.mark.parametrize("exc, match", [
     (MemoryError(), "out of memory"),
-    (KeyError("boom"), "internal error, please report it: KeyError"),
+    (KeyError("boom"), "internal error, please report it (RCMDP_DEBUG=1 shows the traceback): KeyError"),
 ])
 def test_the_cli_turns_any_other_exception_into_one_line_and_exit_3(monkeypatch, capsys, exc, match):
     from rcmdp_lp import _cli_core
@@ -192,6 +241,10 @@ def test_the_cli_turns_any_other_exception_into_one_line_and_exit_3(monkeypatch,
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("rcmdp: error: ") and match in err, err
     assert "Traceback" not in err
+    if not isinstance(exc, MemoryError):  # RCMDP_DEBUG=1: the traceback, for a bug report
+        monkeypatch.setenv("RCMDP_DEBUG", "1")
+        with pytest.raises(type(exc)):
+            cli.main(["certify", "--example"])
 
 
 @pytest.mark.parametrize("unit, costly", [("[]", True), ("[0]", True), ("{}", True), ("[0,1]", False),
@@ -199,7 +252,8 @@ def test_the_cli_turns_any_other_exception_into_one_line_and_exit_3(monkeypatch,
 def test_json_cost_guard_refuses_what_would_cost_more_than_its_limit(unit, costly):
     """Independent route: the memory json.loads really takes (tracemalloc) on 2 MB of each kind of text."""
     text = "[" + ",".join([unit] * (2_000_000 // (len(unit) + 1))) + "]"
-    why = json_cost_error(text)
+    assert json_cost_error(text) is None  # 2 MB: within the 64 MiB a file may always cost
+    why = json_cost_error(text, slack=0)  # the ratio alone
     tracemalloc.start()
     json.loads(text)
     per_byte = tracemalloc.get_traced_memory()[1] / len(text)
@@ -207,23 +261,13 @@ def test_json_cost_guard_refuses_what_would_cost_more_than_its_limit(unit, costl
     assert (why is not None) is costly, (unit, why, per_byte)
     if costly:  # refused: parsing it really costs more than the limit
         assert per_byte > JSON_BYTES_PER_BYTE, (unit, per_byte)
-    with pytest.raises(ValueError, match="refused before parsing") if costly else _nothing():
-        R.Certificate.from_json(text)
-
-
-class _nothing:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return isinstance(exc[1], ValueError) and "refused before parsing" not in str(exc[1])
 
 
 def test_model_and_policy_json_bombs_are_refused_before_parsing(tmp_path):
-    bomb = '{"format": [' + ",".join(["[]"] * 10**6) + "]}"
+    bomb = '{"format": [' + ",".join(["[]"] * 10**7) + "]}"  # 30 MB: would take about 1 GB to parse
     (tmp_path / "m.json").write_text(bomb)
     (tmp_path / "p.json").write_text(bomb)
-    with pytest.raises(ValueError, match=r"m\.json: refused before parsing: about 1,000,002 JSON arrays"):
+    with pytest.raises(ValueError, match=r"m\.json: refused before parsing: about 10,000,002 JSON arrays"):
         R.load_model(tmp_path / "m.json")
     with pytest.raises(ValueError, match=r"p\.json: refused before parsing"):
         R.load_policy(tmp_path / "p.json")
@@ -252,3 +296,16 @@ def test_a_policy_json_is_counted_against_its_model_before_parsing(tmp_path):
     # without the model the file parses, and its shape is what is wrong
     with pytest.raises(ValueError, match="policy"):
         R.load_policy(tmp_path / "bomb.json")
+
+
+def test_legitimate_dense_files_stay_within_the_new_limits(tmp_path):
+    """The review of this fix: a dense model over 256 MiB of arrays, a compact one-action policy of 1.2 MB."""
+    from rcmdp_lp._io import model_array_bytes
+
+    S, A = 1850, 10  # its transitions alone are 273,800,000 bytes, more than 256 MiB
+    assert model_array_bytes(S, A) >= 2 * 8 * S * A * S
+    assert model_array_bytes(2, 1) == 256 * 2**20
+    text = json.dumps([[1.0]] * 300_000, separators=(",", ":"))  # 1.2 MB, about 24 MB to parse
+    assert json_cost_error(text) is None
+    (tmp_path / "p.json").write_text(text)
+    assert R.load_policy(tmp_path / "p.json").shape == (300_000, 1)

@@ -32,13 +32,9 @@ def test_sparse_transitions_with_inconsistent_arrays(indptr, indices, match):
               initial=[1.0, 0.0])
 
 
-@pytest.mark.parametrize("depth, match", [
-    (5_000, "nested too deeply"),  # cheap to parse, beyond the parser's recursion limit (before: RecursionError)
-    (100_000, "refused before parsing: about 100,000 JSON arrays"),  # 36 bytes per byte: refused from its counts
-])
-def test_certificate_json_nested_too_deeply(depth, match):
-    with pytest.raises(ValueError, match=match):
-        Certificate.from_json("[" * depth + "]" * depth)
+def test_certificate_json_nested_too_deeply():
+    with pytest.raises(ValueError, match="nested too deeply"):
+        Certificate.from_json("[" * 100_000 + "]" * 100_000)  # before: RecursionError
 
 
 @pytest.mark.parametrize("kind", [["l1"], {"k": 1}, 3])
