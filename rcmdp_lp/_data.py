@@ -10,7 +10,7 @@ import numpy as np
 
 from ._model import RCMDP
 from ._sets import L1Ball
-from ._validation import as_float_array
+from ._validation import _fmt_index, as_float_array
 
 __all__ = ["hoeffding_radius", "estimate", "UnvisitedPairWarning", "SPARSE_MIN_STATES", "SPARSE_MAX_DENSITY",
            "MAX_DIM", "MAX_DENSE_ENTRIES"]
@@ -68,9 +68,10 @@ def hoeffding_radius(n: Any, S: int, A: int, delta: float) -> np.ndarray:
     0.209036
     """
     n = as_float_array(n, "n", nonnegative=True)
-    if np.any(n != np.floor(n)):  # counts, as estimate requires (100.5 samples is a mistake, not a radius)
-        idx = np.unravel_index(int(np.argmax(n != np.floor(n))), n.shape)
-        where = "[" + ", ".join(str(int(i)) for i in idx) + "]" if n.ndim else ""
+    frac = n != np.floor(n)
+    if frac.any():  # counts, as estimate requires (100.5 samples is a mistake, not a radius)
+        idx = np.unravel_index(int(np.argmax(frac)), n.shape)
+        where = f"[{_fmt_index(idx)}]" if n.ndim else ""
         raise ValueError(f"`n{where}` is {float(n[idx])!r}, expected a whole number of samples")
     S, A = _check_count(S, "S"), _check_count(A, "A")
     delta = _check_delta(delta)

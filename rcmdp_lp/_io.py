@@ -120,8 +120,8 @@ from typing import Any
 
 import numpy as np
 
-from ._limits import (MAX_FILE_BYTES, InputTooLarge, check_max_bytes, check_regular, json_cost_error, read_regular,
-                      unique_keys)
+from ._limits import (MAX_FILE_BYTES, InputTooLarge, check_max_bytes, check_regular, json_cost_error,
+                      policy_count_error, read_regular, unique_keys)
 from ._model import RCMDP
 from ._sets import ambiguity_from_dict
 from .sets import registered
@@ -316,11 +316,6 @@ def atomic_write_text(path: PathLike, text: str, *, encoding: str = "utf-8") -> 
 # ---------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------
-#: A JSON string literal without escapes, for counting what lies outside strings (linear: each match
-#: consumes its text, and only the last, unmatched quote scans to the end).
-_STRINGS = re.compile(r'"[^"]*"')
-
-
 def read_text(path: Path, max_bytes: int | None = None) -> str:
     """UTF-8 text of a regular file of at most ``max_bytes``; errors name the file."""
     raw = read_regular(path, max_bytes)  # FileNotFoundError etc. propagate (OSError names the file)
@@ -487,6 +482,8 @@ def model_array_bytes(S: int, A: int) -> int:
     A scenario set with more kernels of a large model needs ``max_bytes``.
     """
     return max(MAX_FILE_BYTES, 2 * 8 * (2 * S * A * S + 4 * S * A + S))
+
+
 #: Largest S or A a model file may declare (dense arrays of that size could not be stored anyway).
 MAX_DIM = 10**7
 
@@ -906,18 +903,8 @@ def load_policy(path: PathLike, model: RCMDP | None = None, *, max_bytes: int | 
     ext = path.suffix.lower()
     if ext == ".json":
         text = read_text(path, max_bytes)
-        if model is not None:  # counted before parsing: what a policy of this model can hold, no more
-            S, A = model.S, model.A
-            # brackets and commas inside strings (a description) do not count; with a backslash anywhere (an
-            # escape-aware scan restarts at each escaped quote: quadratic on hostile text) or more strings than
-            # a policy file's few keys and description, every one counts
-            few = "\\" not in text and text.count('"') <= 64
-            bare = _STRINGS.sub('""', text) if few else text
-            containers, commas = bare.count("[") + bare.count("{"), bare.count(",")
-            if containers > S + 4 or commas > S * A + S + 16:
-                raise InputTooLarge(f"{path}: refused before parsing: {containers:,} JSON arrays and objects and "
-                                    f"{commas:,} commas, more than a policy of an (S, A) = ({S}, {A}) model holds "
-                                    f"({S + 4:,} and {S * A + S + 16:,})")
+        if model is not None and (why := policy_count_error(text, model.S, model.A)):  # before parsing
+            raise InputTooLarge(f"{path}: refused before parsing: {why}")
         doc = parse_json(text, path, counted=model is not None)
         if isinstance(doc, dict):
             if "policy" not in doc:

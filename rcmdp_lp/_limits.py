@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import stat
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["MAX_FILE_BYTES", "read_regular", "check_regular", "rational_digit_limit", "model_bits", "InputTooLarge",
-           "unique_keys", "certificate_count_error", "json_cost_error", "JSON_BYTES_PER_BYTE"]
+           "unique_keys", "certificate_count_error", "policy_count_error", "json_cost_error", "JSON_BYTES_PER_BYTE"]
 
 #: Default cap on the bytes read from one file (model JSON, policy, certificate): 256 MiB.
 MAX_FILE_BYTES = 256 * 2**20
@@ -82,6 +83,29 @@ def json_cost_error(text: str | bytes, *, slack: int = 64 * 2**20) -> str | None
         return (f"about {containers:,} JSON arrays and objects, {strings:,} strings and {others:,} other values, "
                 f"which would take about {cost / 2**20:,.0f} MiB to parse ({cost / max(len(text), 1):.0f} bytes per "
                 f"byte of text; the toolkit's files need at most {JSON_BYTES_PER_BYTE})")
+    return None
+
+
+#: A JSON string literal without escapes, for counting what lies outside strings (linear: each match
+#: consumes its text, and only the last, unmatched quote scans to the end).
+_STRINGS = re.compile(r'"[^"]*"')
+
+
+def policy_count_error(text: str, S: int, A: int) -> str | None:
+    """Why ``text`` cannot be a JSON policy of an ``(S, A)`` model, judged before it is parsed; ``None`` if it can.
+
+    A policy file holds a list of ``S`` rows of ``A`` numbers, bare or under ``"policy"`` beside a few keys
+    and a description: at most ``S + 4`` arrays and objects and ``S A + S + 16`` commas outside its strings
+    (:func:`rcmdp_lp.load_policy` with a model). Strings are skipped only when the text has no backslash
+    and few quotes (an escape-aware scan restarts at each escaped quote, quadratic on hostile text);
+    otherwise every bracket and comma counts.
+    """
+    few = "\\" not in text and text.count('"') <= 64
+    bare = _STRINGS.sub('""', text) if few else text
+    containers, commas = bare.count("[") + bare.count("{"), bare.count(",")
+    if containers > S + 4 or commas > S * A + S + 16:
+        return (f"{containers:,} JSON arrays and objects and {commas:,} commas, more than a policy of an (S, A) = "
+                f"({S}, {A}) model holds ({S + 4:,} and {S * A + S + 16:,})")
     return None
 
 

@@ -27,9 +27,10 @@ prints one line ``rcmdp: error: <file>: <problem>`` on stderr and returns 2,
 never a traceback. Usage errors (unknown option, missing argument) are also
 one line and exit 2. A failure of a numerical backend
 (:class:`rcmdp_lp.RcmdpError`) is one line and exit 3, and so are running out
-of memory and any other exception (a defect of rcmdp): exit 3 means that no
-verdict was reached, never a traceback; Ctrl-C is one line and exit 130. Otherwise the command's own code is returned (``certify``: 0 meets,
-1 violates; ``verify``: 0 valid, 1 invalid).
+of memory and any other exception (a defect of rcmdp; ``RCMDP_DEBUG=1`` shows
+its traceback): exit 3 means that no verdict was reached. Ctrl-C is one line
+and exit 130. Otherwise the command's own code is returned (``certify``: 0
+meets, 1 violates; ``verify``: 0 valid, 1 invalid).
 """
 
 from __future__ import annotations
