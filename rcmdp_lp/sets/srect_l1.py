@@ -31,6 +31,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .._highs import highs_direct
 from .._validation import as_float_array
 from . import _srect_kernels
 from .base import AmbiguitySet, _readonly
@@ -430,7 +431,7 @@ def _minmax_lp(model: Any, c: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.
     order = np.lexsort((ri_all, ci_all))
     start = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(ci_all, minlength=n), out=start[1:])
-    fast = _highs_direct(obj, (start, ri_all[order], d_all[order], 2 * nz + S, n),
+    fast = highs_direct(obj, (start, ri_all[order], d_all[order], 2 * nz + S, n),
                          np.concatenate([np.full(2 * nz, -np.inf), np.ones(S)]),
                          np.concatenate([np.zeros(2 * nz), np.ones(S)]), col_lo, col_hi)
     if fast is not None:
@@ -462,77 +463,6 @@ def _minmax_lp(model: Any, c: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.
     if marg is not None:
         z[rows, cols] = np.clip(-np.asarray(marg, dtype=np.float64)[nz:], 0.0, None)
     return pi, Tv, z
-
-
-def _highs_direct(c: np.ndarray, M: tuple, row_lo: np.ndarray, row_hi: np.ndarray, col_lo: np.ndarray,
-                  col_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """``min c.x`` s.t. ``row_lo <= M x <= row_hi``, ``col_lo <= x <= col_hi`` by HiGHS's simplex through highspy.
-
-    ``M = (start, index, value, n_rows, n_cols)``, column-wise. Returns ``(x, row_dual)`` with ``row_dual``
-    in scipy's sign convention (the objective's derivative with respect to
-    the row bound: ``<= 0`` on active ``<=`` rows), or ``None`` when
-    highspy is unavailable or does not report an optimum (the caller then
-    uses ``scipy.optimize.linprog``). highspy is the HiGHS binding cvxpy
-    depends on; calling it directly avoids ``linprog``'s per-call input
-    checks, which dominate on the small programs of the reference search.
-    """
-    try:
-        import highspy
-    except ImportError:  # pragma: no cover - a dependency of cvxpy
-        return None
-    inf = highspy.kHighsInf
-    start, index, value, n_rows, n_cols = M
-    h = _highs_instance(highspy)
-    lp = highspy.HighsLp()
-    lp.num_col_, lp.num_row_ = int(n_cols), int(n_rows)
-    lp.col_cost_ = np.asarray(c, dtype=np.float64)
-    lp.col_lower_ = np.where(np.isfinite(col_lo), col_lo, -inf)
-    lp.col_upper_ = np.where(np.isfinite(col_hi), col_hi, inf)
-    lp.row_lower_ = np.where(np.isfinite(row_lo), row_lo, -inf)
-    lp.row_upper_ = np.where(np.isfinite(row_hi), row_hi, inf)
-    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-    lp.a_matrix_.start_ = np.asarray(start, dtype=np.int32)
-    lp.a_matrix_.index_ = np.asarray(index, dtype=np.int32)
-    lp.a_matrix_.value_ = np.asarray(value, dtype=np.float64)
-    h.clearModel()
-    h.passModel(lp)
-    h.run()
-    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-        return None
-    sol = h.getSolution()
-    return np.array(sol.col_value, dtype=np.float64), np.array(sol.row_dual, dtype=np.float64)
-
-
-_HIGHS: list = []  # one silent solver per process (threads get their own)
-
-
-def _highs_instance(highspy: Any) -> Any:
-    """A silent, reused ``highspy.Highs`` (its banner, printed once per process at the first construction,
-    goes to /dev/null: command-line output such as ``--json`` must stay clean)."""
-    import os
-    import sys
-    import threading
-
-    tid = threading.get_ident()
-    for t, h in _HIGHS:
-        if t == tid:
-            return h
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-            h = highspy.Highs()
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-    h.setOptionValue("output_flag", False)
-    h.setOptionValue("solver", "simplex")
-    h.setOptionValue("presolve", "off")  # programs of a few hundred variables: presolve costs more than it saves
-    h.setOptionValue("primal_feasibility_tolerance", 1e-10)
-    h.setOptionValue("dual_feasibility_tolerance", 1e-10)
-    _HIGHS.append((tid, h))
-    return h
 
 
 def srect_box_pi(model: Any, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, policy: np.ndarray | None = None,
