@@ -37,13 +37,14 @@ from __future__ import annotations
 import math
 import sys
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 
 from ._exact import QA, exact_initial
 from ._model import RCMDP
 
-__all__ = ["ExactBoxChecker", "exact_root_bound_csr"]
+__all__ = ["ExactBoxChecker", "exact_root_bound_csr", "box_min", "round_down"]
 
 try:  # python-flint's rationals are about five times faster than Fraction here
     from flint import fmpq as _fmpq
@@ -117,23 +118,7 @@ class ExactBoxChecker:
             qf[s] = [int(x.p) / int(x.q) for x in row]
         r = None
         for s in range(S):
-            los, his = los_all[s], his_all[s]
-            # mu: q of the action where the float greedy fill stops
-            rest = 1.0 - float(lo[s].sum())
-            mu_a = int(np.argmin(qf[s]))
-            for a in np.argsort(qf[s], kind="stable"):
-                w = hi[s, a] - lo[s, a]
-                if w > 0:
-                    mu_a = int(a)
-                    rest -= w
-                    if rest <= 0:
-                        break
-            mu = qx[s][mu_a]
-            t = mu
-            for a in range(A):
-                diff = qx[s][a] - mu
-                t += (los[a] if diff >= 0 else his[a]) * diff
-            gap = vf[s] - t
+            gap = vf[s] - box_min(qx[s], qf[s], lo[s], hi[s], los_all[s], his_all[s])
             r = gap if r is None or gap > r else r
         k = max(r, Q(0)) / (1 - g)
         tot = sum((p * (x - k) for p, x in zip(self.p0q, vf)), Q(0))
@@ -148,6 +133,31 @@ class ExactBoxChecker:
         """True when ``min_{pi in B} uhat^pi(p0) > d0`` is proven exactly (or the box is empty)."""
         w = self.deflated(lo, hi, 0.0, v_d, constraint=True)
         return w is None or w > self.d0
+
+
+def box_min(qx: list, qf: np.ndarray, lo: np.ndarray, hi: np.ndarray, los: list, his: list) -> Any:
+    """Exact lower bound on ``min {pi . q : lo <= pi <= hi, sum pi = 1}`` for one state (a nonempty box row).
+
+    The dual of the box-simplex LP: ``pi . q = mu + sum_a pi_a (q_a - mu) >= mu + sum_a min(lo_a (q_a -
+    mu), hi_a (q_a - mu))`` for every ``mu``; with ``mu`` the value of the action where the float greedy fill
+    stops it is the minimum itself. ``qx``: the exact values (``fmpq``), ``qf`` their floats; ``los``/``his``
+    the bounds as ``fmpq``. Valid whatever the float order of ``q``.
+    """
+    rest = 1.0 - float(lo.sum())
+    mu_a = int(np.argmin(qf))
+    for a in np.argsort(qf, kind="stable"):
+        w = hi[a] - lo[a]
+        if w > 0:
+            mu_a = int(a)
+            rest -= w
+            if rest <= 0:
+                break
+    mu = qx[mu_a]
+    t = mu
+    for a in range(len(qx)):
+        diff = qx[a] - mu
+        t += (los[a] if diff >= 0 else his[a]) * diff
+    return t
 
 
 def round_down(F: Fraction) -> float:
