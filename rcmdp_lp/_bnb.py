@@ -67,8 +67,16 @@ Lagrangian minimiser's shared-kernel value is about 3 below what its two
 separate worst cases give, and a box must be narrow (about 0.01 in the few
 states where the optimum randomises) before the ``lam = 0`` bound takes
 over; boxes of width 0.1 around the optimum still have the root's bound.
-Branching therefore raises the inventory's lower end only slowly; the
-bracket there closes mostly from above.
+Branching on the shared bound therefore raises the inventory's lower end
+only slowly. Separate kernels (``mccormick``): once the heuristics have run,
+if the shared adversary loses more than half the root's gap at the
+incumbent, every box that does not close is also bounded by the two-kernel
+McCormick LP of :mod:`rcmdp_lp._bnb_mccormick` (the incumbent's two worst
+kernels; warm-started from the parent's basis; proven by its dual formula,
+re-derived exactly), and split on that LP's most violated coupling. That is
+what reaches the inventory's boxes narrow in every reached state, where the
+separate kernels are tight (docs/reference.md, "Separate kernels in the
+search").
 
 s-rectangular sets (``SRectL1Ball``). The box-restricted robust MDP is
 solved by the set's own ``box_pi`` (per-state min-max LPs, randomised
@@ -110,6 +118,8 @@ from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_
 from ._evaluate import check_policy
 from ._model import RCMDP
 from ._bnb_proof import infeasibility_proof
+from ._bnb_mccormick import mccormick_box, reference_kernels
+from ._bnb_mccormick import supported as mc_supported
 from ._reference import _check_model, _Lagrangian, budget_margin, default_lam_max, feasibility_tol, lam_unit
 from ._validation import as_float_array, check_choice
 
@@ -200,7 +210,9 @@ class Reference:
         ``"optimal_uncertified"`` / ``"time_limit_uncertified"`` when the
         certificate module is not available.
     method : str
-        ``"lagrangian"`` (the root bracket closed) or ``"lagrangian+bnb"``.
+        ``"lagrangian"`` (the root bracket closed), ``"lagrangian+bnb"``, or
+        ``"lagrangian+mccormick+bnb"`` when boxes were bounded by the
+        McCormick LP too (``mccormick``).
     certificate : Certificate or None
         ``certify(model, policy, which="constraint")`` (verdict ``"meets"``;
         when infeasible, the ``"violates"`` certificate of the
@@ -567,14 +579,18 @@ class _SparseRootChecker:
 
 def _proof_checkers(model: RCMDP) -> Callable[[int], Any]:
     """The exact checkers of a kept proof's certificates: ``-1`` the model's own set, ``k >= 0`` the nominal
-    model of scenario ``k`` (:mod:`rcmdp_lp._bnb_scenario`)."""
+    model of scenario ``k`` (:mod:`rcmdp_lp._bnb_scenario`), ``-2`` the McCormick certificates."""
     from ._bnb_exact import ExactBoxChecker
+    from ._bnb_mccormick import MC_KERNEL, ExactMcCormick
+    from ._bnb_mccormick import supported as mc_supported
 
     cache: dict[int, Any] = {}
 
     def get(k: int) -> Any:
         if k not in cache:
-            if k == -1 and model.is_sparse:
+            if k == MC_KERNEL:  # McCormick certificates (rcmdp_lp._bnb_mccormick): dense, row-wise sets only
+                cache[k] = ExactMcCormick(model) if mc_supported(model) else None
+            elif k == -1 and model.is_sparse:
                 cache[k] = _SparseRootChecker(model)
             elif k == -1:
                 cache[k] = ExactBoxChecker(model) if model.ambiguity.rectangularity != "none" else None
@@ -642,6 +658,7 @@ class _Node:
     warm_d: tuple    # _warm(...) of the parent's uhat-minimiser
     cert: tuple = ()  # (lo, hi, lam, values) of the box whose Lagrangian bound is ``lb`` (itself or an ancestor)
     rec: "_Rec | None" = None  # this box in the search tree (kept for the exact pass)
+    mc_basis: Any = None  # the parent's McCormick LP basis (a warm start)
 
 
 class _Rec:
@@ -709,6 +726,11 @@ class _Search:
         self.branching = branching
         self.lam_ref = 0.0  # the root's best multiplier (set after the root)
         self.box_feasible: np.ndarray | None = None  # feasible reference policy of the box just bounded
+        self.mc_kern: Any = None  # the McCormick bound's kernels once it is on (rcmdp_lp._bnb_mccormick)
+        self.mc_split: tuple[int, int, float] | None = None  # the McCormick LP's cut for the box just bounded
+        self.mc_basis: Any = None  # and its final basis (the children's warm start)
+        self.mc_boxes = 0  # boxes bounded by it, and those where it gained (MC_GAIN)
+        self.mc_better = 0
 
     @property
     def incumbent(self) -> float:
@@ -943,7 +965,9 @@ class _Search:
         Qd = m.constraint_costs + g * (K @ vd)
         width = hi - lo
         cut = None
-        if self.branching == "disagreement":
+        if self.mc_split is not None:  # the box's McCormick LP: its most violated coupling (docs/reference.md)
+            cut = self.mc_split
+        elif self.branching == "disagreement":
             e0 = next((x for x in L.evals if x.lam == 0.0), e)
             K0, pi0 = e0.sol.kernel, e0.sol.policy
             occ0 = np.maximum(occupancy(m, K0, pi0), 0.0)
@@ -965,6 +989,42 @@ class _Search:
             mid = 0.5 * (lo[s, a] + hi[s, a])
         self.last_cut = (int(s), int(a), float(mid))
         return child_boxes(lo, hi, int(s), int(a), float(mid))
+
+
+#: The McCormick switch's thresholds (docs/reference.md, "Separate kernels in the search"): a box's McCormick
+#: bound counts as a gain when it exceeds the shared bound by ``MC_GAIN`` of the box's gap to the incumbent;
+#: after ``MC_PROBE`` boxes with fewer than ``MC_KEEP`` of them gains, the bound is switched off again.
+MC_GAIN, MC_PROBE, MC_KEEP = 0.05, 200, 0.15
+
+#: The multiplier slot of a McCormick certificate ``(lo, hi, MC, data)`` in the search (a Lagrangian one is
+#: ``(lo, hi, lam, values)``).
+MC = "mccormick"
+
+
+def _mccormick_switch(m: RCMDP, pi: np.ndarray, lam: float, root_lb: float, lower: float, incumbent: float,
+                      force: bool) -> tuple[Any, float]:
+    """Whether the search bounds its boxes by the McCormick LP too, and with which kernels.
+
+    The shared adversary's loss at the incumbent ``pi``, ``vhat + lam (uhat - d0) - (max_K v_K(c + lam d) -
+    lam d0)`` at the root's multiplier, is what no shared bound can recover near ``pi`` unless the box is
+    narrow in every reached state (docs/reference.md, "Where the lower end loses"). On (or ``force``) when
+    that loss exceeds half the root's gap and the search so far (lower end ``lower``) has closed less than
+    a quarter of it: machine replacement's loss is the whole root gap, but narrowing its 10 states is cheap
+    and its lower end is 96% of the way up within 0.5 s, where the McCormick bound and its split rule slow
+    it down. The kernels are ``pi``'s own worst cases (:func:`rcmdp_lp._bnb_mccormick.reference_kernels`).
+    Returns ``(kernels or None, loss)``.
+    """
+    from ._reference import lagrange_costs
+
+    vc, _ = robust_values(m, m.costs, pi, None)
+    vd, _ = robust_values(m, m.constraint_costs, pi, None)
+    vl, _ = robust_values(m, lagrange_costs(m, lam), pi, None)
+    p0 = m.initial
+    loss = float(p0 @ vc + lam * (p0 @ vd) - p0 @ vl)
+    gap = incumbent - root_lb
+    if not (force or (loss > 0.5 * gap and lower - root_lb < 0.25 * gap)):
+        return None, loss
+    return reference_kernels(m, pi), loss
 
 
 def _epigraph_incumbent(search: _Search, m: RCMDP, lower: float, seconds: float) -> str:
@@ -1009,7 +1069,10 @@ def _tree_proof(m: RCMDP, root: _Rec) -> Any:
             j = box_of.get(id(rec.cert[0]))
             if j is None:
                 return None
-            B.certificate(i, j, -1, rec.cert[2], rec.cert[3], key=id(rec.cert[3]))
+            if rec.cert[2] is MC:
+                B.mc_certificate(i, j, rec.cert[3], key=id(rec.cert[3]))
+            else:
+                B.certificate(i, j, -1, rec.cert[2], rec.cert[3], key=id(rec.cert[3]))
         if rec.kids is not None and rec.cut is not None:
             B.set_split(i, *rec.cut)
             queue.extend((kid, i) for kid in rec.kids)
@@ -1051,6 +1114,7 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
 
     t_end = time.perf_counter() + seconds
     X = ExactBoxChecker(m)
+    XM: list[Any] = []  # the McCormick checker, made on first use
     cache: dict[int, float] = {}
     checks = 0
 
@@ -1059,7 +1123,14 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
         key = id(cert[3])
         if key not in cache:
             checks += 1
-            b = X.lagrangian_bound(*cert)
+            if cert[2] is MC:
+                if not XM:
+                    from ._bnb_mccormick import ExactMcCormick
+
+                    XM.append(ExactMcCormick(m))
+                b = XM[0].bound(cert[0], cert[1], cert[3])
+            else:
+                b = X.lagrangian_bound(*cert)
             cache[key] = math.inf if b is None else round_down(b)  # None: the box holds no policy
         return cache[key]
 
@@ -1147,6 +1218,7 @@ def reference_optimum(
     polish: bool = True,
     exact_lower: bool = True,
     exact_time: float | None = None,
+    mccormick: bool | None = None,
 ) -> Reference:
     """A certified bracket ``[lower, upper]`` on the RCMDP optimum and a certified-feasible policy.
 
@@ -1222,6 +1294,15 @@ def reference_optimum(
         less than the exact root bound. It costs a few ms per box of the tree
         at ``S = 20`` (more with ``S * A``), and the search keeps its tree
         in memory for it (about a third more memory than the search alone).
+    mccormick : bool or None, default None
+        Bound the boxes by the two-kernel McCormick LP too (separate
+        kernels for the cost and the constraint, :mod:`rcmdp_lp._bnb_mccormick`),
+        from the heuristics step on, and branch on its most violated coupling.
+        None: when the shared adversary loses more than half the root's gap
+        at the incumbent (docs/reference.md, "Separate kernels in the
+        search"); True: always; False: never. Dense models with row-wise sets
+        only (elsewhere it stays off). Each such box costs one LP (0.1-0.3 s
+        at ``S = 20, A = 20``).
 
     Returns
     -------
@@ -1260,6 +1341,10 @@ def reference_optimum(
     for name, flag in (("branch", branch), ("epigraph", epigraph), ("polish", polish), ("exact_lower", exact_lower)):
         if not isinstance(flag, (bool, np.bool_)):
             raise ValueError(f"`{name}` must be a bool, got {flag!r}")
+    if mccormick is not None and not isinstance(mccormick, (bool, np.bool_)):
+        raise ValueError(f"`mccormick` must be a bool or None, got {mccormick!r}")
+    if mccormick is not None:
+        mccormick = bool(mccormick)
     if epigraph_time is not None:
         epigraph_time = float(as_float_array(epigraph_time, "epigraph_time", shape=(), positive=True))
     if exact_time is not None:
@@ -1339,6 +1424,17 @@ def reference_optimum(
             L.local_search(node.lam, lam_max, 4, 6)
         e = L.best()
         lb, cert = e.bound, (lo_, hi_, e.lam, e.sol.values)
+        search.mc_split = search.mc_basis = None
+        if node is not None and search.mc_kern is not None and lb < search.incumbent - 0.5 * tol:
+            b = mccormick_box(m, lo_, hi_, search.mc_kern, node.mc_basis)  # separate kernels (_bnb_mccormick)
+            search.mc_boxes += 1
+            search.mc_split, search.mc_basis = b.split, b.basis  # the split rule follows the LP's solution
+            if b.bound - lb > MC_GAIN * (search.incumbent - lb):  # a real gain (for the switch-off rule)
+                search.mc_better += 1
+            if b.bound > lb:
+                lb, cert = b.bound, (lo_, hi_, MC, b.data)
+            if search.mc_boxes >= MC_PROBE and search.mc_better < MC_KEEP * search.mc_boxes:
+                search.mc_kern = None  # it rarely gains: the shared bound and its split rule alone (the LP costs)
         if node is not None and node.lb > lb:
             lb, cert = node.lb, node.cert
         search.upper_search(L, sd)
@@ -1354,6 +1450,7 @@ def reference_optimum(
         tol = default_tol(m, root_lb, search.incumbent)
         search.tol = tol
     search.statewise = False
+    search.mc_loss = math.nan
     root_best = L0.best()
     search.lam_ref = root_best.lam
     epi_status = "not run" if epigraph else "disabled"
@@ -1386,6 +1483,9 @@ def reference_optimum(
                                              else 0.2 * time_limit)
         polish_best()
         search.source = "bnb"
+        if mccormick is not False and search.cands and mc_supported(m):
+            search.mc_kern, search.mc_loss = _mccormick_switch(m, search.cands[0][1], root_best.lam, root_lb,
+                                                               global_lower(), search.incumbent, mccormick is True)
     heap: list[tuple[float, int, _Node]] = []
     counter = itertools.count()
     closed_min = math.inf
@@ -1412,7 +1512,7 @@ def reference_optimum(
             if rec is not None:
                 crec = _Rec(lb, cert, clo, chi, side)
                 rec.kids.append(crec)
-            node = _Node(clo, chi, lb, e.lam, w_lag, w_d, cert, crec)
+            node = _Node(clo, chi, lb, e.lam, w_lag, w_d, cert, crec, search.mc_basis)
             heapq.heappush(heap, (lb, next(counter), node))
 
     def global_lower() -> float:
@@ -1541,7 +1641,8 @@ def reference_optimum(
         progress(BnBProgress(lower, upper, gap, boxes, len(heap), seconds))
     return Reference(
         lower=lower, upper=upper, policy=policy, gap=gap, status=status,
-        method="lagrangian" if boxes == 1 else "lagrangian+bnb", certificate=cert, cost_certificate=ccert,
+        method="lagrangian" if boxes == 1 else ("lagrangian+mccormick+bnb" if search.mc_boxes else "lagrangian+bnb"),
+        certificate=cert, cost_certificate=ccert,
         upper_float=upper_float, lam=root_best.lam, lagrangian_lower=root_lb, min_constraint=umin,
         boxes=boxes, open_boxes=len(heap), seconds=seconds, upper_source=source or "none", epigraph=epi_status,
         lower_check=lower_check, root_values=np.array(root_cert[3]), lower_proof=lower_proof, tol=tol,

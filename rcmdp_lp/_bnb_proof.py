@@ -68,9 +68,16 @@ class LowerProof:
     cert_kernel : ndarray of int, shape (M,)
         ``-1``: the model's own ambiguity set; ``k >= 0``: the nominal model of scenario ``k``.
     cert_lam : ndarray, shape (M,)
-        The multiplier (``>= 0``; NaN for a prune certificate).
+        The multiplier (``>= 0``; NaN for a prune certificate; a McCormick certificate's is 0, its
+        ``cert_values`` row unused, and it cannot prune).
     cert_values : ndarray, shape (M, S)
         The float values the exact bound is derived from.
+    cert_mc : ndarray of int, shape (M,), optional
+        For a McCormick certificate (``cert_kernel == -2``,
+        :mod:`rcmdp_lp._bnb_mccormick`), its row of ``mc_data``; ``-1`` for the others. None: no McCormick
+        certificates (files written before they existed).
+    mc_data : ndarray, shape (Q, mc_dim(S, A)), optional
+        The McCormick certificates' data (:func:`rcmdp_lp._bnb_mccormick.mc_dim`).
     """
 
     lo: np.ndarray
@@ -84,6 +91,8 @@ class LowerProof:
     cert_kernel: np.ndarray
     cert_lam: np.ndarray
     cert_values: np.ndarray
+    cert_mc: np.ndarray | None = None
+    mc_data: np.ndarray | None = None
 
     @property
     def nodes(self) -> int:
@@ -109,6 +118,8 @@ class ProofBuilder:
         self.cert_kernel: list[int] = []
         self.cert_lam: list[float] = []
         self.cert_values: list[np.ndarray] = []
+        self.cert_mc: list[int] = []
+        self.mc_data: list[np.ndarray] = []
         self._keys: dict[Any, int] = {}
 
     def node(self, lo: np.ndarray, hi: np.ndarray, parent: int = -1, side: int = -1) -> int:
@@ -135,10 +146,30 @@ class ProofBuilder:
             self.cert_kernel.append(int(kernel))
             self.cert_lam.append(math.nan if prune else float(lam))
             self.cert_values.append(np.asarray(values, dtype=np.float64))
+            self.cert_mc.append(-1)
             if key is not None:
                 self._keys[key] = j
         self.cert[i] = j
         self.pruned[i] = bool(prune)
+
+    def mc_certificate(self, i: int, box_node: int, data: np.ndarray, key: Any = None) -> None:
+        """Node ``i`` is bounded by the McCormick certificate ``data`` on ``box_node``'s box."""
+        from ._bnb_mccormick import MC_KERNEL
+
+        key = ("mc", key) if key is not None else None
+        j = self._keys.get(key) if key is not None else None
+        if j is None:
+            j = len(self.cert_node)
+            self.cert_node.append(int(box_node))
+            self.cert_kernel.append(MC_KERNEL)
+            self.cert_lam.append(0.0)
+            self.cert_values.append(np.zeros(self.S))
+            self.cert_mc.append(len(self.mc_data))
+            self.mc_data.append(np.asarray(data, dtype=np.float64))
+            if key is not None:
+                self._keys[key] = j
+        self.cert[i] = j
+        self.pruned[i] = False
 
     def build(self) -> LowerProof:
         S, A = self.S, self.A
@@ -152,7 +183,16 @@ class ProofBuilder:
             cert_kernel=np.array(self.cert_kernel, dtype=np.int64),
             cert_lam=np.array(self.cert_lam, dtype=np.float64),
             cert_values=np.array(self.cert_values, dtype=np.float64).reshape(len(self.cert_node), S),
+            cert_mc=np.array(self.cert_mc, dtype=np.int64),
+            mc_data=(np.array(self.mc_data, dtype=np.float64) if self.mc_data else
+                     np.zeros((0, _mc_dim(S, A)))),
         )
+
+
+def _mc_dim(S: int, A: int) -> int:
+    from ._bnb_mccormick import mc_dim
+
+    return mc_dim(S, A)
 
 
 def _fq(x: float):
@@ -216,6 +256,7 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
     import time
 
     from ._bnb_exact import round_down
+    from ._bnb_mccormick import MC_KERNEL
 
     S, A = model.S, model.A
     p = proof
@@ -229,6 +270,12 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         return -math.inf
     if n < 1 or not shapes_ok:
         return -math.inf
+    if p.cert_mc is not None or p.mc_data is not None:
+        if (p.cert_mc is None or p.mc_data is None or p.cert_mc.shape != (m_c,)
+                or p.mc_data.ndim != 2 or p.mc_data.shape[1] != _mc_dim(S, A)):
+            return -math.inf
+        if np.any((np.asarray(p.cert_kernel) == MC_KERNEL) != (np.asarray(p.cert_mc) >= 0)):
+            return -math.inf  # a McCormick row exactly for the McCormick certificates
     if not (np.all(np.isfinite(p.lo)) and np.all(np.isfinite(p.hi)) and np.all(np.isfinite(p.cert_values))):
         return -math.inf
     # the tree's shape: node 0 the box of all policies, parents first, one child per side at most
@@ -315,7 +362,13 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         if chk is None or not 0 <= box < n or not ancestor_or_self(box, i) or not (math.isfinite(lam) and lam >= 0):
             return None
         if j not in exact:
-            e = chk.lagrangian_bound(p.lo[box], p.hi[box], lam, p.cert_values[j])
+            if k == MC_KERNEL:  # a McCormick certificate: its data row, re-derived by its own checker
+                q = int(p.cert_mc[j]) if p.cert_mc is not None else -1
+                if p.mc_data is None or not 0 <= q < p.mc_data.shape[0]:
+                    return None
+                e = chk.bound(p.lo[box], p.hi[box], p.mc_data[q])
+            else:
+                e = chk.lagrangian_bound(p.lo[box], p.hi[box], lam, p.cert_values[j])
             exact[j] = math.inf if e is None else round_down(e)  # None: the box holds no policy
         return exact[j]
 

@@ -60,7 +60,7 @@ _TEXTS = ("status", "method", "upper_source", "epigraph", "lower_check")
 _PROOF = ("lo", "hi", "parent", "side", "split", "cert", "pruned", "cert_node", "cert_kernel", "cert_lam",
           "cert_values")
 _META_KEYS = ("schema", "version", "S", "A", "model_digest", "fields", "members")
-_OPTIONAL = ("policy", "root_values", "certificate", "cost_certificate", "proof")
+_OPTIONAL = ("policy", "root_values", "certificate", "cost_certificate", "proof", "proof_mc")
 #: The member dtypes, exactly as :func:`save_reference` writes them.
 _DTYPES = {"f": np.dtype(np.float64), "iu": np.dtype(np.int64), "b": np.dtype(np.bool_), "u": np.dtype(np.uint8)}
 
@@ -170,6 +170,10 @@ def save_reference(reference: Any, path: Any) -> Path:
             dt = np.bool_ if k == "pruned" else np.int64 if a.dtype.kind in "iub" else np.float64
             members["proof_" + k] = a.astype(dt, copy=False)
         present.append("proof")
+        if proof.mc_data is not None and proof.cert_mc is not None and proof.mc_data.shape[0] > 0:
+            members["proof_cert_mc"] = np.asarray(proof.cert_mc).astype(np.int64, copy=False)
+            members["proof_mc_data"] = np.asarray(proof.mc_data).astype(np.float64, copy=False)
+            present.append("proof_mc")
     fields: dict[str, Any] = {k: _hex(getattr(r, k)) for k in _FLOATS}
     fields.update({k: int(getattr(r, k)) for k in _INTS})
     fields.update({k: str(getattr(r, k)) for k in _TEXTS})
@@ -316,9 +320,13 @@ def load_reference(path: Any, *, max_bytes: int | None = None, model: Any = None
         raise ValueError(f"{p}: arrays {sorted(set(present) - {'certificate', 'cost_certificate'})} need S > 0")
     if A == 0 and set(present) & {"policy", "proof", "certificate", "cost_certificate"}:
         raise ValueError(f"{p}: a policy, a certificate or a tree needs A > 0, got A = 0")
-    expected = {"meta.npy"} | {n + ".npy" for n in present if n != "proof"}
+    if "proof_mc" in present and "proof" not in present:
+        raise ValueError(f"{p}: `members` lists proof_mc (McCormick certificates) without a proof")
+    expected = {"meta.npy"} | {n + ".npy" for n in present if n not in ("proof", "proof_mc")}
     if "proof" in present:
         expected |= {f"proof_{k}.npy" for k in _PROOF}
+    if "proof_mc" in present:
+        expected |= {"proof_cert_mc.npy", "proof_mc_data.npy"}
     if rd.names != expected:
         extra, missing = sorted(rd.names - expected), sorted(expected - rd.names)
         raise ValueError(f"{p}: " + (f"unknown member(s) {extra[:10]}" if extra else f"member(s) {missing} missing"))
@@ -403,6 +411,16 @@ def load_reference(path: Any, *, max_bytes: int | None = None, model: Any = None
             arrs[k] = _shape(p, "proof_" + k, rd.read("proof_" + k, math.prod(shp), kind), shp)
         for k in ("parent", "side", "cert", "cert_node", "cert_kernel"):
             arrs[k] = arrs[k].astype(np.int64)
-        proof = LowerProof(**{k: arrs[k] for k in _PROOF})
+        mc: dict[str, Any] = {}
+        if "proof_mc" in present:
+            from ._bnb_mccormick import mc_dim
+
+            mc["cert_mc"] = _shape(p, "proof_cert_mc", rd.read("proof_cert_mc", M, "iu"), (M,)).astype(np.int64)
+            data = rd.read("proof_mc_data", budget // 8, "f")
+            D = mc_dim(S, A)
+            if data.ndim != 2 or data.shape[1] != D:
+                raise ValueError(f"{p}: member `proof_mc_data` must have shape (Q, {D}), got {data.shape}")
+            mc["mc_data"] = data
+        proof = LowerProof(**{k: arrs[k] for k in _PROOF}, **mc)
     kw["lower_proof"] = proof
     return Reference(**kw)

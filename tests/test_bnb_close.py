@@ -231,12 +231,19 @@ def test_exact_pass_is_anytime_and_matches_the_leaf_route(monkeypatch, args):
     assert full > root_x + 1e-3, msg  # the search raised the bound: the cap below has something to show
     # the old route: the smallest exact leaf bound, every prune re-proven (an independent reading of the tree)
     X = ExactBoxChecker(mm)
+    XM = None
     leaf_bounds = []
     for leaf in _leaves(root):
         if leaf.prune is not None:
             assert X.infeasible(*leaf.prune), msg
             continue
-        b = X.lagrangian_bound(*leaf.cert)
+        if leaf.cert[2] is bnb.MC:  # a McCormick certificate (the search's mccormick switch was on)
+            from rcmdp_lp._bnb_mccormick import ExactMcCormick
+
+            XM = XM or ExactMcCormick(mm)
+            b = XM.bound(leaf.cert[0], leaf.cert[1], leaf.cert[3])
+        else:
+            b = X.lagrangian_bound(*leaf.cert)
         leaf_bounds.append(float("inf") if b is None else float(b))
     old = max(min(leaf_bounds), root_x)
     assert full >= old - 1e-12 * (1 + abs(old)), (msg, old)
@@ -247,7 +254,10 @@ def test_exact_pass_is_anytime_and_matches_the_leaf_route(monkeypatch, args):
     for k in (1, 2, 3, 5, 10, 30, 100, 300):
         monkeypatch.setattr(bnb, "_EXACT_MAX_CHECKS", k)
         lo_k, root_k, how_k = orig(mm, lower_f, root_lb, root, 60.0)
-        assert root_k == root_x and prev <= lo_k <= full + slack, (msg, k, lo_k, how_k)
+        # non-decreasing up to rounding: a McCormick child's exact bound can lie a rounding below its parent's
+        # (the float ranges and the exact ones differ in the last bits), which the replay carries and the
+        # leaf route does not
+        assert root_k == root_x and prev - slack <= lo_k <= full + slack, (msg, k, lo_k, how_k)
         assert how_k in ("exact-root", "exact-partial", "exact-bnb"), (msg, k, how_k)
         if how_k == "exact-root":
             assert lo_k == root_x, (msg, k, lo_k)

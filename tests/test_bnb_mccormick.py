@@ -1,9 +1,12 @@
-"""The two-kernel McCormick box bound (rcmdp_lp._bnb_mccormick), a float study tool (docs/reference.md).
+"""The two-kernel McCormick box bound (rcmdp_lp._bnb_mccormick) and its exact re-derivation (docs/reference.md).
 
-Independent route: brute force over a grid of policies inside the box, each
+Independent routes: brute force over a grid of policies inside the box, each
 evaluated by exact adversary policy iteration (``robust_evaluate``); the
-bound must not exceed the best grid policy that meets the budget, and it
-must be exact at a point box.
+bound, float or exact, must not exceed the best grid policy that meets the
+budget, it must be exact at a point box, and the exact re-derivation of a
+certificate must agree with the float value it was made from. A certificate
+whose ranges and multipliers are perturbed must still give a valid (smaller
+or equal) bound: the dual formula holds for any multipliers.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rcmdp_lp import robust_evaluate
-from rcmdp_lp._bnb_mccormick import mccormick_bound, occupancy_ranges
+from rcmdp_lp._bnb_mccormick import (MC_KERNEL, ExactMcCormick, mc_dim, mccormick_bound, mccormick_box,
+                                     occupancy_ranges, reference_kernels)
 from rcmdp_lp._mdp import occupancy, robust_values
 
 from strategies import binding_instance
@@ -60,8 +64,9 @@ def test_exact_at_a_point_box(seed):
     b = mccormick_bound(m, pi.copy(), pi.copy(), pi).bound
     if u <= m.budget - 1e-9:
         assert abs(b - v) <= 1e-6 * (1 + abs(v)), f"seed {seed}: point-box bound {b} != vhat {v}"
-    else:  # the only policy violates the budget under its own worst kernel: the LP is infeasible
-        assert b == np.inf or b >= v - 1e-6 * (1 + abs(v)), f"seed {seed}: {b} vs vhat {v}, uhat {u} > d0"
+    else:  # the only policy violates the budget under its own worst kernel: the LP is infeasible, and the
+        # bound gives nothing (-inf: no certificate of infeasibility; the search keeps its other bound)
+        assert b == -np.inf or b >= v - 1e-6 * (1 + abs(v)), f"seed {seed}: {b} vs vhat {v}, uhat {u} > d0"
 
 
 def test_occupancy_ranges_contain_every_box_policy():
@@ -98,3 +103,145 @@ def test_separate_kernels_beat_the_shared_bound_on_the_inventory():
     v = robust_evaluate(m, pi).value
     assert shared < v - 0.5, (shared, v)  # the shared adversary loses at least 0.5 here
     assert mc > shared + 0.5 and mc <= v + 1e-6, (mc, shared, v)
+
+
+def _box(m, seed, w):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, 1, m.S)
+    centre = np.column_stack([x, 1 - x])
+    return centre, np.clip(centre - w, 0, 1), np.clip(centre + w, 0, 1)
+
+
+@settings(max_examples=6)
+@given(seed=st.integers(0, 10_000), w=st.sampled_from([0.05, 0.15, 0.4]))
+def test_exact_rederivation_agrees_with_the_float_bound_and_stays_below_the_grid(seed, w):
+    m = binding_instance(seed, S=2, A=2, frac=0.5)
+    centre, lo, hi = _box(m, seed, w)
+    b = mccormick_bound(m, lo, hi, centre)
+    if b.data is None:  # the LP is infeasible: no certificate
+        return
+    e = ExactMcCormick(m).bound(lo, hi, b.data)
+    scale = float(np.abs(m.costs).max()) / (1 - m.gamma)
+    assert e is not None and abs(float(e) - b.bound) <= 1e-8 * scale, f"seed {seed}, w {w}: exact {e} float {b.bound}"
+    opt = _grid_optimum(m, lo, hi)
+    assert float(e) <= opt + 1e-12 * scale, f"seed {seed}, w {w}: exact McCormick {float(e)} above the grid {opt}"
+
+
+@settings(max_examples=6)
+@given(seed=st.integers(0, 10_000), noise=st.sampled_from([1e-3, 0.1, 3.0]))
+def test_a_perturbed_certificate_still_proves_a_valid_bound(seed, noise):
+    """Any ranges' values and any multipliers (mu >= 0) give a valid bound: perturb them all."""
+    m = binding_instance(seed, S=2, A=2, frac=0.5)
+    centre, lo, hi = _box(m, seed, 0.3)
+    b = mccormick_bound(m, lo, hi, centre)
+    if b.data is None:
+        return
+    rng = np.random.default_rng(seed)
+    data = b.data.copy()
+    S = m.S
+    data[2 * S:] += noise * rng.normal(size=data.size - 2 * S) * (1 + np.abs(data[2 * S:]))
+    tail = data[2 * S + 4 * S * S + 5 * S:]
+    tail[:] = np.abs(tail)  # inequality multipliers stay >= 0
+    e = ExactMcCormick(m).bound(lo, hi, data)
+    opt = _grid_optimum(m, lo, hi)
+    assert e is None or float(e) <= opt + 1e-12 * (1 + abs(opt)), f"seed {seed}, noise {noise}: {float(e)} > {opt}"
+
+
+def test_exact_checker_refuses_malformed_certificates_and_finds_empty_boxes():
+    m = binding_instance(5, S=2, A=2, frac=0.5)
+    centre, lo, hi = _box(m, 5, 0.2)
+    b = mccormick_bound(m, lo, hi, centre)
+    X = ExactMcCormick(m)
+    bad = b.data.copy()
+    bad[-1] = -1.0  # the budget row's multiplier below 0
+    with pytest.raises(ValueError, match="multipliers must be >= 0"):
+        X.bound(lo, hi, bad)
+    with pytest.raises(ValueError, match="mc_dim"):
+        X.bound(lo, hi, b.data[:-1])
+    empty_hi = hi.copy()
+    empty_hi[0] = 0.4  # sum hi < 1 at state 0: no policy
+    assert X.bound(lo, np.minimum(empty_hi, hi), b.data) is None
+    from rcmdp_lp import SRectL1Ball
+
+    with pytest.raises(ValueError, match="row-wise set"):
+        ExactMcCormick(m.replace(ambiguity=SRectL1Ball(0.2)))
+
+
+def _mc_tree(m, seed):
+    """A three-node tree: the root (its exact Lagrangian certificate) split at state 0, each child bounded
+    by a McCormick certificate."""
+    from rcmdp_lp._bnb import child_boxes
+    from rcmdp_lp._bnb_proof import ProofBuilder
+    from rcmdp_lp._mdp import full_box
+    from rcmdp_lp._reference import _Lagrangian, default_lam_max
+
+    lo, hi = full_box(m.S, m.A)
+    lmax = default_lam_max(m, lo, hi)[0]
+    e = _Lagrangian(m, lo, hi).grid_search(lmax, 15, 20, 1e-10 * (1 + lmax))
+    B = ProofBuilder(m.S, m.A)
+    r = B.node(lo, hi)
+    B.certificate(r, r, -1, e.lam, e.sol.values)
+    B.set_split(r, 0, 0, 0.5)
+    kern = reference_kernels(m, e.sol.policy)
+    bounds = []
+    for clo, chi, side in child_boxes(lo, hi, 0, 0, 0.5):
+        i = B.node(clo, chi, r, side)
+        b = mccormick_box(m, clo, chi, kern)
+        B.mc_certificate(i, i, b.data)
+        bounds.append(b.bound)
+    return B.build(), bounds
+
+
+def test_a_tree_of_mccormick_certificates_is_replayed_and_tampering_is_refused():
+    import dataclasses
+
+    from rcmdp_lp._bnb import _proof_checkers
+    from rcmdp_lp._bnb_proof import verify_lower_proof
+
+    m = binding_instance(11, S=2, A=2, frac=0.5)
+    proof, bounds = _mc_tree(m, 11)
+    assert proof.mc_data.shape == (2, mc_dim(m.S, m.A)) and list(proof.cert_kernel) == [-1, MC_KERNEL, MC_KERNEL]
+    got = verify_lower_proof(m, proof, _proof_checkers(m))
+    scale = float(np.abs(m.costs).max()) / (1 - m.gamma)
+    assert np.isfinite(got) and abs(got - max(min(bounds), got)) <= 1e-8 * scale, (got, bounds)
+    # the McCormick rows removed, or pointing nowhere, or a multiplier below 0: nothing is proven
+    for bad in (dataclasses.replace(proof, cert_mc=None, mc_data=None),
+                dataclasses.replace(proof, cert_mc=np.array([-1, 0, 5])),
+                dataclasses.replace(proof, cert_mc=np.array([-1, -1, 1])),
+                dataclasses.replace(proof, mc_data=np.where(np.arange(mc_dim(m.S, m.A)) == mc_dim(m.S, m.A) - 1,
+                                                            -1.0, proof.mc_data))):
+        assert verify_lower_proof(m, bad, _proof_checkers(m)) == -np.inf, bad
+
+
+def test_reference_optimum_with_mccormick_checks_and_round_trips(tmp_path):
+    from rcmdp_lp import load_reference, reference_optimum, save_reference
+
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    with pytest.raises(ValueError, match="`mccormick` must be a bool or None"):
+        reference_optimum(m, time_limit=1, mccormick="yes")
+    r = reference_optimum(m, time_limit=8, mccormick=True, tol=1e-9)
+    assert r.check(m), r
+    pf = r.lower_proof
+    if r.method == "lagrangian+mccormick+bnb" and pf is not None and pf.mc_data is not None:
+        assert pf.mc_data.shape[0] == int(np.sum(pf.cert_kernel == MC_KERNEL))
+    save_reference(r, tmp_path / "r.npz")
+    r2 = load_reference(tmp_path / "r.npz", model=m)
+    assert r2.check(m)
+    off = reference_optimum(m, time_limit=8, mccormick=False, tol=1e-9)
+    assert off.method != "lagrangian+mccormick+bnb"
+    assert r.lower <= off.upper + 1e-9 and off.lower <= r.upper + 1e-9  # the two brackets overlap
+
+
+@pytest.mark.slow  # about 6-7 minutes: the issue's goal on the study's inventory
+def test_inventory_bracket_closes_to_a_quarter_percent_in_five_minutes():
+    """Issue 10's goal: the study's inventory bracket within 0.25% (relative to |upper|) from a 300 s search,
+    the lower end proven by the exact pass and re-proven by check(); the switch must have turned on."""
+    from rcmdp_lp import reference_optimum
+    from rcmdp_pg.study import StudyConfig, study_data
+
+    _, _, m, _, _ = study_data(StudyConfig(domain="inventory"))
+    r = reference_optimum(m, time_limit=300)
+    rel = r.gap / abs(r.upper)
+    assert r.method == "lagrangian+mccormick+bnb" and r.lower_check.startswith("exact"), r
+    assert rel <= 0.0025, f"relative gap {100 * rel:.4f}% > 0.25%: [{r.lower}, {r.upper}]"
+    assert r.check(m), r

@@ -481,8 +481,10 @@ def test_study_reference_search_reports_progress_on_a_pipe(monkeypatch, capsys):
 
     every = 0.4
     monkeypatch.setattr(_cli_progress, "PROGRESS_EVERY", every)
+    # a tolerance the search cannot reach, so that it runs its whole time limit (with the McCormick switch the
+    # quick inventory's bracket closes at the default tolerance in about 0.6 s)
     cfg = QUICK_CONFIG.replace(iterations=20, episodes=20, posterior_models=5, reference_time_limit=2.5,
-                               variants=("robust-constrained",), shifts=False)
+                               reference_tol=1e-12, variants=("robust-constrained",), shifts=False)
     run_study(cfg, progress=None)
     lines = capsys.readouterr().err.splitlines()
     i = next(k for k, ln in enumerate(lines) if "posterior:" in ln)
