@@ -44,7 +44,7 @@ import numpy as np
 from ._exact import QA, exact_initial
 from ._model import RCMDP
 
-__all__ = ["ExactBoxChecker", "exact_root_bound_csr", "box_min", "round_down"]
+__all__ = ["ExactBoxChecker", "exact_root_bound_csr", "exact_box", "box_min", "round_down"]
 
 try:  # python-flint's rationals are about five times faster than Fraction here
     from flint import fmpq as _fmpq
@@ -93,15 +93,10 @@ class ExactBoxChecker:
         m = self.m
         # an empty box first, in exact arithmetic: a set's own row values (an LP for s-rectangular sets) need
         # not exist on it, and a tree read from a file may hold any box (a child on an empty side of its split)
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise ValueError("a box's bounds must be finite")  # proves nothing (callers give False)
-        if np.any(lo > hi):
+        box = exact_box(lo, hi)
+        if box is None:
             return None
-        los_all = [[_fmpq(*x.as_integer_ratio()) for x in row] for row in lo.tolist()]
-        his_all = [[_fmpq(*x.as_integer_ratio()) for x in row] for row in hi.tolist()]
-        for los, his in zip(los_all, his_all):
-            if sum(los, Q(0)) > 1 or sum(his, Q(0)) < 1:
-                return None
+        los_all, his_all = box
         cost_f = m.constraint_costs if constraint else m.costs + lam * m.constraint_costs
         # one kernel exactly inside the set (row-wise sets: the exact worst rows; s-rectangular: docs/reference.md)
         num, den = m.ambiguity.exact_box_row_values(self.X, m, np.asarray(cost_f, dtype=np.float64), lo, hi,
@@ -133,6 +128,22 @@ class ExactBoxChecker:
         """True when ``min_{pi in B} uhat^pi(p0) > d0`` is proven exactly (or the box is empty)."""
         w = self.deflated(lo, hi, 0.0, v_d, constraint=True)
         return w is None or w > self.d0
+
+
+def exact_box(lo: np.ndarray, hi: np.ndarray) -> tuple[list, list] | None:
+    """The box's bounds as exact rationals (``fmpq``), per state; None when it holds no policy, exactly
+    (``lo > hi`` somewhere, or a state with ``sum lo > 1`` or ``sum hi < 1``). ``ValueError`` when a bound
+    is not finite (it proves nothing: callers give False)."""
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError("a box's bounds must be finite")
+    if np.any(lo > hi):
+        return None
+    los_all = [[_fmpq(*x.as_integer_ratio()) for x in row] for row in lo.tolist()]
+    his_all = [[_fmpq(*x.as_integer_ratio()) for x in row] for row in hi.tolist()]
+    for los, his in zip(los_all, his_all):
+        if sum(los, _fmpq(0)) > 1 or sum(his, _fmpq(0)) < 1:
+            return None
+    return los_all, his_all
 
 
 def box_min(qx: list, qf: np.ndarray, lo: np.ndarray, hi: np.ndarray, los: list, his: list) -> Any:

@@ -522,7 +522,7 @@ class ExactMcCormick:
         from flint import fmpq
 
         from ._bnb import _round_up
-        from ._bnb_exact import round_down
+        from ._bnb_exact import exact_box, round_down
 
         m = self.m
         S, A = m.S, m.A
@@ -531,15 +531,10 @@ class ExactMcCormick:
         hi = np.asarray(hi, dtype=np.float64)
         if data.shape != (mc_dim(S, A),) or not np.all(np.isfinite(data)):
             raise ValueError("a McCormick certificate must hold mc_dim(S, A) finite floats")
-        if lo.shape != (S, A) or hi.shape != (S, A) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise ValueError("a box's bounds must be finite (S, A) arrays")
-        if np.any(lo > hi):
+        if lo.shape != (S, A) or hi.shape != (S, A):
+            raise ValueError("a box's bounds must be (S, A) arrays")
+        if exact_box(lo, hi) is None:
             return None
-        los_all = [[fmpq(*x.as_integer_ratio()) for x in row] for row in lo.tolist()]
-        his_all = [[fmpq(*x.as_integer_ratio()) for x in row] for row in hi.tolist()]
-        for los, his in zip(los_all, his_all):
-            if sum(los, fmpq(0)) > 1 or sum(his, fmpq(0)) < 1:
-                return None
         vc, vd, W, L, mc, md, mb = _unpack(data, S, A)
         if np.any(mc < 0) or np.any(md < 0) or mb < 0:
             raise ValueError("a McCormick certificate's inequality multipliers must be >= 0")
