@@ -1014,7 +1014,7 @@ def _mccormick_switch(m: RCMDP, pi: np.ndarray, lam: float, root_lb: float, lowe
     it down. The kernels are ``pi``'s own worst cases (:func:`rcmdp_lp._bnb_mccormick.reference_kernels`).
     Returns ``(kernels or None, loss)``.
     """
-    from ._reference import lagrange_costs
+    from ._mdp import lagrange_costs
 
     vc, _ = robust_values(m, m.costs, pi, None)
     vd, _ = robust_values(m, m.constraint_costs, pi, None)
