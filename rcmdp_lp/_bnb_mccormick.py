@@ -37,7 +37,7 @@ equalities and ``mu >= 0`` of the inequalities, every feasible point ``z`` of
 the LP has ``c . x >= lam . b_eq - mu . b_ub + sum_i min(r_i l_i, r_i u_i)``
 with ``r = c_obj - A_eq^T lam + A_ub^T mu`` the reduced costs and ``[l, u]``
 the variables' bounds (all finite). The search evaluates this formula at
-HiGHS's duals in floats (less ``1e-9`` of the cost scale); the exact pass
+HiGHS's duals in floats (less ``1e-9`` of the cost scale and a term for the multipliers' size); the exact pass
 (:class:`ExactMcCormick`) evaluates it in rational arithmetic from the kept
 certificate ``(vc, vd, W, lam, mu)``: the kernels are rebuilt exactly from
 ``vc`` and ``vd``, the occupancy ranges are re-proven from ``W`` (the
