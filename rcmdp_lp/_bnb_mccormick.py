@@ -444,7 +444,7 @@ class ExactMcCormick:
         from ._exact import exact_initial
 
         q0 = exact_initial(model.initial)
-        self.box.p0q_int = (np.asarray(q0.N, dtype=object).reshape(-1), int(q0.D))
+        self.p0q_int = (np.asarray(q0.N, dtype=object).reshape(-1), int(q0.D))  # p0 = N / D, exact
         self._kernels: dict[bytes, object] = {}
 
     def _kernel_int(self, v: np.ndarray):
@@ -503,7 +503,7 @@ class ExactMcCormick:
         Tn = mu * DB + (sel * diff).sum(axis=1)  # (S, T): (T w)(s) >= Tn / (unit DB)
         gap = NW.T * (gd * DK * DB) - Tn  # (S, T) over unit * DB
         r = gap.max(axis=0)  # (T,)
-        q0 = self.box.p0q_int
+        q0 = self.p0q_int
         out = []
         for t in range(S):
             pw = Fraction(int(np.dot(q0[0], NW[t])), q0[1] * DW)
