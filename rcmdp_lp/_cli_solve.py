@@ -1,7 +1,7 @@
 """The ``rcmdp solve`` command: reference optima from the command line (issue 4, item 6).
 
 ``rcmdp solve MODEL --method mdp|cmdp|robust|rcmdp [--out POLICY] [--json] [--time-limit T]
-[--save-reference REF.npz]``
+[--mccormick auto|on|off] [--save-reference REF.npz]``
 
 * ``mdp``: nominal MDP optimum (Howard policy iteration), :func:`rcmdp_lp.solve_mdp`;
 * ``cmdp``: nominal CMDP optimum (occupancy LP), :func:`rcmdp_lp.solve_cmdp`;
@@ -79,6 +79,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--tol", type=_positive_float, default=None,
                    help="absolute gap at which rcmdp stops (default: 1e-5 relative to the root bracket's ends, "
                    "the value the JSON's 'tol' reports)")
+    p.add_argument("--mccormick", choices=("auto", "on", "off"), default=None,
+                   help="rcmdp only: the two-kernel McCormick bound in the branch and bound (docs/reference.md, "
+                   "'Separate kernels in the search'): auto (default) lets the search decide, on uses it from "
+                   "the heuristics step on, off never")
     p.add_argument("--save-reference", metavar="REF.npz", type=Path, default=None,
                    help="rcmdp only: write the bracket with all its proofs (certificates, the search tree) to this "
                    "file, atomically, for 'rcmdp check-reference'")
@@ -171,6 +175,8 @@ def run(args: argparse.Namespace) -> int:
     save_ref = getattr(args, "save_reference", None)
     if save_ref is not None and args.method != "rcmdp":
         raise _cli_error(f"--save-reference needs --method rcmdp, got --method {args.method}")
+    if args.mccormick is not None and args.method != "rcmdp":
+        raise _cli_error(f"--mccormick needs --method rcmdp, got --method {args.method}")
     from ._io import check_output_paths, model_inputs
 
     try:  # folders exist, no output replaces the model (or its .npz) or the other output
@@ -227,6 +233,7 @@ def run(args: argparse.Namespace) -> int:
         prog = None if (args.quiet or args.json) else _ProgressLine(sys.stderr)
         try:
             r = reference_optimum(model, time_limit=args.time_limit, tol=args.tol, progress=prog,
+                                  mccormick={None: None, "auto": None, "on": True, "off": False}[args.mccormick],
                                   progress_every=prog.every if prog is not None else 0.5)
         finally:
             if prog is not None:

@@ -245,3 +245,26 @@ def test_inventory_bracket_closes_to_a_quarter_percent_in_five_minutes():
     assert r.method == "lagrangian+mccormick+bnb" and r.lower_check.startswith("exact"), r
     assert rel <= 0.0025, f"relative gap {100 * rel:.4f}% > 0.25%: [{r.lower}, {r.upper}]"
     assert r.check(m), r
+
+
+def test_cli_mccormick_flag(tmp_path, capsys):
+    """``rcmdp solve --mccormick on|off|auto`` reaches ``reference_optimum(mccormick=True|False|None)``: the JSON's
+    solver names the McCormick bound exactly when it was on, and the flag is refused outside ``--method rcmdp``."""
+    import json
+
+    from rcmdp_lp import cli, save_model
+
+    m = binding_instance(2, S=3, A=2, frac=0.4)  # open after the heuristics at --tol 1e-9: the switch matters
+    mf = save_model(m, tmp_path / "m.json")
+    solvers = {}
+    for flag in ("on", "off"):
+        code = cli.main(["solve", str(mf), "--json", "--time-limit", "1", "--tol", "1e-9", "--mccormick", flag])
+        out = json.loads(capsys.readouterr().out)
+        assert code in (0, 1), (flag, code, out)
+        solvers[flag] = out["solver"]
+    assert solvers == {"on": "lagrangian+mccormick+bnb", "off": "lagrangian+bnb"}, solvers
+    assert cli.main(["solve", str(mf), "--method", "mdp", "--mccormick", "on"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--mccormick needs --method rcmdp" in err[0], err
+    assert cli.main(["solve", str(mf), "--mccormick", "maybe"]) == 2
+    assert "--mccormick" in capsys.readouterr().err
