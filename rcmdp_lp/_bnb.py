@@ -98,6 +98,9 @@ every moment, is refined from the root towards the leaves. Reaching every
 leaf re-derives every leaf bound and every prune (``lower_check =
 "exact-bnb"``); when ``exact_time`` runs out first the frontier's minimum is
 returned (``"exact-partial"``, proven, at least the exact root bound).
+After 5 s of search a second process (:mod:`rcmdp_lp._bnb_prefetch`,
+``exact_worker``) re-derives the tree's certificates as they are made, on
+the other core, and the pass takes the values it has.
 """
 
 from __future__ import annotations
@@ -120,6 +123,11 @@ from ._model import RCMDP
 from ._bnb_proof import infeasibility_proof
 from ._bnb_mccormick import mccormick_box, reference_kernels
 from ._bnb_mccormick import supported as mc_supported
+from ._bnb_prefetch import BOUND as PF_BOUND
+from ._bnb_prefetch import MCCORMICK as PF_MCCORMICK
+from ._bnb_prefetch import PRUNE as PF_PRUNE
+from ._bnb_prefetch import Prefetch
+from ._bnb_prefetch import cores as prefetch_cores
 from ._reference import _check_model, _Lagrangian, budget_margin, default_lam_max, feasibility_tol, lam_unit
 from ._validation import as_float_array, check_choice
 
@@ -1079,12 +1087,21 @@ def _tree_proof(m: RCMDP, root: _Rec) -> Any:
     return B.build()
 
 
+#: Seconds of search after which the exact pass's second process starts (``exact_worker=None``): shorter
+#: searches end before it would pay for its start (about a second on the other core).
+PREFETCH_AFTER = 5.0
+
+#: What the last exact pass did (a diagnostic, for the tests): ``checks`` computed in this process,
+#: ``from_worker`` taken from the second process.
+_last_exact_pass: dict[str, int] = {}
+
 #: Cap on the exact checks of :func:`_exact_lower` (None: only ``exact_time`` limits them); tests set it to
 #: stop the pass part-way deterministically.
 _EXACT_MAX_CHECKS: int | None = None
 
 
-def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: float) -> tuple[float, float, str]:
+def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: float,
+                 pre: Prefetch | None = None) -> tuple[float, float, str]:
     """Re-derive the lower end in exact rational arithmetic (module ``rcmdp_lp._bnb_exact``), any time.
 
     When re-deriving every leaf and every prune (the tree's internal boxes
@@ -1108,6 +1125,10 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
     nothing branched, no float gain over the root, or no time to replace the
     root, ``"exact-root"``.
 
+    ``pre``: the second process that has been re-deriving the tree's certificates while the search ran
+    (:mod:`rcmdp_lp._bnb_prefetch`); a value it has is taken from it (the same function of the same
+    data), one it has not is computed here, so the result is what it would be without it, only sooner.
+
     Returns ``(lower, exact root bound, lower_check)``.
     """
     from ._bnb_exact import ExactBoxChecker, round_down
@@ -1117,12 +1138,18 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
     XM: list[Any] = []  # the McCormick checker, made on first use
     cache: dict[int, float] = {}
     checks = 0
+    _last_exact_pass.clear()
+    _last_exact_pass.update(checks=0, from_worker=0)
 
     def exact(cert: tuple) -> float:
         nonlocal checks
         key = id(cert[3])
+        if key not in cache and pre is not None and key in pre.done:
+            cache[key] = pre.done[key]
+            _last_exact_pass["from_worker"] += 1
         if key not in cache:
             checks += 1
+            _last_exact_pass["checks"] += 1
             if cert[2] is MC:
                 if not XM:
                     from ._bnb_mccormick import ExactMcCormick
@@ -1138,8 +1165,12 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
 
     def prune_holds(rec: _Rec) -> bool:
         nonlocal checks
+        if id(rec) not in proven and pre is not None and id(rec) in pre.done:
+            proven[id(rec)] = bool(pre.done[id(rec)])
+            _last_exact_pass["from_worker"] += 1
         if id(rec) not in proven:
             checks += 1
+            _last_exact_pass["checks"] += 1
             proven[id(rec)] = X.infeasible(*rec.prune)
         return proven[id(rec)]
 
@@ -1219,6 +1250,7 @@ def reference_optimum(
     exact_lower: bool = True,
     exact_time: float | None = None,
     mccormick: bool | None = None,
+    exact_worker: bool | None = None,
 ) -> Reference:
     """A certified bracket ``[lower, upper]`` on the RCMDP optimum and a certified-feasible policy.
 
@@ -1300,9 +1332,22 @@ def reference_optimum(
         from the heuristics step on, and branch on its most violated coupling.
         None: when the shared adversary loses more than half the root's gap
         at the incumbent (docs/reference.md, "Separate kernels in the
-        search"); True: always; False: never. Dense models with row-wise sets
-        only (elsewhere it stays off). Each such box costs one LP (0.1-0.3 s
-        at ``S = 20, A = 20``).
+        search"), and off again after 200 boxes when fewer than 15% of them
+        gained from it; True: from the heuristics step on, never switched off
+        (it needs a float-feasible incumbent by then, and a bracket still
+        open); False: never. Dense models with row-wise sets only (elsewhere
+        it stays off). Each such box costs one LP (at ``S = 20, A = 20``
+        about 0.02 s warm-started from its parent's basis, 0.1-0.18 s from
+        scratch).
+    exact_worker : bool or None, default None
+        Re-derive the tree's certificates exactly in a second process while
+        the search runs (:mod:`rcmdp_lp._bnb_prefetch`), so that the exact
+        pass after it finds most of its work done. None: when this process
+        may run on two or more cores and the search has run for
+        :data:`PREFETCH_AFTER` seconds (5); True: from the first box, whatever
+        the cores; False: never (for example when many searches run in
+        parallel). It changes how soon the exact pass ends, never its result
+        for a given tree.
 
     Returns
     -------
@@ -1345,6 +1390,10 @@ def reference_optimum(
         raise ValueError(f"`mccormick` must be a bool or None, got {mccormick!r}")
     if mccormick is not None:
         mccormick = bool(mccormick)
+    if exact_worker is not None and not isinstance(exact_worker, (bool, np.bool_)):
+        raise ValueError(f"`exact_worker` must be a bool or None, got {exact_worker!r}")
+    if exact_worker is not None:
+        exact_worker = bool(exact_worker)
     if epigraph_time is not None:
         epigraph_time = float(as_float_array(epigraph_time, "epigraph_time", shape=(), positive=True))
     if exact_time is not None:
@@ -1433,7 +1482,7 @@ def reference_optimum(
                 search.mc_better += 1
             if b.bound > lb:
                 lb, cert = b.bound, (lo_, hi_, MC, b.data)
-            if search.mc_boxes >= MC_PROBE and search.mc_better < MC_KEEP * search.mc_boxes:
+            if mccormick is not True and search.mc_boxes >= MC_PROBE and search.mc_better < MC_KEEP * search.mc_boxes:
                 search.mc_kern = None  # it rarely gains: the shared bound and its split rule alone (the LP costs)
         if node is not None and node.lb > lb:
             lb, cert = node.lb, node.cert
@@ -1529,57 +1578,94 @@ def reference_optimum(
         close(root_lb, root_cert, root_rec)
     else:
         push_children(L0, sd0, lo, hi, root_lb, root_cert, root_rec if keep_tree else None)
-    last_report = time.perf_counter()
-    timed_out = False
-    while heap:
-        if search.incumbent - global_lower() <= 0.5 * tol:
-            break
-        if time.perf_counter() - t0 >= time_limit:
-            timed_out = True
-            break
-        lb0, _, node = heapq.heappop(heap)
-        if lb0 >= search.incumbent - 0.5 * tol:
-            close(lb0, node.cert, None)  # its record keeps the bound it was pushed with
-            continue
-        lb, cert, L, sd = process(node.lo, node.hi, node)
-        boxes += 1
-        if not heuristics_done and time.perf_counter() - t0 >= heuristic_after:
-            heuristics()
-        elif heuristics_done and search.incumbent < polished_at:
-            polish_best()
-        if L is not None:
-            if lb >= search.incumbent - 0.5 * tol:
-                close(lb, cert, node.rec)
+    pre: list[Any] = []  # the exact pass's second process (rcmdp_lp._bnb_prefetch), once started
+    use_worker = (exact_worker is not False and keep_tree and exact_lower and certify is not None
+                  and _EXACT_MAX_CHECKS is None and (exact_worker is True or prefetch_cores() >= 2))
+
+    def feed(rec: _Rec) -> None:
+        """Give the record's certificate (or prune) to the worker (each once)."""
+        if rec.prune is not None:
+            pre[0].submit(id(rec), PF_PRUNE, rec.prune)
+        elif rec.cert:
+            c = rec.cert
+            if c[2] is MC:
+                pre[0].submit(id(c[3]), PF_MCCORMICK, (c[0], c[1], c[3]))
             else:
-                push_children(L, sd, node.lo, node.hi, lb, cert, node.rec)
-        if progress is not None and time.perf_counter() - last_report >= progress_every:
-            last_report = time.perf_counter()
-            gl = global_lower()
-            progress(BnBProgress(gl, search.incumbent, search.incumbent - gl, boxes, len(heap), last_report - t0))
-    lower = max(global_lower(), root_lb) if (heap or math.isfinite(closed_min)) else root_lb
-    if not math.isfinite(lower):  # every box pruned as infeasible after the root
-        lower = root_lb
-    lower_check = "float"
-    lower_proof = None
-    if m.is_sparse:
-        from ._sparse_cert import sparse_supported
+                pre[0].submit(id(c[3]), PF_BOUND, c)
 
-        if certify is not None and exact_lower and sparse_supported(m.ambiguity):
-            from ._bnb_exact import exact_root_bound_csr, round_down
+    def start_worker() -> None:
+        nonlocal use_worker
+        use_worker = False
+        try:
+            pre.append(Prefetch(m))
+        except Exception:  # noqa: BLE001 - no second process: the exact pass does all the work, as before
+            return
+        queue = [root_rec]  # the tree so far, breadth first: about the order it was made in
+        for rec in queue:
+            feed(rec)
+            if rec.kids:
+                queue.extend(rec.kids)
 
-            lower = root_lb = round_down(exact_root_bound_csr(m, root_cert[2], root_cert[3]))
-            lower_check = "exact-root"
-    elif keep_tree and exact_lower:
-        lower, root_lb, lower_check = _exact_lower(m, lower, root_lb, root_rec,
-                                                   exact_time if exact_time is not None else max(10.0, 0.25 * time_limit))
-        if lower_check in ("exact-bnb", "exact-partial"):
-            lower_proof = _tree_proof(m, root_rec)
-            if lower_proof is None:  # not expected: then the lower end is only what check() can re-prove
-                lower, lower_check = root_lb, "exact-root"
-    elif keep_tree and lower > root_lb:  # a float lower end raised by the search: the tree is its proof too
-        lower_proof = _tree_proof(m, root_rec)
-        if lower_proof is None:
+    try:
+        last_report = time.perf_counter()
+        timed_out = False
+        while heap:
+            if search.incumbent - global_lower() <= 0.5 * tol:
+                break
+            if time.perf_counter() - t0 >= time_limit:
+                timed_out = True
+                break
+            lb0, _, node = heapq.heappop(heap)
+            if lb0 >= search.incumbent - 0.5 * tol:
+                close(lb0, node.cert, None)  # its record keeps the bound it was pushed with
+                continue
+            lb, cert, L, sd = process(node.lo, node.hi, node)
+            boxes += 1
+            if not heuristics_done and time.perf_counter() - t0 >= heuristic_after:
+                heuristics()
+            elif heuristics_done and search.incumbent < polished_at:
+                polish_best()
+            if L is not None:
+                if lb >= search.incumbent - 0.5 * tol:
+                    close(lb, cert, node.rec)
+                else:
+                    push_children(L, sd, node.lo, node.hi, lb, cert, node.rec)
+            if use_worker and time.perf_counter() - t0 >= (0.0 if exact_worker is True else PREFETCH_AFTER):
+                start_worker()
+            if pre and node.rec is not None:
+                feed(node.rec)
+            if progress is not None and time.perf_counter() - last_report >= progress_every:
+                last_report = time.perf_counter()
+                gl = global_lower()
+                progress(BnBProgress(gl, search.incumbent, search.incumbent - gl, boxes, len(heap), last_report - t0))
+        lower = max(global_lower(), root_lb) if (heap or math.isfinite(closed_min)) else root_lb
+        if not math.isfinite(lower):  # every box pruned as infeasible after the root
             lower = root_lb
+        lower_check = "float"
+        lower_proof = None
+        if m.is_sparse:
+            from ._sparse_cert import sparse_supported
+
+            if certify is not None and exact_lower and sparse_supported(m.ambiguity):
+                from ._bnb_exact import exact_root_bound_csr, round_down
+
+                lower = root_lb = round_down(exact_root_bound_csr(m, root_cert[2], root_cert[3]))
+                lower_check = "exact-root"
+        elif keep_tree and exact_lower:
+            lower, root_lb, lower_check = _exact_lower(
+                m, lower, root_lb, root_rec, exact_time if exact_time is not None else max(10.0, 0.25 * time_limit),
+                pre=pre[0] if pre else None)
+            if lower_check in ("exact-bnb", "exact-partial"):
+                lower_proof = _tree_proof(m, root_rec)
+                if lower_proof is None:  # not expected: then the lower end is only what check() can re-prove
+                    lower, lower_check = root_lb, "exact-root"
+        elif keep_tree and lower > root_lb:  # a float lower end raised by the search: the tree is its proof too
+            lower_proof = _tree_proof(m, root_rec)
+            if lower_proof is None:
+                lower = root_lb
+    finally:
+        if pre:
+            pre[0].close()
 
     # certification of the best float candidates
     policy = None

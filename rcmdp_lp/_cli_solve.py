@@ -12,7 +12,7 @@
   otherwise; ``--quiet`` turns it off). ``--save-reference`` writes the result
   with its proofs (:func:`rcmdp_lp.save_reference`) for ``rcmdp check-reference``.
 
-Exit codes: 0 solved (``rcmdp``: the bracket closed to ``--tol``), 1 the
+Exit codes: 0 solved (``rcmdp``: the bracket closed to ``--tol``, its policy certified), 1 the
 budget is infeasible, or the bracket did not close within the time limit,
 or no certified-feasible policy was found; 2 bad input; 3 solver failure.
 
@@ -64,8 +64,9 @@ def register(subparsers: Any) -> None:
         "rcmdp: a certified bracket lower <= OPT <= upper of the robust constrained optimum, with a policy "
         "certified to meet the budget whose certified worst-case cost is 'upper' (Lagrangian bound and "
         "branch and bound over policy boxes).",
-        epilog="Exit codes: 0 solved (rcmdp: gap <= --tol), 1 infeasible budget / time limit reached with an "
-        "open gap / no certified-feasible policy, 2 bad input, 3 solver failure.",
+        epilog="Exit codes: 0 solved (rcmdp: gap <= --tol and the policy certified), 1 infeasible budget / time "
+        "limit reached with an open gap / no certified-feasible policy (also an uncertified one), 2 bad input, "
+        "3 solver failure.",
     )
     p.add_argument("model", metavar="MODEL", help="model file (.json, see 'rcmdp evaluate --help')")
     p.add_argument("--method", choices=METHODS, default="rcmdp", help="what to solve (default: rcmdp)")
@@ -258,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
             lines.append(f"INFEASIBLE: even the most careful policy has worst-case constraint "
                          f"min_pi uhat(p0) = {r.min_constraint:.12g} > d0 = {model.budget!r}")
         else:
-            code = 0 if r.status.startswith("optimal") else 1
+            code = 0 if r.status == "optimal" else 1  # not "optimal_uncertified": exit 0 means certified
             up = "inf" if not math.isfinite(r.upper) else f"{r.upper:.12g}"
             lines.append(f"bracket    {r.lower:.12g} <= OPT <= {up}   (gap {r.gap:.3g}, tol {r.tol:.3g})")
             lines.append(f"status     {r.status} after {r.boxes} boxes in {r.seconds:.1f}s "
@@ -291,5 +292,6 @@ def run(args: argparse.Namespace) -> int:
         if args.out is not None:
             print(f"policy written to {args.out}")
     elif args.out is not None:
-        print(f"no policy written ({args.out}): the budget is infeasible")
+        why = "the budget is infeasible" if out.get("status") == "infeasible" else "no certified-feasible policy was found"
+        print(f"no policy written ({args.out}): {why}")
     return code

@@ -328,7 +328,8 @@ def run_one(spec: RunSpec | dict) -> dict[str, Any]:
     if alg == "reference":
         from rcmdp_lp import reference_optimum
 
-        ref = reference_optimum(est, time_limit=spec.reference_time)
+        # no second process for the exact pass: the sweep's runs already take the cores
+        ref = reference_optimum(est, time_limit=spec.reference_time, exact_worker=False)
         rec.update({"reference_lower": float(ref.lower), "reference_upper": float(ref.upper),
                     "reference_status": ref.status, "reference_tol": float(ref.tol), "policy": None})
         if ref.policy is not None and math.isfinite(ref.upper):

@@ -213,9 +213,9 @@ def test_exact_pass_is_anytime_and_matches_the_leaf_route(monkeypatch, args):
     seen = {}
     orig = bnb._exact_lower
 
-    def spy(*a):
+    def spy(*a, **k):  # k: the exact pass's second process (``pre``), when it ran
         seen["args"] = a
-        return orig(*a)
+        return orig(*a, **k)
 
     monkeypatch.setattr(bnb, "_exact_lower", spy)
     for time_limit in (2.0, 6.0, 18.0):  # a loaded machine (CI) may bound few boxes in 2 s: give the search longer

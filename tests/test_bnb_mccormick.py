@@ -268,3 +268,27 @@ def test_cli_mccormick_flag(tmp_path, capsys):
     assert len(err) == 1 and "--mccormick needs --method rcmdp" in err[0], err
     assert cli.main(["solve", str(mf), "--mccormick", "maybe"]) == 2
     assert "--mccormick" in capsys.readouterr().err
+
+
+def test_cli_solve_exit_0_only_for_a_certified_closed_bracket(tmp_path, capsys, monkeypatch):
+    """``rcmdp solve`` exits 0 only for status "optimal": an "optimal_uncertified" bracket (sparse rows of a set
+    without sparse certificates) exits 1, and the note on an unwritten --out names why (not "infeasible")."""
+    import dataclasses
+    import json
+
+    from rcmdp_lp import _bnb, cli, save_model
+
+    m = binding_instance(3, S=3, A=2, frac=0.4)
+    mf = save_model(m, tmp_path / "m.json")
+    real = _bnb.reference_optimum
+    assert cli.main(["solve", str(mf), "--json", "--time-limit", "5"]) == 0
+    assert json.loads(capsys.readouterr().out)["status"] == "optimal"
+    monkeypatch.setattr(_bnb, "reference_optimum",
+                        lambda *a, **k: dataclasses.replace(real(*a, **k), status="optimal_uncertified"))
+    assert cli.main(["solve", str(mf), "--json", "--time-limit", "5"]) == 1
+    capsys.readouterr()
+    monkeypatch.setattr(_bnb, "reference_optimum",
+                        lambda *a, **k: dataclasses.replace(real(*a, **k), status="no_feasible_policy", policy=None))
+    assert cli.main(["solve", str(mf), "--time-limit", "5", "--out", str(tmp_path / "p.json")]) == 1
+    out = capsys.readouterr().out
+    assert "no certified-feasible policy was found" in out and "infeasible" not in out.split("no policy written")[1], out

@@ -11,7 +11,7 @@ solver's policy and the kernels of the search (``pi*``'s two worst cases,
 (d) with ``--search T``: ``reference_optimum`` for ``T`` seconds with ``mccormick=True`` and with the default
     switch (``None``), ``pi*`` given as a candidate, side by side in one run: where the lower end gets.
 
-The goal for the lower end is ``vhat(pi*) - 0.5% |vhat(pi*)|``.
+The goal for the lower end is the value ``L`` with ``vhat(pi*) = L + 0.5% |L|`` (5.61738).
 
 Run: ``python validation/study_mccormick_states.py [--search 120]``; prints to stdout (results:
 ``validation/results/study_mccormick_states.txt``).
@@ -43,7 +43,7 @@ def main() -> None:
     pi = epigraph_solve(m, rng=0, time_limit=60.0, certify=False).policy
     vc, Kc = robust_values(m, m.costs, pi)
     V = float(m.initial @ vc)
-    goal = V - 0.005 * abs(V)
+    goal = V / 1.005 if V > 0 else V * 1.005  # vhat(pi*) within 0.5% of the lower end
     occ = occupancy(m, Kc, pi)
     mixed = [s for s in range(m.S) if np.sum(pi[s] > 1e-6) > 1]
     print(f"pi*: vhat {V:.6f}, goal for the lower end {goal:.5f}; randomised in states {mixed}; "

@@ -1,0 +1,51 @@
+"""The exact pass's second process, side by side (``reference_optimum(exact_worker=False)`` against the default).
+
+On the study's data (:func:`rcmdp_pg.study.study_data`, seed 0): the inventory (``S = 20``, ``A = 20``) at
+60 s and 120 s and Garnet (``S = 20``, ``A = 4``) at 120 s, each time limit run without the worker and
+then with the default (``None``: a second process from 5 s of search on, on a machine with two or more
+cores), back to back in one run. Each line gives the bracket, the relative gap ``(upper - lower) /
+|upper|``, how the lower end was checked, the boxes, the wall time (search, exact pass and certification;
+``check`` is not timed) and the exact pass's work (``checks`` computed by the search's process,
+``from_worker`` taken from the second one).
+
+Run: ``python validation/bench_exact_worker.py [--limits 60 120] [--domains inventory garnet]``; prints to
+stdout (results: ``validation/results/bench_exact_worker.txt``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+from rcmdp_lp import _bnb, reference_optimum
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--limits", type=float, nargs="+", default=None)
+    ap.add_argument("--domains", nargs="+", default=["inventory", "garnet"])
+    args = ap.parse_args()
+    from rcmdp_pg.study import StudyConfig, study_data
+
+    print(f"# bench_exact_worker.py on {platform.machine()} / {os.cpu_count()} cores; load {os.getloadavg()[0]:.1f}",
+          flush=True)
+    for name in args.domains:
+        _, _, m, _, _ = study_data(StudyConfig(domain=name))
+        limits = args.limits or ([60.0, 120.0] if name == "inventory" else [120.0])
+        for T in limits:
+            for worker in (False, None):
+                t = time.perf_counter()
+                r = reference_optimum(m, time_limit=T, exact_worker=worker)
+                wall = time.perf_counter() - t
+                st = dict(_bnb._last_exact_pass)
+                ok = r.check(m)
+                print(f"{name} T={T:g} exact_worker={worker}: [{r.lower:.5f}, {r.upper:.5f}] relative gap "
+                      f"{100 * r.gap / abs(r.upper):.3f}%, {r.lower_check}, {r.boxes} boxes, {wall:.0f} s wall; "
+                      f"exact pass: {st.get('checks', 0)} computed, {st.get('from_worker', 0)} from the worker; "
+                      f"check {ok}; load {os.getloadavg()[0]:.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
