@@ -73,6 +73,8 @@ def test_worker_values_equal_the_exact_pass_own():
         for key, kind, payload in items:
             want = _direct(m, kind, payload, X, XM)
             assert pre.done[key] == want, (key, kind, pre.done[key], want)
+        assert _children_named("_bnb_prefetch"), "the worker is not visible as a child process"
+    assert not _children_named("_bnb_prefetch"), "close() left the worker running"
 
 
 def test_search_with_the_worker_checks_and_uses_it():
@@ -83,6 +85,24 @@ def test_search_with_the_worker_checks_and_uses_it():
     assert r.lower_check in ("exact-bnb", "exact-partial"), r.lower_check
     assert stats["from_worker"] > 0, stats
     assert r.lower <= r.upper and r.check(m), r
+    assert not _children_named("_bnb_prefetch"), "the worker process outlived the search"
+
+
+def _children_named(name):
+    """This process's live (not zombie) children whose command line holds ``name`` (Linux /proc)."""
+    import os
+    from pathlib import Path
+
+    out = []
+    for d in Path("/proc").glob("[0-9]*"):
+        try:
+            stat = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if int(stat[1]) == os.getpid() and stat[0] != "Z" and name in cmd:
+            out.append(cmd)
+    return out
 
 
 def test_a_worker_that_cannot_run_changes_nothing(monkeypatch):

@@ -11,7 +11,7 @@ solver's policy and the kernels of the search (``pi*``'s two worst cases,
 (d) with ``--search T``: ``reference_optimum`` for ``T`` seconds with ``mccormick=True`` and with the default
     switch (``None``), ``pi*`` given as a candidate, side by side in one run: where the lower end gets.
 
-The goal for the lower end is the value ``L`` with ``vhat(pi*) = L + 0.5% |L|`` (5.61738).
+The goal for the lower end is the value ``L`` with ``vhat(pi*) = L + 0.5% |L|`` (5.61737).
 
 Run: ``python validation/study_mccormick_states.py [--search 120]``; prints to stdout (results:
 ``validation/results/study_mccormick_states.txt``).

@@ -21,7 +21,7 @@ McCormick bound and the goal, and times one LP. A float study tool (scipy's HiGH
 allowance); not used by the library.
 
 Measured on Garnet (``validation/results/study_rlt_bound.txt``; ``pi*`` with ``vhat`` 5.645462, goal for the
-lower end 5.61738): at ``w = 0.1`` the RLT bound is 5.61554 against McCormick's 5.61012 (469 s for one LP of
+lower end 5.61737): at ``w = 0.1`` the RLT bound is 5.61554 against McCormick's 5.61012 (469 s for one LP of
 58,901 rows and 13,080 columns against 0.06 s); at ``w = 0.03`` 5.63912 against 5.63894 (236 s). A small
 gain at four to five orders of magnitude the cost of a box: not used.
 
