@@ -62,8 +62,13 @@ class Prefetch:
                    MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
         self._proc = subprocess.Popen([sys.executable, "-m", "rcmdp_lp._bnb_prefetch"], stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
-        pickle.dump(model, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-        self._proc.stdin.flush()
+        try:
+            pickle.dump(model, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self._proc.stdin.flush()
+        except BaseException:  # the worker died at once: reap it, and let the caller go on without it
+            self._proc.kill()
+            self._proc.wait()
+            raise
         self._thread = threading.Thread(target=self._feed, name="rcmdp-exact-prefetch", daemon=True)
         self._thread.start()
 
