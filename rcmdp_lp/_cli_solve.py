@@ -1,7 +1,7 @@
 """The ``rcmdp solve`` command: reference optima from the command line (issue 4, item 6).
 
 ``rcmdp solve MODEL --method mdp|cmdp|robust|rcmdp [--out POLICY] [--json] [--time-limit T]
-[--mccormick auto|on|off] [--save-reference REF.npz]``
+[--mccormick auto|on|off] [--exact-worker auto|on|off] [--save-reference REF.npz]``
 
 * ``mdp``: nominal MDP optimum (Howard policy iteration), :func:`rcmdp_lp.solve_mdp`;
 * ``cmdp``: nominal CMDP optimum (occupancy LP), :func:`rcmdp_lp.solve_cmdp`;
@@ -54,6 +54,10 @@ def _positive_float(text: str) -> float:
     return x
 
 
+#: ``auto|on|off`` of a switch option -> the library's ``None|True|False``
+_SWITCH = {None: None, "auto": None, "on": True, "off": False}
+
+
 def register(subparsers: Any) -> None:
     """Add the ``solve`` subcommand (see :mod:`rcmdp_lp.cli`)."""
     p = subparsers.add_parser(
@@ -84,6 +88,10 @@ def register(subparsers: Any) -> None:
                    help="rcmdp only: the two-kernel McCormick bound in the branch and bound (docs/reference.md, "
                    "'Separate kernels in the search'): auto (default) lets the search decide, on uses it from "
                    "the heuristics step on, off never")
+    p.add_argument("--exact-worker", choices=("auto", "on", "off"), default=None,
+                   help="rcmdp only: re-derive the certificates exactly in a second process while the search runs "
+                   "(docs/reference.md, 'The lower end is proven'): auto (default) after 5 s of search on a "
+                   "machine with two or more cores, on from the first box, off never (e.g. for parallel runs)")
     p.add_argument("--save-reference", metavar="REF.npz", type=Path, default=None,
                    help="rcmdp only: write the bracket with all its proofs (certificates, the search tree) to this "
                    "file, atomically, for 'rcmdp check-reference'")
@@ -176,8 +184,9 @@ def run(args: argparse.Namespace) -> int:
     save_ref = getattr(args, "save_reference", None)
     if save_ref is not None and args.method != "rcmdp":
         raise _cli_error(f"--save-reference needs --method rcmdp, got --method {args.method}")
-    if args.mccormick is not None and args.method != "rcmdp":
-        raise _cli_error(f"--mccormick needs --method rcmdp, got --method {args.method}")
+    for flag, given in (("--mccormick", args.mccormick), ("--exact-worker", args.exact_worker)):
+        if given is not None and args.method != "rcmdp":
+            raise _cli_error(f"{flag} needs --method rcmdp, got --method {args.method}")
     from ._io import check_output_paths, model_inputs
 
     try:  # folders exist, no output replaces the model (or its .npz) or the other output
@@ -234,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
         prog = None if (args.quiet or args.json) else _ProgressLine(sys.stderr)
         try:
             r = reference_optimum(model, time_limit=args.time_limit, tol=args.tol, progress=prog,
-                                  mccormick={None: None, "auto": None, "on": True, "off": False}[args.mccormick],
+                                  mccormick=_SWITCH[args.mccormick], exact_worker=_SWITCH[args.exact_worker],
                                   progress_every=prog.every if prog is not None else 0.5)
         finally:
             if prog is not None:

@@ -247,9 +247,10 @@ def test_inventory_bracket_closes_to_a_quarter_percent_in_five_minutes():
     assert r.check(m), r
 
 
-def test_cli_mccormick_flag(tmp_path, capsys):
+def test_cli_mccormick_and_exact_worker_flags(tmp_path, capsys, monkeypatch):
     """``rcmdp solve --mccormick on|off|auto`` reaches ``reference_optimum(mccormick=True|False|None)``: the JSON's
-    solver names the McCormick bound exactly when it was on, and the flag is refused outside ``--method rcmdp``."""
+    solver names the McCormick bound exactly when it was on; ``--exact-worker`` reaches ``exact_worker``; both
+    are refused outside ``--method rcmdp``."""
     import json
 
     from rcmdp_lp import cli, save_model
@@ -268,6 +269,24 @@ def test_cli_mccormick_flag(tmp_path, capsys):
     assert len(err) == 1 and "--mccormick needs --method rcmdp" in err[0], err
     assert cli.main(["solve", str(mf), "--mccormick", "maybe"]) == 2
     assert "--mccormick" in capsys.readouterr().err
+    assert cli.main(["solve", str(mf), "--method", "robust", "--exact-worker", "off"]) == 2
+    assert "--exact-worker needs --method rcmdp" in capsys.readouterr().err
+
+    from rcmdp_lp import _bnb
+
+    seen = []
+    real = _bnb.reference_optimum
+
+    def spy(*a, **k):
+        seen.append((k.get("exact_worker"), k.get("mccormick")))
+        return real(*a, **k)
+
+    monkeypatch.setattr(_bnb, "reference_optimum", spy)
+    for flags in ((), ("--exact-worker", "on"), ("--exact-worker", "off", "--mccormick", "off"),
+                  ("--exact-worker", "auto")):
+        assert cli.main(["solve", str(mf), "--json", "--time-limit", "1", *flags]) in (0, 1)
+        capsys.readouterr()
+    assert seen == [(None, None), (True, None), (False, False), (None, None)], seen
 
 
 def test_cli_solve_exit_0_only_for_a_certified_closed_bracket(tmp_path, capsys, monkeypatch):
