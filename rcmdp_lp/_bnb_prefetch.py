@@ -58,6 +58,8 @@ class Prefetch:
         self._keys: set[int] = set()
         self._wake = threading.Event()
         self._closed = False
+        if getattr(sys, "frozen", False) or not sys.executable:  # no Python interpreter to start (a frozen app)
+            raise RuntimeError("no Python interpreter for the worker")
         env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
                    MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
         self._proc = subprocess.Popen([sys.executable, "-m", "rcmdp_lp._bnb_prefetch"], stdin=subprocess.PIPE,

@@ -120,3 +120,13 @@ def test_exact_worker_is_validated():
     m = binding_instance(7, S=2, A=2, frac=0.3)
     with pytest.raises(ValueError, match="`exact_worker` must be a bool or None"):
         reference_optimum(m, time_limit=1, exact_worker="yes")
+
+
+def test_no_worker_in_a_frozen_app(monkeypatch):
+    """A frozen application's ``sys.executable`` is the application itself: no worker is started from it."""
+    import rcmdp_lp._bnb_prefetch as pf
+
+    monkeypatch.setattr(pf.sys, "frozen", True, raising=False)
+    m = binding_instance(7, S=2, A=2, frac=0.3)
+    with pytest.raises(RuntimeError, match="no Python interpreter"):
+        Prefetch(m)
