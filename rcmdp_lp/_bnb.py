@@ -121,10 +121,10 @@ from ._mdp import BoxSolution, box_pi, full_box, greedy_fill, occupancy, robust_
 from ._evaluate import check_policy
 from ._model import RCMDP
 from ._bnb_proof import infeasibility_proof
+from ._bnb_exact import MC
 from ._bnb_mccormick import mccormick_box, reference_kernels
 from ._bnb_mccormick import supported as mc_supported
 from ._bnb_prefetch import BOUND as PF_BOUND
-from ._bnb_prefetch import MCCORMICK as PF_MCCORMICK
 from ._bnb_prefetch import PRUNE as PF_PRUNE
 from ._bnb_prefetch import Prefetch
 from ._bnb_prefetch import cores as prefetch_cores
@@ -1004,9 +1004,6 @@ class _Search:
 #: after ``MC_PROBE`` boxes with fewer than ``MC_KEEP`` of them gains, the bound is switched off again.
 MC_GAIN, MC_PROBE, MC_KEEP = 0.05, 200, 0.15
 
-#: The multiplier slot of a McCormick certificate ``(lo, hi, MC, data)`` in the search (a Lagrangian one is
-#: ``(lo, hi, lam, values)``).
-MC = "mccormick"
 
 
 def _mccormick_switch(m: RCMDP, pi: np.ndarray, lam: float, root_lb: float, lower: float, incumbent: float,
@@ -1131,11 +1128,10 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
 
     Returns ``(lower, exact root bound, lower_check)``.
     """
-    from ._bnb_exact import ExactBoxChecker, round_down
+    from ._bnb_exact import ExactCertificates
 
     t_end = time.perf_counter() + seconds
-    X = ExactBoxChecker(m)
-    XM: list[Any] = []  # the McCormick checker, made on first use
+    X = ExactCertificates(m)
     cache: dict[int, float] = {}
     checks = 0
     _last_exact_pass.clear()
@@ -1150,15 +1146,7 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
         if key not in cache:
             checks += 1
             _last_exact_pass["checks"] += 1
-            if cert[2] is MC:
-                if not XM:
-                    from ._bnb_mccormick import ExactMcCormick
-
-                    XM.append(ExactMcCormick(m))
-                b = XM[0].bound(cert[0], cert[1], cert[3])
-            else:
-                b = X.lagrangian_bound(*cert)
-            cache[key] = math.inf if b is None else round_down(b)  # None: the box holds no policy
+            cache[key] = X.bound(cert)
         return cache[key]
 
     proven: dict[int, bool] = {}
@@ -1171,7 +1159,7 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
         if id(rec) not in proven:
             checks += 1
             _last_exact_pass["checks"] += 1
-            proven[id(rec)] = X.infeasible(*rec.prune)
+            proven[id(rec)] = X.prune(rec.prune)
         return proven[id(rec)]
 
     root_f = exact(root.cert)
@@ -1579,7 +1567,7 @@ def reference_optimum(
     else:
         push_children(L0, sd0, lo, hi, root_lb, root_cert, root_rec if keep_tree else None)
     pre: list[Any] = []  # the exact pass's second process (rcmdp_lp._bnb_prefetch), once started
-    use_worker = (exact_worker is not False and keep_tree and exact_lower and certify is not None
+    use_worker = (exact_worker is not False and keep_tree and exact_lower
                   and _EXACT_MAX_CHECKS is None and (exact_worker is True or prefetch_cores() >= 2))
 
     def feed(rec: _Rec) -> None:
@@ -1587,11 +1575,7 @@ def reference_optimum(
         if rec.prune is not None:
             pre[0].submit(id(rec), PF_PRUNE, rec.prune)
         elif rec.cert:
-            c = rec.cert
-            if c[2] is MC:
-                pre[0].submit(id(c[3]), PF_MCCORMICK, (c[0], c[1], c[3]))
-            else:
-                pre[0].submit(id(c[3]), PF_BOUND, c)
+            pre[0].submit(id(rec.cert[3]), PF_BOUND, rec.cert)
 
     def start_worker() -> None:
         nonlocal use_worker

@@ -44,7 +44,8 @@ import numpy as np
 from ._exact import QA, exact_initial
 from ._model import RCMDP
 
-__all__ = ["ExactBoxChecker", "exact_root_bound_csr", "exact_box", "box_min", "round_down"]
+__all__ = ["ExactBoxChecker", "ExactCertificates", "MC", "exact_root_bound_csr", "exact_box", "box_min",
+           "round_down"]
 
 try:  # python-flint's rationals are about five times faster than Fraction here
     from flint import fmpq as _fmpq
@@ -128,6 +129,42 @@ class ExactBoxChecker:
         """True when ``min_{pi in B} uhat^pi(p0) > d0`` is proven exactly (or the box is empty)."""
         w = self.deflated(lo, hi, 0.0, v_d, constraint=True)
         return w is None or w > self.d0
+
+
+#: The multiplier slot of a McCormick certificate ``(lo, hi, MC, data)`` of the search (a Lagrangian one is
+#: ``(lo, hi, lam, values)``).
+MC = "mccormick"
+
+
+class ExactCertificates:
+    """The exact values of the search's certificates for one model (internal).
+
+    :meth:`bound` of a Lagrangian ``(lo, hi, lam, values)`` or McCormick ``(lo, hi, MC, data)`` certificate is
+    its exact lower bound rounded down to a float (``inf`` when the box holds no policy, exactly);
+    :meth:`prune` of ``(lo, hi, constraint values)`` is whether the box is proven infeasible. The one
+    function that the exact pass (``rcmdp_lp._bnb._exact_lower``) and its second process
+    (:mod:`rcmdp_lp._bnb_prefetch`) both evaluate.
+    """
+
+    def __init__(self, model: RCMDP) -> None:
+        self.m = model
+        self.box = ExactBoxChecker(model)
+        self._mc: Any = None  # the McCormick checker, made on first use
+
+    def bound(self, cert: tuple) -> float:
+        lo, hi, lam, data = cert
+        if isinstance(lam, str):  # MC (compared by type: a pickled string is another object)
+            if self._mc is None:
+                from ._bnb_mccormick import ExactMcCormick
+
+                self._mc = ExactMcCormick(self.m)
+            b = self._mc.bound(lo, hi, data)
+        else:
+            b = self.box.lagrangian_bound(lo, hi, lam, data)
+        return math.inf if b is None else round_down(b)
+
+    def prune(self, prune: tuple) -> bool:
+        return bool(self.box.infeasible(*prune))
 
 
 def exact_box(lo: np.ndarray, hi: np.ndarray) -> tuple[list, list] | None:

@@ -10,16 +10,14 @@ search goes on and then beside the replay. The replay takes each value from it w
 computes it itself when it is not, so the lower end is the same function of the tree as without it, only
 reached sooner.
 
-What the worker computes is what the replay would: the same functions of :mod:`rcmdp_lp._bnb_exact` and
-:mod:`rcmdp_lp._bnb_mccormick` on the same model (pickled: the same floats), rounded down to a float the
-same way. The two processes talk through pipes in pickle frames, one item at a time, fed by a thread of
+What the worker computes is what the replay would: the same function,
+:class:`rcmdp_lp._bnb_exact.ExactCertificates`, on the same model (pickled: the same floats). The two processes talk through pipes in pickle frames, one item at a time, fed by a thread of
 the search's process (it waits on the pipe, not on the CPU). Any failure of the worker (it cannot start,
 dies, answers out of turn) ends the prefetch and leaves the replay to do all the work, as without it.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import pickle
 import subprocess
@@ -30,9 +28,10 @@ from typing import Any
 
 __all__ = ["Prefetch", "cores"]
 
-#: Item kinds: a Lagrangian certificate ``(lo, hi, lam, values)``, a McCormick one ``(lo, hi, data)``, a
-#: prune ``(lo, hi, constraint values)``.
-BOUND, MCCORMICK, PRUNE = 0, 1, 2
+#: Item kinds: a certificate of the search, Lagrangian ``(lo, hi, lam, values)`` or McCormick ``(lo, hi, MC,
+#: data)``, and a prune ``(lo, hi, constraint values)``
+#: (:class:`rcmdp_lp._bnb_exact.ExactCertificates`).
+BOUND, PRUNE = 0, 1
 
 
 def cores() -> int:
@@ -128,30 +127,17 @@ class Prefetch:
 
 
 def _serve() -> None:  # pragma: no cover - runs in the worker process (tested through reference_optimum)
-    from ._bnb_exact import ExactBoxChecker, round_down
+    from ._bnb_exact import ExactCertificates
 
     inp, out = sys.stdin.buffer, sys.stdout.buffer
-    model = pickle.load(inp)
-    X = ExactBoxChecker(model)
-    XM: list[Any] = []
+    X = ExactCertificates(pickle.load(inp))
     while True:
         try:
             key, kind, payload = pickle.load(inp)
         except EOFError:
             return
         try:
-            if kind == PRUNE:
-                value: Any = bool(X.infeasible(*payload))
-            else:
-                if kind == MCCORMICK:
-                    if not XM:
-                        from ._bnb_mccormick import ExactMcCormick
-
-                        XM.append(ExactMcCormick(model))
-                    b = XM[0].bound(*payload)
-                else:
-                    b = X.lagrangian_bound(*payload)
-                value = math.inf if b is None else round_down(b)
+            value: Any = X.prune(payload) if kind == PRUNE else X.bound(payload)
         except Exception:  # noqa: BLE001 - not decided here: the replay computes it (and sees the error)
             value = None
         pickle.dump((key, value), out, protocol=pickle.HIGHEST_PROTOCOL)

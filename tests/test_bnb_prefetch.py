@@ -14,9 +14,9 @@ import pytest
 
 from rcmdp_lp import reference_optimum
 from rcmdp_lp import _bnb
-from rcmdp_lp._bnb_exact import ExactBoxChecker, round_down
+from rcmdp_lp._bnb_exact import MC, ExactBoxChecker, round_down
 from rcmdp_lp._bnb_mccormick import MC_KERNEL, ExactMcCormick, mccormick_bound
-from rcmdp_lp._bnb_prefetch import BOUND, MCCORMICK, PRUNE, Prefetch
+from rcmdp_lp._bnb_prefetch import BOUND, PRUNE, Prefetch
 
 from strategies import binding_instance
 
@@ -30,19 +30,26 @@ def _items(m, proof, most=40):
         k = int(proof.cert_kernel[j])
         pruned = bool(np.any(proof.pruned[proof.cert == j]))
         if k == MC_KERNEL:
-            out.append((j, MCCORMICK, (lo, hi, proof.mc_data[int(proof.cert_mc[j])])))
+            out.append((j, BOUND, (lo, hi, MC, proof.mc_data[int(proof.cert_mc[j])])))
         elif pruned:
             out.append((j, PRUNE, (lo, hi, proof.cert_values[j])))
         elif k == -1:
             out.append((j, BOUND, (lo, hi, float(proof.cert_lam[j]), proof.cert_values[j])))
-    kinds = {kind: [x for x in out if x[1] == kind][:most] for kind in (BOUND, MCCORMICK, PRUNE)}
+    kinds = {kind: [x for x in out if _kind(x) == kind][:most] for kind in ("lagrangian", "mccormick", "prune")}
     return [x for xs in kinds.values() for x in xs]
+
+
+def _kind(item):
+    """``"prune"``, ``"mccormick"`` or ``"lagrangian"``."""
+    _, kind, payload = item
+    return "prune" if kind == PRUNE else ("mccormick" if isinstance(payload[2], str) else "lagrangian")
 
 
 def _direct(m, kind, payload, X, XM):
     if kind == PRUNE:
         return bool(X.infeasible(*payload))
-    b = XM.bound(*payload) if kind == MCCORMICK else X.lagrangian_bound(*payload)
+    lo, hi, lam, data = payload
+    b = XM.bound(lo, hi, data) if isinstance(lam, str) else X.lagrangian_bound(*payload)
     return np.inf if b is None else round_down(b)
 
 
@@ -57,9 +64,9 @@ def test_worker_values_equal_the_exact_pass_own():
         lo, hi = np.clip(pi - w, 0, 1), np.clip(pi + w, 0, 1)
         b = mccormick_bound(m, lo, hi, pi)
         if b.data is not None:
-            items.append((10**6 + len(items), MCCORMICK, (lo, hi, b.data)))
-    kinds = {k for _, k, _ in items}
-    assert {BOUND, MCCORMICK} <= kinds, kinds  # the items exercise both bounds
+            items.append((10**6 + len(items), BOUND, (lo, hi, MC, b.data)))
+    kinds = {_kind(x) for x in items}
+    assert {"lagrangian", "mccormick"} <= kinds, kinds  # the items exercise both bounds
     X, XM = ExactBoxChecker(m), ExactMcCormick(m)
     with Prefetch(m) as pre:
         for key, kind, payload in items:
