@@ -270,6 +270,14 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         return -math.inf
     if n < 1 or not shapes_ok:
         return -math.inf
+    # real floats and integers only: a complex or object array would be cast on use (the imaginary part
+    # dropped), so the object checked would not be the object held
+    floats = [p.lo, p.hi, p.split, p.cert_lam, p.cert_values] + ([p.mc_data] if p.mc_data is not None else [])
+    ints = [p.parent, p.side, p.cert, p.cert_node, p.cert_kernel] + ([p.cert_mc] if p.cert_mc is not None else [])
+    if (not all(isinstance(x, np.ndarray) and x.dtype.kind == "f" for x in floats)
+            or not all(isinstance(x, np.ndarray) and x.dtype.kind in "iu" for x in ints)
+            or not (isinstance(p.pruned, np.ndarray) and p.pruned.dtype.kind in "biu")):
+        return -math.inf
     if p.cert_mc is not None or p.mc_data is not None:
         if (p.cert_mc is None or p.mc_data is None or p.cert_mc.shape != (m_c,)
                 or p.mc_data.ndim != 2 or p.mc_data.shape[1] != _mc_dim(S, A)):

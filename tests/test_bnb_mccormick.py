@@ -311,3 +311,26 @@ def test_cli_solve_exit_0_only_for_a_certified_closed_bracket(tmp_path, capsys, 
     assert cli.main(["solve", str(mf), "--time-limit", "5", "--out", str(tmp_path / "p.json")]) == 1
     out = capsys.readouterr().out
     assert "no certified-feasible policy was found" in out and "infeasible" not in out.split("no policy written")[1], out
+
+
+def test_a_proof_held_in_complex_or_object_arrays_proves_nothing():
+    """Regression: ``Reference.check`` used to cast complex ``cert_values``, ``cert_lam`` and ``mc_data`` to
+    real (dropping the imaginary part) and accept, so the object checked was not the object held."""
+    import dataclasses
+    import warnings
+
+    from rcmdp_lp import reference_optimum
+
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    r = reference_optimum(m, time_limit=8, mccormick=True, tol=1e-9)
+    pf = r.lower_proof
+    assert r.check(m) and pf is not None and pf.mc_data is not None, r
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing may be cast on the way (a ComplexWarning would be)
+        for name in ("lo", "hi", "split", "cert_lam", "cert_values", "mc_data"):
+            held = getattr(pf, name)
+            for bad in (held.astype(complex) + 1j, held.astype(object)):
+                assert not dataclasses.replace(r, lower_proof=dataclasses.replace(pf, **{name: bad})).check(m), name
+        for name in ("parent", "cert", "cert_node", "cert_kernel", "cert_mc"):
+            held = getattr(pf, name)
+            assert not dataclasses.replace(r, lower_proof=dataclasses.replace(pf, **{name: held.astype(float)})).check(m), name
