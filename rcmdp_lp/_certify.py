@@ -45,7 +45,7 @@ from ._evaluate import check_policy, model_rows, robust_evaluate
 from ._exact import _flint
 from ._exact import QA, RowQ, ceil_dyadic, exact_initial, matvec, solve
 from ._model import RCMDP, WHICH
-from ._validation import as_fraction, check_choice, exact_simplex_rows
+from ._validation import as_float_array, as_fraction, check_choice, exact_simplex_rows
 
 
 __all__ = ["Certificate", "certify"]
@@ -333,7 +333,9 @@ class Certificate:
             "which": self.which,
             "S": int(self.S),
             "A": int(self.A),
-            "policy": [[x.hex() for x in row] for row in np.asarray(self.policy, dtype=np.float64).tolist()],
+            # the real floats held, never a cast (a complex policy would lose its imaginary part on the way)
+            "policy": [[x.hex() for x in row] for row in as_float_array(self.policy, "certificate.policy",
+                                                                          ndim=2, finite=False).tolist()],
             "threshold": _q(self.threshold),
             "threshold_source": self.threshold_source,
             "verdict": self.verdict,

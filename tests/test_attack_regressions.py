@@ -309,3 +309,14 @@ def test_legitimate_dense_files_stay_within_the_new_limits(tmp_path):
     assert json_cost_error(text) is None
     (tmp_path / "p.json").write_text(text)
     assert R.load_policy(tmp_path / "p.json").shape == (300_000, 1)
+
+
+def test_a_certificate_holding_a_complex_policy_is_refused_not_cast():
+    """Regression (2026-12-18): a ``Certificate`` whose ``policy`` was a complex array was serialised with its
+    imaginary part dropped, and ``verify`` said True about an object that is not a policy."""
+    m = _small(3)
+    c = R.certify(m, np.full((3, 2), 0.5), which="constraint")
+    assert R.verify(m, c)
+    bad = dataclasses.replace(c, policy=c.policy.astype(complex) + 1e-3j)
+    with pytest.raises(ValueError, match=r"`certificate.policy` must be real, got a complex array"):
+        R.verify(m, bad)
