@@ -448,8 +448,9 @@ class Reference:
         if math.isfinite(self.lower) and self.lower > cap:
             return False
         if model.ambiguity.rectangularity != "none":  # scenario sets: the root certificate is the kept tree's root
-            if self.root_values is None or not math.isfinite(self.lam) or self.lam < 0:
-                return False
+            if (not isinstance(self.root_values, np.ndarray) or self.root_values.dtype.kind != "f"
+                    or not math.isfinite(self.lam) or self.lam < 0):
+                return False  # real floats only: a complex array would be cast on use
             from ._bnb_exact import ExactBoxChecker, exact_root_bound_csr, round_down
 
             v = np.asarray(self.root_values, dtype=np.float64)

@@ -320,3 +320,13 @@ def test_a_certificate_holding_a_complex_policy_is_refused_not_cast():
     bad = dataclasses.replace(c, policy=c.policy.astype(complex) + 1e-3j)
     with pytest.raises(ValueError, match=r"`certificate.policy` must be real, got a complex array"):
         R.verify(m, bad)
+
+
+def test_a_reference_with_complex_root_values_proves_nothing():
+    """Regression (2026-12-18): ``Reference.check`` cast a complex ``root_values`` (the root's certificate of a
+    row-wise set) to real and accepted it."""
+    m = _small(5)
+    r = R.reference_optimum(m, time_limit=3)
+    assert r.check(m) and r.root_values is not None, r
+    assert not dataclasses.replace(r, root_values=r.root_values.astype(complex) + 1e-9j).check(m)
+    assert not dataclasses.replace(r, root_values=list(r.root_values)).check(m)
