@@ -108,8 +108,10 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
+import multiprocessing
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Callable, Iterator, Sequence
@@ -122,11 +124,12 @@ from ._evaluate import check_policy
 from ._model import RCMDP
 from ._bnb_proof import infeasibility_proof
 from ._bnb_exact import MC
+from ._errors import SolverError
 from ._bnb_mccormick import mccormick_box, reference_kernels
 from ._bnb_mccormick import supported as mc_supported
 from ._bnb_prefetch import BOUND as PF_BOUND
 from ._bnb_prefetch import PRUNE as PF_PRUNE
-from ._bnb_prefetch import Prefetch
+from ._bnb_prefetch import ExactWorkerWarning, Prefetch
 from ._bnb_prefetch import cores as prefetch_cores
 from ._reference import _check_model, _Lagrangian, budget_margin, default_lam_max, feasibility_tol, lam_unit
 from ._validation import as_float_array, check_choice
@@ -1091,7 +1094,7 @@ PREFETCH_AFTER = 5.0
 
 #: What the last exact pass did (a diagnostic, for the tests): ``checks`` computed in this process,
 #: ``from_worker`` taken from the second process.
-_last_exact_pass: dict[str, int] = {}
+_last_exact_pass: dict[str, Any] = {}
 
 #: Cap on the exact checks of :func:`_exact_lower` (None: only ``exact_time`` limits them); tests set it to
 #: stop the pass part-way deterministically.
@@ -1335,8 +1338,12 @@ def reference_optimum(
         may run on two or more cores and the search has run for
         :data:`PREFETCH_AFTER` seconds (5); True: from the first box, whatever
         the cores; False: never (for example when many searches run in
-        parallel). It changes how soon the exact pass ends, never its result
-        for a given tree.
+        parallel). The worker runs this process's code or is refused (a
+        digest of every loaded module is compared), and one that does not
+        help is reported by an ``ExactWorkerWarning``. It changes how soon
+        the exact pass ends, and so how much of the tree it finishes in
+        ``exact_time``, never the proof of what it finishes. No effect
+        where no tree is kept (sparse models, ``exact_lower=False``).
 
     Returns
     -------
@@ -1568,8 +1575,10 @@ def reference_optimum(
     else:
         push_children(L0, sd0, lo, hi, root_lb, root_cert, root_rec if keep_tree else None)
     pre: list[Any] = []  # the exact pass's second process (rcmdp_lp._bnb_prefetch), once started
-    use_worker = (exact_worker is not False and keep_tree and exact_lower
-                  and _EXACT_MAX_CHECKS is None and (exact_worker is True or prefetch_cores() >= 2))
+    no_worker: list[str] = []  # why it could not start
+    # "auto": only with a core to spare, and not inside a worker of the caller's own process pool
+    use_worker = (exact_worker is not False and keep_tree and exact_lower and _EXACT_MAX_CHECKS is None
+                  and (exact_worker is True or (prefetch_cores() >= 2 and multiprocessing.parent_process() is None)))
 
     def feed(rec: _Rec) -> None:
         """Give the record's certificate (or prune) to the worker (each once)."""
@@ -1583,7 +1592,9 @@ def reference_optimum(
         use_worker = False
         try:
             pre.append(Prefetch(m))
-        except Exception:  # noqa: BLE001 - no second process: the exact pass does all the work, as before
+        except Exception as exc:  # noqa: BLE001 - no second process: the exact pass does all the work, as before
+            if not getattr(sys, "frozen", False):  # a frozen application has no interpreter to start (documented)
+                no_worker.append(f"{type(exc).__name__}: {exc}")
             return
         queue = [root_rec]  # the tree so far, breadth first: about the order it was made in
         for rec in queue:
@@ -1651,6 +1662,12 @@ def reference_optimum(
     finally:
         if pre:
             pre[0].close()
+    why_not = pre[0].failed if pre else (no_worker[0] if no_worker else None)
+    if pre or no_worker:
+        _last_exact_pass["worker"] = "used" if why_not is None else f"failed: {why_not}"
+    if why_not is not None:  # the result is as without it, only later: say why it did not help
+        warnings.warn(f"the exact pass's second process did not help ({why_not}); the exact pass did the work "
+                      "itself", ExactWorkerWarning, stacklevel=2)
 
     # certification of the best float candidates
     policy = None
@@ -1699,6 +1716,10 @@ def reference_optimum(
     cap = cost_cap(m)  # a bound above every policy's cost claims infeasibility: capped (cost_cap)
     lower, root_lb = min(lower, cap), min(root_lb, cap)
     gap = upper - lower
+    if policy is not None and not uncertified and lower_check.startswith("exact") and lower > upper:
+        # both ends proven, so one of the proofs is wrong: claim nothing
+        raise SolverError(f"internal inconsistency: the proven lower end {lower!r} is above the certified upper "
+                          f"end {upper!r} ({lower_check}); nothing is claimed (please report this)")
     if policy is None:
         status = "no_feasible_policy"
     elif gap <= tol:

@@ -3,35 +3,63 @@
 The lower end of :func:`rcmdp_lp.reference_optimum` is re-derived in exact rational arithmetic after the
 search (``rcmdp_lp._bnb._exact_lower``): every certificate of the tree it replays costs 5-70 ms there, and
 when the time for it runs out the lower end is only the replayed frontier's (``"exact-partial"``). The
-search itself runs on one core. :class:`Prefetch` starts a second Python process (``python -m
-rcmdp_lp._bnb_prefetch``, a clean interpreter: nothing of the caller's ``__main__`` is imported) that
-re-derives the tree's certificates in the order the search makes them, from the root down, while the
-search goes on and then beside the replay. The replay takes each value from it when it is there and
-computes it itself when it is not, so the lower end is the same function of the tree as without it, only
-reached sooner.
+search itself runs on one core. :class:`Prefetch` starts a second Python process that re-derives the
+tree's certificates in the order the search makes them, from the root down, while the search goes on and
+then beside the replay. The replay takes each value from it when it is there and computes it itself when
+it is not.
 
-What the worker computes is what the replay would: the same function,
-:class:`rcmdp_lp._bnb_exact.ExactCertificates`, on the same model (pickled: the same floats). The two processes talk through pipes in pickle frames, one item at a time, fed by a thread of
-the search's process (it waits on the pipe, not on the CPU). Any failure of the worker (it cannot start,
-dies, answers out of turn) ends the prefetch and leaves the replay to do all the work, as without it.
+The worker is trusted with proofs, so it must run *this* process's code:
+
+- it is started as ``python -P -c <bootstrap>`` (``-P``: the working directory is not put on its path, a
+  clean interpreter: nothing of the caller's ``__main__`` is imported) and given this process's
+  ``sys.path`` before it imports anything of ``rcmdp_lp``;
+- it then reports a digest of every ``rcmdp_lp`` module it has loaded (:func:`code_digest`: its file and the
+  compiled code of its functions and classes, and its simple constants) with the versions of Python,
+  numpy, scipy and python-flint, and this process compares each with its own. Any difference (another
+  copy of the package found first, a source file edited since this process imported it, another numpy)
+  and the worker is refused: no value of it is used. A module the worker loads later is reported with
+  the answer that needed it and checked before that answer is taken.
+
+What the worker computes is then what the replay would: the same function,
+:class:`rcmdp_lp._bnb_exact.ExactCertificates`, on the same model (pickled: the same floats). The two
+processes talk through pipes in pickle frames, one item at a time, fed by a thread of the search's
+process (it waits on the pipe, not on the CPU; the model is sent from that thread too, so a worker slow to
+start never holds up the search). Any failure of the worker (it cannot start, dies, answers out of turn,
+runs other code) ends the prefetch, is recorded in :attr:`Prefetch.failed`, and leaves the replay to do
+all the work, as without it.
 """
 
 from __future__ import annotations
 
+import hashlib
+import importlib
 import os
 import pickle
 import subprocess
 import sys
 import threading
+import types
 from collections import deque
 from typing import Any
 
-__all__ = ["Prefetch", "cores"]
+__all__ = ["ExactWorkerWarning", "Prefetch", "cores", "code_digest", "loaded_digests"]
 
 #: Item kinds: a certificate of the search, Lagrangian ``(lo, hi, lam, values)`` or McCormick ``(lo, hi, MC,
 #: data)``, and a prune ``(lo, hi, constraint values)``
 #: (:class:`rcmdp_lp._bnb_exact.ExactCertificates`).
 BOUND, PRUNE = 0, 1
+
+#: What the worker runs: set its path to the parent's (sent first), then serve. ``-P`` keeps the working
+#: directory off its path until then.
+_BOOT = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); "
+         "from rcmdp_lp._bnb_prefetch import _serve; _serve()")
+
+_PACKAGE = __name__.split(".")[0]
+
+
+class ExactWorkerWarning(UserWarning):
+    """The exact pass's second process stopped helping (it could not start, died, or runs other code); the
+    result is what it would be without it."""
 
 
 def cores() -> int:
@@ -42,36 +70,151 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
+def _feed_code(h: Any, code: types.CodeType) -> None:
+    """Hash a code object by what it does: its bytecode, names and constants (nested code too), no line numbers."""
+    h.update(code.co_qualname.encode())
+    h.update(code.co_code)
+    for names in (code.co_names, code.co_varnames, code.co_freevars, code.co_cellvars):
+        h.update(repr(names).encode())
+    h.update(repr((code.co_argcount, code.co_kwonlyargcount, code.co_posonlyargcount, code.co_flags)).encode())
+    for c in code.co_consts:
+        _feed_value(h, c)
+
+
+def _feed_value(h: Any, x: Any) -> None:
+    if isinstance(x, types.CodeType):
+        _feed_code(h, x)
+    elif isinstance(x, (tuple, list)):
+        h.update(b"(")
+        for y in x:
+            _feed_value(h, y)
+        h.update(b")")
+    elif isinstance(x, frozenset):  # its order follows the string hash seed, which differs between processes
+        h.update(repr(sorted(repr(y) for y in x)).encode())
+    elif isinstance(x, (int, float, complex, str, bytes, bool, type(None))):
+        h.update(f"{type(x).__name__}:{x!r};".encode())
+    elif _function_code(x) is not None:  # a function held in a constant (a numba dispatcher in a tuple)
+        _feed_code(h, _function_code(x))
+    else:  # any other object: its type only (its repr may hold a memory address)
+        h.update(f"<{type(x).__qualname__}>;".encode())
+
+
+def _function_code(x: Any) -> types.CodeType | None:
+    """The code of a function, method, property getter or numba dispatcher (its Python function)."""
+    x = getattr(x, "py_func", x)
+    x = getattr(x, "__func__", x)
+    code = getattr(x, "__code__", None)
+    return code if isinstance(code, types.CodeType) else None
+
+
+def code_digest(module: types.ModuleType) -> str:
+    """SHA-256 of what a module runs: its file, the code of its functions and classes, its simple constants.
+
+    Two processes that loaded the same source file of the same package get the same digest; another file,
+    an edited one, or another Python version gives another (the bytecode differs). Objects defined in
+    other modules are left to those modules' digests.
+    """
+    h = hashlib.sha256()
+    h.update(f"{module.__name__}|{getattr(module, '__file__', None)}|".encode())
+    for name in sorted(vars(module)):
+        x = vars(module)[name]
+        if isinstance(x, (int, float, complex, str, bytes, bool, type(None), tuple, frozenset)):
+            h.update(name.encode())
+            _feed_value(h, x)
+            continue
+        code = _function_code(x)
+        if code is not None and getattr(x, "__module__", None) == module.__name__:
+            h.update(name.encode())
+            _feed_code(h, code)
+        elif isinstance(x, type) and x.__module__ == module.__name__:
+            h.update(b"class " + name.encode())
+            h.update(repr([b.__qualname__ for b in x.__mro__]).encode())
+            for attr in sorted(vars(x)):
+                y = vars(x)[attr]
+                for part in ((y.fget, y.fset, y.fdel) if isinstance(y, property) else (y,)):
+                    c = _function_code(part)
+                    if c is not None:
+                        h.update(attr.encode())
+                        _feed_code(h, c)
+                if isinstance(y, (int, float, str, bytes, bool, type(None), tuple, frozenset)):
+                    h.update(attr.encode())
+                    _feed_value(h, y)
+    return h.hexdigest()
+
+
+def _versions() -> dict[str, str]:
+    import numpy
+    import scipy
+
+    try:
+        import flint
+        fv = str(getattr(flint, "__version__", "?"))
+    except ImportError:  # pragma: no cover - a dependency
+        fv = "absent"
+    return {"python": sys.version, "numpy": numpy.__version__, "scipy": scipy.__version__, "flint": fv}
+
+
+def loaded_digests(names: Any = None) -> dict[str, str]:
+    """``{module name: code_digest}`` of the package's loaded modules (or of ``names``, imported if need be),
+    plus the versions of Python and the numerical libraries under ``"versions:..."`` keys."""
+    if names is None:
+        names = [n for n, m in list(sys.modules.items())
+                 if m is not None and (n == _PACKAGE or n.startswith(_PACKAGE + "."))]
+    out = {}
+    for n in names:
+        if n.startswith("versions:"):
+            continue
+        out[n] = code_digest(sys.modules[n] if n in sys.modules else importlib.import_module(n))
+    out.update({f"versions:{k}": v for k, v in _versions().items()})
+    return out
+
+
+def _digests_match(theirs: Any) -> str | None:
+    """None when the worker's digests equal this process's, else what differs."""
+    if not isinstance(theirs, dict) or not theirs:
+        return "the worker sent no code digests"
+    try:
+        mine = loaded_digests([n for n in theirs if isinstance(n, str)])
+    except Exception as exc:  # noqa: BLE001 - a module this process cannot load: not the same code
+        return f"the worker loaded a module this process cannot import ({type(exc).__name__}: {exc})"
+    for n in sorted(theirs, key=str):
+        if mine.get(n) != theirs[n]:
+            return f"the worker runs other code than this process ({n} differs)"
+    return None
+
+
 class Prefetch:
     """A worker process re-deriving certificates exactly, fed in the order :meth:`submit` receives them.
 
     ``done[key]`` is the float lower bound (rounded down; ``inf``: the box holds no policy) of a bound
     item, or whether a prune is proven. ``submit`` never blocks; :meth:`close` stops the worker.
+    ``failed`` says why the worker stopped helping (None while it helps); ``verified`` is True once the
+    worker's code was found to be this process's.
     """
 
     def __init__(self, model: Any) -> None:
         self.done: dict[int, Any] = {}
         self.sent = 0
         self.failed: str | None = None
+        self.verified = False
         self._todo: deque = deque()
         self._keys: set[int] = set()
         self._wake = threading.Event()
         self._closed = False
         if getattr(sys, "frozen", False) or not sys.executable:  # no Python interpreter to start (a frozen app)
             raise RuntimeError("no Python interpreter for the worker")
+        self._model = pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL)  # sent by the feeder thread
         env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
                    MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
-        self._proc = subprocess.Popen([sys.executable, "-m", "rcmdp_lp._bnb_prefetch"], stdin=subprocess.PIPE,
+        self._proc = subprocess.Popen([sys.executable, "-P", "-c", _BOOT], stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
         try:
-            pickle.dump(model, self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-            self._proc.stdin.flush()
-        except BaseException:  # the worker died at once: reap it, and let the caller go on without it
+            self._thread = threading.Thread(target=self._feed, name="rcmdp-exact-prefetch", daemon=True)
+            self._thread.start()
+        except BaseException:  # no thread: reap the worker, and let the caller go on without it
             self._proc.kill()
             self._proc.wait()
             raise
-        self._thread = threading.Thread(target=self._feed, name="rcmdp-exact-prefetch", daemon=True)
-        self._thread.start()
 
     def submit(self, key: int, kind: int, payload: tuple) -> None:
         """Queue one item (once per key)."""
@@ -81,32 +224,42 @@ class Prefetch:
         self._todo.append((key, kind, payload))
         self._wake.set()
 
+    def _send(self, obj: Any, raw: bool = False) -> None:
+        self._proc.stdin.write(obj if raw else pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+        self._proc.stdin.flush()
+
     def _feed(self) -> None:
         try:
+            self._send(list(sys.path))
+            self._send(self._model, raw=True)
+            self._model = b""
+            why = _digests_match(pickle.load(self._proc.stdout))
+            if why is not None:
+                raise RuntimeError(why)
+            self.verified = True
             while not self._closed:
                 if not self._todo:
                     self._wake.wait(0.5)
                     self._wake.clear()
                     continue
                 key, kind, payload = self._todo.popleft()
-                pickle.dump((key, kind, payload), self._proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-                self._proc.stdin.flush()
+                self._send((key, kind, payload))
                 self.sent += 1
-                got_key, value = pickle.load(self._proc.stdout)
+                got_key, value, new_modules = pickle.load(self._proc.stdout)
                 if got_key != key:
                     raise RuntimeError("the worker answered out of turn")
+                if new_modules is not None:  # it loaded more of the package for this item: the same code?
+                    why = _digests_match(new_modules)
+                    if why is not None:
+                        raise RuntimeError(why)
                 if value is not None:  # None: the worker could not decide it (the replay will)
                     self.done[key] = value
         except Exception as exc:  # noqa: BLE001 - the replay does the work itself then
             if not self._closed:
                 self.failed = f"{type(exc).__name__}: {exc}"
+                self._stop()
 
-    def close(self) -> None:
-        """Stop the worker (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        self._wake.set()
+    def _stop(self) -> None:
         try:
             self._proc.kill()
         except OSError:  # pragma: no cover - already gone
@@ -117,6 +270,14 @@ class Prefetch:
             except OSError:  # pragma: no cover
                 pass
         self._proc.wait()
+
+    def close(self) -> None:
+        """Stop the worker (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._wake.set()
+        self._stop()
         self._thread.join(timeout=5.0)
 
     def __enter__(self) -> Prefetch:
@@ -126,11 +287,14 @@ class Prefetch:
         self.close()
 
 
-def _serve() -> None:  # pragma: no cover - runs in the worker process (tested through reference_optimum)
+def _serve() -> None:  # pragma: no cover - runs in the worker process (tested through Prefetch)
     from ._bnb_exact import ExactCertificates
 
     inp, out = sys.stdin.buffer, sys.stdout.buffer
     X = ExactCertificates(pickle.load(inp))
+    reported = loaded_digests()
+    pickle.dump(reported, out, protocol=pickle.HIGHEST_PROTOCOL)
+    out.flush()
     while True:
         try:
             key, kind, payload = pickle.load(inp)
@@ -140,9 +304,11 @@ def _serve() -> None:  # pragma: no cover - runs in the worker process (tested t
             value: Any = X.prune(payload) if kind == PRUNE else X.bound(payload)
         except Exception:  # noqa: BLE001 - not decided here: the replay computes it (and sees the error)
             value = None
-        pickle.dump((key, value), out, protocol=pickle.HIGHEST_PROTOCOL)
+        new = [n for n, m in list(sys.modules.items()) if m is not None and n not in reported
+               and (n == _PACKAGE or n.startswith(_PACKAGE + "."))]
+        extra = None
+        if new:
+            extra = loaded_digests(new)
+            reported.update(extra)
+        pickle.dump((key, value, extra), out, protocol=pickle.HIGHEST_PROTOCOL)
         out.flush()
-
-
-if __name__ == "__main__":  # pragma: no cover
-    _serve()

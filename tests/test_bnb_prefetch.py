@@ -118,8 +118,10 @@ def test_a_worker_that_cannot_run_changes_nothing(monkeypatch):
 
     monkeypatch.setattr(pf.sys, "executable", "/bin/true")
     m = binding_instance(7, S=2, A=2, frac=0.3)
-    r = reference_optimum(m, time_limit=1, tol=1e-9, exact_worker=True)
+    with pytest.warns(pf.ExactWorkerWarning, match="second process did not help"):
+        r = reference_optimum(m, time_limit=1, tol=1e-9, exact_worker=True)
     assert _bnb._last_exact_pass.get("from_worker", 0) == 0, _bnb._last_exact_pass
+    assert _bnb._last_exact_pass["worker"].startswith("failed"), _bnb._last_exact_pass
     assert r.check(m), r
 
 
@@ -137,3 +139,139 @@ def test_no_worker_in_a_frozen_app(monkeypatch):
     m = binding_instance(7, S=2, A=2, frac=0.3)
     with pytest.raises(RuntimeError, match="no Python interpreter"):
         Prefetch(m)
+
+
+def _wait(pre, n, seconds=60.0):
+    t = time.perf_counter()
+    while len(pre.done) < n and pre.failed is None and time.perf_counter() - t < seconds:
+        time.sleep(0.02)
+
+
+def test_worker_answers_false_inf_and_nothing_where_it_should():
+    """Items with known answers: a prune that does not hold is False, an empty box's bound is inf, and an item
+    the worker cannot read is left out of ``done`` (the pass computes it, and sees the error)."""
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    lo, hi = np.zeros((m.S, m.A)), np.ones((m.S, m.A))
+    values = np.zeros(m.S)  # constraint values 0: no infeasibility follows from them
+    empty_lo = lo.copy()
+    empty_lo[0] = 0.9  # pi(0, .) >= 0.9 in both actions: no policy
+    sol = _bnb.box_pi(m, m.costs, lo, hi)
+    with Prefetch(m) as pre:
+        pre.submit(1, PRUNE, (lo, hi, values))
+        pre.submit(2, BOUND, (empty_lo, hi, 0.0, sol.values))
+        pre.submit(3, BOUND, (lo, hi, 0.0, "not values"))
+        pre.submit(4, BOUND, (lo, hi, 0.0, sol.values))
+        _wait(pre, 3)
+        assert pre.failed is None and pre.verified, pre.failed
+        assert pre.done[1] is False and pre.done[2] == np.inf, pre.done
+        assert 3 not in pre.done and pre.sent == 4, (pre.done, pre.sent)
+        assert pre.done[4] == round_down(ExactBoxChecker(m).lagrangian_bound(lo, hi, 0.0, sol.values))
+
+
+def test_a_worker_that_answers_out_of_turn_is_dropped(monkeypatch):
+    import rcmdp_lp._bnb_prefetch as pf
+
+    fake = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); pickle.load(sys.stdin.buffer); "
+            "from rcmdp_lp._bnb_prefetch import loaded_digests; out = sys.stdout.buffer; "
+            "pickle.dump(loaded_digests(), out); out.flush(); key, kind, payload = pickle.load(sys.stdin.buffer); "
+            "pickle.dump((key + 1, 123.0, None), out); out.flush(); sys.stdin.buffer.read()")
+    monkeypatch.setattr(pf, "_BOOT", fake)
+    monkeypatch.setattr(pf, "_digests_match", lambda theirs: None)  # the fake's own _BOOT differs (it is patched)
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    with Prefetch(m) as pre:
+        pre.submit(7, PRUNE, (np.zeros((m.S, m.A)), np.ones((m.S, m.A)), np.zeros(m.S)))
+        t = time.perf_counter()
+        while pre.failed is None and time.perf_counter() - t < 30:
+            time.sleep(0.02)
+        assert pre.verified and pre.failed is not None and "out of turn" in pre.failed, pre.failed
+        assert pre.done == {}, pre.done
+
+
+def _copy_package(dst):
+    import shutil
+    from pathlib import Path
+
+    import rcmdp_lp
+
+    src = Path(rcmdp_lp.__file__).parent
+    shutil.copytree(src, dst / "rcmdp_lp", ignore=shutil.ignore_patterns("__pycache__"))
+    return dst / "rcmdp_lp"
+
+
+def test_a_copy_of_the_package_in_the_working_directory_is_not_what_the_worker_runs(tmp_path, monkeypatch):
+    """Regression (review of 2026-12-18): the worker was started with ``-m``, so a copy of ``rcmdp_lp`` in the
+    working directory shadowed this process's, and its values were taken as proven. The copy here adds 1 to
+    every bound; the worker must still run this process's code and agree with it."""
+    pkg = _copy_package(tmp_path)
+    ex = pkg / "_bnb_exact.py"
+    ex.write_text(ex.read_text() + "\n_orig = ExactCertificates.bound\nExactCertificates.bound = "
+                  "lambda self, cert: _orig(self, cert) + 1.0\n")
+    monkeypatch.chdir(tmp_path)
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    lo, hi = np.zeros((m.S, m.A)), np.ones((m.S, m.A))
+    sol = _bnb.box_pi(m, m.costs, lo, hi)
+    with Prefetch(m) as pre:
+        pre.submit(1, BOUND, (lo, hi, 0.0, sol.values))
+        _wait(pre, 1)
+        assert pre.failed is None and pre.verified, pre.failed
+        assert pre.done[1] == round_down(ExactBoxChecker(m).lagrangian_bound(lo, hi, 0.0, sol.values))
+
+
+def test_a_worker_that_loads_other_code_is_refused(tmp_path, monkeypatch):
+    """Another copy of the package first on the path the worker gets: its digests differ, and none of its
+    values is used; ``reference_optimum`` says so (a warning) and the bracket is as without the worker."""
+    import sys
+
+    import rcmdp_lp._bnb_prefetch as pf
+
+    pkg = _copy_package(tmp_path)
+    ex = pkg / "_bnb_exact.py"
+    ex.write_text(ex.read_text() + "\n_orig = ExactCertificates.bound\nExactCertificates.bound = "
+                  "lambda self, cert: _orig(self, cert) + 1.0\n")
+    monkeypatch.setattr(sys, "path", [str(tmp_path)] + sys.path)
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    with Prefetch(m) as pre:
+        t = time.perf_counter()
+        while pre.failed is None and time.perf_counter() - t < 30:
+            time.sleep(0.02)
+        assert not pre.verified and pre.failed is not None and "other code" in pre.failed, pre.failed
+    with pytest.warns(pf.ExactWorkerWarning, match="runs other code than this process"):
+        r = reference_optimum(m, time_limit=3, tol=1e-9, mccormick=True, exact_worker=True, exact_time=30)
+    assert _bnb._last_exact_pass["from_worker"] == 0, _bnb._last_exact_pass
+    assert r.lower <= r.upper and r.check(m), r
+
+
+def test_code_digest_sees_code_and_constants_not_line_numbers():
+    import types
+
+    from rcmdp_lp._bnb_prefetch import code_digest
+
+    def module(src):
+        mod = types.ModuleType("rcmdp_lp._digest_probe")
+        mod.__file__ = "/x/rcmdp_lp/_digest_probe.py"
+        exec(compile(src, mod.__file__, "exec"), mod.__dict__)
+        return mod
+
+    base = "TOL = 1e-9\ndef f(x):\n    return x + 1\nclass C:\n    K = 2\n    def g(self):\n        return {1, 2}\n"
+    d = code_digest(module(base))
+    assert d == code_digest(module(base))
+    assert d == code_digest(module("\n\n" + base))  # moved down two lines: the same code
+    for changed in (base.replace("x + 1", "x + 2"), base.replace("1e-9", "1e-8"), base.replace("K = 2", "K = 3"),
+                    base.replace("{1, 2}", "{1, 3}"), base + "def h():\n    pass\n"):
+        assert code_digest(module(changed)) != d, changed
+
+
+def test_a_proven_lower_end_above_the_certified_upper_end_is_an_error(monkeypatch):
+    """Both ends are proven, so ``lower > upper`` means a proof is wrong: nothing is returned as a bracket."""
+    from rcmdp_lp import SolverError
+
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    real = _bnb._exact_lower
+
+    def too_high(*a, **k):
+        lower, root, check = real(*a, **k)
+        return lower + 10.0, root, check
+
+    monkeypatch.setattr(_bnb, "_exact_lower", too_high)
+    with pytest.raises(SolverError, match="internal inconsistency: the proven lower end"):
+        reference_optimum(m, time_limit=2, tol=1e-9, exact_worker=False)
