@@ -206,7 +206,10 @@ class Prefetch:
         self._model = pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL)  # sent by the feeder thread
         env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
                    MKL_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
-        self._proc = subprocess.Popen([sys.executable, "-P", "-c", _BOOT], stdin=subprocess.PIPE,
+        # the caller's isolation flags too (-I, -E, -s: no environment variables, no user site), then -P
+        flags = ["-I"] if sys.flags.isolated else (["-E"] * bool(sys.flags.ignore_environment)
+                                                   + ["-s"] * bool(sys.flags.no_user_site))
+        self._proc = subprocess.Popen([sys.executable, *flags, "-P", "-c", _BOOT], stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
         try:
             self._thread = threading.Thread(target=self._feed, name="rcmdp-exact-prefetch", daemon=True)

@@ -8,8 +8,10 @@ cores), back to back in one run. Each line gives the bracket, the relative gap `
 ``check`` is not timed) and the exact pass's work (``checks`` computed by the search's process,
 ``from_worker`` taken from the second one).
 
-Run: ``python validation/bench_exact_worker.py [--limits 60 120] [--domains inventory garnet]``; prints to
-stdout (results: ``validation/results/bench_exact_worker.txt``).
+Run: ``python validation/bench_exact_worker.py [--limits 60 120] [--domains inventory garnet]
+[--default-only]``; prints to stdout (results: ``validation/results/bench_exact_worker.txt``).
+``--default-only`` runs the default alone (for long time limits, whose side without the worker is
+already measured).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--limits", type=float, nargs="+", default=None)
     ap.add_argument("--domains", nargs="+", default=["inventory", "garnet"])
+    ap.add_argument("--default-only", action="store_true", help="the default (exact_worker=None) alone")
     args = ap.parse_args()
     from rcmdp_pg.study import StudyConfig, study_data
 
@@ -35,7 +38,7 @@ def main() -> None:
         _, _, m, _, _ = study_data(StudyConfig(domain=name))
         limits = args.limits or ([60.0, 120.0] if name == "inventory" else [120.0])
         for T in limits:
-            for worker in (False, None):
+            for worker in ((None,) if args.default_only else (False, None)):
                 t = time.perf_counter()
                 r = reference_optimum(m, time_limit=T, exact_worker=worker)
                 wall = time.perf_counter() - t
