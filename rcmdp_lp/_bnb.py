@@ -321,7 +321,8 @@ class Reference:
         """True when ``lower - tol <= value <= upper + tol``."""
         return self.lower - tol <= value <= self.upper + tol
 
-    def check(self, model: RCMDP, *, tree: bool = True, time_limit: float | None = None) -> bool:
+    def check(self, model: RCMDP, *, tree: bool = True, time_limit: float | None = None,
+              exact_worker: bool | None = None) -> bool:
         """Re-check the bracket's proofs against ``model``, independently of the search.
 
         True when every claim below holds (each an exact check):
@@ -370,7 +371,11 @@ class Reference:
         was computed for: the check then runs on that form (:func:`matching_form`) when its rows are the
         same floats, bit for bit. ``time_limit`` (seconds, default none) bounds the tree's replay: past it
         the lower end above the root counts as not proven (False), since a tree's size is not bounded by
-        its file's.
+        its file's. ``exact_worker`` as in :func:`reference_optimum`: a tree of
+        :data:`PREFETCH_MIN_CERTIFICATES` or more certificates is re-derived with
+        the help of a second process (the same code, refused otherwise), on a
+        machine where this process may use two or more cores (None), always
+        (True) or never (False); the verdict is the same, only sooner.
 
         False for the ``*_uncertified`` statuses: nothing was proven. A result whose fields cannot be
         re-derived at all (a policy that is not one, values beyond the floats' range, an empty box) gives
@@ -382,10 +387,12 @@ class Reference:
             raise ValueError(f"`model` must be an RCMDP, got {type(model).__name__}")
         if time_limit is not None:
             time_limit = float(as_float_array(time_limit, "time_limit", shape=(), positive=True))
+        if exact_worker is not None and not isinstance(exact_worker, (bool, np.bool_)):
+            raise ValueError(f"`exact_worker` must be a bool or None, got {exact_worker!r}")
         deadline = None if time_limit is None else time.perf_counter() + time_limit
         for form in model_forms(model, self):
             try:
-                if self._check(form, bool(tree), deadline):
+                if self._check(form, bool(tree), deadline, None if exact_worker is None else bool(exact_worker)):
                     return True
             except (ValueError, TypeError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
                 # fields that cannot be re-derived prove nothing (a file may hold anything); a backend's failure
@@ -393,7 +400,7 @@ class Reference:
                 continue
         return False
 
-    def _check(self, model: RCMDP, tree: bool, deadline: float | None) -> bool:
+    def _check(self, model: RCMDP, tree: bool, deadline: float | None, exact_worker: bool | None = None) -> bool:
         from ._verify import verify, verify_report
 
         if self.status.endswith("_uncertified"):
@@ -416,7 +423,7 @@ class Reference:
             if not (rep.ok and rep.threshold is not None and Fraction(rep.threshold) == Fraction(model.budget)):
                 return False
             # one box: checked also with tree=False (a "violates" certificate says only that one policy breaks d0)
-            from ._bnb_proof import LowerProof, infeasibility_holds, verify_lower_proof
+            from ._bnb_proof import LowerProof, infeasibility_holds
 
             checkers = _proof_checkers(model)
             if infeasibility_holds(model, self.lower_proof, checkers):
@@ -424,7 +431,7 @@ class Reference:
             # or a tree whose every leaf is proven infeasible (a scenario search whose root prune did not hold),
             # replayed to the leaves; with tree=False (the fast check) it is not replayed and proves nothing
             return (tree and isinstance(self.lower_proof, LowerProof) and self.lower_proof.nodes > 1
-                    and verify_lower_proof(model, self.lower_proof, checkers, None, deadline) == math.inf)
+                    and _replay(model, self.lower_proof, checkers, None, deadline, exact_worker) == math.inf)
         if self.status == "no_feasible_policy" and (self.policy is not None or self.upper != math.inf):
             return False  # a certified feasible policy contradicts the status
         if self.policy is not None:
@@ -475,7 +482,7 @@ class Reference:
         # is the tree's root, re-derived also with tree=False (one certificate)
         scenario = model.ambiguity.rectangularity == "none"
         if scenario or (tree and self.lower > self.lagrangian_lower):
-            from ._bnb_proof import LowerProof, root_bound, verify_lower_proof
+            from ._bnb_proof import LowerProof, root_bound
 
             if not isinstance(self.lower_proof, LowerProof):
                 return False
@@ -487,9 +494,41 @@ class Reference:
                 if self.lam != float(self.lower_proof.cert_lam[int(self.lower_proof.cert[0])]):
                     return False  # lam reports the root certificate's multiplier
             if tree and self.lower > self.lagrangian_lower:
-                if not verify_lower_proof(model, self.lower_proof, checkers, self.lower, deadline) >= self.lower:
+                if not _replay(model, self.lower_proof, checkers, self.lower, deadline, exact_worker) >= self.lower:
                     return False
         return True
+
+
+#: A kept tree of at least this many certificates is re-derived by :meth:`Reference.check` with a second
+#: process's help (``exact_worker=None``): starting one costs about a second and 150 MB.
+PREFETCH_MIN_CERTIFICATES = 200
+
+
+def _replay(model: RCMDP, proof: Any, checkers: Any, target: float | None, deadline: float | None,
+            exact_worker: bool | None) -> float:
+    """:func:`rcmdp_lp._bnb_proof.verify_lower_proof`, with the second process when it may help."""
+    from ._bnb_proof import LowerProof, verify_lower_proof
+
+    want = (exact_worker is not False and isinstance(proof, LowerProof) and not model.is_sparse
+            and model.ambiguity.rectangularity != "none"
+            and (exact_worker is True or (int(proof.cert_node.shape[0]) >= PREFETCH_MIN_CERTIFICATES
+                                          and prefetch_cores() >= 2 and multiprocessing.parent_process() is None)))
+    pre = None
+    if want:
+        try:
+            pre = Prefetch(model)
+        except Exception as exc:  # noqa: BLE001 - the replay does all the work
+            if not getattr(sys, "frozen", False):
+                warnings.warn(f"the check's second process did not start ({type(exc).__name__}: {exc}); the "
+                              "replay did the work itself", ExactWorkerWarning, stacklevel=4)
+    try:
+        return verify_lower_proof(model, proof, checkers, target, deadline, pre)
+    finally:
+        if pre is not None:
+            pre.close()
+            if pre.failed is not None:
+                warnings.warn(f"the check's second process did not help ({pre.failed}); the replay did the work "
+                              "itself", ExactWorkerWarning, stacklevel=4)
 
 
 def _same_rows(a: RCMDP, b: RCMDP) -> bool:
@@ -1144,8 +1183,8 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
     def exact(cert: tuple) -> float:
         nonlocal checks
         key = id(cert[3])
-        if key not in cache and pre is not None and key in pre.done:
-            cache[key] = pre.done[key]
+        if key not in cache and pre is not None and (v := pre.get(key)) is not None:
+            cache[key] = v
             _last_exact_pass["from_worker"] += 1
         if key not in cache:
             checks += 1
@@ -1157,8 +1196,8 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
 
     def prune_holds(rec: _Rec) -> bool:
         nonlocal checks
-        if id(rec) not in proven and pre is not None and id(rec) in pre.done:
-            proven[id(rec)] = bool(pre.done[id(rec)])
+        if id(rec) not in proven and pre is not None and (v := pre.get(id(rec))) is not None:
+            proven[id(rec)] = bool(v)
             _last_exact_pass["from_worker"] += 1
         if id(rec) not in proven:
             checks += 1

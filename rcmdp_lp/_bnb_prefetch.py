@@ -38,6 +38,7 @@ import pickle
 import subprocess
 import sys
 import threading
+import time
 import types
 from collections import deque
 from typing import Any
@@ -199,6 +200,10 @@ class Prefetch:
         self.verified = False
         self._todo: deque = deque()
         self._keys: set[int] = set()
+        self._lock = threading.Lock()
+        self._claimed: set[int] = set()  # taken back by the caller before they were sent (never sent)
+        self._inflight: int | None = None  # the item the worker is computing now
+        self._answered: set[int] = set()  # every key the worker has answered (done, or undecided)
         self._wake = threading.Event()
         self._closed = False
         if getattr(sys, "frozen", False) or not sys.executable:  # no Python interpreter to start (a frozen app)
@@ -227,6 +232,26 @@ class Prefetch:
         self._todo.append((key, kind, payload))
         self._wake.set()
 
+    def get(self, key: int, wait: float = 10.0) -> Any:
+        """The worker's value of ``key``, or None: then the caller computes it, and the worker will not.
+
+        A value being computed right now is waited for (at most ``wait`` seconds); one still queued is taken
+        back from the worker, so that no item is computed twice.
+        """
+        with self._lock:
+            if key in self.done:
+                return self.done[key]
+            if key != self._inflight or self.failed is not None or self._closed:
+                self._claimed.add(key)
+                return None
+        t_end = time.perf_counter() + wait
+        while time.perf_counter() < t_end:
+            with self._lock:
+                if key in self._answered or self.failed is not None or self._closed:
+                    return self.done.get(key)
+            time.sleep(0.0005)
+        return None
+
     def _send(self, obj: Any, raw: bool = False) -> None:
         self._proc.stdin.write(obj if raw else pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
         self._proc.stdin.flush()
@@ -245,7 +270,11 @@ class Prefetch:
                     self._wake.wait(0.5)
                     self._wake.clear()
                     continue
-                key, kind, payload = self._todo.popleft()
+                with self._lock:
+                    key, kind, payload = self._todo.popleft()
+                    if key in self._claimed:
+                        continue  # the caller computes it itself
+                    self._inflight = key
                 self._send((key, kind, payload))
                 self.sent += 1
                 got_key, value, new_modules = pickle.load(self._proc.stdout)
@@ -255,8 +284,11 @@ class Prefetch:
                     why = _digests_match(new_modules)
                     if why is not None:
                         raise RuntimeError(why)
-                if value is not None:  # None: the worker could not decide it (the replay will)
-                    self.done[key] = value
+                with self._lock:
+                    if value is not None:  # None: the worker could not decide it (the replay will)
+                        self.done[key] = value
+                    self._answered.add(key)
+                    self._inflight = None
         except Exception as exc:  # noqa: BLE001 - the replay does the work itself then
             if not self._closed:
                 self.failed = f"{type(exc).__name__}: {exc}"

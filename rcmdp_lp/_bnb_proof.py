@@ -40,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LowerProof", "ProofBuilder", "verify_lower_proof", "root_bound", "infeasibility_proof",
-           "infeasibility_holds"]
+__all__ = ["LowerProof", "ProofBuilder", "verify_lower_proof", "prefetch_proof", "root_bound",
+           "infeasibility_proof", "infeasibility_holds"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,7 +230,7 @@ def _side_holds(plo: np.ndarray, phi: np.ndarray, a: int, mid: float, side: int,
 
 
 def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: float | None = None,
-                       deadline: float | None = None) -> float:
+                       deadline: float | None = None, pre: Any = None) -> float:
     """Re-derive the lower end of ``proof`` for ``model`` exactly; ``-inf`` when the proof is not valid.
 
     ``checkers(k)`` returns the :class:`rcmdp_lp._bnb_exact.ExactBoxChecker` of certificate kernel ``k``
@@ -244,14 +244,72 @@ def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: flo
     rounded down to a float (``inf`` when every box is proven infeasible). Past ``deadline`` (a
     :func:`time.perf_counter` time) the replay stops and proves nothing (``-inf``): a tree's size is not
     bounded by its file's (a million identical boxes compress to a few hundred kB).
+
+    ``pre``: a :class:`rcmdp_lp._bnb_prefetch.Prefetch` (a second process running the same code), given the
+    tree's certificates by :func:`prefetch_proof` once the tree's shape is checked; a value it has is taken
+    instead of computed here, after the same validity checks.
     """
     try:
-        return _verify(model, proof, checkers, target, deadline)
+        return _verify(model, proof, checkers, target, deadline, pre)
     except (TypeError, ValueError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
         return -math.inf  # a proof that cannot be read proves nothing
 
 
-def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, deadline: float | None) -> float:
+def _well_typed(p: LowerProof) -> bool:
+    """Real floats and integers only: a complex or object array would be cast on use (the imaginary part
+    dropped), so the object checked would not be the object held."""
+    try:
+        floats = [p.lo, p.hi, p.split, p.cert_lam, p.cert_values] + ([p.mc_data] if p.mc_data is not None else [])
+        ints = [p.parent, p.side, p.cert, p.cert_node, p.cert_kernel] + ([p.cert_mc] if p.cert_mc is not None else [])
+        return (all(isinstance(x, np.ndarray) and x.dtype.kind == "f" for x in floats)
+                and all(isinstance(x, np.ndarray) and x.dtype.kind in "iu" for x in ints)
+                and isinstance(p.pruned, np.ndarray) and p.pruned.dtype.kind in "biu")
+    except AttributeError:
+        return False
+
+
+def prefetch_proof(pre: Any, proof: LowerProof, deadline: float | None = None) -> None:
+    """Give ``pre`` (:class:`rcmdp_lp._bnb_prefetch.Prefetch`) the proof's certificates of the model's own set
+    and McCormick ones, in node order (parents first, about the replay's order): key ``j`` for certificate
+    ``j``'s bound, ``M + j`` for its prune (``M`` certificates). Anything malformed is left to the replay."""
+    from ._bnb_exact import MC
+    from ._bnb_mccormick import MC_KERNEL
+    from ._bnb_prefetch import BOUND, PRUNE
+
+    p = proof
+    if not _well_typed(p):
+        return  # the replay refuses it
+    m_c = int(p.cert_node.shape[0])
+    seen: set[int] = set()
+    import time
+
+    # deepest first: the replay starts at the root, so the two meet about halfway (and Prefetch.get keeps
+    # either from computing what the other has taken)
+    for i in range(p.nodes - 1, -1, -1):
+        if not i & 0xFFF and deadline is not None and time.perf_counter() > deadline:
+            return
+        j = int(p.cert[i])
+        if not 0 <= j < m_c or j in seen:
+            continue
+        seen.add(j)
+        k, box = int(p.cert_kernel[j]), int(p.cert_node[j])
+        if not 0 <= box < p.nodes:
+            continue
+        # every payload is a function of the certificate ``j`` alone (its own box ``cert_node[j]``), exactly
+        # what the replay computes for it, whichever node uses it
+        if bool(p.pruned[i]):
+            if k == -1:
+                pre.submit(m_c + j, PRUNE, (p.lo[box], p.hi[box], p.cert_values[j]))
+        elif k == -1:
+            pre.submit(j, BOUND, (p.lo[box], p.hi[box], float(p.cert_lam[j]), p.cert_values[j]))
+        elif k == MC_KERNEL and p.cert_mc is not None and p.mc_data is not None:
+            q = int(p.cert_mc[j])
+            if 0 <= q < p.mc_data.shape[0]:
+                pre.submit(j, BOUND, (p.lo[box], p.hi[box], MC, p.mc_data[q]))
+
+
+def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, deadline: float | None,
+            pre: Any = None) -> float:
     import heapq
     import time
 
@@ -270,13 +328,7 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         return -math.inf
     if n < 1 or not shapes_ok:
         return -math.inf
-    # real floats and integers only: a complex or object array would be cast on use (the imaginary part
-    # dropped), so the object checked would not be the object held
-    floats = [p.lo, p.hi, p.split, p.cert_lam, p.cert_values] + ([p.mc_data] if p.mc_data is not None else [])
-    ints = [p.parent, p.side, p.cert, p.cert_node, p.cert_kernel] + ([p.cert_mc] if p.cert_mc is not None else [])
-    if (not all(isinstance(x, np.ndarray) and x.dtype.kind == "f" for x in floats)
-            or not all(isinstance(x, np.ndarray) and x.dtype.kind in "iu" for x in ints)
-            or not (isinstance(p.pruned, np.ndarray) and p.pruned.dtype.kind in "biu")):
+    if not _well_typed(p):
         return -math.inf
     if p.cert_mc is not None or p.mc_data is not None:
         if (p.cert_mc is None or p.mc_data is None or p.cert_mc.shape != (m_c,)
@@ -369,6 +421,10 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         chk = checkers(k)
         if chk is None or not 0 <= box < n or not ancestor_or_self(box, i) or not (math.isfinite(lam) and lam >= 0):
             return None
+        if j not in exact and pre is not None and k in (-1, MC_KERNEL):
+            v = pre.get(j)  # the same function of the same certificate, from the second process (None: not there)
+            if v is not None:
+                exact[j] = v
         if j not in exact:
             if k == MC_KERNEL:  # a McCormick certificate: its data row, re-derived by its own checker
                 q = int(p.cert_mc[j]) if p.cert_mc is not None else -1
@@ -390,12 +446,21 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         if chk is None or box != i or not math.isnan(p.cert_lam[j]):
             return None
         key = ("prune", j)
+        if key not in exact and pre is not None and k == -1 and box == i:
+            v = pre.get(m_c + j)
+            if v is not None:
+                exact[key] = bool(v)
         if key not in exact:
             exact[key] = bool(chk.infeasible(p.lo[box], p.hi[box], p.cert_values[j]))
         return exact[key]
 
     if p.pruned[0]:
         return -math.inf
+    if pre is not None:  # the tree is well formed: the second process may start on its certificates
+        try:
+            prefetch_proof(pre, p, deadline)
+        except Exception:  # noqa: BLE001 - the replay computes whatever the worker was not given
+            pass
     b0 = own_bound(0)
     if b0 is None:
         return -math.inf

@@ -1,6 +1,7 @@
 """The ``rcmdp check-reference`` command: re-check a saved bracket of the RCMDP optimum against a model.
 
-``rcmdp check-reference MODEL REF.npz [--no-tree] [--time-limit T] [--json] [--max-bytes N]``
+``rcmdp check-reference MODEL REF.npz [--no-tree] [--time-limit T] [--exact-worker auto|on|off] [--json]
+[--max-bytes N]``
 
 Reads a reference file (:func:`rcmdp_lp.load_reference`, written by ``rcmdp solve --save-reference`` or
 :func:`rcmdp_lp.save_reference`) and runs :meth:`rcmdp_lp.Reference.check` against MODEL: the upper
@@ -50,6 +51,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--time-limit", metavar="T", type=_positive_float, default=None,
                    help="seconds for the tree's replay (default: none); past it the lower end above the root "
                    "counts as not proven (exit 1)")
+    p.add_argument("--exact-worker", choices=("auto", "on", "off"), default="auto",
+                   help="re-derive the tree's certificates with the help of a second process (the same code, "
+                   "refused otherwise; docs/reference.md, 'The lower end is proven'): auto (default) for a tree "
+                   "of 200 or more certificates on a machine with two or more cores, on always, off never; the "
+                   "verdict is the same")
     p.add_argument("--max-bytes", metavar="N", type=_positive_int, default=None,
                    help="refuse a reference file that is, or inflates to, more than N bytes (default 1 GiB)")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON on stdout instead of text")
@@ -78,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     digests = _cert_digests(ref)
     other = bool(digests) and matching_form(model, ref).digest() not in digests  # (either form of MODEL)
     t1 = time.perf_counter()
-    ok = (not other) and ref.check(model, tree=not args.no_tree, time_limit=args.time_limit)
+    ok = (not other) and ref.check(model, tree=not args.no_tree, time_limit=args.time_limit,
+                                   exact_worker={"auto": None, "on": True, "off": False}[args.exact_worker])
     timed_out = (not ok and not other and args.time_limit is not None
                  and time.perf_counter() - t1 >= args.time_limit)
     code = 0 if ok else 1

@@ -122,7 +122,7 @@ def test_a_worker_that_cannot_run_changes_nothing(monkeypatch):
         r = reference_optimum(m, time_limit=1, tol=1e-9, exact_worker=True)
     assert _bnb._last_exact_pass.get("from_worker", 0) == 0, _bnb._last_exact_pass
     assert _bnb._last_exact_pass["worker"].startswith("failed"), _bnb._last_exact_pass
-    assert r.check(m), r
+    assert r.check(m, exact_worker=False), r
 
 
 def test_exact_worker_is_validated():
@@ -275,3 +275,76 @@ def test_a_proven_lower_end_above_the_certified_upper_end_is_an_error(monkeypatc
     monkeypatch.setattr(_bnb, "_exact_lower", too_high)
     with pytest.raises(SolverError, match="internal inconsistency: the proven lower end"):
         reference_optimum(m, time_limit=2, tol=1e-9, exact_worker=False)
+
+
+def test_the_check_takes_the_workers_values_and_gets_the_same_verdict():
+    """``verify_lower_proof`` with a second process that has every certificate: nothing of the model's own set
+    or McCormick is computed here, and the re-derived lower end is the one computed without it, bit for bit."""
+    from rcmdp_lp._bnb_proof import prefetch_proof, verify_lower_proof
+
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    r = reference_optimum(m, time_limit=3, tol=1e-9, mccormick=True, exact_worker=False)
+    proof = r.lower_proof
+    assert proof is not None and proof.nodes > 1, r
+    checkers = _bnb._proof_checkers(m)
+    calls = []
+
+    def counting(k):
+        real = checkers(k)
+
+        class Spy:
+            def __getattr__(self, name):
+                f = getattr(real, name)
+                return lambda *a, **kw: (calls.append((k, name)), f(*a, **kw))[1]
+
+        return None if real is None else Spy()
+
+    alone = verify_lower_proof(m, proof, checkers, None, None)
+    with Prefetch(m) as pre:
+        prefetch_proof(pre, proof)
+        _wait(pre, len(pre._keys), seconds=120)
+        assert pre.failed is None and len(pre.done) == len(pre._keys) > 0, (pre.failed, len(pre.done))
+        helped = verify_lower_proof(m, proof, counting, None, None, pre)
+    assert helped == alone and alone >= r.lower, (helped, alone, r.lower)
+    assert not [c for c in calls if c[1] in ("bound", "lagrangian_bound", "infeasible")], calls[:5]
+
+
+def test_prefetch_get_takes_back_what_is_queued():
+    """``Prefetch.get`` of a queued item takes it back (the caller computes it, the worker never does); of a
+    done one it is the worker's value."""
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    lo, hi = np.zeros((m.S, m.A)), np.ones((m.S, m.A))
+    sol = _bnb.box_pi(m, m.costs, lo, hi)
+    with Prefetch(m) as pre:
+        for key in range(1, 4):
+            pre.submit(key, BOUND, (lo, hi, 0.0, sol.values))
+        assert pre.get(3) is None  # queued (the worker is still starting): taken back
+        _wait(pre, 2)
+        time.sleep(0.5)
+        assert set(pre.done) == {1, 2} and pre.sent == 2, (pre.done, pre.sent)
+        assert pre.get(1) == pre.done[1]
+
+
+def test_check_reference_exact_worker_flag_reaches_check(tmp_path, capsys, monkeypatch):
+    from rcmdp_lp import Reference, cli, save_model, save_reference
+
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    r = reference_optimum(m, time_limit=2, tol=1e-9, exact_worker=False)
+    mf, rf = save_model(m, tmp_path / "m.json"), tmp_path / "r.npz"
+    save_reference(r, rf)
+    seen = []
+    real = Reference.check
+
+    def spy(self, *a, **k):
+        seen.append(k.get("exact_worker"))
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Reference, "check", spy)
+    for flags in ((), ("--exact-worker", "on"), ("--exact-worker", "off")):
+        assert cli.main(["check-reference", str(mf), str(rf), *flags]) == 0
+        capsys.readouterr()
+    assert seen == [None, True, False], seen
+    assert cli.main(["check-reference", str(mf), str(rf), "--exact-worker", "maybe"]) == 2
+    assert "--exact-worker" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="`exact_worker` must be a bool or None"):
+        real(r, m, exact_worker="yes")
