@@ -6,7 +6,9 @@ when the time for it runs out the lower end is only the replayed frontier's (``"
 search itself runs on one core. :class:`Prefetch` starts a second Python process that re-derives the
 tree's certificates in the order the search makes them, from the root down, while the search goes on and
 then beside the replay. The replay takes each value from it when it is there and computes it itself when
-it is not.
+it is not (:meth:`Prefetch.get`: an item still queued is taken back from the worker, so nothing is
+computed twice). ``Reference.check`` uses it the same way for a kept tree
+(:func:`rcmdp_lp._bnb_proof.prefetch_proof`, deepest certificates first).
 
 The worker is trusted with proofs, so it must run *this* process's code:
 
