@@ -375,7 +375,9 @@ class Reference:
         :data:`PREFETCH_MIN_CERTIFICATES` or more certificates is re-derived with
         the help of a second process (the same code, refused otherwise), on a
         machine where this process may use two or more cores (None), always
-        (True) or never (False); the verdict is the same, only sooner.
+        (True) or never (False). The verdict is proven either way and is
+        normally the same (with a ``time_limit``, the replay may finish with
+        the worker where it would not without it).
 
         False for the ``*_uncertified`` statuses: nothing was proven. A result whose fields cannot be
         re-derived at all (a policy that is not one, values beyond the floats' range, an empty box) gives
@@ -513,22 +515,38 @@ def _replay(model: RCMDP, proof: Any, checkers: Any, target: float | None, deadl
             and model.ambiguity.rectangularity != "none"
             and (exact_worker is True or (int(proof.cert_node.shape[0]) >= PREFETCH_MIN_CERTIFICATES
                                           and prefetch_cores() >= 2 and multiprocessing.parent_process() is None)))
-    pre = None
-    if want:
+    held: list[Any] = []
+    why: list[str] = []
+
+    def start() -> Any:
+        """The second process, started once the replay has checked the tree's shape and its root."""
         try:
-            pre = Prefetch(model)
+            held.append(Prefetch(model))
         except Exception as exc:  # noqa: BLE001 - the replay does all the work
             if not getattr(sys, "frozen", False):
-                warnings.warn(f"the check's second process did not start ({type(exc).__name__}: {exc}); the "
-                              "replay did the work itself", ExactWorkerWarning, stacklevel=4)
+                why.append(f"did not start ({type(exc).__name__}: {exc})")
+            return None
+        return held[0]
+
     try:
-        return verify_lower_proof(model, proof, checkers, target, deadline, pre)
+        verdict = verify_lower_proof(model, proof, checkers, target, deadline, start if want else None)
     finally:
-        if pre is not None:
-            pre.close()
-            if pre.failed is not None:
-                warnings.warn(f"the check's second process did not help ({pre.failed}); the replay did the work "
-                              "itself", ExactWorkerWarning, stacklevel=4)
+        if held:
+            held[0].close()
+            if held[0].failed is not None:
+                why.append(f"did not help ({held[0].failed})")
+    if why:  # after the verdict: a warning turned into an error (python -W error) never replaces it
+        _warn_worker(f"the check's second process {why[0]}; the replay did the work itself", 4)
+    return verdict
+
+
+def _warn_worker(message: str, stacklevel: int) -> None:
+    """An :class:`ExactWorkerWarning`, never an exception: under ``-W error`` it is dropped, since the result it
+    is about stands without the worker."""
+    try:
+        warnings.warn(message, ExactWorkerWarning, stacklevel=stacklevel + 1)
+    except ExactWorkerWarning:
+        pass
 
 
 def _same_rows(a: RCMDP, b: RCMDP) -> bool:
@@ -1705,8 +1723,8 @@ def reference_optimum(
     if pre or no_worker:
         _last_exact_pass["worker"] = "used" if why_not is None else f"failed: {why_not}"
     if why_not is not None:  # the result is as without it, only later: say why it did not help
-        warnings.warn(f"the exact pass's second process did not help ({why_not}); the exact pass did the work "
-                      "itself", ExactWorkerWarning, stacklevel=2)
+        _warn_worker(f"the exact pass's second process did not help ({why_not}); the exact pass did the work "
+                     "itself", 2)
 
     # certification of the best float candidates
     policy = None

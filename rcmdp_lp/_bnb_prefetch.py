@@ -15,12 +15,14 @@ The worker is trusted with proofs, so it must run *this* process's code:
 - it is started as ``python -P -c <bootstrap>`` (``-P``: the working directory is not put on its path, a
   clean interpreter: nothing of the caller's ``__main__`` is imported) and given this process's
   ``sys.path`` before it imports anything of ``rcmdp_lp``;
-- it then reports a digest of every ``rcmdp_lp`` module it has loaded (:func:`code_digest`: its file and the
-  compiled code of its functions and classes, and its simple constants) with the versions of Python,
-  numpy, scipy and python-flint, and this process compares each with its own. Any difference (another
-  copy of the package found first, a source file edited since this process imported it, another numpy)
-  and the worker is refused: no value of it is used. A module the worker loads later is reported with
-  the answer that needed it and checked before that answer is taken.
+- it then reports a digest of every ``rcmdp_lp`` module it has loaded (:func:`code_digest`: its file, the
+  compiled code of its functions and classes, and its simple constants; and the SHA-256 of its source
+  file) with the versions of Python, numpy, scipy, python-flint and numba, and this process compares each
+  with its own. Any difference (another copy of the package found first, another numpy) and the worker is
+  refused: no value of it is used. So is a source file whose size or modification time is not what it
+  was when this process imported the package (``_SOURCES_AT_IMPORT``): after an edit or a checkout the
+  file's hash describes what the worker loaded, not what this process runs. A module the worker loads
+  later is reported with the answer that needed it and checked before that answer is taken.
 
 What the worker computes is then what the replay would: the same function,
 :class:`rcmdp_lp._bnb_exact.ExactCertificates`, on the same model (pickled: the same floats). The two
@@ -145,16 +147,47 @@ def code_digest(module: types.ModuleType) -> str:
     return h.hexdigest()
 
 
-def _versions() -> dict[str, str]:
-    import numpy
-    import scipy
-
+def _version(name: str) -> str:
     try:
-        import flint
-        fv = str(getattr(flint, "__version__", "?"))
-    except ImportError:  # pragma: no cover - a dependency
-        fv = "absent"
-    return {"python": sys.version, "numpy": numpy.__version__, "scipy": scipy.__version__, "flint": fv}
+        return str(getattr(importlib.import_module(name), "__version__", "?"))
+    except ImportError:  # pragma: no cover - dependencies
+        return "absent"
+
+
+def _versions() -> dict[str, str]:
+    return {"python": sys.version, **{n: _version(n) for n in ("numpy", "scipy", "flint", "numba")}}
+
+
+def _package_sources() -> dict[str, tuple[int, int]]:
+    """``{path: (mtime_ns, size)}`` of the package's source files."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = {}
+    for d, _, files in os.walk(os.path.join(root, _PACKAGE)):
+        for f in files:
+            if f.endswith(".py"):
+                path = os.path.join(d, f)
+                try:
+                    st = os.stat(path)
+                except OSError:  # pragma: no cover - removed while walking
+                    continue
+                out[path] = (st.st_mtime_ns, st.st_size)
+    return out
+
+
+#: The package's source files as they were when this process imported it: a file changed since (an edit, a
+#: checkout) may differ from the code this process runs, so a worker that loads it is refused.
+_SOURCES_AT_IMPORT = _package_sources()
+
+
+def _file_sha(module: types.ModuleType) -> str:
+    path = getattr(module, "__file__", None)
+    if not path:
+        return "no file"
+    try:
+        with open(path, "rb") as f:
+            return hashlib.sha256(f.read()).hexdigest()
+    except OSError:
+        return "unreadable"
 
 
 def loaded_digests(names: Any = None) -> dict[str, str]:
@@ -167,9 +200,27 @@ def loaded_digests(names: Any = None) -> dict[str, str]:
     for n in names:
         if n.startswith("versions:"):
             continue
-        out[n] = code_digest(sys.modules[n] if n in sys.modules else importlib.import_module(n))
+        mod = sys.modules[n] if n in sys.modules else importlib.import_module(n)
+        out[n] = f"{code_digest(mod)} {_file_sha(mod)}"  # what runs, and the source it came from
     out.update({f"versions:{k}": v for k, v in _versions().items()})
     return out
+
+
+def _changed_since_import(modules: Any) -> str | None:
+    """The first of ``modules``' source files that is not as it was when this process imported the package."""
+    for n in modules:
+        mod = sys.modules.get(n)
+        path = os.path.abspath(mod.__file__) if mod is not None and getattr(mod, "__file__", None) else None
+        if path is None:
+            continue
+        try:
+            st = os.stat(path)
+            now = (st.st_mtime_ns, st.st_size)
+        except OSError:
+            now = None
+        if _SOURCES_AT_IMPORT.get(path) != now:
+            return path
+    return None
 
 
 def _digests_match(theirs: Any) -> str | None:
@@ -183,6 +234,9 @@ def _digests_match(theirs: Any) -> str | None:
     for n in sorted(theirs, key=str):
         if mine.get(n) != theirs[n]:
             return f"the worker runs other code than this process ({n} differs)"
+    changed = _changed_since_import([n for n in theirs if isinstance(n, str) and not n.startswith("versions:")])
+    if changed is not None:
+        return f"the worker runs other code than this process ({changed} changed since this process imported it)"
     return None
 
 
@@ -233,6 +287,10 @@ class Prefetch:
         self._keys.add(key)
         self._todo.append((key, kind, payload))
         self._wake.set()
+
+    def queued(self) -> int:
+        """Items submitted and not yet sent to the worker."""
+        return len(self._todo)
 
     def get(self, key: int, wait: float = 10.0) -> Any:
         """The worker's value of ``key``, or None: then the caller computes it, and the worker will not.

@@ -36,11 +36,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
-__all__ = ["LowerProof", "ProofBuilder", "verify_lower_proof", "prefetch_proof", "root_bound",
+__all__ = ["LowerProof", "ProofBuilder", "verify_lower_proof", "proof_items", "root_bound",
            "infeasibility_proof", "infeasibility_holds"]
 
 
@@ -230,7 +230,7 @@ def _side_holds(plo: np.ndarray, phi: np.ndarray, a: int, mid: float, side: int,
 
 
 def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: float | None = None,
-                       deadline: float | None = None, pre: Any = None) -> float:
+                       deadline: float | None = None, start_worker: Any = None) -> float:
     """Re-derive the lower end of ``proof`` for ``model`` exactly; ``-inf`` when the proof is not valid.
 
     ``checkers(k)`` returns the :class:`rcmdp_lp._bnb_exact.ExactBoxChecker` of certificate kernel ``k``
@@ -245,12 +245,14 @@ def verify_lower_proof(model: Any, proof: LowerProof, checkers: Any, target: flo
     :func:`time.perf_counter` time) the replay stops and proves nothing (``-inf``): a tree's size is not
     bounded by its file's (a million identical boxes compress to a few hundred kB).
 
-    ``pre``: a :class:`rcmdp_lp._bnb_prefetch.Prefetch` (a second process running the same code), given the
-    tree's certificates by :func:`prefetch_proof` once the tree's shape is checked; a value it has is taken
-    instead of computed here, after the same validity checks.
+    ``start_worker``: called once the tree's shape, the root's certificate and the root's split are checked,
+    it returns a :class:`rcmdp_lp._bnb_prefetch.Prefetch` (a second process running the same code) or None;
+    the tree's certificates are fed to it as the replay goes (:func:`proof_items`, at most
+    :data:`PREFETCH_QUEUE` waiting), and a value it has is taken instead of computed here, after the same
+    validity checks. Its caller closes it.
     """
     try:
-        return _verify(model, proof, checkers, target, deadline, pre)
+        return _verify(model, proof, checkers, target, deadline, start_worker)
     except (TypeError, ValueError, IndexError, AttributeError, OverflowError, ZeroDivisionError):
         return -math.inf  # a proof that cannot be read proves nothing
 
@@ -268,10 +270,13 @@ def _well_typed(p: LowerProof) -> bool:
         return False
 
 
-def prefetch_proof(pre: Any, proof: LowerProof, deadline: float | None = None) -> None:
-    """Give ``pre`` (:class:`rcmdp_lp._bnb_prefetch.Prefetch`) the proof's certificates of the model's own set
-    and McCormick ones, in node order (parents first, about the replay's order): key ``j`` for certificate
-    ``j``'s bound, ``M + j`` for its prune (``M`` certificates). Anything malformed is left to the replay."""
+def proof_items(proof: LowerProof) -> Iterator[tuple[int, int, tuple]]:
+    """The proof's certificates of the model's own set and McCormick ones as
+    :class:`rcmdp_lp._bnb_prefetch.Prefetch` items ``(key, kind, payload)``, deepest node first (the replay
+    starts at the root, so the two meet about halfway): key ``j`` for certificate ``j``'s bound, ``M + j``
+    for its prune (``M`` certificates). Every payload is a function of the certificate ``j`` alone (its own
+    box ``cert_node[j]``), exactly what the replay computes for it, whichever node uses it. Anything
+    malformed is left to the replay."""
     from ._bnb_exact import MC
     from ._bnb_mccormick import MC_KERNEL
     from ._bnb_prefetch import BOUND, PRUNE
@@ -281,13 +286,7 @@ def prefetch_proof(pre: Any, proof: LowerProof, deadline: float | None = None) -
         return  # the replay refuses it
     m_c = int(p.cert_node.shape[0])
     seen: set[int] = set()
-    import time
-
-    # deepest first: the replay starts at the root, so the two meet about halfway (and Prefetch.get keeps
-    # either from computing what the other has taken)
     for i in range(p.nodes - 1, -1, -1):
-        if not i & 0xFFF and deadline is not None and time.perf_counter() > deadline:
-            return
         j = int(p.cert[i])
         if not 0 <= j < m_c or j in seen:
             continue
@@ -295,21 +294,24 @@ def prefetch_proof(pre: Any, proof: LowerProof, deadline: float | None = None) -
         k, box = int(p.cert_kernel[j]), int(p.cert_node[j])
         if not 0 <= box < p.nodes:
             continue
-        # every payload is a function of the certificate ``j`` alone (its own box ``cert_node[j]``), exactly
-        # what the replay computes for it, whichever node uses it
         if bool(p.pruned[i]):
             if k == -1:
-                pre.submit(m_c + j, PRUNE, (p.lo[box], p.hi[box], p.cert_values[j]))
+                yield m_c + j, PRUNE, (p.lo[box], p.hi[box], p.cert_values[j])
         elif k == -1:
-            pre.submit(j, BOUND, (p.lo[box], p.hi[box], float(p.cert_lam[j]), p.cert_values[j]))
+            yield j, BOUND, (p.lo[box], p.hi[box], float(p.cert_lam[j]), p.cert_values[j])
         elif k == MC_KERNEL and p.cert_mc is not None and p.mc_data is not None:
             q = int(p.cert_mc[j])
             if 0 <= q < p.mc_data.shape[0]:
-                pre.submit(j, BOUND, (p.lo[box], p.hi[box], MC, p.mc_data[q]))
+                yield j, BOUND, (p.lo[box], p.hi[box], MC, p.mc_data[q])
+
+
+#: At most this many of a proof's certificates wait in the second process's queue (:func:`_verify` tops it
+#: up as the replay goes): a hostile tree's millions of nodes never sit in memory twice.
+PREFETCH_QUEUE = 1024
 
 
 def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, deadline: float | None,
-            pre: Any = None) -> float:
+            start_worker: Any = None) -> float:
     import heapq
     import time
 
@@ -409,6 +411,19 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         return bool(t_in[anc] <= t_in[i] and t_out[i] <= t_out[anc])
 
     exact: dict[Any, Any] = {}
+    pre: Any = None  # the second process, once the root's certificate holds (start_worker)
+    items: Any = iter(())
+
+    def wait_left() -> float:
+        """How long Prefetch.get may wait for the item the worker is computing: never past the deadline."""
+        return 10.0 if deadline is None else max(0.0, min(10.0, deadline - time.perf_counter()))
+
+    def top_up() -> None:
+        while pre is not None and pre.queued() < PREFETCH_QUEUE:
+            item = next(items, None)
+            if item is None:
+                return
+            pre.submit(*item)
 
     def own_bound(i: int) -> float | None:
         """Step 2: the node's own certificate's exact bound (-inf without one); None when it is not valid."""
@@ -422,7 +437,8 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         if chk is None or not 0 <= box < n or not ancestor_or_self(box, i) or not (math.isfinite(lam) and lam >= 0):
             return None
         if j not in exact and pre is not None and k in (-1, MC_KERNEL):
-            v = pre.get(j)  # the same function of the same certificate, from the second process (None: not there)
+            top_up()
+            v = pre.get(j, wait_left())  # the same function of the same certificate, from the second process
             if v is not None:
                 exact[j] = v
         if j not in exact:
@@ -447,7 +463,8 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
             return None
         key = ("prune", j)
         if key not in exact and pre is not None and k == -1 and box == i:
-            v = pre.get(m_c + j)
+            top_up()
+            v = pre.get(m_c + j, wait_left())
             if v is not None:
                 exact[key] = bool(v)
         if key not in exact:
@@ -456,14 +473,13 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
 
     if p.pruned[0]:
         return -math.inf
-    if pre is not None:  # the tree is well formed: the second process may start on its certificates
-        try:
-            prefetch_proof(pre, p, deadline)
-        except Exception:  # noqa: BLE001 - the replay computes whatever the worker was not given
-            pass
     b0 = own_bound(0)
     if b0 is None:
         return -math.inf
+    if start_worker is not None and split_holds(0):  # the tree is well formed and its root holds: help is worth it
+        pre = start_worker()
+        items = proof_items(p)
+        top_up()
     frontier: list[tuple[float, int]] = [(b0, 0)]
     reached = math.inf  # the smallest bound among the leaves reached
     while frontier and (target is None or frontier[0][0] < target):

@@ -55,7 +55,7 @@ def register(subparsers: Any) -> None:
                    help="re-derive the tree's certificates with the help of a second process (the same code, "
                    "refused otherwise; docs/reference.md, 'The lower end is proven'): auto (default) for a tree "
                    "of 200 or more certificates on a machine with two or more cores, on always, off never; the "
-                   "verdict is the same")
+                   "verdict is proven either way")
     p.add_argument("--max-bytes", metavar="N", type=_positive_int, default=None,
                    help="refuse a reference file that is, or inflates to, more than N bytes (default 1 GiB)")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON on stdout instead of text")

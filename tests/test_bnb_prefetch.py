@@ -278,9 +278,9 @@ def test_a_proven_lower_end_above_the_certified_upper_end_is_an_error(monkeypatc
 
 
 def test_the_check_takes_the_workers_values_and_gets_the_same_verdict():
-    """``verify_lower_proof`` with a second process that has every certificate: nothing of the model's own set
-    or McCormick is computed here, and the re-derived lower end is the one computed without it, bit for bit."""
-    from rcmdp_lp._bnb_proof import prefetch_proof, verify_lower_proof
+    """``verify_lower_proof`` with a second process that has every certificate: nothing but the root's
+    certificate is computed here, and the re-derived lower end is the one computed without it, bit for bit."""
+    from rcmdp_lp._bnb_proof import proof_items, verify_lower_proof
 
     m = binding_instance(2, S=3, A=2, frac=0.4)
     r = reference_optimum(m, time_limit=3, tol=1e-9, mccormick=True, exact_worker=False)
@@ -301,12 +301,15 @@ def test_the_check_takes_the_workers_values_and_gets_the_same_verdict():
 
     alone = verify_lower_proof(m, proof, checkers, None, None)
     with Prefetch(m) as pre:
-        prefetch_proof(pre, proof)
+        for item in proof_items(proof):
+            pre.submit(*item)
         _wait(pre, len(pre._keys), seconds=120)
         assert pre.failed is None and len(pre.done) == len(pre._keys) > 0, (pre.failed, len(pre.done))
-        helped = verify_lower_proof(m, proof, counting, None, None, pre)
+        helped = verify_lower_proof(m, proof, counting, None, None, lambda: pre)
     assert helped == alone and alone >= r.lower, (helped, alone, r.lower)
-    assert not [c for c in calls if c[1] in ("bound", "lagrangian_bound", "infeasible")], calls[:5]
+    # only the root's certificate is computed here: the worker starts once it holds
+    computed = [c for c in calls if c[1] in ("bound", "lagrangian_bound", "infeasible")]
+    assert len(computed) == 1, computed[:5]
 
 
 def test_prefetch_get_takes_back_what_is_queued():
@@ -348,3 +351,55 @@ def test_check_reference_exact_worker_flag_reaches_check(tmp_path, capsys, monke
     assert "--exact-worker" in capsys.readouterr().err
     with pytest.raises(ValueError, match="`exact_worker` must be a bool or None"):
         real(r, m, exact_worker="yes")
+
+
+def test_a_source_file_changed_since_import_refuses_the_worker(monkeypatch):
+    """Review of 2026-12-18: the code digest does not see every change (default arguments, dicts of
+    constants); the source files' SHA-256 and their state at import do. A file whose recorded state differs
+    (as after an edit or a checkout during a long run) refuses the worker."""
+    import os
+
+    import rcmdp_lp._bnb_exact as ex
+    import rcmdp_lp._bnb_prefetch as pf
+
+    path = os.path.abspath(ex.__file__)
+    assert path in pf._SOURCES_AT_IMPORT
+    monkeypatch.setitem(pf._SOURCES_AT_IMPORT, path, (0, 0))
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    with Prefetch(m) as pre:
+        t = time.perf_counter()
+        while pre.failed is None and time.perf_counter() - t < 30:
+            time.sleep(0.02)
+        assert not pre.verified and "changed since this process imported it" in (pre.failed or ""), pre.failed
+
+
+def test_the_check_starts_its_worker_only_for_a_well_formed_tree_and_waits_no_longer_than_its_deadline():
+    """A hostile tree refused at its root never starts the worker; ``time_limit`` bounds a replay whose
+    worker is stuck on an item (``Prefetch.get`` waits at most until the deadline)."""
+    import dataclasses
+    import os
+    import signal
+
+    from rcmdp_lp._bnb_proof import verify_lower_proof
+
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    r = reference_optimum(m, time_limit=3, tol=1e-9, mccormick=True, exact_worker=False)
+    proof = r.lower_proof
+    checkers = _bnb._proof_checkers(m)
+    started = []
+    bad = dataclasses.replace(proof, split=np.where(np.isnan(proof.split), proof.split, proof.split + 7.0))
+    assert verify_lower_proof(m, bad, checkers, None, None, lambda: started.append(1)) == -np.inf
+    assert not started, "a worker was started for a tree refused at its root"
+    with Prefetch(m) as pre:
+        t = time.perf_counter()
+        while not pre.verified and time.perf_counter() - t < 30:
+            time.sleep(0.02)
+        os.kill(pre._proc.pid, signal.SIGSTOP)  # stuck: the item in flight never comes back
+        try:
+            t = time.perf_counter()
+            v = verify_lower_proof(m, proof, checkers, None, time.perf_counter() + 1.0, lambda: pre)
+            took = time.perf_counter() - t
+        finally:
+            os.kill(pre._proc.pid, signal.SIGCONT)
+    assert took < 4.0, took  # not the 10 s of the default wait
+    assert v == -np.inf or v >= r.lower, v
