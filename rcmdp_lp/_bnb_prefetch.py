@@ -191,8 +191,8 @@ def _file_sha(module: types.ModuleType) -> str:
 
 
 def loaded_digests(names: Any = None) -> dict[str, str]:
-    """``{module name: code_digest}`` of the package's loaded modules (or of ``names``, imported if need be),
-    plus the versions of Python and the numerical libraries under ``"versions:..."`` keys."""
+    """``{module name: "code_digest file_sha256"}`` of the package's loaded modules (or of ``names``, imported
+    if need be), plus the versions of Python and the numerical libraries under ``"versions:..."`` keys."""
     if names is None:
         names = [n for n, m in list(sys.modules.items())
                  if m is not None and (n == _PACKAGE or n.startswith(_PACKAGE + "."))]
