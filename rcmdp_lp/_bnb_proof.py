@@ -436,16 +436,18 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         chk = checkers(k)
         if chk is None or not 0 <= box < n or not ancestor_or_self(box, i) or not (math.isfinite(lam) and lam >= 0):
             return None
-        if j not in exact and pre is not None and k in (-1, MC_KERNEL):
+        q = -1
+        if k == MC_KERNEL:  # a McCormick certificate: its data row, re-derived by its own checker
+            q = int(p.cert_mc[j]) if p.cert_mc is not None else -1
+            if p.mc_data is None or not 0 <= q < p.mc_data.shape[0]:
+                return None
+        if j not in exact and pre is not None and k in (-1, MC_KERNEL):  # every check above holds
             top_up()
             v = pre.get(j, wait_left())  # the same function of the same certificate, from the second process
             if v is not None:
                 exact[j] = v
         if j not in exact:
-            if k == MC_KERNEL:  # a McCormick certificate: its data row, re-derived by its own checker
-                q = int(p.cert_mc[j]) if p.cert_mc is not None else -1
-                if p.mc_data is None or not 0 <= q < p.mc_data.shape[0]:
-                    return None
+            if k == MC_KERNEL:
                 e = chk.bound(p.lo[box], p.hi[box], p.mc_data[q])
             else:
                 e = chk.lagrangian_bound(p.lo[box], p.hi[box], lam, p.cert_values[j])
