@@ -108,7 +108,6 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-import multiprocessing
 import sys
 import time
 import warnings
@@ -130,7 +129,8 @@ from ._bnb_mccormick import supported as mc_supported
 from ._bnb_prefetch import BOUND as PF_BOUND
 from ._bnb_prefetch import PRUNE as PF_PRUNE
 from ._bnb_prefetch import ExactWorkerWarning, Prefetch
-from ._bnb_prefetch import cores as prefetch_cores
+from ._bnb_prefetch import can_start as prefetch_can_start
+from ._bnb_prefetch import spare_core
 from ._reference import _check_model, _Lagrangian, budget_margin, default_lam_max, feasibility_tol, lam_unit
 from ._validation import as_float_array, check_choice
 
@@ -511,10 +511,10 @@ def _replay(model: RCMDP, proof: Any, checkers: Any, target: float | None, deadl
     """:func:`rcmdp_lp._bnb_proof.verify_lower_proof`, with the second process when it may help."""
     from ._bnb_proof import LowerProof, verify_lower_proof
 
-    want = (exact_worker is not False and isinstance(proof, LowerProof) and not model.is_sparse
-            and model.ambiguity.rectangularity != "none"
+    want = (exact_worker is not False and prefetch_can_start() and isinstance(proof, LowerProof)
+            and not model.is_sparse and model.ambiguity.rectangularity != "none"
             and (exact_worker is True or (int(proof.cert_node.shape[0]) >= PREFETCH_MIN_CERTIFICATES
-                                          and prefetch_cores() >= 2 and multiprocessing.parent_process() is None)))
+                                          and spare_core())))
     held: list[Any] = []
     why: list[str] = []
 
@@ -523,8 +523,7 @@ def _replay(model: RCMDP, proof: Any, checkers: Any, target: float | None, deadl
         try:
             held.append(Prefetch(model))
         except Exception as exc:  # noqa: BLE001 - the replay does all the work
-            if not getattr(sys, "frozen", False):
-                why.append(f"did not start ({type(exc).__name__}: {exc})")
+            why.append(f"did not start ({type(exc).__name__}: {exc})")
             return None
         return held[0]
 
@@ -1634,8 +1633,9 @@ def reference_optimum(
     pre: list[Any] = []  # the exact pass's second process (rcmdp_lp._bnb_prefetch), once started
     no_worker: list[str] = []  # why it could not start
     # "auto": only with a core to spare, and not inside a worker of the caller's own process pool
+    # (a frozen application has no interpreter to start: no worker, as documented)
     use_worker = (exact_worker is not False and keep_tree and exact_lower and _EXACT_MAX_CHECKS is None
-                  and (exact_worker is True or (prefetch_cores() >= 2 and multiprocessing.parent_process() is None)))
+                  and prefetch_can_start() and (exact_worker is True or spare_core()))
 
     def feed(rec: _Rec) -> None:
         """Give the record's certificate (or prune) to the worker (each once)."""
@@ -1650,8 +1650,7 @@ def reference_optimum(
         try:
             pre.append(Prefetch(m))
         except Exception as exc:  # noqa: BLE001 - no second process: the exact pass does all the work, as before
-            if not getattr(sys, "frozen", False):  # a frozen application has no interpreter to start (documented)
-                no_worker.append(f"{type(exc).__name__}: {exc}")
+            no_worker.append(f"{type(exc).__name__}: {exc}")
             return
         queue = [root_rec]  # the tree so far, breadth first: about the order it was made in
         for rec in queue:

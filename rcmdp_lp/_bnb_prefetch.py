@@ -47,7 +47,7 @@ import types
 from collections import deque
 from typing import Any
 
-__all__ = ["ExactWorkerWarning", "Prefetch", "cores", "code_digest", "loaded_digests"]
+__all__ = ["ExactWorkerWarning", "Prefetch", "can_start", "cores", "spare_core", "code_digest", "loaded_digests"]
 
 #: Item kinds: a certificate of the search, Lagrangian ``(lo, hi, lam, values)`` or McCormick ``(lo, hi, MC,
 #: data)``, and a prune ``(lo, hi, constraint values)``
@@ -61,10 +61,27 @@ _BOOT = ("import pickle, sys; sys.path[:] = pickle.load(sys.stdin.buffer); "
 
 _PACKAGE = __name__.split(".")[0]
 
+#: Constants hashed by value (:func:`code_digest`); containers of them are walked.
+_SCALARS = (int, float, complex, str, bytes, bool, type(None))
+_SIMPLE = _SCALARS + (tuple, frozenset)
+
 
 class ExactWorkerWarning(UserWarning):
     """The exact pass's second process stopped helping (it could not start, died, or runs other code); the
     result is what it would be without it."""
+
+
+def can_start() -> bool:
+    """There is a Python interpreter to start (not in a frozen application, whose executable is itself)."""
+    return not getattr(sys, "frozen", False) and bool(sys.executable)
+
+
+def spare_core() -> bool:
+    """The rule of ``exact_worker=None``: this process may use two or more cores and is not itself a worker
+    of the caller's ``multiprocessing`` pool."""
+    import multiprocessing
+
+    return cores() >= 2 and multiprocessing.parent_process() is None
 
 
 def cores() -> int:
@@ -96,7 +113,7 @@ def _feed_value(h: Any, x: Any) -> None:
         h.update(b")")
     elif isinstance(x, frozenset):  # its order follows the string hash seed, which differs between processes
         h.update(repr(sorted(repr(y) for y in x)).encode())
-    elif isinstance(x, (int, float, complex, str, bytes, bool, type(None))):
+    elif isinstance(x, _SCALARS):
         h.update(f"{type(x).__name__}:{x!r};".encode())
     elif _function_code(x) is not None:  # a function held in a constant (a numba dispatcher in a tuple)
         _feed_code(h, _function_code(x))
@@ -123,7 +140,7 @@ def code_digest(module: types.ModuleType) -> str:
     h.update(f"{module.__name__}|{getattr(module, '__file__', None)}|".encode())
     for name in sorted(vars(module)):
         x = vars(module)[name]
-        if isinstance(x, (int, float, complex, str, bytes, bool, type(None), tuple, frozenset)):
+        if isinstance(x, _SIMPLE):
             h.update(name.encode())
             _feed_value(h, x)
             continue
@@ -141,7 +158,7 @@ def code_digest(module: types.ModuleType) -> str:
                     if c is not None:
                         h.update(attr.encode())
                         _feed_code(h, c)
-                if isinstance(y, (int, float, str, bytes, bool, type(None), tuple, frozenset)):
+                if isinstance(y, _SIMPLE):
                     h.update(attr.encode())
                     _feed_value(h, y)
     return h.hexdigest()
@@ -262,7 +279,7 @@ class Prefetch:
         self._answered: set[int] = set()  # every key the worker has answered (done, or undecided)
         self._wake = threading.Event()
         self._closed = False
-        if getattr(sys, "frozen", False) or not sys.executable:  # no Python interpreter to start (a frozen app)
+        if not can_start():
             raise RuntimeError("no Python interpreter for the worker")
         self._model = pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL)  # sent by the feeder thread
         env = dict(os.environ, PYTHONHASHSEED="0", OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
