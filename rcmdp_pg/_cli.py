@@ -128,6 +128,9 @@ def run(args: argparse.Namespace) -> int:
         raise CLIError(f"--iterations must be a positive integer, got {args.iterations}")
     if args.seed is not None and args.seed < 0:
         raise CLIError(f"--seed must be a non-negative integer, got {args.seed}")
+    if args.algorithm == "paper" and args.gradient != "monte-carlo":  # before the model is read, in the CLI's words
+        raise CLIError(f"--algorithm paper (Algorithm 1 as printed) is Monte Carlo: it needs --gradient monte-carlo, "
+                       f"got --gradient {args.gradient}")
     from rcmdp_lp._io import check_policy_path
 
     if args.policy_out:

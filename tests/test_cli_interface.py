@@ -535,6 +535,17 @@ def test_train_refuses_bad_seed_and_missing_folder_before_training(tmp_path, cap
     assert not (tmp_path / "r.json").exists()
 
 
+def test_train_paper_needs_monte_carlo_in_the_clis_words(tmp_path, capsys):
+    """Regression (new-user review): `--algorithm paper` with the default exact gradient was refused with the
+    Python names (``gradient='exact'``) and only after the model was read; now the CLI's options, before."""
+    out = tmp_path / "r.json"
+    r = _inproc(capsys, ["train", str(tmp_path / "no_model.json"), "--variant", "robust-constrained",
+                         "--algorithm", "paper", "--out", str(out)])
+    assert r.rc == 2 and r.err == ("rcmdp: error: --algorithm paper (Algorithm 1 as printed) is Monte Carlo: it "
+                                   "needs --gradient monte-carlo, got --gradient exact\n"), r.err
+    assert not out.exists()
+
+
 def test_solve_cmdp_names_the_solver_that_answered(capsys, monkeypatch):
     """Regression: `rcmdp solve --method cmdp` printed "Clarabel" even when the HiGHS fallback answered."""
     import dataclasses

@@ -415,7 +415,7 @@ def test_a_warm_start_on_a_plateau_is_not_taken_as_local_evidence():
 
 def test_the_polish_takes_a_first_order_step_the_bisection_missed():
     """Regression (the study's Garnet model, S = 20, A = 4, tests/data): the bisection alone converges at vhat
-    5.648920, where the inner solves stall near a kink of the constraint and refute feasible thresholds on
+    5.649028 (5.648920 with an earlier version), where the inner solves stall near a kink of the constraint and refute feasible thresholds on
     local evidence; check_optimality certifies a better policy there. The polish (the stationarity LP at the
     incumbent, a line search, the bisection resumed) ends at 5.645463, a point the same check passes."""
     from pathlib import Path
@@ -427,7 +427,7 @@ def test_the_polish_takes_a_first_order_step_the_bisection_missed():
     raw = epigraph_solve(m, rng=0, polish=0)
     sol = epigraph_solve(m, rng=0)
     assert raw.certified and sol.certified and sol.feasible, (raw, sol)
-    assert sol.vhat < raw.vhat - 1e-3, (sol.vhat, raw.vhat)  # 5.645463 against 5.648920
+    assert sol.vhat < raw.vhat - 1e-3, (sol.vhat, raw.vhat)  # 5.645462 against 5.649028
     bad, good = check_optimality(m, raw.policy), check_optimality(m, sol.policy)
     assert not bad.ok and bad.improvement is not None, str(bad)
     assert good.ok and good.stationary and good.improvement is None, str(good)
