@@ -8,7 +8,11 @@ Checks README.md and every docs/*.md:
 - every dotted name ``rcmdp_lp.x.y`` / ``rcmdp_pg.x.y`` written in an inline code span resolves to a
   module, class, function or attribute (dataclass fields count);
 - neither cites the design notes that users do not have (``NOTES.md``, "NOTES section");
-- every ```python example in docs/*.md runs and its assertions hold.
+- every ```python example in docs/*.md runs and its assertions hold;
+- every inline call of a public function (``rcmdp_lp.f(...)``, ``rcmdp_pg.f(...)`` or a bare name in
+  ``__all__``) names only parameters the code has; one written as a signature (with ``*``) lists the
+  positional parameters by their names in order, puts exactly the keyword-only ones after ``*``, and
+  gives the code's defaults where it gives a literal.
 
 The checker itself is tested on small documents with known defects, so a checker that accepted
 everything would fail here.
@@ -20,6 +24,7 @@ import dataclasses
 import importlib
 import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -221,3 +226,119 @@ def test_package_sources_cite_docs_not_the_design_notes():
             if re.search(r"NOTES(\.md|\s+sections?\b)|\.\./shared", line):
                 bad.append(f"{py.relative_to(ROOT)}:{i}")
     assert bad == [], f"cite docs/ instead: {bad[:10]}"
+
+
+# ---------------------------------------------------------------------------
+# signatures written in the docs
+
+_CALL = re.compile(r"^((?:rcmdp_(?:lp|pg)\.)?[A-Za-z_][\w.]*)\((.*)\)$", re.S)
+
+
+def _split_args(text: str) -> list[str]:
+    out, depth, cur = [], 0, ""
+    for ch in text:
+        depth += ch in "([{"
+        depth -= ch in ")]}"
+        if ch == "," and depth == 0:
+            out.append(cur.strip())
+            cur = ""
+        else:
+            cur += ch
+    return out + ([cur.strip()] if cur.strip() else [])
+
+
+def _callable_named(name: str) -> Any:
+    import rcmdp_lp
+    import rcmdp_pg
+
+    parts = name.split(".")
+    if parts[0] in ("rcmdp_lp", "rcmdp_pg"):
+        obj: Any = {"rcmdp_lp": rcmdp_lp, "rcmdp_pg": rcmdp_pg}[parts[0]]
+        parts = parts[1:]
+    else:
+        obj = next((mod for mod in (rcmdp_lp, rcmdp_pg) if parts[0] in getattr(mod, "__all__", ())), None)
+        if obj is None:
+            return None
+    for p in parts:
+        if not hasattr(obj, p):
+            return None
+        obj = getattr(obj, p)
+    return obj if callable(obj) else None
+
+
+def signature_problems(text: str, where: str) -> list[str]:
+    """One line per inline call or signature of a public function that the code contradicts."""
+    import ast
+    import inspect
+
+    out = []
+    for m in _CODE.finditer(_strip_fences(text)):
+        span = m.group(2).strip()
+        c = _CALL.match(span)
+        f = _callable_named(c.group(1)) if c else None
+        if f is None:
+            continue
+        try:
+            params = inspect.signature(f).parameters
+        except (TypeError, ValueError):
+            continue
+        if any(p.kind == p.VAR_KEYWORD for p in params.values()):
+            continue
+        sig = f"{c.group(1)}{inspect.signature(f)}"
+        args = _split_args(c.group(2).replace("\\|", "|"))
+        written_as_signature, after_star = "*" in args, False
+        pos = [p.name for p in params.values() if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+        i = 0
+        for a in args:
+            if a == "*":
+                after_star = True
+                continue
+            if a.startswith("**") or a == "...":
+                continue
+            if "=" in a:
+                k, v = (x.strip() for x in a.split("=", 1))
+                if not k.isidentifier():
+                    continue
+                if k not in params:
+                    out.append(f"{where}: `{span}`: no parameter {k!r} in {sig}")
+                elif written_as_signature and after_star != (params[k].kind == params[k].KEYWORD_ONLY):
+                    out.append(f"{where}: `{span}`: {k!r} is {'not ' if after_star else ''}keyword-only in {sig}")
+                elif written_as_signature:
+                    try:
+                        lit = ast.literal_eval(v)
+                    except (ValueError, SyntaxError):
+                        continue
+                    d = params[k].default
+                    if lit is not Ellipsis and d is not inspect.Parameter.empty and d != lit:
+                        out.append(f"{where}: `{span}`: the default of {k!r} is {d!r} in {sig}")
+                continue
+            if written_as_signature and a.isidentifier():
+                if after_star and (a not in params or params[a].kind != params[a].KEYWORD_ONLY):
+                    out.append(f"{where}: `{span}`: {a!r} after * is not a keyword-only parameter of {sig}")
+                elif not after_star and (i >= len(pos) or pos[i] != a):
+                    out.append(f"{where}: `{span}`: positional parameter {i} is "
+                               f"{pos[i] if i < len(pos) else None!r} in {sig}")
+            i += 1
+    return out
+
+
+@pytest.mark.parametrize("md", FILES, ids=lambda p: p.name)
+def test_signatures_in_the_docs_are_the_codes(md):
+    assert signature_problems(md.read_text(encoding="utf-8"), md.name) == []
+
+
+def test_signature_checker_flags_known_defects():
+    """Regression (new-user review): docs/optimality.md gave ``regression_check(model, result_or_policy, ...)``
+    and the README a ``worst_case`` without its ``policy``; each defect below must be reported."""
+    bad = {
+        "`rcmdp_pg.regression_check(model, result_or_policy, reference, *, gap=0.01, stat_tol=1e-6)`": "positional",
+        "`worst_case(nominal, values, ambiguity, *, methd=\"fast\")`": "no parameter 'methd'",
+        "`rcmdp_lp.certify(model, policy, *, which=\"cost\")`": "the default of 'which'",
+        "`rcmdp_pg.regression_check(model, result, reference, gap=0.01, *, stat_tol=1e-6)`": "'gap' is keyword-only in",
+        "`robust_evaluate(model, policy, nope=3)`": "no parameter 'nope'",
+    }
+    for span, why in bad.items():
+        got = signature_problems(span, "T")
+        assert len(got) == 1 and why in got[0], (span, got)
+    good = "`rcmdp_pg.regression_check(model, result, reference, *, gap=0.01, stat_tol=1e-6)` `robust_evaluate(m, pi)`"
+    assert signature_problems(good, "T") == []
