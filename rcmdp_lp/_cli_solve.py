@@ -74,12 +74,12 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("model", metavar="MODEL", help="model file (.json, see 'rcmdp evaluate --help')")
     p.add_argument("--method", choices=METHODS, default="rcmdp", help="what to solve (default: rcmdp)")
-    p.add_argument("--which", choices=("cost", "constraint"), default="cost",
+    p.add_argument("--which", choices=("cost", "constraint"), default=None,
                    help="stage cost minimised by --method mdp/robust (default: cost)")
     p.add_argument("--out", metavar="POLICY", type=Path, default=None,
                    help="write the policy (.json, .npy or .csv); not written when the budget is infeasible")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON on stdout instead of text")
-    p.add_argument("--time-limit", type=_positive_float, default=60.0, metavar="T",
+    p.add_argument("--time-limit", type=_positive_float, default=None, metavar="T",
                    help="seconds for the rcmdp branch and bound (default: 60)")
     p.add_argument("--tol", type=_positive_float, default=None,
                    help="absolute gap at which rcmdp stops (default: 1e-5 relative to the root bracket's ends, "
@@ -184,9 +184,14 @@ def run(args: argparse.Namespace) -> int:
     save_ref = getattr(args, "save_reference", None)
     if save_ref is not None and args.method != "rcmdp":
         raise _cli_error(f"--save-reference needs --method rcmdp, got --method {args.method}")
-    for flag, given in (("--mccormick", args.mccormick), ("--exact-worker", args.exact_worker)):
-        if given is not None and args.method != "rcmdp":
+    for flag, given in (("--mccormick", args.mccormick), ("--exact-worker", args.exact_worker),
+                        ("--time-limit", args.time_limit), ("--tol", args.tol)):
+        if given is not None and args.method != "rcmdp":  # refused, not dropped: it would change nothing
             raise _cli_error(f"{flag} needs --method rcmdp, got --method {args.method}")
+    if args.which is not None and args.method not in ("mdp", "robust"):
+        raise _cli_error(f"--which needs --method mdp or robust, got --method {args.method}")
+    which = args.which or "cost"
+    time_limit = 60.0 if args.time_limit is None else args.time_limit
     from ._io import check_output_paths, model_inputs
 
     try:  # folders exist, no output replaces the model (or its .npz) or the other output
@@ -202,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
     if args.method == "mdp":
         from ._reference import solve_mdp
 
-        r = solve_mdp(model, which=args.which)
+        r = solve_mdp(model, which=which)
         policy = r.policy
         out.update(status=r.status, which=r.which, value=r.value, residual=r.residual, solver=r.method)
         lines.append(f"nominal MDP optimum of the {r.which}: v*(p0) = {r.value:.12g} "
@@ -226,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.method == "robust":
         from ._reference import solve_robust_mdp
 
-        r = solve_robust_mdp(model, which=args.which)
+        r = solve_robust_mdp(model, which=which)
         policy = r.policy
         cert = r.certificate
         out.update(status=r.status, which=r.which, value=r.value, lower=r.lower, residual=r.residual, solver=r.method,
@@ -242,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
 
         prog = None if (args.quiet or args.json) else _ProgressLine(sys.stderr)
         try:
-            r = reference_optimum(model, time_limit=args.time_limit, tol=args.tol, progress=prog,
+            r = reference_optimum(model, time_limit=time_limit, tol=args.tol, progress=prog,
                                   mccormick=_SWITCH[args.mccormick], exact_worker=_SWITCH[args.exact_worker],
                                   progress_every=prog.every if prog is not None else 0.5)
         finally:

@@ -229,11 +229,25 @@ def model_file(tmp_path):
     return m, save_model(m, tmp_path / "m.json")
 
 
+@pytest.mark.parametrize("args, method", [(["--time-limit", "5"], "mdp"), (["--tol", "1e-3"], "robust"),
+                                          (["--time-limit", "2"], "cmdp"), (["--which", "constraint"], "rcmdp"),
+                                          (["--which", "cost"], "cmdp")])
+def test_cli_solve_refuses_an_option_that_does_not_apply(model_file, capsys, args, method):
+    """Regression (new-user review): `--time-limit` with `--method mdp` and `--which` with `rcmdp` were
+    accepted and silently ignored (exit 0); like `--mccormick`, they are refused with one line, exit 2."""
+    _, path = model_file
+    code = main(["solve", str(path), "--method", method, *args])
+    err = capsys.readouterr().err.splitlines()
+    need = "rcmdp" if args[0] != "--which" else "mdp or robust"
+    assert code == 2 and err == [f"rcmdp: error: {args[0]} needs --method {need}, got --method {method}"], err
+
+
 @pytest.mark.parametrize("method", ["mdp", "cmdp", "robust", "rcmdp"])
 def test_cli_solve_json(model_file, tmp_path, capsys, method):
     m, path = model_file
     out = tmp_path / f"pi_{method}.csv"
-    code = main(["solve", str(path), "--method", method, "--json", "--tol", "1e-2", "--out", str(out)])
+    tol = ["--tol", "1e-2"] if method == "rcmdp" else []
+    code = main(["solve", str(path), "--method", method, "--json", *tol, "--out", str(out)])
     doc = json.loads(capsys.readouterr().out)
     assert code == 0 and doc["status"] == "optimal" and doc["exit_code"] == 0, doc
     from rcmdp_lp import load_policy
