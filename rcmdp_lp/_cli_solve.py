@@ -218,15 +218,19 @@ def run(args: argparse.Namespace) -> int:
         r = solve_cmdp(model)
         out.update(status=r.status, value=_f(r.value), constraint_value=r.constraint_value,
                    multiplier=_f(r.multiplier), min_constraint=None if r.min_constraint is None else r.min_constraint,
-                   solver=r.method)
+                   solver=r.method, policy_value=_f(r.policy_value), policy_constraint=_f(r.policy_constraint))
         if r.status == "infeasible":
             code = 1
             lines.append(f"nominal CMDP INFEASIBLE: the smallest achievable nominal constraint value is "
                          f"{r.min_constraint:.12g} > d0 = {model.budget!r}")
         else:
             policy = r.policy
-            lines.append(f"nominal CMDP optimum: v(p0) = {r.value:.12g} with nominal constraint "
-                         f"{r.constraint_value:.12g} <= d0 = {model.budget!r}, multiplier {r.multiplier:.6g} "
+            # the returned policy's own values (linear solves), not the LP's d . x, which can read -4e-11 for a
+            # constraint that costs nothing
+            pc = r.policy_constraint
+            rel = "<= d0 =" if pc <= model.budget else f"= d0 + {pc - model.budget:.2g} (the LP's tolerance), d0 ="
+            lines.append(f"nominal CMDP optimum: v(p0) = {r.value:.12g}; the policy's nominal constraint "
+                         f"{pc:.12g} {rel} {model.budget!r}, multiplier {r.multiplier:.6g} "
                          f"({_solver_name(r.method)})")
     elif args.method == "robust":
         from ._reference import solve_robust_mdp

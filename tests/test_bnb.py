@@ -242,6 +242,30 @@ def test_cli_solve_refuses_an_option_that_does_not_apply(model_file, capsys, arg
     assert code == 2 and err == [f"rcmdp: error: {args[0]} needs --method {need}, got --method {method}"], err
 
 
+def test_cli_solve_cmdp_prints_the_policys_own_constraint_value(tmp_path, capsys):
+    """Regression (new-user review): with a constraint that costs nothing the text printed the LP's d . x,
+    -3.7e-11 on machine replacement; it now prints the returned policy's value (a linear solve), and the
+    JSON has both. On the budget the text says by how much the LP's tolerance exceeds it, if it does."""
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.0, 1.0]]])
+    for d, budget in (([[0.0, 0.0], [0.0, 0.0]], 1.0), ([[0.0, 1.0], [0.0, 1.0]], 1.0)):
+        m = RCMDP(transitions=P, costs=[[1.0, 2.0], [0.0, 0.5]], constraint_costs=d, budget=budget, gamma=0.9,
+                  initial=[1.0, 0.0], ambiguity=L1Ball(0.2))
+        path = save_model(m, tmp_path / "m.json")
+        assert main(["solve", str(path), "--method", "cmdp", "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        exact = evaluate(m, np.array(doc["policy"]), which="constraint").value
+        assert doc["policy_constraint"] == exact and abs(doc["constraint_value"] - exact) <= 1e-7, doc
+        assert main(["solve", str(path), "--method", "cmdp"]) == 0
+        text = capsys.readouterr().out
+        if not np.any(m.constraint_costs):
+            assert exact == 0.0 and "the policy's nominal constraint 0 <= d0 = 1.0," in text, text
+        elif exact <= budget:
+            assert f"the policy's nominal constraint {exact:.12g} <= d0 = 1.0," in text, text
+        else:  # on the budget, above it by the LP's tolerance
+            assert exact - budget <= 1e-7 and (f"the policy's nominal constraint {exact:.12g} = d0 + "
+                                               f"{exact - budget:.2g} (the LP's tolerance), d0 = 1.0,") in text, text
+
+
 @pytest.mark.parametrize("method", ["mdp", "cmdp", "robust", "rcmdp"])
 def test_cli_solve_json(model_file, tmp_path, capsys, method):
     m, path = model_file
