@@ -405,7 +405,7 @@ class _NpzCache:
 
     def _target(self, name: str, field: str) -> Path:
         refused = ValueError(f"{self.json_path}: `{field}`: the npz reference {name[:80]!r} must be a relative path "
-                             f"to a file inside the model file's folder {self.base}")
+                             f"to a file inside the model file's folder ({self.base.resolve()})")
         parts = re.split(r"[\\/]", name)
         if (not name or "\x00" in name or os.path.isabs(name) or name[:1] in "/\\" or re.match(r"^[A-Za-z]:", name)
                 or any(p in ("", ".", "..") for p in parts)):

@@ -348,6 +348,7 @@ def test_npz_references_stay_in_the_folder(tmp_path):
             r.load_model(p)
         msgs.append(str(e.value).replace(repr(ref[:80]), "REF"))
     assert len(set(msgs)) == 1, msgs  # the same words whether the outside file exists or not: no oracle
+    assert msgs[0].endswith(f"inside the model file's folder ({inside.resolve()})"), msgs[0]  # named, not "."
     p = _npz_model(inside, ref="missing.npz")  # inside and missing: an ordinary missing file
     with pytest.raises(FileNotFoundError):
         r.load_model(p)
