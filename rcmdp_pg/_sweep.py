@@ -410,7 +410,11 @@ class SweepResult:
     seconds: float
 
     def summary_rows(self) -> list[dict[str, Any]]:
-        """Per domain and variant over the seeds: mean and standard deviation of the exact values."""
+        """Per domain and variant over the seeds: mean and standard deviation of the exact values.
+
+        The standard deviation (``ddof=1``) is NaN for a single seed (None in the JSON, ``n/a`` in the
+        Markdown table): one run measures no spread.
+        """
         groups: dict[tuple[str, str], list[dict]] = {}
         for r in self.records:
             groups.setdefault((r["spec"]["domain"], r["spec"]["variant"]), []).append(r)
@@ -419,7 +423,7 @@ class SweepResult:
         for (dom, var), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 99))):
             def ms(key: str, sign: float = 1.0) -> tuple[float, float]:
                 x = sign * np.array([r[key] for r in rs], dtype=float)
-                return float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else 0.0
+                return float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else math.nan  # one seed: no spread
 
             row: dict[str, Any] = {"domain": dom, "variant": var, "seeds": len(rs)}
             for key, name, sign in (("true_cost", "true_return", -1.0), ("robust_cost", "worst_case_return", -1.0),
@@ -473,13 +477,16 @@ class SweepResult:
         head = ("| domain | variant | seeds | return, true (mean ± sd) | return, worst case | constraint, true | "
                 "constraint, worst case | certified meets d0 | true model meets d0 |")
         lines = [head, "|" + "---|" * 9]
+
+        def pm(r: dict[str, Any], name: str) -> str:
+            sd = r[f"{name}_sd"]
+            return f"{r[f'{name}_mean']:.3f} ± " + (f"{sd:.3f}" if math.isfinite(sd) else "n/a")
+
         for r in rows:
             lines.append(
                 f"| {r['domain']} | {r['variant']} | {r['seeds']} "
-                f"| {r['true_return_mean']:.3f} ± {r['true_return_sd']:.3f} "
-                f"| {r['worst_case_return_mean']:.3f} ± {r['worst_case_return_sd']:.3f} "
-                f"| {r['true_constraint_mean']:.3f} ± {r['true_constraint_sd']:.3f} "
-                f"| {r['worst_case_constraint_mean']:.3f} ± {r['worst_case_constraint_sd']:.3f} "
+                f"| {pm(r, 'true_return')} | {pm(r, 'worst_case_return')} "
+                f"| {pm(r, 'true_constraint')} | {pm(r, 'worst_case_constraint')} "
                 f"| {100 * r['certified_meets']:.0f}% | {100 * r['true_meets']:.0f}% |")
         return "\n".join(lines) + "\n"
 

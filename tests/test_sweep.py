@@ -200,6 +200,32 @@ def test_claims_counting_on_synthetic_records(serial):
     assert "| inventory | 2 | 1/2 | 2/2 | 1/2 |" in sr.claims_markdown()
 
 
+def test_summary_spread_is_the_sample_sd_and_undefined_for_one_seed():
+    """Regression (new-user review): one seed gave ``6136.131 ± 0.000`` and ``true_return_sd: 0.0``, which
+    reads as a measured spread; it is NaN (None in the JSON, n/a in the table), and two or more seeds give
+    the sample standard deviation (ddof 1)."""
+    import math
+
+    from rcmdp_pg._sweep import SweepResult
+
+    def rec(seed, dom, cost):
+        return {"spec": {"domain": dom, "seed": seed, "variant": "robust-constrained"}, "true_cost": cost,
+                "robust_cost": cost + 1, "true_constraint": 0.5, "robust_constraint": 0.7, "d0": 1.0,
+                "verdict": "meets"}
+
+    records = (rec(0, "inventory", -3.0), rec(1, "inventory", -5.0), rec(0, "river-swim", -2.0))
+    sr = SweepResult(records=records, computed=(), skipped=(), backend="serial", out_dir=".", seconds=0.0)
+    inv, riv = sr.summary_rows()
+    assert inv["true_return_mean"] == 4.0 and inv["true_return_sd"] == float(np.std([3.0, 5.0], ddof=1)), inv
+    assert inv["true_constraint_sd"] == 0.0 and riv["seeds"] == 1 and math.isnan(riv["true_return_sd"]), riv
+    md = sr.summary_markdown()
+    assert "| inventory | robust-constrained | 2 | 4.000 ± 1.414 |" in md, md
+    assert "| river-swim | robust-constrained | 1 | 2.000 ± n/a | 1.000 ± n/a |" in md, md
+    from rcmdp_pg.study import _jsonable
+
+    assert json.loads(json.dumps(_jsonable(sr.summary_rows()), allow_nan=False))[1]["true_return_sd"] is None
+
+
 def test_rows_csv_round_trips_floats_exactly():
     """The one CSV writer of the sweeps: header from the first row, floats as repr (read back bit-exact)."""
     import csv
