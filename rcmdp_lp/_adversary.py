@@ -121,6 +121,23 @@ def dense_krylov(M: np.ndarray, b: np.ndarray, x0: np.ndarray | None, max_produc
     M = np.ascontiguousarray(M, dtype=np.float64)
     eps = np.finfo(float).eps
     x = np.zeros(S) if x0 is None else np.array(x0, dtype=np.float64)
+    # b and x0 scaled by a power of two (exactly) to a largest entry in [1/2, 1): the 2-norms below would
+    # otherwise underflow to 0 for values near 1e-300 (a division by zero) and overflow near 1e300
+    top = max(float(np.max(np.abs(b))), float(np.max(np.abs(x)))) if S else 0.0
+    if top == 0.0 or not np.isfinite(top):
+        return x if top == 0.0 else None
+    e = math.frexp(top)[1]
+    b, x = np.ldexp(b, -e), np.ldexp(x, -e)
+    v = _gmres_scaled(M, b, x, max_products, S, eps)
+    return None if v is None else np.ldexp(v, e)
+
+
+def _gmres_scaled(M: np.ndarray, b: np.ndarray, x: np.ndarray, max_products: int, S: int, eps: float) -> np.ndarray | None:
+    """The restarted GMRES of :func:`dense_krylov` on data of order 1."""
+    from scipy.linalg import solve_triangular
+
+    from .sets._kernels import matvec
+
     bscale = float(np.max(np.abs(b))) if S else 0.0
     m = _DENSE_KRYLOV_RESTART
     V = np.empty((m + 1, S))

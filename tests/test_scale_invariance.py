@@ -266,3 +266,28 @@ def test_monte_carlo_epigraph_takes_the_same_steps_in_other_constraint_units():
     a, b = train(base, **kw), train(m, **kw)
     assert np.array_equal(a.policy, b.policy), np.max(np.abs(a.policy - b.policy))
     assert np.array_equal(a.history["uhat"] * k, b.history["uhat"]) and np.array_equal(a.history["F"], b.history["F"])
+
+
+@pytest.mark.parametrize("e", [-1000, -1060, 1000])
+def test_dense_gmres_is_the_same_at_the_ends_of_the_float_range(e):
+    """Regression (found with an attacker's sparse model, S = 320, costs of order 1e-300): GMRES's 2-norm of
+    the residual underflowed to 0 and divided by it (``RuntimeWarning``, an error in this suite), and near
+    1e300 it overflows. The data are now scaled by a power of two first: the answer at ``2^e`` times the
+    data is the answer at scale 1 times ``2^e``, bit for bit where the result is a normal float."""
+    from rcmdp_lp._adversary import dense_krylov
+
+    S = 320
+    rng = np.random.default_rng(5)
+    P = rng.dirichlet(np.ones(S) * 0.5, size=S)
+    M = np.eye(S) - 0.95 * P
+    b = rng.random(S)
+    one = dense_krylov(M, b, None, 200)
+    assert one is not None and np.max(np.abs(M @ one - b)) <= 1e-13, one
+    got = dense_krylov(M, np.ldexp(b, e), None, 200)
+    assert got is not None
+    want = np.ldexp(one, e)
+    if e > -1000:  # every entry a normal float: exact
+        assert np.array_equal(got, want), np.max(np.abs(got - want))
+    else:  # partly subnormal: within the subnormals' spacing
+        assert np.max(np.abs(got - want)) <= 2.0 ** -1074 * 4, np.max(np.abs(got - want))
+    assert np.array_equal(dense_krylov(M, np.zeros(S), None, 200), np.zeros(S))
