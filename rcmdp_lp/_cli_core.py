@@ -403,6 +403,7 @@ def run_verify(args: argparse.Namespace) -> int:
     if not isinstance(doc, dict) or doc.get("schema") != "rcmdp-certificate":
         raise _cli_error(f"{cert_path}: not a valid certificate file (expected a JSON object with "
                          f"\"schema\": \"rcmdp-certificate\")")
+    del doc  # verify_report parses the text itself: not two parsed copies at once
     policy = None
     if getattr(args, "policy", None):
         from ._io import load_policy

@@ -103,6 +103,8 @@ def read_kernel(node: Any, S: int, A: int, nnz_limit: int) -> tuple[np.ndarray, 
                            "indices as numerators")
     if any(type(t) is not int for t in ptr) or any(type(t) is not int for t in idx):
         raise V._Malformed("`evidence.kernel_csr.indptr` and `.indices` must hold integers")
+    if any(not -1 <= t <= n_num for t in ptr) or any(not -1 <= t <= S for t in idx):  # before int64 (2**70)
+        raise V._Malformed(f"`evidence.kernel_csr.indptr` must lie in [0, {n_num}] and `.indices` in [0, {S})")
     indptr = np.array(ptr, dtype=np.int64)
     indices = np.array(idx, dtype=np.int64) if idx else np.zeros(0, dtype=np.int64)
     if indptr[0] != 0 or indptr[-1] != n_num or (indptr[1:] < indptr[:-1]).any():

@@ -333,6 +333,10 @@ def _pq(s: Any, name: str) -> tuple[int, int]:
     if len(a) > _DIGITS[0] + 1 or len(b) > _DIGITS[0]:
         raise _TooLarge(f"`{name}` has a number with {max(len(a), len(b)):,} digits; a certificate for this model "
                         f"needs at most {_DIGITS[0]:,} (refused before any arithmetic)")
+    # the grammar of docs/file_formats.md, strictly: int() would also take "+3", " 3 " and "1_000"
+    if not ((a.isdigit() or (a[:1] == "-" and a[1:].isdigit())) and (not sep or b.isdigit())) or not s.isascii():
+        raise _Malformed(f"`{name}` has a malformed rational {s!r:.40} (expected 'p/q', decimal digits, an "
+                         f"optional leading '-')")
     try:
         p, q = _big(a), (_big(b) if sep else 1)
     except ValueError:
@@ -340,6 +344,13 @@ def _pq(s: Any, name: str) -> tuple[int, int]:
     if q <= 0:
         raise _Malformed(f"`{name}` has a non-positive denominator in {s!r:.40}")
     return p, q
+
+
+def _differ(a: "_Q", b: "_Q") -> str:
+    """``a - b`` for a message: a float, or its power of two when a float would show 0 or overflow."""
+    n, dn = a.p * b.q - b.p * a.q, a.q * b.q
+    e = n.bit_length() - dn.bit_length()
+    return f"{n / dn:.3g}" if -1000 < e < 1000 else f"{'-' if n < 0 else ''}about 2^{e}"
 
 
 class _Q:
@@ -543,8 +554,11 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_byt
     max_bytes : int, optional
         Largest certificate text accepted (default 256 MiB). Independently,
         each number may have at most as many digits as a genuine certificate
-        for this model can need (:func:`rcmdp_lp._limits.rational_digit_limit`),
-        and oversized input is refused before any arithmetic.
+        for this model can need (:func:`rcmdp_lp._limits.rational_digit_limit`;
+        for a sparse model above the exact route's size, the float route's,
+        which does not grow with ``S``), and oversized input is refused before
+        any arithmetic. Evidence fields that the model's set does not read
+        must be null or absent.
 
     Returns
     -------
@@ -552,6 +566,12 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_byt
         ``ok`` / ``valid`` (every claim holds) and ``proves_budget`` (it also
         proves ``uhat(p0) <= d0`` for this model's budget), with a one-line
         ``statement`` of what is proven.
+
+    Raises
+    ------
+    MemoryError
+        Out of memory: no verdict (not "invalid": a genuine certificate
+        could meet it too). Anything else that cannot be read fails closed.
 
     References
     ----------
@@ -599,11 +619,13 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_byt
     elif (why := certificate_count_error(text, model.S, model.A, model.ambiguity.verify_value_rows())):
         fails.append(f"malformed certificate: {why}")  # refused before parsing (json.loads could cost gigabytes)
     else:
-        _DIGITS[0] = rational_digit_limit(model.S, model.A, model_bits(model))
+        _DIGITS[0] = _digit_limit(model)
         try:
             _check(model, text, fails, expected, info)
         except _Malformed as exc:
             fails.append(f"malformed certificate: {exc}")
+        except MemoryError:  # no verdict, not "invalid": a genuine certificate could meet it (CLI: exit 3)
+            raise
         except Exception as exc:  # noqa: BLE001 - a verifier fails closed on anything it cannot read
             fails.append(f"malformed certificate: {type(exc).__name__}: {exc}")
     if canon_error is not None:
@@ -619,6 +641,22 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_byt
         upper=None if "upper" not in info else info["upper"].text(), d0=d0.text(), model_digest=model.digest(),
         policy_sha256=info.get("policy_sha256"),
     )
+
+
+def _digit_limit(model: RCMDP) -> int:
+    """Most decimal digits a number of a genuine certificate of ``model`` can have.
+
+    The exact route's values grow with ``S`` (Hadamard's bound, :func:`rcmdp_lp._limits.rational_digit_limit`).
+    A sparse model above ``EXACT_PI_MAX_STATES`` states has float-route certificates only (the builder refuses
+    the exact route there): floats, a dyadic shift and the exact greedy rows, whose sizes do not grow with
+    ``S`` (38 digits measured at ``S = 2000``), so the limit is the one of an 8-state model of the same data,
+    about 6,000 digits. Without it, one hostile value with a 2-megabit denominator, inside the
+    ``S``-proportional limit, put every value of ``u`` over that denominator (gigabytes at ``S = 1000``).
+    """
+    from ._sparse_cert import EXACT_PI_MAX_STATES
+
+    states = 0 if model.is_sparse and model.S > EXACT_PI_MAX_STATES else model.S
+    return rational_digit_limit(states, model.A, model_bits(model))
 
 
 def _statement(ok: bool, proves: bool, info: dict[str, Any], d0: _Q, nfail: int) -> str:
@@ -672,6 +710,9 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         )
     if d.get("seal") != _seal(d):
         fails.append("seal mismatch: the certificate content was changed after it was built")
+    iters = d.get("iterations")
+    if type(iters) is not int or iters < 0:  # what Certificate.from_json requires: a field a reader sees
+        raise _Malformed(f"`iterations` must be a non-negative integer, got {iters!r:.60}")
     method = d.get("method")
     if not isinstance(method, str) or len(method) > 200:  # a description, but one a reader sees: short text
         raise _Malformed(f"`method` must be a string of at most 200 characters, got {method!r:.60}")
@@ -691,8 +732,8 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         raise _Malformed(f"`policy` must be {S} x {A}")
     try:
         pif = np.array([[float.fromhex(x) for x in r] for r in pol], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise _Malformed("`policy` entries must be float.hex strings") from None
+    except (TypeError, ValueError, OverflowError):
+        raise _Malformed("`policy` entries must be finite float.hex strings") from None
     if not np.isfinite(pif).all():
         raise _Malformed("`policy` entries must be finite")
     info["policy_sha256"] = policy_sha256(pif)
@@ -726,6 +767,14 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         raise _Malformed(f"certificates of this format are for s,a-rectangular sets, the model's "
                          f"{type(amb).__name__} is {amb.rectangularity!r}")
     weighted = amb.needs_multipliers
+    # evidence that nothing below reads must be null or absent: a field nothing checks could mislead a reader,
+    # and it would be parsed (memory) for nothing. Sets that check their own evidence ("none") read theirs.
+    unread = ((() if weighted else ("lam",)) + (("kernel",) if sparse else ())
+              + (("per_kernel_u", "witness", "kernel_sha256") if amb.rectangularity != "none" else ()))
+    junk = [k for k in unread if ev.get(k) is not None]
+    if junk:
+        raise _Malformed(f"`evidence` field(s) {junk} must be null or absent for this model ({type(amb).__name__}, "
+                         f"{'sparse' if sparse else 'dense'} transitions): nothing checks them")
     lam_raw = ev.get("lam")
     if weighted and lam_raw is None:
         raise _Malformed(f"`evidence.lam` is required for a {type(amb).__name__} model")
@@ -783,8 +832,14 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         # (small factors are multiplied first: one big product per row and per state)
         small_c = (Npi * Nc * gd * L[:, None]).sum(axis=1)
         big = ((Npi * (gn * Dc) * share) * num.reshape(S, A)).sum(axis=1)
-        lhs = (small_c * dglob + big) * Dt
-        rhs = Nt * ((Dpi * Dc * gd * dglob) * L)
+        if dglob % Dt == 0:  # t's denominator divides the rows' (u against its own rows): cancelled, so that
+            # every product is a big number times a small one; a hostile u with one huge denominator made each
+            # state two big-by-big products (minutes at S = 300, gigabytes at S = 1000)
+            lhs = small_c * dglob + big
+            rhs = Nt * ((Dpi * Dc * gd * (dglob // Dt)) * L)
+        else:
+            lhs = (small_c * dglob + big) * Dt
+            rhs = Nt * ((Dpi * Dc * gd * dglob) * L)
         return np.asarray(lhs > rhs, dtype=bool).tolist()
 
     def listed(bad: list[bool]) -> str:
@@ -811,7 +866,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         fails.append(f"upper side: T^pi u <= u fails in {sum(bad)} state(s): {listed(bad)}")
     pu = _Q(int(N0.dot(Nu)), D0 * Du)
     if pu != upper:
-        fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r}")
+        fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r} (by {_differ(upper, pu)})")
 
     # ---- lower side: K in the set, w <= T^pi_K w ---------------------------
     if (NK < 0).any():
@@ -835,7 +890,7 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         fails.append(f"lower side: w <= T^pi_K w fails in {sum(bad)} state(s): {listed(bad)}")
     pw = _Q(int(N0.dot(Nw)), D0 * Dw)
     if pw != lower:
-        fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r}")
+        fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r} (by {_differ(lower, pw)})")
 
     _claims(verdict, thr, lower, upper, exact, fails)
 
@@ -859,7 +914,7 @@ def _sparse_sides(model, ev, bellman, listed, Npsi, Dpsi, Nu, Du, Nw, Dw, N0, D0
         fails.append(f"upper side: T^pi u <= u fails in {sum(bad)} state(s): {listed(bad)}")
     pu = _Q(int(N0.dot(Nu)), D0 * Du)
     if pu != upper:
-        fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r}")
+        fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r} (by {_differ(upper, pu)})")
     # ---- lower side: every witness row exactly in its ball, w <= T^pi_K w
     Kptr, Kidx, NK, DK = _sv.read_kernel(ev.get("kernel_csr"), S, A, int(Pidx.size) + S * A)
     if (NK < 0).any():
@@ -880,7 +935,7 @@ def _sparse_sides(model, ev, bellman, listed, Npsi, Dpsi, Nu, Du, Nw, Dw, N0, D0
         fails.append(f"lower side: w <= T^pi_K w fails in {sum(bad)} state(s): {listed(bad)}")
     pw = _Q(int(N0.dot(Nw)), D0 * Dw)
     if pw != lower:
-        fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r}")
+        fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r} (by {_differ(lower, pw)})")
 
 
 def _claims(verdict: str, thr: _Q, lower: _Q, upper: _Q, exact: _Q | None, fails: list[str]) -> None:

@@ -488,3 +488,122 @@ def test_exact_route_certificate_at_200_states_verifies():
     d["evidence"]["u"] = [f"1/{int.from_bytes(rng.bytes(1500), 'little') | 1}" for _ in range(200)]  # 3,600 digits each
     rep = verify_report(m, _reseal(d))
     assert not rep.ok and "common multiple" in " ".join(rep.failures), rep.failures
+
+
+# --------------------------------------------------------------------------- the attacker's review (sparse verify)
+def _genuine(S=12, seed=0):
+    m, pi = _model(S=S, seed=seed)
+    ms = m.to_sparse()
+    c = certify(ms, pi)
+    assert verify(ms, c)
+    return ms, json.loads(c.to_json())
+
+
+def test_a_huge_denominator_above_the_exact_routes_size_is_refused_before_arithmetic(monkeypatch):
+    """Regression: one value of ``u`` with a denominator just inside the digit limit, which grows with S for
+    the exact route, put all of ``u`` over it: 31 s at S = 300, gigabytes at S = 1000. A sparse model above
+    EXACT_PI_MAX_STATES has float-route certificates only, whose numbers do not grow with S: the limit is
+    then the float route's (about 6,000 digits), and the genuine certificate still verifies."""
+    from rcmdp_lp._limits import model_bits, rational_digit_limit
+    from rcmdp_lp._verify import _digit_limit
+
+    ms, d = _genuine()
+    full = rational_digit_limit(ms.S, ms.A, model_bits(ms))
+    monkeypatch.setattr(_sparse_cert, "EXACT_PI_MAX_STATES", ms.S - 1)  # this model is now "above" it
+    small = _digit_limit(ms)
+    assert small == rational_digit_limit(0, ms.A, model_bits(ms)) and 2000 < small < full / 2, (small, full)
+    assert verify_report(ms, _reseal(d)).ok
+    d["evidence"]["u"][0] = "1/" + "7" * (small + 10)  # inside the S-proportional limit, outside this one
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok and f"needs at most {small:,} (refused before any arithmetic)" in rep.failures[0], rep.failures
+
+
+def test_a_huge_denominator_within_the_limit_costs_no_big_by_big_products():
+    """Regression: the upper side's comparison multiplied two numbers of the size of ``u``'s common
+    denominator per state (7.2 s here, on this model at S = 150 with a denominator of 100,000 digits); the
+    denominator that both sides share is now cancelled, so every product is a big number times a small one
+    and the same tampering is refused by the mathematics in 1.4 s (linear in the denominator's size, as for a
+    genuine exact-route certificate of that size)."""
+    import time
+
+    from rcmdp_lp._limits import model_bits, rational_digit_limit
+
+    ms, d = _genuine(S=150, seed=1)
+    d["evidence"]["u"][0] = "1/" + "7" * (rational_digit_limit(ms.S, ms.A, model_bits(ms)) - 5)  # just inside
+    t = time.perf_counter()
+    rep = verify_report(ms, _reseal(d))
+    took = time.perf_counter() - t
+    assert not rep.ok and "T^pi u <= u fails" in rep.failures[0], rep.failures
+    assert took < 5.0, took  # 1.4 s now, 7.2 s before (quiet machine)
+
+
+@pytest.mark.parametrize("field, value", [("kernel", [[["1/1"]]]), ("lam", [["-1/1"]]), ("witness", -7),
+                                          ("per_kernel_u", [["x"]]), ("kernel_sha256", "0" * 64)])
+def test_evidence_that_nothing_reads_is_refused(field, value):
+    """Regression: a sparse certificate carrying a dense ``kernel`` outside the simplex, a negative ``lam`` or
+    a scenario set's ``witness`` passed (nothing read them), and 25 MB of junk strings there cost 840 MB in
+    the CLI. Fields the model's set does not read must be null or absent."""
+    ms, d = _genuine()
+    d["evidence"][field] = value
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok and f"`evidence` field(s) ['{field}'] must be null or absent" in rep.failures[0], rep.failures
+    m, pi = _model(S=6)  # dense L1: lam is unread there too
+    dd = json.loads(certify(m, pi).to_json())
+    dd["evidence"]["lam"] = [["0/1"] * m.A] * m.S
+    assert "['lam'] must be null or absent" in verify_report(m, _reseal(dd)).failures[0]
+
+
+@pytest.mark.parametrize("value", ["many", -5, True, 1.0])
+def test_iterations_must_be_a_non_negative_integer(value):
+    """Regression: ``iterations = "many"`` verified (``from_json`` refused it, ``verify`` did not read it)."""
+    ms, d = _genuine()
+    d["iterations"] = value
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok and "`iterations` must be a non-negative integer" in rep.failures[0], rep.failures
+
+
+@pytest.mark.parametrize("text", ["+1/2", " 1/2", "1/2 ", "1_0/2", "1/+2", "0x1/2", "1/2/3", "-/2"])
+def test_rationals_follow_the_documented_grammar(text):
+    """Regression: ``int()`` also parsed ``+N/D``, padded and underscored numbers; docs/file_formats.md
+    says ``p/q`` of decimal integers (an optional leading ``-``)."""
+    ms, d = _genuine()
+    d["evidence"]["w"][0] = text
+    rep = verify_report(ms, _reseal(d))
+    assert not rep.ok and "`evidence.w` has a malformed rational" in rep.failures[0], rep.failures
+
+
+def test_out_of_range_fields_are_named_and_exact_mismatches_say_by_how_much():
+    """Regression: ``indptr`` holding 2**70 and a policy entry ``0x1.0p+1024`` gave bare OverflowErrors; a
+    ``u`` lowered by 1/q reported the same float twice."""
+    ms, d = _genuine()
+    bad = json.loads(json.dumps(d))
+    bad["evidence"]["kernel_csr"]["indptr"][3] = 2 ** 70
+    assert "`evidence.kernel_csr.indptr` must lie in" in verify_report(ms, _reseal(bad)).failures[0]
+    bad = json.loads(json.dumps(d))
+    bad["policy"][0][0] = "0x1.0p+1024"
+    assert "`policy` entries must be finite float.hex strings" in verify_report(ms, _reseal(bad)).failures[0]
+    bad = json.loads(json.dumps(d))
+    up = Fraction(bad["upper"]) - Fraction(1, 10 ** 400)
+    bad["upper"] = f"{up.numerator}/{up.denominator}"
+    msg = next(f for f in verify_report(ms, _reseal(bad)).failures if "stored upper" in f)
+    assert msg.endswith("(by -about 2^-1329)"), msg
+
+
+def test_out_of_memory_is_no_verdict(monkeypatch, tmp_path, capsys):
+    """Regression: a MemoryError inside the checks was reported as "certificate INVALID" (exit 1); it is no
+    verdict: it propagates from verify_report, and the CLI exits 3 with one line."""
+    from rcmdp_lp import _verify, cli, save_model
+
+    ms, d = _genuine()
+
+    def boom(*a, **k):
+        raise MemoryError
+
+    monkeypatch.setattr(_verify, "_sparse_sides", boom)
+    with pytest.raises(MemoryError):
+        verify_report(ms, _reseal(d))
+    mf, cf = save_model(ms, tmp_path / "m.json"), tmp_path / "c.json"
+    cf.write_text(_reseal(d))
+    assert cli.main(["verify", str(mf), str(cf)]) == 3
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("rcmdp: error:"), err

@@ -426,7 +426,7 @@ class ScenarioSet(AmbiguitySet):
         each float row divided by its exact sum); ``w <= T_witness w`` and
         ``lower == p0 . w``.
         """
-        from .._verify import _Q, _rationals
+        from .._verify import _Q, _differ, _rationals
 
         S, A, Kn = model.S, model.A, self.K
         per = ev.get("per_kernel_u")
@@ -482,7 +482,8 @@ class ScenarioSet(AmbiguitySet):
                          f"{int(np.argmax(bad))})")
         pw = _Q(int(d.N0.dot(d.Nw)), d.D0 * d.Dw)
         if pw != d.lower:
-            fails.append(f"lower side: stored lower {float(d.lower)!r} is not p0 . w = {float(pw)!r}")
+            fails.append(f"lower side: stored lower {float(d.lower)!r} is not p0 . w = {float(pw)!r} "
+                         f"(by {_differ(d.lower, pw)})")
 
     # -- serialisation, identity, description ------------------------------------
     def to_dict(self) -> dict[str, Any]:
