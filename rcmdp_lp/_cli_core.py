@@ -386,10 +386,11 @@ def run_verify(args: argparse.Namespace) -> int:
             raise
         raise _cli_error(f"certificates are not available: module {exc.name} is not installed") from None
     from ._io import read_text
-    from ._limits import certificate_count_error, unique_keys
+    from ._limits import certificate_count_error, kernel_entries_of, unique_keys
 
     text = read_text(cert_path, args.max_bytes)  # regular file, size limit, UTF-8: errors name the file (exit 2)
-    why = certificate_count_error(text, model.S, model.A, model.ambiguity.verify_value_rows())
+    why = certificate_count_error(text, model.S, model.A, model.ambiguity.verify_value_rows(),
+                                 kernel_entries=kernel_entries_of(model))
     if why:  # refused before parsing: json.loads of a hostile file could cost gigabytes
         raise _cli_error(f"{cert_path}: not a valid certificate file ({why})")
     try:

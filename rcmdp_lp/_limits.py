@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MAX_FILE_BYTES", "read_regular", "check_regular", "rational_digit_limit", "model_bits", "InputTooLarge",
+__all__ = ["MAX_FILE_BYTES", "kernel_entries_of", "read_regular", "check_regular", "rational_digit_limit", "model_bits", "InputTooLarge",
            "unique_keys", "certificate_count_error", "policy_count_error", "json_cost_error", "JSON_BYTES_PER_BYTE"]
 
 #: Default cap on the bytes read from one file (model JSON, policy, certificate): 256 MiB.
@@ -206,7 +206,8 @@ def rational_digit_limit(S: int, A: int, bits: int) -> int:
     return int((S + 8) * per_state * math.log10(2)) + 1
 
 
-def certificate_count_error(text: str | bytes, S: int, A: int, value_rows: int | None = None) -> str | None:
+def certificate_count_error(text: str | bytes, S: int, A: int, value_rows: int | None = None, *,
+                            kernel_entries: int | None = None) -> str | None:
     """Why ``text`` cannot be a certificate of an ``(S, A)`` model, judged before it is parsed; ``None`` if it can.
 
     ``json.loads`` costs up to about 50 bytes of memory per byte of input (``[[],[],...]``: 2.7 GB for
@@ -219,6 +220,9 @@ def certificate_count_error(text: str | bytes, S: int, A: int, value_rows: int |
     and a few fields). ``value_rows`` is the number of extra value vectors the model's set puts in its
     certificates (:meth:`rcmdp_lp.sets.AmbiguitySet.verify_value_rows`, a scenario set's ``K``); unknown (``None``),
     it is bounded by the text's length (each such row holds ``S`` rationals of at least 6 characters).
+    ``kernel_entries`` is the most entries of the witness kernel: ``S^2 A`` (dense, the default); for a
+    sparse model ``nnz(P) + S A`` (:func:`kernel_entries_of`), so that a sparse model's certificate cannot
+    carry a dense kernel's worth of strings.
     The text must be ASCII without backslash escapes (as :meth:`Certificate.to_json` writes it): otherwise one long string
     with a single non-ASCII character is held at four bytes per character once parsed.
     """
@@ -241,10 +245,18 @@ def certificate_count_error(text: str | bytes, S: int, A: int, value_rows: int |
     most = S * A + 4 * S + K + 64
     if containers > most:
         return f"{containers:,} JSON arrays and objects, more than the {most:,} {what}"
-    most = 2 * S * A * S + 4 * S * A + (K + 4) * S + K + 256
+    ke = S * A * S if kernel_entries is None else int(kernel_entries)
+    most = 2 * ke + 4 * S * A + (K + 4) * S + K + 256
     if strings > most:
         return f"{strings:,} JSON strings, more than the {most:,} {what}"
-    most = S * A * S + S * A + 128
+    most = ke + S * A + 128
     if others > most:
         return f"about {others:,} JSON numbers and literals, more than the {most:,} {what}"
     return None
+
+
+def kernel_entries_of(model: Any) -> int:
+    """The most entries of a witness kernel of ``model``: ``S^2 A`` dense, ``nnz(P) + S A`` sparse (the L1
+    worst case moves mass to at most one state outside a row's support)."""
+    S, A = model.S, model.A
+    return int(model.nnz) + S * A if model.is_sparse else S * A * S

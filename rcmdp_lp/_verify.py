@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from ._limits import (MAX_FILE_BYTES, certificate_count_error, check_max_bytes, model_bits, rational_digit_limit,
-                      unique_keys)
+from ._limits import (MAX_FILE_BYTES, certificate_count_error, check_max_bytes, kernel_entries_of, model_bits,
+                      rational_digit_limit, unique_keys)
 from ._model import RCMDP
 from ._validation import as_float_array, check_stochastic, exact_simplex_rows, normalize_rows
 from . import _sparse_verify as _sv
@@ -616,7 +616,8 @@ def verify_report(model: RCMDP, certificate: Any, *, policy: Any = None, max_byt
     d0 = _Q.of_float(model.budget)
     if len(text) > limit:
         fails.append(f"malformed certificate: {len(text):,} bytes, more than the limit of {limit:,}")
-    elif (why := certificate_count_error(text, model.S, model.A, model.ambiguity.verify_value_rows())):
+    elif (why := certificate_count_error(text, model.S, model.A, model.ambiguity.verify_value_rows(),
+                                         kernel_entries=kernel_entries_of(model))):
         fails.append(f"malformed certificate: {why}")  # refused before parsing (json.loads could cost gigabytes)
     else:
         _DIGITS[0] = _digit_limit(model)

@@ -607,3 +607,23 @@ def test_out_of_memory_is_no_verdict(monkeypatch, tmp_path, capsys):
     assert cli.main(["verify", str(mf), str(cf)]) == 3
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith("rcmdp: error:"), err
+
+
+def test_a_sparse_certificate_is_counted_against_its_own_kernel_size():
+    """Regression: the pre-parse count allowed a dense kernel's ``2 S^2 A`` strings for a sparse model too, so
+    4 million junk strings in an unread field (25 MB) were parsed (549 MB through the API, 840 MB through the
+    CLI) before anything looked at them. A sparse model's witness has at most ``nnz(P) + S A`` entries."""
+    from rcmdp_lp._limits import certificate_count_error, kernel_entries_of
+
+    ms, d = _genuine(S=40)
+    assert kernel_entries_of(ms) == ms.nnz + ms.S * ms.A and kernel_entries_of(ms.to_dense()) == ms.S ** 2 * ms.A
+    n = 2 * ms.S * ms.S * ms.A  # within the dense bound, far above the sparse one
+    d["evidence"]["kernel"] = ["ab"] * n
+    text = _reseal(d)
+    rows = ms.ambiguity.verify_value_rows()
+    assert certificate_count_error(text, ms.S, ms.A, rows) is None  # the dense count lets it through
+    why = certificate_count_error(text, ms.S, ms.A, rows, kernel_entries=kernel_entries_of(ms))
+    assert why is not None and "JSON strings, more than the" in why, why
+    rep = verify_report(ms, text)
+    assert not rep.ok and rep.failures[0] == f"malformed certificate: {why}", rep.failures
+    assert verify(ms, _reseal(_genuine(S=40)[1]))  # the genuine one passes the count
