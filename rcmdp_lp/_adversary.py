@@ -111,12 +111,11 @@ def dense_krylov(M: np.ndarray, b: np.ndarray, x0: np.ndarray | None, max_produc
     then within ``16 eps (max|x| + max|b|) / (1 - gamma)`` of the exact
     solution, the accuracy of the LU. Random dense rows (mixing) converge in
     a handful of products. ``None`` sends the caller to the LU: the budget
-    is used up, or the rate of the cycles so far predicts it would be.
+    is used up, or the rate of the cycles so far predicts it would be. The
+    data are first scaled by a power of two (exact) to order 1, so that the
+    2-norms neither underflow nor overflow: the answer for ``2^k b`` is
+    ``2^k`` times the answer for ``b``, bit for bit among normal floats.
     """
-    from scipy.linalg import solve_triangular
-
-    from .sets._kernels import matvec
-
     S = b.shape[0]
     M = np.ascontiguousarray(M, dtype=np.float64)
     eps = np.finfo(float).eps

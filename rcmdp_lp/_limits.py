@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MAX_FILE_BYTES", "kernel_entries_of", "read_regular", "check_regular", "rational_digit_limit", "model_bits", "InputTooLarge",
-           "unique_keys", "certificate_count_error", "policy_count_error", "json_cost_error", "JSON_BYTES_PER_BYTE"]
+__all__ = ["MAX_FILE_BYTES", "kernel_entries_of", "read_regular", "check_regular", "rational_digit_limit", "model_bits",
+           "InputTooLarge", "unique_keys", "certificate_count_error", "policy_count_error", "json_cost_error", "JSON_BYTES_PER_BYTE"]
 
 #: Default cap on the bytes read from one file (model JSON, policy, certificate): 256 MiB.
 MAX_FILE_BYTES = 256 * 2**20

@@ -867,7 +867,8 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         fails.append(f"upper side: T^pi u <= u fails in {sum(bad)} state(s): {listed(bad)}")
     pu = _Q(int(N0.dot(Nu)), D0 * Du)
     if pu != upper:
-        fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r} (by {_differ(upper, pu)})")
+        fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r} "
+                     f"(by {_differ(upper, pu)})")
 
     # ---- lower side: K in the set, w <= T^pi_K w ---------------------------
     if (NK < 0).any():
@@ -891,7 +892,8 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
         fails.append(f"lower side: w <= T^pi_K w fails in {sum(bad)} state(s): {listed(bad)}")
     pw = _Q(int(N0.dot(Nw)), D0 * Dw)
     if pw != lower:
-        fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r} (by {_differ(lower, pw)})")
+        fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r} "
+                     f"(by {_differ(lower, pw)})")
 
     _claims(verdict, thr, lower, upper, exact, fails)
 
@@ -915,7 +917,8 @@ def _sparse_sides(model, ev, bellman, listed, Npsi, Dpsi, Nu, Du, Nw, Dw, N0, D0
         fails.append(f"upper side: T^pi u <= u fails in {sum(bad)} state(s): {listed(bad)}")
     pu = _Q(int(N0.dot(Nu)), D0 * Du)
     if pu != upper:
-        fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r} (by {_differ(upper, pu)})")
+        fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r} "
+                     f"(by {_differ(upper, pu)})")
     # ---- lower side: every witness row exactly in its ball, w <= T^pi_K w
     Kptr, Kidx, NK, DK = _sv.read_kernel(ev.get("kernel_csr"), S, A, int(Pidx.size) + S * A)
     if (NK < 0).any():
@@ -936,7 +939,8 @@ def _sparse_sides(model, ev, bellman, listed, Npsi, Dpsi, Nu, Du, Nw, Dw, N0, D0
         fails.append(f"lower side: w <= T^pi_K w fails in {sum(bad)} state(s): {listed(bad)}")
     pw = _Q(int(N0.dot(Nw)), D0 * Dw)
     if pw != lower:
-        fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r} (by {_differ(lower, pw)})")
+        fails.append(f"lower side: stored lower {float(lower)!r} is not p0 . w = {float(pw)!r} "
+                     f"(by {_differ(lower, pw)})")
 
 
 def _claims(verdict: str, thr: _Q, lower: _Q, upper: _Q, exact: _Q | None, fails: list[str]) -> None:
