@@ -11,12 +11,15 @@ layout, and gymnasium stays an optional extra (``pip install -e ".[gym]"``).
 
 from __future__ import annotations
 
+import inspect
+import warnings
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
-from ._data import MAX_DENSE_ENTRIES, _check_delta, _counts_from, _dense_error, _ndim, hoeffding_radius
+from ._data import (MAX_DENSE_ENTRIES, UnvisitedPairWarning, _check_delta, _counts_from, _dense_error, _ndim,
+                    hoeffding_radius)
 from ._model import RCMDP
 from ._validation import as_float_array, check_gamma
 from .sets import AmbiguitySet, L1Ball
@@ -45,12 +48,16 @@ class GymTable:
         their own rows in ``env.P`` are never used by an episode.
     initial : ndarray, shape (S,) or None
         ``env.unwrapped.initial_state_distrib`` if the environment has one.
+    outcomes : tuple
+        ``outcomes[s][a]``: the raw outcomes ``(prob, next_state, reward, terminated)`` of ``env.P[s][a]``
+        with ``prob > 0``, checked, unmerged (what a callable constraint cost is evaluated on).
     """
 
     transitions: np.ndarray
     rewards: np.ndarray
     terminal: np.ndarray
     initial: np.ndarray | None
+    outcomes: tuple = ()
 
     @property
     def S(self) -> int:
@@ -62,10 +69,16 @@ class GymTable:
 
 
 def _table_of(env: Any) -> dict:
-    P = getattr(getattr(env, "unwrapped", env), "P", None)
+    inner = getattr(env, "unwrapped", env)
+    P = getattr(inner, "P", None)
     if not isinstance(P, dict) or not P:
+        got = type(inner).__name__ + (f" (inside {type(env).__name__})" if inner is not env else "")
         raise ValueError(f"`env` must be a discrete Gymnasium environment whose `unwrapped.P` is a non-empty dict "
-                         f"{{s: {{a: [(prob, next_state, reward, terminated), ...]}}}}, got {type(env).__name__}")
+                         f"{{s: {{a: [(prob, next_state, reward, terminated), ...]}}}}, got {got}")
+    if getattr(inner, "fickle_passenger", False) is True:  # Taxi: a change made inside step(), not in P
+        raise ValueError("`env` is a Taxi with fickle_passenger=True: the passenger's destination changes inside "
+                         "step(), which `env.unwrapped.P` does not hold, so the model would be the plain Taxi; make "
+                         "it with fickle_passenger=False")
     return P
 
 
@@ -183,14 +196,21 @@ def gym_table(env: Any) -> GymTable:
     T = np.zeros((S, A, S))
     R = np.zeros((S, A, S))
     terminal = np.zeros(S, dtype=bool)
+    outcomes = []
     for s in range(S):
+        row = []
         for a in range(A):
+            kept = []
             for k, out in enumerate(P[s][a]):
                 prob, nxt, rew, term = _outcome(out, f"env.unwrapped.P[{s}][{a}][{k}]", S)
                 T[s, a, nxt] += prob
                 R[s, a, nxt] += prob * rew
                 if term and prob > 0:
                     terminal[nxt] = True
+                if prob > 0:
+                    kept.append((prob, nxt, rew, term))
+            row.append(tuple(kept))
+        outcomes.append(tuple(row))
     sums = T.sum(axis=2)
     bad = ~(np.abs(sums - 1.0) <= 1e-9)  # also a sum that overflowed
     if bad.any():
@@ -209,7 +229,7 @@ def gym_table(env: Any) -> GymTable:
     init = getattr(getattr(env, "unwrapped", env), "initial_state_distrib", None)
     if init is not None:
         init = as_float_array(init, "env.unwrapped.initial_state_distrib", shape=(S,), nonnegative=True)
-    return GymTable(transitions=T, rewards=R, terminal=terminal, initial=init)
+    return GymTable(transitions=T, rewards=R, terminal=terminal, initial=init, outcomes=tuple(outcomes))
 
 
 def _stage_costs(x: Any, table: GymTable, nominal: np.ndarray, gamma: float, name: str) -> np.ndarray:
@@ -218,23 +238,7 @@ def _stage_costs(x: Any, table: GymTable, nominal: np.ndarray, gamma: float, nam
     if x is None:
         return np.zeros((S, A))
     if callable(x):
-        f: Callable = x
-        out = np.zeros((S, A))
-        for s in np.flatnonzero(~table.terminal):
-            for a in range(A):
-                for s2 in np.flatnonzero(nominal[s, a] > 0):
-                    args = (int(s), int(a), int(s2), float(table.rewards[s, a, s2]), bool(table.terminal[s2]))
-                    try:
-                        got = f(*args)
-                    except TypeError as exc:  # the wrong arity, or a type error inside the callable
-                        raise ValueError(f"`{name}` must be callable as f(s, a, next_state, reward, terminated); "
-                                         f"f{args} raised TypeError: {exc}") from None
-                    val = _real(got, bools=True)
-                    if val is None or not np.isfinite(val):
-                        raise ValueError(f"`{name}` returned {got!r:.60} for (s, a, s') = ({s}, {a}, {s2}), expected "
-                                         f"a finite real number")
-                    out[s, a] += nominal[s, a, s2] * val
-        return out
+        return _outcome_costs(x, table, nominal, name)
     arr = as_float_array(x, name)
     if arr.shape == (S,):
         arr = np.repeat(arr[:, None], A, axis=1)
@@ -246,6 +250,51 @@ def _stage_costs(x: Any, table: GymTable, nominal: np.ndarray, gamma: float, nam
     # a terminal state is absorbing: its cost is paid once, at the entry, so it carries (1 - gamma) per step
     arr[table.terminal] *= 1.0 - gamma
     return arr
+
+
+def _outcome_costs(f: Callable, table: GymTable, nominal: np.ndarray, name: str) -> np.ndarray:
+    """``d[s, a] = sum_s' nominal[s, a, s'] E[f | s, a, s']`` for a callable cost of the outcome.
+
+    ``E[f | s, a, s']`` is over the table's raw outcomes with next state ``s'``, each with its own reward and
+    ``terminated`` (the probabilities as weights; a single outcome's value as it is), so that a test such as
+    ``reward == -100`` sees the environment's reward, not an average of merged outcomes. A next state that
+    the nominal reaches but the table does not (an estimated row, a uniform unvisited row) is evaluated with
+    reward 0 and ``terminated`` whether the state is terminal.
+    """
+    S, A = table.S, table.A
+    try:
+        inspect.signature(f).bind(0, 0, 0, 0.0, False)
+    except TypeError as exc:
+        raise ValueError(f"`{name}` must be callable as f(s, a, next_state, reward, terminated): {exc}") from None
+    except ValueError:  # no signature to read (some builtins): the call below decides
+        pass
+
+    def call(s: int, a: int, s2: int, rew: float, term: bool) -> float:
+        got = f(s, a, s2, rew, term)
+        val = _real(got, bools=True)
+        if val is None or not np.isfinite(val):
+            raise ValueError(f"`{name}` returned {got!r:.60} for (s, a, s') = ({s}, {a}, {s2}), expected a finite "
+                             f"real number")
+        return val
+
+    out = np.zeros((S, A))
+    for s in np.flatnonzero(~table.terminal):
+        s = int(s)
+        for a in range(A):
+            by: dict[int, list[tuple[float, float]]] = {}
+            for prob, s2, rew, term in (table.outcomes[s][a] if table.outcomes else ()):
+                by.setdefault(s2, []).append((prob, call(s, a, s2, float(rew), bool(term))))
+            for s2 in np.flatnonzero(nominal[s, a] > 0):
+                s2 = int(s2)
+                vals = by.get(s2)
+                if vals is None:
+                    cond = call(s, a, s2, 0.0, bool(table.terminal[s2]))
+                elif len(vals) == 1:
+                    cond = vals[0][1]
+                else:
+                    cond = sum(p * v for p, v in vals) / sum(p for p, _ in vals)
+                out[s, a] += nominal[s, a, s2] * cond
+    return out
 
 
 def _radius(radius: Any, S: int, A: int) -> np.ndarray:
@@ -276,6 +325,9 @@ def from_gymnasium(
     (``counts=None``) or estimated from experience (``counts``); every
     terminal state (one reached by a transition with ``terminated=True``)
     is absorbing with zero cost, and its row is known exactly (radius 0).
+    Only ``env.unwrapped.P`` is read: wrappers (reward transforms, the time
+    limit) are not modelled, and a Taxi with ``fickle_passenger=True``,
+    whose change is made inside ``step()``, is refused.
 
     Parameters
     ----------
@@ -291,18 +343,21 @@ def from_gymnasium(
         discounted probability of falling into a hole, ``E[gamma^tau]``).
         An ``(S, A)`` array: a pair cost (at terminal states paid once, like
         state costs). A callable ``f(s, a, next_state, reward, terminated)``:
-        a cost of the outcome, averaged over the nominal row (it does not
-        move with the adversary's transitions; prefer a state cost for
-        hazards); it must take these five arguments and return a finite
-        real number (a bool counts as 0/1; None, text and complex numbers
-        are refused).
+        a cost of the outcome, evaluated on each raw outcome of the table
+        (its own reward and ``terminated``) and averaged over the nominal
+        row (it does not move with the adversary's transitions; prefer a
+        state cost for hazards that are states; CliffWalking's cliff is not
+        one, docs/gymnasium.md); it must take these five arguments and
+        return a finite real number (a bool counts as 0/1; None, text and
+        complex numbers are refused).
     budget : float, default 0.0
         ``d0``.
     gamma : float, default 0.95
     counts : array_like, optional
         Experience: counts ``n[s, a, s']`` ``(S, A, S)`` or a sequence of
         ``(s, a, s')`` triples, as for :func:`rcmdp_lp.estimate`. The nominal
-        is ``n[s, a] / n_sa`` (uniform where ``n_sa = 0``) and the set the
+        is ``n[s, a] / n_sa`` (uniform where ``n_sa = 0``, with an
+        :class:`rcmdp_lp.UnvisitedPairWarning`) and the set the
         paper's Hoeffding L1 ball, ``psi_sa = hoeffding_radius(n_sa, S, A, delta)``.
         Counts out of terminal states are ignored (their rows are known).
     radius : float or array_like (S, A), optional
@@ -369,6 +424,14 @@ def from_gymnasium(
         with np.errstate(invalid="ignore", divide="ignore"):
             nominal = np.where((n == 0)[:, :, None], 1.0 / S, n3 / np.where(n == 0, 1.0, n)[:, :, None])
         nominal[table.terminal] = table.transitions[table.terminal]
+        unvisited = (n == 0) & ~table.terminal[:, None]
+        if unvisited.any():  # as rcmdp_lp.estimate warns
+            s0, a0 = (int(i) for i in np.argwhere(unvisited)[0])
+            warnings.warn(f"{int(unvisited.sum())} of {int((~table.terminal).sum()) * A} non-terminal (s, a) pairs "
+                          f"have no samples (first: ({s0}, {a0})); they get a uniform nominal and radius 2 (the whole "
+                          f"simplex)" if radius is None else f"{int(unvisited.sum())} non-terminal (s, a) pairs have "
+                          f"no samples (first: ({s0}, {a0})); they get a uniform nominal", UnvisitedPairWarning,
+                          stacklevel=2)
         psi = (np.asarray(hoeffding_radius(n, S, A, d_conf), dtype=np.float64) if radius is None else
                _radius(radius, S, A))
     psi = np.where(known, 0.0, psi)

@@ -205,7 +205,8 @@ def test_readme_example_verdict_agrees_with_robust_evaluation():
     """The README's block with 300 episodes (fast): the certificate, verify and robust_evaluate agree."""
     block = _readme_block()
     assert "range(1000)" in block
-    lines, ns = _run(block.replace("range(1000)", "range(300)"))
+    with pytest.warns(r.UnvisitedPairWarning, match=r"non-terminal \(s, a\) pairs have no samples"):
+        lines, ns = _run(block.replace("range(1000)", "range(300)"))
     model, policy, cert = ns["model"], ns["policy"], ns["cert"]
     u = r.robust_evaluate(model, policy, which="constraint").value
     assert cert.verdict == ("meets" if u <= model.budget else "violates")
@@ -216,7 +217,71 @@ def test_readme_example_verdict_agrees_with_robust_evaluation():
 
 @pytest.mark.slow
 def test_readme_example_prints_what_the_readme_says():
-    lines, _ = _run(_readme_block())
+    with pytest.warns(r.UnvisitedPairWarning, match=r"^123 of 212 non-terminal \(s, a\) pairs have no samples"):
+        lines, _ = _run(_readme_block())
     assert lines[0] == ("meets proves uhat(p0) <= d0 = 0.3, the model's budget (0.190726854758 <= uhat(p0) <= "
                         "0.190726854759)")  # rounded outwards
     assert lines[1] == "true-model hazard 0.0424"
+
+
+def _per_outcome_value(P, f, pi, g, S, A):
+    """The discounted value of an outcome cost ``f`` from each state, computed from the raw table (an
+    independent route: every outcome with its own reward; terminal outcomes end the episode)."""
+    M, e = np.zeros((S, S)), np.zeros(S)
+    for s in range(S):
+        for a in range(A):
+            for p, s2, rew, term in P[s][a]:
+                e[s] += pi[s, a] * p * f(s, a, s2, rew, term)
+                if not term:
+                    M[s, s2] += pi[s, a] * p
+    return np.linalg.solve(np.eye(S) - g * M, e)
+
+
+def test_a_callable_sees_each_raw_outcome_not_the_merged_reward():
+    """Regression (differential review): the callable got the reward of a next state after merging,
+    ``sum p r / sum p``: a single -100 came back as -99.99999999999999 and outcomes sharing a next state as
+    their average (-50.5), so ``reward == -100`` never fired on CliffWalkingSlippery (model hazard 0 against
+    1.42). Here a table where two outcomes of one pair reach the same state with rewards -100 and -1."""
+    third = 1.0 / 3.0
+    t = _Table({0: {0: [(third, 1, -100.0, False), (third, 1, -1.0, False), (third, 0, -1.0, False)],
+                    1: [(1.0, 1, -1.0, False)]},
+                1: {0: [(third, 0, -100.0, False), (2 * third, 2, 0.0, True)], 1: [(1.0, 2, 1.0, True)]},
+                2: {0: [(1.0, 2, 0.0, True)], 1: [(1.0, 2, 0.0, True)]}}, initial=[1.0, 0.0, 0.0])
+    fall = lambda s, a, s2, rew, term: float(rew == -100)  # noqa: E731
+    m = r.from_gymnasium(t, constraint_costs=fall, gamma=0.9)
+    assert m.constraint_costs[0, 0] == third and m.constraint_costs[1, 0] == third, m.constraint_costs
+    pi = np.array([[0.5, 0.5], [0.7, 0.3], [1.0, 0.0]])
+    want = _per_outcome_value(t.P, fall, pi, 0.9, 3, 2)[0]
+    assert abs(r.evaluate(m, pi, which="constraint").value - want) <= 1e-12, want
+
+
+def test_cliffwalking_slippery_fall_is_costed_by_its_own_reward():
+    """The same on the real table (Gymnasium >= 1.2 registers CliffWalkingSlippery-v1): the model's fall
+    hazard of the uniform policy equals the per-outcome value from the table (1.4232 at gamma 0.9)."""
+    try:
+        env = gym.make("CliffWalkingSlippery-v1")
+    except gym.error.Error:
+        pytest.skip("CliffWalkingSlippery-v1 is not registered in this Gymnasium")
+    S, A, g = env.observation_space.n, env.action_space.n, 0.9
+    fall = lambda s, a, s2, rew, term: float(rew == -100)  # noqa: E731
+    m = r.from_gymnasium(env, constraint_costs=fall, gamma=g)
+    pi = np.full((S, A), 1.0 / A)
+    got = r.evaluate(m, pi, which="constraint").value
+    init = np.asarray(env.unwrapped.initial_state_distrib)
+    want = float(init @ _per_outcome_value(env.unwrapped.P, fall, pi, g, S, A))
+    assert got > 1.0 and abs(got - want) <= 1e-10 * want, (got, want)
+
+
+def test_what_the_table_does_not_hold_is_refused_or_warned():
+    """Regression (differential review): a fickle Taxi was modelled as the plain one (its change is inside
+    step(), not in P); unvisited pairs of `counts` got the whole simplex without the warning `estimate`
+    gives; a non-table environment was named by its wrapper."""
+    with pytest.raises(ValueError, match="fickle_passenger=True"):
+        r.from_gymnasium(gym.make("Taxi-v4", fickle_passenger=True))
+    with pytest.raises(ValueError, match=r"got CartPoleEnv \(inside TimeLimit\)"):
+        r.from_gymnasium(gym.make("CartPole-v1"))
+    env = _frozen()
+    with pytest.warns(r.UnvisitedPairWarning,
+                      match=r"non-terminal \(s, a\) pairs have no samples"):
+        m = r.from_gymnasium(env, counts=[(0, 0, 4), (0, 0, 0)], gamma=0.9)
+    assert m.radius[1, 0] == 2.0 and m.radius[0, 0] == r.hoeffding_radius(2, m.S, m.A, 0.9)

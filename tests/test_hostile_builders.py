@@ -112,8 +112,10 @@ def test_gym_constraint_callable_must_return_a_finite_real(ret):
 
 def test_gym_constraint_callable_with_the_wrong_arity():
     with pytest.raises(ValueError, match=r"`constraint_costs` must be callable as f\(s, a, next_state, reward, "
-                                         r"terminated\); f\(0, 0, 1, 0\.0, False\) raised TypeError"):
+                                         r"terminated\): too many positional arguments"):
         from_gymnasium(_ok(), constraint_costs=lambda s: 0.0)
+    with pytest.raises(TypeError, match="unsupported operand"):  # raised inside the callable: as it is
+        from_gymnasium(_ok(), constraint_costs=lambda s, a, s2, rew, term: rew + "x")
     m = from_gymnasium(_ok(), constraint_costs=lambda s, a, s2, rew, term: s2 == 1)  # a bool is 0/1
     assert m.constraint_costs[0, 0] == 1.0
 
