@@ -135,13 +135,17 @@ def train_epigraph(
                 robust=robust, rtol=config.epigraph_rtol, on_iteration=record,
             )
             pi, cert = sol.policy, sol.certificate
-            if target is not model and robust and sol.certified:
-                from rcmdp_lp import certify
+            extra = {}
+            if target is not model:
+                extra["training_budget"] = float(target.budget)
+                if robust and pi is not None:  # the policy that runs, against the model's own d0, whatever the
+                    # solver concluded about d0 - margin (a margin can make that budget infeasible while the
+                    # policy meets d0 itself)
+                    from rcmdp_lp import certify
 
-                cert = certify(model, pi)
+                    cert = certify(model, pi)
             if sol.status == "stopped":
                 status = "stopped"
-            extra = {}
         else:
             pi, cert, extra, stopped = _train_mc(model, robust, iterations, config, gen, record)
             if stopped:

@@ -322,6 +322,29 @@ def test_budget_margin_is_honoured_and_certified_against_d0(stall_model, stall_r
     assert robust_evaluate(stall_model, r.policy).value >= stall_ref.lower - 1e-9  # a tighter budget costs more
 
 
+def test_a_margin_that_makes_the_training_budget_infeasible_still_certifies_against_d0(tmp_path, capsys):
+    """Regression (the PG review): with d0 = 0.5 feasible (min uhat = 0) and budget_margin 0.6, the solver
+    found d0 - margin infeasible and returned no certificate, and `rcmdp train` said "no policy meets
+    d0 = 0.5" while its saved policy is certified to meet it. The returned policy is certified against the
+    model's own d0 in every case, and the summary names the training budget."""
+    from rcmdp_lp import save_model
+    from rcmdp_lp.cli import main
+
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.1, 0.9]]])
+    m = RCMDP(transitions=P, costs=[[1.0, 2.0], [3.0, 0.5]], constraint_costs=[[0.0, 1.0], [1.0, 0.0]], budget=0.5,
+              gamma=0.9, initial=[1.0, 0.0], ambiguity=L1Ball(0.2))
+    r = train(m, variant="robust-constrained", algorithm="epigraph", rng=0, config=PGConfig(budget_margin=0.6))
+    assert r.epigraph["status"] == "infeasible" and r.epigraph["training_budget"] == 0.5 - 0.6
+    assert r.certificate is not None and r.certificate.model_digest == m.digest(), r.certificate
+    assert float(r.certificate.threshold) == m.budget and r.certificate.verdict == certify(m, r.policy).verdict
+    path = save_model(m, tmp_path / "m.json")
+    assert main(["train", str(path), "--variant", "robust-constrained", "--budget-margin", "0.6", "--quiet",
+                 "--out", str(tmp_path / "r.json")]) == 0
+    err = capsys.readouterr().err
+    assert ("no policy meets the training budget d0 - margin = -0.1" in err
+            and f"certified: {r.certificate.verdict}" in err), err
+
+
 def test_time_limit_is_not_spent_on_the_kernels_compilation(stall_model, monkeypatch):
     """A cold numba cache once made a 12 s budget end at the first threshold (inventory: vhat 91.6, not -256.34).
 
