@@ -142,6 +142,17 @@ def _check_reference_model(reference: Any, model: RCMDP) -> None:
         )
 
 
+def _check_reference_consistent(ref_lower: float, vhat_upper: float, feasible: bool) -> None:
+    """``ValueError`` when a certified-feasible policy's certified ``vhat`` upper bound is below the reference's
+    lower end: that lower end is then refuted (a bracket of another model, or a wrong one), and a gap to it
+    would read as a policy better than the optimum."""
+    if feasible and vhat_upper < ref_lower:
+        raise ValueError(
+            f"`reference` is inconsistent with this model: its lower end {ref_lower:.10g} is above the certified "
+            f"worst-case cost {vhat_upper:.10g} of a policy certified to meet d0 (a bracket of another model?)"
+        )
+
+
 def relative_gap(value: float, reference: float, *, scale: float = 0.0) -> float:
     """Relative gap ``(value - reference) / max(|reference|, scale)`` (costs are minimised).
 
@@ -558,6 +569,8 @@ def check_optimality(
     cert_c = _certify(model, pi, "cost")
     feasible = cert_u.verdict == "meets"
     c_lo, c_hi = _round_down(cert_c.lower), _round_up(cert_c.upper)
+    if ref is not None:
+        _check_reference_consistent(ref[0], c_hi, feasible)
 
     # --- first-order test on the simplex -------------------------------------------------------------
     slack = (d0 - uhat) / Vu

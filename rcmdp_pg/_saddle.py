@@ -11,7 +11,8 @@ from rcmdp_lp import RCMDP
 from rcmdp_lp._evaluate import check_policy
 from rcmdp_lp._validation import as_float_array
 
-from ._optimality import _GAP_FLOOR, OptimalityReport, check_optimality, reference_bounds, relative_gap
+from ._optimality import (_GAP_FLOOR, OptimalityReport, _check_reference_consistent, _check_reference_model,
+                          check_optimality, reference_bounds, relative_gap)
 from ._policy import _softmax
 from ._result import PGResult
 from ._train import _flags, _scales, lagrangian_gradient
@@ -243,6 +244,7 @@ def check_saddle(
         raise ValueError("`result.policy` is not softmax(result.theta) (within 1e-9): the result was altered")
     if reference is not None:
         _ref_bounds(reference)  # validate before the work
+        _check_reference_model(reference, model)  # as check_optimality does: not a bracket of another model
     ref_pol = None if reference is None else reference_bounds(reference)[2]
     opt = check_optimality(model, policy, stat_tol=tols["stat_tol"], towards=None if ref_pol is None else [ref_pol])
     cert_u, cert_v = opt.certificate, opt.cost_certificate
@@ -276,6 +278,7 @@ def check_saddle(
     gap = gap_up = ref_lo = ref_up = None
     if reference is not None:
         ref_lo, ref_up = _ref_bounds(reference)
+        _check_reference_consistent(ref_lo, opt.vhat_bracket[1], feasible)
         gs = _GAP_FLOOR * opt.scales["V_c"]  # the floor of check_optimality's gap (near a reference of 0)
         gap = relative_gap(vhat, ref_lo, scale=gs)
         gap_up = relative_gap(vhat, ref_up, scale=gs) if np.isfinite(ref_up) else float("-inf")

@@ -558,3 +558,30 @@ def test_a_kink_on_the_way_limits_the_step_and_the_improvement_is_certified():
     assert imp.vhat_upper < rep.vhat_bracket[0] - 1e-3, (imp.vhat_upper, rep.vhat_bracket)  # 5.64705 < 5.64892
     assert verify(m, imp.certificate) and verify(m, imp.cost_certificate)
     assert imp.certificate.verdict == "meets" and float(imp.certificate.threshold) == m.budget
+
+
+def _two_state(d0):
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.1, 0.9]]])
+    return RCMDP(transitions=P, costs=[[1.0, 2.0], [3.0, 0.5]], constraint_costs=[[0.0, 1.0], [1.0, 0.0]],
+                 budget=d0, gamma=0.9, initial=[1.0, 0.0], ambiguity=L1Ball(0.2))
+
+
+def test_a_reference_of_another_model_or_refuted_by_a_certified_policy_is_refused():
+    """Regression (the PG review): check_saddle took a reference bracket of another model (check_optimality
+    refused it), and every check accepted a bracket whose lower end is above the certified worst-case cost of
+    a certified-feasible policy (a tuple carries no digest): regression_check passed with a gap of -50%."""
+    A, B = _two_state(3.0), _two_state(2.0)
+    rA = train(A, variant="robust-constrained", algorithm="epigraph", rng=0)
+    refB = reference_optimum(B, time_limit=10, tol=1e-8, exact_worker=False)
+    with pytest.raises(ValueError, match="computed for another model"):
+        check_optimality(A, rA.policy, reference=refB)
+    with pytest.raises(ValueError, match="computed for another model"):
+        check_saddle(A, rA, reference=refB)
+    vmax = certify(A, rA.policy, which="cost").upper
+    bad = (float(vmax) * 2, float(vmax) * 2 + 1)
+    for call in (lambda: check_optimality(A, rA.policy, reference=bad), lambda: check_saddle(A, rA, reference=bad),
+                 lambda: regression_check(A, rA, bad)):
+        with pytest.raises(ValueError, match="`reference` is inconsistent with this model: its lower end"):
+            call()
+    refA = reference_optimum(A, time_limit=10, tol=1e-8, exact_worker=False)  # a true bracket still passes
+    assert check_optimality(A, rA.policy, reference=refA).feasible and check_saddle(A, rA, reference=refA).feasible
