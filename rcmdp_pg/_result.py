@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -12,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from rcmdp_lp._limits import unique_keys
+from rcmdp_lp._validation import SUM_TOL
 
 from ._config import PGConfig
 
@@ -265,11 +267,55 @@ def _decode_nonfinite(x: Any) -> Any:
     return x
 
 
+def _numbers_only(x: Any, name: str) -> None:
+    """``ValueError`` unless the nested lists ``x`` hold only JSON numbers (not text, not bools; an array from
+    an ``.npz`` member is numeric already)."""
+    stack = [x]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, list):
+            stack.extend(v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"`{name}` must hold numbers, got {type(v).__name__} {str(v)[:40]!r}")
+
+
+def _finite_number(v: Any) -> bool:
+    """A JSON number (not a bool) that is a finite float64 (``10**400`` is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
 def _finite_array(x: Any, name: str, ndim: int) -> np.ndarray:
-    a = np.asarray(x, dtype=np.float64)  # a list of strings or nested ragged lists fails here (ValueError)
+    if isinstance(x, list):
+        _numbers_only(x, name)
+    try:
+        a = np.asarray(x, dtype=np.float64)  # a ragged list fails here (ValueError); 10**400 overflows
+    except (ValueError, TypeError, OverflowError) as exc:
+        raise ValueError(f"`{name}` must be a finite {ndim}-d array of numbers ({exc})") from None
     if a.ndim != ndim or not np.all(np.isfinite(a)):
         raise ValueError(f"`{name}` must be a finite {ndim}-d array, got shape {a.shape}")
     return a
+
+
+#: Most JSON arrays and objects outside strings in an ``.npz`` result's ``meta`` (its configuration and the
+#: epigraph summary, one small object per bisection step; the certificate is one string): far beyond any run.
+MAX_META_CONTAINERS = 100_000
+#: A JSON string with escapes (the certificate inside ``meta`` is one): matched in linear time.
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
+def _meta_count_error(text: str) -> str | None:
+    """Why ``meta`` would cost too much to parse, judged before parsing; None if it would not."""
+    bare = _JSON_STRING.sub('""', text)
+    n = bare.count("[") + bare.count("{")
+    if n > MAX_META_CONTAINERS:
+        return (f"about {n:,} JSON arrays and objects, more than the {MAX_META_CONTAINERS:,} a result's "
+                f"configuration and epigraph summary hold (refused before parsing)")
+    return None
 
 
 def _npz_members(p: Path, raw: bytes, budget: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -313,6 +359,8 @@ def _npz_members(p: Path, raw: bytes, budget: int) -> tuple[dict[str, Any], dict
                     if len(data) != dtype.itemsize:
                         raise ValueError("member `meta` is truncated")
                     text = str(np.frombuffer(data, dtype=dtype)[0])
+                    if why := _meta_count_error(text):  # [[],[],...] costs 30-50 bytes per character parsed
+                        raise ValueError(f"member `meta` holds {why}")
                     meta = json.loads(text, object_pairs_hook=unique_keys)
                 else:
                     arrays[name] = _read_npy(fh, max(info.file_size // 8, 1), info.file_size)
@@ -366,8 +414,8 @@ def _load(cls: type, p: Path, suf: str, max_bytes: int | None) -> "PGResult":
     S, A = policy.shape
     if theta.shape != (S, A) or S < 1 or A < 1:
         raise ValueError(f"`theta` has shape {theta.shape}, `policy` {policy.shape}: expected one (S, A) shape")
-    if np.any(policy < 0) or np.any(np.abs(policy.sum(axis=1) - 1.0) > 1e-9 * max(A, 1)):
-        raise ValueError("`policy` must hold non-negative rows summing to 1")
+    if np.any(policy < 0) or np.any(np.abs(policy.sum(axis=1) - 1.0) > SUM_TOL):  # as every entry point checks
+        raise ValueError(f"`policy` must hold non-negative rows summing to 1 (within {SUM_TOL:g})")
     iters = meta["iterations"]
     if isinstance(iters, bool) or not isinstance(iters, int) or iters < 0:
         raise ValueError(f"`iterations` must be a non-negative integer, got {str(iters)[:40]!r}")
@@ -378,16 +426,22 @@ def _load(cls: type, p: Path, suf: str, max_bytes: int | None) -> "PGResult":
     history = {}
     for k in want:
         h = arrays[f"history_{k}"]
-        h = np.asarray(_decode_nonfinite(h) if isinstance(h, list) else h, dtype=np.float64)
+        if isinstance(h, list):
+            h = _decode_nonfinite(h)
+            _numbers_only(h, f"history.{k}")
+        try:
+            h = np.asarray(h, dtype=np.float64)
+        except (ValueError, TypeError, OverflowError) as exc:
+            raise ValueError(f"`history.{k}` must be an array of numbers ({exc})") from None
         if h.shape != (iters,):
             raise ValueError(f"`history.{k}` must have shape ({iters},), got {h.shape}")
         history[k] = h
     seed = meta["seed"]
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-        raise ValueError(f"`seed` must be an integer or null, got {str(seed)[:40]!r}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**128):
+        raise ValueError(f"`seed` must be an integer in [0, 2**128) or null, got {str(seed)[:40]!r}")
     lam, secs = meta["lam"], meta["seconds"]
     for k, v in (("lam", lam), ("seconds", secs)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+        if not _finite_number(v) or v < 0:
             raise ValueError(f"`{k}` must be a finite non-negative number, got {str(v)[:40]!r}")
     dig = meta["model_digest"]
     if not isinstance(dig, str) or len(dig) != 64 or any(ch not in "0123456789abcdef" for ch in dig):
@@ -409,6 +463,14 @@ def _load(cls: type, p: Path, suf: str, max_bytes: int | None) -> "PGResult":
         cert = Certificate.from_json(cert, max_bytes=limit)
         if (cert.S, cert.A) != (S, A) or cert.model_digest != dig:
             raise ValueError("`certificate` is about another model or another (S, A) than the result")
+        from rcmdp_lp._certify import _seal_text
+        from rcmdp_lp._validation import exact_simplex_rows, normalize_rows
+
+        if cert.seal != _seal_text(cert._canonical()):
+            raise ValueError("`certificate`: its seal does not match its content (it was changed after it was built)")
+        if not np.array_equal(np.asarray(cert.policy), exact_simplex_rows(normalize_rows(policy))):
+            # certify stores the policy that runs: the rows normalised onto the exact simplex
+            raise ValueError("`certificate` is about another policy than the result's `policy`")
     return cls(theta=theta, lam=float(lam), policy=policy, history=history, config=PGConfig.from_dict(meta["config"]),
                seed=seed, variant=meta["variant"], gradient=meta["gradient"], status=meta["status"],
                iterations=iters, model_digest=dig, seconds=float(secs), algorithm=algorithm, epigraph=epi,

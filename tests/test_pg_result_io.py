@@ -58,11 +58,22 @@ def test_round_trip(tmp_path, results, algo, suffix):
     (lambda d: d.__setitem__("iterations", -1), r"`iterations` must be a non-negative integer"),
     (lambda d: d.__setitem__("iterations", True), r"`iterations` must be a non-negative integer"),
     (lambda d: d.__setitem__("lam", -1.0), r"`lam` must be a finite non-negative number"),
-    (lambda d: d.__setitem__("seed", "7"), r"`seed` must be an integer or null"),
+    (lambda d: d.__setitem__("seed", "7"), r"`seed` must be an integer in \[0, 2\*\*128\) or null"),
     (lambda d: d.__setitem__("model_digest", "x"), r"`model_digest` must be a 64-character"),
     (lambda d: d.__setitem__("surprise", 1), r"unknown field\(s\) \['surprise'\]"),
     (lambda d: d.pop("seconds"), r"field\(s\) \['seconds'\] missing"),
     (lambda d: d["config"].__setitem__("magic", 1), r"`config` has unknown field"),
+    # the PG review: a huge integer escaped as a bare OverflowError; text and bools were read as numbers;
+    # an out-of-range seed passed
+    (lambda d: d["theta"][0].__setitem__(0, 10**400), r"`theta` must be a finite 2-d array of numbers"),
+    (lambda d: d["history"]["vhat"].__setitem__(0, 10**400), r"`history.vhat` must be an array of numbers"),
+    (lambda d: d["policy"][0].__setitem__(0, "0.5"), r"`policy` must hold numbers, got str"),
+    (lambda d: d["policy"][1].__setitem__(0, False), r"`policy` must hold numbers, got bool"),
+    (lambda d: d["history"]["vhat"].__setitem__(0, "1.5"), r"`history.vhat` must hold numbers, got str"),
+    (lambda d: d.__setitem__("lam", 10**400), r"`lam` must be a finite non-negative number"),
+    (lambda d: d.__setitem__("seed", -5), r"`seed` must be an integer in \[0, 2\*\*128\) or null"),
+    (lambda d: d.__setitem__("seed", 10**400), r"`seed` must be an integer in \[0, 2\*\*128\) or null"),
+    (lambda d: d["policy"][0].__setitem__(0, d["policy"][0][0] - 1.5e-9), r"`policy` must hold non-negative rows"),
 ])
 def test_hostile_json_fields_are_refused(tmp_path, results, edit, match):
     d = _doc(results["lagrangian"])
@@ -147,3 +158,48 @@ def test_hostile_npz_members_are_refused(tmp_path, results):
     (tmp_path / "junk.npz").write_bytes(b"PK\x03\x04 not a zip")
     with pytest.raises(ValueError, match="not a readable .npz archive"):
         PGResult.load(tmp_path / "junk.npz")
+
+
+def test_a_certificate_must_be_about_the_results_own_policy(tmp_path, results):
+    """Regression (the PG review): a saved epigraph result whose policy was swapped for a violating one
+    loaded with its "meets" certificate (about the original policy), and `save_policy` then wrote the
+    violating policy; an edited verdict or threshold also loaded. The certificate must be about the
+    result's policy (the canonical form certify stores) and its seal must match its content."""
+    r = results["epigraph"]
+    assert r.certificate is not None
+    d = _doc(r)
+    S, A = len(d["policy"]), len(d["policy"][0])
+    other = np.eye(A)[np.arange(S) % A][::-1]
+    d["policy"] = other.tolist()
+    d["theta"] = np.where(other > 0, 0.0, -708.0).tolist()
+    p = tmp_path / "swapped.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="`certificate` is about another policy than the result's `policy`"):
+        PGResult.load(p)
+    d = _doc(r)
+    d["certificate"] = d["certificate"].replace('"verdict":"meets"', '"verdict":"violates"')
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="`certificate`: its seal does not match its content"):
+        PGResult.load(p)
+
+
+def test_npz_meta_is_counted_before_it_is_parsed(tmp_path, results):
+    """Regression (the PG review): a 73 KB .npz whose `meta` held 3 million empty lists took 366 MB and 4.6 s to
+    load; the meta text is now counted before parsing, as every JSON the toolkit reads."""
+    r = results["lagrangian"]
+    r.save(tmp_path / "r.npz")
+    import zipfile
+
+    with zipfile.ZipFile(tmp_path / "r.npz") as z:
+        members = {i.filename: z.read(i) for i in z.infolist()}
+    meta = json.loads(str(np.load(tmp_path / "r.npz")["meta"]))
+    meta["epigraph"] = {"trace": "@@"}
+    text = json.dumps(meta).replace('"@@"', "[" + ",".join(["[]"] * 1_500_000) + "]")
+    buf = io.BytesIO()
+    np.save(buf, np.array(text))
+    members["meta.npy"] = buf.getvalue()
+    with zipfile.ZipFile(tmp_path / "bad.npz", "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    with pytest.raises(ValueError, match="member `meta` holds about 1,500,0.. JSON arrays and objects, more than"):
+        PGResult.load(tmp_path / "bad.npz")
