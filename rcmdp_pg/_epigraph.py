@@ -191,7 +191,7 @@ def _train_mc(model: RCMDP, robust: bool, iterations: int, config: PGConfig, gen
 
     work = model if robust else model.replace(ambiguity=L1Ball(0.0))
     S, A = model.S, model.A
-    d0 = model.budget
+    d0 = model.budget - max(config.budget_margin, 0.0)  # trained against d0 - margin, certified against d0
     lo_box, hi_box = full_box(S, A)
     sol_d = box_pi(work, work.constraint_costs, lo_box, hi_box)
     sol_c = box_pi(work, work.costs, lo_box, hi_box)
@@ -265,6 +265,8 @@ def _train_mc(model: RCMDP, robust: bool, iterations: int, config: PGConfig, gen
     extra = {"status": "mc-bisection", "b_lo": b_lo, "b_hi": b_hi, "feasible": bool(meets), "trace": steps,
              "lower_bound": float(sol_c.lower(work)), "lower_source": "robust-mdp" if robust else "mdp",
              "method": "epigraph-bisection+projected-mc-gradient"}
+    if config.budget_margin > 0.0:
+        extra["training_budget"] = float(d0)
     return pol, cert, extra, stopped
 
 

@@ -345,6 +345,23 @@ def test_a_margin_that_makes_the_training_budget_infeasible_still_certifies_agai
             and f"certified: {r.certificate.verdict}" in err), err
 
 
+def test_the_monte_carlo_epigraph_trains_against_d0_minus_the_margin():
+    """Regression (the PG review, from the code): the Monte Carlo epigraph ignored `budget_margin` (its
+    F_b used d0). Every recorded F is max(vhat - b, kappa (uhat - (d0 - margin))) of its own estimates."""
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.1, 0.9]]])
+    m = RCMDP(transitions=P, costs=[[1.0, 2.0], [3.0, 0.5]], constraint_costs=[[0.0, 1.0], [1.0, 0.0]], budget=3.0,
+              gamma=0.9, initial=[1.0, 0.0], ambiguity=L1Ball(0.2))
+    margin = 0.7
+    r = train(m, variant="robust-constrained", algorithm="epigraph", gradient="monte-carlo", iterations=40, rng=0,
+              config=PGConfig(budget_margin=margin, batch_size=8))
+    h = r.history
+    kappa = float(np.max(np.abs(m.costs))) / float(np.max(np.abs(m.constraint_costs)))
+    want = np.maximum(h["vhat"] - h["b"], kappa * (h["uhat"] - (m.budget - margin)))
+    assert np.array_equal(h["F"], want), np.max(np.abs(h["F"] - want))
+    assert r.epigraph["training_budget"] == m.budget - margin
+    assert r.certificate is not None and float(r.certificate.threshold) == m.budget
+
+
 def test_time_limit_is_not_spent_on_the_kernels_compilation(stall_model, monkeypatch):
     """A cold numba cache once made a 12 s budget end at the first threshold (inventory: vhat 91.6, not -256.34).
 
