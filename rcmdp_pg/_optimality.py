@@ -372,7 +372,8 @@ class OptimalityReport:
             f"optimality check: {'OK' if self.ok else 'FAILED'} ({self.seconds:.2f} s)",
             f"  feasibility (proof): uhat = {self.uhat:.10g} in [{self.uhat_bracket[0]:.10g}, {self.uhat_bracket[1]:.10g}]"
             f" vs d0 = {self.budget:.10g}: {'meets' if self.feasible else 'VIOLATES'}"
-            f" (relative slack {self.slack:.3g}, {'active' if self.active else 'inactive'})",
+            f" (relative slack {self.slack:.3g} of the scale V_u = {self.scales['V_u']:.3g}, "
+            f"{'active' if self.active else 'inactive'})",
             f"  objective (proof): vhat = {self.vhat:.10g} in [{self.vhat_bracket[0]:.10g}, {self.vhat_bracket[1]:.10g}]",
             f"  stationarity (local test, floats): predicted first-order decrease {self.decrease:.3g} of the value scale"
             f" (tolerance {t['stat_tol']:.3g}); full step changes vhat by {self.predicted['cost']:.4g}"
