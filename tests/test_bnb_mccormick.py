@@ -219,7 +219,7 @@ def test_reference_optimum_with_mccormick_checks_and_round_trips(tmp_path):
     m = binding_instance(2, S=3, A=2, frac=0.4)
     with pytest.raises(ValueError, match="`mccormick` must be a bool or None"):
         reference_optimum(m, time_limit=1, mccormick="yes")
-    r = reference_optimum(m, time_limit=8, mccormick=True, tol=1e-9)
+    r = reference_optimum(m, time_limit=4, mccormick=True, tol=1e-9)
     assert r.check(m), r
     pf = r.lower_proof
     if r.method == "lagrangian+mccormick+bnb" and pf is not None and pf.mc_data is not None:
@@ -227,7 +227,7 @@ def test_reference_optimum_with_mccormick_checks_and_round_trips(tmp_path):
     save_reference(r, tmp_path / "r.npz")
     r2 = load_reference(tmp_path / "r.npz", model=m)
     assert r2.check(m)
-    off = reference_optimum(m, time_limit=8, mccormick=False, tol=1e-9)
+    off = reference_optimum(m, time_limit=4, mccormick=False, tol=1e-9)
     assert off.method != "lagrangian+mccormick+bnb"
     assert r.lower <= off.upper + 1e-9 and off.lower <= r.upper + 1e-9  # the two brackets overlap
 
