@@ -225,3 +225,21 @@ def test_fused_check_normalises_like_the_other_routes():
         pn, valn = r.worst_case(Pn, v, amb, method="numpy")
         np.testing.assert_allclose(val, valn, rtol=0, atol=1e-15)
         assert amb.contains(p, Pn, tol=1e-15).all()
+
+
+@pytest.mark.parametrize("scale", [1e-9, 1e-12, 1e9])
+def test_weighted_routes_are_scale_free_in_the_weights(scale):
+    """Regression (a differential review): with every weight 1e-9 (the set of L1Ball(psi / 1e-9)), the
+    numpy route (HiGHS) returned a row 7% below the worst case, and the lp route (Clarabel) on a batch of
+    rows the whole simplex, 22 times outside the ball: their tolerances are absolute. Rows are now solved
+    with weights scaled by a power of two to order 1, so every route gives the L1 ball's answer."""
+    rng = np.random.default_rng(11)
+    P = rng.dirichlet(np.ones(5) * 0.4, size=6)
+    v = rng.normal(size=5)
+    psi = rng.uniform(0.02, 1.2, size=6)
+    amb = r.WeightedL1Ball(psi * scale, weights=np.full((6, 5), scale))
+    ref = r.worst_case(P, v, r.L1Ball(psi))[1]
+    for method, tol in (("fast", 1e-12), ("numpy", 1e-9), ("lp", 1e-7)):
+        p, val = r.worst_case(P, v, amb, method=method)
+        assert np.allclose(val, ref, rtol=0, atol=tol * np.ptp(v)), (method, val, ref)
+        assert np.all(np.abs(p - P).sum(axis=1) <= psi * (1 + 1e-6) + 1e-9), (method, np.abs(p - P).sum(axis=1), psi)

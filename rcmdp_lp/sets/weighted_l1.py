@@ -122,10 +122,12 @@ class WeightedL1Ball(AmbiguitySet):
 
     def lp_constraints(self, cp, p, P, psi, W):
         t = cp.Variable(P.shape, nonneg=True)
-        return [p - P <= t, P - p <= t, cp.sum(cp.multiply(W, t), axis=1) <= psi]
+        Wu, psiu, _ = unit_weights(W, psi)  # the same set, with weights of order 1 (solver tolerances are absolute)
+        return [p - P <= t, P - p <= t, cp.sum(cp.multiply(Wu, t), axis=1) <= psiu]
 
     def lp_dual_constraints(self, cp, z, alpha, diff, P, psi, W):
-        return _l1_dual_constraints(cp, z, alpha, diff, P, psi, W, self.support_only)
+        Wu, psiu, _ = unit_weights(W, psi)  # an equivalent dual (its budget multiplier scales with s)
+        return _l1_dual_constraints(cp, z, alpha, diff, P, psiu, Wu, self.support_only)
 
     # -- exact, builder -----------------------------------------------------------
     def exact_bound_and_kernel(self, X, v, vq):
@@ -232,6 +234,22 @@ def _radius_zero_lam(P: np.ndarray, v: np.ndarray, W: np.ndarray, support_only: 
     return lam * (1.0 + 16 * np.finfo(float).eps)
 
 
+def unit_weights(W: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(W / s, psi / s, s)`` per row, ``s`` the power of two with ``max_i W[r, i] / s`` in ``[1/2, 1)``.
+
+    The set ``sum_i w_i |p_i - pbar_i| <= psi`` is the same for every ``s > 0``, and a power of two changes
+    no float (away from the ends of the range). Solvers' tolerances are absolute, so weights of ``1e-9``
+    with a radius of ``1e-10`` were below them: HiGHS and Clarabel returned rows that were not the worst
+    case (a relative error of 7%) or left the ball 22 times over. A row of zero weights is left as it is
+    (``s = 1``). The budget's multiplier of the scaled row is ``s`` times the original's.
+    """
+    W = np.asarray(W, dtype=np.float64)
+    psi = np.asarray(psi, dtype=np.float64)
+    top = W.max(axis=-1)
+    e = np.where(top > 0, np.frexp(np.where(top > 0, top, 1.0))[1], 0)
+    return np.ldexp(W, -e[..., None]), np.ldexp(psi, -e), np.ldexp(np.ones_like(top), e)
+
+
 def weighted_l1_worst(
     P: np.ndarray, v: np.ndarray, psi: np.ndarray, W: np.ndarray, support_only: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -267,7 +285,9 @@ def weighted_l1_worst(
     if rows.size == 0:
         return p_out, lam_out
     rad = np.minimum(psi[rows], 2.0 * W[rows].max(axis=1))
-    p, lam = _weighted_l1_highs(P[rows], (v - mid) / half, rad, W[rows], support_only)
+    Wu, radu, scale = unit_weights(W[rows], rad)  # weights of order 1: HiGHS' tolerances are absolute
+    p, lam = _weighted_l1_highs(P[rows], (v - mid) / half, radu, Wu, support_only)
+    lam = lam / scale  # the multiplier of w.t <= psi from that of (w / s).t <= psi / s
     # HiGHS meets `t >= |p - pbar|` to its absolute tolerance (about 1e-9), which large weights magnify: with
     # w ~ 7e5 and psi ~ 1e-6 a row left the ball 2.7 times over (the 2026-12-17 cross-check). A row beyond its
     # radius is pulled back towards pbar (a convex combination: still a distribution) onto the radius.
