@@ -235,18 +235,21 @@ def _radius_zero_lam(P: np.ndarray, v: np.ndarray, W: np.ndarray, support_only: 
 
 
 def unit_weights(W: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(W / s, psi / s, s)`` per row, ``s`` the power of two with ``max_i W[r, i] / s`` in ``[1/2, 1)``.
+    """``(W / s, psi / s, s)`` per row: rows whose largest weight is below 1/2 scaled up by the power of two
+    ``1 / s`` that brings it into ``[1/2, 1)``; other rows as they are (``s = 1``).
 
     The set ``sum_i w_i |p_i - pbar_i| <= psi`` is the same for every ``s > 0``, and a power of two changes
     no float (away from the ends of the range). Solvers' tolerances are absolute, so weights of ``1e-9``
     with a radius of ``1e-10`` were below them: HiGHS and Clarabel returned rows that were not the worst
-    case (a relative error of 7%) or left the ball 22 times over. A row of zero weights is left as it is
-    (``s = 1``). The budget's multiplier of the scaled row is ``s`` times the original's.
+    case (a relative error of 7%) or left the ball 22 times over. Large weights are not scaled down: that
+    would put a small radius below the tolerances instead (weights of ``1e6`` and a radius of ``1e-6``: the
+    movable mass, ``1e-12``, is what the solvers cannot resolve either way, and the numpy route's pull back
+    onto the radius handles it). The budget's multiplier of the scaled row is ``s`` times the original's.
     """
     W = np.asarray(W, dtype=np.float64)
     psi = np.asarray(psi, dtype=np.float64)
     top = W.max(axis=-1)
-    e = np.where(top > 0, np.frexp(np.where(top > 0, top, 1.0))[1], 0)
+    e = np.where(top > 0, np.minimum(np.frexp(np.where(top > 0, top, 1.0))[1], 0), 0)
     return np.ldexp(W, -e[..., None]), np.ldexp(psi, -e), np.ldexp(np.ones_like(top), e)
 
 
