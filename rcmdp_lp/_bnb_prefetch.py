@@ -8,7 +8,7 @@ tree's certificates in the order the search makes them, from the root down, whil
 then beside the replay. The replay takes each value from it when it is there and computes it itself when
 it is not (:meth:`Prefetch.get`: an item still queued is taken back from the worker, so nothing is
 computed twice). ``Reference.check`` uses it the same way for a kept tree
-(:func:`rcmdp_lp._bnb_proof.prefetch_proof`, deepest certificates first).
+(:func:`rcmdp_lp._bnb_proof.proof_items`, deepest certificates first).
 
 The worker is trusted with proofs, so it must run *this* process's code:
 

@@ -464,7 +464,7 @@ def _verify(model: Any, proof: LowerProof, checkers: Any, target: float | None, 
         if chk is None or box != i or not math.isnan(p.cert_lam[j]):
             return None
         key = ("prune", j)
-        if key not in exact and pre is not None and k == -1 and box == i:
+        if key not in exact and pre is not None and k == -1:
             top_up()
             v = pre.get(m_c + j, wait_left())
             if v is not None:

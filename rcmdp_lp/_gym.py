@@ -427,11 +427,9 @@ def from_gymnasium(
         unvisited = (n == 0) & ~table.terminal[:, None]
         if unvisited.any():  # as rcmdp_lp.estimate warns
             s0, a0 = (int(i) for i in np.argwhere(unvisited)[0])
+            what = "a uniform nominal and radius 2 (the whole simplex)" if radius is None else "a uniform nominal"
             warnings.warn(f"{int(unvisited.sum())} of {int((~table.terminal).sum()) * A} non-terminal (s, a) pairs "
-                          f"have no samples (first: ({s0}, {a0})); they get a uniform nominal and radius 2 (the whole "
-                          f"simplex)" if radius is None else f"{int(unvisited.sum())} non-terminal (s, a) pairs have "
-                          f"no samples (first: ({s0}, {a0})); they get a uniform nominal", UnvisitedPairWarning,
-                          stacklevel=2)
+                          f"have no samples (first: ({s0}, {a0})); they get {what}", UnvisitedPairWarning, stacklevel=2)
         psi = (np.asarray(hoeffding_radius(n, S, A, d_conf), dtype=np.float64) if radius is None else
                _radius(radius, S, A))
     psi = np.where(known, 0.0, psi)

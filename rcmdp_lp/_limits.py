@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["MAX_FILE_BYTES", "kernel_entries_of", "read_regular", "check_regular", "rational_digit_limit", "model_bits",
-           "InputTooLarge", "unique_keys", "certificate_count_error", "policy_count_error", "json_cost_error", "JSON_BYTES_PER_BYTE"]
+           "InputTooLarge", "unique_keys", "containers_outside_strings", "certificate_count_error",
+           "policy_count_error", "json_cost_error", "JSON_BYTES_PER_BYTE"]
 
 #: Default cap on the bytes read from one file (model JSON, policy, certificate): 256 MiB.
 MAX_FILE_BYTES = 256 * 2**20
@@ -89,6 +90,21 @@ def json_cost_error(text: str | bytes, *, slack: int = 64 * 2**20) -> str | None
 #: A JSON string literal without escapes, for counting what lies outside strings (linear: each match
 #: consumes its text, and only the last, unmatched quote scans to the end).
 _STRINGS = re.compile(r'"[^"]*"')
+
+
+#: One escape (a backslash and the character after it): removed before strings are matched.
+_ESCAPE = re.compile(r"\\.", re.S)
+
+
+def containers_outside_strings(text: str) -> int:
+    """The JSON arrays and objects of ``text`` outside its strings, counted in linear time.
+
+    Escapes are removed first (each match consumes two characters), so that :data:`_STRINGS` sees strings
+    without escapes; an escape-aware string pattern would rescan to the end from every quote of an
+    unterminated string, quadratic in hostile text (80,000 escaped quotes: 112 s).
+    """
+    bare = _STRINGS.sub('""', _ESCAPE.sub("", text))
+    return bare.count("[") + bare.count("{")
 
 
 def policy_count_error(text: str, S: int, A: int) -> str | None:

@@ -920,7 +920,7 @@ def _sparse_sides(model, ev, bellman, listed, Npsi, Dpsi, Nu, Du, Nw, Dw, N0, D0
         fails.append(f"upper side: stored upper {float(upper)!r} is not p0 . u = {float(pu)!r} "
                      f"(by {_differ(upper, pu)})")
     # ---- lower side: every witness row exactly in its ball, w <= T^pi_K w
-    Kptr, Kidx, NK, DK = _sv.read_kernel(ev.get("kernel_csr"), S, A, int(Pidx.size) + S * A)
+    Kptr, Kidx, NK, DK = _sv.read_kernel(ev.get("kernel_csr"), S, A, kernel_entries_of(model))
     if (NK < 0).any():
         fails.append(f"kernel: negative entries in {len(set(np.repeat(np.arange(S * A), np.diff(Kptr))[np.asarray(NK < 0, dtype=bool)].tolist()))} row(s)")
     sums = _sv._rowsum(NK, Kptr)

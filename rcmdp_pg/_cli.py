@@ -180,9 +180,8 @@ def run(args: argparse.Namespace) -> int:
                    f"{result.seconds:.2f} s")
         if epi.get("status") == "infeasible":
             tb = epi.get("training_budget")
-            summary += (f", no policy meets d0 = {model.budget:.6g} (its lower bound on min uhat exceeds it)" if tb is None
-                        else f", no policy meets the training budget d0 - margin = {tb:.6g} (its lower bound on min "
-                             f"uhat exceeds it)")
+            which = f"d0 = {model.budget:.6g}" if tb is None else f"the training budget d0 - margin = {tb:.6g}"
+            summary += f", no policy meets {which} (its lower bound on min uhat exceeds it)"
         elif epi.get("vhat") is not None and epi.get("uhat") is not None:  # exact: the final policy's values
             summary += f", vhat = {float(epi['vhat']):.6g}, uhat = {float(epi['uhat']):.6g} (d0 = {model.budget:.6g})"
         elif result.iterations:  # Monte Carlo: the last iterate's estimates

@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -304,14 +303,13 @@ def _finite_array(x: Any, name: str, ndim: int) -> np.ndarray:
 #: Most JSON arrays and objects outside strings in an ``.npz`` result's ``meta`` (its configuration and the
 #: epigraph summary, one small object per bisection step; the certificate is one string): far beyond any run.
 MAX_META_CONTAINERS = 100_000
-#: A JSON string with escapes (the certificate inside ``meta`` is one): matched in linear time.
-_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
 
 
 def _meta_count_error(text: str) -> str | None:
-    """Why ``meta`` would cost too much to parse, judged before parsing; None if it would not."""
-    bare = _JSON_STRING.sub('""', text)
-    n = bare.count("[") + bare.count("{")
+    """Why ``meta`` would cost too much to parse, judged before parsing (in linear time); None if it would not."""
+    from rcmdp_lp._limits import containers_outside_strings
+
+    n = containers_outside_strings(text)
     if n > MAX_META_CONTAINERS:
         return (f"about {n:,} JSON arrays and objects, more than the {MAX_META_CONTAINERS:,} a result's "
                 f"configuration and epigraph summary hold (refused before parsing)")

@@ -203,3 +203,36 @@ def test_npz_meta_is_counted_before_it_is_parsed(tmp_path, results):
             z.writestr(name, data)
     with pytest.raises(ValueError, match="member `meta` holds about 1,500,0.. JSON arrays and objects, more than"):
         PGResult.load(tmp_path / "bad.npz")
+
+
+def test_the_meta_count_is_linear_and_counts_only_what_json_parses():
+    """Regression (the final read-through): the escape-aware string pattern of the first version rescanned to
+    the end from every quote of an unterminated string: 80,000 escaped quotes took 112 s. Escapes are now
+    removed first; the count equals the containers json.loads builds, strings with brackets and escapes
+    included."""
+    import time
+
+    from rcmdp_lp._limits import containers_outside_strings
+
+    t = time.perf_counter()
+    containers_outside_strings('"' + '\\"' * 400_000)
+    assert time.perf_counter() - t < 2.0  # about 0.04 s; the old pattern: hours
+
+    def count(x):
+        return (1 + sum(count(v) for v in (x.values() if isinstance(x, dict) else x))) if isinstance(x, (dict, list)) else 0
+
+    rng = np.random.default_rng(3)
+    pieces = ["[", "{", "]", "}", '"', "\\", "x", "\\\\", '\\"']
+    for _ in range(200):
+        def value(depth):
+            k = rng.integers(4) if depth < 4 else 3
+            if k == 0:
+                return [value(depth + 1) for _ in range(rng.integers(3))]
+            if k == 1:
+                return {f"k{i}": value(depth + 1) for i in range(rng.integers(3))}
+            if k == 2:
+                return "".join(rng.choice(pieces, size=rng.integers(6)))
+            return float(rng.integers(9))
+        doc = value(0)
+        text = json.dumps(doc)
+        assert containers_outside_strings(text) == count(doc), text
