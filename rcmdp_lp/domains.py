@@ -474,7 +474,7 @@ def inventory(
     References
     ----------
     docs/domains.md (parameters after Behzadian, Russel and Petrik 2019);
-    the paper, Section 5.
+    the paper, Section 4.
 
     Examples
     --------

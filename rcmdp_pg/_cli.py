@@ -32,7 +32,8 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "train",
         help="train a policy by (robust-constrained) policy gradient",
-        description="Robust-constrained policy gradient (the paper's Algorithm 1) on MODEL; "
+        description="Train a policy on MODEL: the epigraph solver for the constrained variants (the default, "
+        "--algorithm auto), the Lagrangian policy gradient, or the paper's Algorithm 1 as printed (--algorithm paper); "
         "writes a PGResult (.json or .npz) and optionally the policy file that 'rcmdp certify' takes.",
     )
     p.add_argument("model", metavar="MODEL", help="model file (.json, see 'rcmdp evaluate --help')")

@@ -152,7 +152,8 @@ def register(subparsers: Any) -> None:
         "demo", help="run the paper's inventory study (the main job; < 5 min, --quick < 60 s)",
         description="Run the paper's inventory-management study end to end on the embedded default configuration "
         "(S = 20, n = 100 samples per (s, a), delta = 0.9 in the paper's Hoeffding formula, gamma = 0.99): train the "
-        "four policy-gradient variants, evaluate them exactly and by simulation, certify the budget, and write "
+        "paper's three variants, a non-robust constrained baseline and three comparison rows of the robust-constrained "
+        "variant (seven rows; the constrained ones by the epigraph solver unless the row names another algorithm), evaluate them exactly and by simulation, certify the budget, and write "
         "figures, tables and policies. Prints a short table; the full table, the figures and every number go "
         f"to the output directory (default {_default_out('demo')}, ignored by git; --out DIR to choose).",
     )

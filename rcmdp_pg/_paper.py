@@ -1,6 +1,6 @@
 """The paper's Algorithm 1 as printed, with only its four slips fixed (docs/policy_gradient.md).
 
-Algorithm 1 of the paper (Section 3.3) is episodic Monte Carlo: per
+Algorithm 1 of the paper (Section 3.2) is episodic Monte Carlo: per
 iteration ``k`` ONE trajectory of ``T`` steps is simulated under a worst-case
 kernel, then a backward loop over ``t = T-1, ..., 0`` accumulates the
 discounted cost-to-go ``g`` and constraint-to-go ``h`` and, at every step,
@@ -15,7 +15,7 @@ with ``grad log pi(a_t|s_t)`` recorded during the forward pass (at the
 episode's ``theta``), raw (unscaled) steps ``zeta2(k) = a / (k+1)^a_power``,
 ``zeta1(k) = b / (k+1)^b_power``, no damping, no batch, no natural
 gradient. The next states are drawn from ONE worst-case kernel shared by
-both terms (the paper's Section 3.2 simplification; the worst case of the
+both terms (the paper's Section 3.1 simplification; the worst case of the
 cost, line 9 of the algorithm), fix 3: the *argmax* of ``p . v`` over the
 ambiguity set. ``adversary="separate"`` is the same loop with each term's
 own worst case (two trajectories per iteration, the cost terms from the

@@ -440,9 +440,12 @@ class SweepResult:
 
         ``nonrobust_higher_return``: the non-robust unconstrained policy's exact
         true-model return exceeds both robust policies'; ``rc_beats_ru``:
-        robust-constrained's exceeds robust-unconstrained's; ``rc_meets``: the
-        robust-constrained certificate says "meets" d0.
+        robust-constrained's exceeds robust-unconstrained's (by more than
+        rounding, :func:`rcmdp_pg.study._common._clearly_above`: a tie is not
+        higher); ``rc_meets``: the robust-constrained certificate says "meets" d0.
         """
+        from .study._common import _clearly_above
+
         by: dict[tuple[str, int], dict[str, dict]] = {}
         for r in self.records:
             by.setdefault((r["spec"]["domain"], r["spec"]["seed"]), {})[r["spec"]["variant"]] = r
@@ -452,8 +455,8 @@ class SweepResult:
                 continue
             a, b, c = (-vs[v]["true_cost"] for v in ("nonrobust-unconstrained", "robust-unconstrained",
                                                      "robust-constrained"))
-            rows.append({"domain": dom, "seed": seed, "nonrobust_higher_return": bool(a > b and a > c),
-                         "rc_beats_ru": bool(c > b), "rc_meets": vs["robust-constrained"]["verdict"] == "meets",
+            rows.append({"domain": dom, "seed": seed, "nonrobust_higher_return": _clearly_above(a, b, c),
+                         "rc_beats_ru": _clearly_above(c, b), "rc_meets": vs["robust-constrained"]["verdict"] == "meets",
                          "return_nu": a, "return_ru": b, "return_rc": c})
         return rows
 

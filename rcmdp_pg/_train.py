@@ -399,8 +399,9 @@ def train(
     model : RCMDP
     variant : {"nonrobust-unconstrained", "robust-unconstrained", "robust-constrained", "nonrobust-constrained"}
         Nonrobust variants use the nominal kernel; unconstrained variants keep
-        ``lam = 0``. ``"robust-constrained"`` is the paper's method, its
-        adversary chosen by ``config.adversary``.
+        ``lam = 0``. ``"robust-constrained"`` is the paper's problem (worst-case
+        cost subject to the worst-case constraint), solved by ``config.algorithm``;
+        for the Lagrangian methods its adversary is chosen by ``config.adversary``.
     gradient : {"exact", "monte-carlo"}, default "exact"
         ``"exact"``: exact values and Danskin gradients through
         :mod:`rcmdp_lp` (below). ``"monte-carlo"``: Algorithm 1, batched.
@@ -468,7 +469,8 @@ def train(
     ``"separate"`` rolls out one batch under each kernel (cost returns from
     the first, constraint returns from the second). The backward pass
     computes ``g`` and ``h`` as printed. Deviations from the printed
-    pseudo-code (docs/policy_gradient.md, each a slip of the printed version):
+    pseudo-code (docs/policy_gradient.md; 1-4 are slips of the printed version,
+    5-7 are the library's design changes):
 
     1. theta *descends* (``theta -= ...``): the problem minimises costs;
     2. lambda is projected onto ``[0, lam_max]`` after each step;

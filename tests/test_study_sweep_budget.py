@@ -134,7 +134,9 @@ def test_budget_sweep_aggregates_by_hand(tmp_path):  # ~15 s unloaded, ~50 s on 
         assert rows[(pos, "nonrobust-unconstrained")]["certified_meets"] == sum(
             a["constraint_upper"] <= b["d0"] for a, b in zip(nu, rc)) / 3
         cl = next(c for c in r.claims() if c["position"] == pos and c["row"] == "robust-constrained")
-        c2 = sum(-a["true_cost"] > -b["true_cost"] for a, b in zip(rc, ru))
+        # higher by more than rounding (a tie, e.g. at position 1 where the constraint stops binding, is not)
+        c2 = sum(-a["true_cost"] + b["true_cost"] > 1e-9 * (abs(a["true_cost"]) + abs(b["true_cost"]))
+                 for a, b in zip(rc, ru))
         assert cl["rc_beats_ru"] == c2 / 3
         assert (cl["rc_beats_ru_lo"], cl["rc_beats_ru_hi"]) == wilson_ci(c2, 3)[1:]
         # the nominal-scale baseline trains against its own budget
@@ -145,3 +147,27 @@ def test_budget_sweep_aggregates_by_hand(tmp_path):  # ~15 s unloaded, ~50 s on 
     again = budget_sweep(["river-swim"], [0, 1, 2], [0.25, 1.0], out_dir=tmp_path, **kw)
     assert not again.computed and again.rows() == r.rows()  # resumed: nothing recomputed, same statistics
     assert math.isfinite(r.seconds)
+
+
+def test_budget_sweep_claims_count_a_tie_as_not_higher():
+    """Regression (scientific review): the budget sweep's claim shares used a strict ``>``, so two copies of
+    one policy (at position 1 the constraint no longer binds and the robust-constrained row is the robust
+    unconstrained optimum) "beat" each other by rounding noise; a tie counts as not higher."""
+    from rcmdp_pg.study.budget_sweep import BudgetSweepResult
+
+    def rec(seed, variant, ret, pos=1.0):
+        return {"spec": {"domain": "garnet", "seed": seed, "budget_position": pos, "variant": variant,
+                         "algorithm": "auto"},
+                "d0": 10.0, "u_lo": 5.0, "u_hi": 14.0, "nominal_d0": 6.0, "true_cost": -ret, "robust_cost": -ret,
+                "constraint_upper": 9.0, "true_constraint": 9.0, "nominal_constraint": 9.0, "train_budget": 10.0}
+
+    r = 2.831044963822799
+    records = []
+    for seed, (nu, ru, rc) in enumerate([(r - 1.2e-14, r, r + 3e-15), (r + 1.0, r, r + 0.5)]):
+        records += [rec(seed, "nonrobust-unconstrained", nu, 0.5), rec(seed, "robust-unconstrained", ru, 0.5),
+                    rec(seed, "robust-constrained", rc)]
+    res = BudgetSweepResult(records=tuple(records), computed=(), skipped=(), backend="serial", out_dir=".",
+                            seconds=0.0, positions=(1.0,))
+    (cl,) = [c for c in res.claims() if c["row"] == "robust-constrained"]
+    # seed 0 ties everywhere (neither claim), seed 1 has clear differences (both claims)
+    assert cl["seeds"] == 2 and cl["nonrobust_higher_return"] == 0.5 and cl["rc_beats_ru"] == 0.5, cl

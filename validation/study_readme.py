@@ -53,8 +53,8 @@ def study_table(dom: str) -> str:
 
 
 def claims_table() -> str:
-    lines = ["| domain | algorithm | 1: non-robust unconstrained highest true return | 2: robust-constrained beats "
-             "robust-unconstrained | 3: certified to meet d0 |", "|---|---|---|---|---|"]
+    lines = ["| domain | algorithm | 1: non-robust unconstrained highest true return (direction) | 2: robust-constrained "
+             "beats robust-unconstrained | 3: certified to meet d0 |", "|---|---|---|---|---|"]
     for dom in DOMS:
         p = RES / f"{dom}_study.json"
         if not p.exists():
@@ -62,9 +62,11 @@ def claims_table() -> str:
         d = json.loads(p.read_text())
         by: dict = {}
         for c in d["claims"]:
-            by.setdefault(c["algorithm"], {})[c["name"].split("[")[0]] = c["holds"]
+            by.setdefault(c["algorithm"], {})[c["name"].split("[")[0]] = (c["holds"], c.get("evidence", ""))
         for alg, cs in by.items():
-            w = lambda k: "holds" if cs.get(k) else "does not hold"  # noqa: E731
+            def w(k: str, cs: dict = cs) -> str:
+                held, ev = cs.get(k, (False, ""))
+                return "holds" if held else ("does not hold (a tie)" if "(a tie)" in ev else "does not hold")
             lines.append(f"| {dom} | {alg} | {w('nonrobust_higher_return')} | "
                          f"{w('robust_constrained_beats_robust_unconstrained')} | {w('robust_constrained_meets_budget')} |")
     return "\n".join(lines) + "\n"

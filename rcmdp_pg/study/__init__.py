@@ -31,10 +31,11 @@ strengthens it with the exact tools of :mod:`rcmdp_lp`:
    the exact gradient: a documented deviation from the paper's plain
    gradient, which at ``gamma = 0.99`` stalls far from the optimum in 3000
    iterations (measured on the default data: robust-unconstrained
-   ``vhat = -279.6`` with ``direction="gradient"``, optimum ``-290.46``;
-   robust-constrained ``-115.3`` against a certified optimum in
-   ``[-257.4, -254.4]``). The paper's
-   Monte Carlo Algorithm 1 is available with ``gradient="monte-carlo"``.
+   ``vhat = -279.6`` with ``direction="gradient"``, optimum ``-290.46``).
+   The constrained variants are trained by the epigraph solver (the default
+   ``algorithm="auto"``); the paper's Algorithm 1 as printed is the
+   comparison row ``robust-constrained@paper`` (``algorithm="paper"``, Monte
+   Carlo, the library's step constants).
 4. **Evaluation** of every policy: (a) the distribution of discounted
    returns (``return = -discounted cost``) on the TRUE model over
    ``episodes`` simulated episodes of length ``T`` (truncation error at most

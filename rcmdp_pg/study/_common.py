@@ -117,6 +117,25 @@ def _meets_rounding(value: float, budget: float, *scales: float) -> bool:
     return bool(value - budget <= 1e-9 * (abs(value) + abs(budget) + s))
 
 
+#: Relative size below which two expected returns are a tie, not a win (:func:`_clearly_above`).
+RETURN_TIE_RTOL = 1e-9
+
+
+def _clearly_above(a: float, *others: float) -> bool:
+    """``a`` exceeds every one of ``others`` by more than rounding: ``a - b > 1e-9 (|a| + |b|)``.
+
+    The paper's claims compare expected returns ("higher return"); two policies that differ by rounding
+    (Garnet's non-robust and robust unconstrained policies: 2.831044963822787 against ...799, the same
+    policy to 2e-13) are a tie, which does not make one higher. A NaN never exceeds.
+    """
+    a = float(a)
+    for b in others:
+        b = float(b)
+        if not a - b > RETURN_TIE_RTOL * (abs(a) + abs(b)):
+            return False
+    return True
+
+
 def _real(v: Any, name: str, lo: float | None = None, hi: float | None = None, *, open_lo: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise ValueError(f"`{name}` must be a finite number, got {v!r}")

@@ -32,7 +32,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from .._train import MAX_ITERATIONS
-from ._common import COLORS, PAPER_DOMAINS, _meets_rounding, _norm_domain, _posint, _real
+from ._common import COLORS, PAPER_DOMAINS, _clearly_above, _meets_rounding, _norm_domain, _posint, _real
 from .budget import MAX_POSITIONS, budget_grid
 from .config import ALGORITHM_LABELS, COMPARE_ALGORITHMS, default_config
 from .stats import mean_ci, wilson_ci
@@ -253,8 +253,8 @@ class BudgetSweepResult:
             if not xs:
                 continue
             n = len(xs)
-            c1 = sum(nu[x["seed"]]["true_return"] > max(ru[x["seed"]]["true_return"], x["true_return"]) for x in xs)
-            c2 = sum(x["true_return"] > ru[x["seed"]]["true_return"] for x in xs)
+            c1 = sum(_clearly_above(nu[x["seed"]]["true_return"], ru[x["seed"]]["true_return"], x["true_return"]) for x in xs)
+            c2 = sum(_clearly_above(x["true_return"], ru[x["seed"]]["true_return"]) for x in xs)
             c3 = sum(x["certified_meets"] for x in xs)
             rec: dict[str, Any] = {"domain": dom, "position": pos, "row": row, "seeds": n}
             for name, k in (("nonrobust_higher_return", c1), ("rc_beats_ru", c2), ("rc_meets", c3)):

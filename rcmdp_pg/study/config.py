@@ -104,8 +104,8 @@ COMPARE_ALGORITHMS = ("epigraph", "lagrangian", "paper", "paper-separate")
 ALGORITHM_LABELS = {
     "epigraph": "epigraph (library default)",
     "lagrangian": "Lagrangian (library defaults)",
-    "paper": "paper Algorithm 1 as printed",
-    "paper-separate": "Algorithm 1, separate worst cases",
+    "paper": "paper Algorithm 1 as printed, library step constants",
+    "paper-separate": "Algorithm 1, separate worst cases, library step constants",
 }
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from rcmdp_lp import evaluate, robust_evaluate
 
-from ._common import LABELS, _meets_rounding
+from ._common import LABELS, _clearly_above, _meets_rounding
 from .budget import BudgetChoice
 from .config import StudyConfig
 
@@ -234,8 +234,9 @@ class StudyResult:
         ``lower``, ``upper``, ``gap``, ``status``, ``method``, ``seconds`` of
         :func:`rcmdp_lp.reference_optimum` on the estimated model with budget
         ``d0`` (a bracket on ``min vhat s.t. uhat <= d0``), and
-        ``pg_robust_cost`` / ``pg_gap_to_lower`` for the robust-constrained
-        policy; ``status = "skipped"`` when not run.
+        ``pg_robust_cost`` / ``pg_gap_to_lower`` / ``pg_algorithm`` for the
+        robust-constrained row's policy (the row named ``robust-constrained``,
+        trained by ``pg_algorithm``); ``status = "skipped"`` when not run.
     simulation : dict
         ``episodes``, ``horizon``, ``truncation_bound``, ``seed``.
     claims : tuple of Claim
@@ -304,7 +305,8 @@ class StudyResult:
             cap += (f" Reference bracket of the RCMDP optimum (worst-case cost): [{ref['lower']:.4f}, "
                     f"{ref['upper']:.4f}] ({ref['status']})")
             if "pg_robust_cost" in ref:
-                cap += f"; robust-constrained PG: {ref['pg_robust_cost']:.4f}"
+                who = f"robust-constrained row ({ref['pg_algorithm']})" if "pg_algorithm" in ref else "robust-constrained row"
+                cap += f"; {who}: {ref['pg_robust_cost']:.4f}"
             if "policy_true_return" in ref:
                 cap += (f"; the reference's certified policy has true-model return {ref['policy_true_return']:.4f} "
                         f"and worst-case constraint {ref['policy_worst_case_constraint']:.4f} "
@@ -456,10 +458,12 @@ def _claims(reports: tuple, budget: BudgetChoice) -> list[Claim]:
         who = f"the robust-constrained policy ({rc.algorithm})"
         if nu and ru:
             a, b, c = -nu.true_cost, -ru.true_cost, -rc.true_cost
-            holds = a > b and a > c
+            holds = _clearly_above(a, b, c)
             gaps = [100 * (a - x) / abs(a) for x in (b, c)]
             slight = "; both gaps are slight (<= 10%)" if max(gaps) <= 10 else (
                 "; the direction holds but a gap above 10% is not 'slight'" if holds else "")
+            if not _clearly_above(a, b) and not _clearly_above(b, a):
+                slight += "; the non-robust and robust unconstrained returns are equal to rounding (a tie)"
             out.append(Claim(
                 "nonrobust_higher_return" + tag,
                 f"the non-robust unconstrained policy has a (slightly) higher expected return on the true model than "
@@ -474,9 +478,10 @@ def _claims(reports: tuple, budget: BudgetChoice) -> list[Claim]:
             out.append(Claim(
                 "robust_constrained_beats_robust_unconstrained" + tag,
                 f"{who} has a higher expected return than the robust-unconstrained one",
-                bool(c > b),
+                bool(_clearly_above(c, b)),
                 f"exact expected returns on the true model: robust constrained {c:.3f}, robust unconstrained "
-                f"{b:.3f}; worst-case returns {-rc.robust_cost:.3f} and {-ru.robust_cost:.3f}", rc.algorithm))
+                f"{b:.3f}; worst-case returns {-rc.robust_cost:.3f} and {-ru.robust_cost:.3f}"
+                + ("" if _clearly_above(c, b) or _clearly_above(b, c) else "; equal to rounding (a tie)"), rc.algorithm))
         out.append(Claim(
             "robust_constrained_meets_budget" + tag,
             f"{who} meets the budget in the worst case",

@@ -306,6 +306,7 @@ def _run(cfg: StudyConfig, out: Path | None, prog: _Progress, timings: dict, shi
     if "robust-constrained" in trained and bracket is not None:
         rc = next(r for r in reports if r.row == "robust-constrained")
         reference["pg_robust_cost"] = rc.robust_cost
+        reference["pg_algorithm"] = rc.algorithm
         reference["pg_gap_to_lower"] = rc.robust_cost - bracket[0]
         reference["pg_gap_to_upper"] = rc.robust_cost - bracket[1]
         reference["pg_within_bracket"] = _within_bracket(rc.robust_cost, bracket, est)
