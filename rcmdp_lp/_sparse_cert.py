@@ -60,8 +60,9 @@ _NOT_DECIMAL = re.compile(r"[^0-9 \-]")
 def sparse_supported(amb: Any) -> bool:
     """True when certificates of a sparse model with this ambiguity set are built (and verified).
 
-    The set declares it (``exact_csr``, with its ``exact_rows_csr``); the
-    verifier checks the kinds it knows itself (``_sparse_verify.SPARSE_KINDS``).
+    The set declares it (``exact_csr``, with its ``exact_rows_csr`` and the
+    verifier's hooks ``verify_row_values_csr`` / ``verify_outside_csr``,
+    which :func:`rcmdp_lp.sets.register` requires).
     """
     return amb.rectangularity == "sa" and bool(amb.exact_csr) and not amb.needs_multipliers
 
@@ -430,20 +431,20 @@ def certify_sparse(model: Any, pi: np.ndarray, *, which: str, thr: Fraction | No
 
 
 def _float_robust_values(model: Any, pi: np.ndarray, which: str) -> np.ndarray:
-    """Step 1: float adversary policy iteration on the CSR rows (Krylov solves).
+    """Step 1: float adversary policy iteration on the CSR rows (sparse solves), with the set's own worst
+    rows (:func:`rcmdp_lp._adversary.best_response`), run until no row gains more than 64 ulps of the values.
 
     A small model (``S*A*S <= _DENSE_VIEW_MAX = 2**18``) is evaluated on its dense view, which is
     faster there (the float values only seed the exact repair).
     """
-    from ._sparse_float import l1_adversary_pi
+    from ._evaluate import robust_evaluate
 
     if model.S * model.A * model.S <= _DENSE_VIEW_MAX:
-        from ._evaluate import robust_evaluate
-
         return np.asarray(robust_evaluate(model.to_dense(), pi, which=which, method="pi").values)
+    from ._adversary import best_response
 
-    v, _, _ = l1_adversary_pi(model, pi, model.stage_costs(which))
-    return v
+    v, _, _ = best_response(model, pi, model.stage_costs(which), rtol=64 * np.finfo(float).eps)
+    return np.asarray(v)
 
 
 def _exact_dense(model: Any, pi: np.ndarray, which: str, K: RationalCSR, thr: Fraction) -> dict[str, Any]:

@@ -13,9 +13,10 @@ Checks provided:
   sizes first, then the rationals);
 - :func:`l1_values`: the exact ``max_{p in set_r} p . u`` of every L1 ball
   around a sparse nominal row (the greedy of docs/sets.md, with the exact
-  order of ``u``);
+  order of ``u``), :meth:`rcmdp_lp.L1Ball.verify_row_values_csr`;
 - :func:`kernel_l1_excess`: the exact L1 distance of every witness row to its
-  exact nominal row, over the union of the two supports;
+  exact nominal row, over the union of the two supports,
+  :meth:`rcmdp_lp.L1Ball.verify_outside_csr`;
 - :func:`kernel_values`: ``K_r . w`` exactly.
 """
 
@@ -26,10 +27,23 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SPARSE_KINDS", "read_kernel", "l1_values", "kernel_l1_excess", "kernel_values", "off_support"]
+__all__ = ["checks_sparse", "sparse_kinds", "read_kernel", "l1_values", "kernel_l1_excess", "kernel_values",
+           "off_support"]
 
-#: Set kinds whose sparse certificates this verifier checks.
-SPARSE_KINDS = ("l1",)
+
+def checks_sparse(amb: Any) -> bool:
+    """True when this verifier checks certificates of sparse models with the set ``amb``: an s,a-rectangular
+    set without multipliers that declares exact sparse rows (``exact_csr``; :func:`rcmdp_lp.sets.register`
+    refuses one without its verifier hooks ``verify_row_values_csr`` and ``verify_outside_csr``, which this
+    module's L1 checks implement for :class:`rcmdp_lp.L1Ball`)."""
+    return amb.rectangularity == "sa" and bool(amb.exact_csr) and not amb.needs_multipliers
+
+
+def sparse_kinds() -> tuple[str, ...]:
+    """The registered set kinds whose sparse certificates are checked (:func:`checks_sparse`)."""
+    from .sets import registered
+
+    return tuple(k for k, c in registered().items() if checks_sparse(c))
 
 
 def _v():

@@ -752,9 +752,9 @@ def _check(model: RCMDP, text: str | bytes, fails: list[str], expected: np.ndarr
     amb = model.ambiguity
     sparse = model.is_sparse  # CSR rows: rcmdp_lp._sparse_verify
     if sparse:
-        if amb.rectangularity != "sa" or amb.kind not in _sv.SPARSE_KINDS or amb.needs_multipliers:
-            raise _Malformed(f"certificates of sparse models are checked for L1Ball only, the model has "
-                             f"{type(amb).__name__}")
+        if not _sv.checks_sparse(amb):
+            raise _Malformed(f"certificates of sparse models are checked for the sets with exact sparse rows "
+                             f"(kinds {', '.join(_sv.sparse_kinds())}), the model has {type(amb).__name__}")
         if ev.get("kernel_csr") is None:
             raise _Malformed("`evidence.kernel_csr` is required for a model with sparse transitions")
     elif ev.get("kernel_csr") is not None:
@@ -911,8 +911,8 @@ def _sparse_sides(model, ev, bellman, listed, Npsi, Dpsi, Nu, Du, Nw, Dw, N0, D0
     if Npsi.size != S * A:
         Npsi = np.broadcast_to(Npsi, (S * A,)).copy()
     # ---- upper side: T^pi u <= u, the inner maximum by the exact greedy on CSR rows
-    num, one = _sv.l1_values(Pptr, Pidx, NP, Npsi, Dpsi, Nu, amb.support_only)
-    bad = bellman(num, one, Du, Nu, Du)
+    num, drow, dglob = amb.verify_row_values_csr(Pptr, Pidx, NP, Npsi, Dpsi, Nu, Du, S, A)
+    bad = bellman(num, drow, dglob, Nu, Du)
     if any(bad):
         fails.append(f"upper side: T^pi u <= u fails in {sum(bad)} state(s): {listed(bad)}")
     pu = _Q(int(N0.dot(Nu)), D0 * Du)
@@ -927,7 +927,7 @@ def _sparse_sides(model, ev, bellman, listed, Npsi, Dpsi, Nu, Du, Nw, Dw, N0, D0
     off = np.asarray(sums != DK, dtype=bool)
     if off.any():
         fails.append(f"kernel: {int(off.sum())} row(s) do not sum to exactly 1 (first row {int(np.argmax(off))})")
-    out = _sv.kernel_l1_excess(Pptr, Pidx, NP, Kptr, Kidx, NK, DK, Npsi, Dpsi)
+    out = np.asarray(amb.verify_outside_csr(Pptr, Pidx, NP, Kptr, Kidx, NK, DK, Npsi, Dpsi, S, A), dtype=bool)
     if out.any():
         fails.append(f"kernel: {int(out.sum())} row(s) lie outside their {amb.kind} ball (first row {int(np.argmax(out))})")
     if amb.support_only:

@@ -121,15 +121,18 @@ def test_sparse_other_sets_refused():
 
 
 def test_sets_declare_their_exact_csr_rows_and_the_verifier_knows_them():
-    """Which sets certify sparse models is the set's own declaration (``exact_csr`` + ``exact_rows_csr``), and
-    every such kind is one the independent verifier checks; the others refuse with a ValueError."""
-    from rcmdp_lp._sparse_verify import SPARSE_KINDS
+    """Which sets certify sparse models is the set's own declaration (``exact_csr`` with the builder's
+    ``exact_rows_csr`` and the verifier's ``verify_row_values_csr`` / ``verify_outside_csr``), and every such
+    kind is one the independent verifier checks; the others refuse with a ValueError."""
+    from rcmdp_lp._sparse_verify import checks_sparse, sparse_kinds
     from rcmdp_lp.sets import AmbiguitySet, registered
 
     declared = [c for c in registered().values() if c.exact_csr]
-    assert [c.kind for c in declared] == ["l1"], declared
+    assert [c.kind for c in declared] == ["l1"] and sparse_kinds() == ("l1",), declared
     for c in declared:
-        assert c.kind in SPARSE_KINDS and c.exact_rows_csr is not AmbiguitySet.exact_rows_csr, c
+        assert checks_sparse(c) and c.exact_rows_csr is not AmbiguitySet.exact_rows_csr, c
+        assert c.verify_row_values_csr is not AmbiguitySet.verify_row_values_csr, c
+        assert c.verify_outside_csr is not AmbiguitySet.verify_outside_csr, c
     m, pi = _model(S=6)
     P = m.to_sparse().transitions
     v = np.linspace(0.0, 1.0, m.S)
@@ -627,3 +630,54 @@ def test_a_sparse_certificate_is_counted_against_its_own_kernel_size():
     rep = verify_report(ms, text)
     assert not rep.ok and rep.failures[0] == f"malformed certificate: {why}", rep.failures
     assert verify(ms, _reseal(_genuine(S=40)[1]))  # the genuine one passes the count
+
+
+def test_a_new_set_with_exact_sparse_rows_is_one_file_and_one_registration():
+    """Regression (extensibility review): the verifier checked sparse certificates for a fixed list of kinds
+    with L1 code (``SPARSE_KINDS``), so a new set declaring exact sparse rows got certificates built that
+    ``verify`` called malformed; and the builder's float values used the L1 adversary whatever the set. Now
+    the set owns both sides: a registered set with ``exact_csr`` and its three hooks certifies and verifies
+    sparse models, a tampered witness is refuted, and a set declaring ``exact_csr`` without its verifier hooks
+    is refused at registration."""
+    from dataclasses import dataclass
+    from typing import ClassVar
+
+    from rcmdp_lp.sets import AmbiguitySet, register, unregister
+    from rcmdp_lp.sets import L1Ball as _L1
+
+    @dataclass(frozen=True, eq=False)
+    class MyL1(_L1):  # a new kind; everything inherited from the L1 ball (one file plus a register line)
+        kind: ClassVar[str] = "test_my_l1"
+
+    register(MyL1)
+    try:
+        m, pi = _model(S=6)
+        ms = m.replace(ambiguity=MyL1(0.2)).to_sparse()
+        cert = certify(ms, pi)
+        ref = certify(m.replace(ambiguity=L1Ball(0.2)).to_sparse(), pi)
+        assert cert.verdict == ref.verdict and cert.lower == ref.lower and cert.upper == ref.upper
+        assert verify(ms, cert), cert
+        # the set's verifier hooks decide: values u below T^pi u, a witness row outside the set (resealed)
+        d = json.loads(cert.to_json())
+        d["evidence"]["u"] = [str(Fraction(x) / 2) for x in d["evidence"]["u"]]
+        rep = verify_report(ms, _reseal(d))
+        assert not rep.ok and any("T^pi u <= u fails" in f for f in rep.failures), rep.failures
+        d = json.loads(cert.to_json())
+        K = d["evidence"]["kernel_csr"]
+        lists = {k: K[k].split() if isinstance(K[k], str) else list(K[k]) for k in ("indptr", "numer", "denom")}
+        k0, k1 = int(lists["indptr"][0]), int(lists["indptr"][1])
+        assert k1 - k0 >= 2, lists["indptr"][:2]
+        lists["numer"][k0:k1] = [lists["denom"][0]] + ["0"] * (k1 - k0 - 1)  # row 0: all its mass on one state
+        K["numer"] = " ".join(lists["numer"]) if isinstance(K["numer"], str) else lists["numer"]
+        rep = verify_report(ms, _reseal(d))
+        assert not rep.ok and any("outside their test_my_l1 ball" in f for f in rep.failures), rep.failures
+    finally:
+        unregister("test_my_l1")
+
+    @dataclass(frozen=True, eq=False)
+    class Half(_L1):  # declares exact sparse rows, has the builder's side, not the verifier's
+        kind: ClassVar[str] = "test_half"
+        verify_row_values_csr = AmbiguitySet.verify_row_values_csr
+
+    with pytest.raises(ValueError, match=r"exact_csr.* does not implement verify_row_values_csr"):
+        register(Half)

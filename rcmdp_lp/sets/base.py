@@ -96,9 +96,12 @@ class AmbiguitySet(abc.ABC):
         Certificates carry one exact dual multiplier per row (``evidence.lam``).
     exact_csr : bool
         The set gives exact worst-case rows on sparse (CSR) nominal rows
-        (:meth:`exact_rows_csr`): certificates of sparse models and the exact
-        root bound of their reference bracket. The independent verifier must
-        know the kind too (``rcmdp_lp._sparse_verify.SPARSE_KINDS``).
+        (:meth:`exact_rows_csr`, the builder's side) and checks them
+        (:meth:`verify_row_values_csr`, :meth:`verify_outside_csr`, the
+        verifier's side, written apart from the builder's as for dense rows):
+        certificates of sparse models and the exact root bound of their
+        reference bracket. :func:`register` refuses a set that declares it
+        without all three.
     """
 
     radius: Any
@@ -407,6 +410,32 @@ class AmbiguitySet(abc.ABC):
         """
 
     # -- sparse rows -- (docs/sparse.md): worst cases on scipy.sparse CSR rows -----------------------------
+    def verify_row_values_csr(self, indptr: np.ndarray, indices: np.ndarray, NP: np.ndarray, Npsi: np.ndarray,
+                              Dpsi: int, Nu: np.ndarray, Du: int, S: int, A: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """Verifier: :meth:`verify_row_values` on CSR nominal rows (``exact_csr`` sets implement it).
+
+        ``indptr``, ``indices`` are the nominal's CSR structure (``S A`` rows,
+        row ``s A + a``), ``NP`` the integer numerators of its stored entries
+        (row ``r`` is exactly ``NP / sum(NP)`` over its entries), ``Npsi /
+        Dpsi`` the radii per row (shape ``(S A,)``), ``Nu / Du`` the values.
+        Returns ``(num, drow, dglob)``: row ``r``'s exact upper bound on
+        ``max_p p . u`` is ``num[r] / (drow[r] * dglob)``. This default refuses.
+        """
+        raise ValueError(f"{type(self).__name__} has no verifier for certificates of sparse models")
+
+    def verify_outside_csr(self, indptr: np.ndarray, indices: np.ndarray, NP: np.ndarray, Kptr: np.ndarray,
+                           Kidx: np.ndarray, NK: np.ndarray, DK: np.ndarray, Npsi: np.ndarray, Dpsi: int,
+                           S: int, A: int) -> np.ndarray:
+        """Verifier: boolean per row, the CSR witness row ``NK / DK[r]`` lies outside the set (exactly).
+
+        ``Kptr``, ``Kidx``, ``NK`` are the witness kernel's CSR rows and integer
+        numerators, ``DK`` one denominator per row; the other arguments as in
+        :meth:`verify_row_values_csr`. Non-negativity, row sums and the
+        support (``support_only``) are checked by the verifier itself. This
+        default refuses.
+        """
+        raise ValueError(f"{type(self).__name__} has no verifier for certificates of sparse models")
+
     def check_sparse(self, what: str) -> None:
         """Raise ``ValueError`` unless this set has worst cases on sparse (CSR) rows; ``what`` names the caller.
 
@@ -590,6 +619,12 @@ def register(cls: type[AmbiguitySet]) -> type[AmbiguitySet]:
     if cls.rectangularity not in RECTANGULARITIES:
         raise ValueError(f"`{cls.__name__}.rectangularity` must be one of {RECTANGULARITIES}, "
                          f"got {cls.rectangularity!r}")
+    if cls.exact_csr:
+        missing = [m for m in ("exact_rows_csr", "verify_row_values_csr", "verify_outside_csr")
+                   if getattr(cls, m) is getattr(AmbiguitySet, m)]
+        if missing:
+            raise ValueError(f"`{cls.__name__}.exact_csr` is True but it does not implement {', '.join(missing)} "
+                             "(the builder's and the verifier's sides of sparse certificates)")
     old = _REGISTRY.get(cls.kind)
     if old is not None and old is not cls:
         raise ValueError(f"kind {cls.kind!r} is already registered by {old.__name__}")

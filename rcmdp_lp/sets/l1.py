@@ -84,6 +84,17 @@ class L1Ball(AmbiguitySet):
 
         return l1_exact_rows_csr(indptr, indices, data, S, v, psi, self.support_only)
 
+    def verify_row_values_csr(self, indptr, indices, NP, Npsi, Dpsi, Nu, Du, S, A):
+        from .._sparse_verify import l1_values  # the verifier's own greedy, not the builder's
+
+        num, one = l1_values(indptr, indices, NP, Npsi, Dpsi, Nu, self.support_only)
+        return num, one, Du
+
+    def verify_outside_csr(self, indptr, indices, NP, Kptr, Kidx, NK, DK, Npsi, Dpsi, S, A):
+        from .._sparse_verify import kernel_l1_excess
+
+        return kernel_l1_excess(indptr, indices, NP, Kptr, Kidx, NK, DK, Npsi, Dpsi)
+
     def worst_rows_csr(self, P, v, psi, W):
         from scipy import sparse
 
