@@ -4,7 +4,11 @@ Implements the model of Russel, Benosman and Van Baar, "Robust
 Constrained-MDPs" (2020); the mathematics is in docs/ of the project.
 """
 
-from ._data import UnvisitedPairWarning, estimate, hoeffding_radius
+from ._numba_cache import ensure_cache_dir as _ensure_cache_dir
+
+_ensure_cache_dir()  # before the first compiled kernel: a read-only install still imports (rcmdp_lp._numba_cache)
+
+from ._data import UnvisitedPairWarning, estimate, hoeffding_radius  # noqa: E402
 from ._errors import ConvergenceError, RcmdpError, SolverError
 from ._evaluate import Evaluation, RobustEvaluation, bellman_operator, evaluate, robust_evaluate
 from ._io import load_model, load_policy, save_model, save_policy
@@ -24,7 +28,7 @@ from ._reference_io import load_reference, save_reference
 from ._gym import from_gymnasium
 from . import domains
 
-__version__ = "0.1.0"
+__version__ = "0.1.0"  # the distribution's version (pyproject.toml reads it)
 
 __all__ = [
     "from_gymnasium",

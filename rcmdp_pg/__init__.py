@@ -1,5 +1,7 @@
 """rcmdp_pg: robust-constrained policy gradient (the paper's Algorithm 1), certified by :mod:`rcmdp_lp`."""
 
+from rcmdp_lp import __version__  # one distribution, one version
+
 from ._config import PGConfig
 from ._policy import softmax_policy
 from ._result import PGResult

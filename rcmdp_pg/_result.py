@@ -24,6 +24,9 @@ HISTORY_FIELDS = ("lagrangian", "vhat", "uhat", "lam", "grad_norm", "time")
 #: ``F = max{vhat - b, uhat - d0}``, the threshold ``b``, the values, the stationarity measure and the time.
 EPIGRAPH_HISTORY_FIELDS = ("F", "b", "vhat", "uhat", "grad_norm", "time")
 
+#: Seeds a result records are below this (docs/file_formats.md); :func:`rcmdp_pg.train` refuses larger ones.
+SEED_LIMIT = 2**128
+
 
 def _fields(algorithm: str) -> tuple[str, ...]:
     return EPIGRAPH_HISTORY_FIELDS if algorithm == "epigraph" else HISTORY_FIELDS
@@ -435,7 +438,7 @@ def _load(cls: type, p: Path, suf: str, max_bytes: int | None) -> "PGResult":
             raise ValueError(f"`history.{k}` must have shape ({iters},), got {h.shape}")
         history[k] = h
     seed = meta["seed"]
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**128):
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < SEED_LIMIT):
         raise ValueError(f"`seed` must be an integer in [0, 2**128) or null, got {str(seed)[:40]!r}")
     lam, secs = meta["lam"], meta["seconds"]
     for k, v in (("lam", lam), ("seconds", secs)):

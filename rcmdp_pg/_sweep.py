@@ -673,13 +673,14 @@ def sweep(
     check_jobs(jobs)  # before the specs: a bad value costs nothing
     specs = make_specs(domains, seeds, variants, quick=quick, **overrides)
     done, computed, skipped, backend = execute(specs, out, jobs=jobs, scheduler=scheduler, progress=progress)
-    result = SweepResult(records=tuple(done[k] for k in sorted(done)), computed=tuple(computed), skipped=skipped,
-                         backend=backend, out_dir=str(out), seconds=time.perf_counter() - t0)
+    result = SweepResult(records=tuple(done[k] for k in sorted(done)), computed=tuple(sorted(computed)),
+                         skipped=tuple(sorted(skipped)), backend=backend, out_dir=str(out),
+                         seconds=time.perf_counter() - t0)  # sorted: not the workers' completion order
     atomic_write_text(out / "sweep_summary.csv", result.summary_csv())
     atomic_write_text(out / "sweep_summary.md", result.summary_markdown() + "\nThe paper's claims per seed:\n\n"
                       + result.claims_markdown())
-    atomic_write_text(out / "sweep.json", json.dumps({"backend": backend, "computed": list(computed),
-                                                      "skipped": list(skipped), "seconds": result.seconds,
+    atomic_write_text(out / "sweep.json", json.dumps({"backend": backend, "computed": list(result.computed),
+                                                      "skipped": list(result.skipped), "seconds": result.seconds,
                                                       "summary": _jsonable(result.summary_rows()),
                                                       "claims": _jsonable(result.claims_rows())}, indent=1,
                                                      allow_nan=False) + "\n")

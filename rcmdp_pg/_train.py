@@ -414,8 +414,9 @@ def train(
         Randomness of the Monte Carlo version (:func:`rcmdp_lp._validation.as_rng`).
         An int (or None: a fresh seed is drawn and recorded) is stored as
         ``result.seed``; the same seed gives a bit-identical result (all
-        fields except ``history["time"]`` and ``seconds``). The exact version
-        uses no randomness.
+        fields except ``history["time"]`` and ``seconds``). The exact
+        Lagrangian uses no randomness; the epigraph solver's restarts draw
+        from ``rng`` in either version.
     callback : callable, optional
         ``callback(k, record)`` after iteration ``k`` with ``record`` a dict
         of that iteration's history entries; a truthy return value stops the
@@ -570,15 +571,7 @@ def train(
         theta = np.zeros((S, A))
     else:
         theta = np.array(as_float_array(config.theta0, "config.theta0", shape=(S, A)))
-    seed: int | None
-    if isinstance(rng, np.random.Generator):
-        seed = None
-    elif rng is None:
-        seed = int(np.random.SeedSequence().entropy % (2**63))
-    else:
-        as_rng(rng)  # validates the type
-        seed = int(rng)
-    gen = as_rng(rng if seed is None else seed)
+    seed, gen = _seed_of(rng)
 
     robust, constrained = _flags(variant)
     adversary = config.adversary if (robust and constrained) else "separate"
@@ -677,6 +670,11 @@ def _seed_of(rng: Any) -> tuple[int | None, np.random.Generator]:
     else:
         as_rng(rng)  # validates the type
         seed = int(rng)
+        from ._result import SEED_LIMIT
+
+        if seed >= SEED_LIMIT:  # the result file records the seed; its reader refuses larger ones
+            raise ValueError(f"`rng` as a seed must be below 2**128 (a result records it), got an integer of "
+                             f"{seed.bit_length()} bits")
     return seed, as_rng(seed)
 
 

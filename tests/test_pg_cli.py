@@ -134,3 +134,22 @@ def test_train_json_reports_the_epigraph_outcome(tmp_path, model_file, capsys):
     d = json.loads(cap.out)
     assert code == 0 and d["epigraph"]["status"] == "infeasible" and d["epigraph"]["feasible"] is False, d
     assert d["verdict"] is None and "no policy meets d0 = -1" in cap.err, (d, cap.err)
+
+
+def test_train_refuses_a_seed_its_result_file_cannot_hold(tmp_path, model_file, capsys):
+    """Regression (packaging and determinism review): ``--seed 2**128`` trained, wrote ``big.json`` (exit 0),
+    and ``PGResult.load`` then refused the file; the seed is refused before training, in one line, exit 2,
+    through the API too, and the largest seed the file format holds still round-trips."""
+    m, path = model_file
+    out = tmp_path / "big.json"
+    code = main(["train", str(path), "--variant", "robust-unconstrained", "--gradient", "monte-carlo",
+                 "--iterations", "3", "--seed", str(2**128), "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "below 2**128" in err and not out.exists(), err
+    from rcmdp_pg import train
+
+    with pytest.raises(ValueError, match=r"below 2\*\*128 .* 131 bits"):
+        train(m, variant="robust-unconstrained", gradient="monte-carlo", iterations=3, rng=2**130)
+    r = train(m, variant="robust-unconstrained", gradient="monte-carlo", iterations=3, rng=2**128 - 1)
+    r.save(tmp_path / "ok.json")
+    assert PGResult.load(tmp_path / "ok.json").seed == 2**128 - 1

@@ -90,6 +90,10 @@ def test_joblib_processes_match_serial(serial, tmp_path):
     assert par.backend == "joblib(n_jobs=2)"
     assert _by_key(par) == _by_key(res)
     assert {r["pid"] for r in par.records} != {os.getpid()}
+    # the keys computed are listed in one order whatever the workers' completion order (review: they were
+    # listed as the runs finished, so sweep.json differed between --jobs 1 and 2)
+    assert par.computed == res.computed == tuple(sorted(res.computed)), (par.computed, res.computed)
+    assert json.loads((tmp_path / "sweep.json").read_text())["computed"] == list(res.computed)
 
 
 @pytest.mark.slow

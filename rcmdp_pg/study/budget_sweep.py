@@ -464,8 +464,8 @@ def budget_sweep(
     done, computed, skipped, backend = execute(specs, out, jobs=jobs, scheduler=scheduler, progress=progress,
                                                desc="rcmdp budget sweep")
     keys = {s.key for s in specs}
-    res = BudgetSweepResult(records=tuple(done[k] for k in sorted(done) if k in keys), computed=tuple(computed),
-                            skipped=skipped, backend=backend, out_dir=str(out), seconds=time.perf_counter() - t0,
+    res = BudgetSweepResult(records=tuple(done[k] for k in sorted(done) if k in keys), computed=tuple(sorted(computed)),
+                            skipped=tuple(sorted(skipped)), backend=backend, out_dir=str(out), seconds=time.perf_counter() - t0,
                             positions=pos)
     doms = sorted({s.domain for s in specs})
     atomic_write_text(out / "budget_sweep.json", json.dumps(_jsonable(res.to_dict()), indent=1, allow_nan=False)
