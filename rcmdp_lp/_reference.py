@@ -835,8 +835,9 @@ def rounding_allowance(model: RCMDP, values: np.ndarray, lam: float) -> float:
     large ``lam`` (a budget near ``min uhat``) the cancellation loses about
     ``cond * eps`` of that size, with ``cond <= (1 + gamma)/(1 - gamma)`` the
     condition number of ``I - gamma P``. The allowance is
-    ``16 (S + 10) eps cond (max|v| + lam |d0|)``: about 1e-13 for values of
-    order 10, so it only matters where the bound would otherwise be noise.
+    ``16 (S + 10) eps cond (max|v| + lam |d0|)``: 1.4e-11 at ``S = 10``,
+    ``gamma = 0.9`` and values of order 10 (about 6e-9 on the study's
+    inventory), so it only matters where the bound would otherwise be noise.
     """
     g = model.gamma
     scale = float(np.max(np.abs(values))) + lam * abs(model.budget)

@@ -1143,8 +1143,8 @@ def gridworld(
         raise ValueError(f"`sparse` must be None, True or False, got {sparse!r}")
     if budget is None and side > GRIDWORLD_MAX_RULE_SIDE:
         raise ValueError(f"`budget` must be given for side > {GRIDWORLD_MAX_RULE_SIDE} (S > "
-                         f"{GRIDWORLD_MAX_RULE_SIDE**2}): the midpoint rule's value iterations take minutes "
-                         f"there; got side = {side} and budget = None")
+                         f"{GRIDWORLD_MAX_RULE_SIDE**2}): the midpoint rule is applied up to that size (its value "
+                         f"iterations grow with the grid); got side = {side} and budget = None")
     if not use_sparse and side > GRIDWORLD_MAX_DENSE_SIDE:
         raise ValueError(f"`side` must be <= {GRIDWORLD_MAX_DENSE_SIDE} for dense transitions (sparse=False), "
                          f"got {side} (S = {side * side}); use sparse=None or True")
