@@ -20,7 +20,7 @@ __all__ = ["ensure_cache_dir", "choose_cache_dir"]
 
 
 def _writable(folder: Path) -> bool:
-    """True when a file can be created in ``folder`` (made if missing); nothing is left behind."""
+    """True when a file can be created in ``folder`` (made if missing, as numba would); nothing else is left."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=folder):
@@ -40,14 +40,15 @@ def choose_cache_dir(env: dict[str, str], package: Path, *, writable: Callable[[
                      user_cache: Callable[[], Path] = _user_cache) -> str | None:
     """The folder to give numba, or None when numba's own choice works.
 
-    None when ``env`` sets ``NUMBA_CACHE_DIR`` (the user's choice is kept), when the package's kernel
-    folders can hold a ``__pycache__`` (numba's first place) or when the user cache folder is writable (its
+    None when ``env`` sets ``NUMBA_CACHE_DIR`` (the user's choice is kept), when every folder with compiled
+    kernels (``rcmdp_lp``, ``rcmdp_lp/sets``, ``rcmdp_pg``) can hold a ``__pycache__`` (numba's first place) or when the user cache folder is writable (its
     second); otherwise ``<tempdir>/rcmdp-numba-<uid>``.
     """
     if env.get("NUMBA_CACHE_DIR"):
         return None
-    kernel_dirs = (package / "__pycache__", package / "sets" / "__pycache__")
-    if all(writable(d) for d in kernel_dirs):
+    # the folders holding compiled kernels: rcmdp_lp, rcmdp_lp/sets and rcmdp_pg (installed beside it)
+    kernel_dirs = (package / "__pycache__", package / "sets" / "__pycache__", package.parent / "rcmdp_pg" / "__pycache__")
+    if all(writable(d) for d in kernel_dirs if d.parent.is_dir()):  # never makes a package folder
         return None
     if writable(user_cache()):
         return None

@@ -25,7 +25,8 @@ def test_numba_cache_folder_choice(tmp_path):
 
     from rcmdp_lp._numba_cache import choose_cache_dir
 
-    pkg = tmp_path / "pkg"
+    pkg = tmp_path / "rcmdp_lp"
+    (pkg / "sets").mkdir(parents=True)
     yes, no = (lambda d: True), (lambda d: False)
     assert choose_cache_dir({"NUMBA_CACHE_DIR": "/mine"}, pkg, writable=no) is None
     assert choose_cache_dir({}, pkg, writable=yes) is None
@@ -39,6 +40,9 @@ def test_numba_cache_folder_choice(tmp_path):
     from rcmdp_lp._numba_cache import _writable
 
     assert _writable(tmp_path / "new") and list((tmp_path / "new").iterdir()) == []
+    # with the real probe: a package not installed beside it is not probed (its folder would be created)
+    assert choose_cache_dir({}, pkg) is None and (pkg / "sets" / "__pycache__").is_dir()
+    assert not (tmp_path / "rcmdp_pg").exists()
     (tmp_path / "file").write_text("x")
     assert not _writable(tmp_path / "file" / "sub")
 
