@@ -1197,10 +1197,14 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
     _last_exact_pass.clear()
     _last_exact_pass.update(checks=0, from_worker=0)
 
+    def wait_left() -> float:
+        """How long the worker's item in flight may be waited for: never past the exact pass's time."""
+        return max(0.0, min(10.0, t_end - time.perf_counter()))
+
     def exact(cert: tuple) -> float:
         nonlocal checks
         key = id(cert[3])
-        if key not in cache and pre is not None and (v := pre.get(key)) is not None:
+        if key not in cache and pre is not None and (v := pre.get(key, wait_left())) is not None:
             cache[key] = v
             _last_exact_pass["from_worker"] += 1
         if key not in cache:
@@ -1213,7 +1217,7 @@ def _exact_lower(m: RCMDP, lower: float, root_lb: float, root: _Rec, seconds: fl
 
     def prune_holds(rec: _Rec) -> bool:
         nonlocal checks
-        if id(rec) not in proven and pre is not None and (v := pre.get(id(rec))) is not None:
+        if id(rec) not in proven and pre is not None and (v := pre.get(id(rec), wait_left())) is not None:
             proven[id(rec)] = bool(v)
             _last_exact_pass["from_worker"] += 1
         if id(rec) not in proven:

@@ -257,6 +257,25 @@ def _digests_match(theirs: Any) -> str | None:
     return None
 
 
+#: A worker silent on one item for longer than ``max(STALL_MIN_SECONDS, STALL_FACTOR x`` the median time of its
+#: answers so far) is stalled (stopped, swapped out, deadlocked): :meth:`Prefetch.get` stops it and records why
+#: in ``failed``, so that the caller computes everything itself and says so. Until ``STALL_WARMUP`` answers have
+#: come back (the first items also import and compile in the worker), the limit is ``STALL_FIRST_SECONDS``.
+STALL_MIN_SECONDS = 2.0
+STALL_FACTOR = 50.0
+STALL_WARMUP = 5
+STALL_FIRST_SECONDS = 30.0
+
+
+def _worker_path() -> list[str]:
+    """The worker's ``sys.path``: the folder this package was imported from first, then this process's entries
+    made absolute (a relative entry such as ``''`` is resolved against the worker's working directory, which is
+    the parent's *current* one: after an ``os.chdir`` it named another folder, and the worker imported another
+    copy of the package, refused by its digest)."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return [here] + [os.path.abspath(p) for p in sys.path]
+
+
 class Prefetch:
     """A worker process re-deriving certificates exactly, fed in the order :meth:`submit` receives them.
 
@@ -277,6 +296,8 @@ class Prefetch:
         self._claimed: set[int] = set()  # taken back by the caller before they were sent (never sent)
         self._inflight: int | None = None  # the item the worker is computing now
         self._answered: set[int] = set()  # every key the worker has answered (done, or undecided)
+        self._sent_at = 0.0  # when the item in flight was sent
+        self._took: deque = deque(maxlen=256)  # seconds per answer, the latest ones (the stall limit)
         self._wake = threading.Event()
         self._closed = False
         if not can_start():
@@ -287,6 +308,7 @@ class Prefetch:
         # the caller's isolation flags too (-I, -E, -s: no environment variables, no user site), then -P
         flags = ["-I"] if sys.flags.isolated else (["-E"] * bool(sys.flags.ignore_environment)
                                                    + ["-s"] * bool(sys.flags.no_user_site))
+        flags += ["-O"] * sys.flags.optimize  # -O changes the compiled code, hence its digest: the same flag
         self._proc = subprocess.Popen([sys.executable, *flags, "-P", "-c", _BOOT], stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
         try:
@@ -313,7 +335,8 @@ class Prefetch:
         """The worker's value of ``key``, or None: then the caller computes it, and the worker will not.
 
         A value being computed right now is waited for (at most ``wait`` seconds); one still queued is taken
-        back from the worker, so that no item is computed twice.
+        back from the worker, so that no item is computed twice. A worker silent on its item past the stall
+        limit (:data:`STALL_FACTOR`) is stopped, with ``failed`` saying so.
         """
         with self._lock:
             if key in self.done:
@@ -321,13 +344,32 @@ class Prefetch:
             if key != self._inflight or self.failed is not None or self._closed:
                 self._claimed.add(key)
                 return None
-        t_end = time.perf_counter() + wait
-        while time.perf_counter() < t_end:
+            stall_at = self._sent_at + self.stall_limit()
+        now = time.perf_counter()
+        t_end = now + wait
+        while now < min(t_end, stall_at):
             with self._lock:
                 if key in self._answered or self.failed is not None or self._closed:
                     return self.done.get(key)
             time.sleep(0.0005)
+            now = time.perf_counter()
+        with self._lock:
+            if key in self._answered or self.failed is not None or self._closed:
+                return self.done.get(key)
+            stalled = now >= stall_at
+            if stalled:
+                self.failed = (f"no answer for {now - self._sent_at:.1f} s on one certificate, against a limit of "
+                               f"{stall_at - self._sent_at:.1f} s: the worker stalled")
+        if stalled:
+            self._stop()
         return None
+
+    def stall_limit(self) -> float:
+        """Seconds the worker may stay silent on one item (:data:`STALL_FACTOR`)."""
+        took = sorted(self._took)
+        if len(took) < STALL_WARMUP:
+            return STALL_FIRST_SECONDS
+        return max(STALL_MIN_SECONDS, STALL_FACTOR * took[len(took) // 2])
 
     def _send(self, obj: Any, raw: bool = False) -> None:
         self._proc.stdin.write(obj if raw else pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
@@ -335,7 +377,7 @@ class Prefetch:
 
     def _feed(self) -> None:
         try:
-            self._send(list(sys.path))
+            self._send(_worker_path())
             self._send(self._model, raw=True)
             self._model = b""
             why = _digests_match(pickle.load(self._proc.stdout))
@@ -352,6 +394,7 @@ class Prefetch:
                     if key in self._claimed:
                         continue  # the caller computes it itself
                     self._inflight = key
+                    self._sent_at = time.perf_counter()
                 self._send((key, kind, payload))
                 self.sent += 1
                 got_key, value, new_modules = pickle.load(self._proc.stdout)
@@ -366,8 +409,9 @@ class Prefetch:
                         self.done[key] = value
                     self._answered.add(key)
                     self._inflight = None
+                    self._took.append(time.perf_counter() - self._sent_at)
         except Exception as exc:  # noqa: BLE001 - the replay does the work itself then
-            if not self._closed:
+            if not self._closed and self.failed is None:  # a stall found by get() keeps its own reason
                 self.failed = f"{type(exc).__name__}: {exc}"
                 self._stop()
 

@@ -72,7 +72,10 @@ class Heartbeat:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="rcmdp-heartbeat", daemon=True)
-        self._thread.start()
+        try:
+            self._thread.start()
+        except RuntimeError:  # no thread may start (a process limit): the run goes on without "still working" lines
+            self._stop.set()
 
     def elapsed(self) -> float:
         """Seconds since construction."""
@@ -104,5 +107,5 @@ class Heartbeat:
     def stop(self) -> None:
         """End the thread (idempotent)."""
         self._stop.set()
-        if self._thread.is_alive() and self._thread is not threading.current_thread():
+        if self._thread.is_alive() and self._thread is not threading.current_thread():  # never started: not alive
             self._thread.join(timeout=2.0)

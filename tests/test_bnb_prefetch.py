@@ -221,6 +221,7 @@ def test_a_worker_that_loads_other_code_is_refused(tmp_path, monkeypatch):
     """Another copy of the package first on the path the worker gets: its digests differ, and none of its
     values is used; ``reference_optimum`` says so (a warning) and the bracket is as without the worker."""
     import sys
+    from pathlib import Path
 
     import rcmdp_lp._bnb_prefetch as pf
 
@@ -228,7 +229,11 @@ def test_a_worker_that_loads_other_code_is_refused(tmp_path, monkeypatch):
     ex = pkg / "_bnb_exact.py"
     ex.write_text(ex.read_text() + "\n_orig = ExactCertificates.bound\nExactCertificates.bound = "
                   "lambda self, cert: _orig(self, cert) + 1.0\n")
-    monkeypatch.setattr(sys, "path", [str(tmp_path)] + sys.path)
+    # the worker's path puts this process's package folder first (below); a worker given another copy first
+    # stands for one that imports other code anyway
+    here = pf._worker_path()[0]
+    assert (Path(here) / "rcmdp_lp" / "__init__.py").is_file(), here
+    monkeypatch.setattr(pf, "_worker_path", lambda: [str(tmp_path)] + [p for p in sys.path])
     m = binding_instance(2, S=3, A=2, frac=0.4)
     with Prefetch(m) as pre:
         t = time.perf_counter()
@@ -403,3 +408,95 @@ def test_the_check_starts_its_worker_only_for_a_well_formed_tree_and_waits_no_lo
             os.kill(pre._proc.pid, signal.SIGCONT)
     assert took < 4.0, took  # not the 10 s of the default wait
     assert v == -np.inf or v >= r.lower, v
+
+
+_SILENT = ("import pickle, sys, time; sys.path[:] = pickle.load(sys.stdin.buffer); pickle.load(sys.stdin.buffer); "
+           "from rcmdp_lp._bnb_prefetch import loaded_digests; out = sys.stdout.buffer; "
+           "pickle.dump(loaded_digests(), out); out.flush(); pickle.load(sys.stdin.buffer); time.sleep(3600)")
+
+
+def test_a_stalled_worker_is_stopped_and_named(monkeypatch):
+    """Regression (exact-worker robustness review): a worker stopped on its item (SIGSTOP, swapped out,
+    deadlocked) was never noticed: each wait for it took its full 10 s and ``failed`` stayed None, so the caller
+    went on without it silently. Past the stall limit ``get`` stops it and says why; a caller's shorter wait
+    only returns None."""
+    import os
+    import signal
+
+    import rcmdp_lp._bnb_prefetch as pf
+
+    monkeypatch.setattr(pf, "STALL_FIRST_SECONDS", 1.0)
+    monkeypatch.setattr(pf, "_digests_match", lambda theirs: None)  # a patched constant changes the digest
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    lo, hi = np.zeros((m.S, m.A)), np.ones((m.S, m.A))
+    with Prefetch(m) as pre:
+        t = time.perf_counter()
+        while not pre.verified and pre.failed is None and time.perf_counter() - t < 60:
+            time.sleep(0.02)
+        assert pre.verified, pre.failed
+        os.kill(pre._proc.pid, signal.SIGSTOP)
+        try:
+            pre.submit(5, PRUNE, (lo, hi, np.zeros(m.S)))
+            t = time.perf_counter()
+            while pre._inflight != 5 and time.perf_counter() - t < 10:
+                time.sleep(0.005)
+            assert pre._inflight == 5
+            assert pre.get(5, wait=0.1) is None and pre.failed is None  # the caller's wait: no verdict on the worker
+            pre._claimed.discard(5)
+            t = time.perf_counter()
+            assert pre.get(5, wait=10.0) is None
+            took = time.perf_counter() - t
+        finally:
+            try:
+                os.kill(pre._proc.pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+        assert took < 3.0, took  # the stall limit (1 s here), not the caller's 10 s
+        assert pre.failed is not None and "stalled" in pre.failed, pre.failed
+        assert pre._proc.poll() is not None  # stopped
+        assert pre.get(6) is None  # and nothing more is waited for
+
+
+def test_the_search_waits_for_a_silent_worker_no_longer_than_its_exact_pass(monkeypatch):
+    """Regression (same review): the search's exact pass waited up to 10 s for the worker's item in flight
+    whatever its own time (a stopped worker turned a 10 s run into 20 s); the wait is bounded by the pass's
+    time, and the bracket is the one without the worker."""
+    import rcmdp_lp._bnb_prefetch as pf
+
+    monkeypatch.setattr(pf, "_BOOT", _SILENT)
+    monkeypatch.setattr(pf, "_digests_match", lambda theirs: None)  # the fake's own _BOOT differs (it is patched)
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    t = time.perf_counter()
+    r = reference_optimum(m, time_limit=2, exact_time=1.0, tol=1e-9, mccormick=True, exact_worker=True)
+    took = time.perf_counter() - t
+    assert took < 2 + 1 + 4.0, took  # before: the worker's 10 s wait on top of the exact pass's 1 s
+    assert r.check(m), r
+    ref = reference_optimum(m, time_limit=2, tol=1e-9, mccormick=True, exact_worker=False)
+    assert r.lower <= ref.upper + 1e-9 and ref.lower <= r.upper + 1e-9
+
+
+
+def test_the_worker_imports_this_package_after_a_chdir(tmp_path, monkeypatch):
+    """Regression (exact-worker robustness review): with a relative ``sys.path`` entry (``''``, ``python -c``) and
+    an ``os.chdir`` after import, the worker resolved the entry against the new folder and imported another
+    copy of the package, refused by its digest (no help, a second of CPU). Its path now starts with the folder
+    this package was imported from, and every entry is absolute."""
+    import sys
+
+    pkg = _copy_package(tmp_path)  # another copy in the folder the process moves to (it adds 1 to every bound)
+    ex = pkg / "_bnb_exact.py"
+    ex.write_text(ex.read_text() + "\n_orig = ExactCertificates.bound\nExactCertificates.bound = "
+                  "lambda self, cert: _orig(self, cert) + 1.0\n")
+    monkeypatch.setattr(sys, "path", [""] + [p for p in sys.path if p])
+    monkeypatch.chdir(tmp_path)
+    m = binding_instance(2, S=3, A=2, frac=0.4)
+    lo, hi = np.zeros((m.S, m.A)), np.ones((m.S, m.A))
+    sol = _bnb.box_pi(m, m.costs, lo, hi)
+    with Prefetch(m) as pre:
+        pre.submit(1, BOUND, (lo, hi, 0.0, sol.values))
+        _wait(pre, 1)
+        assert pre.failed is None and pre.verified, pre.failed
+        assert pre.done[1] == round_down(ExactBoxChecker(m).lagrangian_bound(lo, hi, 0.0, sol.values))
+    from rcmdp_lp._bnb_prefetch import _worker_path
+
+    assert all(__import__("os").path.isabs(p) for p in _worker_path())

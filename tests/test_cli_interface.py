@@ -576,3 +576,23 @@ def test_threshold_exponent_is_bounded_before_arithmetic():
     assert as_fraction("2.5e3", "threshold") == 2500 and as_fraction("1e-3", "t") == Fraction(1, 1000)
     assert cli.main(["certify", "--example", "--threshold", "1e100000000"]) == 2
     assert time.perf_counter() - t < 10.0
+
+
+def test_progress_without_threads_goes_on_silently(monkeypatch):
+    """Regression (exact-worker robustness review): under a process limit that forbids threads, ``rcmdp solve``
+    without ``--quiet`` exited 3 ("internal error ... can't start new thread") from the progress line's thread;
+    the heartbeat now runs without its "still working" lines, and its lines written directly still appear."""
+    import io
+    import threading
+
+    from rcmdp_lp._cli_progress import Heartbeat
+
+    def refuse(self):
+        raise RuntimeError("can't start new thread")
+
+    monkeypatch.setattr(threading.Thread, "start", refuse)
+    out = io.StringIO()
+    hb = Heartbeat(out, every=0.01)
+    hb.write("a line")
+    hb.stop()
+    assert out.getvalue() == "a line\n"
