@@ -500,3 +500,19 @@ def test_the_worker_imports_this_package_after_a_chdir(tmp_path, monkeypatch):
     from rcmdp_lp._bnb_prefetch import _worker_path
 
     assert all(__import__("os").path.isabs(p) for p in _worker_path())
+
+
+def test_the_worker_runs_with_the_parents_optimize_flag():
+    """Regression (same review): under ``python -O`` the worker was started without ``-O``, so its compiled code
+    (hence its digest) differed and it was refused on every call; it now gets the same flag."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys, time; sys.path.insert(0, %r); from strategies import binding_instance; "
+            "from rcmdp_lp._bnb_prefetch import Prefetch; m = binding_instance(2, S=3, A=2, frac=0.4); pre = Prefetch(m); "
+            "t = time.perf_counter()\n"
+            "while not pre.verified and pre.failed is None and time.perf_counter() - t < 60: time.sleep(0.02)\n"
+            "print(sys.flags.optimize, pre.verified, pre.failed); pre.close()") % str(Path(__file__).parent)
+    r = subprocess.run([sys.executable, "-O", "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.split() == ["1", "True", "None"], (r.stdout, r.stderr[-1500:])
