@@ -341,11 +341,11 @@ def test_errors():
 # ---------------------------------------------------------------------------
 @pytest.mark.slow
 def test_inventory_study_bracket_300s():
-    """The study's inventory S = 20 (seed 0): a valid, exactly checked bracket within 300 s.
+    """The study's inventory S = 20 (seed 0): a valid, exactly checked bracket within 300 s that meets the goal.
 
-    Goal (issue 10): relative gap <= 0.25%. Measured (loaded machine): about
-    0.4%, so this test guards the measured level (0.5%), not the goal; the
-    goal is reported as not met.
+    Goal (issue 10): relative gap <= 0.25% within 5 minutes. Measured 2026-12-18: 0.170% (lower end
+    -256.777905, "exact-bnb", 300.6 s wall at load 2.6); 0.159% in the session before. Until then this test
+    guarded the older measured level (0.5%), not the goal.
     """
     from rcmdp_pg.study import StudyConfig, study_data
     from rcmdp_lp import robust_evaluate
@@ -355,7 +355,7 @@ def test_inventory_study_bracket_300s():
     # every one of the three is an exact proof of the lower end returned ("exact-partial": the exact pass's
     # frontier when its time ran out, measured at 300 s on the study's model since 2026-12-17)
     assert r.certificate.verdict == "meets" and r.lower_check in ("exact-bnb", "exact-root", "exact-partial")
-    assert r.gap / abs(r.upper) <= 0.005, (r.lower, r.upper)
+    assert r.gap / abs(r.upper) <= 0.0025, (r.lower, r.upper, r.gap / abs(r.upper))
     u = robust_evaluate(m, r.policy, which="constraint").value
     assert u <= m.budget + 1e-9 * abs(m.budget)
 
