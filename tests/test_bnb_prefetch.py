@@ -198,15 +198,15 @@ def _copy_package(dst):
     return dst / "rcmdp_lp"
 
 
-def test_a_copy_of_the_package_in_the_working_directory_is_not_what_the_worker_runs(tmp_path, monkeypatch):
-    """Regression (review of 2026-12-18): the worker was started with ``-m``, so a copy of ``rcmdp_lp`` in the
-    working directory shadowed this process's, and its values were taken as proven. The copy here adds 1 to
-    every bound; the worker must still run this process's code and agree with it."""
-    pkg = _copy_package(tmp_path)
-    ex = pkg / "_bnb_exact.py"
+def _copy_package_adding_one(dst):
+    """A copy of the package in ``dst`` whose exact bounds are 1 too high (a worker running it is wrong)."""
+    ex = _copy_package(dst) / "_bnb_exact.py"
     ex.write_text(ex.read_text() + "\n_orig = ExactCertificates.bound\nExactCertificates.bound = "
                   "lambda self, cert: _orig(self, cert) + 1.0\n")
-    monkeypatch.chdir(tmp_path)
+
+
+def _worker_agrees_on_one_bound():
+    """The worker runs this process's code: verified, and its value of one bound is this process's."""
     m = binding_instance(2, S=3, A=2, frac=0.4)
     lo, hi = np.zeros((m.S, m.A)), np.ones((m.S, m.A))
     sol = _bnb.box_pi(m, m.costs, lo, hi)
@@ -217,6 +217,15 @@ def test_a_copy_of_the_package_in_the_working_directory_is_not_what_the_worker_r
         assert pre.done[1] == round_down(ExactBoxChecker(m).lagrangian_bound(lo, hi, 0.0, sol.values))
 
 
+def test_a_copy_of_the_package_in_the_working_directory_is_not_what_the_worker_runs(tmp_path, monkeypatch):
+    """Regression (review of 2026-12-18): the worker was started with ``-m``, so a copy of ``rcmdp_lp`` in the
+    working directory shadowed this process's, and its values were taken as proven. The copy here adds 1 to
+    every bound; the worker must still run this process's code and agree with it."""
+    _copy_package_adding_one(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    _worker_agrees_on_one_bound()
+
+
 def test_a_worker_that_loads_other_code_is_refused(tmp_path, monkeypatch):
     """Another copy of the package first on the path the worker gets: its digests differ, and none of its
     values is used; ``reference_optimum`` says so (a warning) and the bracket is as without the worker."""
@@ -225,10 +234,7 @@ def test_a_worker_that_loads_other_code_is_refused(tmp_path, monkeypatch):
 
     import rcmdp_lp._bnb_prefetch as pf
 
-    pkg = _copy_package(tmp_path)
-    ex = pkg / "_bnb_exact.py"
-    ex.write_text(ex.read_text() + "\n_orig = ExactCertificates.bound\nExactCertificates.bound = "
-                  "lambda self, cert: _orig(self, cert) + 1.0\n")
+    _copy_package_adding_one(tmp_path)
     # the worker's path puts this process's package folder first (below); a worker given another copy first
     # stands for one that imports other code anyway
     here = pf._worker_path()[0]
@@ -483,20 +489,10 @@ def test_the_worker_imports_this_package_after_a_chdir(tmp_path, monkeypatch):
     this package was imported from, and every entry is absolute."""
     import sys
 
-    pkg = _copy_package(tmp_path)  # another copy in the folder the process moves to (it adds 1 to every bound)
-    ex = pkg / "_bnb_exact.py"
-    ex.write_text(ex.read_text() + "\n_orig = ExactCertificates.bound\nExactCertificates.bound = "
-                  "lambda self, cert: _orig(self, cert) + 1.0\n")
+    _copy_package_adding_one(tmp_path)  # another copy in the folder the process moves to
     monkeypatch.setattr(sys, "path", [""] + [p for p in sys.path if p])
     monkeypatch.chdir(tmp_path)
-    m = binding_instance(2, S=3, A=2, frac=0.4)
-    lo, hi = np.zeros((m.S, m.A)), np.ones((m.S, m.A))
-    sol = _bnb.box_pi(m, m.costs, lo, hi)
-    with Prefetch(m) as pre:
-        pre.submit(1, BOUND, (lo, hi, 0.0, sol.values))
-        _wait(pre, 1)
-        assert pre.failed is None and pre.verified, pre.failed
-        assert pre.done[1] == round_down(ExactBoxChecker(m).lagrangian_bound(lo, hi, 0.0, sol.values))
+    _worker_agrees_on_one_bound()
     from rcmdp_lp._bnb_prefetch import _worker_path
 
     assert all(__import__("os").path.isabs(p) for p in _worker_path())
