@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,7 @@ def _write_figures(result: StudyResult, sims: dict, post_vals: dict, edge_vals: 
     n = len(reps)
     ncol = 2 if n > 1 else 1
     nrow = int(math.ceil(n / ncol))
-    fig = Figure(figsize=(5.4 * ncol, 2.9 * nrow))
+    fig = Figure(figsize=(5.4 * ncol, 3.2 * nrow))
     axes = fig.subplots(nrow, ncol, squeeze=False)
     for i, r in enumerate(reps):
         ax = axes[i // ncol][i % ncol]
@@ -66,7 +67,9 @@ def _write_figures(result: StudyResult, sims: dict, post_vals: dict, edge_vals: 
         ax.ticklabel_format(axis="x", useOffset=False)
         ax.axvline(r.sim_mean, color="k", lw=1.5, label=f"simulated mean {r.sim_mean:.1f}")
         ax.axvline(-r.true_cost, color="k", lw=1, ls="--", label=f"exact expected {-r.true_cost:.1f}")
-        ax.set_title(f"{r.label} ({r.verdict} d0); worst-case return {-r.robust_cost:.1f}", fontsize=8.5)
+        # the row's label on its own line(s), wrapped to the panel's width (long labels ran into the next panel)
+        ax.set_title(textwrap.fill(r.label, 62) + f"\n({r.verdict} d0); worst-case return {-r.robust_cost:.1f}",
+                     fontsize=8.5)
         ax.legend(fontsize=7, loc="best")
         ax.set_ylabel("episodes" + (" (log)" if ax.get_yscale() == "log" else ""), fontsize=8)
         ax.set_xlabel("discounted return on the true model (own axis per panel)", fontsize=8)
