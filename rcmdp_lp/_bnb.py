@@ -218,8 +218,10 @@ class Reference:
         ``"infeasible"`` (``min_pi uhat^pi(p0) > d0 + 1e-10 s_d``, with ``s_d = |d0| + max|d| / (1 - gamma)``,
         float robust policy iteration deflated by its residual), or
         ``"no_feasible_policy"`` (feasibility could not be established).
-        ``"optimal_uncertified"`` / ``"time_limit_uncertified"`` when the
-        certificate module is not available.
+        ``"optimal_uncertified"``, ``"time_limit_uncertified"`` or
+        ``"incomplete_uncertified"`` when the policy could not be certified
+        (no certificate module, or a sparse model whose set has no sparse
+        certificates).
     method : str
         ``"lagrangian"`` (the root bracket closed), ``"lagrangian+bnb"``, or
         ``"lagrangian+mccormick+bnb"`` when boxes were bounded by the
@@ -614,6 +616,8 @@ def model_forms(model: RCMDP, reference: Any) -> Iterator[RCMDP]:
 _LOWER_CHECKS = ("exact-bnb", "exact-partial", "exact-root", "float")
 #: The statuses of a certified result (``*_uncertified`` ones never check).
 _STATUSES = ("optimal", "time_limit", "incomplete", "infeasible", "no_feasible_policy")
+#: The statuses of a result whose policy could not be certified (a set without certificates): those with a policy.
+UNCERTIFIED_STATUSES = tuple(s + "_uncertified" for s in ("optimal", "time_limit", "incomplete"))
 
 
 class _SparseRootChecker:
@@ -1795,7 +1799,7 @@ def reference_optimum(
     else:
         status = "time_limit" if timed_out else "incomplete"
     if uncertified and policy is not None:
-        status += "_uncertified"
+        status += "_uncertified"  # one of UNCERTIFIED_STATUSES
     seconds = time.perf_counter() - t0
     if progress is not None:
         progress(BnBProgress(lower, upper, gap, boxes, len(heap), seconds))

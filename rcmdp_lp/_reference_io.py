@@ -277,7 +277,7 @@ def load_reference(path: Any, *, max_bytes: int | None = None, model: Any = None
     --------
     See :func:`save_reference`.
     """
-    from ._bnb import Reference, _LOWER_CHECKS, _STATUSES
+    from ._bnb import UNCERTIFIED_STATUSES, Reference, _LOWER_CHECKS, _STATUSES
     from ._bnb_proof import LowerProof
     from ._certify import Certificate
     from ._io import MAX_DIM, parse_json
@@ -355,7 +355,7 @@ def load_reference(path: Any, *, max_bytes: int | None = None, model: Any = None
         if not isinstance(v, str) or len(v) > _MAX_TEXT:
             raise ValueError(f"{p}: field `{k}` must be a string of at most {_MAX_TEXT} characters, got {v!r:.60}")
         kw[k] = v
-    statuses = _STATUSES + tuple(s + "_uncertified" for s in ("optimal", "time_limit"))
+    statuses = _STATUSES + UNCERTIFIED_STATUSES
     if kw["status"] not in statuses:
         raise ValueError(f"{p}: field `status` must be one of {statuses}, got {kw['status']!r:.60}")
     if kw["lower_check"] not in _LOWER_CHECKS:

@@ -204,5 +204,17 @@ def test_sets_without_sparse_certificates_run_uncertified(kind):
     ref = reference_optimum(ms, branch=False, time_limit=10)
     assert ref.status.endswith("_uncertified") and ref.lower_check == "float" and ref.certificate is None, ref
     assert ref.lower <= robust_evaluate(m, sd.policy, which="cost").value + 1e-9 and not ref.check(ms), ref
+    # regression (helper-71): "incomplete_uncertified" was saved but refused by load_reference (its list of
+    # statuses lacked it), so `rcmdp check-reference` exited 2 ("bad input") instead of 1 ("not proven")
+    import tempfile
+    from pathlib import Path
+
+    from rcmdp_lp import load_reference, save_reference
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "ref.npz"
+        save_reference(ref, path)
+        back = load_reference(path)
+        assert back.status == ref.status and not back.check(ms), back.status
     with pytest.raises(ValueError, match=r"check_optimality .* supports L1Ball only .*got " + type(amb).__name__):
         check_optimality(ms, sol.policy)
