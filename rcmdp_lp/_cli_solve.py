@@ -4,7 +4,8 @@
 [--mccormick auto|on|off] [--exact-worker auto|on|off] [--save-reference REF.npz]``
 
 * ``mdp``: nominal MDP optimum (Howard policy iteration), :func:`rcmdp_lp.solve_mdp`;
-* ``cmdp``: nominal CMDP optimum (occupancy LP), :func:`rcmdp_lp.solve_cmdp`;
+* ``cmdp``: nominal CMDP optimum (the Lagrangian dual by policy iteration, the occupancy LP as fallback),
+  :func:`rcmdp_lp.solve_cmdp`;
 * ``robust``: robust MDP optimum (robust policy iteration), :func:`rcmdp_lp.solve_robust_mdp`;
 * ``rcmdp`` (default): the certified bracket of the RCMDP optimum,
   :func:`rcmdp_lp.reference_optimum`, with a progress line on stderr
@@ -141,6 +142,8 @@ class _ProgressLine:
 
 def _solver_name(method: str) -> str:
     """``"occupancy-lp/highs"`` -> ``"occupancy LP, HiGHS"``: the solver that produced the answer."""
+    if method == "lagrangian-pi":
+        return "Lagrangian dual, policy iteration"
     kind, _, solver = method.partition("/")
     names = {"clarabel": "Clarabel", "highs": "HiGHS"}
     return f"{kind.replace('-lp', ' LP')}, {names.get(solver, solver)}" if solver else kind
@@ -225,10 +228,10 @@ def run(args: argparse.Namespace) -> int:
                          f"{r.min_constraint:.12g} > d0 = {model.budget!r}")
         else:
             policy = r.policy
-            # the returned policy's own values (linear solves), not the LP's d . x, which can read -4e-11 for a
-            # constraint that costs nothing
+            # the returned policy's own values (linear solves), not the occupancy's d . x, which can read -4e-11
+            # for a constraint that costs nothing
             pc = r.policy_constraint
-            rel = "<= d0 =" if pc <= model.budget else f"= d0 + {pc - model.budget:.2g} (the LP's tolerance), d0 ="
+            rel = "<= d0 =" if pc <= model.budget else f"= d0 + {pc - model.budget:.2g} (the solver's tolerance), d0 ="
             lines.append(f"nominal CMDP optimum: v(p0) = {r.value:.12g}; the policy's nominal constraint "
                          f"{pc:.12g} {rel} {model.budget!r}, multiplier {r.multiplier:.6g} "
                          f"({_solver_name(r.method)})")

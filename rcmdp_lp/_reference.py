@@ -1,8 +1,9 @@
 """Reference optima: nominal MDP, nominal CMDP, robust MDP and Lagrangian lower bounds (issue 4).
 
 * :func:`solve_mdp`: the nominal optimum by Howard's policy iteration.
-* :func:`solve_cmdp`: the nominal constrained optimum by the occupancy-measure
-  LP (cvxpy + Clarabel).
+* :func:`solve_cmdp`: the nominal constrained optimum by the Lagrangian dual
+  and policy iteration (``rcmdp_lp._cmdp_pi``), or by the occupancy-measure
+  LP (cvxpy + Clarabel; sparse models ``rcmdp_lp._sparse_cmdp``).
 * :func:`solve_robust_mdp`: ``min_pi vhat^pi`` by robust policy iteration
   (s,a-rectangular sets: a deterministic optimal policy exists).
 * :func:`lagrangian_bound` and :func:`best_lagrangian_bound`: the
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 from scipy import sparse
 
-from ._errors import SolverError
+from ._errors import ConvergenceError, SolverError
 from ._mdp import policy_values
 from ._lp import solve_lp
 from ._mdp import BoxSolution, box_pi, full_box, lagrange_costs, robust_values
@@ -40,6 +41,10 @@ __all__ = [
     "lagrangian_bound",
     "best_lagrangian_bound",
 ]
+
+
+#: The routes of :func:`solve_cmdp`.
+CMDP_METHODS = ("auto", "lp", "pi")
 
 
 def _check_model(model: Any) -> RCMDP:
@@ -110,23 +115,29 @@ class CMDPSolution:
         Nominal cost values of ``policy`` (exact linear solve); all ``inf``
         when infeasible.
     policy : ndarray, shape (S, A)
-        Randomised optimal policy ``pi(a|s) = x(s,a) / sum_b x(s,b)``;
-        states with (numerically) zero occupancy, ``sum_a x(s,a) <= 1e-10 *
-        sum x``, get the uniform distribution (any choice there leaves the
-        value unchanged: the state is never reached from ``p0``).
-        Probabilities ``<= 1e-9`` (interior-point noise) are set to 0 and the
-        row renormalised; ``values`` are those of this cleaned policy. When
-        infeasible, the policy of the constraint-minimising occupancy.
+        Randomised optimal policy ``pi(a|s) = x(s,a) / sum_b x(s,b)``. The
+        LP route: states with (numerically) zero occupancy, ``sum_a x(s,a) <=
+        1e-10 * sum x``, get the uniform distribution (any choice there leaves
+        the value unchanged: the state is never reached from ``p0``), and
+        probabilities ``<= 1e-9`` (interior-point noise) are set to 0 and the
+        row renormalised; ``values`` are those of this cleaned policy. The
+        Lagrangian route: the two deterministic policies' rows where they
+        agree, bit for bit, and the ratio itself where they differ (states
+        neither reaches keep the first one's action). When infeasible, the
+        policy of the constraint-minimising occupancy.
     occupancy : ndarray, shape (S, A)
         The discounted occupancy measure ``x`` (sums to ``1/(1-gamma)``).
     multiplier : float
         Lagrange multiplier ``mu >= 0`` of the budget row (its dual value, in
-        the units of the data); ``nan`` when infeasible.
+        the units of the data; the Lagrangian route's ``lam``); ``nan`` when
+        infeasible.
     status : str
         ``"optimal"`` or ``"infeasible"``.
     method : str
-        ``"occupancy-lp/clarabel"``, or ``"occupancy-lp/highs"`` when
-        Clarabel did not reach "optimal" and HiGHS solved the LP.
+        ``"lagrangian-pi"`` (the Lagrangian dual by policy iteration),
+        ``"occupancy-lp/clarabel"``, ``"occupancy-lp/highs"`` when Clarabel
+        did not reach "optimal" and HiGHS solved the LP, or
+        ``"occupancy-lp/highs-sparse"`` (a sparse model's LP).
     constraint_value : float
         ``d . x``: the nominal discounted constraint cost of the occupancy.
     min_constraint : float or None
@@ -424,8 +435,8 @@ def _lagrangian_lower(model: RCMDP, mu: float) -> float:
     return half * sol.lower(model) + mid / (1.0 - g) - mu * model.budget
 
 
-def solve_cmdp(model: RCMDP) -> CMDPSolution:
-    """Nominal CMDP optimum by the occupancy-measure LP (cvxpy + Clarabel, HiGHS as fallback).
+def solve_cmdp(model: RCMDP, *, method: str = "auto") -> CMDPSolution:
+    """Nominal CMDP optimum: the Lagrangian dual by policy iteration, or the occupancy-measure LP.
 
     .. math::
 
@@ -433,22 +444,47 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
         \\sum_a x(s',a) - \\gamma \\sum_{s,a} P(s'|s,a) x(s,a) = p_0(s') \\;\\forall s',
         \\qquad d \\cdot x \\le d_0.
 
-    The LP is solved in units where the answer does not depend on the
+    ``method="pi"`` (module ``rcmdp_lp._cmdp_pi``): with one budget row the
+    optimum mixes the occupancies of two deterministic policies that are
+    optimal for one multiplier ``lam``. Howard's policy iteration on ``c +
+    lam d`` finds them, with ``lam`` moved by cutting planes on the concave,
+    piecewise linear dual function; ``x = theta x_a + (1 - theta) x_b`` is
+    put exactly on the budget. The policy is randomised where the two
+    differ, and nowhere else; states the mixture never reaches keep ``a``'s
+    action. Nothing is rounded away from it, which matters at long horizons
+    (at ``gamma = 1 - 2^-30`` a probability of ``1e-10`` moves the values by
+    a third). An infeasibility it reports is proven by the deflated lower
+    bound of ``min_pi d``.
+
+    ``method="lp"``: the LP in units where the answer does not depend on the
     data's: in ``y = (1 - gamma) x`` (a distribution over state-action
     pairs), with ``c`` and ``d`` shifted by their midpoints and scaled to
     ``[-1, 1]`` (a constant added to ``c`` or ``d`` adds the same constant
     to ``c.y``, since ``y`` sums to 1; the budget moves with ``d``). Value,
     constraint value and multiplier are mapped back to the data's units. If
-    Clarabel does not reach "optimal", HiGHS solves the same LP.
+    Clarabel does not reach "optimal", HiGHS solves the same LP (sparse
+    models: HiGHS). Its policy is ``pi(a|s) = x(s,a) / sum_b x(s,b)``
+    (randomised in at most one state generically); zero-occupancy states
+    get the uniform distribution and probabilities ``<= 1e-9`` are cleaned
+    away (see :class:`CMDPSolution`). From ``gamma`` of about ``1 - 1e-7``
+    on, the flow equations' right-hand side ``(1 - gamma) p0`` is the size
+    of the solvers' tolerances: the policy misses its value (``ok()`` is
+    False), and at ``1 - 2^-30`` the solvers report the LP unbounded.
 
-    The optimal policy is ``pi(a|s) = x(s,a) / sum_b x(s,b)`` (randomised in
-    at most one state generically); zero-occupancy states get the uniform
-    distribution (see :class:`CMDPSolution`). The result carries its own
-    check, computed without the LP: the exact values of the policy and the
-    Lagrangian lower bound at the multiplier (Howard's policy iteration),
-    so :meth:`CMDPSolution.ok` verifies optimality, not only feasibility.
+    ``method="auto"`` (default): the Lagrangian route, and the LP when its
+    result does not re-check (``ok()`` False, and not a proven
+    infeasibility) or it does not settle its multiplier; then the result of
+    the two that re-checks, or the one with the smaller gap. Either way the
+    result carries its own check, computed without the route that made it:
+    the exact values of the policy and the Lagrangian lower bound at the
+    multiplier (a separate Howard's policy iteration with the Bellman
+    residual subtracted), so :meth:`CMDPSolution.ok` verifies optimality, not
+    only feasibility. Measured (docs/reference.md, "Nominal CMDP"): the
+    Lagrangian route was 1.6-64 times faster than the LP on the instances
+    of ``validation/bench_cmdp.py``, and the only one to re-check on a
+    10^4-state gridworld and at long horizons.
 
-    An infeasible budget is not an error: when the LP is not solved to
+    An infeasible budget is not an error. In the LP, when it is not solved to
     optimality, a second LP gives ``min d.x`` over the flow polytope; if it
     exceeds ``d0`` the status is ``"infeasible"`` and ``min_constraint``
     holds it; if it is within ``1e-9`` (relative to the range of ``d``) of
@@ -460,6 +496,10 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
     model : RCMDP
         Nominal transitions, costs, constraint costs, budget, ``p0``; the
         ambiguity set is ignored.
+    method : {"auto", "pi", "lp"}, default "auto"
+        The route (above). ``CMDPSolution.method`` says which one produced
+        the result: ``"lagrangian-pi"``, ``"occupancy-lp/clarabel"``,
+        ``"occupancy-lp/highs"`` or ``"occupancy-lp/highs-sparse"``.
 
     Returns
     -------
@@ -468,12 +508,17 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
     Raises
     ------
     SolverError
-        Neither Clarabel nor HiGHS solved an LP that has a solution.
+        ``"lp"``: neither Clarabel nor HiGHS solved an LP that has a
+        solution; ``"auto"``: that, and the Lagrangian route did not settle.
+    ConvergenceError
+        ``"pi"``: the multiplier did not settle in 500 cutting-plane steps.
 
     References
     ----------
-    Altman (1999), Constrained Markov Decision Processes, Ch. 3;
-    docs/reference.md (at radius 0 the Lagrangian bound is tight: LP duality).
+    Altman (1999), Constrained Markov Decision Processes, Ch. 3 and 12;
+    Beutler and Ross (1985), "Optimal policies for controlled Markov chains
+    with a constraint"; docs/reference.md (at radius 0 the Lagrangian bound
+    is tight: LP duality).
 
     Examples
     --------
@@ -488,13 +533,43 @@ def solve_cmdp(model: RCMDP) -> CMDPSolution:
     >>> r.policy.round(4).tolist()
     [[0.9841, 0.0159], [0.0, 1.0]]
     """
-    if getattr(model, "is_sparse", False):  # CSR rows, HiGHS (rcmdp_lp._sparse_cmdp)
+    model = _check_model(model)
+    check_choice(method, "method", CMDP_METHODS)
+    from ._cmdp_pi import solve_cmdp_pi
+
+    if method == "pi":
+        return solve_cmdp_pi(model)
+    if method == "lp":
+        return _solve_cmdp_lp(model)
+    # auto: the Lagrangian route first (faster, and exact to the float floor at any horizon); the LP when its
+    # result does not re-check or it did not settle. An infeasibility it reports is proven (a deflated bound).
+    try:
+        alt = solve_cmdp_pi(model)
+    except ConvergenceError as exc:
+        alt, failure = None, exc
+    if alt is not None and (alt.ok() or alt.status == "infeasible"):
+        return alt
+    try:
+        lp = _solve_cmdp_lp(model)
+    except SolverError as exc:
+        if alt is None:
+            raise SolverError(f"{exc}; the Lagrangian route (method='pi') did not settle either: {failure}") from None
+        return alt
+    if alt is None or lp.ok():
+        return lp
+    if lp.status == "optimal" and (alt.status != "optimal" or lp.gap() < alt.gap()):
+        return lp
+    return alt
+
+
+def _solve_cmdp_lp(model: RCMDP) -> CMDPSolution:
+    """The occupancy LP of :func:`solve_cmdp` (dense: cvxpy, Clarabel then HiGHS; sparse: HiGHS)."""
+    if model.is_sparse:  # CSR rows, HiGHS (rcmdp_lp._sparse_cmdp)
         from ._sparse_cmdp import solve_cmdp_sparse
 
-        return solve_cmdp_sparse(_check_model(model))
+        return solve_cmdp_sparse(model)
     import cvxpy as cp  # imported here: it costs about a second and most callers never need it
 
-    model = _check_model(model)
     t0 = time.perf_counter()
     S, A, g = model.S, model.A, model.gamma
     M = _flow_matrix(model)

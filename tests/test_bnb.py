@@ -261,9 +261,9 @@ def test_cli_solve_cmdp_prints_the_policys_own_constraint_value(tmp_path, capsys
             assert exact == 0.0 and "the policy's nominal constraint 0 <= d0 = 1.0," in text, text
         elif exact <= budget:
             assert f"the policy's nominal constraint {exact:.12g} <= d0 = 1.0," in text, text
-        else:  # on the budget, above it by the LP's tolerance
+        else:  # on the budget, above it by the solver's tolerance
             assert exact - budget <= 1e-7 and (f"the policy's nominal constraint {exact:.12g} = d0 + "
-                                               f"{exact - budget:.2g} (the LP's tolerance), d0 = 1.0,") in text, text
+                                               f"{exact - budget:.2g} (the solver's tolerance), d0 = 1.0,") in text, text
 
 
 @pytest.mark.parametrize("method", ["mdp", "cmdp", "robust", "rcmdp"])

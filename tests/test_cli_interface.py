@@ -555,6 +555,8 @@ def test_solve_cmdp_names_the_solver_that_answered(capsys, monkeypatch):
 
     assert _solver_name("occupancy-lp/highs") == "occupancy LP, HiGHS"
     assert _solver_name("occupancy-lp/clarabel") == "occupancy LP, Clarabel"
+    assert _solver_name("lagrangian-pi") == "Lagrangian dual, policy iteration"
+    assert "(Lagrangian dual, policy iteration)" in _inproc(capsys, ["solve", str(EX_MODEL), "--method", "cmdp"]).out
     real = _reference.solve_cmdp
     monkeypatch.setattr(_reference, "solve_cmdp",
                         lambda *a, **k: dataclasses.replace(real(*a, **k), method="occupancy-lp/highs"))

@@ -139,12 +139,13 @@ def test_solve_mdp_matches_brute_force():
 # 2. nominal CMDP
 # ---------------------------------------------------------------------------
 @settings(max_examples=40)
-@given(models(max_S=5, max_A=3), st.floats(-0.2, 1.2))
-def test_solve_cmdp_matches_highs(model, frac):
+@given(models(max_S=5, max_A=3), st.floats(-0.2, 1.2), st.sampled_from(["lp", "pi", "auto"]))
+def test_solve_cmdp_matches_highs(model, frac, method):
     m = with_budget(model, frac)
-    r = solve_cmdp(m)
+    r = solve_cmdp(m, method=method)
     st_, val, lam = highs_cmdp(m)
-    assert r.status == st_, (m.to_dict(), r.status, st_)
+    assert r.status == st_, (m.to_dict(), method, r.status, st_)
+    assert r.method.startswith("occupancy-lp/" if method == "lp" else "lagrangian-pi" if method == "pi" else ""), r.method
     if st_ == "infeasible":
         # smallest achievable constraint value = the nominal MDP optimum of d
         dmin = solve_mdp(m, which="constraint").value
@@ -164,10 +165,10 @@ def test_solve_cmdp_matches_highs(model, frac):
 
 
 @settings(max_examples=30)
-@given(models(max_S=4, max_A=3), st.floats(0.0, 1.2))
-def test_solve_cmdp_vs_deterministic_enumeration(model, frac):
+@given(models(max_S=4, max_A=3), st.floats(0.0, 1.2), st.sampled_from(["lp", "pi"]))
+def test_solve_cmdp_vs_deterministic_enumeration(model, frac, method):
     m = with_budget(model, frac)
-    r = solve_cmdp(m)
+    r = solve_cmdp(m, method=method)
     feas = [evaluate(m, pi).value for pi in deterministic_policies(m.S, m.A)
             if evaluate(m, pi, which="constraint").value <= m.budget]
     best_det = min(feas) if feas else np.inf
@@ -180,7 +181,8 @@ def test_solve_cmdp_vs_deterministic_enumeration(model, frac):
         assert abs(r.value - solve_mdp(m).value) <= 1e-6 * (1 + abs(r.value))
 
 
-def test_solve_cmdp_zero_occupancy_state_is_uniform_and_irrelevant():
+@pytest.mark.parametrize("method", ["lp", "pi"])
+def test_solve_cmdp_zero_occupancy_state_is_uniform_and_irrelevant(method):
     rng = np.random.default_rng(5)
     S, A = 4, 3
     P = rng.dirichlet(np.ones(S - 1), size=(S, A))
@@ -188,9 +190,12 @@ def test_solve_cmdp_zero_occupancy_state_is_uniform_and_irrelevant():
     m = RCMDP(transitions=P, costs=rng.uniform(0, 1, (S, A)), constraint_costs=rng.uniform(0, 1, (S, A)),
               budget=0.0, gamma=0.9, initial=[0.5, 0.5, 0.0, 0.0])
     m = with_budget(m, 0.5)
-    r = solve_cmdp(m)
+    r = solve_cmdp(m, method=method)
     assert r.status == "optimal"
-    assert np.allclose(r.policy[3], 1.0 / A), r.policy[3]
+    if method == "lp":  # the LP's policy is uniform there; the Lagrangian route keeps its first policy's action
+        assert np.allclose(r.policy[3], 1.0 / A), r.policy[3]
+    else:
+        assert np.isin(r.policy[3], (0.0, 1.0)).all(), r.policy[3]
     assert r.occupancy[3].sum() <= 1e-9
     for a in range(A):  # any action there: same value and constraint
         pi = r.policy.copy()
@@ -199,11 +204,13 @@ def test_solve_cmdp_zero_occupancy_state_is_uniform_and_irrelevant():
         assert abs(evaluate(m, pi, which="constraint").value - r.constraint_value) <= 1e-7, a
 
 
-def test_solve_cmdp_known_example():
+@pytest.mark.parametrize("method", ["auto", "lp", "pi"])
+def test_solve_cmdp_known_example(method):
     P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.0, 1.0]]])
     m = RCMDP(transitions=P, costs=[[1.0, 2.0], [0.0, 0.5]], constraint_costs=[0.0, 1.0],
               budget=5.0, gamma=0.9, initial=[1.0, 0.0])
-    r = solve_cmdp(m)
+    r = solve_cmdp(m, method=method)
+    assert r.ok() and r.method.startswith("occupancy-lp/" if method == "lp" else "lagrangian-pi"), r.method
     # the optimum randomises in state 0: (0.984127, 0.015873) = (62/63, 1/63), value 7.579365... = 955/126
     assert abs(r.value - 955 / 126) <= 1e-7 and abs(r.policy[0, 1] - 1 / 63) <= 1e-7, (r.value, r.policy)
     assert abs(r.constraint_value - 5.0) <= 1e-7 and abs(r.multiplier - 25 / 126) <= 1e-6
@@ -302,6 +309,8 @@ def test_errors():
         solve_mdp({})
     with pytest.raises(ValueError, match="`model` must be an RCMDP"):
         solve_cmdp(None)
+    with pytest.raises(ValueError, match="`method` must be one of 'auto', 'lp', 'pi', got 'simplex'"):
+        solve_cmdp(m, method="simplex")
     with pytest.raises(ValueError, match="`which` must be one of 'cost', 'constraint', got 'reward'"):
         solve_mdp(m, which="reward")
     with pytest.raises(ValueError, match="`which` must be one of"):

@@ -231,7 +231,7 @@ def test_fallback_solver_is_used_when_clarabel_is_inaccurate(monkeypatch):
     ev = r.robust_evaluate(m, [[1.0], [1.0]], method="lp")
     assert ev.solver == "HiGHS" and ev.stop == "solver"
     assert ev.value == pytest.approx(r.robust_evaluate(m, [[1.0], [1.0]]).value, rel=1e-9)
-    sol = r.solve_cmdp(CMDP_KNOWN)
+    sol = r.solve_cmdp(CMDP_KNOWN, method="lp")
     assert sol.method == "occupancy-lp/highs" and sol.ok(), sol
     assert sol.value == pytest.approx(955 / 126, rel=1e-9)
 
@@ -269,7 +269,9 @@ def test_every_solver_failing_raises_solver_error(monkeypatch):
                                             r"then HiGHS returned status 'optimal_inaccurate' .*expected 'optimal'"):
         r.worst_case([0.5, 0.5], [0.0, 1.0], r.L1Ball(0.1), method="lp")
     with pytest.raises(r.SolverError, match=r"HiGHS returned status 'optimal_inaccurate' on the occupancy LP"):
-        r.solve_cmdp(CMDP_KNOWN)
+        r.solve_cmdp(CMDP_KNOWN, method="lp")
+    # the default route does not need an LP solver: the Lagrangian dual by policy iteration
+    assert r.solve_cmdp(CMDP_KNOWN).method == "lagrangian-pi"
 
 
 # ---------------------------------------------------------------------------
@@ -324,7 +326,7 @@ def test_ok_checks_optimality_not_only_feasibility(monkeypatch):
     # the old route's answer on the first 1-state instance below (feasible, 2.5e-4 relative above the optimum)
     m1 = r.RCMDP(transitions=np.ones((1, 3, 1)), costs=[[1e-6, -3e-7, 2e-7]], constraint_costs=[[2e-7, 9e-7, 5e-7]],
                  budget=1.2e-6, gamma=0.5, initial=[1.0])
-    sol = r.solve_cmdp(m1)
+    sol = r.solve_cmdp(m1, method="lp")
     assert sol.ok()
     old = 1.5003729653054737e-07
     assert not dataclasses.replace(sol, value=old, policy_value=old).ok()
@@ -332,7 +334,7 @@ def test_ok_checks_optimality_not_only_feasibility(monkeypatch):
     # looked at them), but the policy no longer attains the LP value
     real = _reference._policy_from_occupancy
     monkeypatch.setattr(_reference, "_policy_from_occupancy", lambda x: 0.999 * real(x) + 0.001 / x.shape[1])
-    off = r.solve_cmdp(m)
+    off = r.solve_cmdp(m, method="lp")
     assert off.flow_residual <= 1e-9 and not off.ok()
     assert abs(off.policy_value - off.value) > 1e-7 * off.cost_scale or off.gap() > 1e-7 * off.cost_scale
 
@@ -395,10 +397,11 @@ def test_budgets_just_below_the_achievable_minimum():
         assert below.min_constraint == pytest.approx(dmin, rel=1e-8) and below.min_constraint > below.budget
 
 
-def test_constant_constraint_costs():
+@pytest.mark.parametrize("method", ["lp", "pi"])
+def test_constant_constraint_costs(method):
     m = CMDP_KNOWN.replace(constraint_costs=[0.5, 0.5])  # d.x = 0.5 / (1 - gamma) = 5 for every policy
     for budget, status in ((5.0, "optimal"), (4.999, "infeasible")):
-        sol = r.solve_cmdp(m.replace(budget=budget))
+        sol = r.solve_cmdp(m.replace(budget=budget), method=method)
         assert sol.status == status, (budget, sol)
         if status == "optimal":
             assert sol.ok() and sol.multiplier == 0.0

@@ -425,9 +425,13 @@ def test_solve_cmdp_sparse_matches_dense(seed, budget):
     from rcmdp_lp import solve_cmdp
 
     m, _ = _model(S=12, seed=seed, budget=budget)
-    a, b = solve_cmdp(m), solve_cmdp(m.to_sparse())
+    a, b = solve_cmdp(m, method="lp"), solve_cmdp(m.to_sparse(), method="lp")
     assert a.status == b.status, (a.status, b.status)
     assert b.method == "occupancy-lp/highs-sparse"
+    c = solve_cmdp(m.to_sparse())  # the default route (the Lagrangian dual by policy iteration) on CSR rows
+    assert c.status == a.status and c.method == "lagrangian-pi", (c.status, c.method)
+    if a.status == "optimal":
+        assert c.ok() and abs(c.value - a.value) <= 1e-8 * a.cost_scale, (c.value, a.value)
     if a.status == "optimal":
         scale = a.cost_scale
         assert abs(a.value - b.value) <= 1e-8 * scale and abs(a.policy_value - b.policy_value) <= 1e-8 * scale

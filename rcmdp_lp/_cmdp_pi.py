@@ -1,0 +1,178 @@
+"""The nominal CMDP by its Lagrangian dual and policy iteration: :func:`rcmdp_lp.solve_cmdp` with ``method="pi"``.
+
+The occupancy LP is the default route, but its data are badly scaled when the
+horizon is long: in the units ``y = (1 - gamma) x`` the flow equations'
+right-hand side is ``(1 - gamma) p0``, about ``1e-7`` at ``gamma = 1 -
+1e-7``, which is the size of the solvers' own feasibility tolerances. There the
+LP's policy misses its own value (``ok()`` is False) and from about ``1 -
+2^-30`` on the solvers report the LP unbounded. Policy iteration's linear
+solves do not have this problem, and with one budget row the constrained
+optimum is a mixture of two policies that are optimal for one multiplier:
+
+1. ``pi_c`` minimises the cost alone (Howard's policy iteration). If it meets
+   the budget it is optimal, with multiplier 0.
+2. ``pi_d`` minimises the constraint cost; its deflated lower bound above
+   ``d0`` proves the budget infeasible (up to the LP route's boundary
+   tolerance, ``1e-9`` of the constraint's half-range per step).
+3. Otherwise ``a = pi_c`` breaks the budget and ``b = pi_d`` meets it. The
+   Lagrangian values ``L_pi(lam) = v_pi + lam u_pi`` of the two (from ``p0``)
+   cross at ``lam = (v_b - v_a) / (u_a - u_b)``. Policy iteration on ``c +
+   lam d`` either finds a policy below both, which replaces ``a`` or ``b`` by
+   the side of the budget it is on (a cutting-plane step on the concave,
+   piecewise linear dual function), or finds none: then ``a`` and ``b`` are
+   both optimal for ``lam``.
+4. The occupancy ``x = theta x_a + (1 - theta) x_b`` with ``theta = (d0 -
+   u_b) / (u_a - u_b)`` meets the budget exactly and minimises ``c.x + lam
+   d.x`` over the flow polytope, so it is optimal for the CMDP (complementary
+   slackness). Its policy ``x(s, a) / sum_b x(s, b)`` is randomised only where
+   ``a`` and ``b`` differ.
+
+The result is a :class:`rcmdp_lp.CMDPSolution` with ``method =
+"lagrangian-pi"`` whose :meth:`~rcmdp_lp.CMDPSolution.ok` re-checks it exactly
+as it re-checks the LP's: the policy's own values by linear solves, and the
+Lagrangian lower bound at ``lam`` by a separate policy iteration with the
+Bellman residual subtracted. Dense and sparse models alike (the solves are the
+ones :func:`rcmdp_lp.solve_mdp` uses).
+
+References
+----------
+Altman (1999), Constrained Markov Decision Processes, Ch. 3 and 12 (the
+optimum of a CMDP with one constraint mixes two deterministic policies);
+Beutler and Ross (1985), "Optimal policies for controlled Markov chains with a
+constraint"; docs/reference.md, "Nominal CMDP".
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from ._errors import ConvergenceError
+from ._mdp import box_pi, full_box, occupancy, policy_values
+
+__all__ = ["solve_cmdp_pi"]
+
+#: Cutting-plane steps on the multiplier before giving up (each is one policy iteration); the dual
+#: function has at most one piece per deterministic policy, but in practice a handful are visited.
+MAX_STEPS = 500
+
+
+def _pi(model: Any, cost: np.ndarray) -> tuple[np.ndarray, float]:
+    """A deterministic optimal policy of the nominal MDP for ``cost`` and a lower bound on its value from ``p0``.
+
+    Howard's policy iteration in units where ``cost`` is in ``[-1, 1]``; the bound is the deflated one
+    (``v - max(v - T v, 0) / (1 - gamma)``), mapped back.
+    """
+    lo, hi = (float(cost.min()), float(cost.max())) if cost.size else (0.0, 0.0)
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    if half == 0.0:  # every policy is optimal: the first action
+        pi = np.zeros(cost.shape)
+        pi[:, 0] = 1.0
+        return pi, mid / (1.0 - model.gamma)
+    blo, bhi = full_box(model.S, model.A)
+    sol = box_pi(model, (cost - mid) / half, blo, bhi, robust=False)
+    return sol.policy, half * sol.lower(model) + mid / (1.0 - model.gamma)
+
+
+def _values(model: Any, pi: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """``(v(p0), u(p0), X)``: the policy's cost and constraint values and its state occupancy (sums to 1/(1-gamma))."""
+    K = model.transitions if model.is_sparse else np.array(model.transitions)
+    v = float(model.initial @ policy_values(K, model.costs, pi, model.gamma))
+    u = float(model.initial @ policy_values(K, model.constraint_costs, pi, model.gamma))
+    return v, u, np.asarray(occupancy(model, K, pi), dtype=np.float64)
+
+
+def solve_cmdp_pi(model: Any) -> Any:
+    """:func:`rcmdp_lp.solve_cmdp` by the Lagrangian dual and policy iteration (module docstring)."""
+    from ._reference import CMDPSolution, _flow_matrix, _lagrangian_lower, _lp_units
+
+    t0 = time.perf_counter()
+    S, A, g = model.S, model.A, model.gamma
+    c, d = model.costs, model.constraint_costs
+    _, _, d0, _, _, _, d_half, cost_scale, constraint_scale, _, _ = _lp_units(model)
+    if model.is_sparse:
+        from ._sparse_cmdp import flow_matrix_csr
+
+        M = flow_matrix_csr(model.rows_csr(), S, A, g)
+    else:
+        M = _flow_matrix(model)
+
+    def flow_residual(x: np.ndarray) -> float:
+        return float(np.max(np.abs(M @ x.reshape(-1) - model.initial)))
+
+    def result(pi: np.ndarray, x: np.ndarray, value: float, cval: float, lam: float, status: str,
+               min_constraint: float | None, lower: float) -> Any:
+        K = model.transitions if model.is_sparse else np.array(model.transitions)
+        vd = policy_values(K, d, pi, g)
+        if status == "optimal":
+            v = policy_values(K, c, pi, g)
+            pv = float(model.initial @ v)
+        else:
+            v, pv = np.full(S, math.inf), math.inf
+        return CMDPSolution(
+            value=float(value), values=v, policy=pi, occupancy=x, multiplier=float(lam), status=status,
+            method="lagrangian-pi", constraint_value=float(cval), min_constraint=min_constraint,
+            flow_residual=flow_residual(x), seconds=time.perf_counter() - t0, policy_value=pv,
+            policy_constraint=float(model.initial @ vd), lower=float(lower), cost_scale=cost_scale,
+            constraint_scale=constraint_scale, budget=d0,
+        )
+
+    # 2. the smallest achievable constraint value, and infeasibility
+    pd, u_lower = _pi(model, d)
+    vb, ub, Xb = _values(model, pd)
+    # a constraint value within rounding of the budget meets it (1e-12 of the constraint's scale, ok() allows 1e-7)
+    ftol = 1e-12 * constraint_scale
+    boundary = max(1e-9 * d_half / (1.0 - g), ftol)  # the LP route's _BOUNDARY_TOL (scaled units) in the data's
+    if ub > d0 + boundary:
+        if u_lower > d0 + boundary:
+            x = pd * Xb[:, None]
+            return result(pd, x, math.inf, ub, math.nan, "infeasible", ub, math.nan)
+    budget = max(d0, ub)  # on the boundary of what is achievable: the budget at that minimum, as the LP route does
+
+    # 1. the cost alone
+    pc, _ = _pi(model, c)
+    va, ua, Xa = _values(model, pc)
+    if ua <= budget + ftol:
+        return result(pc, pc * Xa[:, None], va, ua, 0.0, "optimal", None, _lagrangian_lower(model, 0.0))
+
+    # 3. cutting planes on the dual function between a (breaks the budget) and b (meets it)
+    pa, pb = pc, pd
+    lam = 0.0
+    eps = np.finfo(float).eps
+    for _ in range(MAX_STEPS):
+        if ua - ub <= 0.0:  # cannot happen with ua > budget >= ub; kept finite for float safety
+            break
+        lam = max((vb - va) / (ua - ub), 0.0)
+        pn, _ = _pi(model, c + lam * d)
+        vn, un, Xn = _values(model, pn)
+        La = va + lam * ua
+        Ln = vn + lam * un
+        floor = 8 * eps * (abs(va) + lam * abs(ua) + abs(vn) + lam * abs(un)) / (1.0 - g)
+        if Ln >= La - floor or np.array_equal(pn, pa) or np.array_equal(pn, pb):
+            break
+        if un > budget + ftol:
+            pa, va, ua, Xa = pn, vn, un, Xn
+        else:
+            pb, vb, ub, Xb = pn, vn, un, Xn
+    else:
+        raise ConvergenceError(f"the Lagrangian route of solve_cmdp did not settle its multiplier in {MAX_STEPS} "
+                               "steps; use method='lp'")
+
+    # 4. the mixture of the two occupancies that meets the budget exactly
+    theta = min(max((budget - ub) / (ua - ub), 0.0), 1.0)
+    wa, wb = theta * Xa, (1.0 - theta) * Xb
+    x = wa[:, None] * pa + wb[:, None] * pb
+    # x / sum_a x, taken literally: where a and b agree the row is theirs, bit for bit, and no probability is
+    # cleaned away (at gamma = 1 - 2^-30 a probability of 1e-10 moves the values by a third)
+    tot = wa + wb
+    mixed = (pa != pb).any(axis=1) & (tot > 0.0)
+    pi = pa.copy()
+    pi[mixed] = x[mixed] / tot[mixed, None]
+    pi[mixed] /= pi[mixed].sum(axis=1, keepdims=True)
+    value = theta * va + (1.0 - theta) * vb
+    cval = theta * ua + (1.0 - theta) * ub
+    return result(pi, x, value, cval, lam, "optimal", None, _lagrangian_lower(model, lam))
+
