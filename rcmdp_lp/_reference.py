@@ -87,6 +87,9 @@ class MDPSolution:
         Bellman optimality residual ``||min_a [c + gamma P v] - v||_inf``.
     iterations : int
         Policy improvements.
+    stage_scale : float
+        ``max|c|``: the scale :meth:`ok` measures the residual against (1.0
+        for a solution built by hand).
     """
 
     value: float
@@ -97,10 +100,16 @@ class MDPSolution:
     which: str
     residual: float
     iterations: int
+    stage_scale: float = 1.0
 
     def ok(self, tol: float = 1e-8) -> bool:
-        """True when the status is optimal and the optimality residual is at most ``tol``."""
-        return self.status == "optimal" and self.residual <= tol
+        """True when the status is optimal and the optimality residual is at most ``tol * stage_scale``.
+
+        The residual bounds the values' error by ``residual / (1 - gamma)``, so
+        the test is relative to the values' scale ``max|c| / (1 - gamma)``
+        too; costs in other units pass or fail alike.
+        """
+        return self.status == "optimal" and self.residual <= tol * self.stage_scale
 
 
 @dataclass(frozen=True)
@@ -243,6 +252,9 @@ class RobustMDPSolution:
         ``vhat^policy(p0)``. None if not requested or the certificate module
         is not installed.
     seconds : float
+    cost_scale : float
+        ``max|c| / (1 - gamma)``: the scale :meth:`ok` measures the gap
+        against (1.0 for a solution built by hand).
     """
 
     value: float
@@ -257,10 +269,11 @@ class RobustMDPSolution:
     iterations: int
     certificate: Any
     seconds: float
+    cost_scale: float = 1.0
 
     def ok(self, tol: float = 1e-7) -> bool:
-        """True when optimal and the optimality gap bound ``value - lower`` is at most ``tol``."""
-        return self.status == "optimal" and self.value - self.lower <= tol
+        """True when optimal and the optimality gap bound ``value - lower`` is at most ``tol * cost_scale``."""
+        return self.status == "optimal" and self.value - self.lower <= tol * self.cost_scale
 
 
 @dataclass(frozen=True)
@@ -364,6 +377,7 @@ def solve_mdp(model: RCMDP, *, which: str = "cost") -> MDPSolution:
     return MDPSolution(
         value=sol.value(model), values=sol.values, policy=sol.policy, status="optimal",
         method="howard-pi", which=which, residual=sol.residual, iterations=sol.iterations,
+        stage_scale=float(np.max(np.abs(c))) if c.size else 0.0,
     )
 
 
@@ -716,12 +730,14 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
         raise ValueError(f"`certified` must be a bool, got {certified!r}")
     t0 = time.perf_counter()
     lo, hi = full_box(model.S, model.A)
-    sol = box_pi(model, model.stage_costs(which), lo, hi)
+    c = model.stage_costs(which)
+    sol = box_pi(model, c, lo, hi)
     cert = _try_certify(model, sol.policy, which) if certified else None
     return RobustMDPSolution(
         value=sol.value(model), values=sol.values, policy=sol.policy, status="optimal", method="robust-pi",
         which=which, residual=sol.residual, lower=sol.lower(model), kernel=sol.kernel,
         iterations=sol.iterations, certificate=cert, seconds=time.perf_counter() - t0,
+        cost_scale=(float(np.max(np.abs(c))) if c.size else 0.0) / (1.0 - model.gamma),
     )
 
 

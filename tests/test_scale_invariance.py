@@ -326,3 +326,27 @@ def test_sparse_gmres_values_scale_bit_for_bit_to_the_ends_of_the_float_range(e)
     big = robust_evaluate(scaled, pi, which="constraint")
     assert base.value > 1.0 and big.value == math.ldexp(base.value, e), (e, base.value, big.value)
     assert certify(scaled, pi).verdict == "meets"
+
+
+@pytest.mark.parametrize("k", [2.0**-40, 1.0, 2.0**20, 2.0**30])
+def test_mdp_and_robust_mdp_self_checks_are_relative_to_the_costs(k):
+    """Regression: MDPSolution.ok() compared the Bellman residual with an absolute 1e-8 and
+    RobustMDPSolution.ok() the gap with an absolute 1e-7. With costs of order 1e6-1e9 correct solutions
+    failed their own check (gap 7.4e-7 at 1e6, gamma 0.99), and with costs of order 1e-12 a residual 1e5
+    times the costs passed it. Both are now relative (max|c|, and max|c| / (1 - gamma) for the gap); powers
+    of two give bit-for-bit the same steps, so the verdicts must agree across units."""
+    import dataclasses
+
+    from rcmdp_lp import solve_mdp
+
+    rng = np.random.default_rng(0)
+    S, A = 30, 4
+    m = RCMDP(transitions=rng.dirichlet(np.ones(S), size=(S, A)), costs=k * rng.uniform(0, 1, (S, A)),
+              constraint_costs=rng.uniform(0, 1, (S, A)), budget=1.0, gamma=0.99, initial=np.ones(S) / S,
+              ambiguity=L1Ball(0.2))
+    a, b = solve_mdp(m), solve_robust_mdp(m, certified=False)
+    assert a.ok() and b.ok(), (k, a.residual, b.value - b.lower)
+    scale = float(np.max(np.abs(m.costs)))
+    # a residual, or a gap, of a thousandth of the costs' own scale is not an optimum, in any units
+    assert not dataclasses.replace(a, residual=1e-3 * scale).ok()
+    assert not dataclasses.replace(b, lower=b.value - 1e-3 * scale / (1 - m.gamma)).ok()
