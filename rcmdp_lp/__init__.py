@@ -8,7 +8,7 @@ from ._numba_cache import ensure_cache_dir as _ensure_cache_dir
 
 _ensure_cache_dir()  # before the first compiled kernel: a read-only install still imports (rcmdp_lp._numba_cache)
 
-from ._data import UnvisitedPairWarning, estimate, hoeffding_radius  # noqa: E402
+from ._data import SupportOnlyWarning, UnvisitedPairWarning, estimate, hoeffding_radius  # noqa: E402
 from ._errors import ConvergenceError, RcmdpError, SolverError
 from ._evaluate import Evaluation, RobustEvaluation, bellman_operator, evaluate, robust_evaluate
 from ._io import load_model, load_policy, save_model, save_policy
@@ -54,6 +54,7 @@ __all__ = [
     "hoeffding_radius",
     "estimate",
     "UnvisitedPairWarning",
+    "SupportOnlyWarning",
     "worst_case",
     "worst_case_values",
     "evaluate",

@@ -12,7 +12,7 @@ from ._model import RCMDP
 from ._sets import L1Ball
 from ._validation import _fmt_index, as_float_array
 
-__all__ = ["hoeffding_radius", "estimate", "UnvisitedPairWarning", "SPARSE_MIN_STATES", "SPARSE_MAX_DENSITY",
+__all__ = ["hoeffding_radius", "estimate", "UnvisitedPairWarning", "SupportOnlyWarning", "SPARSE_MIN_STATES", "SPARSE_MAX_DENSITY",
            "MAX_DIM", "MAX_DENSE_ENTRIES"]
 
 #: :func:`estimate` makes the nominal sparse (``sparse=None``) when ``S`` is at least this ...
@@ -30,6 +30,22 @@ MAX_DENSE_ENTRIES = 1 << 25
 
 class UnvisitedPairWarning(UserWarning):
     """Some (s, a) pairs have no samples; they get a uniform nominal and radius 2."""
+
+
+class SupportOnlyWarning(UserWarning):
+    """``support_only=True`` with a radius from data: the set need not contain the true model (docs/sets.md)."""
+
+
+def warn_support_only(who: str, stacklevel: int = 3) -> None:
+    """Warn that a data-driven ``support_only`` set loses the Hoeffding radius's coverage (docs/sets.md)."""
+    warnings.warn(
+        f"{who}(support_only=True) keeps each row on the next states seen in the data, so the set contains the "
+        "true model with the Hoeffding radius's probability 1 - delta only if every next state the true model "
+        "reaches was seen (one reached with probability q goes unseen in n samples with probability (1 - q)^n); "
+        "a certificate then proves nothing about the true model beyond that assumption (docs/sets.md)",
+        SupportOnlyWarning,
+        stacklevel=stacklevel,
+    )
 
 
 def hoeffding_radius(n: Any, S: int, A: int, delta: float) -> np.ndarray:
@@ -223,7 +239,11 @@ def estimate(
         Numbers of states and actions (for transition triples), each from 1
         to :data:`MAX_DIM` (10**7).
     support_only : bool, default False
-        Passed to the :class:`L1Ball`.
+        Passed to the :class:`L1Ball`. True keeps the adversary on the next
+        states seen in the data, which voids the radius's coverage unless
+        every next state of the true model was seen: a
+        :class:`SupportOnlyWarning` says so (docs/sets.md, "What the radius
+        guarantees").
     sparse : bool or None, default None
         The nominal's representation (docs/sparse.md): ``True`` sparse CSR
         rows, ``False`` a dense ``(S, A, S)`` array, ``None`` sparse when
@@ -265,6 +285,16 @@ def estimate(
     >>> m.transitions[0, 0].tolist()
     [0.8, 0.2]
     """
+    m = _estimate(data, costs=costs, constraint_costs=constraint_costs, budget=budget, gamma=gamma, initial=initial,
+                  delta=delta, S=S, A=A, support_only=support_only, sparse=sparse)
+    if m.ambiguity.support_only:
+        warn_support_only("estimate")
+    return m
+
+
+def _estimate(data: Any, *, costs: Any, constraint_costs: Any, budget: float, gamma: float, initial: Any,
+              delta: float, S: int | None, A: int | None, support_only: bool, sparse: bool | None) -> RCMDP:
+    """:func:`estimate` without the :class:`SupportOnlyWarning`."""
     for name, val in (("S", S), ("A", A)):
         if val is not None:
             _check_count(val, name)
@@ -305,7 +335,7 @@ def estimate(
             f"{int(unvisited.sum())} of {S_ * A_} (s, a) pairs have no samples (first: ({s0}, {a0})); "
             "they get a uniform nominal and radius 2 (the whole simplex)",
             UnvisitedPairWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
     psi = hoeffding_radius(n, S_, A_, delta)
     return RCMDP(
@@ -341,7 +371,7 @@ def _estimate_csr(C: Any, n: np.ndarray, *, costs: Any, constraint_costs: Any, b
             f"{int(unvisited.sum())} of {S * A} (s, a) pairs have no samples (first: ({s0}, {a0})); "
             "they get a uniform nominal and radius 2 (the whole simplex)",
             UnvisitedPairWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
         rows = np.flatnonzero(unvisited.reshape(-1))
         U = sp.csr_array((np.full(rows.size * S, 1.0 / S), (np.repeat(rows, S), np.tile(np.arange(S), rows.size))),

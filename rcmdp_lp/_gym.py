@@ -19,7 +19,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ._data import (MAX_DENSE_ENTRIES, UnvisitedPairWarning, _check_delta, _counts_from, _dense_error, _ndim,
-                    hoeffding_radius)
+                    hoeffding_radius, warn_support_only)
 from ._model import RCMDP
 from ._validation import as_float_array, check_gamma
 from .sets import AmbiguitySet, L1Ball
@@ -368,7 +368,10 @@ def from_gymnasium(
     delta : float, default 0.9
         The paper's confidence parameter of the Hoeffding radius, in ``(0, 1]`` (docs/sets.md).
     support_only : bool, default False
-        Passed to the L1 ball.
+        Passed to the L1 ball. With ``counts`` the support is the data's:
+        a next state never seen is excluded, which voids the radius's
+        coverage unless every next state of the table was seen (a
+        :class:`rcmdp_lp.SupportOnlyWarning` says so; docs/sets.md).
     ambiguity : AmbiguitySet, optional
         Any other set, used as given (then ``radius``, ``delta`` and
         ``support_only`` must be left at their defaults); the caller is
@@ -432,6 +435,8 @@ def from_gymnasium(
                           f"have no samples (first: ({s0}, {a0})); they get {what}", UnvisitedPairWarning, stacklevel=2)
         psi = (np.asarray(hoeffding_radius(n, S, A, d_conf), dtype=np.float64) if radius is None else
                _radius(radius, S, A))
+        if support_only:  # the support is the data's, not the table's
+            warn_support_only("from_gymnasium")
     psi = np.where(known, 0.0, psi)
     amb = ambiguity if ambiguity is not None else L1Ball(psi, support_only=support_only)
     costs = -(nominal * table.rewards).sum(axis=2)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -219,9 +220,24 @@ def test_readme_example_verdict_agrees_with_robust_evaluation():
 def test_readme_example_prints_what_the_readme_says():
     with pytest.warns(r.UnvisitedPairWarning, match=r"^123 of 212 non-terminal \(s, a\) pairs have no samples"):
         lines, _ = _run(_readme_block())
-    assert lines[0] == ("meets proves uhat(p0) <= d0 = 0.3, the model's budget (0.190726854758 <= uhat(p0) <= "
-                        "0.190726854759)")  # rounded outwards
+    assert lines[0] == ("violates proves uhat(p0) > 0.3 = d0, the model's budget: the budget is VIOLATED "
+                        "(0.566172215492 <= uhat(p0) <= 0.566172215494)")  # rounded outwards
     assert lines[1] == "true-model hazard 0.0424"
+
+
+def test_support_only_with_counts_warns_and_around_the_table_does_not():
+    """helper-70: with counts, support_only=True keeps the adversary on the data's support, which voids the
+    Hoeffding radius's coverage; from_gymnasium now warns. Around the true table the support is the table's."""
+    env = gym.make("FrozenLake-v1", is_slippery=True)
+    holes = (env.unwrapped.desc.ravel() == b"H").astype(float)
+    S, A = env.observation_space.n, env.action_space.n
+    counts = np.ones((S, A, S))
+    with pytest.warns(r.SupportOnlyWarning, match=r"from_gymnasium\(support_only=True\)"):
+        r.from_gymnasium(env, counts=counts, constraint_costs=holes, support_only=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", r.SupportOnlyWarning)
+        r.from_gymnasium(env, constraint_costs=holes, support_only=True, radius=0.1)
+        r.from_gymnasium(env, counts=counts, constraint_costs=holes)
 
 
 def _per_outcome_value(P, f, pi, g, S, A):

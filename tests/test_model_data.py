@@ -171,3 +171,62 @@ def test_ambiguity_from_dict_errors():
         ambiguity_from_dict({"kind": "weighted_l1", "radius": 0.1})
     with pytest.raises(ValueError, match=r"`ambiguity.kind` must be one of 'l1', 'linf', 'weighted_l1'(, '\w+')*, got 'box'"):
         ambiguity_from_dict({"kind": "box", "radius": 0.1})
+
+
+# ---------------------------------------------------------------------------
+# what the Hoeffding radius guarantees (helper-70's review; docs/sets.md, "What the radius guarantees")
+# ---------------------------------------------------------------------------
+def test_hoeffding_ball_holds_every_true_row_at_once_with_probability_one_minus_delta():
+    """Monte Carlo coverage against the claim P(some true row outside its ball) <= delta, at the cell where
+    the radius is least conservative (S = 5: the 1 - delta quantile of max ||p_hat - p||_1 is about 0.75 of
+    the radius there). A radius half as large (a lost factor 2, e.g. sqrt(1/(2n)) for sqrt(2/n)) fails this
+    cell in most trials, so the test can fail; the bound is loose, so it does not fail by chance (measured
+    failure rate about 0.002 against 0.1)."""
+    rng = np.random.default_rng(7)
+    S, A, n, delta, T = 5, 2, 100, 0.1, 2000
+    rows = rng.dirichlet(np.ones(S), size=S * A)
+    dist = np.abs(rng.multinomial(n, rows, size=(T, S * A)) / n - rows[None]).sum(-1)
+    psi = float(r.hoeffding_radius(n, S, A, delta))
+    fail = float((dist > psi).any(axis=1).mean())
+    assert fail <= delta, (fail, psi)
+    assert float((dist > psi / 2).any(axis=1).mean()) > 0.5  # the half radius would not hold: the test has teeth
+
+
+def _rare_state_counts(n_stay: int = 100) -> np.ndarray:
+    """State 0 stayed n_stay times and never reached the costly absorbing state 2 (true probability 0.02)."""
+    cnt = np.zeros((3, 1, 3))
+    cnt[0, 0, 0], cnt[1, 0, 1], cnt[2, 0, 2] = n_stay, 100, 100
+    return cnt
+
+
+def test_support_only_from_data_warns_and_its_meets_is_not_about_the_truth():
+    """Regression (helper-70): estimate(support_only=True) excluded every next state the data never showed,
+    so a certificate said "meets" about a truth that violates the budget (true row (0.98, 0, 0.02), L1
+    distance 0.04 from the data's, inside the radius 0.33), with no warning. It now warns; the default set
+    refutes."""
+    kw = dict(costs=np.zeros((3, 1)), constraint_costs=[[0.0], [0.0], [1.0]], budget=0.76, gamma=0.9,
+              initial=[1.0, 0.0, 0.0], delta=0.1)
+    P = np.zeros((3, 1, 3))
+    P[0, 0], P[1, 0, 1], P[2, 0, 2] = [0.98, 0.0, 0.02], 1.0, 1.0
+    true = r.RCMDP(transitions=P, **{k: v for k, v in kw.items() if k != "delta"})
+    u_true = r.evaluate(true, np.ones((3, 1)), which="constraint").value
+    assert u_true > 0.76  # the truth violates the budget
+    with pytest.warns(r.SupportOnlyWarning, match=r"estimate\(support_only=True\) keeps each row on the next "
+                                                  r"states seen in the data.*\(1 - q\)\^n"):
+        so = r.estimate(_rare_state_counts(), support_only=True, **kw)
+    assert not np.asarray(so.ambiguity.contains(P, so.transitions))[0, 0]  # the truth is outside the set
+    assert r.certify(so, np.ones((3, 1))).verdict == "meets"  # a proof about the set, not the truth
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", r.SupportOnlyWarning)  # the default set does not warn
+        plain = r.estimate(_rare_state_counts(), **kw)
+    assert np.asarray(plain.ambiguity.contains(P, plain.transitions)).all()
+    assert r.certify(plain, np.ones((3, 1))).verdict == "violates"
+
+
+def test_domain_sample_with_support_only_warns():
+    d = r.domains.machine_replacement()
+    with pytest.warns(r.SupportOnlyWarning, match=r"estimate\(support_only=True\)"):
+        d.sample(20, rng=0, support_only=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", r.SupportOnlyWarning)
+        d.sample(20, rng=0)

@@ -280,22 +280,24 @@ def readme_first_certify_example(repeat: int) -> None:
 # ---------------------------------------------------------------------------------------------------------
 # README.md and docs/gymnasium.md: Gymnasium
 # ---------------------------------------------------------------------------------------------------------
-def readme_gym_support_only_false() -> None:
-    """README.md, Gymnasium block: "Without support_only=True ... the same experience gives a worst case of
-    0.5613: the certificate then says 'violates'". The README's block (as ``tests/test_gym.py`` extracts
-    it) run with ``support_only=True`` replaced by ``support_only=False``; the worst case is
-    ``robust_evaluate(model, policy, which="constraint").value`` and the certificate's verdict."""
+def readme_gym_support_only_true() -> None:
+    """README.md, Gymnasium block: "`support_only=True` ... the same experience then gives 0.1942 and
+    'meets'". The README's block (as ``tests/test_gym.py`` extracts it) run with ``support_only=True`` added
+    to its ``from_gymnasium(counts=...)`` call; the worst case is ``robust_evaluate(model, policy,
+    which="constraint").value`` and the certificate's verdict."""
     text = (ROOT / "README.md").read_text()
     block = re.search(r"## Gymnasium environments.*?```python\n(.*?)```", text, re.S).group(1)
-    assert "support_only=True" in block
+    call = "budget=0.3, delta=0.1)"
+    assert call in block and "support_only" not in block
     ns: dict = {}
     out = io.StringIO()
     with warnings.catch_warnings(), contextlib.redirect_stdout(out):
         warnings.simplefilter("ignore")
-        exec(compile(block.replace("support_only=True", "support_only=False"), "README gymnasium block", "exec"), ns)
+        exec(compile(block.replace(call, "budget=0.3, delta=0.1, support_only=True)", 1), "README gymnasium block",
+                     "exec"), ns)
     model, policy, cert = ns["model"], ns["policy"], ns["cert"]
     u = r.robust_evaluate(model, policy, which="constraint").value
-    say(f"  support_only=False: worst case uhat(p0) = {u:.4f} (robust_evaluate), certificate verdict {cert.verdict!r}")
+    say(f"  support_only=True: worst case uhat(p0) = {u:.4f} (robust_evaluate), certificate verdict {cert.verdict!r}")
     say(f"  the block printed: {out.getvalue().strip().splitlines()[0][:110]}")
 
 
@@ -623,6 +625,7 @@ def main() -> None:
                     help="also the builds at the 2^25 dense-entry limit (about 1 GB each, subprocesses)")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--out", default=str(ROOT / "validation" / "results" / "docs_figures.txt"))
+    ap.add_argument("--only", default=None, help="run only the sections whose title contains this text")
     args = ap.parse_args()
     rep = args.repeat
 
@@ -652,7 +655,7 @@ def main() -> None:
         sections += [
             ("README.md, docs/evaluation.md: first robust_evaluate in a fresh process", readme_first_robust_evaluate),
             ("README.md: rcmdp certify --example, cold and warm", lambda: readme_first_certify_example(3)),
-            ("README.md: the Gymnasium block with support_only=False", readme_gym_support_only_false),
+            ("README.md: the Gymnasium block with support_only=True", readme_gym_support_only_true),
             ("docs/gymnasium.md: FrozenLake 4x4 at gamma 0.99, model against gym.make runs",
              gymnasium_frozenlake_truncation),
         ]
@@ -670,6 +673,8 @@ def main() -> None:
         ("docs/sparse.md: the L1 kernel on CSR rows, serial and parallel", lambda: sparse_l1_parallel_region(rep)),
         ("docs/certificates.md: digits of float-route certificates of sparse models", certificates_float_route_digits),
     ]
+    if args.only is not None:
+        sections = [(t, f) for t, f in sections if args.only in t]
     for title, fn in sections:
         say("")
         say(f"## {title}")
