@@ -225,7 +225,11 @@ class Reference:
     method : str
         ``"lagrangian"`` (the root bracket closed), ``"lagrangian+bnb"``, or
         ``"lagrangian+mccormick+bnb"`` when boxes were bounded by the
-        McCormick LP too (``mccormick``).
+        McCormick LP too (``mccormick``); for scenario sets
+        ``"scenario-lagrangian+bnb"``, or ``"scenario-lagrangian"`` for a
+        budget proven infeasible at the root; ``"robust-pi"`` for an
+        infeasible budget proven by robust policy iteration on the
+        constraint (row-wise and s-rectangular sets).
     certificate : Certificate or None
         ``certify(model, policy, which="constraint")`` (verdict ``"meets"``;
         when infeasible, the ``"violates"`` certificate of the
