@@ -213,13 +213,18 @@ def _prox_dual(a: np.ndarray, G: np.ndarray, pi: np.ndarray, m: np.ndarray, eta:
     ``dual >= F - floor``: no decrease is possible, a stationary point of the model). Returns
     ``(P, lam, primal, dual)`` (best of each).
     """
+    # the step in units where the gradients are of order 1: dividing a, G, F and the floor by a power of two k
+    # and multiplying eta by it is exact and leaves P unchanged, and G . G cannot overflow (costs near 1e160)
+    gmax = float(np.max(np.abs(G))) if G.size else 0.0
+    k = math.ldexp(1.0, math.frexp(gmax)[1]) if 0.0 < gmax < math.inf else 1.0
+    a, G, F, floor, eta = a / k, G / k, F / k, floor / k, eta * k
     Gm = G / np.sqrt(m)[None, :, None]
     H = np.einsum("isa,jsa->ij", Gm, Gm)
     L = eta * float(np.linalg.eigvalsh(H)[-1]) + 1e-300
     P, lam, prim, dual = _prox_dual_nb(np.ascontiguousarray(a), np.ascontiguousarray(G), np.ascontiguousarray(pi),
                                        np.ascontiguousarray(m), float(eta), np.ascontiguousarray(lam0, dtype=np.float64),
                                        float(F), float(floor), L, int(iters))
-    return P, lam, float(prim), float(dual)
+    return P, lam, float(prim) * k, float(dual) * k
 
 
 @dataclass

@@ -35,6 +35,7 @@ from rcmdp_lp._epigraph import EpigraphSolution, _certify_feasible, _Evaluator, 
 from rcmdp_lp._mdp import box_pi, full_box
 
 from ._config import PGConfig
+from ._policy import norm2
 from ._result import EPIGRAPH_HISTORY_FIELDS, PGResult
 
 __all__ = ["train_epigraph", "mc_direct_gradient"]
@@ -240,7 +241,7 @@ def _train_mc(model: RCMDP, robust: bool, iterations: int, config: PGConfig, gen
         pi = _project_eps(pi - (eta / span) * direction, eps)
         Vs.append((est_c["value"], est_d["value"]))
         stopped = record({"b": b, "F": Fhat, "vhat": est_c["value"], "uhat": est_d["value"],
-                          "gap": float(np.linalg.norm(direction)), "accepted": True, "policy": pi})
+                          "gap": norm2(direction), "accepted": True, "policy": pi})
         k += 1
         if k % block == 0 or k >= iterations:
             h = len(Fs) // 2

@@ -54,7 +54,7 @@ from numba import njit
 from rcmdp_lp import RCMDP
 
 from ._config import PGConfig
-from ._policy import _softmax
+from ._policy import _softmax, norm2
 from ._result import HISTORY_FIELDS, PGResult
 
 __all__ = ["paper_update", "paper_steps", "train_paper"]
@@ -84,7 +84,7 @@ def paper_steps(model: RCMDP) -> tuple[float, float]:
     c = float(np.max(np.abs(model.costs))) or 1.0
     d = float(np.max(np.abs(model.constraint_costs))) or 1.0
     g = model.gamma
-    return (1.0 - g) / c, (1.0 - g) ** 2 * c / (d * d)
+    return (1.0 - g) / c, (1.0 - g) ** 2 * (c / d) / d
 
 
 def paper_update(
@@ -250,7 +250,7 @@ def train_paper(
             if not np.all(np.isfinite(new_theta)):
                 raise FloatingPointError(f"theta became non-finite at iteration {k}: reduce `config.a`")
             rec = {"lagrangian": g0 + lam * (h0 - model.budget), "vhat": g0, "uhat": h0, "lam": lam,
-                   "grad_norm": float(np.linalg.norm(new_theta - theta)) / z2, "time": time.perf_counter() - t0}
+                   "grad_norm": norm2(new_theta - theta) / z2, "time": time.perf_counter() - t0}
             for key, val in rec.items():
                 hist[key][k] = val
             theta, lam = new_theta, new_lam

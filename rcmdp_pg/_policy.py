@@ -18,6 +18,20 @@ from rcmdp_lp._validation import as_float_array
 __all__ = ["softmax_policy", "kernel_gradient", "KernelGradient"]
 
 
+def norm2(x: Any) -> float:
+    """The 2-norm of ``x`` without overflow: ``max|x| * ||x / max|x|||_2``.
+
+    ``numpy.linalg.norm`` squares the entries and is ``inf`` once they pass
+    about ``1e154``; a gradient of costs that large is finite (0 for a zero
+    array, NaN where ``x`` holds one).
+    """
+    a = np.abs(np.asarray(x, dtype=np.float64))
+    m = float(np.max(a)) if a.size else 0.0
+    if not m > 0.0 or not np.isfinite(m):
+        return m if a.size else 0.0
+    return m * float(np.linalg.norm(a / m))
+
+
 def softmax_policy(theta: Any) -> np.ndarray:
     """The softmax tabular policy ``pi(a|s; theta) = exp(theta_sa) / sum_b exp(theta_sb)``.
 

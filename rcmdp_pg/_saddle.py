@@ -13,7 +13,7 @@ from rcmdp_lp._validation import as_float_array
 
 from ._optimality import (_GAP_FLOOR, OptimalityReport, _check_reference_consistent, _check_reference_model,
                           check_optimality, reference_bounds, relative_gap)
-from ._policy import _softmax
+from ._policy import _softmax, norm2
 from ._result import PGResult
 from ._train import _flags, _scales, lagrangian_gradient
 
@@ -256,7 +256,7 @@ def check_saddle(
     uhat = out["uhat"] if robust else _robust_value(model, policy, "constraint")
     c_scale, d_scale = _scales(model)
     scale = (c_scale + max(lam, 0.0) * d_scale) / (1.0 - model.gamma)
-    gnorm = float(np.linalg.norm(out["grad"]))
+    gnorm = norm2(out["grad"])
     d0 = model.budget
     slack = lam * (uhat - d0)
     failures = []

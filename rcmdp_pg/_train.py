@@ -12,10 +12,11 @@ from rcmdp_lp import RCMDP
 from rcmdp_lp._model import require_dense
 from rcmdp_lp._adversary import _best_response_csr, best_response
 from rcmdp_lp._evaluate import policy_values, worst_kernel
+from rcmdp_lp._mdp import _floor
 from rcmdp_lp._validation import as_float_array, as_rng, check_choice
 
 from ._config import ALGORITHMS, DEFAULT_A, DEFAULT_EPIGRAPH_INNER, DEFAULT_ITERATIONS, GRADIENTS, VARIANTS, PGConfig
-from ._policy import _softmax, kernel_gradient
+from ._policy import _softmax, kernel_gradient, norm2
 from ._result import HISTORY_FIELDS, PGResult
 
 __all__ = ["train", "lagrangian_gradient"]
@@ -41,9 +42,9 @@ def _robust_pi(model: RCMDP, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | Non
     """
     if model.is_sparse:  # the CSR route, its first Krylov solve started from v0 (the previous values)
         model.ambiguity.check_sparse("adversary policy iteration")
-        v, K, _, _ = _best_response_csr(model, pi, c, K0, max_iter=1000, rtol=tol, floor=1.0, x0=v0)
+        v, K, _, _ = _best_response_csr(model, pi, c, K0, max_iter=1000, rtol=tol, floor=_floor(c), x0=v0)
         return v, K
-    v, K, _ = best_response(model, pi, c, K0, max_iter=1000, rtol=tol, floor=1.0)
+    v, K, _ = best_response(model, pi, c, K0, max_iter=1000, rtol=tol, floor=_floor(c))
     return v, K
 
 
@@ -585,7 +586,7 @@ def train(
     used = PGConfig.from_dict({**config.to_dict(), "horizon": T if gradient == "monte-carlo" else config.horizon,
                                "iterations": iterations, "a": a_used, "algorithm": "lagrangian"})
     disc = gamma ** np.arange(T, dtype=np.float64)
-    damp = config.lam_damping * ((1.0 - gamma) * c_scale / d_scale**2 if config.normalize else 1.0)
+    damp = config.lam_damping * ((1.0 - gamma) * (c_scale / d_scale) / d_scale if config.normalize else 1.0)
     B = config.batch_size
 
     hist = {k: np.zeros(iterations) for k in HISTORY_FIELDS}
@@ -617,12 +618,12 @@ def train(
                 grad = grad_c + lam_eff * grad_d
                 direction = grad
                 L, vh, uh = Jc + lam_eff * (Jd - model.budget), Jc, Jd
-            gnorm = float(np.linalg.norm(grad))
+            gnorm = norm2(grad)
             # --- updates (theta fast, lambda slow) -----------------------
             if config.normalize:
                 C = c_scale + lam_eff * d_scale
                 th_step = used.zeta2(k) * (1.0 - gamma) / C
-                lam_step = config.zeta1(k) * (1.0 - gamma) * c_scale / d_scale**2
+                lam_step = config.zeta1(k) * (1.0 - gamma) * (c_scale / d_scale) / d_scale
             else:
                 th_step, lam_step = used.zeta2(k), config.zeta1(k)
             new_theta = theta - th_step * direction

@@ -350,3 +350,51 @@ def test_mdp_and_robust_mdp_self_checks_are_relative_to_the_costs(k):
     # a residual, or a gap, of a thousandth of the costs' own scale is not an optimum, in any units
     assert not dataclasses.replace(a, residual=1e-3 * scale).ok()
     assert not dataclasses.replace(b, lower=b.value - 1e-3 * scale / (1 - m.gamma)).ok()
+
+
+@pytest.mark.parametrize("e", [560, -500])
+def test_training_and_the_epigraph_solver_scale_to_the_ends_of_the_float_range(e):
+    """Regression: with costs near 2^560 (1e168) train raised OverflowError (d_scale**2 in the multiplier's
+    step), the epigraph solver's prox step divided by zero (G . G overflowed), and the gradient norms of the
+    history and of check_saddle were inf (numpy's 2-norm squares its entries). Near 2^-300 and 2^300 the
+    epigraph solver's value moved by 1e-8. Scaled by a power of two, every run now takes bit for bit the same
+    steps: the same policy and the history's gradient norms times the scale."""
+    from rcmdp_lp._epigraph import epigraph_solve
+    from rcmdp_pg import check_saddle, train
+
+    from test_pg import random_model
+
+    m = random_model(0)
+    k = 2.0**e
+    mk = m.replace(costs=m.costs * k, constraint_costs=m.constraint_costs * k, budget=m.budget * k)
+    base, scaled = epigraph_solve(m, rng=0), epigraph_solve(mk, rng=0)
+    assert scaled.status == base.status and scaled.vhat == base.vhat * k, (scaled.vhat / k, base.vhat)
+    assert np.array_equal(scaled.policy, base.policy)
+    for alg in ("lagrangian", "epigraph"):
+        a = train(m, variant="robust-constrained", algorithm=alg, iterations=50, rng=0)
+        b = train(mk, variant="robust-constrained", algorithm=alg, iterations=50, rng=0)
+        ga, gb = np.asarray(a.history["grad_norm"]), np.asarray(b.history["grad_norm"])
+        assert np.all(np.isfinite(gb)) and np.allclose(gb / k, ga, rtol=1e-12, atol=0.0), (alg, gb[:3] / k, ga[:3])
+        assert np.array_equal(a.policy, b.policy), alg
+    ra, rb = check_saddle(m, a), check_saddle(mk, b)
+    assert ra.ok == rb.ok and math.isfinite(rb.grad_norm), (str(ra), str(rb))
+
+
+def test_training_sees_the_worst_case_of_small_costs():
+    """Regression: train's adversary policy iteration had an absolute floor of 1 in its improvement threshold
+    (1e-10 (1 + max|v|)), so with costs of order 1e-12 no kernel row ever improved and the 'robust' values
+    of the history were the nominal ones. The first iterate's vhat must be robust_evaluate's."""
+    from rcmdp_lp import robust_evaluate
+    from rcmdp_pg import train
+
+    from test_pg import random_model
+
+    m = random_model(0)
+    m = m.replace(costs=m.costs * 1e-12, constraint_costs=m.constraint_costs * 1e-12, budget=m.budget * 1e-12)
+    r = train(m, variant="robust-constrained", algorithm="lagrangian", iterations=1, rng=0)
+    pi0 = np.full((m.S, m.A), 1.0 / m.A)  # theta0 = 0
+    want = robust_evaluate(m, pi0).value
+    nominal = float(m.initial @ np.linalg.solve(np.eye(m.S) - m.gamma * np.einsum("sa,sat->st", pi0, m.transitions),
+                                                (pi0 * m.costs).sum(axis=1)))
+    assert abs(want - nominal) > 1e-3 * abs(want)  # the set matters here
+    assert abs(r.history["vhat"][0] - want) <= 1e-9 * abs(want), (r.history["vhat"][0], want, nominal)
