@@ -231,8 +231,12 @@ def _train_mc(model: RCMDP, robust: bool, iterations: int, config: PGConfig, gen
         tie = abs(f1 - f2) <= 0.05 * (abs(f1) + abs(f2)) + 1e-12 * abs(b)
         if tie:
             diff = t1 - t2
-            den = float(np.sum(diff * diff))
-            w = float(np.clip(-np.sum(t2 * diff) / den, 0.0, 1.0)) if den > 0 else 0.5
+            # in units of the largest entry (a power of two: exact), so the squares neither over- nor underflow
+            top = float(np.max(np.abs(diff))) if diff.size else 0.0
+            unit = math.ldexp(1.0, math.frexp(top)[1]) if 0.0 < top < math.inf else 1.0
+            du, t2u = diff / unit, t2 / unit
+            den = float(np.sum(du * du))
+            w = float(np.clip(-np.sum(t2u * du) / den, 0.0, 1.0)) if den > 0 else 0.5
         else:
             w = 1.0 if f1 > f2 else 0.0
         direction = w * t1 + (1.0 - w) * t2

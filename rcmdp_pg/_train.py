@@ -586,7 +586,10 @@ def train(
     used = PGConfig.from_dict({**config.to_dict(), "horizon": T if gradient == "monte-carlo" else config.horizon,
                                "iterations": iterations, "a": a_used, "algorithm": "lagrangian"})
     disc = gamma ** np.arange(T, dtype=np.float64)
-    damp = config.lam_damping * ((1.0 - gamma) * (c_scale / d_scale) / d_scale if config.normalize else 1.0)
+    # the multiplier's steps in the data's units: (1 - gamma) C0 / D**2 times a constraint difference, formed as
+    # (C0 / D) ((J_d - d0) / D) so that neither factor under- or overflows at constraint scales near 2^+-600
+    unit = d_scale if config.normalize else 1.0
+    damp = config.lam_damping * ((1.0 - gamma) * (c_scale / d_scale) if config.normalize else 1.0)
     B = config.batch_size
 
     hist = {k: np.zeros(iterations) for k in HISTORY_FIELDS}
@@ -605,7 +608,7 @@ def train(
                 Jd = gd.value
                 if constrained and config.lam_damping > 0.0:
                     # damped multiplier (proportional term, docs/policy_gradient.md / PGConfig.lam_damping)
-                    lam_eff = min(max(lam + damp * (Jd - d0_train), 0.0), lam_max)
+                    lam_eff = min(max(lam + damp * ((Jd - d0_train) / unit), 0.0), lam_max)
                 grad = gc.grad + lam_eff * gd.grad
                 direction = _natural(gc, gd, lam_eff) if natural else grad
                 L, vh, uh = gc.value + lam_eff * (Jd - model.budget), out["vhat"], out["uhat"]
@@ -614,7 +617,7 @@ def train(
                     kernels = _mc_kernels(model, pi, variant, adversary, warm)
                 grad_c, grad_d, Jc, Jd = _mc_estimate(model, pi, kernels, B, T, gen, disc)
                 if constrained and config.lam_damping > 0.0:
-                    lam_eff = min(max(lam + damp * (Jd - d0_train), 0.0), lam_max)
+                    lam_eff = min(max(lam + damp * ((Jd - d0_train) / unit), 0.0), lam_max)
                 grad = grad_c + lam_eff * grad_d
                 direction = grad
                 L, vh, uh = Jc + lam_eff * (Jd - model.budget), Jc, Jd
@@ -623,13 +626,13 @@ def train(
             if config.normalize:
                 C = c_scale + lam_eff * d_scale
                 th_step = used.zeta2(k) * (1.0 - gamma) / C
-                lam_step = config.zeta1(k) * (1.0 - gamma) * (c_scale / d_scale) / d_scale
+                lam_step = config.zeta1(k) * (1.0 - gamma) * (c_scale / d_scale)
             else:
                 th_step, lam_step = used.zeta2(k), config.zeta1(k)
             new_theta = theta - th_step * direction
             new_lam = lam
             if constrained:
-                new_lam = float(min(max(lam + lam_step * (Jd - d0_train), 0.0), lam_max))
+                new_lam = float(min(max(lam + lam_step * ((Jd - d0_train) / unit), 0.0), lam_max))
             if not np.all(np.isfinite(new_theta)):
                 raise FloatingPointError(f"theta became non-finite at iteration {k}: reduce `config.a`")
             # record the iterate before its update, then commit

@@ -148,21 +148,23 @@ def test_epigraph_check_is_relative_to_the_values_scale():
 
 @pytest.mark.parametrize("k", [1e-13, 1e9])
 def test_sparse_lagrangian_lower_is_scale_free(k):
-    """The sparse CMDP route's Lagrangian lower bound (Howard iteration on CSR rows, minus its residual):
-    costs times k give the bound times k (its improvement threshold was 1e-12 (1 + |Q|): at costs of order
-    1e-13 it stopped at the greedy start, a valid but loose bound)."""
+    """The CMDP's Lagrangian lower bound on CSR rows (Howard iteration, minus its residual and its rounding):
+    costs times k give the bound times k (the sparse route's own iteration had an improvement threshold of
+    1e-12 (1 + |Q|): at costs of order 1e-13 it stopped at the greedy start, a valid but loose bound)."""
     from scipy import sparse
 
-    from rcmdp_lp._sparse_cmdp import _lagrangian_lower
+    from rcmdp_lp._reference import _lagrangian_lower
 
     rng = np.random.default_rng(0)  # an instance where the greedy start is not optimal (seed 2's is)
     S, A = 30, 3
     P = sparse.csr_matrix(rng.dirichlet(np.full(S, 0.3), size=S * A))
     L = rng.uniform(0, 1, (S, A))
-    p0 = rng.dirichlet(np.ones(S))
-    base = _lagrangian_lower(P, L, p0, 0.95, 0.0)
-    scaled = _lagrangian_lower(P, L * k, p0, 0.95, 0.0)
+    m = RCMDP(transitions=P, costs=L, constraint_costs=np.zeros((S, A)), budget=0.0, gamma=0.95,
+              initial=rng.dirichlet(np.ones(S)))
+    base = _lagrangian_lower(m, 0.0)
+    scaled = _lagrangian_lower(m.replace(costs=L * k), 0.0)
     assert abs(scaled / k - base) <= 1e-9 * abs(base), (k, scaled / k, base)
+    assert m.is_sparse
 
 
 def test_epigraph_solve_is_scale_free():
@@ -398,3 +400,27 @@ def test_training_sees_the_worst_case_of_small_costs():
                                                 (pi0 * m.costs).sum(axis=1)))
     assert abs(want - nominal) > 1e-3 * abs(want)  # the set matters here
     assert abs(r.history["vhat"][0] - want) <= 1e-9 * abs(want), (r.history["vhat"][0], want, nominal)
+
+
+@pytest.mark.parametrize("e", [600, -600])
+def test_the_multiplier_step_and_the_monte_carlo_tie_weight_in_any_units(e):
+    """Regression (helper-73): the multiplier's step (1 - gamma) C0 / D**2 was 0 with constraint costs near 2^600
+    (lam stayed 0 and the policy broke the budget) and inf near 2^-600 (theta became non-finite); the Monte
+    Carlo epigraph's tie weight squared its differences (NaN near 2^600, 0.5 near 2^-600). With the plain
+    gradient direction (the natural direction's weights depend on the units: docs/policy_gradient.md) the
+    scaled runs take bit for bit the same steps."""
+    from rcmdp_pg import PGConfig, train
+
+    from test_pg import random_model
+
+    m = random_model(0)
+    k = 2.0**e
+    md = m.replace(constraint_costs=m.constraint_costs * k, budget=m.budget * k)
+    kw = dict(variant="robust-constrained", algorithm="lagrangian", iterations=60, rng=0,
+              config=PGConfig(direction="gradient"))
+    a, b = train(m, **kw), train(md, **kw)
+    assert np.array_equal(a.policy, b.policy) and b.lam * k == a.lam, (a.lam, b.lam * k)
+    mc = dict(variant="robust-constrained", gradient="monte-carlo", algorithm="epigraph", iterations=15, rng=0)
+    a, b = train(m, **mc), train(m.replace(costs=m.costs * k), **mc)
+    assert np.array_equal(np.asarray(b.history["vhat"]) / k, np.asarray(a.history["vhat"]))
+    assert np.all(np.isfinite(b.history["grad_norm"]))
