@@ -46,11 +46,12 @@ from __future__ import annotations
 
 import math
 import time
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
 
-from ._errors import ConvergenceError
+from ._errors import ConvergenceError, SolverError
 from ._mdp import box_pi, full_box, occupancy, policy_values
 
 __all__ = ["solve_cmdp_pi"]
@@ -77,11 +78,11 @@ def _pi(model: Any, cost: np.ndarray) -> tuple[np.ndarray, float]:
     return sol.policy, half * sol.lower(model) + mid / (1.0 - model.gamma)
 
 
-def _values(model: Any, pi: np.ndarray) -> tuple[float, float, np.ndarray]:
-    """``(v(p0), u(p0), X)``: the policy's cost and constraint values and its state occupancy (sums to 1/(1-gamma))."""
+def _values(model: Any, pi: np.ndarray, d: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """``(v(p0), u(p0), X)``: the policy's cost value, its value for the constraint cost ``d`` and its state occupancy."""
     K = model.transitions if model.is_sparse else np.array(model.transitions)
     v = float(model.initial @ policy_values(K, model.costs, pi, model.gamma))
-    u = float(model.initial @ policy_values(K, model.constraint_costs, pi, model.gamma))
+    u = float(model.initial @ policy_values(K, d, pi, model.gamma))
     return v, u, np.asarray(occupancy(model, K, pi), dtype=np.float64)
 
 
@@ -120,23 +121,40 @@ def solve_cmdp_pi(model: Any) -> Any:
             constraint_scale=constraint_scale, budget=d0,
         )
 
-    # 2. the smallest achievable constraint value, and infeasibility
-    pd, u_lower = _pi(model, d)
-    vb, ub, Xb = _values(model, pd)
-    # a constraint value within rounding of the budget meets it (1e-12 of the constraint's scale, ok() allows 1e-7)
-    ftol = 1e-12 * constraint_scale
+    # the constraint cost shifted by its midpoint: exact for a near-constant d (Sterbenz), so that lam d cannot
+    # swamp c and the values' differences are not lost to rounding; the budget in the same units, exactly
+    d_mid = 0.5 * (float(d.min()) + float(d.max()))
+    dd = d - d_mid
+    shift = Fraction(d_mid) / (1 - Fraction(g))
+    budget_s = float(Fraction(d0) - shift)
+    u_of = float(shift)  # u = u_shifted + u_of (for the reported constraint values)
+    if d_half == 0.0:  # every policy has u = d_mid / (1 - gamma): feasible or not, as the LP route decides
+        pc, _ = _pi(model, c)
+        va, _, Xa = _values(model, pc, dd)
+        if d_mid <= (1.0 - g) * d0 + 1e-12 * max(abs(d_mid), (1.0 - g) * abs(d0)):
+            return result(pc, pc * Xa[:, None], va, u_of, 0.0, "optimal", None, _lagrangian_lower(model, 0.0))
+        return result(pc, pc * Xa[:, None], math.inf, u_of, math.nan, "infeasible", u_of, math.nan)
+
+    # a constraint value within rounding of the budget meets it (1e-12 of the constraint's spread)
+    ftol = 1e-12 * d_half / (1.0 - g) + 4 * np.finfo(float).eps * abs(budget_s)
     boundary = max(1e-9 * d_half / (1.0 - g), ftol)  # the LP route's _BOUNDARY_TOL (scaled units) in the data's
-    if ub > d0 + boundary:
-        if u_lower > d0 + boundary:
-            x = pd * Xb[:, None]
-            return result(pd, x, math.inf, ub, math.nan, "infeasible", ub, math.nan)
-    budget = max(d0, ub)  # on the boundary of what is achievable: the budget at that minimum, as the LP route does
+
+    # 2. the smallest achievable constraint value, and infeasibility
+    pd, u_lower = _pi(model, dd)
+    vb, ub, Xb = _values(model, pd, dd)
+    if ub > budget_s + boundary:
+        if u_lower > budget_s + boundary:
+            return result(pd, pd * Xb[:, None], math.inf, ub + u_of, math.nan, "infeasible", ub + u_of, math.nan)
+        raise SolverError("the Lagrangian route of solve_cmdp cannot decide in floats whether the budget is "
+                          f"achievable (the smallest constraint value found exceeds d0 by {ub - budget_s:.3g}, its "
+                          f"proven lower bound by {u_lower - budget_s:.3g} only); use method='lp'")
+    budget = max(budget_s, ub)  # on the boundary of what is achievable: the budget at that minimum, as the LP does
 
     # 1. the cost alone
     pc, _ = _pi(model, c)
-    va, ua, Xa = _values(model, pc)
+    va, ua, Xa = _values(model, pc, dd)
     if ua <= budget + ftol:
-        return result(pc, pc * Xa[:, None], va, ua, 0.0, "optimal", None, _lagrangian_lower(model, 0.0))
+        return result(pc, pc * Xa[:, None], va, ua + u_of, 0.0, "optimal", None, _lagrangian_lower(model, 0.0))
 
     # 3. cutting planes on the dual function between a (breaks the budget) and b (meets it)
     pa, pb = pc, pd
@@ -146,8 +164,8 @@ def solve_cmdp_pi(model: Any) -> Any:
         if ua - ub <= 0.0:  # cannot happen with ua > budget >= ub; kept finite for float safety
             break
         lam = max((vb - va) / (ua - ub), 0.0)
-        pn, _ = _pi(model, c + lam * d)
-        vn, un, Xn = _values(model, pn)
+        pn, _ = _pi(model, c + lam * dd)
+        vn, un, Xn = _values(model, pn, dd)
         La = va + lam * ua
         Ln = vn + lam * un
         floor = 8 * eps * (abs(va) + lam * abs(ua) + abs(vn) + lam * abs(un)) / (1.0 - g)
@@ -173,6 +191,6 @@ def solve_cmdp_pi(model: Any) -> Any:
     pi[mixed] = x[mixed] / tot[mixed, None]
     pi[mixed] /= pi[mixed].sum(axis=1, keepdims=True)
     value = theta * va + (1.0 - theta) * vb
-    cval = theta * ua + (1.0 - theta) * ub
+    cval = theta * ua + (1.0 - theta) * ub + u_of
     return result(pi, x, value, cval, lam, "optimal", None, _lagrangian_lower(model, lam))
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from fractions import Fraction
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -164,8 +165,9 @@ class CMDPSolution:
     lower : float
         The Lagrangian lower bound at the multiplier,
         ``min_pi' v^pi'(c + mu d)(p0) - mu d0 <= value`` (weak duality),
-        computed by Howard's policy iteration with a deflated (safe) value,
-        independently of the LP; ``policy_value - lower`` bounds the
+        computed by Howard's policy iteration with a deflated (safe) value
+        and its float rounding subtracted, independently of the route that
+        produced the result; ``policy_value - lower`` bounds the
         suboptimality of ``policy``. ``nan`` when infeasible.
     cost_scale, constraint_scale : float
         ``max|c| / (1 - gamma)`` and ``max(max|d| / (1 - gamma), |d0|)``:
@@ -201,9 +203,13 @@ class CMDPSolution:
           a distribution: this one has no unit);
         * ``policy`` attains the LP value: ``|policy_value - value| <=
           tol * cost_scale``;
-        * ``policy`` is optimal: ``policy_value - lower <= tol * (cost_scale
-          + multiplier * constraint_scale)`` (the Lagrangian bound is computed
-          without the LP);
+        * ``policy`` is optimal: ``|policy_value - lower| <= tol *
+          cost_scale`` (the Lagrangian bound is computed without the route
+          that produced the result, and its float rounding is subtracted:
+          where floats cannot resolve the optimum, the check fails rather
+          than passes; a policy far below the bound gained it from breaking
+          the budget within its tolerance, which a huge multiplier turns
+          into a large gain, and fails too);
         * ``policy`` meets the budget: ``policy_constraint - d0 <= tol *
           constraint_scale``.
         """
@@ -213,7 +219,7 @@ class CMDPSolution:
         return bool(
             self.flow_residual <= tol
             and abs(self.policy_value - self.value) <= tol * cs
-            and self.gap() <= tol * (cs + self.multiplier * ds)
+            and -tol * cs <= self.gap() <= tol * cs
             and self.policy_constraint - self.budget <= tol * ds
         )
 
@@ -438,15 +444,43 @@ _BOUNDARY_TOL = 1e-9
 
 
 def _lagrangian_lower(model: RCMDP, mu: float) -> float:
-    """``min_pi v^pi(c + mu d)(p0) - mu d0`` from below, by Howard PI on the shifted, scaled costs."""
-    L = model.costs + mu * model.constraint_costs
-    mid, half = _mid_half(L)
+    """``min_pi v^pi(c + mu d)(p0) - mu d0`` from below, rounding included (docs/reference.md, "Nominal CMDP").
+
+    Howard's policy iteration on ``L = c + mu (d - d_mid)`` (``d`` shifted by its midpoint, which is exact for
+    a near-constant ``d`` and keeps ``mu d`` from swamping ``c``), in units where ``L`` is in ``[-1, 1]``,
+    deflated by its Bellman residual; the constant ``mu (d_mid / (1 - gamma) - d0)`` in exact arithmetic.
+    The float rounding of ``L``, of the residual's ``T v`` (``(S + A + 8) eps`` of the costs' and the
+    values' size, divided by ``1 - gamma``, as in :func:`rcmdp_lp._evaluate.error_bound`), of the sums, and
+    of the float rows against the model's exact meaning (each row divided by its exact sum, as certificates
+    read it, so that ``v(k) = k / (1 - gamma)`` for a constant ``k`` and the shifts are exact) is subtracted,
+    so the result is a lower bound also where floats cannot resolve the optimum (long horizons, huge
+    multipliers); there it is loose, and :meth:`CMDPSolution.ok` fails.
+    """
     g = model.gamma
+    d = model.constraint_costs
+    d_mid = _mid_half(d)[0]
+    dd = d - d_mid
+    L = model.costs + mu * dd
+    const = float(Fraction(mu) * (Fraction(d_mid) / (1 - Fraction(g)) - Fraction(model.budget)))
+    mid, half = _mid_half(L)
     if half == 0.0:
-        return mid / (1.0 - g) - mu * model.budget
-    lo, hi = full_box(model.S, model.A)
-    sol = box_pi(model, (L - mid) / half, lo, hi, robust=False)
-    return half * sol.lower(model) + mid / (1.0 - g) - mu * model.budget
+        val, vmag = mid / (1.0 - g), abs(mid) / (1.0 - g)
+    else:
+        lo, hi = full_box(model.S, model.A)
+        sol = box_pi(model, (L - mid) / half, lo, hi, robust=False)
+        val = half * sol.lower(model) + mid / (1.0 - g)
+        vmag = half * float(np.max(np.abs(sol.lower_values))) + abs(mid) / (1.0 - g)
+    cmag = float(np.max(np.abs(model.costs))) + mu * float(np.max(np.abs(dd))) + abs(mid)
+    eps = np.finfo(float).eps
+    err = (model.S + model.A + 8) * eps * (cmag + vmag) / (1.0 - g) + 4 * eps * (abs(val) + abs(const))
+    # the bound is about the model's exact meaning, each row divided by its exact sum (as certificates read it,
+    # rcmdp_lp._exact), where v(k) = k / (1 - gamma) for a constant k holds exactly; the float rows' sums are off
+    # 1 by up to delta, which moves the values of the policy iteration's costs by up to vmag delta / (1 - gamma)
+    rows = model.rows_csr() if model.is_sparse else model.transitions.reshape(-1, model.S)
+    rowsum = np.asarray(rows.sum(axis=1)).reshape(-1)
+    delta = float(np.max(np.abs(rowsum - 1.0))) + (model.S + 1) * eps
+    err += vmag * delta / (1.0 - g)
+    return val + const - err
 
 
 def solve_cmdp(model: RCMDP, *, method: str = "auto") -> CMDPSolution:
@@ -559,7 +593,7 @@ def solve_cmdp(model: RCMDP, *, method: str = "auto") -> CMDPSolution:
     # result does not re-check or it did not settle. An infeasibility it reports is proven (a deflated bound).
     try:
         alt = solve_cmdp_pi(model)
-    except ConvergenceError as exc:
+    except (ConvergenceError, SolverError) as exc:
         alt, failure = None, exc
     if alt is not None and (alt.ok() or alt.status == "infeasible"):
         return alt
@@ -644,8 +678,11 @@ def _solve_cmdp_lp(model: RCMDP) -> CMDPSolution:
                 policy_constraint=float(model.initial @ vd), lower=float(_lagrangian_lower(model, mu)),
                 cost_scale=cost_scale, constraint_scale=constraint_scale, budget=d0,
             )
-        if status != "infeasible":  # only reachable with a constant d, which has no budget row
-            raise SolverError(f"{solver} returned status {status!r} on {what}, expected 'optimal'")
+        if status != "infeasible" or b is None:
+            # a constant d has no budget row: the LP is the flow polytope, which is never empty, so "infeasible"
+            # is the solver's numerical failure (seen at gamma = 1 - 1e-9), not a verdict
+            raise SolverError(f"{solver} returned status {status!r} on {what}, expected 'optimal' (its constraints "
+                              "always have a solution; near gamma = 1 use method='pi')")
         yv = np.clip(np.asarray(y.value, dtype=np.float64), 0.0, None)
     else:
         prob2, y2, _, st2, solver = flow_lp(np.zeros(S * A), None, "the flow polytope")

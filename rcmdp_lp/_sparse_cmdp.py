@@ -8,8 +8,9 @@ solves the LP in the same scaled units as the dense route: ``y = (1 - gamma)
 x``, costs shifted by their midpoints and scaled to ``[-1, 1]``. The
 policy's values are computed by sparse solves
 (:func:`rcmdp_lp._sparse_float.sparse_values`) and the Lagrangian lower bound
-by policy iteration on the CSR rows, with the Bellman residual subtracted
-(``v* >= v - max(v - T v, 0) / (1 - gamma)``).
+by the dense route's :func:`rcmdp_lp._reference._lagrangian_lower` (policy
+iteration on the CSR rows, the Bellman residual and the float rounding
+subtracted).
 """
 
 from __future__ import annotations
@@ -41,29 +42,6 @@ def _policy_from_occupancy(x: np.ndarray) -> np.ndarray:
     pi = np.where(zero[:, None], 1.0 / x.shape[1], x / np.where(zero, 1.0, occ)[:, None])
     pi = np.where(pi <= 1e-9, 0.0, pi)
     return pi / pi.sum(axis=1, keepdims=True)
-
-
-def _lagrangian_lower(P: Any, L: np.ndarray, p0: np.ndarray, gamma: float, const: float,
-                      max_iter: int = 200) -> float:
-    """``min_pi v^pi(L)(p0) + const`` from below: Howard policy iteration on CSR rows, minus the residual bound."""
-    S, A = L.shape
-    pi = np.zeros((S, A))
-    pi[np.arange(S), np.argmin(L, axis=1)] = 1.0
-    v, _ = sparse_values(P, pi, L, gamma)
-    floor = float(np.max(np.abs(L))) if L.size else 0.0
-    for _ in range(max_iter):
-        Q = L + gamma * (P @ v).reshape(S, A)
-        a = np.argmin(Q, axis=1)
-        cur = (pi * Q).sum(axis=1)
-        better = Q[np.arange(S), a] < cur - 1e-12 * (floor + np.abs(cur))  # relative to L's own scale
-        if not better.any():
-            break
-        pi[better] = 0.0
-        pi[np.nonzero(better)[0], a[better]] = 1.0
-        v, _ = sparse_values(P, pi, L, gamma, x0=v)
-    Tv = (L + gamma * (P @ v).reshape(S, A)).min(axis=1)
-    r = max(float(np.max(v - Tv)), 0.0)  # T v >= v - r  =>  v* >= v - r / (1 - gamma)
-    return float(p0 @ v) - r / (1.0 - gamma) + const
 
 
 def solve_cmdp_sparse(model: Any) -> Any:
@@ -122,8 +100,9 @@ def solve_cmdp_sparse(model: Any) -> Any:
     if b is not None and c_half > 0:
         mu = max(-float(res.ineqlin.marginals[0]), 0.0) * c_half / d_half
     value = (c_mid + c_half * float(cs @ yv)) / (1.0 - g) if c_half > 0 else c_mid / (1.0 - g)
-    Lc = model.costs + mu * model.constraint_costs
-    lower = _lagrangian_lower(P, Lc, model.initial, g, -mu * d0)
+    from ._reference import _lagrangian_lower as shared_lower  # shifted d, rounding subtracted (one definition)
+
+    lower = shared_lower(model, mu)
     return CMDPSolution(
         value=float(value), values=v, policy=pi, occupancy=xv, multiplier=mu, status="optimal",
         method="occupancy-lp/highs-sparse", constraint_value=float(cval), min_constraint=None,

@@ -37,6 +37,18 @@ def with_mid_budget(m: RCMDP) -> RCMDP:
     return m.replace(budget=lo + 0.5 * (hi - lo))
 
 
+def few_next_states_model(S: int, A: int, k: int, gamma: float, seed: int = 0) -> RCMDP:
+    """Dense storage, ``k`` next states per row (Dirichlet(1) on a random support)."""
+    rng = np.random.default_rng(seed)
+    P = np.zeros((S, A, S))
+    for s in range(S):
+        for a in range(A):
+            P[s, a, rng.choice(S, k, replace=False)] = rng.dirichlet(np.ones(k))
+    m = RCMDP(transitions=P, costs=rng.uniform(0, 1, (S, A)), constraint_costs=rng.uniform(0, 1, (S, A)),
+              budget=0.0, gamma=gamma, initial=np.ones(S) / S)
+    return with_mid_budget(m)
+
+
 def cycle_model(gamma: float, seed: int = 1, S: int = 4) -> RCMDP:
     rng = np.random.default_rng(seed)
     P = np.zeros((S, 2, S))
@@ -69,6 +81,7 @@ def run(m: RCMDP, method: str) -> tuple[float, str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the small instances only")
+    ap.add_argument("--only", default=None, help="only the instances whose name contains this text")
     args = ap.parse_args()
     cases = [("dense S=20 A=4 gamma 0.95", lambda: dense_model(20, 4, 0.95)),
              ("dense S=200 A=5 gamma 0.95", lambda: dense_model(200, 5, 0.95)),
@@ -76,9 +89,13 @@ def main() -> None:
              ("cycle S=4 gamma 1-1e-7", lambda: cycle_model(1 - 1e-7)),
              ("cycle S=4 gamma 1-2^-30", lambda: cycle_model(1 - 2.0**-30))]
     if not args.quick:
-        cases += [("dense S=1000 A=4 gamma 0.99", lambda: dense_model(1000, 4, 0.99)),
+        cases += [("dense S=500 A=4, 5 next states, gamma 0.9", lambda: few_next_states_model(500, 4, 5, 0.9)),
+                  ("dense S=500 A=4, 5 next states, gamma 0.99", lambda: few_next_states_model(500, 4, 5, 0.99)),
+                  ("dense S=1000 A=4 gamma 0.99", lambda: dense_model(1000, 4, 0.99)),
                   ("gridworld 30x30 (sparse, S=900)", lambda: gridworld_model(30)),
                   ("gridworld 100x100 (sparse, S=10^4)", lambda: gridworld_model(100))]
+    if args.only is not None:
+        cases = [(n, b) for n, b in cases if args.only in n]
     print(f"# {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; {platform.processor() or platform.machine()}, "
           f"{platform.python_version()}; load {open('/proc/loadavg').read().split()[0]}")
     print("| instance | PI (s) | LP (s) | LP / PI | PI: value, gap, ok | LP: value, gap, ok |")
