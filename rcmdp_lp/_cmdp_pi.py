@@ -27,11 +27,18 @@ optimum is a mixture of two policies that are optimal for one multiplier:
    slackness). Its policy ``x(s, a) / sum_b x(s, b)`` is randomised only where
    ``a`` and ``b`` differ.
 
+Everything runs on ``d - d_mid`` (``d`` shifted by its midpoint, exact for a
+near-constant ``d``) with the budget in the same units computed exactly, so
+that a large ``lam`` cannot swamp ``c``; a constant ``d`` is decided as the LP
+route decides it; when the smallest constraint value found exceeds ``d0`` but
+its proven lower bound does not, the route raises :class:`SolverError`
+(feasibility cannot be decided in floats).
+
 The result is a :class:`rcmdp_lp.CMDPSolution` with ``method =
 "lagrangian-pi"`` whose :meth:`~rcmdp_lp.CMDPSolution.ok` re-checks it exactly
 as it re-checks the LP's: the policy's own values by linear solves, and the
 Lagrangian lower bound at ``lam`` by a separate policy iteration with the
-Bellman residual subtracted. Dense and sparse models alike (the solves are the
+Bellman residual and the float rounding subtracted. Dense and sparse models alike (the solves are the
 ones :func:`rcmdp_lp.solve_mdp` uses).
 
 References
