@@ -68,11 +68,12 @@ __all__ = ["solve_cmdp_pi"]
 MAX_STEPS = 500
 
 
-def _pi(model: Any, cost: np.ndarray) -> tuple[np.ndarray, float]:
+def _pi(model: Any, cost: np.ndarray, start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """A deterministic optimal policy of the nominal MDP for ``cost`` and a lower bound on its value from ``p0``.
 
-    Howard's policy iteration in units where ``cost`` is in ``[-1, 1]``; the bound is the deflated one
-    (``v - max(v - T v, 0) / (1 - gamma)``), mapped back.
+    Howard's policy iteration in units where ``cost`` is in ``[-1, 1]``, from ``start`` (a deterministic
+    policy; default the greedy one); the bound is the deflated one (``v - max(v - T v, 0) / (1 - gamma)``),
+    mapped back.
     """
     lo, hi = (float(cost.min()), float(cost.max())) if cost.size else (0.0, 0.0)
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
@@ -81,7 +82,7 @@ def _pi(model: Any, cost: np.ndarray) -> tuple[np.ndarray, float]:
         pi[:, 0] = 1.0
         return pi, mid / (1.0 - model.gamma)
     blo, bhi = full_box(model.S, model.A)
-    sol = box_pi(model, (cost - mid) / half, blo, bhi, robust=False)
+    sol = box_pi(model, (cost - mid) / half, blo, bhi, robust=False, policy=start)
     return sol.policy, half * sol.lower(model) + mid / (1.0 - model.gamma)
 
 
@@ -165,13 +166,14 @@ def solve_cmdp_pi(model: Any) -> Any:
 
     # 3. cutting planes on the dual function between a (breaks the budget) and b (meets it)
     pa, pb = pc, pd
+    pn = pc
     lam = 0.0
     eps = np.finfo(float).eps
     for _ in range(MAX_STEPS):
         if ua - ub <= 0.0:  # cannot happen with ua > budget >= ub; kept finite for float safety
             break
         lam = max((vb - va) / (ua - ub), 0.0)
-        pn, _ = _pi(model, c + lam * dd)
+        pn, _ = _pi(model, c + lam * dd, start=pn)  # warm: the last step's policy is optimal for a nearby lam
         vn, un, Xn = _values(model, pn, dd)
         La = va + lam * ua
         Ln = vn + lam * un
