@@ -528,9 +528,10 @@ def solve_cmdp(model: RCMDP, *, method: str = "auto") -> CMDPSolution:
     multiplier (a separate Howard's policy iteration with the Bellman
     residual subtracted), so :meth:`CMDPSolution.ok` verifies optimality, not
     only feasibility. Measured (docs/reference.md, "Nominal CMDP"): the
-    Lagrangian route was 1.6-64 times faster than the LP on the instances
-    of ``validation/bench_cmdp.py``, and the only one to re-check on a
-    10^4-state gridworld and at long horizons.
+    Lagrangian route was 1.7-71 times faster than the LP on 8 of the 10
+    instances of ``validation/bench_cmdp.py`` (3-5 times slower on dense
+    models with few next states per row), and the only one to re-check on
+    a 10^4-state gridworld and at ``gamma = 1 - 1e-7``.
 
     An infeasible budget is not an error. In the LP, when it is not solved to
     optimality, a second LP gives ``min d.x`` over the flow polytope; if it
