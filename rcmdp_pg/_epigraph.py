@@ -74,7 +74,9 @@ def mc_direct_gradient(
     flat = (np.arange(B)[None, :] * (S * A) + idx).ravel()
     per_ep = np.bincount(flat, weights=w.ravel(), minlength=B * S * A).reshape(B, S * A)
     grad = per_ep.mean(axis=0).reshape(S, A)
-    se = (per_ep.std(axis=0, ddof=1) / math.sqrt(B)).reshape(S, A) if B > 1 else np.full((S, A), np.inf)
+    top = float(np.max(np.abs(per_ep))) if per_ep.size else 0.0
+    unit = math.ldexp(1.0, math.frexp(top)[1]) if 0.0 < top < math.inf else 1.0  # std squares: power-of-two units
+    se = ((per_ep / unit).std(axis=0, ddof=1) * unit / math.sqrt(B)).reshape(S, A) if B > 1 else np.full((S, A), np.inf)
     occ = np.bincount(st.ravel(), weights=np.broadcast_to(disc[:, None], (T, B)).ravel(), minlength=S) / B
     return {"value": float(G[0].mean()), "grad": grad, "occ": occ, "grad_se": se}
 
