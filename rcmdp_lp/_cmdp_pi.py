@@ -60,6 +60,7 @@ import numpy as np
 
 from ._errors import ConvergenceError, SolverError
 from ._mdp import box_pi, full_box, occupancy, policy_values
+from ._reference import deflation_rounding
 
 __all__ = ["solve_cmdp_pi"]
 
@@ -73,7 +74,8 @@ def _pi(model: Any, cost: np.ndarray, start: np.ndarray | None = None) -> tuple[
 
     Howard's policy iteration in units where ``cost`` is in ``[-1, 1]``, from ``start`` (a deterministic
     policy; default the greedy one); the bound is the deflated one (``v - max(v - T v, 0) / (1 - gamma)``),
-    mapped back.
+    mapped back, less its float rounding (:func:`rcmdp_lp._reference.deflation_rounding`; the infeasibility
+    the route reports rests on it).
     """
     lo, hi = (float(cost.min()), float(cost.max())) if cost.size else (0.0, 0.0)
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
@@ -81,9 +83,13 @@ def _pi(model: Any, cost: np.ndarray, start: np.ndarray | None = None) -> tuple[
         pi = np.zeros(cost.shape)
         pi[:, 0] = 1.0
         return pi, mid / (1.0 - model.gamma)
+    g = model.gamma
     blo, bhi = full_box(model.S, model.A)
     sol = box_pi(model, (cost - mid) / half, blo, bhi, robust=False, policy=start)
-    return sol.policy, half * sol.lower(model) + mid / (1.0 - model.gamma)
+    val = half * sol.lower(model) + mid / (1.0 - g)
+    vmag = half * float(np.max(np.abs(sol.lower_values))) + abs(mid) / (1.0 - g)
+    err = deflation_rounding(model, float(np.max(np.abs(cost))) + abs(mid), vmag)
+    return sol.policy, val - err - 4 * np.finfo(float).eps * abs(val)
 
 
 def _values(model: Any, pi: np.ndarray, d: np.ndarray) -> tuple[float, float, np.ndarray]:

@@ -471,16 +471,23 @@ def _lagrangian_lower(model: RCMDP, mu: float) -> float:
         val = half * sol.lower(model) + mid / (1.0 - g)
         vmag = half * float(np.max(np.abs(sol.lower_values))) + abs(mid) / (1.0 - g)
     cmag = float(np.max(np.abs(model.costs))) + mu * float(np.max(np.abs(dd))) + abs(mid)
-    eps = np.finfo(float).eps
-    err = (model.S + model.A + 8) * eps * (cmag + vmag) / (1.0 - g) + 4 * eps * (abs(val) + abs(const))
-    # the bound is about the model's exact meaning, each row divided by its exact sum (as certificates read it,
-    # rcmdp_lp._exact), where v(k) = k / (1 - gamma) for a constant k holds exactly; the float rows' sums are off
-    # 1 by up to delta, which moves the values of the policy iteration's costs by up to vmag delta / (1 - gamma)
-    rows = model.rows_csr() if model.is_sparse else model.transitions.reshape(-1, model.S)
-    rowsum = np.asarray(rows.sum(axis=1)).reshape(-1)
-    delta = float(np.max(np.abs(rowsum - 1.0))) + (model.S + 1) * eps
-    err += vmag * delta / (1.0 - g)
+    err = deflation_rounding(model, cmag, vmag) + 4 * np.finfo(float).eps * (abs(val) + abs(const))
     return val + const - err
+
+
+def deflation_rounding(model: RCMDP, cmag: float, vmag: float) -> float:
+    """The float rounding of a deflated policy-iteration bound ``v - max(v - T v, 0) / (1 - gamma)`` (nominal rows).
+
+    ``cmag`` bounds the stage costs' size (with any shift), ``vmag`` the values'. ``T v`` is a sum over at most
+    ``S`` next states: ``(S + A + 8) eps (cmag + vmag)``, divided by ``1 - gamma`` as the deflation divides it.
+    The bound is about the model's exact meaning, each row divided by its exact sum (as certificates read it,
+    ``rcmdp_lp._exact``), where ``v(k) = k / (1 - gamma)`` for a constant ``k`` holds exactly; the float rows'
+    sums are off 1 by up to ``delta``, which moves the values by up to ``vmag delta / (1 - gamma)``.
+    """
+    eps = np.finfo(float).eps
+    rows = model.rows_csr() if model.is_sparse else model.transitions.reshape(-1, model.S)
+    delta = float(np.max(np.abs(np.asarray(rows.sum(axis=1)).reshape(-1) - 1.0))) + (model.S + 1) * eps
+    return ((model.S + model.A + 8) * eps * (cmag + vmag) + vmag * delta) / (1.0 - model.gamma)
 
 
 def solve_cmdp(model: RCMDP, *, method: str = "auto") -> CMDPSolution:
