@@ -93,7 +93,7 @@ def _pi(model: Any, cost: np.ndarray, start: np.ndarray | None = None) -> tuple[
 
 
 def _values(model: Any, pi: np.ndarray, d: np.ndarray) -> tuple[float, float, np.ndarray]:
-    """``(v(p0), u(p0), X)``: the policy's cost value, its value for the constraint cost ``d`` and its state occupancy."""
+    """``(v(p0), u(p0), X)``: the policy's cost value, its value for the constraint cost ``d``, its state occupancy."""
     K = model.transitions if model.is_sparse else np.array(model.transitions)
     v = float(model.initial @ policy_values(K, model.costs, pi, model.gamma))
     u = float(model.initial @ policy_values(K, d, pi, model.gamma))

@@ -12,8 +12,8 @@ from ._model import RCMDP
 from ._sets import L1Ball
 from ._validation import _fmt_index, as_float_array
 
-__all__ = ["hoeffding_radius", "estimate", "UnvisitedPairWarning", "SupportOnlyWarning", "SPARSE_MIN_STATES", "SPARSE_MAX_DENSITY",
-           "MAX_DIM", "MAX_DENSE_ENTRIES"]
+__all__ = ["hoeffding_radius", "estimate", "UnvisitedPairWarning", "SupportOnlyWarning", "SPARSE_MIN_STATES",
+           "SPARSE_MAX_DENSITY", "MAX_DIM", "MAX_DENSE_ENTRIES"]
 
 #: :func:`estimate` makes the nominal sparse (``sparse=None``) when ``S`` is at least this ...
 SPARSE_MIN_STATES = 200

@@ -208,7 +208,10 @@ def test_ok_never_passes_a_wrong_answer(gamma):
         else:
             P = rng.dirichlet(np.full(S, 0.5), size=(S, A))
         c = rng.integers(0, 3, (S, A)).astype(float) if i % 2 else rng.uniform(-1, 1, (S, A))
-        d = rng.integers(0, 3, (S, A)).astype(float) if i % 4 == 1 else 1.0 + rng.uniform(0, 10.0 ** -rng.integers(1, 12), (S, A))
+        if i % 4 == 1:
+            d = rng.integers(0, 3, (S, A)).astype(float)
+        else:  # near-constant: differences from 1e-1 down to 1e-11
+            d = 1.0 + rng.uniform(0, 10.0 ** -rng.integers(1, 12), (S, A))
         p0 = rng.dirichlet(np.ones(S))
         us = sorted(int(u.p) / int(u.q) for _, u in (_exact_values(P, c, d, p0, gamma, acts)
                                                      for acts in itertools.product(range(A), repeat=S)))
