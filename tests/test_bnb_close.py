@@ -273,9 +273,19 @@ def test_epigraph_policy_becomes_the_incumbent(monkeypatch):
     The search has grown stronger: it reached 2.34380 in 1.5 s on this instance, as good as the policy the
     test hands back, and the test's premise failed (on the code of the start of 2026-12-18 too). It now hands
     back a 10 s search's policy (2.343799) and gives the searches 0.3 s, in which one without it ends near
-    2.357 (measured 2.3572 at 0.4 s, 2.4112 at 0.2 s)."""
+    2.357 (measured 2.3572 at 0.4 s, 2.4112 at 0.2 s).
+
+    The 10 s search's policy lies on the budget, and in one slow run (2026-12-18, load 2) its float uhat was
+    a rounding above d0, so the search refused it as "not float-feasible" and the test failed; it is moved a
+    ten-thousandth towards the constraint's minimiser first, strictly inside the budget (its cost rises by
+    about 1e-5, far less than the 0.013 the test needs)."""
+    from rcmdp_lp import robust_evaluate, solve_robust_mdp
+
     m = instance(7, S=6, A=3, radius=0.3)
     good = reference_optimum(m, time_limit=10, tol=1e-12, epigraph=False, exact_worker=False).policy
+    safe = solve_robust_mdp(m, which="constraint", certified=False).policy
+    good = 0.9999 * good + 0.0001 * safe
+    assert robust_evaluate(m, good, which="constraint").value < m.budget  # strictly feasible in floats
     v_good = float(grid_robust_values(m, good[None], m.costs)[0])
     kw = dict(time_limit=0.3, tol=1e-12, epigraph_time=0.15, polish=False)
     without = reference_optimum(m, epigraph=False, **kw)
