@@ -98,6 +98,15 @@ def _rows_dot(K: np.ndarray, v: np.ndarray) -> np.ndarray:
     return matvec(np.ascontiguousarray(K, dtype=np.float64).reshape(-1, S), v).reshape(K.shape[:-1])
 
 
+def pow2_unit(top: float) -> float:
+    """The power of two ``2^e`` with ``top / 2^e`` in ``[1/2, 1)`` (1.0 for 0, inf or NaN).
+
+    Dividing data by it is exact, so a computation in those units takes the same steps whatever the data's
+    scale, and its squares neither over- nor underflow (as :func:`dense_krylov` scales its right-hand side).
+    """
+    return math.ldexp(1.0, math.frexp(top)[1]) if 0.0 < top < math.inf else 1.0
+
+
 def dense_krylov(M: np.ndarray, b: np.ndarray, x0: np.ndarray | None, max_products: int) -> np.ndarray | None:
     """``M x = b`` by GMRES(20) restarted on the true residual, or ``None`` if it needs more than ``max_products`` products.
 

@@ -59,37 +59,14 @@ from typing import Any
 import numpy as np
 
 from ._errors import ConvergenceError, SolverError
-from ._mdp import box_pi, full_box, occupancy, policy_values
-from ._reference import deflation_rounding
+from ._mdp import occupancy, policy_values
+from ._reference import howard_lower
 
 __all__ = ["solve_cmdp_pi"]
 
 #: Cutting-plane steps on the multiplier before giving up (each is one policy iteration); the dual
 #: function has at most one piece per deterministic policy, but in practice a handful are visited.
 MAX_STEPS = 500
-
-
-def _pi(model: Any, cost: np.ndarray, start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """A deterministic optimal policy of the nominal MDP for ``cost`` and a lower bound on its value from ``p0``.
-
-    Howard's policy iteration in units where ``cost`` is in ``[-1, 1]``, from ``start`` (a deterministic
-    policy; default the greedy one); the bound is the deflated one (``v - max(v - T v, 0) / (1 - gamma)``),
-    mapped back, less its float rounding (:func:`rcmdp_lp._reference.deflation_rounding`; the infeasibility
-    the route reports rests on it).
-    """
-    lo, hi = (float(cost.min()), float(cost.max())) if cost.size else (0.0, 0.0)
-    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    if half == 0.0:  # every policy is optimal: the first action
-        pi = np.zeros(cost.shape)
-        pi[:, 0] = 1.0
-        return pi, mid / (1.0 - model.gamma)
-    g = model.gamma
-    blo, bhi = full_box(model.S, model.A)
-    sol = box_pi(model, (cost - mid) / half, blo, bhi, robust=False, policy=start)
-    val = half * sol.lower(model) + mid / (1.0 - g)
-    vmag = half * float(np.max(np.abs(sol.lower_values))) + abs(mid) / (1.0 - g)
-    err = deflation_rounding(model, float(np.max(np.abs(cost))) + abs(mid), vmag)
-    return sol.policy, val - err - 4 * np.finfo(float).eps * abs(val)
 
 
 def _values(model: Any, pi: np.ndarray, d: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -143,7 +120,7 @@ def solve_cmdp_pi(model: Any) -> Any:
     budget_s = float(Fraction(d0) - shift)
     u_of = float(shift)  # u = u_shifted + u_of (for the reported constraint values)
     if d_half == 0.0:  # every policy has u = d_mid / (1 - gamma): feasible or not, as the LP route decides
-        pc, _ = _pi(model, c)
+        pc, _ = howard_lower(model, c)
         va, _, Xa = _values(model, pc, dd)
         if d_mid <= (1.0 - g) * d0 + 1e-12 * max(abs(d_mid), (1.0 - g) * abs(d0)):
             return result(pc, pc * Xa[:, None], va, u_of, 0.0, "optimal", None, _lagrangian_lower(model, 0.0))
@@ -154,7 +131,7 @@ def solve_cmdp_pi(model: Any) -> Any:
     boundary = max(1e-9 * d_half / (1.0 - g), ftol)  # the LP route's _BOUNDARY_TOL (scaled units) in the data's
 
     # 2. the smallest achievable constraint value, and infeasibility
-    pd, u_lower = _pi(model, dd)
+    pd, u_lower = howard_lower(model, dd)
     vb, ub, Xb = _values(model, pd, dd)
     if ub > budget_s + boundary:
         if u_lower > budget_s + boundary:
@@ -165,7 +142,7 @@ def solve_cmdp_pi(model: Any) -> Any:
     budget = max(budget_s, ub)  # on the boundary of what is achievable: the budget at that minimum, as the LP does
 
     # 1. the cost alone
-    pc, _ = _pi(model, c)
+    pc, _ = howard_lower(model, c)
     va, ua, Xa = _values(model, pc, dd)
     if ua <= budget + ftol:
         return result(pc, pc * Xa[:, None], va, ua + u_of, 0.0, "optimal", None, _lagrangian_lower(model, 0.0))
@@ -179,7 +156,7 @@ def solve_cmdp_pi(model: Any) -> Any:
         if ua - ub <= 0.0:  # cannot happen with ua > budget >= ub; kept finite for float safety
             break
         lam = max((vb - va) / (ua - ub), 0.0)
-        pn, _ = _pi(model, c + lam * dd, start=pn)  # warm: the last step's policy is optimal for a nearby lam
+        pn, _ = howard_lower(model, c + lam * dd, start=pn)  # warm: the last step's policy, optimal nearby
         vn, un, Xn = _values(model, pn, dd)
         La = va + lam * ua
         Ln = vn + lam * un

@@ -62,7 +62,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as splinalg
 
-from ._adversary import policy_matrix_csr
+from ._adversary import policy_matrix_csr, pow2_unit
 from ._errors import SolverError
 from ._epigraph_kernels import _prox_dual_nb, warm_up
 from ._firstorder import value_floor
@@ -216,7 +216,7 @@ def _prox_dual(a: np.ndarray, G: np.ndarray, pi: np.ndarray, m: np.ndarray, eta:
     # the step in units where the gradients are of order 1: dividing a, G, F and the floor by a power of two k
     # and multiplying eta by it is exact and leaves P unchanged, and G . G cannot overflow (costs near 1e160)
     gmax = float(np.max(np.abs(G))) if G.size else 0.0
-    k = math.ldexp(1.0, math.frexp(gmax)[1]) if 0.0 < gmax < math.inf else 1.0
+    k = pow2_unit(gmax)
     a, G, F, floor, eta = a / k, G / k, F / k, floor / k, eta * k
     Gm = G / np.sqrt(m)[None, :, None]
     H = np.einsum("isa,jsa->ij", Gm, Gm)

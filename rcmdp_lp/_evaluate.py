@@ -309,9 +309,19 @@ def error_bound(residual: float, c: np.ndarray, v: np.ndarray, gamma: float, ter
     """
     c = np.asarray(c, dtype=np.float64)
     A = c.shape[1] if c.ndim == 2 else 1
-    scale = (float(np.max(np.abs(c))) if c.size else 0.0) + (float(np.max(np.abs(v))) if np.size(v) else 0.0)
-    floor = (terms + A + 5) * np.finfo(float).eps * scale
-    return (float(residual) + floor) / (1.0 - gamma)
+    cmag = float(np.max(np.abs(c))) if c.size else 0.0
+    vmag = float(np.max(np.abs(v))) if np.size(v) else 0.0
+    return (float(residual) + residual_floor(terms, A, cmag, vmag)) / (1.0 - gamma)
+
+
+def residual_floor(terms: int, A: int, cmag: float, vmag: float) -> float:
+    """``(terms + A + 5) eps (cmag + vmag)``: the float rounding of one Bellman residual ``T v - v``.
+
+    A dot product of ``terms`` entries of a row summing to 1, the costs (of size ``cmag``), the sum over ``A``
+    actions and the subtraction, for values of size ``vmag``; twice the first-order bound. Shared by
+    :func:`error_bound` and the deflated bounds of :func:`rcmdp_lp._reference.deflation_rounding`.
+    """
+    return (terms + A + 5) * np.finfo(float).eps * (cmag + vmag)
 
 
 def evaluate(model: RCMDP, policy: Any, *, which: str = "cost", transitions: Any = None) -> Evaluation:

@@ -25,6 +25,7 @@ import numpy as np
 from scipy import sparse
 
 from ._errors import ConvergenceError, SolverError
+from ._evaluate import residual_floor
 from ._mdp import policy_values
 from ._lp import solve_lp
 from ._mdp import BoxSolution, box_pi, full_box, lagrange_costs, robust_values
@@ -460,26 +461,44 @@ def _lagrangian_lower(model: RCMDP, mu: float) -> float:
     d = model.constraint_costs
     d_mid = _mid_half(d)[0]
     dd = d - d_mid
-    L = model.costs + mu * dd
     const = float(Fraction(mu) * (Fraction(d_mid) / (1 - Fraction(g)) - Fraction(model.budget)))
-    mid, half = _mid_half(L)
-    if half == 0.0:
+    cmag = float(np.max(np.abs(model.costs))) + mu * float(np.max(np.abs(dd)))  # before c + mu dd's rounding
+    _, low = howard_lower(model, model.costs + mu * dd, cmag=cmag)
+    return low + const - 4 * np.finfo(float).eps * abs(const)
+
+
+def howard_lower(model: RCMDP, cost: np.ndarray, *, start: np.ndarray | None = None,
+                 cmag: float | None = None) -> tuple[np.ndarray, float]:
+    """A deterministic optimal policy of the nominal MDP for ``cost`` and ``min_pi v^pi(cost)(p0)`` from below.
+
+    Howard's policy iteration (``box_pi`` over all policies) in units where ``cost`` is in ``[-1, 1]``, from
+    ``start`` (a deterministic policy; default the greedy one), deflated by its Bellman residual and lowered by
+    :func:`deflation_rounding` (``cmag``: the costs' size before their own rounding, default ``max|cost|``).
+    Shared by the CMDP's Lagrangian bound and its Lagrangian route (``rcmdp_lp._cmdp_pi``).
+    """
+    g = model.gamma
+    mid, half = _mid_half(cost)
+    if half == 0.0:  # every policy is optimal: the first action
+        policy = np.zeros(cost.shape)
+        policy[:, 0] = 1.0
         val, vmag = mid / (1.0 - g), abs(mid) / (1.0 - g)
     else:
         lo, hi = full_box(model.S, model.A)
-        sol = box_pi(model, (L - mid) / half, lo, hi, robust=False)
+        sol = box_pi(model, (cost - mid) / half, lo, hi, robust=False, policy=start)
+        policy = sol.policy
         val = half * sol.lower(model) + mid / (1.0 - g)
         vmag = half * float(np.max(np.abs(sol.lower_values))) + abs(mid) / (1.0 - g)
-    cmag = float(np.max(np.abs(model.costs))) + mu * float(np.max(np.abs(dd))) + abs(mid)
-    err = deflation_rounding(model, cmag, vmag) + 4 * np.finfo(float).eps * (abs(val) + abs(const))
-    return val + const - err
+    cm = (float(np.max(np.abs(cost))) if cmag is None else cmag) + abs(mid)
+    return policy, val - deflation_rounding(model, cm, vmag) - 4 * np.finfo(float).eps * abs(val)
 
 
 def deflation_rounding(model: RCMDP, cmag: float, vmag: float) -> float:
     """The float rounding of a deflated policy-iteration bound ``v - max(v - T v, 0) / (1 - gamma)`` (nominal rows).
 
     ``cmag`` bounds the stage costs' size (with any shift), ``vmag`` the values'. ``T v`` is a sum over at most
-    ``S`` next states: ``(S + A + 8) eps (cmag + vmag)``, divided by ``1 - gamma`` as the deflation divides it.
+    ``S`` next states, computed on costs that were shifted and scaled (three more roundings):
+    :func:`rcmdp_lp._evaluate.residual_floor` with ``S + 3`` terms, divided by ``1 - gamma`` as the deflation
+    divides it.
     The bound is about the model's exact meaning, each row divided by its exact sum (as certificates read it,
     ``rcmdp_lp._exact``), where ``v(k) = k / (1 - gamma)`` for a constant ``k`` holds exactly; the float rows'
     sums are off 1 by up to ``delta``, which moves the values by up to ``vmag delta / (1 - gamma)``.
@@ -487,7 +506,7 @@ def deflation_rounding(model: RCMDP, cmag: float, vmag: float) -> float:
     eps = np.finfo(float).eps
     rows = model.rows_csr() if model.is_sparse else model.transitions.reshape(-1, model.S)
     delta = float(np.max(np.abs(np.asarray(rows.sum(axis=1)).reshape(-1) - 1.0))) + (model.S + 1) * eps
-    return ((model.S + model.A + 8) * eps * (cmag + vmag) + vmag * delta) / (1.0 - model.gamma)
+    return (residual_floor(model.S + 3, model.A, cmag, vmag) + vmag * delta) / (1.0 - model.gamma)
 
 
 def solve_cmdp(model: RCMDP, *, method: str = "auto") -> CMDPSolution:
@@ -597,8 +616,9 @@ def solve_cmdp(model: RCMDP, *, method: str = "auto") -> CMDPSolution:
         return solve_cmdp_pi(model)
     if method == "lp":
         return _solve_cmdp_lp(model)
-    # auto: the Lagrangian route first (faster, and exact to the float floor at any horizon); the LP when its
-    # result does not re-check or it did not settle. An infeasibility it reports is proven (a deflated bound).
+    # auto: the Lagrangian route first (faster on most models, and it re-checks at horizons where the LP does
+    # not); the LP when its result does not re-check or it did not settle. An infeasibility it reports is proven
+    # (a deflated bound, rounding included).
     try:
         alt = solve_cmdp_pi(model)
     except (ConvergenceError, SolverError) as exc:
@@ -613,7 +633,7 @@ def solve_cmdp(model: RCMDP, *, method: str = "auto") -> CMDPSolution:
         return alt
     if alt is None or lp.ok():
         return lp
-    if lp.status == "optimal" and (alt.status != "optimal" or lp.gap() < alt.gap()):
+    if lp.status == "optimal" and (alt.status != "optimal" or abs(lp.gap()) < abs(alt.gap())):
         return lp
     return alt
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from rcmdp_lp import RCMDP
 from rcmdp_lp._epigraph import EpigraphSolution, _certify_feasible, _Evaluator, epigraph_solve, project_simplex
+from rcmdp_lp._adversary import pow2_unit
 from rcmdp_lp._mdp import box_pi, full_box
 
 from ._config import PGConfig
@@ -75,7 +76,7 @@ def mc_direct_gradient(
     per_ep = np.bincount(flat, weights=w.ravel(), minlength=B * S * A).reshape(B, S * A)
     grad = per_ep.mean(axis=0).reshape(S, A)
     top = float(np.max(np.abs(per_ep))) if per_ep.size else 0.0
-    unit = math.ldexp(1.0, math.frexp(top)[1]) if 0.0 < top < math.inf else 1.0  # std squares: power-of-two units
+    unit = pow2_unit(top)  # std squares: power-of-two units
     se = ((per_ep / unit).std(axis=0, ddof=1) * unit / math.sqrt(B)).reshape(S, A) if B > 1 else np.full((S, A), np.inf)
     occ = np.bincount(st.ravel(), weights=np.broadcast_to(disc[:, None], (T, B)).ravel(), minlength=S) / B
     return {"value": float(G[0].mean()), "grad": grad, "occ": occ, "grad_se": se}
@@ -235,7 +236,7 @@ def _train_mc(model: RCMDP, robust: bool, iterations: int, config: PGConfig, gen
             diff = t1 - t2
             # in units of the largest entry (a power of two: exact), so the squares neither over- nor underflow
             top = float(np.max(np.abs(diff))) if diff.size else 0.0
-            unit = math.ldexp(1.0, math.frexp(top)[1]) if 0.0 < top < math.inf else 1.0
+            unit = pow2_unit(top)
             du, t2u = diff / unit, t2 / unit
             den = float(np.sum(du * du))
             w = float(np.clip(-np.sum(t2u * du) / den, 0.0, 1.0)) if den > 0 else 0.5
