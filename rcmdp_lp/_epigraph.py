@@ -650,7 +650,7 @@ def _polish_step(work: RCMDP, ev: "_Evaluator", pi: np.ndarray, v: float, d0_in:
         o = occupancy(work, K, pi)
         reached |= o > 1e-12 * max(float(np.max(o)), np.finfo(float).tiny)
     Vc = value_scale(work.costs, g, pi, reached)
-    Vu = value_scale(work.constraint_costs, g, pi, reached)
+    Vu = value_scale(work.constraint_costs, g, pi, reached, abs(float(d0_in)))
     fo = first_order(work, pi, (V, Kc, vc, Vc), (U, Kd, vd, Vu), max((d0_in - U) / Vu, 0.0), tol)
     if fo.decrease <= tol:
         return None

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 from ._adversary import policy_values
@@ -29,6 +31,8 @@ _BUNDLE_ROUNDS = 12
 _PROBE_STEPS = (1e-7, 1e-5, 1e-3, 1e-2, 1e-1, 1.0)
 #: The value scale is never below this fraction of the data's (:func:`_value_scale`).
 _SCALE_FLOOR = 1e-6
+#: Gradient entries of the stationarity LP are clipped to +-this many value scales (:func:`_stat_lp`).
+_LP_CAP = 1e12
 
 def _data_scale(c: np.ndarray, gamma: float) -> float:
     """``(max c - min c) / (1 - gamma)`` over every pair: the largest difference between two policies' values.
@@ -52,27 +56,39 @@ def value_floor(model: RCMDP, costs: np.ndarray | None = None) -> float:
     return 1e-3 * _data_scale(np.asarray(c), model.gamma)
 
 
-def _value_scale(c: np.ndarray, gamma: float, pi: np.ndarray, reached: np.ndarray) -> float:
+def _value_scale(c: np.ndarray, gamma: float, pi: np.ndarray, reached: np.ndarray, size: float = 0.0) -> float:
     """The tolerances' scale for the cost ``c``: the spread of the costs the policy pays where it goes.
 
-    ``V = max(V_pi, SCALE_FLOOR * V_data)`` with ``c_pi(s) = sum_a pi(s, a) c(s, a)`` and, over the
+    ``V = max(V_pi, SCALE_FLOOR * V_paid)`` with ``c_pi(s) = sum_a pi(s, a) c(s, a)`` and, over the
     ``reached`` states,
 
     ``V_pi = [max_s c_pi(s) - min_s c_pi(s) + max_s sum_a pi(s, a) |c(s, a) - c_pi(s)|] / (1 - gamma)``
 
-    (between states, and within a state between the actions the policy mixes), and ``V_data`` the
-    span over every pair (:func:`_data_scale`). ``V_pi`` does not change when the costs are shifted, nor
-    when an action the policy does not use is added, however expensive (a "forbidden" action with cost
-    ``1e6`` would make ``V_data`` and every tolerance a million times looser); the floor keeps the
-    tolerances above the floats' resolution of the whole data (about ``1e-12 V_data``).
+    (between states, and within a state between the actions the policy mixes), and ``V_paid`` the span
+    (:func:`_data_scale`) of the costs clipped to the range ``[lo, hi]`` of those the policy pays at the
+    reached states (``pi(s, a) > 0``); when it pays one cost ``k`` only, ``|k| / (1 - gamma)``, else ``size``
+    (a value of the term's own, e.g. ``|d0|`` for the constraint), else the span over every pair. Neither changes
+    when the costs are shifted, nor when an action the policy does not use is added, however expensive or
+    cheap: with the span over every pair, a "forbidden" action of cost ``1e10`` (or ``-1e10`` with a
+    prohibitive constraint cost) made every tolerance a billion times looser, and a feasible policy 1%
+    above the optimum passed. The floor keeps the tolerances above the floats' resolution of the costs
+    the policy pays (about ``1e-12 V_paid``); the LP's entries for the other actions are clipped
+    (:data:`_LP_CAP`).
     """
-    floor = _SCALE_FLOOR * _data_scale(c, gamma)
     if not np.any(reached):
-        return floor
+        return _SCALE_FLOOR * _data_scale(c, gamma)
     cr, pr = c[reached], pi[reached]
     cpi = np.sum(pr * cr, axis=1)
     mix = np.sum(pr * np.abs(cr - cpi[:, None]), axis=1)
     v_pi = (float(np.max(cpi) - np.min(cpi)) + float(np.max(mix))) / (1.0 - gamma)
+    paid = cr[pr > 0]
+    lo, hi = float(np.min(paid)), float(np.max(paid))
+    if hi > lo or hi != 0.0:
+        floor = _SCALE_FLOOR * _data_scale(np.clip(c, lo, hi), gamma)
+    elif size > 0.0 and math.isfinite(size):
+        floor = _SCALE_FLOOR * size
+    else:
+        floor = _SCALE_FLOOR * _data_scale(c, gamma)
     return max(v_pi, floor)
 
 
@@ -98,11 +114,19 @@ def _stat_lp(cost: "_Term", con: "_Term", sigma: float | None, pi: np.ndarray
     cobj[-1] = 1.0
     G = np.stack([g.reshape(-1) for g in rows])
     tcol = -np.ones((nc + nu, 1))
-    b_ub = np.array([float(np.sum(g * pi)) + o for g, o in zip(rows, offs)])
+    b_ub = G @ pi.reshape(-1) + np.asarray(offs, dtype=np.float64)
     if sigma is not None:
         tcol[nc:] = 0.0
         b_ub[nc:] += sigma
-    res = _highs(cobj, np.hstack([G, tcol]), b_ub, S, A, extra_free=1)
+    # an action whose gradient entries exceed _LP_CAP scales ("forbidden", cost 1e50: HiGHS refuses entries
+    # above 1e15 as a model error) gets the variable x = pi' / f, f = _LP_CAP / max |entry|: its column is
+    # scaled by f, the ratio of its cost and constraint entries kept, and it leaves the simplex row (mass at
+    # no expense to the others: a relaxation, so the decrease can only grow, by at most f x times the
+    # other entries). Its share of the LP's policy is f x.
+    big = np.max(np.abs(G), axis=0)
+    f = np.where(big > _LP_CAP, _LP_CAP / np.where(big > _LP_CAP, big, 1.0), 1.0)
+    res = _highs(cobj, np.hstack([G * f, tcol]), b_ub, S, A, extra_free=1, col_scale=f)
+    res.x[:n] *= f
     duals = np.clip(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0, None)
     w_c, w_u = float(duals[:nc].sum()), float(duals[nc:].sum())
     if sigma is None:
@@ -194,19 +218,24 @@ def _probe(model: RCMDP, pi: np.ndarray, D: np.ndarray, terms: dict, t: float, s
     return False
 
 
-def _highs(cobj, A_ub, b_ub, S, A, extra_free):
+def _highs(cobj, A_ub, b_ub, S, A, extra_free, col_scale=None):
     import contextlib
 
     from scipy.optimize import OptimizeWarning, linprog
     from scipy.sparse import csr_matrix, eye, hstack, kron
+    from scipy.sparse import diags as sparse_diags
 
     from ._warnings import quiet
 
-    blocks = [kron(eye(S), np.ones((1, A)))]
+    scaled = np.zeros(S * A, dtype=bool) if col_scale is None else np.asarray(col_scale) < 1.0
+    blocks = [kron(eye(S), np.ones((1, A))) @ sparse_diags((~scaled).astype(np.float64))]
     if extra_free:
         blocks.append(csr_matrix((S, extra_free)))
     A_eq = hstack(blocks).tocsr()
-    bounds = [(0.0, 1.0)] * (S * A) + [(None, None)] * extra_free
+    A_eq.eliminate_zeros()
+    # (a scaled column: at most a whole share, and below HiGHS's infinity 1e20)
+    bounds = [(0.0, min(1.0 / float(col_scale[j]), 1e9)) if scaled[j] else (0.0, 1.0) for j in range(S * A)]
+    bounds += [(None, None)] * extra_free
     opts = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
     # Both LPs are feasible (pi itself) and bounded (a simplex), so a failure is HiGHS's presolve: it drops
     # coefficients below `small_matrix_value` (1e-9), and a gradient row of a rarely useful action can hold

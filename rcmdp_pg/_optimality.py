@@ -564,7 +564,7 @@ def check_optimality(
     reached0 = np.zeros(model.S, dtype=bool)
     for o in occ0:
         reached0 |= o > 1e-12 * max(float(np.max(o)), np.finfo(float).tiny)
-    Vc, Vu = _value_scale(c, g, pi, reached0), _value_scale(d, g, pi, reached0)
+    Vc, Vu = _value_scale(c, g, pi, reached0), _value_scale(d, g, pi, reached0, abs(float(model.budget)))
     vhat, uhat = ev_c.value, ev_u.value
     cert_u = _certify(model, pi, "constraint")
     cert_c = _certify(model, pi, "cost")

@@ -524,6 +524,36 @@ def test_an_unused_expensive_action_or_a_cost_shift_does_not_loosen_the_toleranc
             regression_check(m, pad(bad), ref)
 
 
+@pytest.mark.parametrize("cost,constraint", [(1e10, 0.0), (1e11, 0.0), (1e50, 0.0), (1e200, 0.0),
+                                             (-1e10, 1e14), (-1e50, 1e60)])
+def test_an_unused_action_of_any_size_does_not_loosen_the_tolerances(cost, constraint):
+    """Review defect: the scale's floor was a millionth of the span over every pair, so an unused action of cost
+    1e10 (values near 10) set every tolerance, and a feasible policy 0.96% above the certified optimum passed
+    check_optimality and regression_check (with the model's own reference: a gap of 0.092% reported); at 1e11 one
+    3.9% above passed too, and at 1e50 the stationarity LP was a HiGHS model error. The floor now comes from the
+    costs the policy pays, and the LP scales the columns of such actions: the verdicts are those of the model
+    without the action, for expensive actions and for cheap ones that the constraint forbids."""
+    base = two_state()
+    ref0 = reference_optimum(base, time_limit=20, tol=1e-9)
+    assert ref0.status == "optimal", ref0
+    bad = np.array([[1.0, 0.0], [0.0, 1.0]])  # feasible, vhat 10 against 9.625
+    mid = 0.5 * ref0.policy + 0.5 * bad  # 0.96% above the optimum
+    P = np.asarray(base.transitions)
+    m = RCMDP(transitions=np.concatenate([P, P[:, :1]], axis=1),
+              costs=np.concatenate([base.costs, np.full((2, 1), cost)], axis=1),
+              constraint_costs=np.concatenate([base.constraint_costs, np.full((2, 1), constraint)], axis=1),
+              budget=base.budget, gamma=base.gamma, initial=base.initial, ambiguity=base.ambiguity)
+    pad = lambda pi: np.concatenate([pi, np.zeros((2, 1))], axis=1)  # noqa: E731
+    good = check_optimality(m, pad(ref0.policy), reference=(ref0.lower, ref0.upper))
+    assert good.ok and good.scales["V_c"] < 100, (cost, str(good))
+    for name, pi, gap in (("mid", mid, 0.0095), ("bad", bad, 0.038)):
+        rep = check_optimality(m, pad(pi), reference=(ref0.lower, ref0.upper))
+        assert rep.feasible and not rep.stationary and rep.improvement is not None, (cost, name, str(rep))
+        assert rep.gap > gap and rep.scales["V_c"] < 100, (cost, name, rep.gap, rep.scales)
+        with pytest.raises(AssertionError, match="not optimal"):
+            regression_check(m, pad(pi), (ref0.lower, ref0.upper), gap=0.05)
+
+
 def test_a_reference_of_another_model_is_refused():
     m = two_state()
     ref = reference_optimum(m, time_limit=10, tol=1e-7)
