@@ -153,6 +153,20 @@ def _check_reference_consistent(ref_lower: float, vhat_upper: float, feasible: b
         )
 
 
+
+def _distinct(a: float, b: float, digits: int = 6) -> tuple[str, str]:
+    """``a`` and ``b`` printed with ``digits`` significant digits, or more until they differ (at most 17).
+
+    A message "3 > 3" or "1% > 1%" is true but unreadable: the two sides get the precision that tells them
+    apart.
+    """
+    for k in range(digits, 18):
+        sa, sb = f"{a:.{k}g}", f"{b:.{k}g}"
+        if sa != sb or a == b:
+            return sa, sb
+    return sa, sb
+
+
 def relative_gap(value: float, reference: float, *, scale: float = 0.0) -> float:
     """Relative gap ``(value - reference) / max(|reference|, scale)`` (costs are minimised).
 
@@ -591,7 +605,8 @@ def check_optimality(
     failures = []
     if not feasible:
         lo_u = float(cert_u.lower)
-        failures.append(f"infeasible (certified): worst-case constraint {lo_u:.6g} > d0 = {d0:.6g} (by {lo_u - d0:.3g})")
+        a, b = _distinct(lo_u, d0)
+        failures.append(f"infeasible (certified): worst-case constraint {a} > d0 = {b} (by {lo_u - d0:.3g})")
         if not stationary:
             failures.append(
                 f"not stationary: moving towards the LP's policy lowers vhat and uhat at first order by {decrease:.3g} "
@@ -628,8 +643,8 @@ def check_optimality(
         gpu = relative_gap(vhat, r_up, scale=_GAP_FLOOR * Vc) if math.isfinite(r_up) else -math.inf
         if gp > gap_tol:
             failures.append(
-                f"gap to reference {100 * gp:.3g}% > {100 * gap_tol:.3g}% "
-                f"(certified vhat <= {c_hi:.6g}, reference lower bound {r_lo:.6g})"
+                "gap to reference {}% > {}% ".format(*_distinct(100 * gp, 100 * gap_tol, 3))
+                + f"(certified vhat <= {c_hi:.6g}, reference lower bound {r_lo:.6g})"
             )
     return OptimalityReport(
         policy=pi, feasible=feasible, vhat=float(vhat), uhat=float(uhat),

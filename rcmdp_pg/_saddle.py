@@ -11,7 +11,7 @@ from rcmdp_lp import RCMDP
 from rcmdp_lp._evaluate import check_policy
 from rcmdp_lp._validation import as_float_array
 
-from ._optimality import (_GAP_FLOOR, OptimalityReport, _check_reference_consistent, _check_reference_model,
+from ._optimality import (_GAP_FLOOR, OptimalityReport, _distinct, _check_reference_consistent, _check_reference_model,
                           check_optimality, reference_bounds, relative_gap)
 from ._policy import _softmax, norm2
 from ._result import PGResult
@@ -263,7 +263,8 @@ def check_saddle(
     feasible = cert_u.verdict == "meets"
     if not feasible:
         lo = float(cert_u.lower)
-        failures.append(f"worst-case constraint {lo:.6g} > d0 = {d0:.6g} (by {lo - d0:.3g}) under the witness kernel")
+        a, b = _distinct(lo, d0)
+        failures.append(f"worst-case constraint {a} > d0 = {b} (by {lo - d0:.3g}) under the witness kernel")
     # the policy-space test (its infeasibility line is the one above, its gap is reported below)
     failures.extend(f for f in opt.failures if not f.startswith(("infeasible", "gap to reference")))
     # the pair (theta, lam) is a saddle-point candidate only for the Lagrangian method; an epigraph run
@@ -284,8 +285,8 @@ def check_saddle(
         gap_up = relative_gap(vhat, ref_up, scale=gs) if np.isfinite(ref_up) else float("-inf")
         if gap > tols["gap_tol"]:
             failures.append(
-                f"gap to reference {100 * gap:.3g}% > {100 * tols['gap_tol']:.3g}% "
-                f"(vhat = {vhat:.6g}, reference lower bound = {ref_lo:.6g})"
+                "gap to reference {}% > {}% ".format(*_distinct(100 * gap, 100 * tols["gap_tol"], 3))
+                + f"(vhat = {vhat:.6g}, reference lower bound = {ref_lo:.6g})"
             )
     return SaddleReport(
         feasible=feasible,
@@ -394,13 +395,13 @@ def regression_check(
     if not rep.feasible:
         lo = float(rep.certificate.lower)
         raise AssertionError(
-            f"worst-case constraint {lo:.6g} > d0 = {d0:.6g} (by {lo - d0:.2g}) under the witness kernel"
+            "worst-case constraint {} > d0 = {} (by {:.2g}) under the witness kernel".format(*_distinct(lo, d0), lo - d0)
         )
     vhat = rep.vhat_bracket[1]
     rel = rep.gap  # relative_gap(vhat, reference.lower, scale=1e-3 V_c), as check_optimality reports it
     if rel > g:
         floor = _GAP_FLOOR * rep.scales["V_c"]
-        what = f"{100 * rel:.2g}% > {100 * g:.2g}%"
+        what = "{}% > {}%".format(*_distinct(100 * rel, 100 * g, 2))
         if abs(ref_lo) < floor:
             what += f" (of 1e-3 V_c = {floor:.3g}: the reference is near 0)"
         raise AssertionError(f"gap to reference {what} (certified vhat <= {vhat:.6g}, reference lower bound {ref_lo:.6g})")

@@ -615,3 +615,22 @@ def test_a_reference_of_another_model_or_refuted_by_a_certified_policy_is_refuse
             call()
     refA = reference_optimum(A, time_limit=10, tol=1e-8, exact_worker=False)  # a true bracket still passes
     assert check_optimality(A, rA.policy, reference=refA).feasible and check_saddle(A, rA, reference=refA).feasible
+
+
+def test_messages_print_the_digits_that_tell_the_two_sides_apart():
+    """Review finding: "worst-case constraint 3 > d0 = 3 (by 3e-12)" and "gap to reference 1% > 1%" (1.04%)."""
+    from fractions import Fraction
+
+    from rcmdp_pg._optimality import _distinct
+
+    assert _distinct(3.0 + 3e-12, 3.0) == ("3.000000000003", "3")
+    assert _distinct(1.04, 1.0, 3) == ("1.04", "1")
+    assert _distinct(2.5, 2.5) == ("2.5", "2.5")
+    m = two_state()
+    ref = reference_optimum(m, time_limit=10, tol=1e-8)
+    with pytest.raises(AssertionError, match=r"gap to reference 1\.04% > 1% "):
+        regression_check(m, ref.policy, ref.upper / 1.0104)
+    U = Fraction(certify(m, ref.policy, threshold=Fraction(0)).upper)
+    tight = m.replace(budget=float(U * (1 - Fraction(1, 10**12))))  # the optimum over d0 by 1e-12 relative
+    with pytest.raises(AssertionError, match=r"worst-case constraint 2\.99999998333\d+ > d0 = 2\.99999998333\d+ "):
+        regression_check(tight, ref.policy, ref.upper)
