@@ -810,9 +810,9 @@ def epigraph_solve(
                                        or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1):
         raise ValueError(f"`max_iterations` must be a positive integer or None, got {max_iterations!r}")
     if kappa is None:
-        from ._firstorder import _data_scale
+        from ._firstorder import model_scale
 
-        kappa = _data_scale(np.asarray(model.costs), model.gamma) / _data_scale(
+        kappa = model_scale(np.asarray(model.costs), model.gamma) / model_scale(
             np.asarray(model.constraint_costs), model.gamma)
         if not 0.0 < kappa < math.inf:  # value scales beyond the float range's ratio: the old default
             kappa = 1.0

@@ -23,7 +23,7 @@ from ._adversary import policy_values
 from ._mdp import occupancy, robust_values
 from ._model import RCMDP
 
-__all__ = ["FirstOrder", "first_order", "value_scale"]
+__all__ = ["FirstOrder", "first_order", "value_scale", "model_scale"]
 
 #: Rounds of the stationarity LP, each adding the maximising kernels that break its prediction (ties, Danskin).
 _BUNDLE_ROUNDS = 12
@@ -31,8 +31,11 @@ _BUNDLE_ROUNDS = 12
 _PROBE_STEPS = (1e-7, 1e-5, 1e-3, 1e-2, 1e-1, 1.0)
 #: The value scale is never below this fraction of the data's (:func:`_value_scale`).
 _SCALE_FLOOR = 1e-6
-#: Gradient entries of the stationarity LP are clipped to +-this many value scales (:func:`_stat_lp`).
+#: Actions whose stationarity-LP entries exceed this many value scales get a scaled column (:func:`_stat_lp`).
 _LP_CAP = 1e12
+#: :func:`model_scale` is at most this many times the span of the costs capped at the largest per-state minimum.
+_FORBIDDEN_RATIO = 1e3
+
 
 def _data_scale(c: np.ndarray, gamma: float) -> float:
     """``(max c - min c) / (1 - gamma)`` over every pair: the largest difference between two policies' values.
@@ -45,15 +48,35 @@ def _data_scale(c: np.ndarray, gamma: float) -> float:
     return (span if span > 0 else 1.0) / (1.0 - gamma)
 
 
+def model_scale(c: np.ndarray, gamma: float) -> float:
+    """:func:`_data_scale`, blind to "forbidden" actions: at most ``1e3`` times the capped span (internal).
+
+    ``min(D, 1e3 D_cap)`` with ``D`` the span over every pair and ``D_cap = (max c' - min c') / (1 -
+    gamma)`` the span of ``c' = min(c, max_s min_a c(s, a))``, the costs capped at what the cheapest action
+    costs at the worst state. One action of cost ``1e11`` beside costs of order 1 (a "big M" that forbids
+    it) made ``D`` and every floor derived from it eleven orders too large: the epigraph solver's
+    bisection stopped 0.08% above the optimum and called it converged. Where no action is that far out
+    (``D <= 1e3 D_cap``, every packaged domain) this is ``D`` itself; when ``D_cap = 0`` too.
+    """
+    full = _data_scale(c, gamma)
+    if c.ndim != 2 or c.size == 0:
+        return full
+    capped = np.minimum(c, float(np.max(np.min(c, axis=1))))
+    span = float(np.max(capped) - np.min(capped))
+    if not span > 0:
+        return full
+    return min(full, _FORBIDDEN_RATIO * span / (1.0 - gamma))
+
+
 def value_floor(model: RCMDP, costs: np.ndarray | None = None) -> float:
-    """A thousandth of a cost's value scale :func:`_data_scale` (default: ``model.costs``; internal).
+    """A thousandth of a cost's value scale :func:`model_scale` (default: ``model.costs``; internal).
 
     Where a relative test would divide by a value near 0, this is the smallest scale it uses, so that the
     same model in other units takes the same steps (the epigraph solver's floors and stopping rule, the
     reference search's default ``tol``, the study's rounding slacks).
     """
     c = model.costs if costs is None else costs
-    return 1e-3 * _data_scale(np.asarray(c), model.gamma)
+    return 1e-3 * model_scale(np.asarray(c), model.gamma)
 
 
 def _value_scale(c: np.ndarray, gamma: float, pi: np.ndarray, reached: np.ndarray, size: float = 0.0) -> float:

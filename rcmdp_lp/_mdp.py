@@ -42,14 +42,22 @@ __all__ = ["greedy_fill", "robust_values", "box_pi", "BoxSolution", "occupancy",
 IMPROVE_TOL = 1e-11
 
 
-def _floor(c: np.ndarray) -> float:
-    """The absolute part of the improvement threshold: ``max |c|``, the stage costs' own scale.
+def _floor(c: np.ndarray, pi: np.ndarray | None = None) -> float:
+    """The absolute part of the improvement threshold: the stage costs' own scale, ``max_s |c_pi(s)|``.
 
-    ``IMPROVE_TOL * (max|c| + max|v|)`` is relative to the data, so the same problem in other units (costs
+    ``IMPROVE_TOL * (floor + max|v|)`` is relative to the data, so the same problem in other units (costs
     of order 1e-9 or 1e9) takes the same steps; a fixed floor of 1 stopped policy iteration on costs of
-    order 1e-9 at a non-minimiser (every improvement looked like noise).
+    order 1e-9 at a non-minimiser (every improvement looked like noise). With a policy ``pi`` it is the
+    largest cost the policy pays, ``c_pi(s) = sum_a pi(s, a) c(s, a)``, else ``max |c|`` over every pair.
+    Not over every pair when there is a policy: one unused action of cost ``1e11`` beside costs of order 1
+    (a "big M") made the threshold 1 and the adversary ignored gains of 0.3, so that a policy's robust
+    value came out as its nominal one (8.39 against 10).
     """
-    return float(np.max(np.abs(c))) if np.size(c) else 0.0
+    if not np.size(c):
+        return 0.0
+    if pi is None:
+        return float(np.max(np.abs(c)))
+    return float(np.max(np.abs(np.sum(pi * c, axis=1))))
 
 
 def worst(model: RCMDP, v: np.ndarray) -> np.ndarray:
@@ -118,7 +126,7 @@ def robust_values(
     if not robust:
         K = model.transitions if model.is_sparse else np.array(model.transitions)
         return policy_values(K, c, pi, model.gamma), K
-    v, K, _ = best_response(model, pi, c, K, max_iter=max_iter, rtol=IMPROVE_TOL, floor=_floor(c))
+    v, K, _ = best_response(model, pi, c, K, max_iter=max_iter, rtol=IMPROVE_TOL, floor=_floor(c, pi))
     return v, K
 
 
@@ -203,10 +211,10 @@ def box_pi(
     if robust and model.ambiguity.rectangularity == "none":  # no robust Bellman operator: the set's own answer
         return model.ambiguity.box_solution(model, c, lo, hi, policy=policy, max_iter=max_iter)
     g = model.gamma
-    floor = _floor(c)
     pi = greedy_fill(c, lo, hi) if policy is None else np.array(policy, dtype=np.float64)
     K = kernel
     for it in range(max_iter + 1):
+        floor = _floor(c, pi)  # the costs this iterate pays (a big-M action elsewhere must not blunt it)
         if robust:
             # the adversary's final check computed the worst-case values against v: q without a kernel. A kernel
             # an earlier step of this loop made (not the caller's warm start, not the model's rows) is

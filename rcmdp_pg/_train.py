@@ -42,9 +42,9 @@ def _robust_pi(model: RCMDP, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | Non
     """
     if model.is_sparse:  # the CSR route, its first Krylov solve started from v0 (the previous values)
         model.ambiguity.check_sparse("adversary policy iteration")
-        v, K, _, _ = _best_response_csr(model, pi, c, K0, max_iter=1000, rtol=tol, floor=_floor(c), x0=v0)
+        v, K, _, _ = _best_response_csr(model, pi, c, K0, max_iter=1000, rtol=tol, floor=_floor(c, pi), x0=v0)
         return v, K
-    v, K, _ = best_response(model, pi, c, K0, max_iter=1000, rtol=tol, floor=_floor(c))
+    v, K, _ = best_response(model, pi, c, K0, max_iter=1000, rtol=tol, floor=_floor(c, pi))
     return v, K
 
 

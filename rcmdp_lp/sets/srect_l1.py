@@ -488,9 +488,9 @@ def srect_box_pi(model: Any, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, p
     amb = model.ambiguity
     pi = greedy_fill(c, lo, hi) if policy is None else np.array(policy, dtype=np.float64)
     K = kernel
-    floor = _floor(c)
     it = 0
     for it in range(max_iter + 1):
+        floor = _floor(c, pi)  # the costs this iterate pays (rcmdp_lp._mdp._floor)
         v, K = robust_values(model, c, pi, K)
         new, Tv_lp = _minmax_lp(model, c, v, lo, hi)
         _, Kvn = amb.policy_worst_kernel(model, new, v)

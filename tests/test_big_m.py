@@ -1,0 +1,57 @@
+"""A "big M": one unused action whose cost is many orders above the others (a common way to forbid it).
+
+Review defect: the adversary's improvement threshold was ``1e-11 (max|c| + max|v|)`` over every pair, so an
+action of cost 1e11 beside costs of order 1 made it 1, the adversary ignored gains of 0.3, and the internal
+robust values of a policy were its nominal ones (8.39 against 10). The epigraph solver then started from an
+incumbent below its own lower bound and stopped at once, "converged" 0.08% above the optimum. The
+independent route: the same model without the action (its optimum 9.625, the documented two-state example)
+and the public ``robust_evaluate``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rcmdp_lp import RCMDP, L1Ball, robust_evaluate, solve_robust_mdp
+from rcmdp_lp._epigraph import epigraph_solve
+from rcmdp_lp._firstorder import model_scale, value_floor
+from rcmdp_lp._mdp import robust_values
+
+P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.1, 0.9]]])
+BASE = dict(budget=3.0, gamma=0.9, initial=[1.0, 0.0], ambiguity=L1Ball(0.2))
+OPT = 9.625  # the two-state example's certified optimum (docs/optimality.md)
+
+
+def with_big_m(F: float) -> RCMDP:
+    """The two-state example plus a third action: action 0's rows, cost ``F``, constraint cost 0."""
+    return RCMDP(transitions=np.concatenate([P, P[:, :1]], axis=1),
+                 costs=[[1.0, 2.0, F], [3.0, 0.5, F]], constraint_costs=[[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]], **BASE)
+
+
+@pytest.mark.parametrize("F", [1e10, 1e11, 1e50, 1e200])
+def test_the_internal_adversary_is_not_blunted_by_an_unused_big_m(F):
+    m = with_big_m(F)
+    pi = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    want = robust_evaluate(m, pi).value  # 10 (to rounding), the public route
+    v, _ = robust_values(m, m.costs, pi)
+    assert abs(float(m.initial @ v) - want) <= 1e-12 * abs(want), (F, float(m.initial @ v), want)
+    assert abs(want - 10.0) < 1e-9
+
+
+@pytest.mark.parametrize("F", [1e10, 1e11, 1e50])
+def test_the_epigraph_solver_reaches_the_optimum_beside_a_big_m(F):
+    sol = epigraph_solve(with_big_m(F), time_limit=20, rng=0)
+    assert sol.status == "converged" and sol.certified, sol
+    assert abs(sol.vhat - OPT) <= 1e-8 * OPT and sol.b_lo <= OPT + 1e-9, (F, sol.vhat, sol.b_lo)
+    assert np.max(sol.policy[:, 2]) == 0.0
+
+
+@pytest.mark.parametrize("F", [1e11, 1e50])
+def test_the_robust_mdp_and_the_floors_ignore_a_big_m(F):
+    m, base = with_big_m(F), with_big_m(10.0)
+    r, r0 = solve_robust_mdp(m), solve_robust_mdp(base)
+    assert abs(r.value - r0.value) <= 1e-12 * abs(r0.value) and r.ok(), (r.value, r0.value)
+    # the floors of the epigraph solver and the reference search: at most a thousand capped spans (here 5)
+    assert model_scale(np.asarray(m.costs), m.gamma) == pytest.approx(5000.0)
+    assert value_floor(m) == pytest.approx(5.0)
