@@ -111,7 +111,6 @@ class _Scenario:
 
         self.ftol = feasibility_tol(model)
         self.margin = budget_margin(model)
-        self.scale = 1.0 + float(np.max(np.abs(model.costs))) / (1.0 - model.gamma)
 
     def values(self, pi: np.ndarray) -> tuple[float, float]:
         amb = self.m.ambiguity
@@ -208,7 +207,13 @@ def scenario_reference(model: RCMDP, *, time_limit: float, tol: float | None, br
     v_d = P.values(pi_d)[0]
     root0 = max(P.bound_k(k, lo, hi, 0.0)[0] for k in range(len(P.models)))
     slack = P.d0 - umin
-    lam_max = (v_d - root0) / slack * 1.5 + 1.0 if slack > 0 else 1e6 * P.scale
+    # in the multipliers' own unit (cost per unit of constraint): an absolute "+ 1" swamped the range when the
+    # costs were small against the constraint's (a review: c x 2^-40 took 109 boxes against 21, and a looser
+    # bracket), so that only the ratio of the units changed the search
+    from ._reference import lam_unit
+
+    unit = lam_unit(m, root0)
+    lam_max = (v_d - root0) / slack * 1.5 + 1e-6 * unit if slack > 0 else 1e6 * unit
     root = P.box(lo, hi, lam_max)
     epi_status = "disabled"
     if epigraph:

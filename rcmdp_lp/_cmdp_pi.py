@@ -79,7 +79,7 @@ def _values(model: Any, pi: np.ndarray, d: np.ndarray) -> tuple[float, float, np
 
 def solve_cmdp_pi(model: Any) -> Any:
     """:func:`rcmdp_lp.solve_cmdp` by the Lagrangian dual and policy iteration (module docstring)."""
-    from ._reference import CMDPSolution, _flow_matrix, _lagrangian_lower, _lp_units
+    from ._reference import CMDPSolution, _flow_matrix, _lagrangian_lower, _lp_units, paid_scales
 
     t0 = time.perf_counter()
     S, A, g = model.S, model.A, model.gamma
@@ -108,8 +108,10 @@ def solve_cmdp_pi(model: Any) -> Any:
             value=float(value), values=v, policy=pi, occupancy=x, multiplier=float(lam), status=status,
             method="lagrangian-pi", constraint_value=float(cval), min_constraint=min_constraint,
             flow_residual=flow_residual(x), seconds=time.perf_counter() - t0, policy_value=pv,
-            policy_constraint=float(model.initial @ vd), lower=float(lower), cost_scale=cost_scale,
-            constraint_scale=constraint_scale, budget=d0,
+            policy_constraint=float(model.initial @ vd), lower=float(lower),
+            **dict(zip(("cost_scale", "constraint_scale"),
+                       paid_scales(model, pi) if status == "optimal" else (cost_scale, constraint_scale))),
+            budget=d0,
         )
 
     # the constraint cost shifted by its midpoint: exact for a near-constant d (Sterbenz), so that lam d cannot
@@ -156,6 +158,9 @@ def solve_cmdp_pi(model: Any) -> Any:
         if ua - ub <= 0.0:  # cannot happen with ua > budget >= ub; kept finite for float safety
             break
         lam = max((vb - va) / (ua - ub), 0.0)
+        if not math.isfinite(lam):  # constraint costs near the float range's bottom: lam beyond its top
+            raise SolverError(f"the Lagrange multiplier is not a finite float ({lam!r}): the constraint costs are "
+                              "too small against the costs for float arithmetic (rescale the constraint costs and d0)")
         pn, _ = howard_lower(model, c + lam * dd, start=pn)  # warm: the last step's policy, optimal nearby
         vn, un, Xn = _values(model, pn, dd)
         La = va + lam * ua

@@ -90,8 +90,9 @@ class MDPSolution:
     iterations : int
         Policy improvements.
     stage_scale : float
-        ``max|c|``: the scale :meth:`ok` measures the residual against (1.0
-        for a solution built by hand).
+        ``max_s |c_pi(s)|``, the largest stage cost the policy pays
+        (:func:`paid_scales`; ``max|c|`` if that is 0): the scale :meth:`ok`
+        measures the residual against (1.0 for a solution built by hand).
     """
 
     value: float
@@ -171,8 +172,9 @@ class CMDPSolution:
         produced the result; ``policy_value - lower`` bounds the
         suboptimality of ``policy``. ``nan`` when infeasible.
     cost_scale, constraint_scale : float
-        ``max|c| / (1 - gamma)`` and ``max(max|d| / (1 - gamma), |d0|)``:
-        the scales :meth:`ok` measures its tolerances against.
+        ``max_s |c_pi(s)| / (1 - gamma)`` and ``max(max_s |d_pi(s)| / (1 -
+        gamma), |d0|)`` for the returned policy (:func:`paid_scales`): the
+        scales :meth:`ok` measures its tolerances against.
     """
 
     value: float
@@ -260,8 +262,9 @@ class RobustMDPSolution:
         is not installed.
     seconds : float
     cost_scale : float
-        ``max|c| / (1 - gamma)``: the scale :meth:`ok` measures the gap
-        against (1.0 for a solution built by hand).
+        ``max_s |c_pi(s)| / (1 - gamma)`` for the returned policy
+        (:func:`paid_scales`): the scale :meth:`ok` measures the gap against
+        (1.0 for a solution built by hand).
     """
 
     value: float
@@ -384,7 +387,7 @@ def solve_mdp(model: RCMDP, *, which: str = "cost") -> MDPSolution:
     return MDPSolution(
         value=sol.value(model), values=sol.values, policy=sol.policy, status="optimal",
         method="howard-pi", which=which, residual=sol.residual, iterations=sol.iterations,
-        stage_scale=float(np.max(np.abs(c))) if c.size else 0.0,
+        stage_scale=paid_scales(model, sol.policy, c)[0] * (1.0 - model.gamma),
     )
 
 
@@ -438,6 +441,25 @@ def _lp_units(model: RCMDP) -> tuple:
     return cf, df, d0, c_mid, c_half, d_mid, d_half, cost_scale, constraint_scale, cs, rhs
 
 
+def paid_scales(model: RCMDP, pi: np.ndarray, c: np.ndarray | None = None) -> tuple[float, float]:
+    """``ok()``'s scales for a solution ``pi``: the costs it pays, ``(max_s |c_pi(s)|, max(max_s |d_pi(s)|, ...))``.
+
+    ``(cost_scale, constraint_scale) = (max_s |c_pi(s)| / (1 - gamma), max(max_s |d_pi(s)| / (1 - gamma),
+    |d0|))`` with ``c_pi(s) = sum_a pi(s, a) c(s, a)``; each falls back to the span over every pair when it is
+    0. Not ``max |c|`` over every pair: one unused action of cost ``1e11`` (a "big M" that forbids it) made
+    the tolerance ``1e-7 * 1e12`` and ``ok()`` passed a constrained value of 0.85 for an optimum of 8.13.
+    """
+    g = model.gamma
+    c = model.costs if c is None else c
+    d = model.constraint_costs
+
+    def paid(x: np.ndarray) -> float:
+        top = float(np.max(np.abs(np.sum(pi * x, axis=1)))) if x.size else 0.0
+        return top if top > 0 else (float(np.max(np.abs(x))) if x.size else 0.0)
+
+    return paid(c) / (1.0 - g), max(paid(d) / (1.0 - g), abs(float(model.budget)))
+
+
 #: Scaled units (data in [-1, 1]): how far below the budget the smallest
 #: achievable constraint value must be before a failed LP is retried at the
 #: boundary instead of being reported infeasible.
@@ -457,6 +479,10 @@ def _lagrangian_lower(model: RCMDP, mu: float) -> float:
     so the result is a lower bound also where floats cannot resolve the optimum (long horizons, huge
     multipliers); there it is loose, and :meth:`CMDPSolution.ok` fails.
     """
+    if not math.isfinite(mu):
+        # constraint costs near the float range's bottom (d x 2^-1030) put the multiplier above it
+        raise SolverError(f"the Lagrange multiplier is not a finite float ({mu!r}): the constraint costs are too "
+                          "small against the costs for float arithmetic (rescale the constraint costs and d0)")
     g = model.gamma
     d = model.constraint_costs
     d_mid = _mid_half(d)[0]
@@ -704,7 +730,7 @@ def _solve_cmdp_lp(model: RCMDP) -> CMDPSolution:
                 flow_residual=float(np.max(np.abs(M @ xv.reshape(-1) - model.initial))),
                 seconds=time.perf_counter() - t0, policy_value=float(model.initial @ v),
                 policy_constraint=float(model.initial @ vd), lower=float(_lagrangian_lower(model, mu)),
-                cost_scale=cost_scale, constraint_scale=constraint_scale, budget=d0,
+                **dict(zip(("cost_scale", "constraint_scale"), paid_scales(model, pi))), budget=d0,
             )
         if status != "infeasible" or b is None:
             # a constant d has no budget row: the LP is the flow polytope, which is never empty, so "infeasible"
@@ -802,7 +828,7 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
         value=sol.value(model), values=sol.values, policy=sol.policy, status="optimal", method="robust-pi",
         which=which, residual=sol.residual, lower=sol.lower(model), kernel=sol.kernel,
         iterations=sol.iterations, certificate=cert, seconds=time.perf_counter() - t0,
-        cost_scale=(float(np.max(np.abs(c))) if c.size else 0.0) / (1.0 - model.gamma),
+        cost_scale=paid_scales(model, sol.policy, c)[0],
     )
 
 

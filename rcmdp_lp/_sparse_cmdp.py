@@ -101,11 +101,12 @@ def solve_cmdp_sparse(model: Any) -> Any:
         mu = max(-float(res.ineqlin.marginals[0]), 0.0) * c_half / d_half
     value = (c_mid + c_half * float(cs @ yv)) / (1.0 - g) if c_half > 0 else c_mid / (1.0 - g)
     from ._reference import _lagrangian_lower as shared_lower  # shifted d, rounding subtracted (one definition)
+    from ._reference import paid_scales
 
     lower = shared_lower(model, mu)
     return CMDPSolution(
         value=float(value), values=v, policy=pi, occupancy=xv, multiplier=mu, status="optimal",
         method="occupancy-lp/highs-sparse", constraint_value=float(cval), min_constraint=None,
         flow_residual=flow_res, seconds=time.perf_counter() - t0, policy_value=float(model.initial @ v),
-        policy_constraint=float(model.initial @ vd), lower=float(lower), cost_scale=cost_scale,
-        constraint_scale=constraint_scale, budget=d0)
+        policy_constraint=float(model.initial @ vd), lower=float(lower),
+        **dict(zip(("cost_scale", "constraint_scale"), paid_scales(model, pi))), budget=d0)

@@ -55,3 +55,36 @@ def test_the_robust_mdp_and_the_floors_ignore_a_big_m(F):
     # the floors of the epigraph solver and the reference search: at most a thousand capped spans (here 5)
     assert model_scale(np.asarray(m.costs), m.gamma) == pytest.approx(5000.0)
     assert value_floor(m) == pytest.approx(5.0)
+
+
+CMDP_OPT = 8.131868131868137  # the nominal CMDP of the model without the action (solve_cmdp, both routes agree)
+
+
+@pytest.mark.parametrize("F", [10.0, 1e6, 1e11, 1e50])
+@pytest.mark.parametrize("method", ["pi", "lp", "auto"])
+def test_solve_cmdp_ok_never_passes_a_wrong_answer_beside_a_big_m(F, method):
+    """Review defect: ok()'s tolerance was 1e-7 max|c| / (1 - gamma) over every pair, so at F = 1e11 the LP's
+    value 0.85 (optimum 8.13) and the Lagrangian route's 8.39 passed. The scale is now the costs the returned
+    policy pays: a wrong answer is flagged (the routes do not yet resolve the optimum beside such an action)."""
+    from rcmdp_lp import SolverError, evaluate, solve_cmdp
+
+    m = with_big_m(F)
+    try:
+        r = solve_cmdp(m, method=method)
+    except SolverError:
+        return
+    if r.ok():
+        true = evaluate(m, r.policy).value
+        assert abs(true - CMDP_OPT) <= 1e-7 * 20 and abs(r.value - CMDP_OPT) <= 1e-7 * 20, (F, method, r)
+    if F <= 10.0 and method != "lp":
+        assert r.ok(), r  # the plain model: the check passes the right answer
+
+
+@pytest.mark.parametrize("F", [1e11, 1e50])
+def test_mdp_solutions_check_against_the_costs_their_policy_pays(F):
+    from rcmdp_lp import solve_mdp
+
+    m = with_big_m(F)
+    r, rr = solve_mdp(m), solve_robust_mdp(m)
+    assert r.stage_scale == pytest.approx(2.0) and rr.cost_scale == pytest.approx(20.0), (r.stage_scale, rr.cost_scale)
+    assert abs(r.value - solve_mdp(with_big_m(10.0)).value) <= 1e-12 * abs(r.value) and r.ok()

@@ -424,3 +424,56 @@ def test_the_multiplier_step_and_the_monte_carlo_tie_weight_in_any_units(e):
     a, b = train(m, **mc), train(m.replace(costs=m.costs * k), **mc)
     assert np.array_equal(np.asarray(b.history["vhat"]) / k, np.asarray(a.history["vhat"]))
     assert np.all(np.isfinite(b.history["grad_norm"]))
+
+
+def _scenario_instance() -> RCMDP:
+    """Two states, two actions, four kernels, gamma 0.9, a budget inside the achievable range."""
+    from rcmdp_lp import ScenarioSet, robust_evaluate, solve_mdp
+
+    rng = np.random.default_rng(1)
+    S, A = 2, 2
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    c, d, p0 = rng.uniform(0, 1, (S, A)), rng.uniform(0, 1, (S, A)), rng.dirichlet(np.ones(S))
+    rng.uniform(0.05, 0.5)
+    amb = ScenarioSet(np.stack([P] + [rng.dirichlet(np.ones(S), size=(S, A)) for _ in range(3)]))
+    m = RCMDP(transitions=P, costs=c, constraint_costs=d, budget=1.0, gamma=0.9, initial=p0, ambiguity=amb)
+    umin = solve_mdp(m, which="constraint").value
+    uc = robust_evaluate(m, solve_mdp(m).policy, which="constraint").value
+    lo, hi = min(umin, uc), max(umin, uc)
+    return m.replace(budget=lo + float(rng.uniform(0.2, 0.8)) * (hi - lo))
+
+
+@pytest.mark.parametrize("e", [-40, 40])
+def test_scenario_search_depends_on_no_ratio_of_units(e):
+    """Review defect: the scenario search's multiplier range had an absolute "+ 1.0" (units of c per d): with c
+    times 2^-40 it took 109 boxes against 21 and a looser bracket. Now c x k and d, d0 x 1/k take the steps of
+    the model itself, bit for bit, and the bracket scales by k."""
+    m = _scenario_instance()
+    kw = dict(time_limit=60, epigraph=False, polish=False, exact_worker=False)  # no wall-clock heuristics
+    base = reference_optimum(m, **kw)
+    k = 2.0**e
+    for mk, kc in ((m.replace(costs=m.costs * k), k),
+                   (m.replace(constraint_costs=m.constraint_costs / k, budget=m.budget / k), 1.0)):
+        ref = reference_optimum(mk, **kw)
+        assert (ref.status, ref.boxes) == (base.status, base.boxes), (e, ref, base)
+        assert (ref.lower / kc, ref.upper / kc, ref.tol / kc) == (base.lower, base.upper, base.tol), (e, ref, base)
+
+
+@pytest.mark.parametrize("method", ["auto", "pi", "lp"])
+def test_a_multiplier_beyond_the_float_range_is_a_solver_error(method):
+    """Review defect: with d and d0 times 2^-1030 the multiplier (0.2 x 2^1030) is not a float, and solve_cmdp
+    raised a raw OverflowError (Fraction(inf)); at 2^-1020 every route returns the model's own answer."""
+    from rcmdp_lp import SolverError, solve_cmdp
+
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.0, 1.0]]])
+    base = RCMDP(transitions=P, costs=[[1.0, 2.0], [0.0, 0.5]], constraint_costs=[0.0, 1.0], budget=5.0, gamma=0.9,
+                 initial=[1.0, 0.0])
+    r0 = solve_cmdp(base, method=method)
+    k = 2.0**-1020
+    r = solve_cmdp(base.replace(constraint_costs=np.asarray(base.constraint_costs) * k, budget=5.0 * k),
+                   method=method)
+    assert r.value == pytest.approx(r0.value, rel=1e-12) and r.ok() and r0.ok(), (r, r0)
+    k = 2.0**-1030
+    with pytest.raises(SolverError, match="multiplier is not a finite float"):
+        solve_cmdp(base.replace(constraint_costs=np.asarray(base.constraint_costs) * k, budget=5.0 * k),
+                   method=method)
