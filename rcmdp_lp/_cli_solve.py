@@ -13,9 +13,11 @@
   otherwise; ``--quiet`` turns it off). ``--save-reference`` writes the result
   with its proofs (:func:`rcmdp_lp.save_reference`) for ``rcmdp check-reference``.
 
-Exit codes: 0 solved (``rcmdp``: the bracket closed to ``--tol``, its policy certified), 1 the
-budget is infeasible, or the bracket did not close within the time limit,
-or no certified-feasible policy was found; 2 bad input; 3 solver failure.
+Exit codes: 0 solved (``rcmdp``: the bracket closed to ``--tol``, its policy certified; ``mdp``,
+``cmdp``, ``robust``: the solution passed its own ``ok()``), 1 the budget is infeasible, or the bracket
+did not close within the time limit, or no certified-feasible policy was found; 2 bad input; 3 solver
+failure, including a ``mdp``/``cmdp``/``robust`` solution that fails its ``ok()`` (printed, marked NOT
+VERIFIED, with one line on stderr).
 
 References
 ----------
@@ -301,11 +303,22 @@ def run(args: argparse.Namespace) -> int:
         if args.out is not None:
             save_policy(policy, args.out)
             out["out"] = str(args.out)
+    unverified = args.method != "rcmdp" and r.status == "optimal" and not r.ok()
+    if args.method != "rcmdp" and r.status == "optimal":
+        out["ok"] = not unverified
+    if unverified:
+        # the solution's own re-check failed: its numbers are shown but are not an answer (exit 3, as for a
+        # solver failure; e.g. an unused action of cost 1e11 beside costs of order 1, or gamma near 1)
+        code = 3
+        lines.append("NOT VERIFIED: the solution failed its own check (ok() is False); the numbers above are the "
+                     "solver's, not a verified optimum")
     out["seconds"] = time.perf_counter() - t0
     out["exit_code"] = code
     if args.json:
         json.dump(out, sys.stdout, indent=2)
         sys.stdout.write("\n")
+        if unverified:
+            _unverified_line(args.method)
         return code
     print(f"model      {args.model}  (S={model.S}, A={model.A}, gamma={model.gamma!r}, d0={model.budget!r}, "
           f"digest {model.digest()[:16]})")
@@ -320,4 +333,12 @@ def run(args: argparse.Namespace) -> int:
     elif args.out is not None:
         why = "the budget is infeasible" if out.get("status") == "infeasible" else "no certified-feasible policy was found"
         print(f"no policy written ({args.out}): {why}")
+    if unverified:
+        _unverified_line(args.method)
     return code
+
+
+def _unverified_line(method: str) -> None:
+    sys.stdout.flush()
+    print(f"rcmdp: error: the {method} solution failed its own check (ok() is False): not a verified optimum",
+          file=sys.stderr)

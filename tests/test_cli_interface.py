@@ -598,3 +598,29 @@ def test_progress_without_threads_goes_on_silently(monkeypatch):
     hb.write("a line")
     hb.stop()
     assert out.getvalue() == "a line\n"
+
+
+def test_solve_exits_3_when_the_solution_fails_its_own_check(capsys, tmp_path):
+    """``rcmdp solve --method mdp|cmdp|robust`` printed the solver's numbers with exit 0 whatever ``ok()`` said;
+    beside an unused action of cost 1e11 the CMDP's 8.39 (optimum 8.13) came out as the answer. Now a solution
+    that fails ``ok()`` is marked NOT VERIFIED, with one line on stderr and exit 3; one that passes exits 0."""
+    from rcmdp_lp import L1Ball, RCMDP, save_model
+
+    P = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.1, 0.9]]])
+    for F, want in ((10.0, 0), (1e11, 3)):
+        m = RCMDP(transitions=np.concatenate([P, P[:, :1]], axis=1), costs=[[1.0, 2.0, F], [3.0, 0.5, F]],
+                  constraint_costs=[[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]], budget=3.0, gamma=0.9, initial=[1.0, 0.0],
+                  ambiguity=L1Ball(0.2))
+        path = tmp_path / f"m{want}.json"
+        save_model(m, path)
+        r = _inproc(capsys, ["solve", str(path), "--method", "cmdp"])
+        assert r.rc == want, (F, r.rc, r.out, r.err)
+        if want:
+            assert "NOT VERIFIED" in r.out and r.err.count("\n") == 1, (r.out, r.err)
+            assert r.err.startswith("rcmdp: error: the cmdp solution failed its own check"), r.err
+        else:
+            assert "NOT VERIFIED" not in r.out and r.err == "", r.err
+        j = json.loads(_inproc(capsys, ["solve", str(path), "--method", "cmdp", "--json"]).out)
+        assert j["ok"] is (want == 0) and j["exit_code"] == want, j
+        for method in ("mdp", "robust"):  # these solve such a model exactly now
+            assert _inproc(capsys, ["solve", str(path), "--method", method]).rc == 0
