@@ -282,8 +282,21 @@ class RobustMDPSolution:
     cost_scale: float = 1.0
 
     def ok(self, tol: float = 1e-7) -> bool:
-        """True when optimal and the optimality gap bound ``value - lower`` is at most ``tol * cost_scale``."""
-        return self.status == "optimal" and self.value - self.lower <= tol * self.cost_scale
+        """True when optimal, the gap bound ``value - lower`` is at most ``tol * cost_scale``, and, with a
+        certificate, ``value`` is within ``tol * cost_scale`` of its exact bracket.
+
+        The certificate is the independent route (exact arithmetic on the returned policy): the gap bound is
+        computed from the same float iteration as ``value``, and an iteration that stops short (an
+        unreachable state with costs of ``1e11`` made the adversary ignore gains of 0.3) is wrong in both
+        together: ``value`` 8.39 with ``lower`` 8.39, for a policy whose exact worst case is 10.
+        """
+        if self.status != "optimal" or not self.value - self.lower <= tol * self.cost_scale:
+            return False
+        cert = self.certificate
+        if cert is None:
+            return True
+        slack = tol * self.cost_scale
+        return float(cert.lower) - slack <= self.value <= float(cert.upper) + slack
 
 
 @dataclass(frozen=True)
@@ -441,20 +454,32 @@ def _lp_units(model: RCMDP) -> tuple:
     return cf, df, d0, c_mid, c_half, d_mid, d_half, cost_scale, constraint_scale, cs, rhs
 
 
-def paid_scales(model: RCMDP, pi: np.ndarray, c: np.ndarray | None = None) -> tuple[float, float]:
-    """``ok()``'s scales for a solution ``pi``: the costs it pays, ``(max_s |c_pi(s)|, max(max_s |d_pi(s)|, ...))``.
+def paid_scales(model: RCMDP, pi: np.ndarray, c: np.ndarray | None = None, kernel: Any = None) -> tuple[float, float]:
+    """``ok()``'s scales for a solution ``pi``: the costs it pays where it goes (internal).
 
-    ``(cost_scale, constraint_scale) = (max_s |c_pi(s)| / (1 - gamma), max(max_s |d_pi(s)| / (1 - gamma),
-    |d0|))`` with ``c_pi(s) = sum_a pi(s, a) c(s, a)``; each falls back to the span over every pair when it is
-    0. Not ``max |c|`` over every pair: one unused action of cost ``1e11`` (a "big M" that forbids it) made
-    the tolerance ``1e-7 * 1e12`` and ``ok()`` passed a constrained value of 0.85 for an optimum of 8.13.
+    ``(cost_scale, constraint_scale) = (max_{s in R} |c_pi(s)| / (1 - gamma), max(max_{s in R} |d_pi(s)| /
+    (1 - gamma), |d0|))`` with ``c_pi(s) = sum_a pi(s, a) c(s, a)`` and ``R`` the states ``pi`` reaches from
+    ``p0`` under ``kernel`` (default the nominal rows): occupancy above ``1e-12`` of the largest. Each falls
+    back to ``max |c|`` over every pair when it is 0. Not ``max |c|`` over every pair, nor over every state:
+    one unused action of cost ``1e11`` (a "big M" that forbids it), or an unreachable state with such costs,
+    made the tolerance ``1e-7 * 1e12``, and ``ok()`` passed a constrained value of 0.85 for an optimum of
+    8.13, and a policy 2.6 times over its budget.
     """
+    from ._mdp import occupancy
+
     g = model.gamma
     c = model.costs if c is None else c
     d = model.constraint_costs
+    K = kernel
+    if K is None:
+        K = model.transitions if model.is_sparse else np.asarray(model.transitions)
+    occ = occupancy(model, K, pi)
+    top = float(np.max(occ)) if occ.size else 0.0
+    reached = occ > 1e-12 * top if top > 0 and np.all(np.isfinite(occ)) else np.ones(model.S, dtype=bool)
 
     def paid(x: np.ndarray) -> float:
-        top = float(np.max(np.abs(np.sum(pi * x, axis=1)))) if x.size else 0.0
+        xp = np.sum(pi * x, axis=1)[reached]
+        top = float(np.max(np.abs(xp))) if xp.size else 0.0
         return top if top > 0 else (float(np.max(np.abs(x))) if x.size else 0.0)
 
     return paid(c) / (1.0 - g), max(paid(d) / (1.0 - g), abs(float(model.budget)))
@@ -828,7 +853,7 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
         value=sol.value(model), values=sol.values, policy=sol.policy, status="optimal", method="robust-pi",
         which=which, residual=sol.residual, lower=sol.lower(model), kernel=sol.kernel,
         iterations=sol.iterations, certificate=cert, seconds=time.perf_counter() - t0,
-        cost_scale=paid_scales(model, sol.policy, c)[0],
+        cost_scale=paid_scales(model, sol.policy, c, sol.kernel)[0],
     )
 
 

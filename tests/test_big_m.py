@@ -88,3 +88,75 @@ def test_mdp_solutions_check_against_the_costs_their_policy_pays(F):
     r, rr = solve_mdp(m), solve_robust_mdp(m)
     assert r.stage_scale == pytest.approx(2.0) and rr.cost_scale == pytest.approx(20.0), (r.stage_scale, rr.cost_scale)
     assert abs(r.value - solve_mdp(with_big_m(10.0)).value) <= 1e-12 * abs(r.value) and r.ok()
+
+
+def with_unreachable_state(F: float, G: float = 0.0, ambiguity=None) -> RCMDP:
+    """The two-state example plus an absorbing state 2 that p0 never reaches, stage costs ``F``, constraint ``G``."""
+    P3 = np.zeros((3, 2, 3))
+    P3[:2, :, :2] = P
+    P3[2, :, 2] = 1.0
+    return RCMDP(transitions=P3, costs=[[1.0, 2.0], [3.0, 0.5], [F, F]],
+                 constraint_costs=[[0.0, 1.0], [1.0, 0.0], [G, G]], budget=3.0, gamma=0.9, initial=[1.0, 0.0, 0.0],
+                 ambiguity=L1Ball(0.2, support_only=True) if ambiguity is None else ambiguity)
+
+
+@pytest.mark.parametrize("F", [10.0, 1e11, -1e11])
+def test_robust_mdp_ok_beside_an_unreachable_state_of_huge_costs(F):
+    """Review defect (second big-M review): an unreachable state with costs 1e11 still blunted the adversary
+    (its values enter max|v| in the improvement threshold) and solve_robust_mdp returned 8.39, its lower bound
+    8.39 and ok() True, for a robust optimum of 9.615 (the exact worst case of its policy: 10). ok() now measures
+    against the states the policy reaches and asks the value to agree with the policy's exact certificate."""
+    m = with_unreachable_state(F)
+    r = solve_robust_mdp(m)
+    exact = float(r.certificate.upper)
+    if r.ok():
+        assert abs(r.value - 9.615384615384615) <= 1e-9 and abs(exact - r.value) <= 1e-9, (F, r.value, exact)
+    assert r.cost_scale <= 30.0, r.cost_scale
+    if F == 10.0:
+        assert r.ok()
+
+
+@pytest.mark.parametrize("F", [10.0, 1e9, 1e11])
+@pytest.mark.parametrize("method", ["pi", "lp", "auto"])
+def test_solve_cmdp_ok_beside_an_unreachable_state_of_huge_costs(F, method):
+    """Second big-M review: with an unreachable state of cost 1e11 the routes' 8.39 and 11.83 passed ok() (scales
+    over every state); the scales are now those of the states the solution reaches."""
+    from rcmdp_lp import SolverError, evaluate, solve_cmdp
+
+    m = with_unreachable_state(F)
+    try:
+        r = solve_cmdp(m, method=method)
+    except SolverError:
+        return
+    if r.ok():
+        true = evaluate(m, r.policy).value
+        assert abs(true - CMDP_OPT) <= 2e-6 and abs(r.value - CMDP_OPT) <= 2e-6, (F, method, r.value, true)
+        assert evaluate(m, r.policy, which="constraint").value <= 3.0 + 1e-6
+
+
+# Known defects of the same kind, not fixed yet (the second big-M review): each test states the right answer
+# and fails today; strict, so that a fix shows up as an unexpected pass and the marker is removed.
+
+
+@pytest.mark.xfail(strict=True, reason="known defect: default_tol's floor (model_scale) is not capped from below "
+                   "nor blind to unreachable states, so tol = 10 on values near 10")
+def test_reference_default_tol_beside_a_cheap_forbidden_action():
+    from rcmdp_lp import reference_optimum
+
+    m = RCMDP(transitions=np.concatenate([P, P[:, :1]], axis=1), costs=[[1.0, 2.0, 2.0], [3.0, 0.5, -1e8]],
+              constraint_costs=[[0.0, 1.0, 2.0], [1.0, 0.0, 1e11]], **BASE)
+    r = reference_optimum(m, exact_worker=False, time_limit=20)
+    assert r.tol <= 1e-3 and (r.status != "optimal" or abs(r.upper - OPT) <= 1e-3), (r.status, r.tol, r.upper)
+
+
+@pytest.mark.xfail(strict=True, reason="known defect: robust_evaluate's ok() and its adversary threshold use "
+                   "max|values| over every state, an unreachable one's too")
+def test_robust_evaluate_ok_beside_an_unreachable_state():
+    from rcmdp_lp import certify
+
+    m = with_unreachable_state(10.0, -1e20)
+    pi = np.array([[0.1, 0.9], [0.0, 1.0], [1.0, 0.0]])
+    exact = float(certify(m, pi, which="constraint").upper)  # 2.975206611570
+    for method in ("pi", "vi"):
+        e = robust_evaluate(m, pi, which="constraint", method=method)
+        assert not e.ok() or abs(e.value - exact) <= 1e-6, (method, e.value, exact, e.error_bound)
