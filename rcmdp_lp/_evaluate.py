@@ -260,6 +260,9 @@ class RobustEvaluation:
         residual (docs/evaluation.md, "Scenario sets"). None otherwise.
     worst_index : int or None
         :class:`ScenarioSet` only: the index of that kernel (first on ties).
+    policy, initial : ndarray or None
+        The policy evaluated and ``p0``, for :meth:`ok`'s reached states (None in results built elsewhere:
+        then every state counts).
     """
 
     values: np.ndarray
@@ -276,9 +279,15 @@ class RobustEvaluation:
     solver: str = ""
     per_kernel: np.ndarray | None = None
     worst_index: int | None = None
+    policy: np.ndarray | None = None
+    initial: np.ndarray | None = None
 
     def ok(self, rtol: float = 1e-9, atol: float = 0.0, ktol: float | None = None) -> bool:
         """True when ``error_bound <= rtol * max|values| + atol`` and ``kernel_violation <= ktol``.
+
+        ``max|values|`` is over the states the policy reaches from ``initial`` under ``kernel`` (a graph
+        search over the nonzeros; every state when ``policy`` or ``initial`` is not recorded): an
+        unreachable state with costs of ``1e20`` made the tolerance ``1e12`` and passed a value 32% off.
 
         The value tolerance is relative to the values' scale (``atol`` adds
         an absolute allowance, e.g. when the values cancel to nearly 0); the
@@ -293,8 +302,34 @@ class RobustEvaluation:
         if ktol is None:
             ktol = _LP_KTOL if self.method == "lp" else _EXACT_KTOL
         ktol = float(as_float_array(ktol, "ktol", shape=(), nonnegative=True))
-        scale = float(np.max(np.abs(self.values))) if self.values.size else 0.0
+        vals = self.values
+        if self.policy is not None and self.initial is not None and vals.size:
+            vals = vals[reached_states(self.kernel, self.policy, self.initial)]
+        scale = float(np.max(np.abs(vals))) if vals.size else 0.0
         return bool(self.error_bound <= rtol * scale + atol and self.kernel_violation <= ktol)
+
+
+def reached_states(K: Any, pi: np.ndarray, initial: np.ndarray) -> np.ndarray:
+    """Boolean ``(S,)``: the states reachable from ``initial``'s support under ``pi`` and ``K`` (breadth first).
+
+    ``K`` dense ``(S, A, S)`` or CSR ``(S*A, S)``; an edge ``s -> s'`` wherever ``sum_a pi(s, a) K[s, a, s'] > 0``.
+    ``O(nnz)``: no linear solve, so it costs little at a million states.
+    """
+    from scipy import sparse
+    from scipy.sparse import csgraph
+
+    from ._adversary import policy_matrix
+
+    Ppi = policy_matrix(K, np.asarray(pi, dtype=np.float64))
+    G = sparse.csr_array(Ppi)
+    S = G.shape[0]
+    src = np.flatnonzero(np.asarray(initial) > 0)
+    edges = sparse.csr_array((np.ones(src.size), (np.zeros(src.size, dtype=np.int64), src)), shape=(1, S))
+    G2 = sparse.vstack([sparse.hstack([G, sparse.csr_array((S, 1))]), sparse.hstack([edges, sparse.csr_array((1, 1))])])
+    order = csgraph.breadth_first_order(sparse.csr_array(G2), S, directed=True, return_predecessors=False)
+    reached = np.zeros(S, dtype=bool)
+    reached[order[order < S]] = True
+    return reached
 
 
 def error_bound(residual: float, c: np.ndarray, v: np.ndarray, gamma: float, terms: int) -> float:
@@ -588,4 +623,6 @@ def robust_evaluate(
         seconds=seconds,
         stop=stop,
         solver=solver,
+        policy=pi,
+        initial=np.asarray(model.initial),
     )

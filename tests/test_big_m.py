@@ -149,9 +149,11 @@ def test_reference_default_tol_beside_a_cheap_forbidden_action():
     assert r.tol <= 1e-3 and (r.status != "optimal" or abs(r.upper - OPT) <= 1e-3), (r.status, r.tol, r.upper)
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: robust_evaluate's ok() and its adversary threshold use "
-                   "max|values| over every state, an unreachable one's too")
 def test_robust_evaluate_ok_beside_an_unreachable_state():
+    """Second big-M review: ok() measured the error bound against max|values| over every state, so beside an
+    unreachable state of constraint cost -1e20 the pi route's 2.019 (its nominal value; the adversary's
+    threshold is blunted too, not fixed yet) and value iteration's 2.11 passed for an exact 2.975. ok() now
+    counts the states the policy reaches (a graph search) and flags them."""
     from rcmdp_lp import certify
 
     m = with_unreachable_state(10.0, -1e20)
