@@ -95,8 +95,8 @@ def _value_scale(c: np.ndarray, gamma: float, pi: np.ndarray, reached: np.ndarra
     cheap: with the span over every pair, a "forbidden" action of cost ``1e10`` (or ``-1e10`` with a
     prohibitive constraint cost) made every tolerance a billion times looser, and a feasible policy 1%
     above the optimum passed. The floor keeps the tolerances above the floats' resolution of the costs
-    the policy pays (about ``1e-12 V_paid``); the LP's entries for the other actions are clipped
-    (:data:`_LP_CAP`).
+    the policy pays (about ``1e-12 V_paid``); in the stationarity LP an action whose entries exceed
+    :data:`_LP_CAP` scales gets a scaled column (:func:`_stat_lp`).
     """
     if not np.any(reached):
         return _SCALE_FLOOR * _data_scale(c, gamma)
