@@ -66,18 +66,25 @@ def test_solve_cmdp_ok_never_passes_a_wrong_answer_beside_a_big_m(F, method):
     """Review defect: ok()'s tolerance was 1e-7 max|c| / (1 - gamma) over every pair, so at F = 1e11 the LP's
     value 0.85 (optimum 8.13) and the Lagrangian route's 8.39 passed. The scale is now the costs the returned
     policy pays: a wrong answer is flagged (the routes do not yet resolve the optimum beside such an action)."""
+    r = _cmdp_ok_means_right(with_big_m(F), method, 1e-7 * 20)
+    if F <= 10.0 and method != "lp":
+        assert r is not None and r.ok(), r  # the plain model: the check passes the right answer
+
+
+def _cmdp_ok_means_right(m: RCMDP, method: str, tol: float):
+    """``solve_cmdp(m, method=method)``; if its ``ok()`` holds, its value and its policy's are ``CMDP_OPT`` within
+    ``tol`` and the policy meets the budget. None on a ``SolverError``."""
     from rcmdp_lp import SolverError, evaluate, solve_cmdp
 
-    m = with_big_m(F)
     try:
         r = solve_cmdp(m, method=method)
     except SolverError:
-        return
+        return None
     if r.ok():
         true = evaluate(m, r.policy).value
-        assert abs(true - CMDP_OPT) <= 1e-7 * 20 and abs(r.value - CMDP_OPT) <= 1e-7 * 20, (F, method, r)
-    if F <= 10.0 and method != "lp":
-        assert r.ok(), r  # the plain model: the check passes the right answer
+        assert abs(true - CMDP_OPT) <= tol and abs(r.value - CMDP_OPT) <= tol, (method, r.value, true)
+        assert evaluate(m, r.policy, which="constraint").value <= m.budget + tol, (method, r)
+    return r
 
 
 @pytest.mark.parametrize("F", [1e11, 1e50])
@@ -121,17 +128,7 @@ def test_robust_mdp_ok_beside_an_unreachable_state_of_huge_costs(F):
 def test_solve_cmdp_ok_beside_an_unreachable_state_of_huge_costs(F, method):
     """Second big-M review: with an unreachable state of cost 1e11 the routes' 8.39 and 11.83 passed ok() (scales
     over every state); the scales are now those of the states the solution reaches."""
-    from rcmdp_lp import SolverError, evaluate, solve_cmdp
-
-    m = with_unreachable_state(F)
-    try:
-        r = solve_cmdp(m, method=method)
-    except SolverError:
-        return
-    if r.ok():
-        true = evaluate(m, r.policy).value
-        assert abs(true - CMDP_OPT) <= 2e-6 and abs(r.value - CMDP_OPT) <= 2e-6, (F, method, r.value, true)
-        assert evaluate(m, r.policy, which="constraint").value <= 3.0 + 1e-6
+    _cmdp_ok_means_right(with_unreachable_state(F), method, 2e-6)
 
 
 # Known defects of the same kind, not fixed yet (the second big-M review): each test states the right answer
