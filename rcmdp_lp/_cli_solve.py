@@ -303,9 +303,10 @@ def run(args: argparse.Namespace) -> int:
         if args.out is not None:
             save_policy(policy, args.out)
             out["out"] = str(args.out)
-    unverified = args.method != "rcmdp" and r.status == "optimal" and not r.ok()
+    unverified = False
     if args.method != "rcmdp" and r.status == "optimal":
-        out["ok"] = not unverified
+        out["ok"] = bool(r.ok())
+        unverified = not out["ok"]
     if unverified:
         # the solution's own re-check failed: its numbers are shown but are not an answer (exit 3, as for a
         # solver failure; e.g. an unused action of cost 1e11 beside costs of order 1, or gamma near 1)

@@ -104,13 +104,12 @@ def solve_cmdp_pi(model: Any) -> Any:
             pv = float(model.initial @ v)
         else:
             v, pv = np.full(S, math.inf), math.inf
+        cs, ds = paid_scales(model, pi) if status == "optimal" else (cost_scale, constraint_scale)
         return CMDPSolution(
             value=float(value), values=v, policy=pi, occupancy=x, multiplier=float(lam), status=status,
             method="lagrangian-pi", constraint_value=float(cval), min_constraint=min_constraint,
             flow_residual=flow_residual(x), seconds=time.perf_counter() - t0, policy_value=pv,
-            policy_constraint=float(model.initial @ vd), lower=float(lower),
-            **dict(zip(("cost_scale", "constraint_scale"),
-                       paid_scales(model, pi) if status == "optimal" else (cost_scale, constraint_scale))),
+            policy_constraint=float(model.initial @ vd), lower=float(lower), cost_scale=cs, constraint_scale=ds,
             budget=d0,
         )
 

@@ -250,15 +250,19 @@ def _highs(cobj, A_ub, b_ub, S, A, extra_free, col_scale=None):
 
     from ._warnings import quiet
 
-    scaled = np.zeros(S * A, dtype=bool) if col_scale is None else np.asarray(col_scale) < 1.0
-    blocks = [kron(eye(S), np.ones((1, A))) @ sparse_diags((~scaled).astype(np.float64))]
+    simplex = kron(eye(S), np.ones((1, A)))
+    bounds = [(0.0, 1.0)] * (S * A)
+    if col_scale is not None and np.any(np.asarray(col_scale) < 1.0):
+        scaled = np.asarray(col_scale) < 1.0
+        simplex = simplex @ sparse_diags((~scaled).astype(np.float64))  # scaled columns leave the simplex rows
+        for j in np.flatnonzero(scaled):  # at most a whole share, and below HiGHS's infinity 1e20
+            bounds[j] = (0.0, min(1.0 / float(col_scale[j]), 1e9))
+    bounds += [(None, None)] * extra_free
+    blocks = [simplex]
     if extra_free:
         blocks.append(csr_matrix((S, extra_free)))
     A_eq = hstack(blocks).tocsr()
     A_eq.eliminate_zeros()
-    # (a scaled column: at most a whole share, and below HiGHS's infinity 1e20)
-    bounds = [(0.0, min(1.0 / float(col_scale[j]), 1e9)) if scaled[j] else (0.0, 1.0) for j in range(S * A)]
-    bounds += [(None, None)] * extra_free
     opts = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
     # Both LPs are feasible (pi itself) and bounded (a simplex), so a failure is HiGHS's presolve: it drops
     # coefficients below `small_matrix_value` (1e-9), and a gradient row of a rarely useful action can hold

@@ -91,7 +91,7 @@ class MDPSolution:
         Policy improvements.
     stage_scale : float
         ``max_s |c_pi(s)|``, the largest stage cost the policy pays
-        (:func:`paid_scales`; ``max|c|`` if that is 0): the scale :meth:`ok`
+        (:func:`paid_scale`; ``max|c|`` if that is 0): the scale :meth:`ok`
         measures the residual against (1.0 for a solution built by hand).
     """
 
@@ -263,7 +263,7 @@ class RobustMDPSolution:
     seconds : float
     cost_scale : float
         ``max_s |c_pi(s)| / (1 - gamma)`` for the returned policy
-        (:func:`paid_scales`): the scale :meth:`ok` measures the gap against
+        (:func:`paid_scale`): the scale :meth:`ok` measures the gap against
         (1.0 for a solution built by hand).
     """
 
@@ -400,7 +400,7 @@ def solve_mdp(model: RCMDP, *, which: str = "cost") -> MDPSolution:
     return MDPSolution(
         value=sol.value(model), values=sol.values, policy=sol.policy, status="optimal",
         method="howard-pi", which=which, residual=sol.residual, iterations=sol.iterations,
-        stage_scale=paid_scales(model, sol.policy, c)[0] * (1.0 - model.gamma),
+        stage_scale=paid_scale(model, sol.policy, c),
     )
 
 
@@ -454,35 +454,29 @@ def _lp_units(model: RCMDP) -> tuple:
     return cf, df, d0, c_mid, c_half, d_mid, d_half, cost_scale, constraint_scale, cs, rhs
 
 
-def paid_scales(model: RCMDP, pi: np.ndarray, c: np.ndarray | None = None, kernel: Any = None) -> tuple[float, float]:
-    """``ok()``'s scales for a solution ``pi``: the costs it pays where it goes (internal).
+def paid_scale(model: RCMDP, pi: np.ndarray, x: np.ndarray, kernel: Any = None) -> float:
+    """``max_{s in R} |x_pi(s)|``, ``x_pi(s) = sum_a pi(s, a) x(s, a)``: the stage cost ``pi`` pays where it goes.
 
-    ``(cost_scale, constraint_scale) = (max_{s in R} |c_pi(s)| / (1 - gamma), max(max_{s in R} |d_pi(s)| /
-    (1 - gamma), |d0|))`` with ``c_pi(s) = sum_a pi(s, a) c(s, a)`` and ``R`` the states ``pi`` reaches from
-    ``p0`` under ``kernel`` (default the nominal rows): occupancy above ``1e-12`` of the largest. Each falls
-    back to ``max |c|`` over every pair when it is 0. Not ``max |c|`` over every pair, nor over every state:
-    one unused action of cost ``1e11`` (a "big M" that forbids it), or an unreachable state with such costs,
-    made the tolerance ``1e-7 * 1e12``, and ``ok()`` passed a constrained value of 0.85 for an optimum of
-    8.13, and a policy 2.6 times over its budget.
+    ``R`` the states ``pi`` reaches from ``p0`` under ``kernel`` (default the nominal rows;
+    :func:`rcmdp_lp._evaluate.reached_states`). ``max |x|`` over every pair when that is 0. Not ``max |x|``
+    over every pair, nor over every state: one unused action of cost ``1e11`` (a "big M" that forbids it),
+    or an unreachable state with such costs, made ``ok()``'s tolerance ``1e-7 * 1e12``, and it passed a
+    constrained value of 0.85 for an optimum of 8.13, and a policy 2.6 times over its budget (internal).
     """
-    from ._mdp import occupancy
+    from ._evaluate import reached_states
 
+    K = model.transitions if kernel is None else kernel
+    xp = np.sum(pi * x, axis=1)[reached_states(K, pi, model.initial)]
+    top = float(np.max(np.abs(xp))) if xp.size else 0.0
+    return top if top > 0 else (float(np.max(np.abs(x))) if x.size else 0.0)
+
+
+def paid_scales(model: RCMDP, pi: np.ndarray) -> tuple[float, float]:
+    """``(cost_scale, constraint_scale)`` of a CMDP solution ``pi``: ``paid_scale / (1 - gamma)`` of ``c`` and of
+    ``d``, the latter at least ``|d0|`` (internal)."""
     g = model.gamma
-    c = model.costs if c is None else c
-    d = model.constraint_costs
-    K = kernel
-    if K is None:
-        K = model.transitions if model.is_sparse else np.asarray(model.transitions)
-    occ = occupancy(model, K, pi)
-    top = float(np.max(occ)) if occ.size else 0.0
-    reached = occ > 1e-12 * top if top > 0 and np.all(np.isfinite(occ)) else np.ones(model.S, dtype=bool)
-
-    def paid(x: np.ndarray) -> float:
-        xp = np.sum(pi * x, axis=1)[reached]
-        top = float(np.max(np.abs(xp))) if xp.size else 0.0
-        return top if top > 0 else (float(np.max(np.abs(x))) if x.size else 0.0)
-
-    return paid(c) / (1.0 - g), max(paid(d) / (1.0 - g), abs(float(model.budget)))
+    return (paid_scale(model, pi, model.costs) / (1.0 - g),
+            max(paid_scale(model, pi, model.constraint_costs) / (1.0 - g), abs(float(model.budget))))
 
 
 #: Scaled units (data in [-1, 1]): how far below the budget the smallest
@@ -744,6 +738,7 @@ def _solve_cmdp_lp(model: RCMDP) -> CMDPSolution:
             pi = _policy_from_occupancy(xv)
             v = policy_values(model.transitions, model.costs, pi, g)
             vd = policy_values(model.transitions, model.constraint_costs, pi, g)
+            paid = paid_scales(model, pi)
             mu = 0.0
             if b is not None and c_half > 0:
                 mu = float(max(float(cons[1].dual_value), 0.0)) * c_half / d_half
@@ -755,7 +750,7 @@ def _solve_cmdp_lp(model: RCMDP) -> CMDPSolution:
                 flow_residual=float(np.max(np.abs(M @ xv.reshape(-1) - model.initial))),
                 seconds=time.perf_counter() - t0, policy_value=float(model.initial @ v),
                 policy_constraint=float(model.initial @ vd), lower=float(_lagrangian_lower(model, mu)),
-                **dict(zip(("cost_scale", "constraint_scale"), paid_scales(model, pi))), budget=d0,
+                cost_scale=paid[0], constraint_scale=paid[1], budget=d0,
             )
         if status != "infeasible" or b is None:
             # a constant d has no budget row: the LP is the flow polytope, which is never empty, so "infeasible"
@@ -853,7 +848,7 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
         value=sol.value(model), values=sol.values, policy=sol.policy, status="optimal", method="robust-pi",
         which=which, residual=sol.residual, lower=sol.lower(model), kernel=sol.kernel,
         iterations=sol.iterations, certificate=cert, seconds=time.perf_counter() - t0,
-        cost_scale=paid_scales(model, sol.policy, c, sol.kernel)[0],
+        cost_scale=paid_scale(model, sol.policy, c, sol.kernel) / (1.0 - model.gamma),
     )
 
 

@@ -104,9 +104,10 @@ def solve_cmdp_sparse(model: Any) -> Any:
     from ._reference import paid_scales
 
     lower = shared_lower(model, mu)
+    ok_cs, ok_ds = paid_scales(model, pi)  # ok()'s scales
     return CMDPSolution(
         value=float(value), values=v, policy=pi, occupancy=xv, multiplier=mu, status="optimal",
         method="occupancy-lp/highs-sparse", constraint_value=float(cval), min_constraint=None,
         flow_residual=flow_res, seconds=time.perf_counter() - t0, policy_value=float(model.initial @ v),
         policy_constraint=float(model.initial @ vd), lower=float(lower),
-        **dict(zip(("cost_scale", "constraint_scale"), paid_scales(model, pi))), budget=d0)
+        cost_scale=ok_cs, constraint_scale=ok_ds, budget=d0)
