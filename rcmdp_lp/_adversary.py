@@ -23,7 +23,8 @@ from ._porteus import porteus_solve
 __all__ = ["best_response", "best_response_values", "policy_values", "policy_matrix", "policy_matrix_csr", "sparse_policy_values",
            "sparse_occupancy", "SparseSolve", "SPLU_MAX_STATES", "SPLU_MAX_BANDED_STATES", "SPLU_MAX_FILL",
            "splu_fill_bound", "sparse_solver_for",
-           "dense_krylov", "DENSE_KRYLOV_MIN_STATES", "DENSE_PORTEUS_MIN_STATES"]
+           "dense_krylov", "DENSE_KRYLOV_MIN_STATES", "DENSE_PORTEUS_MIN_STATES", "gain_threshold", "NOISE_ULPS",
+           "row_magnitudes"]
 
 
 def policy_matrix(K: Any, pi: np.ndarray, out: np.ndarray | None = None) -> Any:
@@ -90,12 +91,56 @@ def policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *, x0: np
     return np.linalg.solve(M, b)
 
 
-def _rows_dot(K: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``K @ v`` for a dense kernel ``(..., S)``: compiled rows (no threaded BLAS on a busy machine), shape ``K.shape[:-1]``."""
-    from .sets._kernels import matvec
+def _rows_dot_abs(K: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(K @ v, K @ |v|)`` for a dense kernel ``(..., S)`` in one compiled pass, shapes ``K.shape[:-1]``."""
+    from .sets._kernels import matvec_abs
 
     S = K.shape[-1]
-    return matvec(np.ascontiguousarray(K, dtype=np.float64).reshape(-1, S), v).reshape(K.shape[:-1])
+    kv, mag = matvec_abs(np.ascontiguousarray(K, dtype=np.float64).reshape(-1, S), v)
+    return kv.reshape(K.shape[:-1]), mag.reshape(K.shape[:-1])
+
+
+def row_magnitudes(K: Any, v: np.ndarray, shape: tuple[int, int], states: np.ndarray | None = None) -> np.ndarray:
+    """``K @ |v|`` ``shape`` = ``(S, A)`` for a dense ``(S, A, S)`` or CSR ``(S*A, S)`` kernel ``K``.
+
+    Each row's rounding scale: the float error of ``K[s, a] @ v`` is a small multiple of ``eps`` times it,
+    and it does not see the values of states the row does not reach. ``states`` (indices): only their rows,
+    shape ``(len(states), A)``.
+    """
+    S, A = shape
+    if states is None:
+        if sparse.issparse(K):
+            return np.asarray(K @ np.abs(v)).reshape(shape)
+        return _rows_dot_abs(K, v)[1].reshape(shape)
+    if sparse.issparse(K):
+        rows = (np.asarray(states)[:, None] * A + np.arange(A)).reshape(-1)
+        return np.asarray(K[rows] @ np.abs(v)).reshape(-1, A)
+    return np.asarray(K).reshape(S, A, -1)[states] @ np.abs(v)
+
+
+#: The solves' float floor in units of ``eps * max|v|``: no gain below it counts, whatever the row.
+NOISE_ULPS = 64
+
+
+def gain_threshold(rtol: float, floor: Any, mag: np.ndarray, Kv: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The improvement threshold of each kernel row, ``(S, A)``:
+    ``rtol (floor_s + K_sa . |v| + |Knew_sa . v|) + NOISE_ULPS eps max|v|``.
+
+    ``mag = K @ |v|`` (the current row's rounding scale), ``Kv = Knew @ v`` (the candidate's value),
+    ``floor`` a scalar or one number per state (``rcmdp_lp._mdp._floor``: the cost the policy pays
+    there). The first part is local to the row, so that a state the row cannot reach does not blunt it:
+    with one threshold ``rtol * (floor + max|v|)`` for every row, an unreachable state of cost ``1e11``
+    made it 10, and the adversary ignored gains of 0.3 elsewhere (a robust value of 8.39 reported for a
+    policy whose exact worst case is 10). The second is the linear solves' float floor, which is global
+    (a solve's error at a state is relative to the values it is coupled with): without it, rows of states
+    whose values are 0 up to rounding would be replaced on the solves' noise. It still blunts gains below
+    ``1.4e-14 max|v|`` (0.014 beside that unreachable state), 700 times less than before.
+    """
+    f = np.asarray(floor, dtype=np.float64)
+    if f.ndim == 1:
+        f = f[:, None]
+    noise = NOISE_ULPS * np.finfo(float).eps * (float(np.max(np.abs(v))) if v.size else 0.0)
+    return rtol * (f + mag + np.abs(Kv)) + noise
 
 
 def pow2_unit(top: float) -> float:
@@ -522,20 +567,21 @@ def sparse_occupancy(Ppi: Any, p0: np.ndarray, gamma: float, *, x0: np.ndarray |
 
 
 def best_response(model, pi: np.ndarray, c: np.ndarray, K0: np.ndarray | None = None, *, max_iter: int = 1000,
-                  rtol: float = 1e-11, floor: float = 1.0) -> tuple[np.ndarray, np.ndarray, int]:
+                  rtol: float = 1e-11, floor: Any = 0.0) -> tuple[np.ndarray, np.ndarray, int]:
     """``(v, K, iterations)``: :func:`best_response_values` without the last worst-case values."""
     return best_response_values(model, pi, c, K0, max_iter=max_iter, rtol=rtol, floor=floor)[:3]
 
 
 def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *, max_iter: int = 1000,
-                         rtol: float = 1e-11, floor: float = 1.0,
+                         rtol: float = 1e-11, floor: Any = 0.0,
                          k0_owned: bool = False) -> tuple[np.ndarray, Any, int, np.ndarray | None]:
     """``(v, K, iterations)``: a worst-case kernel ``K`` for the fixed policy ``pi`` and ``v = v^pi_K``.
 
     Adversary policy iteration (docs/evaluation.md): solve
     ``(I - gamma P^pi_K) v = c^pi``, replace the rows the set's
     ``improving`` selects (those whose worst case against ``v`` gains more
-    than ``rtol * (floor + max|v|)``), repeat until nothing improves. Every
+    than :func:`gain_threshold`, ``rtol * (floor_s + K_sa . |v| + |Knew_sa . v|)``, local to the row, plus
+    the solves' float floor; ``floor`` a scalar or one number per state), repeat until nothing improves. Every
     step is a vertex of a polyhedral set and the value increases strictly,
     so it terminates; ``iterations`` counts the replacements. A set that
     answers :meth:`AmbiguitySet.best_response` itself (non-rectangular
@@ -574,7 +620,8 @@ def best_response_values(model, pi: np.ndarray, c: np.ndarray, K0: Any = None, *
     v = policy_values(K, c, pi, g)
     for it in range(max_iter + 1):
         Knew, Kv = amb.policy_worst_kernel(model, pi, v)
-        improve = amb.improving(pi, Kv - _rows_dot(K, v), rtol * (floor + float(np.max(np.abs(v)))))
+        kv, mag = _rows_dot_abs(K, v)
+        improve = amb.improving(pi, Kv - kv, gain_threshold(rtol, floor, mag, Kv, v))
         if not improve.any():
             return v, K, it, Kv
         if it == max_iter:
@@ -619,7 +666,8 @@ def _best_response_rows(model, pi: np.ndarray, c: np.ndarray, K: np.ndarray, v: 
             Knew, Kv = Knew.reshape(S, A, S), Kv.reshape(S, A)
         else:
             Kv = np.asarray(amb.worst_values(P, v, psi, W)).reshape(S, A)
-        improve = amb.improving(pi, Kv - _rows_dot(K, v), rtol * (floor + float(np.max(np.abs(v)))))
+        kv, mag = _rows_dot_abs(K, v)
+        improve = amb.improving(pi, Kv - kv, gain_threshold(rtol, floor, mag, Kv, v))
         if not improve.any():
             return v, K, it, Kv
         if it == max_iter:
@@ -661,7 +709,8 @@ def _best_response_csr(model, pi: np.ndarray, c: np.ndarray, K0: Any, *, max_ite
     W = amb.csr_weights(P, (S, A, S))
     for it in range(max_iter + 1):
         Kv = np.asarray(amb.worst_values_csr(P, v, psi, W)).reshape(S, A)
-        improve = amb.improving(pi, Kv - (K @ v).reshape(S, A), rtol * (floor + float(np.max(np.abs(v)))))
+        both = np.asarray(K @ np.column_stack([v, np.abs(v)]))  # K @ v and its rounding scale K @ |v|
+        improve = amb.improving(pi, Kv - both[:, 0].reshape(S, A), gain_threshold(rtol, floor, both[:, 1].reshape(S, A), Kv, v))
         if not improve.any():
             return v, K, it, Kv
         if it == max_iter:

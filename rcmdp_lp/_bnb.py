@@ -1504,7 +1504,7 @@ def reference_optimum(
     lo, hi = full_box(S, A)
     lam_max, sol_d, sol_0 = default_lam_max(m, lo, hi)
     umin = sol_d.value(m)
-    ftol = feasibility_tol(m)
+    ftol = feasibility_tol(m, (sol_d, sol_0))
     if sol_d.lower(m) > d0 + ftol:
         cert = certify(m, sol_d.policy, which="constraint") if certify is not None else None
         return Reference(
@@ -1515,8 +1515,9 @@ def reference_optimum(
             lower_proof=infeasibility_proof(S, A, sol_d.values),
         )
     if not math.isfinite(lam_max):
-        lam_max = 1e8 * lam_unit(m, sol_0.value(m))
+        lam_max = 1e8 * lam_unit(m, sol_0.value(m), (sol_d, sol_0))
     search = _Search(m, tol, branching)
+    search.margin = budget_margin(m, (sol_d, sol_0))  # blind to a pair far out (constraint_scale)
     search.statewise = not m.is_sparse  # the state-by-state search costs up to S robust evaluations
     for pi_c in cand_policies:
         if search.uhat(pi_c, None)[0] <= d0 + ftol:  # on the budget within float rounding: its certificate decides

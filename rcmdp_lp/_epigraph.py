@@ -841,8 +841,8 @@ def epigraph_solve(
     pi_d = sol_d.policy
     from ._reference import budget_margin, feasibility_tol
 
-    ftol = feasibility_tol(model)
-    margin = budget_margin(model)  # float feasibility margin for the incumbents, so that certify succeeds
+    ftol = feasibility_tol(model, (sol_d,))  # blind to a constraint pair far out (constraint_scale)
+    margin = budget_margin(model, (sol_d,))  # float feasibility margin for the incumbents, so that certify succeeds
     vfloor = value_floor(model)  # the bisection's stopping scale where |b| is near 0 (docstring, rtol)
     d0_in = d0 - margin
     vd, ud, _, _ = ev.values(pi_d)

@@ -27,12 +27,13 @@ so it terminates.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import sparse
 
 from ._errors import ConvergenceError
-from ._adversary import best_response, best_response_values, policy_matrix, policy_values
+from ._adversary import NOISE_ULPS, best_response, best_response_values, policy_matrix, policy_values, row_magnitudes
 from ._evaluate import worst_kernel
 from ._model import RCMDP
 
@@ -42,22 +43,24 @@ __all__ = ["greedy_fill", "robust_values", "box_pi", "BoxSolution", "occupancy",
 IMPROVE_TOL = 1e-11
 
 
-def _floor(c: np.ndarray, pi: np.ndarray | None = None) -> float:
-    """The absolute part of the improvement threshold: the stage costs' own scale, ``max_s |c_pi(s)|``.
+def _floor(c: np.ndarray, pi: np.ndarray | None = None) -> Any:
+    """The absolute part of the improvement threshold: the stage costs' own scale.
 
-    ``IMPROVE_TOL * (floor + max|v|)`` is relative to the data, so the same problem in other units (costs
-    of order 1e-9 or 1e9) takes the same steps; a fixed floor of 1 stopped policy iteration on costs of
-    order 1e-9 at a non-minimiser (every improvement looked like noise). With a policy ``pi`` it is the
-    largest cost the policy pays, ``c_pi(s) = sum_a pi(s, a) c(s, a)``, else ``max |c|`` over every pair.
-    Not over every pair when there is a policy: one unused action of cost ``1e11`` beside costs of order 1
-    (a "big M") made the threshold 1 and the adversary ignored gains of 0.3, so that a policy's robust
-    value came out as its nominal one (8.39 against 10).
+    With a policy ``pi``, the cost it pays at each state, ``|c_pi(s)|`` with ``c_pi(s) = sum_a pi(s, a)
+    c(s, a)``, shape ``(S,)``: one number per state, so that the adversary's threshold at a row
+    (:func:`rcmdp_lp._adversary.gain_threshold`, which adds the row's own ``K_sa . |v|``) does not see
+    the costs of other states. Without one, ``max |c|`` over every pair. The threshold is relative to the
+    data, so the same problem in other units (costs of order 1e-9 or 1e9) takes the same steps; a fixed
+    floor of 1 stopped policy iteration on costs of order 1e-9 at a non-minimiser (every improvement
+    looked like noise). A floor over every pair, or over every state, let one unused action or one
+    unreachable state of cost ``1e11`` beside costs of order 1 (a "big M") make the threshold 1, and the
+    adversary ignored gains of 0.3: a policy's robust value came out as its nominal one (8.39 against 10).
     """
     if not np.size(c):
         return 0.0
     if pi is None:
         return float(np.max(np.abs(c)))
-    return float(np.max(np.abs(np.sum(pi * c, axis=1))))
+    return np.abs(np.sum(pi * c, axis=1))
 
 
 def worst(model: RCMDP, v: np.ndarray) -> np.ndarray:
@@ -183,6 +186,27 @@ class BoxSolution:
         return float(model.initial @ self.lower_values)
 
 
+def _switches(cur: np.ndarray, best: np.ndarray, c: np.ndarray, K: Any, v: np.ndarray, gamma: float,
+              pi: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """Boolean ``(S,)``: the states where the minimiser's new mixture improves on the current one.
+
+    ``cur - best`` must exceed :data:`IMPROVE_TOL` times the rounding scale of the two Q-value mixtures
+    compared, ``sum_a (pi + new)(s, a) (|c(s, a)| + gamma K_sa . |v|)``, local to the state and to the
+    actions the two mixtures use, plus the solves' float floor ``NOISE_ULPS eps max|v|``
+    (:func:`rcmdp_lp._adversary.gain_threshold`), so that an unused action or an unreachable state of cost
+    ``1e11`` does not blunt it (one threshold for every state, ``1e-11 (max|c_pi| + max|v|)``, was 10 there
+    and left improvements of 0.3 untaken). The row magnitudes are formed only where the gain exceeds the
+    floor.
+    """
+    gain = cur - best
+    imp = gain > NOISE_ULPS * np.finfo(float).eps * (float(np.max(np.abs(v))) if v.size else 0.0)
+    idx = np.flatnonzero(imp)
+    if idx.size:
+        qmag = np.abs(c[idx]) + gamma * row_magnitudes(K, v, c.shape, idx)
+        imp[idx] = gain[idx] > IMPROVE_TOL * ((pi[idx] + new[idx]) * qmag).sum(axis=1)
+    return imp
+
+
 def box_pi(
     model: RCMDP,
     c: np.ndarray,
@@ -231,7 +255,7 @@ def box_pi(
         new = greedy_fill(q, lo, hi)
         cur = (pi * q).sum(axis=1)
         best = (new * q).sum(axis=1)
-        imp = cur - best > IMPROVE_TOL * (floor + np.max(np.abs(v)))
+        imp = _switches(cur, best, c, K, v, g, pi, new)
         if not imp.any():
             break
         if it == max_iter:

@@ -463,12 +463,17 @@ def paid_scale(model: RCMDP, pi: np.ndarray, x: np.ndarray, kernel: Any = None) 
     or an unreachable state with such costs, made ``ok()``'s tolerance ``1e-7 * 1e12``, and it passed a
     constrained value of 0.85 for an optimum of 8.13, and a policy 2.6 times over its budget (internal).
     """
+    top = _paid_top(model, pi, x, kernel)
+    return top if top > 0 else (float(np.max(np.abs(x))) if x.size else 0.0)
+
+
+def _paid_top(model: RCMDP, pi: np.ndarray, x: np.ndarray, kernel: Any = None) -> float:
+    """``max_{s in R} |x_pi(s)|`` of :func:`paid_scale`, 0 when ``pi`` pays nothing where it goes (internal)."""
     from ._evaluate import reached_states
 
     K = model.transitions if kernel is None else kernel
     xp = np.sum(pi * x, axis=1)[reached_states(K, pi, model.initial)]
-    top = float(np.max(np.abs(xp))) if xp.size else 0.0
-    return top if top > 0 else (float(np.max(np.abs(x))) if x.size else 0.0)
+    return float(np.max(np.abs(xp))) if xp.size else 0.0
 
 
 def paid_scales(model: RCMDP, pi: np.ndarray) -> tuple[float, float]:
@@ -1046,42 +1051,69 @@ def rounding_allowance(model: RCMDP, values: np.ndarray, lam: float) -> float:
     return 16.0 * (model.S + 10) * np.finfo(float).eps * (1.0 + g) / (1.0 - g) * scale
 
 
-def constraint_scale(model: RCMDP) -> float:
+def constraint_scale(model: RCMDP, sols: tuple = ()) -> float:
     """The scale of the constraint's values, ``s_d = |d0| + max|d| / (1 - gamma)`` (internal).
 
     Every ``uhat^pi(p0)`` lies in ``[-max|d|, max|d|] / (1 - gamma)``, so float
     margins on the budget are taken relative to ``s_d``: the same problem in
     other units (``d`` and ``d0`` scaled together) gets the same answer. Zero
     only when ``d = 0`` and ``d0 = 0``, where every comparison is exact.
+
+    ``sols`` (box solutions of the model, e.g. the minimisers of ``uhat`` and of ``vhat``): where ``s_d`` is
+    more than ``1e3`` times the local scale ``|d0| + max_sol paid_scale(d) / (1 - gamma)`` (the constraint
+    costs those policies pay where they go, :func:`paid_scale`), the local one. One unused pair of constraint
+    cost ``1e11`` (a "big M") made ``s_d`` ``1e12``: an infeasible budget (``min uhat = 10 > d0 = 9``) passed
+    the feasibility test by a slack of 100 and was searched to the time limit, the incumbents had to lie
+    1,000 below the budget, and the multipliers' cap fell below the optimum's. Where no pair is that far out
+    (every packaged domain) this is ``s_d`` itself.
     """
-    return abs(float(model.budget)) + float(np.max(np.abs(model.constraint_costs))) / (1.0 - model.gamma)
+    full = abs(float(model.budget)) + float(np.max(np.abs(model.constraint_costs))) / (1.0 - model.gamma)
+    if not sols:
+        return full
+    paid = max(_paid_top(model, s.policy, model.constraint_costs, s.kernel) for s in sols)
+    return _unless_far_out(full, abs(float(model.budget)) + paid / (1.0 - model.gamma))
 
 
-def feasibility_tol(model: RCMDP) -> float:
+def _unless_far_out(full: float, local: float) -> float:
+    """``full``, or ``local`` when ``full`` exceeds it more than ``1e3`` times (the rule of
+    :func:`rcmdp_lp._firstorder.model_scale`): a scale from every pair, unless an outlier sets it."""
+    from ._firstorder import _FORBIDDEN_RATIO
+
+    return local if local > 0 and full > _FORBIDDEN_RATIO * local else full
+
+
+def feasibility_tol(model: RCMDP, sols: tuple = ()) -> float:
     """Float slack ``1e-10 s_d`` before ``min uhat > d0`` counts as proven (internal; :func:`constraint_scale`).
 
     The deflated lower bounds are exact only up to float rounding of the
     Bellman operator; a budget equal to ``min_pi uhat^pi(p0)`` must not be
-    declared infeasible by one unit in the last place.
+    declared infeasible by one unit in the last place. ``sols`` as for :func:`constraint_scale`.
     """
-    return 1e-10 * constraint_scale(model)
+    return 1e-10 * constraint_scale(model, sols)
 
 
-def lam_unit(model: RCMDP, v0: float) -> float:
+def lam_unit(model: RCMDP, v0: float, sols: tuple = ()) -> float:
     """The multipliers' unit, ``(|v0| + max|c| / (1 - gamma)) / s_d`` (cost per unit of constraint; internal).
 
     The floor and the cap of :func:`default_lam_max` are multiples of it, so that the same model in other
     units of either cost searches the same multipliers (a floor of ``1e-6 (1 + |v0|)`` was 1000 times the
-    useful range with costs of order 1e-9). ``s_d = 0`` (no constraint at all) counts as 1.
+    useful range with costs of order 1e-9). ``s_d = 0`` (no constraint at all) counts as 1. With ``sols``
+    both scales come from :func:`constraint_scale`'s rule (the costs those policies pay, where a pair far
+    out would set the scale over every pair).
     """
-    s_d = constraint_scale(model)
-    cost = abs(float(v0)) + float(np.max(np.abs(model.costs))) / (1.0 - model.gamma)
+    s_d = constraint_scale(model, sols)
+    full = float(np.max(np.abs(model.costs))) / (1.0 - model.gamma)
+    if sols:
+        paid = max(_paid_top(model, s.policy, model.costs, s.kernel) for s in sols)
+        full = _unless_far_out(full, paid / (1.0 - model.gamma))
+    cost = abs(float(v0)) + full
     return (cost if cost > 0 else 1.0) / (s_d if s_d > 0 else 1.0)
 
 
-def budget_margin(model: RCMDP) -> float:
-    """Float margin ``1e-9 s_d`` below ``d0`` for incumbents, so that their certificates succeed (internal)."""
-    return 1e-9 * constraint_scale(model)
+def budget_margin(model: RCMDP, sols: tuple = ()) -> float:
+    """Float margin ``1e-9 s_d`` below ``d0`` for incumbents, so that their certificates succeed (internal;
+    ``sols`` as for :func:`constraint_scale`)."""
+    return 1e-9 * constraint_scale(model, sols)
 
 
 def default_lam_max(model: RCMDP, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> tuple[float, BoxSolution, BoxSolution]:
@@ -1103,7 +1135,7 @@ def default_lam_max(model: RCMDP, lo: np.ndarray | None = None, hi: np.ndarray |
     if slack <= 0:
         return math.inf, sol_d, sol_0
     vc_d, _ = robust_values(model, model.costs, sol_d.policy, sol_d.kernel)
-    unit = lam_unit(model, v0)
+    unit = lam_unit(model, v0, (sol_d, sol_0))
     lam_max = (float(model.initial @ vc_d) - v0) / slack
     return float(min(max(1.05 * lam_max, 1e-6 * unit), 1e8 * unit)), sol_d, sol_0
 
@@ -1177,7 +1209,7 @@ def best_lagrangian_bound(
         lam_max = float(as_float_array(lam_max, "lam_max", shape=(), positive=True))
     lo, hi = full_box(model.S, model.A)
     auto, sol_d, sol_0 = default_lam_max(model, lo, hi)
-    if sol_d.lower(model) > model.budget + feasibility_tol(model):
+    if sol_d.lower(model) > model.budget + feasibility_tol(model, (sol_d, sol_0)):
         sol = sol_d
         return LagrangianBound(
             value=math.inf, values=np.full(model.S, math.inf), lam=math.inf, policy=sol.policy,
@@ -1185,7 +1217,7 @@ def best_lagrangian_bound(
             residual=sol.residual, evaluations=2, lam_max=math.inf, trace=(),
         )
     if lam_max is None:
-        lmax = auto if math.isfinite(auto) else 1e8 * lam_unit(model, sol_0.value(model))
+        lmax = auto if math.isfinite(auto) else 1e8 * lam_unit(model, sol_0.value(model), (sol_d, sol_0))
     else:
         lmax = lam_max
     L = _Lagrangian(model, lo, hi, warm=(sol_0.policy, sol_0.kernel))

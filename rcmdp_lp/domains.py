@@ -305,23 +305,33 @@ def _policy_iteration(fp: _FixedPolicy, c: np.ndarray) -> tuple[np.ndarray, np.n
     """Deterministic optimal policy (actions (S,)) and values by exact policy iteration.
 
     Starts from action 0 everywhere; an action is changed only if another one
-    improves its Q-value by more than ``1e-12 (max|c| + |Q|)`` (first
-    minimiser; relative to the costs' own scale, so the same model in other
-    units takes the same steps), so the result is deterministic.
+    improves its Q-value by more than ``1e-12 (F + |Q|)`` (first minimiser;
+    relative to the costs' own scale, so the same model in other units takes
+    the same steps), so the result is deterministic. ``F = max|c|`` over every
+    pair, unless that is more than ``1e3`` times ``max |c|`` over the pairs the
+    step compares (the current and the minimising action of every state):
+    then the latter, so that an unused action of cost ``1e50`` does not blunt
+    the rule (it stopped at action 0, and the inventory's budget moved from
+    12.8 to 51.1). No packaged domain has such an action: their budgets are
+    those of the rule over every pair.
     """
     S, A = c.shape
     rows = np.arange(S)
     act = np.zeros(S, dtype=np.intp)
-    floor = float(np.max(np.abs(c))) if c.size else 0.0
+    cabs = np.abs(c)
+    full = float(np.max(cabs)) if c.size else 0.0
     for _ in range(10 * S * A + 100):
         v = fp.values(c, act)
         Q = fp.q(c, v)
-        best = Q.min(axis=1)
+        arg = Q.argmin(axis=1)
+        best = Q[rows, arg]
         cur = Q[rows, act]
+        used = max(float(np.max(cabs[rows, act])), float(np.max(cabs[rows, arg]))) if c.size else 0.0
+        floor = used if 0.0 < used and full > 1e3 * used else full
         improve = cur > best + 1e-12 * (floor + np.abs(best))
         if not improve.any():
             return act, v
-        act = np.where(improve, Q.argmin(axis=1), act)
+        act = np.where(improve, arg, act)
     raise ConvergenceError("policy iteration did not stabilise (budget rule of rcmdp_lp.domains)")
 
 

@@ -111,16 +111,23 @@ def with_unreachable_state(F: float, G: float = 0.0, ambiguity=None) -> RCMDP:
 def test_robust_mdp_ok_beside_an_unreachable_state_of_huge_costs(F):
     """Review defect (second big-M review): an unreachable state with costs 1e11 still blunted the adversary
     (its values enter max|v| in the improvement threshold) and solve_robust_mdp returned 8.39, its lower bound
-    8.39 and ok() True, for a robust optimum of 9.615 (the exact worst case of its policy: 10). ok() now measures
-    against the states the policy reaches and asks the value to agree with the policy's exact certificate."""
+    8.39 and ok() True, for a robust optimum of 9.615 (the exact worst case of its policy: 10). ok() then
+    measured against the states the policy reaches and asked the value to agree with the policy's exact
+    certificate, which flagged it; the adversary's threshold is now local to each row
+    (rcmdp_lp._adversary.gain_threshold), so the solve itself is right and ok() passes it.
+
+    Tolerance: the value to 1e-9 of the optimum 9.615384615...; the certificate's bracket must hold it. The
+    bracket's far end is wider beside the unreachable state (2.2e-5 at F = -1e11: one inflation constant for
+    every state, from that state's rounding), which is valid and left as it is.
+    """
     m = with_unreachable_state(F)
     r = solve_robust_mdp(m)
-    exact = float(r.certificate.upper)
-    if r.ok():
-        assert abs(r.value - 9.615384615384615) <= 1e-9 and abs(exact - r.value) <= 1e-9, (F, r.value, exact)
+    lo, hi = float(r.certificate.lower), float(r.certificate.upper)
+    assert r.ok(), (F, r.value, lo, hi)
+    assert abs(r.value - 9.615384615384615) <= 1e-9, (F, r.value)
+    assert lo - 1e-12 <= r.value <= hi + 1e-12 and hi - lo <= 1e-4, (F, r.value, lo, hi)
     assert r.cost_scale <= 30.0, r.cost_scale
-    if F == 10.0:
-        assert r.ok()
+    np.testing.assert_array_equal(np.argmax(r.policy[:2], axis=1), [1, 1])
 
 
 @pytest.mark.parametrize("F", [10.0, 1e9, 1e11])
@@ -129,6 +136,77 @@ def test_solve_cmdp_ok_beside_an_unreachable_state_of_huge_costs(F, method):
     """Second big-M review: with an unreachable state of cost 1e11 the routes' 8.39 and 11.83 passed ok() (scales
     over every state); the scales are now those of the states the solution reaches."""
     _cmdp_ok_means_right(with_unreachable_state(F), method, 2e-6)
+
+
+def with_constraint_big_m(G: float, shift: float = 0.0, d0: float = 3.0) -> RCMDP:
+    """The two-state example plus a dominated third action (action 0's rows, cost 10) of constraint cost ``G``;
+    every constraint cost ``+ shift``."""
+    return RCMDP(transitions=np.concatenate([P, P[:, :1]], axis=1), costs=[[1.0, 2.0, 10.0], [3.0, 0.5, 10.0]],
+                 constraint_costs=np.array([[0.0, 1.0, G], [1.0, 0.0, G]]) + shift,
+                 **{**BASE, "budget": d0})
+
+
+@pytest.mark.parametrize("G", [1e11, 1e50])
+def test_the_lagrangian_bound_and_the_reference_ignore_a_huge_constraint_cost(G):
+    """Second big-M review: the constraint's scale ``|d0| + max|d| / (1 - gamma)`` over every pair was 1e12, so
+    the multipliers' cap (1e8 of its unit) fell to 0.011 below the optimum's 0.125 (bound 9.6162 for 9.625) and
+    the reference's incumbents had to lie 1,000 below the budget (time limit, upper 9.6316). The independent
+    route: the same model with G = 2, where the action is just as unused (bound 9.625 at 0.125, bracket closed)."""
+    from rcmdp_lp import best_lagrangian_bound, reference_optimum
+
+    want, got = best_lagrangian_bound(with_constraint_big_m(2.0)), best_lagrangian_bound(with_constraint_big_m(G))
+    assert got.status == want.status == "optimal", (got.status, want.status)
+    assert abs(got.value - want.value) <= 1e-9 * abs(want.value) and abs(got.value - OPT) <= 1e-9, (got.value, want.value)
+    r = reference_optimum(with_constraint_big_m(G), exact_worker=False, time_limit=30)
+    assert r.status == "optimal" and r.lower <= OPT + 1e-12 and r.upper - OPT <= 1e-6, (r.status, r.lower, r.upper)
+    assert r.check(with_constraint_big_m(G), exact_worker=False)
+
+
+@pytest.mark.parametrize("G", [1e11, 1e50])
+def test_an_infeasible_budget_is_proven_beside_a_huge_constraint_cost(G):
+    """Second big-M review: with every constraint cost raised by 1 (so min uhat = 10 > d0 = 9), the feasibility
+    slack ``1e-10 s_d`` was 100: best_lagrangian_bound called the budget feasible ("optimal", 9.66) and
+    reference_optimum searched to its time limit ("no_feasible_policy"). Both now prove it infeasible at once."""
+    from rcmdp_lp import best_lagrangian_bound, reference_optimum
+
+    m = with_constraint_big_m(G, shift=1.0, d0=9.0)
+    b = best_lagrangian_bound(m)
+    assert b.status == "infeasible" and b.value == np.inf, (b.status, b.value)
+    r = reference_optimum(m, exact_worker=False, time_limit=30)
+    assert r.status == "infeasible" and r.lower == np.inf and r.seconds < 10.0, (r.status, r.lower, r.seconds)
+    assert abs(r.min_constraint - 10.0) <= 1e-9, r.min_constraint
+
+
+@pytest.mark.parametrize("F", [1e50, 1e200])
+@pytest.mark.parametrize("name, kw", [("river_swim", dict(S=4)), ("machine_replacement", dict(ages=4))])
+def test_the_budget_rule_ignores_a_dominated_copy_of_an_action(name, kw, F):
+    """Second big-M review: the budget rule's policy iteration took ``1e-12 max|c|`` over every pair as its
+    floor, so a copy of action 0 of cost 1e50 (never worth taking) stopped it at action 0 everywhere and moved
+    the midpoint budget (0 on river swim, 0.97 against 2.46 on machine replacement). The independent route: the
+    rule on the same model without the copy."""
+    from rcmdp_lp import domains
+
+    m0 = getattr(domains, name)(**kw)
+    m0 = getattr(m0, "model", m0)
+    Pm, c, d = np.asarray(m0.transitions), np.asarray(m0.costs), np.asarray(m0.constraint_costs)
+    m = m0.replace(transitions=np.concatenate([Pm, Pm[:, :1]], axis=1), costs=np.hstack([c, np.full((m0.S, 1), F)]),
+                   constraint_costs=np.hstack([d, d[:, :1]]))
+    want, got = domains.midpoint_budget(m0), domains.midpoint_budget(m)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * max(abs(want[2]), 1.0), err_msg=f"{name} {F}")
+
+
+def test_the_adversary_threshold_is_local_to_each_row():
+    """The threshold (rcmdp_lp._adversary.gain_threshold): each row's own rounding scale, plus the solves'
+    float floor ``64 eps max|v|``; a state of value 1e12 that the row does not reach adds only the floor."""
+    from rcmdp_lp._adversary import gain_threshold
+
+    v = np.array([10.0, 8.0, 1e12])
+    K = np.array([[0.5, 0.5, 0.0], [0.0, 1.0, 0.0]])  # two rows that do not reach state 2
+    mag, Kv = K @ np.abs(v), np.array([9.5, 8.5])
+    thr = gain_threshold(1e-11, np.array([1.0, 2.0]), mag.reshape(2, 1), Kv.reshape(2, 1), v)
+    floor = 64 * np.finfo(float).eps * 1e12
+    np.testing.assert_allclose(thr[:, 0], 1e-11 * (np.array([1.0, 2.0]) + mag + Kv) + floor, rtol=1e-15)
+    assert np.all(thr < 0.02) and np.all(thr > floor), thr  # the old rule: 1e-11 (max|c_pi| + max|v|) = 10
 
 
 # Known defects of the same kind, not fixed yet (the second big-M review): each test states the right answer

@@ -19,7 +19,7 @@ import types
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["l1_rows", "l1_rows_checked", "l1_values_checked", "l1_values", "l1_rows_into", "linf_rows", "weighted_l1_rows", "l1_kernel_violation", "parallel_ok", "matvec", "csr_rows_ok"]
+__all__ = ["l1_rows", "l1_rows_checked", "l1_values_checked", "l1_values", "l1_rows_into", "linf_rows", "weighted_l1_rows", "l1_kernel_violation", "parallel_ok", "matvec", "matvec_abs", "csr_rows_ok"]
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc"})
@@ -668,9 +668,23 @@ def _matvec(X, v, out):  # pragma: no cover - compiled
         out[r] = acc
 
 
+def _matvec_abs(X, v, out, mag):  # pragma: no cover - compiled
+    R, S = X.shape
+    for r in prange(R):
+        acc = 0.0
+        am = 0.0
+        for j in range(S):
+            x = X[r, j]
+            acc += x * v[j]
+            am += x * abs(v[j])
+        out[r] = acc
+        mag[r] = am
+
+
 _L1_DIST = _compile(_l1_dist)
 _L1_CHECK = _compile(_l1_check)
 _MATVEC = _compile(_matvec, fastmath={"reassoc"})  # re-association only: the sum vectorises
+_MATVEC_ABS = _compile(_matvec_abs, fastmath={"reassoc"})
 _OFF_SUPPORT = _compile(_off_support)
 
 
@@ -712,6 +726,19 @@ def matvec(X: np.ndarray, v: np.ndarray) -> np.ndarray:
     out = np.empty(X.shape[0])
     _pick(_MATVEC, X)(X, np.ascontiguousarray(v, dtype=np.float64), out)
     return out
+
+
+def matvec_abs(X: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(X @ v, X @ |v|)`` for a C-contiguous float64 ``(R, S)`` ``X`` in one compiled pass over ``X``.
+
+    For a non-negative ``X`` (kernel rows) the second is each row's rounding scale: the float error of
+    ``X[r] @ v`` is at most a small multiple of ``eps * (X[r] @ |v|)``, whatever the values of the states
+    the row does not reach (the adversary's improvement threshold, :func:`rcmdp_lp._adversary.gain_threshold`).
+    """
+    out = np.empty(X.shape[0])
+    mag = np.empty(X.shape[0])
+    _pick(_MATVEC_ABS, X)(X, np.ascontiguousarray(v, dtype=np.float64), out, mag)
+    return out, mag
 
 
 @njit(cache=True, nogil=True)

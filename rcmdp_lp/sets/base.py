@@ -246,10 +246,12 @@ class AmbiguitySet(abc.ABC):
         K, Kv = worst_rows(P, v, self, psi, self.row_weights((S, A, S)), method)
         return K.reshape(S, A, S), Kv.reshape(S, A)
 
-    def improving(self, pi: np.ndarray, gain: np.ndarray, threshold: float) -> np.ndarray:
+    def improving(self, pi: np.ndarray, gain: np.ndarray, threshold: Any) -> np.ndarray:
         """Boolean ``(S, A)`` mask of kernel rows adversary policy iteration replaces.
 
-        ``gain = Knew @ v - K @ v`` ``(S, A)`` (non-negative up to rounding).
+        ``gain = Knew @ v - K @ v`` ``(S, A)`` (non-negative up to rounding);
+        ``threshold`` ``(S, A)``, each row's rounding scale
+        (:func:`rcmdp_lp._adversary.gain_threshold`), or a scalar.
         ``"sa"`` sets (this default) replace each row that gains more than
         ``threshold``; ``"s"`` sets replace all rows of a state whose
         policy-weighted gain ``sum_a pi(a|s) gain[s, a]`` does.

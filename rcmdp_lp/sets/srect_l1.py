@@ -165,8 +165,9 @@ class SRectL1Ball(AmbiguitySet):
         return K, Kv
 
     def improving(self, pi, gain, threshold):
-        """Replace every row of a state whose ``pi``-weighted gain exceeds ``threshold`` (a joint choice)."""
-        state = (pi * gain).sum(axis=1) > threshold
+        """Replace every row of a state whose ``pi``-weighted gain exceeds the ``pi``-weighted ``threshold``
+        (a joint choice; ``threshold`` a scalar or per row, :func:`rcmdp_lp._adversary.gain_threshold`)."""
+        state = (pi * gain).sum(axis=1) > (pi * threshold).sum(axis=1)
         return np.broadcast_to(state[:, None], gain.shape)
 
     def lp_robust_values(self, model, pi, c):
@@ -474,15 +475,15 @@ def srect_box_pi(model: Any, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, p
     min-max ``min_{pi_s in B_s} max_{p in P_s} sum_a pi_a (c_sa + gamma
     p_a . v)`` exactly by its LP (:func:`_minmax_lp`; the optimum may be
     randomised), and switch the states whose robust Bellman value improves
-    by more than ``1e-11 (max|c| + max|v|)`` (relative to the data's scale, as
-    :func:`rcmdp_lp._mdp.box_pi`). The operator is a monotone
+    by more than ``1e-11`` of the rounding scale of the two mixtures compared
+    (local to the state, as :func:`rcmdp_lp._mdp.box_pi`). The operator is a monotone
     ``gamma``-contraction whose fixed point is the box optimum
     (s-rectangularity), and each step does not increase the values, so the
     iteration converges at least as fast as value iteration. Returns a
     :class:`rcmdp_lp._mdp.BoxSolution`.
     """
     from .._errors import ConvergenceError
-    from .._mdp import IMPROVE_TOL, BoxSolution, _floor, greedy_fill, robust_values
+    from .._mdp import BoxSolution, _switches, greedy_fill, robust_values
 
     g = model.gamma
     amb = model.ambiguity
@@ -490,13 +491,12 @@ def srect_box_pi(model: Any, c: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, p
     K = kernel
     it = 0
     for it in range(max_iter + 1):
-        floor = _floor(c, pi)  # the costs this iterate pays (rcmdp_lp._mdp._floor)
         v, K = robust_values(model, c, pi, K)
         new, Tv_lp = _minmax_lp(model, c, v, lo, hi)
         _, Kvn = amb.policy_worst_kernel(model, new, v)
         best = (new * (c + g * Kvn)).sum(axis=1)
         cur = (pi * (c + g * (K @ v))).sum(axis=1)
-        imp = cur - best > IMPROVE_TOL * (floor + np.max(np.abs(v)))
+        imp = _switches(cur, best, c, K, v, g, pi, new)
         if not imp.any():
             break
         if it == max_iter:
