@@ -143,17 +143,18 @@ BRANCHING = ("disagreement", "width")
 DEFAULT_RTOL = 1e-5
 
 
-def default_tol(model: RCMDP, *values: float) -> float:
+def default_tol(model: RCMDP, *values: float, sols: tuple = ()) -> float:
     """``reference_optimum``'s default absolute gap: ``DEFAULT_RTOL max(|values|, 1e-3 V_c)`` (internal).
 
     ``values`` are the root bracket's ends (the non-finite ones are ignored) and ``V_c = (max c - min c) /
     (1 - gamma)`` (:func:`rcmdp_lp._firstorder._data_scale`), whose thousandth is the floor when the optimum
     is near 0. Every term scales with the costs, so the same model in other units stops at the same point
-    (an absolute default of 1e-4 closed every box at the root with costs of order 1e-9).
+    (an absolute default of 1e-4 closed every box at the root with costs of order 1e-9). ``sols``: as for
+    :func:`rcmdp_lp._firstorder.value_floor` (blind to a cheap action a huge constraint cost forbids).
     """
     from ._firstorder import value_floor
 
-    scale = value_floor(model)
+    scale = value_floor(model, sols=sols)
     for v in values:
         if math.isfinite(v):
             scale = max(scale, abs(float(v)))
@@ -1569,7 +1570,7 @@ def reference_optimum(
         # d0: its exact certificate decides at the end
         search.add(sol_d.policy, None, "root")
     if tol is None:  # relative to the root bracket's size (and the data's), once: the same steps in any units
-        tol = default_tol(m, root_lb, search.incumbent)
+        tol = default_tol(m, root_lb, search.incumbent, sols=(sol_d,))
         search.tol = tol
     search.statewise = False
     search.mc_loss = math.nan

@@ -843,7 +843,7 @@ def epigraph_solve(
 
     ftol = feasibility_tol(model, (sol_d,))  # blind to a constraint pair far out (constraint_scale)
     margin = budget_margin(model, (sol_d,))  # float feasibility margin for the incumbents, so that certify succeeds
-    vfloor = value_floor(model)  # the bisection's stopping scale where |b| is near 0 (docstring, rtol)
+    vfloor = value_floor(model, sols=(sol_d,))  # the bisection's stopping scale where |b| is near 0 (docstring, rtol)
     d0_in = d0 - margin
     vd, ud, _, _ = ev.values(pi_d)
     if d0_in < ud <= d0:

@@ -310,26 +310,10 @@ class RobustEvaluation:
 
 
 def reached_states(K: Any, pi: np.ndarray, initial: np.ndarray) -> np.ndarray:
-    """Boolean ``(S,)``: the states reachable from ``initial``'s support under ``pi`` and ``K`` (breadth first).
+    """Boolean ``(S,)``: the states ``pi`` reaches from ``initial`` under ``K`` (:func:`rcmdp_lp._reach.reached_states`)."""
+    from ._reach import reached_states as search
 
-    ``K`` dense ``(S, A, S)`` or CSR ``(S*A, S)``; an edge ``s -> s'`` wherever ``sum_a pi(s, a) K[s, a, s'] > 0``.
-    ``O(nnz)``: no linear solve, so it costs little at a million states.
-    """
-    from scipy import sparse
-    from scipy.sparse import csgraph
-
-    from ._adversary import policy_matrix
-
-    Ppi = policy_matrix(K, np.asarray(pi, dtype=np.float64))
-    G = sparse.csr_array(Ppi)
-    S = G.shape[0]
-    src = np.flatnonzero(np.asarray(initial) > 0)
-    edges = sparse.csr_array((np.ones(src.size), (np.zeros(src.size, dtype=np.int64), src)), shape=(1, S))
-    G2 = sparse.vstack([sparse.hstack([G, sparse.csr_array((S, 1))]), sparse.hstack([edges, sparse.csr_array((1, 1))])])
-    order = csgraph.breadth_first_order(sparse.csr_array(G2), S, directed=True, return_predecessors=False)
-    reached = np.zeros(S, dtype=bool)
-    reached[order[order < S]] = True
-    return reached
+    return search(K, pi, initial)
 
 
 def error_bound(residual: float, c: np.ndarray, v: np.ndarray, gamma: float, terms: int) -> float:

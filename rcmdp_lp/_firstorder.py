@@ -68,15 +68,28 @@ def model_scale(c: np.ndarray, gamma: float) -> float:
     return min(full, _FORBIDDEN_RATIO * span / (1.0 - gamma))
 
 
-def value_floor(model: RCMDP, costs: np.ndarray | None = None) -> float:
+def value_floor(model: RCMDP, costs: np.ndarray | None = None, sols: tuple = ()) -> float:
     """A thousandth of a cost's value scale :func:`model_scale` (default: ``model.costs``; internal).
 
     Where a relative test would divide by a value near 0, this is the smallest scale it uses, so that the
     same model in other units takes the same steps (the epigraph solver's floors and stopping rule, the
     reference search's default ``tol``, the study's rounding slacks).
+
+    ``sols`` (box solutions, e.g. the minimiser of ``uhat``): where :func:`model_scale` exceeds ``1e3``
+    times what they pay where they go (``max |c_pi| / (1 - gamma)`` over the states they reach), the
+    latter. :func:`model_scale` caps only costs far *above* the others; a cheap action that a huge
+    constraint cost forbids (cost ``-1e8``, constraint ``1e11``) made it ``1e9``, the reference's default
+    ``tol`` 10 on values near 10 and the epigraph solver's stop 1e-4 above the optimum. No packaged domain
+    has such an action: there it is :func:`model_scale` itself.
     """
-    c = model.costs if costs is None else costs
-    return 1e-3 * model_scale(np.asarray(c), model.gamma)
+    c = np.asarray(model.costs if costs is None else costs)
+    full = model_scale(c, model.gamma)
+    if sols:
+        from ._reference import _paid_top, _unless_far_out
+
+        paid = max(_paid_top(model, s.policy, c, s.kernel) for s in sols) / (1.0 - model.gamma)
+        full = _unless_far_out(full, paid)
+    return 1e-3 * full
 
 
 def _value_scale(c: np.ndarray, gamma: float, pi: np.ndarray, reached: np.ndarray, size: float = 0.0) -> float:

@@ -209,19 +209,47 @@ def test_the_adversary_threshold_is_local_to_each_row():
     assert np.all(thr < 0.02) and np.all(thr > floor), thr  # the old rule: 1e-11 (max|c_pi| + max|v|) = 10
 
 
-# Known defects of the same kind, not fixed yet (the second big-M review): each test states the right answer
-# and fails today; strict, so that a fix shows up as an unexpected pass and the marker is removed.
+CHEAP = dict(transitions=np.concatenate([P, P[:, :1]], axis=1), costs=[[1.0, 2.0, 2.0], [3.0, 0.5, -1e8]],
+             constraint_costs=[[0.0, 1.0, 2.0], [1.0, 0.0, 1e11]])  # a cheap action a huge constraint cost forbids
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: default_tol's floor (model_scale) is not capped from below "
-                   "nor blind to unreachable states, so tol = 10 on values near 10")
 def test_reference_default_tol_beside_a_cheap_forbidden_action():
+    """Second big-M review: the value floor (model_scale) caps only costs far above the others, so a cheap action
+    that a huge constraint cost forbids made it 1e9 and the default tol 10 on values near 10 (reported
+    "optimal" with upper 10 for 9.625). The floor now also comes from what pi_d (the uhat minimiser) pays where it
+    goes when model_scale is more than 1e3 times that (value_floor(sols=...)). Was a strict xfail until then."""
     from rcmdp_lp import reference_optimum
 
-    m = RCMDP(transitions=np.concatenate([P, P[:, :1]], axis=1), costs=[[1.0, 2.0, 2.0], [3.0, 0.5, -1e8]],
-              constraint_costs=[[0.0, 1.0, 2.0], [1.0, 0.0, 1e11]], **BASE)
+    m = RCMDP(**CHEAP, **BASE)
     r = reference_optimum(m, exact_worker=False, time_limit=20)
     assert r.tol <= 1e-3 and (r.status != "optimal" or abs(r.upper - OPT) <= 1e-3), (r.status, r.tol, r.upper)
+    assert r.lower <= OPT + 1e-12 <= r.upper + 2e-12 and r.check(m, exact_worker=False), (r.lower, r.upper)
+
+
+def with_cheap_forbidden_action(m0: RCMDP) -> RCMDP:
+    """``m0`` plus a copy of action 0 of cost ``-1e8 max|c|`` and constraint cost ``d(s, 0) + 1e14 max|d|``."""
+    Pm, c, d = np.asarray(m0.transitions), np.asarray(m0.costs), np.asarray(m0.constraint_costs)
+    return m0.replace(transitions=np.concatenate([Pm, Pm[:, :1]], axis=1),
+                      costs=np.hstack([c, np.full((m0.S, 1), -1e8 * max(np.abs(c).max(), 1.0))]),
+                      constraint_costs=np.hstack([d, d[:, :1] + 1e14 * max(np.abs(d).max(), 1.0)]))
+
+
+def test_the_epigraph_solver_does_not_call_a_short_stop_converged_beside_a_cheap_forbidden_action():
+    """Second big-M review: with the same floor the epigraph solver's bisection stopped short and called it
+    "converged" (here a 4-state river swim plus a cheap forbidden action: 2.5% above the optimum). The
+    bisection's floor now comes from pi_d's costs, so "converged" means the bracket closed. What is not fixed:
+    beside such an action the inner solver stalls at its first step (its steps are swamped by the action's
+    entries), so the solver does not reach the optimum there; its status and check_optimality say so.
+    The independent route: the reference optimum of the model without the action (the action is never used)."""
+    from rcmdp_lp import domains, reference_optimum
+
+    m0 = domains.river_swim(S=4)
+    m0 = getattr(m0, "model", m0)
+    ref = reference_optimum(m0, exact_worker=False, time_limit=30)
+    sol = epigraph_solve(with_cheap_forbidden_action(m0), time_limit=20, rng=0)
+    assert sol.certified and sol.vhat >= ref.lower - 1e-9 * abs(ref.lower), (sol.vhat, ref.lower)
+    if sol.status == "converged":
+        assert sol.vhat - ref.lower <= 1e-6 * abs(ref.lower), (sol.status, sol.vhat, ref.lower, ref.upper)
 
 
 def test_robust_evaluate_ok_beside_an_unreachable_state():
