@@ -253,7 +253,9 @@ class RobustMDPSolution:
         optimum (deflation, docs/certificates.md), valid up to float rounding of
         ``T v``. ``value - lower`` bounds the suboptimality of ``policy``.
     kernel : ndarray, shape (S, A, S)
-        A worst-case kernel against ``values``.
+        The adversary's kernel for ``values``: ``values = v^policy_kernel``
+        (one linear solve), worst against them up to adversary policy
+        iteration's improvement threshold (docs/evaluation.md).
     iterations : int
         Policy improvements.
     certificate : Certificate or None
@@ -847,7 +849,7 @@ def solve_robust_mdp(model: RCMDP, *, which: str = "cost", certified: bool = Tru
     t0 = time.perf_counter()
     lo, hi = full_box(model.S, model.A)
     c = model.stage_costs(which)
-    sol = box_pi(model, c, lo, hi)
+    sol = box_pi(model, c, lo, hi, worst_kernel=False)
     cert = _try_certify(model, sol.policy, which) if certified else None
     return RobustMDPSolution(
         value=sol.value(model), values=sol.values, policy=sol.policy, status="optimal", method="robust-pi",

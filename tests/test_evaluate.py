@@ -278,3 +278,23 @@ def test_messages_near_gamma_one_say_what_works():
         r.robust_evaluate(m, pi, method="vi", max_iter=50)
     exact = r.robust_evaluate(m, pi)  # the route the messages name works here
     assert np.isfinite(exact.value) and exact.value > 0
+
+
+@given(rcmdps(max_S=6, max_A=3))
+def test_the_robust_mdp_kernel_is_the_adversarys_for_its_values(m):
+    """solve_robust_mdp returns the adversary's last kernel (not a fresh worst case against the values: one pass
+    over the rows fewer, 0.26 of 2.2 ms at S = 200): its values are v^policy_kernel, the kernel lies in the set,
+    and it is worst against the values up to the improvement threshold. Independent routes: the nominal
+    evaluation under the returned kernel, the public worst case and the set's own membership check."""
+    if m.ambiguity.rectangularity != "sa":
+        return
+    s = r.solve_robust_mdp(m, certified=False)
+    scale = max(float(np.max(np.abs(s.values))), float(np.max(np.abs(m.costs))), 1e-300)
+    K = np.asarray(s.kernel)
+    v_K = r.evaluate(m, s.policy, transitions=K).values
+    assert np.max(np.abs(v_K - s.values)) <= 1e-10 * scale, (m, v_K, s.values)
+    viol = m.ambiguity.kernel_violation(K, np.asarray(m.transitions), m.ambiguity.radius_for((m.S, m.A)))
+    assert viol <= 1e-12, (m, viol)
+    worst = r.robust_evaluate(m, s.policy)
+    assert np.max(np.abs(worst.values - s.values)) <= 1e-9 * scale, (m, worst.values, s.values)
+    assert worst.ok() and s.ok(), (worst, s)
