@@ -348,7 +348,10 @@ class SparseSolve:
 #: A GMRES solve stops when ``max |r| <= _KRYLOV_ULPS eps (max|x| + max|b|)`` (the float floor) ...
 _KRYLOV_ULPS = 64
 #: ... or after this many refinement rounds (each one GMRES cycle of _KRYLOV_RESTART steps on the residual).
-_KRYLOV_ROUNDS = 12
+#: 12 until 2026-12-18: on the 100 x 100 gridworld at gamma 0.99 (a policy of robust policy iteration) the
+#: 12th round ended at a residual of 1.9e-7 on values of 100, and solve_robust_mdp's ok() failed on its own
+#: gap bound (1.9e-5 against 1e-5); the 17th reaches the float floor (5.7e-14), 77 ms against 58 ms.
+_KRYLOV_ROUNDS = 40
 _KRYLOV_RESTART = 30
 
 
@@ -449,7 +452,7 @@ def _krylov(P: Any, gamma: float, b: np.ndarray, x0: np.ndarray | None) -> tuple
     residual ``r = b - M x``, itself stopping once its 2-norm estimate is
     below half the float floor (so a warm start close to the answer takes
     few steps); the rounds stop at the float floor,
-    ``max |r| <= 64 eps (max|x| + max|b|)``, or after 12 rounds. As in
+    ``max |r| <= 64 eps (max|x| + max|b|)``, or after 40 rounds. As in
     :func:`dense_krylov`, ``b`` and ``x0`` are first scaled by a power of two
     (exact) to a largest entry in ``[1/2, 1)``: the cycle's 2-norms
     overflowed for data near ``1e298`` (a ``ValueError`` of the triangular
@@ -512,7 +515,7 @@ def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *,
     rounds (:func:`_krylov`), each one GMRES(30) cycle (:func:`_gmres_cycle`)
     on the true residual ``r = c^pi - (v - gamma P^pi v)`` (the operator is
     applied as ``v - gamma (P^pi @ v)``, never formed); it stops at the float
-    floor, ``max |r| <= 64 eps (max|v| + max|c^pi|)``, or after 12 rounds;
+    floor, ``max |r| <= 64 eps (max|v| + max|c^pi|)``, or after 40 rounds;
     the residual achieved is reported either way. ``I - gamma P``
     is strictly diagonally dominant (``||gamma P||_inf = gamma < 1``), so
     GMRES converges at least as fast as the Neumann series. ``Ppi``: the

@@ -142,3 +142,38 @@ def test_million_states_build():
     assert np.max(np.abs(np.asarray(P.sum(axis=1)).ravel() - 1.0)) <= 1e-12
     rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     assert elapsed < 60 and rss_gb < 4, (elapsed, rss_gb)
+
+
+def test_gmres_reaches_the_float_floor_where_twelve_rounds_did_not():
+    """Regression: the GMRES rounds stopped at 12, and on slowly mixing systems ended far above the float
+    floor (here a 2,000-state cycle at gamma 0.99: residual 6e-4 on values of order 50). The cap is now 40
+    rounds: residual 2.8e-11, not yet the floor (8e-13) on this worst case of GMRES (eigenvalues on the unit
+    circle; the solver picks the LU for it). The independent route is the sparse LU of the same system, to
+    1e-9 of the values; the residual must be below 1e-12 of them."""
+    from rcmdp_lp._adversary import sparse_policy_values
+
+    S, g = 2000, 0.99
+    rows = np.arange(S)
+    K = sp.csr_array((np.ones(S), (rows, (rows + 1) % S)), shape=(S, S))
+    c, pi = np.random.default_rng(0).random((S, 1)), np.ones((S, 1))
+    kry = sparse_policy_values(K, c, pi, g, method="gmres")
+    lu = sparse_policy_values(K, c, pi, g, method="splu")
+    scale = float(np.max(np.abs(lu.values)))
+    assert kry.residual <= 1e-12 * scale, (kry.residual, kry.iterations)
+    assert np.max(np.abs(kry.values - lu.values)) <= 1e-9 * scale, np.max(np.abs(kry.values - lu.values))
+
+
+def test_solve_robust_mdp_passes_its_own_check_on_the_100_by_100_gridworld():
+    """Regression: at gamma 0.99 the 12-round GMRES cap left the values 1.2e-6 off (evaluation residual 1.9e-7),
+    and solve_robust_mdp's ok() failed on its own gap bound (1.9e-5 against 1e-5). Independent route: the
+    residual of the returned values under the returned kernel, recomputed here."""
+    from rcmdp_lp import solve_robust_mdp
+    from rcmdp_lp._adversary import policy_matrix_csr
+
+    m = gridworld(side=100)
+    m = getattr(m, "model", m).replace(gamma=0.99)
+    s = solve_robust_mdp(m, certified=False)
+    Ppi = policy_matrix_csr(s.kernel, s.policy)
+    res = float(np.max(np.abs((s.policy * m.costs).sum(axis=1) + m.gamma * (Ppi @ s.values) - s.values)))
+    assert res <= 1e-12 * float(np.max(np.abs(s.values))), res
+    assert s.ok() and s.value - s.lower <= 1e-6, (s.value, s.lower, s.residual)
