@@ -516,7 +516,9 @@ def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *,
     on the true residual ``r = c^pi - (v - gamma P^pi v)`` (the operator is
     applied as ``v - gamma (P^pi @ v)``, never formed); it stops at the float
     floor, ``max |r| <= 64 eps (max|v| + max|c^pi|)``, or after 40 rounds;
-    the residual achieved is reported either way. ``I - gamma P``
+    one that ends above the floor is redone by the LU up to
+    :data:`SPLU_FALLBACK_MAX_STATES` states (unless ``method`` is given).
+    The residual achieved is reported either way. ``I - gamma P``
     is strictly diagonally dominant (``||gamma P||_inf = gamma < 1``), so
     GMRES converges at least as fast as the Neumann series. ``Ppi``: the
     policy matrix :func:`policy_matrix_csr` ``(K, pi)`` if the caller has it.
@@ -526,16 +528,31 @@ def sparse_policy_values(K: Any, c: np.ndarray, pi: np.ndarray, gamma: float, *,
     cpi = (pi * c).sum(axis=1)
     use = method or sparse_solver_for(Ppi)
     its = 0
+    if use != "splu":
+        v, its, rn = _krylov(_int32_csr(Ppi), gamma, cpi, x0)
+        if method is None and S <= SPLU_FALLBACK_MAX_STATES and not _at_floor(rn, v, cpi):
+            use = "splu"  # GMRES ended above the float floor (a slowly mixing P^pi): the exact route
     if use == "splu":
         M = sparse.csr_array(sparse.identity(S, format="csr") - gamma * Ppi)
         lu = splinalg.splu(M.tocsc(), permc_spec="COLAMD")
         v = lu.solve(cpi)
         r = cpi - M @ v
         v = v + lu.solve(r)
-    else:
-        v, its, _ = _krylov(_int32_csr(Ppi), gamma, cpi, x0)
     res = float(np.max(np.abs(cpi + gamma * (Ppi @ v) - v))) if S else 0.0
     return SparseSolve(v, use, res, its)
+
+
+#: Up to this many states a GMRES solve that ends above the float floor is redone by the sparse LU
+#: (:func:`sparse_policy_values`, :func:`sparse_occupancy`): on a 30,000-state cycle at gamma 0.999 the
+#: 40 rounds ended at a residual of 0.08 on values of 500.
+SPLU_FALLBACK_MAX_STATES = 200_000
+
+
+def _at_floor(rn: float, x: np.ndarray, b: np.ndarray) -> bool:
+    """Whether GMRES's last residual ``rn`` is at its float floor ``64 eps (max|x| + max|b|)``."""
+    if not x.size:
+        return True
+    return rn <= _KRYLOV_ULPS * np.finfo(float).eps * (float(np.max(np.abs(x))) + float(np.max(np.abs(b))))
 
 
 def sparse_occupancy(Ppi: Any, p0: np.ndarray, gamma: float, *, x0: np.ndarray | None = None,
@@ -554,6 +571,10 @@ def sparse_occupancy(Ppi: Any, p0: np.ndarray, gamma: float, *, x0: np.ndarray |
     use = method or sparse_solver_for(Ppi)
     its = 0
     PT = Ppi.T
+    if use != "splu":
+        d, its, rn = _krylov(_int32_csr(sparse.csr_array(Ppi)).T, gamma, b, x0)
+        if method is None and S <= SPLU_FALLBACK_MAX_STATES and not _at_floor(rn, d, b):
+            use = "splu"  # GMRES ended above the float floor: the exact route (sparse_policy_values)
     if use == "splu":
         # factor I - gamma P^pi itself and solve with its transpose: a worst-case kernel sends mass to one
         # state from every row (a dense column of P^pi, which COLAMD orders last), and P^pi^T's dense row
@@ -563,8 +584,6 @@ def sparse_occupancy(Ppi: Any, p0: np.ndarray, gamma: float, *, x0: np.ndarray |
         lu = splinalg.splu(M.tocsc(), permc_spec="COLAMD")
         d = lu.solve(b, trans="T")
         d = d + lu.solve(b - M.T @ d, trans="T")
-    else:
-        d, its, _ = _krylov(_int32_csr(sparse.csr_array(Ppi)).T, gamma, b, x0)
     res = float(np.max(np.abs(b + gamma * (PT @ d) - d))) if S else 0.0
     return SparseSolve(d, use, res, its)
 

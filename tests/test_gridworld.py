@@ -177,3 +177,23 @@ def test_solve_robust_mdp_passes_its_own_check_on_the_100_by_100_gridworld():
     res = float(np.max(np.abs((s.policy * m.costs).sum(axis=1) + m.gamma * (Ppi @ s.values) - s.values)))
     assert res <= 1e-12 * float(np.max(np.abs(s.values))), res
     assert s.ok() and s.value - s.lower <= 1e-6, (s.value, s.lower, s.residual)
+
+
+def test_a_gmres_solve_that_stalls_is_redone_by_the_lu():
+    """A 30,000-state cycle at gamma 0.999 (GMRES's worst case: the solver rule picks GMRES above 20,000 states):
+    40 rounds end at a residual of 0.08 on values of about 500, so the solve falls back to the sparse LU
+    (SPLU_FALLBACK_MAX_STATES). Independent route: the residual recomputed here, and the closed form of a
+    cycle's values at a constant cost (c / (1 - gamma))."""
+    from rcmdp_lp._adversary import sparse_occupancy, sparse_policy_values
+
+    S, g = 30000, 0.999
+    rows = np.arange(S)
+    K = sp.csr_array((np.ones(S), (rows, (rows + 1) % S)), shape=(S, S))
+    c, pi = np.random.default_rng(1).random((S, 1)), np.ones((S, 1))
+    sol = sparse_policy_values(K, c, pi, g)
+    res = float(np.max(np.abs(c[:, 0] + g * (K @ sol.values) - sol.values)))
+    assert sol.method == "splu" and res <= 1e-12 * float(np.max(np.abs(sol.values))), (sol.method, res)
+    const = sparse_policy_values(K, np.full((S, 1), 2.0), pi, g)
+    np.testing.assert_allclose(const.values, 2.0 / (1.0 - g), rtol=1e-12)
+    occ = sparse_occupancy(K, np.full(S, 1.0 / S), g)  # uniform p0 is stationary: d = p0 / (1 - gamma)
+    np.testing.assert_allclose(occ.values, 1.0 / S / (1.0 - g), rtol=1e-12)
