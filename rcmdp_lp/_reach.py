@@ -18,15 +18,8 @@ __all__ = ["reached_states"]
 
 
 @njit(cache=True, nogil=True)
-def _search_dense(K, pi, src, out):  # pragma: no cover - compiled
-    S, A = pi.shape
-    stack = np.empty(S, dtype=np.int64)
-    top = 0
-    for s in src:
-        if not out[s]:
-            out[s] = True
-            stack[top] = s
-            top += 1
+def _search_dense(K, pi, stack, top, out):  # pragma: no cover - compiled
+    A = pi.shape[1]
     while top > 0:
         top -= 1
         s = stack[top]
@@ -40,15 +33,8 @@ def _search_dense(K, pi, src, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _search_csr(indptr, indices, data, pi, src, out):  # pragma: no cover - compiled
-    S, A = pi.shape
-    stack = np.empty(S, dtype=np.int64)
-    top = 0
-    for s in src:
-        if not out[s]:
-            out[s] = True
-            stack[top] = s
-            top += 1
+def _search_csr(indptr, indices, data, pi, stack, top, out):  # pragma: no cover - compiled
+    A = pi.shape[1]
     while top > 0:
         top -= 1
         s = stack[top]
@@ -80,13 +66,16 @@ def reached_states(K: Any, pi: np.ndarray, initial: np.ndarray) -> np.ndarray:
     """
     pi = np.ascontiguousarray(pi, dtype=np.float64)
     S = pi.shape[0]
-    src = np.flatnonzero(np.asarray(initial) > 0).astype(np.int64)
+    src = np.flatnonzero(np.asarray(initial) > 0).astype(np.int64)  # distinct, in order
     out = np.zeros(S, dtype=np.bool_)
+    out[src] = True
+    stack = np.empty(S, dtype=np.int64)  # each state is pushed at most once
+    stack[:src.size] = src
     if sparse.issparse(K):
         Kc = sparse.csr_array(K)
         _search_csr(Kc.indptr.astype(np.int64, copy=False), Kc.indices.astype(np.int64, copy=False),
-                    np.ascontiguousarray(Kc.data, dtype=np.float64), pi, src, out)
+                    np.ascontiguousarray(Kc.data, dtype=np.float64), pi, stack, src.size, out)
     else:
         Kd = np.asarray(K, dtype=np.float64).reshape(S, pi.shape[1], -1)
-        _search_dense(Kd, pi, src, out)
+        _search_dense(Kd, pi, stack, src.size, out)
     return out
