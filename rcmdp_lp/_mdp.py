@@ -196,8 +196,8 @@ def _switches(cur: np.ndarray, best: np.ndarray, c: np.ndarray, K: Any, v: np.nd
 
     ``cur - best`` must exceed :data:`IMPROVE_TOL` times the rounding scale of the two Q-value mixtures
     compared, ``sum_a (pi + new)(s, a) (|c(s, a)| + gamma K_sa . |v|)``, local to the state and to the
-    actions the two mixtures use, plus the solves' float floor ``NOISE_ULPS eps max|v|``
-    (:func:`rcmdp_lp._adversary.gain_threshold`), so that an unused action or an unreachable state of cost
+    actions the two mixtures use, and the solves' float floor ``NOISE_ULPS eps max|v|``
+    (:func:`rcmdp_lp._adversary.gain_threshold`; the larger of the two counts), so that an unused action or an unreachable state of cost
     ``1e11`` does not blunt it (one threshold for every state, ``1e-11 (max|c_pi| + max|v|)``, was 10 there
     and left improvements of 0.3 untaken). The row magnitudes are formed only where the gain exceeds the
     floor.
