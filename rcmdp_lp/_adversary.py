@@ -100,18 +100,14 @@ def _rows_dot_abs(K: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return kv.reshape(K.shape[:-1]), mag.reshape(K.shape[:-1])
 
 
-def row_magnitudes(K: Any, v: np.ndarray, shape: tuple[int, int], states: np.ndarray | None = None) -> np.ndarray:
-    """``K @ |v|`` ``shape`` = ``(S, A)`` for a dense ``(S, A, S)`` or CSR ``(S*A, S)`` kernel ``K``.
+def row_magnitudes(K: Any, v: np.ndarray, shape: tuple[int, int], states: np.ndarray) -> np.ndarray:
+    """``K[s] @ |v|`` for the ``states`` (indices), shape ``(len(states), A)``, of a dense ``(S, A, S)`` or CSR
+    ``(S*A, S)`` kernel ``K``; ``shape = (S, A)``.
 
     Each row's rounding scale: the float error of ``K[s, a] @ v`` is a small multiple of ``eps`` times it,
-    and it does not see the values of states the row does not reach. ``states`` (indices): only their rows,
-    shape ``(len(states), A)``.
+    and it does not see the values of states the row does not reach.
     """
     S, A = shape
-    if states is None:
-        if sparse.issparse(K):
-            return np.asarray(K @ np.abs(v)).reshape(shape)
-        return _rows_dot_abs(K, v)[1].reshape(shape)
     if sparse.issparse(K):
         rows = (np.asarray(states)[:, None] * A + np.arange(A)).reshape(-1)
         return np.asarray(K[rows] @ np.abs(v)).reshape(-1, A)

@@ -82,14 +82,10 @@ def value_floor(model: RCMDP, costs: np.ndarray | None = None, sols: tuple = ())
     ``tol`` 10 on values near 10 and the epigraph solver's stop 1e-4 above the optimum. No packaged domain
     has such an action: there it is :func:`model_scale` itself.
     """
-    c = np.asarray(model.costs if costs is None else costs)
-    full = model_scale(c, model.gamma)
-    if sols:
-        from ._reference import _paid_top, _unless_far_out
+    from ._reference import _unless_far_out
 
-        paid = max(_paid_top(model, s.policy, c, s.kernel) for s in sols) / (1.0 - model.gamma)
-        full = _unless_far_out(full, paid)
-    return 1e-3 * full
+    c = np.asarray(model.costs if costs is None else costs)
+    return 1e-3 * _unless_far_out(model, model_scale(c, model.gamma), sols, c)
 
 
 def _value_scale(c: np.ndarray, gamma: float, pi: np.ndarray, reached: np.ndarray, size: float = 0.0) -> float:

@@ -1069,18 +1069,21 @@ def constraint_scale(model: RCMDP, sols: tuple = ()) -> float:
     1,000 below the budget, and the multipliers' cap fell below the optimum's. Where no pair is that far out
     (every packaged domain) this is ``s_d`` itself.
     """
-    full = abs(float(model.budget)) + float(np.max(np.abs(model.constraint_costs))) / (1.0 - model.gamma)
-    if not sols:
-        return full
-    paid = max(_paid_top(model, s.policy, model.constraint_costs, s.kernel) for s in sols)
-    return _unless_far_out(full, abs(float(model.budget)) + paid / (1.0 - model.gamma))
+    d0 = abs(float(model.budget))
+    full = d0 + float(np.max(np.abs(model.constraint_costs))) / (1.0 - model.gamma)
+    return _unless_far_out(model, full, sols, model.constraint_costs, d0)
 
 
-def _unless_far_out(full: float, local: float) -> float:
-    """``full``, or ``local`` when ``full`` exceeds it more than ``1e3`` times (the rule of
-    :func:`rcmdp_lp._firstorder.model_scale`): a scale from every pair, unless an outlier sets it."""
+def _unless_far_out(model: RCMDP, full: float, sols: tuple, x: np.ndarray, base: float = 0.0) -> float:
+    """``full``, or ``local = base + max_sol max_{s in R} |x_pi(s)| / (1 - gamma)`` (what the box solutions
+    ``sols`` pay of the cost ``x`` where they go, :func:`_paid_top`) when ``full`` exceeds it more than ``1e3``
+    times (the rule of :func:`rcmdp_lp._firstorder.model_scale`): a scale from every pair, unless an outlier
+    sets it. ``full`` itself without ``sols`` (internal)."""
     from ._firstorder import _FORBIDDEN_RATIO
 
+    if not sols:
+        return full
+    local = base + max(_paid_top(model, s.policy, x, s.kernel) for s in sols) / (1.0 - model.gamma)
     return local if local > 0 and full > _FORBIDDEN_RATIO * local else full
 
 
@@ -1104,10 +1107,7 @@ def lam_unit(model: RCMDP, v0: float, sols: tuple = ()) -> float:
     out would set the scale over every pair).
     """
     s_d = constraint_scale(model, sols)
-    full = float(np.max(np.abs(model.costs))) / (1.0 - model.gamma)
-    if sols:
-        paid = max(_paid_top(model, s.policy, model.costs, s.kernel) for s in sols)
-        full = _unless_far_out(full, paid / (1.0 - model.gamma))
+    full = _unless_far_out(model, float(np.max(np.abs(model.costs))) / (1.0 - model.gamma), sols, model.costs)
     cost = abs(float(v0)) + full
     return (cost if cost > 0 else 1.0) / (s_d if s_d > 0 else 1.0)
 
